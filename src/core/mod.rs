@@ -1,0 +1,15 @@
+//! Core types every stage shares: pinhole cameras, rigid and similarity transforms, rotation
+//! conversions, images, depth maps, masks, and the body-parameter and track containers. Nothing
+//! in here knows about stages, files or the GUI.
+
+pub mod camera;
+pub mod image;
+pub mod raster;
+pub mod rotation;
+pub mod sequence;
+pub mod transform;
+
+pub use camera::Intrinsics;
+pub use image::{DepthMap, Grid, InstanceMask, Mask, RgbImage};
+pub use sequence::{BodyParams, BodyTrack, FrameIndex};
+pub use transform::{Se3, Sim3};

@@ -1,0 +1,6 @@
+//! Files: atomic writes, `.npz` archives, TUM trajectories, body tracks, and the sequence and
+//! reconstruction folders of docs/FORMAT.md. Every reader rejects malformed input with an error
+//! that names the file and what is wrong.
+
+pub mod atomic;
+pub mod npz;

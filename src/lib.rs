@@ -1,0 +1,8 @@
+//! synchmr: metric, world-frame reconstruction of the camera, the scene and every person from a
+//! monocular video, after SynCHMR (Zhao et al., CVPR 2024). Modules follow the pipeline's stages;
+//! dependencies point down (app → pipeline → stages → body/io → core).
+
+pub mod body;
+pub mod core;
+pub mod eval;
+pub mod io;

@@ -1,0 +1,189 @@
+//! Body model tests: the loader, LBS against an independent numpy reference
+//! (tools/lbs_reference.py → tests/fixtures/lbs_golden.npz), the pelvis c(β), and the shape of the
+//! bundled Anny-derived model.
+
+use std::path::Path;
+
+use glam::DVec3;
+use synchmr::body::model::{JOINT_NAMES, SMPL_PARENTS};
+use synchmr::body::{BodyModel, BodyModelError};
+use synchmr::core::BodyParams;
+use synchmr::io::npz::{Npz, NpzOut};
+
+fn golden() -> Npz {
+    Npz::open(Path::new("tests/fixtures/lbs_golden.npz")).unwrap()
+}
+
+fn vec3s(a: &ndarray::ArrayD<f64>) -> Vec<DVec3> {
+    a.outer_iter().map(|r| DVec3::new(r[0], r[1], r[2])).collect()
+}
+
+fn case(g: &mut Npz, i: usize) -> BodyParams {
+    let betas = g.floats(&format!("case_{i}_betas"), "").unwrap();
+    let pose = g.floats(&format!("case_{i}_pose"), "").unwrap();
+    let transl = g.floats(&format!("case_{i}_transl"), "").unwrap();
+    let pose: Vec<f64> = pose.iter().copied().collect();
+    let mut p = BodyParams::default();
+    p.global_orient = DVec3::new(pose[0], pose[1], pose[2]);
+    for j in 0..23 {
+        p.body_pose[j] = DVec3::new(pose[3 + 3 * j], pose[4 + 3 * j], pose[5 + 3 * j]);
+    }
+    for (b, v) in p.betas.iter_mut().zip(betas.iter()) {
+        *b = *v;
+    }
+    p.transl = DVec3::new(transl[0], transl[1], transl[2]);
+    p
+}
+
+fn max_err(a: &[DVec3], b: &[DVec3]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (*x - *y).length()).fold(0.0, f64::max)
+}
+
+#[test]
+fn zero_pose_and_shape_give_the_template() {
+    let m = BodyModel::bundled().unwrap();
+    let posed = m.forward(&BodyParams::default(), true);
+    assert!(max_err(&posed.vertices, &m.v_template) < 1e-12);
+    let rest = m.rest_joints(&[0.0; 10]);
+    assert!(max_err(&posed.joints, &rest) < 1e-12);
+}
+
+#[test]
+fn lbs_matches_the_numpy_reference_to_1e5_m() {
+    let bundled = BodyModel::bundled().unwrap();
+    let tiny = BodyModel::load(Path::new("tests/fixtures/tiny_smpl.npz")).unwrap();
+    assert!(tiny.has_pose_correctives() && !bundled.has_pose_correctives());
+    let mut g = golden();
+    let ids: Vec<usize> = g.ints("bundled_vertex_ids", "").unwrap().iter().map(|v| *v as usize).collect();
+    for i in 0..3 {
+        let p = case(&mut g, i);
+        let posed = bundled.forward(&p, false);
+        let subset: Vec<DVec3> = ids.iter().map(|&v| posed.vertices[v]).collect();
+        let e = max_err(&subset, &vec3s(&g.floats(&format!("bundled_{i}_vertices"), "").unwrap()));
+        assert!(e < 1e-5, "bundled case {i}: {e} m");
+        let e = max_err(&posed.joints, &vec3s(&g.floats(&format!("bundled_{i}_joints"), "").unwrap()));
+        assert!(e < 1e-5, "bundled case {i} joints: {e} m");
+        for (name, correctives) in [("tiny", true), ("tiny_nocorr", false)] {
+            let posed = tiny.forward(&p, correctives);
+            let e = max_err(&posed.vertices, &vec3s(&g.floats(&format!("{name}_{i}_vertices"), "").unwrap()));
+            assert!(e < 1e-5, "{name} case {i}: {e} m");
+            let e = max_err(&posed.joints, &vec3s(&g.floats(&format!("{name}_{i}_joints"), "").unwrap()));
+            assert!(e < 1e-5, "{name} case {i} joints: {e} m");
+        }
+    }
+    // The correctives change the tiny model's mesh in the posed cases, so the test above sees them.
+    let p = case(&mut g, 1);
+    assert!(max_err(&tiny.forward(&p, true).vertices, &tiny.forward(&p, false).vertices) > 1e-3);
+}
+
+#[test]
+fn pelvis_is_the_rotation_centre_and_joints_agree_with_skinning() {
+    let m = BodyModel::bundled().unwrap();
+    let mut g = golden();
+    let p = case(&mut g, 2);
+    let c = m.pelvis(&p.betas);
+    assert!((c - m.rest_joints(&p.betas)[0]).length() < 1e-12);
+    // Φ turns the body about c(β): the posed pelvis sits at c(β) + Γ whatever Φ and θ are.
+    let posed = m.forward(&p, false);
+    assert!((posed.joints[0] - (c + p.transl)).length() < 1e-12);
+    assert!(max_err(&m.joints(&p), &posed.joints) < 1e-12);
+    // Shape moves the pelvis: c(β) is not a constant.
+    assert!((m.pelvis(&[2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]) - m.pelvis(&[0.0; 10])).length() > 1e-3);
+}
+
+#[test]
+fn bundled_model_is_smpl_shaped_t_posed_y_up_and_real_sized() {
+    let m = BodyModel::bundled().unwrap();
+    assert_eq!(m.num_joints(), 24);
+    assert_eq!(m.parents, SMPL_PARENTS.to_vec());
+    assert_eq!(m.num_betas, 10);
+    let j = m.rest_joints(&[0.0; 10]);
+    let idx = |n: &str| JOINT_NAMES.iter().position(|x| *x == n).unwrap();
+    let ys: Vec<f64> = m.v_template.iter().map(|v| v.y).collect();
+    let height = ys.iter().cloned().fold(f64::MIN, f64::max) - ys.iter().cloned().fold(f64::MAX, f64::min);
+    assert!((1.6..1.85).contains(&height), "height {height}");
+    // y up: head above pelvis above ankles; the subject's left at +x.
+    assert!(j[idx("head")].y > j[idx("pelvis")].y && j[idx("pelvis")].y > j[idx("left_ankle")].y);
+    assert!(j[idx("left_wrist")].x > 0.5 && j[idx("right_wrist")].x < -0.5);
+    // T-pose: arms horizontal (wrists within 5 cm of shoulder height), legs straight down
+    // (ankles within 6 cm of the hips' x).
+    for (s, w) in [("left_shoulder", "left_wrist"), ("right_shoulder", "right_wrist")] {
+        assert!((j[idx(s)].y - j[idx(w)].y).abs() < 0.05, "{s}: {} vs {}", j[idx(s)].y, j[idx(w)].y);
+    }
+    for (h, a) in [("left_hip", "left_ankle"), ("right_hip", "right_ankle")] {
+        assert!((j[idx(h)].x - j[idx(a)].x).abs() < 0.06, "{h}: {} vs {}", j[idx(h)].x, j[idx(a)].x);
+    }
+    // Faces +z: the toes point forward of the ankles.
+    assert!(j[idx("left_foot")].z > j[idx("left_ankle")].z + 0.05);
+    // β spans real people: ±2σ on the first direction changes height by several centimetres.
+    let tall = m.shaped_vertices(&[2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    let short = m.shaped_vertices(&[-2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    let h = |v: &[DVec3]| v.iter().map(|p| p.y).fold(f64::MIN, f64::max) - v.iter().map(|p| p.y).fold(f64::MAX, f64::min);
+    assert!((h(&tall) - h(&short)).abs() > 0.05);
+}
+
+fn write_model(path: &Path, drop: Option<&str>, nan_in: Option<&str>, bad_shape: Option<&str>) {
+    let mut npz = Npz::open(Path::new("tests/fixtures/tiny_smpl.npz")).unwrap();
+    let mut out = NpzOut::new();
+    for key in ["v_template", "shapedirs", "posedirs", "J_regressor", "weights"] {
+        if drop == Some(key) {
+            continue;
+        }
+        let a = npz.floats(key, "").unwrap();
+        let mut shape = a.shape().to_vec();
+        let mut data: Vec<f64> = a.iter().copied().collect();
+        if nan_in == Some(key) {
+            data[4] = f64::NAN;
+        }
+        if bad_shape == Some(key) {
+            shape[0] -= 1;
+            data.truncate(shape.iter().product());
+        }
+        out.add(key, &shape, data);
+    }
+    for key in ["kintree_table", "f"] {
+        if drop == Some(key) {
+            continue;
+        }
+        let a = npz.ints(key, "").unwrap();
+        out.add(key, a.shape(), a.iter().copied().collect::<Vec<i64>>());
+    }
+    out.write(path).unwrap();
+}
+
+#[test]
+fn malformed_model_files_name_the_file_and_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("model.npz");
+    let err = |p: &Path| match BodyModel::load(p) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("loaded a malformed model"),
+    };
+
+    write_model(&p, None, None, None);
+    assert!(BodyModel::load(&p).is_ok());
+
+    write_model(&p, Some("J_regressor"), None, None);
+    let e = err(&p);
+    assert!(e.contains("model.npz") && e.contains("`J_regressor` is missing"), "{e}");
+
+    write_model(&p, None, Some("v_template"), None);
+    let e = err(&p);
+    assert!(e.contains("model.npz") && e.contains("`v_template`") && e.contains("non-finite"), "{e}");
+
+    write_model(&p, None, None, Some("weights"));
+    let e = err(&p);
+    assert!(e.contains("`weights` has shape [59, 24], expected (60, 24)"), "{e}");
+
+    // posedirs is optional: a model without it loads and has no correctives.
+    write_model(&p, Some("posedirs"), None, None);
+    assert!(!BodyModel::load(&p).unwrap().has_pose_correctives());
+
+    std::fs::write(&p, b"not a zip").unwrap();
+    let e = err(&p);
+    assert!(e.contains("model.npz") && e.contains("not a readable .npz"), "{e}");
+    let missing = dir.path().join("nope.npz");
+    assert!(matches!(BodyModel::load(&missing), Err(BodyModelError::Npz(_))));
+    assert!(err(&missing).contains("nope.npz: cannot open"));
+}

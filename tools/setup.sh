@@ -1,0 +1,77 @@
+#!/usr/bin/env bash
+# Installs everything synchmr needs on a fresh Debian 12 machine; safe to run again (each step
+# checks what is already there). Used by the README, the Makefile and .ci/run.
+#
+#   system packages (apt): compilers, clang (bindgen), ffmpeg dev libraries, Xvfb + lavapipe, zenity
+#   ONNX Runtime 1.31.1: libonnxruntime.so.1.31.1 out of the PyPI wheel into $SYNCHMR_CACHE/onnxruntime
+#   checkers for the tests: evo + usd-core (+ numpy) in a venv, npm gltf-validator
+#
+# SYNCHMR_CACHE defaults to ~/.cache/synchmr; the program looks there for the runtime by itself.
+set -euo pipefail
+
+CACHE="${SYNCHMR_CACHE:-$HOME/.cache/synchmr}"
+ORT_VERSION=1.31.1
+mkdir -p "$CACHE"
+
+log() { printf '\033[1msetup:\033[0m %s\n' "$*"; }
+
+# --- system packages ---------------------------------------------------------------------------
+APT_PACKAGES=(
+  build-essential pkg-config clang libclang-dev
+  ffmpeg libavcodec-dev libavformat-dev libavutil-dev libswscale-dev libavfilter-dev libavdevice-dev
+  xvfb xauth mesa-vulkan-drivers libvulkan1 libxkbcommon-x11-0 libegl1 zenity
+  unzip curl ca-certificates
+)
+missing=()
+for p in "${APT_PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  log "apt: installing ${missing[*]}"
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+else
+  log "apt: all ${#APT_PACKAGES[@]} packages present"
+fi
+
+# --- Python checkers (evo, usd-core) in a venv --------------------------------------------------
+VENV="$CACHE/venv"
+PY_PACKAGES=(numpy==2.2.6 evo==1.38.1 usd-core==25.11)
+if [ ! -x "$VENV/bin/python" ]; then
+  log "python: creating $VENV"
+  python3 -m venv "$VENV"
+fi
+if ! "$VENV/bin/python" -c 'import evo, pxr, numpy' 2>/dev/null; then
+  log "python: installing ${PY_PACKAGES[*]}"
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check "${PY_PACKAGES[@]}"
+else
+  log "python: evo, usd-core, numpy present"
+fi
+
+# --- ONNX Runtime shared library from the PyPI wheel -------------------------------------------
+ORT_DIR="$CACHE/onnxruntime"
+if [ ! -f "$ORT_DIR/libonnxruntime.so.$ORT_VERSION" ]; then
+  log "onnxruntime: fetching the onnxruntime==$ORT_VERSION wheel"
+  tmp=$(mktemp -d)
+  "$VENV/bin/python" -m pip download -q --disable-pip-version-check --no-deps --only-binary=:all: \
+    -d "$tmp" "onnxruntime==$ORT_VERSION"
+  mkdir -p "$ORT_DIR"
+  unzip -q -o -j "$tmp"/onnxruntime-*.whl "onnxruntime/capi/libonnxruntime.so.$ORT_VERSION" -d "$tmp/lib"
+  mv "$tmp/lib/libonnxruntime.so.$ORT_VERSION" "$ORT_DIR/"
+  rm -rf "$tmp"
+else
+  log "onnxruntime: $ORT_DIR/libonnxruntime.so.$ORT_VERSION present"
+fi
+
+# --- Khronos glTF-Validator (npm library) -------------------------------------------------------
+NODE_DIR="$CACHE/node"
+if [ ! -d "$NODE_DIR/node_modules/gltf-validator" ]; then
+  log "npm: installing gltf-validator into $NODE_DIR"
+  mkdir -p "$NODE_DIR"
+  npm install --silent --no-audit --no-fund --prefix "$NODE_DIR" gltf-validator@2.0.0-dev.3.10 >/dev/null
+else
+  log "npm: gltf-validator present"
+fi
+
+log "done (cache: $CACHE)"
