@@ -3,4 +3,8 @@
 //! that names the file and what is wrong.
 
 pub mod atomic;
+pub mod bodies;
+pub mod folders;
+pub mod images;
 pub mod npz;
+pub mod tum;

@@ -1,0 +1,55 @@
+//! Argument parsing (clap) and dispatch. Subcommands whose stage is not built yet say so and exit
+//! with status 2 instead of pretending to work.
+
+mod eval;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(name = "synchmr", version, about = "Metric, world-frame reconstruction of cameras, scenes and people from monocular video (SynCHMR, CVPR 2024).", long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Reconstruct a video, image folder or sequence folder [not in this build yet]
+    Run(NotYet),
+    /// Write a synthetic sequence with ground truth and simulated priors [not in this build yet]
+    Synth(NotYet),
+    /// Compare a reconstruction folder, or a TUM trajectory, with ground truth
+    Eval(eval::EvalArgs),
+    /// Export a reconstruction as glTF, USD, PLY, TUM or NPZ [not in this build yet]
+    Export(NotYet),
+    /// List the model backends, the files they load and their contracts [not in this build yet]
+    Models(NotYet),
+    /// Open the desktop viewer on an input or a reconstruction [not in this build yet]
+    View(NotYet),
+}
+
+/// Accepts any arguments so that the "not built yet" message, not a parse error, is what a user sees.
+#[derive(clap::Args, Debug)]
+pub struct NotYet {
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+    pub args: Vec<String>,
+}
+
+fn not_yet(what: &str) -> ExitCode {
+    eprintln!("synchmr: {what} is not part of this build yet (see the project's open issues).");
+    ExitCode::from(2)
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        None => Ok(not_yet("the desktop app")),
+        Some(Command::Eval(a)) => eval::run(a),
+        Some(Command::Run(_)) => Ok(not_yet("`synchmr run` (the pipeline runner)")),
+        Some(Command::Synth(_)) => Ok(not_yet("`synchmr synth` (synthetic scenes)")),
+        Some(Command::Export(_)) => Ok(not_yet("`synchmr export`")),
+        Some(Command::Models(_)) => Ok(not_yet("`synchmr models` (ONNX backends)")),
+        Some(Command::View(_)) => Ok(not_yet("`synchmr view` (the desktop app)")),
+    }
+}

@@ -1,0 +1,163 @@
+//! `metrics.json`: every number `synchmr eval` measures, grouped by what it measures, with stable
+//! snake_case keys that carry their unit (`camera.ate_sim3_m`, `bodies.pa_mpjpe_mm`, …; the full
+//! list is docs/METRICS.md). Also the evaluation of a reconstruction folder against the ground
+//! truth of its sequence folder.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use glam::DVec3;
+
+use super::metrics::{self, DepthAccumulator, TrajectoryReport};
+use crate::body::{BodyModel, BodyModelError};
+use crate::io::folders::{FolderError, Reconstruction, Sequence};
+
+/// Metric groups → key → value. Serialises to the nested `metrics.json` object.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Metrics(pub BTreeMap<String, BTreeMap<String, serde_json::Value>>);
+
+impl Metrics {
+    pub fn set(&mut self, group: &str, key: &str, value: impl Into<serde_json::Value>) {
+        self.0.entry(group.to_owned()).or_default().insert(key.to_owned(), value.into());
+    }
+
+    /// A float, written as `null` when it is not finite (JSON has no NaN).
+    pub fn set_f64(&mut self, group: &str, key: &str, value: f64) {
+        let v = if value.is_finite() { serde_json::json!(value) } else { serde_json::Value::Null };
+        self.set(group, key, v);
+    }
+
+    pub fn get_f64(&self, group: &str, key: &str) -> Option<f64> {
+        self.0.get(group)?.get(key)?.as_f64()
+    }
+
+    /// An aligned, human-readable table.
+    pub fn table(&self) -> String {
+        let width = self.0.iter().flat_map(|(g, m)| m.keys().map(move |k| g.len() + 1 + k.len())).max().unwrap_or(0);
+        let mut s = String::new();
+        for (g, m) in &self.0 {
+            for (k, v) in m {
+                let text = match v {
+                    serde_json::Value::Number(n) => n.as_f64().map_or(n.to_string(), |x| if x.fract() == 0.0 && x.abs() < 1e15 { format!("{x:.0}") } else { format!("{x:.6}") }),
+                    serde_json::Value::Null => "n/a".to_owned(),
+                    serde_json::Value::String(t) => t.clone(),
+                    other => other.to_string(),
+                };
+                s.push_str(&format!("{:<width$}  {text}\n", format!("{g}.{k}")));
+            }
+        }
+        s
+    }
+}
+
+/// Writes the camera group of a trajectory comparison.
+pub fn add_trajectory(m: &mut Metrics, r: &TrajectoryReport) {
+    m.set("camera", "poses_matched", r.pairs);
+    m.set_f64("camera", "ate_sim3_m", r.ate_sim3.stats.rmse);
+    m.set_f64("camera", "ate_sim3_mean_m", r.ate_sim3.stats.mean);
+    m.set_f64("camera", "ate_se3_m", r.ate_se3.stats.rmse);
+    m.set_f64("camera", "ate_se3_mean_m", r.ate_se3.stats.mean);
+    m.set_f64("camera", "scale", r.scale);
+    m.set_f64("camera", "scale_error", (r.scale - 1.0).abs());
+    m.set_f64("camera", "rpe_trans_m", r.rpe_trans.rmse);
+    m.set_f64("camera", "rpe_rot_deg", r.rpe_rot.rmse.to_degrees());
+    m.set_f64("camera", "gt_path_length_m", r.gt_path_length_m);
+    if r.gt_path_length_m > 0.0 {
+        m.set_f64("camera", "ate_sim3_pct_of_path", 100.0 * r.ate_sim3.stats.rmse / r.gt_path_length_m);
+        m.set_f64("camera", "ate_se3_pct_of_path", 100.0 * r.ate_se3.stats.rmse / r.gt_path_length_m);
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Folder(#[from] FolderError),
+    #[error(transparent)]
+    Body(#[from] BodyModelError),
+    #[error("{0}")]
+    Mismatch(String),
+}
+
+/// The body model a folder names: `bundled` or a path relative to `root`.
+pub fn resolve_body_model(name: &str, root: &Path) -> Result<BodyModel, BodyModelError> {
+    if name == "bundled" {
+        BodyModel::bundled()
+    } else {
+        BodyModel::load(&root.join(name))
+    }
+}
+
+/// SMPL joints whose motion defines foot contact (ankles and feet).
+const FOOT_JOINTS: [usize; 4] = [7, 8, 10, 11];
+/// A ground-truth foot that moves less than this per frame is in contact.
+const CONTACT_M_PER_FRAME: f64 = 0.005;
+
+/// Evaluates whatever the reconstruction has (cameras, depth, bodies) against the sequence's truth.
+pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalError> {
+    let mut m = Metrics::default();
+    m.set("input", "priors", recon.manifest.priors.clone());
+    m.set("input", "frames", seq.frame_count());
+    if let Some(est) = recon.cameras()? {
+        let gt = seq.gt_cameras()?;
+        let r = metrics::compare_trajectories(&est, &gt, 0.01).map_err(|e| EvalError::Mismatch(format!("{}: {e}", recon.cameras_path().display())))?;
+        add_trajectory(&mut m, &r);
+    }
+    if recon.has_depth() && seq.has_gt_depth() {
+        let mut acc = DepthAccumulator::default();
+        for i in 0..seq.frame_count() {
+            acc.add(&recon.depth(i)?, &seq.gt_depth(i)?, None);
+        }
+        if let Some(d) = acc.finish() {
+            m.set_f64("depth", "delta1", d.delta1);
+            m.set_f64("depth", "rel", d.rel);
+            m.set_f64("depth", "rmse_m", d.rmse_m);
+        }
+    }
+    let est_tracks = recon.bodies()?;
+    if !est_tracks.is_empty() {
+        let gt_tracks = seq.gt_bodies_world()?;
+        let model = resolve_body_model(&seq.manifest.body_model, &seq.root)?;
+        add_bodies(&mut m, &model, &est_tracks, &gt_tracks, seq.manifest.fps);
+    }
+    Ok(m)
+}
+
+/// Body metrics over every estimated track that has a ground-truth track of the same id,
+/// averaged over tracks weighted by their common frames.
+pub fn add_bodies(m: &mut Metrics, model: &BodyModel, est: &[crate::core::BodyTrack], gt: &[crate::core::BodyTrack], fps: f64) {
+    type Acc = BTreeMap<&'static str, (f64, f64)>;
+    let mut acc: Acc = BTreeMap::new();
+    let mut add = |k: &'static str, v: f64, w: f64| {
+        if v.is_finite() {
+            let e = acc.entry(k).or_insert((0.0, 0.0));
+            e.0 += v * w;
+            e.1 += w;
+        }
+    };
+    let mut matched = 0;
+    for e in est {
+        let Some(g) = gt.iter().find(|g| g.id == e.id) else { continue };
+        let frames: Vec<usize> = e.frame_ids.iter().copied().filter(|f| g.at(*f).is_some()).collect();
+        if frames.len() < 2 {
+            continue;
+        }
+        matched += 1;
+        let joints = |t: &crate::core::BodyTrack| -> Vec<Vec<DVec3>> { frames.iter().filter_map(|f| t.at(*f)).map(|p| model.joints(p)[..24].to_vec()).collect() };
+        let (pj, gj) = (joints(e), joints(g));
+        let w = frames.len() as f64;
+        add("pa_mpjpe_mm", 1000.0 * metrics::pa_mpjpe(&pj, &gj), w);
+        add("wa_mpjpe_mm", 1000.0 * metrics::wa_mpjpe(&pj, &gj, None), w);
+        add("wa_mpjpe100_mm", 1000.0 * metrics::wa_mpjpe(&pj, &gj, Some(100)), w);
+        add("fa_mpjpe_mm", 1000.0 * metrics::fa_mpjpe(&pj, &gj), w);
+        add("w_mpjpe100_mm", 1000.0 * metrics::w_mpjpe100(&pj, &gj), w);
+        let roots = |j: &[Vec<DVec3>]| j.iter().map(|f| f[0]).collect::<Vec<_>>();
+        add("rte_pct", metrics::rte_percent(&roots(&pj), &roots(&gj)), w);
+        add("accel_error_mm", 1000.0 * metrics::accel_error(&pj, &gj), w);
+        add("jitter_m_s3", metrics::jitter(&pj, fps), w);
+        add("foot_sliding_mm", 1000.0 * metrics::foot_sliding(&pj, &gj, &FOOT_JOINTS, CONTACT_M_PER_FRAME), w);
+    }
+    m.set("bodies", "tracks_matched", matched);
+    for (k, (sum, w)) in acc {
+        m.set_f64("bodies", k, sum / w);
+    }
+}
