@@ -187,3 +187,44 @@ fn malformed_model_files_name_the_file_and_the_key() {
     assert!(matches!(BodyModel::load(&missing), Err(BodyModelError::Npz(_))));
     assert!(err(&missing).contains("nope.npz: cannot open"));
 }
+
+#[test]
+fn walking_pose_is_plausible_and_renders() {
+    use synchmr::body::motion::walk_pose;
+    use synchmr::core::raster::Raster;
+    use synchmr::core::Intrinsics;
+    let m = BodyModel::bundled().unwrap();
+    let idx = |n: &str| JOINT_NAMES.iter().position(|x| *x == n).unwrap();
+    let p = BodyParams { body_pose: walk_pose(std::f64::consts::FRAC_PI_2, 1.0), ..Default::default() };
+    let posed = m.forward(&p, false);
+    let j = &posed.joints;
+    // Mid-stride: the left foot is well ahead (+z) of the right, both hands hang below the
+    // shoulders, and the lowest vertex is a foot.
+    assert!(j[idx("left_ankle")].z - j[idx("right_ankle")].z > 0.3, "stride {}", j[idx("left_ankle")].z - j[idx("right_ankle")].z);
+    for side in ["left", "right"] {
+        assert!(j[idx(&format!("{side}_wrist"))].y < j[idx(&format!("{side}_shoulder"))].y - 0.4);
+    }
+    let lowest = posed.vertices.iter().enumerate().min_by(|a, b| a.1.y.total_cmp(&b.1.y)).unwrap().1;
+    let near_foot = [idx("left_foot"), idx("right_foot"), idx("left_ankle"), idx("right_ankle")].iter().any(|&f| (j[f] - *lowest).length() < 0.2);
+    assert!(near_foot);
+    // Rendered 3 m in front of a 480×640 camera (body upright in OpenCV axes), the silhouette is
+    // as tall as the projection of the body's height, and the rendered depth is the body's.
+    let k = Intrinsics::default_for(480, 640);
+    let to_cam = |v: &DVec3| DVec3::new(v.x, -v.y, 3.0 - v.z);
+    let verts: Vec<DVec3> = posed.vertices.iter().map(to_cam).collect();
+    let mut r = Raster::new(k);
+    r.draw(&verts, &m.faces, 0);
+    let mask = r.mask_of(0);
+    let rows: Vec<u32> = (0..k.height).filter(|&y| (0..k.width).any(|x| *mask.get(x, y).unwrap())).collect();
+    let px_height = (rows.last().unwrap() - rows.first().unwrap()) as f64;
+    let ys: Vec<f64> = verts.iter().map(|v| k.project(*v).unwrap().y).collect();
+    let expected = ys.iter().cloned().fold(f64::MIN, f64::max) - ys.iter().cloned().fold(f64::MAX, f64::min);
+    assert!((px_height - expected).abs() < 2.0, "{px_height} vs {expected}");
+    let depth = r.depth_of(0);
+    let (zmin, zmax) = verts.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v.z), b.max(v.z)));
+    let finite: Vec<f64> = depth.data.iter().filter(|d| d.is_finite()).map(|d| *d as f64).collect();
+    assert!(finite.iter().all(|d| *d > zmin - 1e-4 && *d < zmax + 1e-4));
+    // The visible surface is the front of the body: on average nearer than the pelvis.
+    let mean = finite.iter().sum::<f64>() / finite.len() as f64;
+    assert!(mean < to_cam(&j[0]).z && mean > to_cam(&j[0]).z - 0.3, "{mean}");
+}

@@ -6,6 +6,7 @@
 
 pub mod lbs;
 pub mod model;
+pub mod motion;
 
 pub use lbs::Posed;
 pub use model::{BodyModel, BodyModelError};
