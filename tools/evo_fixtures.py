@@ -14,7 +14,6 @@ import zipfile
 
 import numpy as np
 
-OUT = "tests/fixtures/evo"
 EVO_APE = os.path.join(os.path.dirname(__import__("sys").executable), "evo_ape")
 
 
@@ -78,6 +77,10 @@ def evo_stats(gt, est, flag):
 
 
 def main():
+    import argparse
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="tests/fixtures/evo")
+    OUT = ap.parse_args().out
     rng = np.random.default_rng(11)
     os.makedirs(OUT, exist_ok=True)
     cases = {}
@@ -106,7 +109,7 @@ def main():
         cases[name] = {"sim3": evo_stats(gt, est, "-as"), "se3": evo_stats(gt, est, "-a")}
     with open(f"{OUT}/expected.json", "w") as f:
         json.dump({"generator": "evo_ape tum GT EST -as / -a (evo 1.38.1)", "cases": cases}, f, indent=2)
-    print(json.dumps(cases, indent=1))
+    print(f"wrote {OUT}: {len(cases)} cases")
 
 
 if __name__ == "__main__":

@@ -86,11 +86,17 @@ def tiny_model(rng):
 
 
 def main():
+    import argparse
+    import os
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="tests/fixtures")
+    out_dir = ap.parse_args().out
+    os.makedirs(out_dir, exist_ok=True)
     rng = np.random.default_rng(7)
     bundled = dict(np.load("assets/body/anny_smpl24.npz"))
     bundled = {k: v.astype(np.float64) if v.dtype.kind == "f" else v for k, v in bundled.items()}
     tiny = tiny_model(rng)
-    np.savez_compressed("tests/fixtures/tiny_smpl.npz", **tiny)
+    np.savez_compressed(f"{out_dir}/tiny_smpl.npz", **tiny)
     subset = np.arange(0, bundled["v_template"].shape[0], 37)
     out = {"bundled_vertex_ids": subset}
     for i, (betas, pose, transl) in enumerate(cases(rng)):
@@ -99,8 +105,8 @@ def main():
             out[f"{name}_{i}_vertices"] = verts[subset] if name == "bundled" else verts
             out[f"{name}_{i}_joints"] = joints
         out[f"case_{i}_betas"], out[f"case_{i}_pose"], out[f"case_{i}_transl"] = betas, pose, transl
-    np.savez_compressed("tests/fixtures/lbs_golden.npz", **out)
-    print("wrote tests/fixtures/tiny_smpl.npz and tests/fixtures/lbs_golden.npz")
+    np.savez_compressed(f"{out_dir}/lbs_golden.npz", **out)
+    print(f"wrote {out_dir}/tiny_smpl.npz and {out_dir}/lbs_golden.npz")
 
 
 if __name__ == "__main__":
