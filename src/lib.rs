@@ -6,3 +6,4 @@ pub mod body;
 pub mod core;
 pub mod eval;
 pub mod io;
+pub mod synth;

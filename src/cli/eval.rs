@@ -6,15 +6,18 @@ use std::process::ExitCode;
 
 use anyhow::bail;
 use synchmr::eval::metrics::compare_trajectories;
-use synchmr::eval::report::{add_trajectory, evaluate, Metrics};
+use synchmr::eval::report::{add_trajectory, evaluate, evaluate_priors, Metrics};
 use synchmr::io::folders::{write_json, Reconstruction, Sequence};
 use synchmr::io::tum::read_tum;
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Examples:\n  synchmr eval out/ --gt seq/            metrics of a reconstruction, written to out/metrics.json\n  synchmr eval --est-traj est.txt --gt-traj gt.txt [--json]\n\nKeys and definitions: docs/METRICS.md")]
+#[command(after_help = "Examples:\n  synchmr eval out/ --gt seq/            metrics of a reconstruction, written to out/metrics.json\n  synchmr eval --est-traj est.txt --gt-traj gt.txt [--json]\n  synchmr eval --priors seq/             how good a sequence's priors are (simulated or imported)\n\nKeys and definitions: docs/METRICS.md")]
 pub struct EvalArgs {
     /// Reconstruction folder to evaluate (needs --gt)
     pub result: Option<PathBuf>,
+    /// Measure a sequence's priors against its ground truth (writes SEQUENCE/metrics.json)
+    #[arg(long, value_name = "SEQUENCE", conflicts_with_all = ["result", "gt", "est_traj"])]
+    pub priors: Option<PathBuf>,
     /// Sequence folder with ground truth
     #[arg(long, value_name = "SEQUENCE")]
     pub gt: Option<PathBuf>,
@@ -36,7 +39,10 @@ pub struct EvalArgs {
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
-    let (metrics, out) = if let (Some(est), Some(gt)) = (&a.est_traj, &a.gt_traj) {
+    let (metrics, out) = if let Some(seq) = &a.priors {
+        let m = evaluate_priors(&Sequence::open(seq)?)?;
+        (m, Some(a.out.clone().unwrap_or_else(|| seq.join("metrics.json"))))
+    } else if let (Some(est), Some(gt)) = (&a.est_traj, &a.gt_traj) {
         let e = read_tum(est)?;
         let g = read_tum(gt)?;
         let r = compare_trajectories(&e, &g, a.max_diff).map_err(|why| anyhow::anyhow!("comparing {} with {}: {why}", est.display(), gt.display()))?;

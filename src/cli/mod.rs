@@ -2,6 +2,7 @@
 //! with status 2 instead of pretending to work.
 
 mod eval;
+mod synth;
 
 use std::process::ExitCode;
 
@@ -18,8 +19,8 @@ pub struct Cli {
 pub enum Command {
     /// Reconstruct a video, image folder or sequence folder [not in this build yet]
     Run(NotYet),
-    /// Write a synthetic sequence with ground truth and simulated priors [not in this build yet]
-    Synth(NotYet),
+    /// Write a synthetic sequence with ground truth and simulated priors
+    Synth(synth::SynthArgs),
     /// Compare a reconstruction folder, or a TUM trajectory, with ground truth
     Eval(eval::EvalArgs),
     /// Export a reconstruction as glTF, USD, PLY, TUM or NPZ [not in this build yet]
@@ -47,7 +48,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         None => Ok(not_yet("the desktop app")),
         Some(Command::Eval(a)) => eval::run(a),
         Some(Command::Run(_)) => Ok(not_yet("`synchmr run` (the pipeline runner)")),
-        Some(Command::Synth(_)) => Ok(not_yet("`synchmr synth` (synthetic scenes)")),
+        Some(Command::Synth(a)) => synth::run(a),
         Some(Command::Export(_)) => Ok(not_yet("`synchmr export`")),
         Some(Command::Models(_)) => Ok(not_yet("`synchmr models` (ONNX backends)")),
         Some(Command::View(_)) => Ok(not_yet("`synchmr view` (the desktop app)")),

@@ -209,9 +209,35 @@ fn scan(s: &Setup, rows: &mut [Fragment], width: usize, y_start: i32, y_end: i32
     let inside = |e: i64, own: bool| if positive { e > 0 || (e == 0 && own) } else { e < 0 || (e == 0 && own) };
     let band_y0 = (y_start - (y_start % BAND_ROWS as i32)) as usize;
     let step = SUBPIXEL as i64;
+    // Edge functions are linear in x along a row: e_k(x) = a_k x + b_k(y). Their common positive
+    // interval bounds the pixels to test, so large triangles cost their area, not their box.
+    let edges = [(s.p[1], s.p[2]), (s.p[2], s.p[0]), (s.p[0], s.p[1])];
+    let sign = if positive { 1.0 } else { -1.0 };
     for y in y_start..=y_end {
         let row = (y as usize - band_y0) * width;
-        for x in s.min_x..=s.max_x {
+        let (mut lo, mut hi) = (s.min_x as f64, s.max_x as f64);
+        let qy = (y as i64 * step) as f64;
+        for (a, b) in edges {
+            // e(x) = (b.x − a.x)(qy − a.y) − (b.y − a.y)(x·step − a.x), times the triangle's sign.
+            let slope = -sign * (b[1] - a[1]) as f64 * step as f64;
+            let at0 = sign * ((b[0] - a[0]) as f64 * (qy - a[1] as f64) + (b[1] - a[1]) as f64 * a[0] as f64);
+            if slope.abs() < 1e-9 {
+                if at0 < 0.0 {
+                    hi = lo - 1.0;
+                }
+                continue;
+            }
+            let root = -at0 / slope;
+            if slope > 0.0 {
+                lo = lo.max(root.floor() - 1.0);
+            } else {
+                hi = hi.min(root.ceil() + 1.0);
+            }
+        }
+        if hi < lo {
+            continue;
+        }
+        for x in (lo as i32).max(s.min_x)..=(hi as i32).min(s.max_x) {
             let q = [x as i64 * step, y as i64 * step];
             let e0 = edge(s.p[1], s.p[2], q);
             let e1 = edge(s.p[2], s.p[0], q);

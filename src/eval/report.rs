@@ -12,59 +12,86 @@ use super::metrics::{self, DepthAccumulator, TrajectoryReport};
 use crate::body::{BodyModel, BodyModelError};
 use crate::io::folders::{FolderError, Reconstruction, Sequence};
 
-/// Metric groups → key → value. Serialises to the nested `metrics.json` object.
-#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
-pub struct Metrics(pub BTreeMap<String, BTreeMap<String, serde_json::Value>>);
+/// Metrics by dotted path (`camera.ate_sim3_m`, `priors.depth.rel`); serialises to the nested
+/// `metrics.json` object (`{"camera": {"ate_sim3_m": …}}`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Metrics(pub BTreeMap<String, serde_json::Value>);
 
 impl Metrics {
-    pub fn set(&mut self, group: &str, key: &str, value: impl Into<serde_json::Value>) {
-        self.0.entry(group.to_owned()).or_default().insert(key.to_owned(), value.into());
+    pub fn set(&mut self, path: &str, value: impl Into<serde_json::Value>) {
+        self.0.insert(path.to_owned(), value.into());
     }
 
     /// A float, written as `null` when it is not finite (JSON has no NaN).
-    pub fn set_f64(&mut self, group: &str, key: &str, value: f64) {
+    pub fn set_f64(&mut self, path: &str, value: f64) {
         let v = if value.is_finite() { serde_json::json!(value) } else { serde_json::Value::Null };
-        self.set(group, key, v);
+        self.set(path, v);
     }
 
-    pub fn get_f64(&self, group: &str, key: &str) -> Option<f64> {
-        self.0.get(group)?.get(key)?.as_f64()
+    pub fn get_f64(&self, path: &str) -> Option<f64> {
+        self.0.get(path)?.as_f64()
+    }
+
+    /// The nested JSON object.
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut root = serde_json::Map::new();
+        for (path, v) in &self.0 {
+            let mut node = &mut root;
+            let mut parts = path.split('.').peekable();
+            while let Some(part) = parts.next() {
+                if parts.peek().is_none() {
+                    node.insert(part.to_owned(), v.clone());
+                } else {
+                    let entry = node.entry(part.to_owned()).or_insert_with(|| serde_json::Value::Object(Default::default()));
+                    if !entry.is_object() {
+                        *entry = serde_json::Value::Object(Default::default());
+                    }
+                    let serde_json::Value::Object(next) = entry else { unreachable!("made an object above") };
+                    node = next;
+                }
+            }
+        }
+        serde_json::Value::Object(root)
     }
 
     /// An aligned, human-readable table.
     pub fn table(&self) -> String {
-        let width = self.0.iter().flat_map(|(g, m)| m.keys().map(move |k| g.len() + 1 + k.len())).max().unwrap_or(0);
+        let width = self.0.keys().map(|k| k.len()).max().unwrap_or(0);
         let mut s = String::new();
-        for (g, m) in &self.0 {
-            for (k, v) in m {
-                let text = match v {
-                    serde_json::Value::Number(n) => n.as_f64().map_or(n.to_string(), |x| if x.fract() == 0.0 && x.abs() < 1e15 { format!("{x:.0}") } else { format!("{x:.6}") }),
-                    serde_json::Value::Null => "n/a".to_owned(),
-                    serde_json::Value::String(t) => t.clone(),
-                    other => other.to_string(),
-                };
-                s.push_str(&format!("{:<width$}  {text}\n", format!("{g}.{k}")));
-            }
+        for (k, v) in &self.0 {
+            let text = match v {
+                serde_json::Value::Number(n) => n.as_f64().map_or(n.to_string(), |x| if x.fract() == 0.0 && x.abs() < 1e15 { format!("{x:.0}") } else { format!("{x:.6}") }),
+                serde_json::Value::Null => "n/a".to_owned(),
+                serde_json::Value::String(t) => t.clone(),
+                other => other.to_string(),
+            };
+            s.push_str(&format!("{k:<width$}  {text}\n"));
         }
         s
     }
 }
 
+impl serde::Serialize for Metrics {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.to_json().serialize(s)
+    }
+}
+
 /// Writes the camera group of a trajectory comparison.
 pub fn add_trajectory(m: &mut Metrics, r: &TrajectoryReport) {
-    m.set("camera", "poses_matched", r.pairs);
-    m.set_f64("camera", "ate_sim3_m", r.ate_sim3.stats.rmse);
-    m.set_f64("camera", "ate_sim3_mean_m", r.ate_sim3.stats.mean);
-    m.set_f64("camera", "ate_se3_m", r.ate_se3.stats.rmse);
-    m.set_f64("camera", "ate_se3_mean_m", r.ate_se3.stats.mean);
-    m.set_f64("camera", "scale", r.scale);
-    m.set_f64("camera", "scale_error", (r.scale - 1.0).abs());
-    m.set_f64("camera", "rpe_trans_m", r.rpe_trans.rmse);
-    m.set_f64("camera", "rpe_rot_deg", r.rpe_rot.rmse.to_degrees());
-    m.set_f64("camera", "gt_path_length_m", r.gt_path_length_m);
+    m.set("camera.poses_matched", r.pairs);
+    m.set_f64("camera.ate_sim3_m", r.ate_sim3.stats.rmse);
+    m.set_f64("camera.ate_sim3_mean_m", r.ate_sim3.stats.mean);
+    m.set_f64("camera.ate_se3_m", r.ate_se3.stats.rmse);
+    m.set_f64("camera.ate_se3_mean_m", r.ate_se3.stats.mean);
+    m.set_f64("camera.scale", r.scale);
+    m.set_f64("camera.scale_error", (r.scale - 1.0).abs());
+    m.set_f64("camera.rpe_trans_m", r.rpe_trans.rmse);
+    m.set_f64("camera.rpe_rot_deg", r.rpe_rot.rmse.to_degrees());
+    m.set_f64("camera.gt_path_length_m", r.gt_path_length_m);
     if r.gt_path_length_m > 0.0 {
-        m.set_f64("camera", "ate_sim3_pct_of_path", 100.0 * r.ate_sim3.stats.rmse / r.gt_path_length_m);
-        m.set_f64("camera", "ate_se3_pct_of_path", 100.0 * r.ate_se3.stats.rmse / r.gt_path_length_m);
+        m.set_f64("camera.ate_sim3_pct_of_path", 100.0 * r.ate_sim3.stats.rmse / r.gt_path_length_m);
+        m.set_f64("camera.ate_se3_pct_of_path", 100.0 * r.ate_se3.stats.rmse / r.gt_path_length_m);
     }
 }
 
@@ -95,8 +122,8 @@ const CONTACT_M_PER_FRAME: f64 = 0.005;
 /// Evaluates whatever the reconstruction has (cameras, depth, bodies) against the sequence's truth.
 pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalError> {
     let mut m = Metrics::default();
-    m.set("input", "priors", recon.manifest.priors.clone());
-    m.set("input", "frames", seq.frame_count());
+    m.set("input.priors", recon.manifest.priors.clone());
+    m.set("input.frames", seq.frame_count());
     if let Some(est) = recon.cameras()? {
         let gt = seq.gt_cameras()?;
         let r = metrics::compare_trajectories(&est, &gt, 0.01).map_err(|e| EvalError::Mismatch(format!("{}: {e}", recon.cameras_path().display())))?;
@@ -108,9 +135,9 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
             acc.add(&recon.depth(i)?, &seq.gt_depth(i)?, None);
         }
         if let Some(d) = acc.finish() {
-            m.set_f64("depth", "delta1", d.delta1);
-            m.set_f64("depth", "rel", d.rel);
-            m.set_f64("depth", "rmse_m", d.rmse_m);
+            m.set_f64("depth.delta1", d.delta1);
+            m.set_f64("depth.rel", d.rel);
+            m.set_f64("depth.rmse_m", d.rmse_m);
         }
     }
     let est_tracks = recon.bodies()?;
@@ -156,8 +183,56 @@ pub fn add_bodies(m: &mut Metrics, model: &BodyModel, est: &[crate::core::BodyTr
         add("jitter_m_s3", metrics::jitter(&pj, fps), w);
         add("foot_sliding_mm", 1000.0 * metrics::foot_sliding(&pj, &gj, &FOOT_JOINTS, CONTACT_M_PER_FRAME), w);
     }
-    m.set("bodies", "tracks_matched", matched);
+    m.set("bodies.tracks_matched", matched);
     for (k, (sum, w)) in acc {
-        m.set_f64("bodies", k, sum / w);
+        m.set_f64(&format!("bodies.{k}"), sum / w);
     }
+}
+
+/// How good a sequence's priors are before any stage uses them: the raw depth prior against the
+/// true depth (`priors.depth.*`), the camera-frame body prior against the true camera-frame
+/// bodies (`priors.bodies.pa_mpjpe_mm`, `priors.bodies.root_depth_error_pct`: the pelvis's error
+/// along z as a percentage of its true depth) and the mask prior against the true masks
+/// (`priors.masks.iou`, mean over every (frame, person) with a visible true mask).
+pub fn evaluate_priors(seq: &Sequence) -> Result<Metrics, EvalError> {
+    let mut m = Metrics::default();
+    let source = seq.manifest.priors.as_ref().map_or("none".to_owned(), |p| p.source.clone());
+    m.set("priors.source", source);
+    let mut depth = DepthAccumulator::default();
+    let (mut iou_sum, mut iou_n) = (0.0, 0usize);
+    for i in 0..seq.frame_count() {
+        depth.add(&seq.prior_depth(i)?, &seq.gt_depth(i)?, None);
+        let (gt, prior) = (seq.gt_masks(i)?, seq.prior_masks(i)?);
+        for t in gt.tracks() {
+            iou_sum += crate::core::image::mask_iou(&prior.of_track(t), &gt.of_track(t));
+            iou_n += 1;
+        }
+    }
+    if let Some(d) = depth.finish() {
+        m.set_f64("priors.depth.delta1", d.delta1);
+        m.set_f64("priors.depth.rel", d.rel);
+        m.set_f64("priors.depth.rmse_m", d.rmse_m);
+    }
+    if iou_n > 0 {
+        m.set_f64("priors.masks.iou", iou_sum / iou_n as f64);
+    }
+    let model = resolve_body_model(&seq.manifest.body_model, &seq.root)?;
+    let (gt_tracks, prior_tracks) = (seq.gt_bodies_cam()?, seq.prior_bodies_cam()?);
+    let (mut pa, mut depth_err, mut n) = (0.0, 0.0, 0usize);
+    for p in &prior_tracks {
+        let Some(g) = gt_tracks.iter().find(|g| g.id == p.id) else { continue };
+        for (f, pp) in p.frame_ids.iter().zip(&p.params) {
+            let Some(gp) = g.at(*f) else { continue };
+            let (pj, gj) = (model.joints(pp), model.joints(gp));
+            pa += metrics::pa_mpjpe(&[pj[..24].to_vec()], &[gj[..24].to_vec()]);
+            depth_err += (pj[0].z - gj[0].z).abs() / gj[0].z.abs().max(1e-6);
+            n += 1;
+        }
+    }
+    m.set("priors.bodies.frames", n);
+    if n > 0 {
+        m.set_f64("priors.bodies.pa_mpjpe_mm", 1000.0 * pa / n as f64);
+        m.set_f64("priors.bodies.root_depth_error_pct", 100.0 * depth_err / n as f64);
+    }
+    Ok(m)
 }

@@ -1,0 +1,333 @@
+//! Simulated priors: what real networks would give for a synthetic sequence, with their typical
+//! errors, written beside the ground truth and labelled `simulated` everywhere. Each knob is in
+//! `SimPriorsConfig` (defaults documented in docs/SYNTH.md); the defaults are tuned to be as hard
+//! as the networks the paper used: ZoeDepth+-like depth (REL ≈ 0.3, δ1 ≈ 0.55 before calibration),
+//! 4DHumans-like camera-frame bodies (PA-MPJPE ≈ 50–60 mm, root depth off by ≈ 10 %), and
+//! Mask2Former-like masks (IoU ≈ 0.9).
+//!
+//! Depth: D = ((D* − o*) / s*) · (1 + warp) · (1 + drift_t) · (1 + ε), so the calibration of
+//! §3.2.2 (D^m = s D + o) recovers (s*, o*) exactly when warp, drift and noise are off.
+
+use std::f64::consts::TAU;
+
+use glam::DVec3;
+use rand::Rng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::noise::{fbm3, rng_for};
+use crate::body::BodyModel;
+use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
+use crate::core::{BodyParams, DepthMap, InstanceMask};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DepthPriorConfig {
+    /// Range of the true scale s* (D* = s* D + o*), drawn once per sequence.
+    pub scale_range: [f64; 2],
+    /// Range of the true offset o*, metres.
+    pub offset_range_m: [f64; 2],
+    /// (s*, o*) are redrawn until the prior (affine and warp, before drift and noise) has a REL
+    /// in this range on the first, middle and last frames, so that no seed is accidentally easy or hopeless.
+    pub target_rel: [f64; 2],
+    /// … and a δ1 in this range (the paper's ZoeDepth+ row: REL 0.307, δ1 0.564).
+    pub target_delta1: [f64; 2],
+    /// Amplitude of the smooth multiplicative warp over the image (0.1 = ±10 %).
+    pub warp_amplitude: f64,
+    /// Standard deviation of the per-frame random walk of the scale (relative).
+    pub drift_per_frame: f64,
+    /// Per-pixel relative noise (standard deviation).
+    pub noise_rel: f64,
+}
+
+impl Default for DepthPriorConfig {
+    fn default() -> Self {
+        Self { scale_range: [0.6, 1.6], offset_range_m: [-0.5, 0.5], target_rel: [0.26, 0.34], target_delta1: [0.45, 0.65], warp_amplitude: 0.25, drift_per_frame: 0.003, noise_rel: 0.02 }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BodyPriorConfig {
+    /// Per-track relative error of the root's distance along its viewing ray: its size is drawn
+    /// uniformly in this range, its sign at random.
+    pub depth_bias: [f64; 2],
+    /// Per-frame relative error of the root's distance along its viewing ray (std).
+    pub depth_noise_std: f64,
+    /// Per-frame root error across the ray, metres (std).
+    pub lateral_noise_m: f64,
+    /// Per-joint rotation noise, degrees (std per axis).
+    pub joint_noise_deg: f64,
+    /// Root orientation noise, degrees (std per axis).
+    pub orient_noise_deg: f64,
+    /// Per-track shape bias (std per coefficient of the first four betas).
+    pub shape_bias_std: f64,
+    /// Per-frame shape noise (std per coefficient).
+    pub shape_noise_std: f64,
+    /// Fraction of visible frames a detector misses.
+    pub drop_rate: f64,
+    /// A person with fewer visible pixels is not detected.
+    pub min_visible_px: usize,
+}
+
+impl Default for BodyPriorConfig {
+    fn default() -> Self {
+        Self { depth_bias: [0.06, 0.12], depth_noise_std: 0.05, lateral_noise_m: 0.015, joint_noise_deg: 5.5, orient_noise_deg: 4.0, shape_bias_std: 0.5, shape_noise_std: 0.1, drop_rate: 0.05, min_visible_px: 300 }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaskPriorConfig {
+    /// Largest boundary displacement as a fraction of the square root of the people's mean mask
+    /// area (segmentation errors grow with the object): boundaries are dilated or eroded by a
+    /// smooth random field.
+    pub boundary_frac: f64,
+    /// Fraction of (frame, person) masks that are missing.
+    pub miss_rate: f64,
+}
+
+impl Default for MaskPriorConfig {
+    fn default() -> Self {
+        Self { boundary_frac: 0.022, miss_rate: 0.03 }
+    }
+}
+
+/// Every knob of the simulated priors (`priors/config.json` in the sequence folder).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimPriorsConfig {
+    pub depth: DepthPriorConfig,
+    pub bodies: BodyPriorConfig,
+    pub masks: MaskPriorConfig,
+}
+
+impl SimPriorsConfig {
+    /// Exact priors: depth is exactly affine in the truth (still with s*, o*), bodies and masks are
+    /// the truth. For tests of the stages' exactness.
+    pub fn exact() -> Self {
+        Self {
+            depth: DepthPriorConfig { warp_amplitude: 0.0, drift_per_frame: 0.0, noise_rel: 0.0, ..Default::default() },
+            bodies: BodyPriorConfig { depth_bias: [0.0, 0.0], depth_noise_std: 0.0, lateral_noise_m: 0.0, joint_noise_deg: 0.0, orient_noise_deg: 0.0, shape_bias_std: 0.0, shape_noise_std: 0.0, drop_rate: 0.0, min_visible_px: 1 },
+            masks: MaskPriorConfig { boundary_frac: 0.0, miss_rate: 0.0 },
+        }
+    }
+}
+
+/// The per-sequence draws of the depth prior.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct DepthTruth {
+    /// D* = scale · D + offset (before warp, drift and noise).
+    pub scale: f64,
+    pub offset_m: f64,
+    /// Relative scale drift of each frame.
+    pub drift: Vec<f64>,
+    warp: [[f64; 3]; 2],
+}
+
+/// Draws (s*, o*) (and the warp) so that the prior of `gt_depths` (a few frames spread over the
+/// sequence), before drift and noise, has a REL and a
+/// δ1 in the target ranges; when no draw in 10 000 does, the one nearest to both ranges' centres.
+pub fn draw_depth_truth(cfg: &DepthPriorConfig, seed: u64, frames: usize, gt_depths: &[DepthMap]) -> DepthTruth {
+    let mut rng = rng_for(seed, 0xDE97, 0, 0);
+    let samples: Vec<(f64, f64, f64)> = gt_depths
+        .iter()
+        .flat_map(|g| {
+            let w = g.width as usize;
+            g.data
+                .iter()
+                .enumerate()
+                .step_by(7)
+                .filter(|(_, d)| d.is_finite() && **d > 0.0)
+                .map(move |(i, d)| ((i % w) as f64 / g.width as f64, (i / w) as f64 / g.height as f64, *d as f64))
+        })
+        .collect();
+    let score = |t: &DepthTruth| {
+        let (mut rel, mut good) = (0.0, 0usize);
+        for &(u, v, d) in &samples {
+            let p = t.affine_warped(cfg, u, v, d);
+            rel += (p - d).abs() / d;
+            good += ((p / d).max(d / p) < 1.25) as usize;
+        }
+        let n = samples.len().max(1) as f64;
+        (rel / n, good as f64 / n)
+    };
+    let centre = |r: [f64; 2]| 0.5 * (r[0] + r[1]);
+    let mut best: Option<(f64, DepthTruth)> = None;
+    for _ in 0..10_000 {
+        let t = DepthTruth {
+            scale: rng.random_range(cfg.scale_range[0]..=cfg.scale_range[1]),
+            offset_m: rng.random_range(cfg.offset_range_m[0]..=cfg.offset_range_m[1]),
+            drift: Vec::new(),
+            warp: [0, 1].map(|_| [rng.random_range(-0.8..0.8), rng.random_range(-0.8..0.8), rng.random_range(0.0..TAU)]),
+        };
+        let (rel, d1) = score(&t);
+        let inside = (cfg.target_rel[0]..=cfg.target_rel[1]).contains(&rel) && (cfg.target_delta1[0]..=cfg.target_delta1[1]).contains(&d1);
+        let miss = (rel - centre(cfg.target_rel)).abs() / 0.05 + (d1 - centre(cfg.target_delta1)).abs() / 0.1;
+        if inside {
+            best = Some((miss, t));
+            break;
+        }
+        if best.as_ref().is_none_or(|(m, _)| miss < *m) {
+            best = Some((miss, t));
+        }
+    }
+    let Some((_, mut truth)) = best else { unreachable!("10 000 draws were made") };
+    let step = Normal::new(0.0, cfg.drift_per_frame.max(0.0)).unwrap_or(Normal::new(0.0, 0.0).expect("zero std is valid"));
+    let mut d = 0.0;
+    for _ in 0..frames {
+        truth.drift.push(d);
+        d += step.sample(&mut rng);
+    }
+    truth
+}
+
+impl DepthTruth {
+    /// The prior at normalised image position (u, v) of true depth `d`, before drift and noise.
+    fn affine_warped(&self, cfg: &DepthPriorConfig, u: f64, v: f64, d: f64) -> f64 {
+        let warp = 1.0 + cfg.warp_amplitude * 0.5 * self.warp.iter().map(|[a, b, p]| (TAU * (a * u + b * v) + p).sin()).sum::<f64>();
+        ((d - self.offset_m) / self.scale * warp).max(0.01)
+    }
+}
+
+/// The depth prior of one frame.
+pub fn depth_prior(cfg: &DepthPriorConfig, truth: &DepthTruth, seed: u64, frame: usize, gt: &DepthMap) -> DepthMap {
+    let noise = Normal::new(0.0, cfg.noise_rel.max(0.0)).unwrap_or(Normal::new(0.0, 0.0).expect("zero std is valid"));
+    let (w, h) = (gt.width as f64, gt.height as f64);
+    let drift = 1.0 + truth.drift.get(frame).copied().unwrap_or(0.0);
+    let mut out = gt.clone();
+    // One generator per row, so rows are independent and the result does not depend on threads.
+    out.data.par_chunks_mut(gt.width as usize).enumerate().for_each(|(y, row)| {
+        let mut rng = rng_for(seed, 0xDE98, frame as u64, y as u64);
+        let v = y as f64 / h;
+        for (x, d) in row.iter_mut().enumerate() {
+            let eps = noise.sample(&mut rng);
+            if !d.is_finite() {
+                continue;
+            }
+            *d = (truth.affine_warped(cfg, x as f64 / w, v, *d as f64) * drift * (1.0 + eps)).max(0.01) as f32;
+        }
+    });
+    out
+}
+
+/// A per-frame HMR estimate of one person in the camera frame, or `None` when undetected.
+pub struct BodyNoise {
+    depth_bias: f64,
+    shape_bias: [f64; 10],
+}
+
+pub fn body_track_noise(cfg: &BodyPriorConfig, seed: u64, track: usize) -> BodyNoise {
+    let mut rng = rng_for(seed, 0xB0D7, track as u64, 0);
+    let n = |s: f64| Normal::new(0.0, s.max(0.0)).unwrap_or(Normal::new(0.0, 0.0).expect("zero std is valid"));
+    let mut shape_bias = [0.0; 10];
+    for b in shape_bias.iter_mut().take(4) {
+        *b = n(cfg.shape_bias_std).sample(&mut rng);
+    }
+    let size = if cfg.depth_bias[1] > cfg.depth_bias[0] { rng.random_range(cfg.depth_bias[0]..cfg.depth_bias[1]) } else { cfg.depth_bias[0] };
+    let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+    BodyNoise { depth_bias: sign * size, shape_bias }
+}
+
+/// The noisy camera-frame parameters of a person seen in `frame` (`truth_cam` are exact).
+pub fn body_prior(cfg: &BodyPriorConfig, noise: &BodyNoise, model: &BodyModel, seed: u64, frame: usize, track: usize, truth_cam: &BodyParams) -> Option<BodyParams> {
+    let mut rng = rng_for(seed, 0xB0D8, frame as u64, track as u64);
+    if rng.random_bool(cfg.drop_rate.clamp(0.0, 1.0)) {
+        return None;
+    }
+    let n = |s: f64| Normal::new(0.0, s.max(0.0)).unwrap_or(Normal::new(0.0, 0.0).expect("zero std is valid"));
+    let mut p = truth_cam.clone();
+    for (b, bias) in p.betas.iter_mut().zip(noise.shape_bias) {
+        *b += bias + n(cfg.shape_noise_std).sample(&mut rng);
+    }
+    let rot_noise = |rng: &mut rand_chacha::ChaCha8Rng, deg: f64| {
+        let d = n(deg.to_radians());
+        quat_from_axis_angle(DVec3::new(d.sample(rng), d.sample(rng), d.sample(rng)))
+    };
+    p.global_orient = axis_angle_from_quat(rot_noise(&mut rng, cfg.orient_noise_deg) * quat_from_axis_angle(p.global_orient));
+    for j in p.body_pose.iter_mut() {
+        *j = axis_angle_from_quat(quat_from_axis_angle(*j) * rot_noise(&mut rng, cfg.joint_noise_deg));
+    }
+    // The root moves along its viewing ray (HMR's depth is its weakest output) and a little across.
+    let pelvis_cam = truth_cam.transl + model.pelvis(&truth_cam.betas);
+    let along = 1.0 + noise.depth_bias + n(cfg.depth_noise_std).sample(&mut rng);
+    let lateral = DVec3::new(n(cfg.lateral_noise_m).sample(&mut rng), n(cfg.lateral_noise_m).sample(&mut rng), 0.0);
+    let noisy_pelvis = pelvis_cam * along.max(0.2) + lateral;
+    p.transl = noisy_pelvis - model.pelvis(&p.betas);
+    Some(p)
+}
+
+/// The mask prior of one frame: boundaries moved by a smooth random field, some masks missing.
+pub fn mask_prior(cfg: &MaskPriorConfig, seed: u64, frame: usize, gt: &InstanceMask) -> InstanceMask {
+    let mut rng = rng_for(seed, 0x3A5C, frame as u64, 0);
+    let tracks = gt.tracks();
+    let missing: Vec<u16> = tracks.iter().filter(|_| rng.random_bool(cfg.miss_rate.clamp(0.0, 1.0))).map(|t| *t as u16 + 1).collect();
+    let g = &gt.0;
+    let (w, h) = (g.width as i64, g.height as i64);
+    let mut out = g.clone();
+    // Only pixels within `radius` of a person can change.
+    let (mut x0, mut y0, mut x1, mut y1) = (w, h, -1i64, -1i64);
+    let mut areas: std::collections::BTreeMap<u16, usize> = Default::default();
+    for (i, &v) in g.data.iter().enumerate() {
+        if v != 0 {
+            let (x, y) = (i as i64 % w, i as i64 / w);
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+            *areas.entry(v).or_insert(0) += 1;
+        }
+    }
+    let mean_area = if areas.is_empty() { 0.0 } else { areas.values().sum::<usize>() as f64 / areas.len() as f64 };
+    let boundary_px = (cfg.boundary_frac * mean_area.sqrt()).min(8.0);
+    let radius = boundary_px.ceil() as i64;
+    if radius > 0 && x1 >= 0 {
+        let field_seed = super::noise::seed_for(seed, 0x3A5D, frame as u64, 0);
+        let (ya, yb) = ((y0 - radius).max(0), (y1 + radius).min(h - 1));
+        let (xa, xb) = ((x0 - radius).max(0), (x1 + radius).min(w - 1));
+        out.data.par_chunks_mut(w as usize).enumerate().for_each(|(y, row)| {
+            let y = y as i64;
+            if y < ya || y > yb {
+                return;
+            }
+            for x in xa..=xb {
+                let here = g.data[(y * w + x) as usize];
+                let r = boundary_px * fbm3(field_seed, x as f32 / 18.0, y as f32 / 18.0, 0.0, 2) as f64 * 1.6;
+                let reach = r.abs().round() as i64;
+                if reach == 0 {
+                    continue;
+                }
+                // Dilate (r > 0): take a person found within reach; erode (r < 0): drop the pixel
+                // if anything else lies within reach.
+                let mut found = None;
+                'search: for dy in -reach..=reach {
+                    for dx in -reach..=reach {
+                        if dx * dx + dy * dy > reach * reach {
+                            continue;
+                        }
+                        let (xx, yy) = (x + dx, y + dy);
+                        if xx < 0 || yy < 0 || xx >= w || yy >= h {
+                            continue;
+                        }
+                        let v = g.data[(yy * w + xx) as usize];
+                        if v != here && (r < 0.0 || v != 0) {
+                            found = Some(v);
+                            break 'search;
+                        }
+                    }
+                }
+                if let Some(v) = found {
+                    if r > 0.0 && here == 0 {
+                        row[x as usize] = v;
+                    } else if r < 0.0 && here != 0 {
+                        row[x as usize] = 0;
+                    }
+                }
+            }
+        });
+    }
+    for v in out.data.iter_mut() {
+        if missing.contains(v) {
+            *v = 0;
+        }
+    }
+    InstanceMask(out)
+}

@@ -1,0 +1,118 @@
+//! Renders one synthetic frame with the shared rasterizer: the room and every body in one
+//! z-buffer, so the ground-truth depth, the instance masks and the RGB image agree exactly.
+//! Surfaces are Lambert-shaded under a sky-like directional light plus ambient; the room's
+//! textures are solid textures fixed to the world, the bodies' are fixed to the body (looked up
+//! at the rest-pose position of the surface point), so optical flow on a person follows the person.
+
+use glam::{DVec3, Vec3};
+use rayon::prelude::*;
+
+use super::noise::{fbm3, mix};
+use super::scene::{albedo, StaticScene};
+use crate::body::{BodyModel, Posed};
+use crate::core::raster::{Raster, NO_OBJECT};
+use crate::core::{DepthMap, Grid, InstanceMask, Intrinsics, RgbImage, Se3};
+
+/// What a body part is dressed in.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Dress {
+    Skin,
+    Shirt,
+    Trousers,
+    Shoes,
+}
+
+/// Per-triangle dress of a body model, from each triangle's most influential joint.
+pub fn dress_of_triangles(model: &BodyModel) -> Vec<Dress> {
+    let joint_dress = |j: u16| match j {
+        12 | 15 | 20..=23 => Dress::Skin,
+        3 | 6 | 9 | 13 | 14 | 16..=19 => Dress::Shirt,
+        7 | 8 | 10 | 11 => Dress::Shoes,
+        _ => Dress::Trousers,
+    };
+    let vertex_dress: Vec<Dress> = model
+        .skin
+        .iter()
+        .map(|w| w.iter().max_by(|a, b| a.1.total_cmp(&b.1)).map_or(Dress::Trousers, |(j, _)| joint_dress(*j)))
+        .collect();
+    model.faces.iter().map(|f| vertex_dress[f[0] as usize]).collect()
+}
+
+/// One person as the renderer needs them.
+pub struct BodyInstance<'a> {
+    pub posed: &'a Posed,
+    pub colours: [Vec3; 2],
+    pub seed: u64,
+}
+
+/// The rendered frame.
+pub struct Rendered {
+    pub rgb: RgbImage,
+    pub depth: DepthMap,
+    pub masks: InstanceMask,
+}
+
+const SKIN: Vec3 = Vec3::new(0.78, 0.56, 0.44);
+const SHOES: Vec3 = Vec3::new(0.12, 0.1, 0.1);
+
+pub fn render(scene: &StaticScene, model: &BodyModel, dress: &[Dress], bodies: &[BodyInstance<'_>], world_from_cam: Se3, k: Intrinsics, frame_seed: u64) -> Rendered {
+    let cam_from_world = world_from_cam.inverse();
+    let to_cam = |v: &DVec3| cam_from_world.transform_point(*v);
+    let mut raster = Raster::new(k);
+    raster.near_m = 0.02;
+    let scene_in_cam: Vec<DVec3> = scene.vertices.iter().map(to_cam).collect();
+    raster.draw(&scene_in_cam, &scene.triangles, 0);
+    for (n, b) in bodies.iter().enumerate() {
+        let v: Vec<DVec3> = b.posed.vertices.par_iter().map(to_cam).collect();
+        raster.draw(&v, &model.faces, n as u32 + 1);
+    }
+
+    let light = Vec3::new(0.35, 1.0, 0.25).normalize();
+    let eye = world_from_cam.translation.as_vec3();
+    let width = k.width as usize;
+    let mut rgb = Grid::new(k.width, k.height, [0u8; 3]);
+    rgb.data.par_chunks_mut(width).enumerate().for_each(|(y, row)| {
+        for (x, out) in row.iter_mut().enumerate() {
+            let Some(f) = raster.fragments.get(x as u32, y as u32) else { continue };
+            if f.object == NO_OBJECT {
+                continue;
+            }
+            let b = [1.0 - f.bary[0] - f.bary[1], f.bary[0], f.bary[1]];
+            let interp = |tri: [u32; 3], pts: &[DVec3]| -> Vec3 { (0..3).map(|i| pts[tri[i] as usize].as_vec3() * b[i]).sum() };
+            let (colour, p, n) = if f.object == 0 {
+                let t = f.triangle as usize;
+                let tri = scene.triangles[t];
+                let p = interp(tri, &scene.vertices);
+                let n = scene.normal(t).as_vec3();
+                (albedo(&scene.materials[scene.triangle_material[t] as usize], p, n), p, n)
+            } else {
+                let body = &bodies[f.object as usize - 1];
+                let t = f.triangle as usize;
+                let tri = model.faces[t];
+                let p = interp(tri, &body.posed.vertices);
+                let [a, bb, c] = tri.map(|i| body.posed.vertices[i as usize]);
+                let n = (bb - a).cross(c - a).normalize_or_zero().as_vec3();
+                // Body-attached texture: the rest-pose position of this surface point.
+                let rest = interp(tri, &model.v_template);
+                let cloth = 0.85 + 0.15 * fbm3(body.seed, rest.x * 14.0, rest.y * 14.0, rest.z * 14.0, 3);
+                let base = match dress[t] {
+                    Dress::Skin => SKIN,
+                    Dress::Shirt => body.colours[0],
+                    Dress::Trousers => body.colours[1],
+                    Dress::Shoes => SHOES,
+                };
+                (base * cloth, p, n)
+            };
+            // Two-sided Lambert: use the side of the surface that faces the camera.
+            let n = if n.dot(eye - p) < 0.0 { -n } else { n };
+            let shade = 0.42 + 0.58 * n.dot(light).max(0.0);
+            let grain = ((mix(frame_seed ^ ((y * width + x) as u64)) >> 56) as f32 / 255.0 - 0.5) * 0.02;
+            let c = (colour * shade + Vec3::splat(grain)).clamp(Vec3::ZERO, Vec3::ONE);
+            // Linear to sRGB-ish gamma so the image looks like a photograph.
+            *out = [c.x, c.y, c.z].map(|v| (v.powf(1.0 / 2.2) * 255.0 + 0.5) as u8);
+        }
+    });
+    let depth = raster.depth();
+    let masks = InstanceMask(raster.fragments.map(|f| if f.object == NO_OBJECT || f.object == 0 { 0 } else { f.object as u16 }));
+    Rendered { rgb, depth, masks }
+}
