@@ -9,7 +9,7 @@ CACHE ?= $(HOME)/.cache/synchmr
 export CARGO_TARGET_DIR ?= $(CACHE)/target
 VENV_PY := $(CACHE)/venv/bin/python
 
-.PHONY: setup build demo test check-fixtures clean-cache
+.PHONY: setup build demo screenshots test check-fixtures clean-cache
 
 setup:
 	@bash tools/setup.sh
@@ -17,10 +17,16 @@ setup:
 build: setup
 	cargo build --release --locked
 
+BIN := $(CARGO_TARGET_DIR)/release/synchmr
+
 demo: build
-	@mkdir -p demo
-	cargo run --release --locked --example render_body -- demo/body_walking.png
-	$(CARGO_TARGET_DIR)/release/synchmr eval --est-traj tests/fixtures/evo/sim3_noisy_est.txt --gt-traj tests/fixtures/evo/sim3_noisy_gt.txt
+	$(BIN) synth --scenario orbit --seed 1 --out demo/orbit
+	$(BIN) eval --priors demo/orbit
+
+# Regenerates the pictures in screenshots/ (README, issues).
+screenshots: build
+	cargo run --release --locked --example render_body -- screenshots/body_walking.png
+	for s in orbit pan selfie crowd long; do $(BIN) synth --scenario $$s --seed 1 --out /tmp/synchmr-shot-$$s && cp /tmp/synchmr-shot-$$s/preview.png screenshots/synth_$$s.png; done
 
 check-fixtures: setup
 	$(VENV_PY) tools/check_fixtures.py

@@ -219,10 +219,12 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
             // Within a disc around the room centre, so that the orbiting camera stays outside.
             let r = DVec2::new(hx, hz).min_element().min(1.6);
             for i in 0..people {
-                let waypoints = (0..3)
-                    .map(|_| {
-                        let (a, d): (f64, f64) = (rng.random_range(0.0..TAU), rng.random_range(0.0..1.0));
-                        DVec2::new(a.cos(), a.sin()) * r * d.sqrt()
+                // A loop of 3–4 waypoints spread around the centre, so that walks are long.
+                let (count, start): (usize, f64) = (rng.random_range(3..=4), rng.random_range(0.0..TAU));
+                let waypoints = (0..count)
+                    .map(|k| {
+                        let a = start + TAU * k as f64 / count as f64 + rng.random_range(-0.4..0.4);
+                        DVec2::new(a.cos(), a.sin()) * r * rng.random_range(0.55..1.0)
                     })
                     .collect();
                 persons.push(Person::new(seed, i as u64, waypoints, duration, 0.35));
