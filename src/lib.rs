@@ -3,7 +3,9 @@
 //! dependencies point down (app → pipeline → stages → body/io → core).
 
 pub mod body;
+pub mod calibrate;
 pub mod core;
 pub mod eval;
 pub mod io;
+pub mod pipeline;
 pub mod synth;

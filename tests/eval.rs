@@ -93,13 +93,13 @@ fn folders_with_known_errors(root: &Path) -> (PathBuf, PathBuf) {
     let stamps: Vec<f64> = (0..n).map(|i| i as f64 / 30.0).collect();
     write_tum(&seq.join("gt/cameras.tum"), &Trajectory { timestamps: stamps.clone(), world_from_cam: poses.clone() }).unwrap();
     let halved = poses.iter().map(|p| Se3 { rotation: p.rotation, translation: p.translation * 0.5 }).collect();
-    write_tum(&rec.join("cameras.tum"), &Trajectory { timestamps: stamps, world_from_cam: halved }).unwrap();
+    write_tum(&rec.join("stages/slam/cameras.tum"), &Trajectory { timestamps: stamps, world_from_cam: halved }).unwrap();
     let img = Grid::new(8, 6, [128u8; 3]);
     for i in 0..n {
         write_rgb(&seq.join("frames").join(frame_file(i, "png")), &img).unwrap();
         let d: Vec<f32> = (0..48).map(|p| 1.0 + p as f32 * 0.1).collect();
         write_depth(&seq.join("gt/depth").join(frame_file(i, "npy")), &Grid::from_vec(8, 6, d.clone()).unwrap()).unwrap();
-        write_depth(&rec.join("depth").join(frame_file(i, "npy")), &Grid::from_vec(8, 6, d.iter().map(|v| v * 1.1).collect()).unwrap()).unwrap();
+        write_depth(&rec.join("stages/calibrate/depth").join(frame_file(i, "npy")), &Grid::from_vec(8, 6, d.iter().map(|v| v * 1.1).collect()).unwrap()).unwrap();
     }
     let walk = |offset: DVec3| {
         let params = (0..n).map(|i| {
@@ -114,7 +114,7 @@ fn folders_with_known_errors(root: &Path) -> (PathBuf, PathBuf) {
         BodyTrack { id: 0, frame_ids: (0..n).collect(), params, interpolated: vec![false; n] }
     };
     write_track(&seq.join("gt/bodies/person_00.npz"), &walk(DVec3::ZERO)).unwrap();
-    write_track(&rec.join("bodies/person_00.npz"), &walk(DVec3::new(0.2, 0.0, 0.0))).unwrap();
+    write_track(&rec.join("stages/place/bodies/person_00.npz"), &walk(DVec3::new(0.2, 0.0, 0.0))).unwrap();
     folders::Reconstruction::create(
         &rec,
         ReconstructionManifest { format: folders::RECONSTRUCTION_FORMAT.into(), version: 1, input: seq.display().to_string(), fps: 30.0, frame_count: n, intrinsics: k, body_model: "bundled".into(), priors: "test".into() },

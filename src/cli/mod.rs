@@ -2,6 +2,7 @@
 //! with status 2 instead of pretending to work.
 
 mod eval;
+mod run;
 mod synth;
 
 use std::process::ExitCode;
@@ -17,8 +18,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
-    /// Reconstruct a video, image folder or sequence folder [not in this build yet]
-    Run(NotYet),
+    /// Reconstruct a sequence folder or an image folder (the stages of this build)
+    Run(run::RunArgs),
     /// Write a synthetic sequence with ground truth and simulated priors
     Synth(synth::SynthArgs),
     /// Compare a reconstruction folder, or a TUM trajectory, with ground truth
@@ -47,7 +48,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         None => Ok(not_yet("the desktop app")),
         Some(Command::Eval(a)) => eval::run(a),
-        Some(Command::Run(_)) => Ok(not_yet("`synchmr run` (the pipeline runner)")),
+        Some(Command::Run(a)) => run::run(a),
         Some(Command::Synth(a)) => synth::run(a),
         Some(Command::Export(_)) => Ok(not_yet("`synchmr export`")),
         Some(Command::Models(_)) => Ok(not_yet("`synchmr models` (ONNX backends)")),

@@ -4,6 +4,7 @@
 
 pub mod camera;
 pub mod image;
+pub mod progress;
 pub mod raster;
 pub mod rotation;
 pub mod sequence;
@@ -11,5 +12,6 @@ pub mod transform;
 
 pub use camera::Intrinsics;
 pub use image::{DepthMap, Grid, InstanceMask, Mask, RgbImage};
+pub use progress::{Cancelled, Progress};
 pub use sequence::{BodyParams, BodyTrack, FrameIndex};
 pub use transform::{Se3, Sim3};

@@ -275,8 +275,12 @@ impl Reconstruction {
         Ok(Self { root: root.to_owned(), manifest })
     }
 
+    /// Where stage `name` keeps its outputs (docs/FORMAT.md).
+    pub fn stage_dir(&self, name: &str) -> PathBuf {
+        self.root.join("stages").join(name)
+    }
     pub fn cameras_path(&self) -> PathBuf {
-        self.root.join("cameras.tum")
+        self.stage_dir("slam").join("cameras.tum")
     }
     /// The estimated cameras, if the SLAM stage has run.
     pub fn cameras(&self) -> Result<Option<Trajectory>, FolderError> {
@@ -287,7 +291,7 @@ impl Reconstruction {
         Ok(Some(tum::read_tum(&p)?))
     }
     pub fn depth_path(&self, i: usize) -> PathBuf {
-        self.root.join("depth").join(frame_file(i, "npy"))
+        self.stage_dir("calibrate").join("depth").join(frame_file(i, "npy"))
     }
     pub fn has_depth(&self) -> bool {
         self.depth_path(0).is_file()
@@ -296,9 +300,15 @@ impl Reconstruction {
     pub fn depth(&self, i: usize) -> Result<DepthMap, FolderError> {
         Ok(images::read_depth(&self.depth_path(i))?)
     }
-    /// World-frame bodies.
+    /// World-frame bodies: the refined ones if refinement ran, else the placed ones.
     pub fn bodies(&self) -> Result<Vec<BodyTrack>, FolderError> {
-        read_tracks(&self.root.join("bodies"))
+        for stage in ["refine", "place"] {
+            let dir = self.stage_dir(stage).join("bodies");
+            if dir.is_dir() {
+                return read_tracks(&dir);
+            }
+        }
+        Ok(Vec::new())
     }
 }
 

@@ -43,7 +43,7 @@ pub struct DepthPriorConfig {
 
 impl Default for DepthPriorConfig {
     fn default() -> Self {
-        Self { scale_range: [0.6, 1.6], offset_range_m: [-0.5, 0.5], target_rel: [0.26, 0.34], target_delta1: [0.45, 0.65], warp_amplitude: 0.25, drift_per_frame: 0.003, noise_rel: 0.02 }
+        Self { scale_range: [0.6, 1.6], offset_range_m: [-1.5, 1.5], target_rel: [0.26, 0.34], target_delta1: [0.45, 0.65], warp_amplitude: 0.06, drift_per_frame: 0.003, noise_rel: 0.02 }
     }
 }
 
@@ -73,7 +73,7 @@ pub struct BodyPriorConfig {
 
 impl Default for BodyPriorConfig {
     fn default() -> Self {
-        Self { depth_bias: [0.06, 0.12], depth_noise_std: 0.05, lateral_noise_m: 0.015, joint_noise_deg: 5.5, orient_noise_deg: 4.0, shape_bias_std: 0.5, shape_noise_std: 0.1, drop_rate: 0.05, min_visible_px: 300 }
+        Self { depth_bias: [0.0, 0.03], depth_noise_std: 0.12, lateral_noise_m: 0.015, joint_noise_deg: 5.5, orient_noise_deg: 4.0, shape_bias_std: 0.5, shape_noise_std: 0.1, drop_rate: 0.05, min_visible_px: 300 }
     }
 }
 

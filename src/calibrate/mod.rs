@@ -1,0 +1,359 @@
+//! Human-aware depth calibration (paper §3.2.2): finds the world scale s and offset o that make
+//! monocular depth agree with the camera-frame body meshes, minimising
+//!
+//!   E = w_d · E_depth + λ · w_s · E_size,
+//!   E_depth = Σ_nt ‖S_nt ⊙ [z(V^c_nt) − z(P^c_nt)]‖² / Σ_nt ‖S_nt‖₀,
+//!   E_size  = Σ_nt Σ_{k∈{x,y}} (Δ_k(V^c_nt, S_nt) − Δ_k(P^c_nt, S_nt))² / NT,
+//!
+//! with P^c_t = Π⁻¹(p, s D_t + o) and S_nt = ρ(V^c_nt) ∩ M_nt, by L-BFGS (argmin, More–Thuente
+//! line search; 30 iterations by default as in the paper). `global` mode shares (s, o) over the
+//! video (metric-with-bias depth, the paper's setting); `per-frame` mode fits (s_t, o_t) with a
+//! temporal smoothness term μ Σ_t ‖(s_t, o_t) − (s_{t−1}, o_{t−1})‖² / (T − 1), for depth that
+//! drifts or is only relative; frames with nobody take values through the smoothness term.
+//! Observations whose relative depth residual is far off (a body and its depth that disagree) can
+//! be dropped as outliers and the problem solved again.
+
+pub mod observe;
+
+use argmin::core::{CostFunction, Executor, Gradient, State};
+use argmin::solver::linesearch::MoreThuenteLineSearch;
+use argmin::solver::quasinewton::LBFGS;
+use serde::{Deserialize, Serialize};
+
+pub use observe::{observe, Observation, ObserveError};
+
+use crate::core::{DepthMap, Progress};
+
+/// One (s, o) for the video, or one per frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum CalibrationMode {
+    #[default]
+    Global,
+    PerFrame,
+}
+
+/// How depth residuals are penalised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum RobustLoss {
+    /// Squared residuals, as in the paper.
+    #[default]
+    None,
+    /// Huber loss with `huber_delta_m`.
+    Huber,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrateParams {
+    /// λ: weight of E_size against E_depth (paper default 1).
+    pub lambda: f64,
+    /// Weight of E_depth.
+    pub depth_weight: f64,
+    /// Weight of E_size (multiplies λ).
+    pub size_weight: f64,
+    /// L-BFGS iterations (paper: 30).
+    pub iterations: u32,
+    pub mode: CalibrationMode,
+    /// μ: temporal smoothness of (s_t, o_t) in per-frame mode.
+    pub smoothness: f64,
+    pub robust: RobustLoss,
+    /// Huber threshold on depth residuals, metres.
+    pub huber_delta_m: f64,
+    /// Pixels of S whose prior depth differs from the person's median by more than this fraction
+    /// are dropped before solving (depth edges: mask or mesh spilling onto the background); 0 keeps all.
+    pub edge_reject: f64,
+    /// Observations whose relative depth residual exceeds the median by this many MADs are
+    /// dropped and the problem solved again; 0 keeps every observation.
+    pub outlier_mads: f64,
+}
+
+impl Default for CalibrateParams {
+    fn default() -> Self {
+        Self { lambda: 1.0, depth_weight: 1.0, size_weight: 1.0, iterations: 30, mode: CalibrationMode::Global, smoothness: 1.0, robust: RobustLoss::None, huber_delta_m: 0.3, edge_reject: 0.25, outlier_mads: 3.0 }
+    }
+}
+
+impl CalibrateParams {
+    /// The first value out of range, named by its key.
+    pub fn validate(&self) -> Result<(), String> {
+        for (k, v) in [("lambda", self.lambda), ("depth_weight", self.depth_weight), ("size_weight", self.size_weight), ("smoothness", self.smoothness), ("outlier_mads", self.outlier_mads), ("edge_reject", self.edge_reject)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("calibrate.{k} = {v}: must be a finite number ≥ 0"));
+            }
+        }
+        if !(self.huber_delta_m.is_finite() && self.huber_delta_m > 0.0) {
+            return Err(format!("calibrate.huber_delta_m = {}: must be > 0", self.huber_delta_m));
+        }
+        if self.iterations == 0 || self.iterations > 10_000 {
+            return Err(format!("calibrate.iterations = {}: must be in 1..=10000", self.iterations));
+        }
+        if self.depth_weight == 0.0 && self.lambda * self.size_weight == 0.0 {
+            return Err("calibrate: depth_weight and lambda · size_weight are both 0: nothing to minimise".into());
+        }
+        Ok(())
+    }
+}
+
+/// E_depth, E_size (both m²) and the weighted total.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Energies {
+    pub e_depth: f64,
+    pub e_size: f64,
+    pub total: f64,
+}
+
+/// What the GUI shows per (frame, person).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObservationReport {
+    pub frame: usize,
+    pub track: u32,
+    pub pixels: usize,
+    /// RMS of z(V) − D before calibration (s = 1, o = 0), metres.
+    pub depth_rms_before_m: f64,
+    /// RMS of z(V) − (s D + o) after, metres.
+    pub depth_rms_after_m: f64,
+    /// √(ΔE_x² + ΔE_y²) after, metres.
+    pub size_error_after_m: f64,
+    pub outlier: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    pub mode: CalibrationMode,
+    /// s^m and o^m (per-frame mode: their medians).
+    pub scale: f64,
+    pub offset_m: f64,
+    /// (s_t, o_t) of every frame (constant in global mode).
+    pub per_frame: Vec<[f64; 2]>,
+    pub energies_before: Energies,
+    pub energies_after: Energies,
+    pub observations: Vec<ObservationReport>,
+    pub iterations: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    #[error("no frame has a person whose rendered body overlaps its mask: nothing to calibrate the depth against")]
+    NoPeople,
+    #[error(transparent)]
+    Observe(#[from] ObserveError),
+    #[error("{0}")]
+    Params(String),
+    #[error("the L-BFGS solver failed: {0}")]
+    Solver(String),
+    #[error("cancelled")]
+    Cancelled,
+}
+
+struct Problem<'a> {
+    obs: Vec<&'a Observation>,
+    frames: usize,
+    p: &'a CalibrateParams,
+    total_px: f64,
+}
+
+impl Problem<'_> {
+    fn so(&self, x: &[f64], frame: usize) -> (f64, f64, usize, usize) {
+        match self.p.mode {
+            CalibrationMode::Global => (x[0], x[1], 0, 1),
+            CalibrationMode::PerFrame => (x[frame], x[self.frames + frame], frame, self.frames + frame),
+        }
+    }
+
+    /// Energies at `x` and the gradient of the total.
+    fn eval(&self, x: &[f64]) -> (Energies, Vec<f64>) {
+        let mut g = vec![0.0; x.len()];
+        let (mut e_depth, mut e_size) = (0.0, 0.0);
+        let n_obs = self.obs.len().max(1) as f64;
+        let wd = self.p.depth_weight / self.total_px.max(1.0);
+        let ws = self.p.lambda * self.p.size_weight / n_obs;
+        for o in &self.obs {
+            let (s, off, is, io) = self.so(x, o.frame);
+            match self.p.robust {
+                RobustLoss::None => {
+                    let [n, sd, sdd, sz, szd, szz] = o.sums;
+                    e_depth += szz - 2.0 * s * szd - 2.0 * off * sz + s * s * sdd + 2.0 * s * off * sd + off * off * n;
+                    g[is] += wd * (-2.0 * szd + 2.0 * s * sdd + 2.0 * off * sd);
+                    g[io] += wd * (-2.0 * sz + 2.0 * s * sd + 2.0 * off * n);
+                }
+                RobustLoss::Huber => {
+                    let delta = self.p.huber_delta_m;
+                    for (z, d) in o.z_mesh.iter().zip(&o.d) {
+                        let r = z - (s * d + off);
+                        let (rho, drho) = if r.abs() <= delta { (r * r, 2.0 * r) } else { (2.0 * delta * r.abs() - delta * delta, 2.0 * delta * r.signum()) };
+                        e_depth += rho;
+                        g[is] += wd * drho * -d;
+                        g[io] += wd * -drho;
+                    }
+                }
+            }
+            for k in 0..2 {
+                let (ext, hi, lo) = o.extent(k, s, off);
+                let diff = o.mesh_extent[k] - ext;
+                e_size += diff * diff;
+                g[is] += ws * -2.0 * diff * (hi[0] - lo[0]);
+                g[io] += ws * -2.0 * diff * (hi[1] - lo[1]);
+            }
+        }
+        let e_depth = e_depth / self.total_px.max(1.0);
+        let e_size = e_size / n_obs;
+        let mut total = self.p.depth_weight * e_depth + self.p.lambda * self.p.size_weight * e_size;
+        if self.p.mode == CalibrationMode::PerFrame && self.frames > 1 {
+            let mu = self.p.smoothness / (self.frames - 1) as f64;
+            for t in 1..self.frames {
+                for base in [0, self.frames] {
+                    let d = x[base + t] - x[base + t - 1];
+                    total += mu * d * d;
+                    g[base + t] += 2.0 * mu * d;
+                    g[base + t - 1] -= 2.0 * mu * d;
+                }
+            }
+        }
+        (Energies { e_depth, e_size, total }, g)
+    }
+}
+
+impl CostFunction for Problem<'_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, x: &Self::Param) -> Result<f64, argmin::core::Error> {
+        Ok(self.eval(x).0.total)
+    }
+}
+
+impl Gradient for Problem<'_> {
+    type Param = Vec<f64>;
+    type Gradient = Vec<f64>;
+    fn gradient(&self, x: &Self::Param) -> Result<Vec<f64>, argmin::core::Error> {
+        Ok(self.eval(x).1)
+    }
+}
+
+/// The least-squares (s, o) of E_depth alone, from the sufficient statistics: the starting point.
+fn closed_form(obs: &[&Observation]) -> (f64, f64) {
+    let mut t = [0.0; 6];
+    for o in obs {
+        for (a, b) in t.iter_mut().zip(o.sums) {
+            *a += b;
+        }
+    }
+    let [n, sd, sdd, sz, szd, _] = t;
+    let det = n * sdd - sd * sd;
+    if det.abs() < 1e-12 * n * n.max(1.0) {
+        return (1.0, if n > 0.0 { (sz - sd) / n } else { 0.0 });
+    }
+    let s = (n * szd - sd * sz) / det;
+    (s, (sz - s * sd) / n)
+}
+
+fn solve(problem: &Problem<'_>, x0: Vec<f64>) -> Result<(Vec<f64>, u64), CalibrateError> {
+    let solver = LBFGS::new(MoreThuenteLineSearch::new(), 7);
+    let res = Executor::new(ProblemRef(problem), solver)
+        .configure(|s| s.param(x0.clone()).max_iters(problem.p.iterations as u64))
+        .run()
+        .map_err(|e| CalibrateError::Solver(e.to_string()))?;
+    let state = res.state();
+    let best = state.get_best_param().cloned().unwrap_or(x0);
+    Ok((best, state.get_iter()))
+}
+
+/// argmin takes the problem by value; this forwards to a borrowed one.
+struct ProblemRef<'a, 'b>(&'a Problem<'b>);
+
+impl CostFunction for ProblemRef<'_, '_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, x: &Self::Param) -> Result<f64, argmin::core::Error> {
+        self.0.cost(x)
+    }
+}
+
+impl Gradient for ProblemRef<'_, '_> {
+    type Param = Vec<f64>;
+    type Gradient = Vec<f64>;
+    fn gradient(&self, x: &Self::Param) -> Result<Vec<f64>, argmin::core::Error> {
+        self.0.gradient(x)
+    }
+}
+
+/// Mean |z(V) − (s D + o)| / z(V) over an observation's pixels.
+fn relative_residual(o: &Observation, s: f64, off: f64) -> f64 {
+    o.z_mesh.iter().zip(&o.d).map(|(z, d)| (z - (s * d + off)).abs() / z.max(1e-6)).sum::<f64>() / o.pixels().max(1) as f64
+}
+
+fn rms(o: &Observation, s: f64, off: f64) -> f64 {
+    (o.z_mesh.iter().zip(&o.d).map(|(z, d)| (z - (s * d + off)).powi(2)).sum::<f64>() / o.pixels().max(1) as f64).sqrt()
+}
+
+/// Solves for the calibration of `frames` frames from the gathered observations.
+pub fn calibrate(observations: &[Observation], frames: usize, params: &CalibrateParams, progress: &Progress) -> Result<Calibration, CalibrateError> {
+    params.validate().map_err(CalibrateError::Params)?;
+    if observations.is_empty() || frames == 0 {
+        return Err(CalibrateError::NoPeople);
+    }
+    let mut active: Vec<bool> = vec![true; observations.len()];
+    let make = |active: &[bool]| -> Problem<'_> {
+        let obs: Vec<&Observation> = observations.iter().zip(active).filter(|(_, a)| **a).map(|(o, _)| o).collect();
+        let total_px = obs.iter().map(|o| o.pixels() as f64).sum();
+        Problem { obs, frames, p: params, total_px }
+    };
+    let expand = |s: f64, o: f64| match params.mode {
+        CalibrationMode::Global => vec![s, o],
+        CalibrationMode::PerFrame => [vec![s; frames], vec![o; frames]].concat(),
+    };
+    let mut iterations = 0;
+    let mut x = Vec::new();
+    for round in 0..2 {
+        progress.check().map_err(|_| CalibrateError::Cancelled)?;
+        let problem = make(&active);
+        let (s0, o0) = closed_form(&problem.obs);
+        let (sol, it) = solve(&problem, expand(s0, o0))?;
+        iterations += it;
+        x = sol;
+        progress.step(0.5 + 0.25 * round as f64, "L-BFGS");
+        if round == 1 || params.outlier_mads <= 0.0 || observations.len() < 4 {
+            break;
+        }
+        // Drop observations whose body and depth disagree far more than the rest, then re-solve.
+        let res: Vec<f64> = observations.iter().map(|o| { let (s, off, _, _) = problem.so(&x, o.frame); relative_residual(o, s, off) }).collect();
+        let mut sorted = res.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        let mut dev: Vec<f64> = res.iter().map(|r| (r - median).abs()).collect();
+        dev.sort_by(f64::total_cmp);
+        let mad = 1.4826 * dev[dev.len() / 2];
+        let next: Vec<bool> = res.iter().map(|r| mad <= 1e-12 || *r <= median + params.outlier_mads * mad).collect();
+        if next == active || next.iter().filter(|a| **a).count() < 2 {
+            break;
+        }
+        active = next;
+    }
+    let problem = make(&active);
+    let (energies_after, _) = problem.eval(&x);
+    let (energies_before, _) = problem.eval(&expand(1.0, 0.0));
+    let per_frame: Vec<[f64; 2]> = (0..frames).map(|t| { let (s, o, _, _) = problem.so(&x, t); [s, o] }).collect();
+    let median = |k: usize| {
+        let mut v: Vec<f64> = per_frame.iter().map(|p| p[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let observations = observations
+        .iter()
+        .zip(&active)
+        .map(|(o, &a)| {
+            let [s, off] = per_frame[o.frame.min(frames - 1)];
+            let size = (0..2).map(|k| (o.mesh_extent[k] - o.extent(k, s, off).0).powi(2)).sum::<f64>().sqrt();
+            ObservationReport { frame: o.frame, track: o.track, pixels: o.pixels(), depth_rms_before_m: rms(o, 1.0, 0.0), depth_rms_after_m: rms(o, s, off), size_error_after_m: size, outlier: !a }
+        })
+        .collect();
+    progress.step(1.0, "done");
+    Ok(Calibration { mode: params.mode, scale: median(0), offset_m: median(1), per_frame, energies_before, energies_after, observations, iterations })
+}
+
+/// D^m_t = s_t D_t + o_t (NaN stays NaN; calibrated depth is kept positive).
+pub fn apply(cal: &Calibration, frame: usize, depth: &DepthMap) -> DepthMap {
+    let [s, o] = cal.per_frame.get(frame).copied().unwrap_or([cal.scale, cal.offset_m]);
+    depth.map(|d| if d.is_finite() { ((s * *d as f64 + o) as f32).max(1e-3) } else { f32::NAN })
+}

@@ -1,0 +1,224 @@
+//! The observations of human-aware depth calibration (paper §3.2.2): for every person n in frame
+//! t, the pixels S_nt = ρ(V^c_nt) ∩ M_nt where the rasterized camera-frame mesh and the instance
+//! mask agree, with the mesh depth z(V) and the prior depth D there, plus what the energies need
+//! precomputed: sufficient statistics of E_depth (so the quadratic costs O(1) per evaluation) and
+//! the convex hulls that give the extents Δ_x, Δ_y of the unprojected points for any (s, o).
+
+use rayon::prelude::*;
+
+use crate::body::BodyModel;
+use crate::core::raster::Raster;
+use crate::core::{BodyTrack, DepthMap, InstanceMask, Intrinsics, Progress};
+
+/// One (frame, person) pair with a non-empty S.
+#[derive(Clone, Debug)]
+pub struct Observation {
+    pub frame: usize,
+    pub track: u32,
+    /// Normalised image coordinates a = ((u − cx)/fx, (v − cy)/fy) of each pixel of S.
+    pub a: Vec<[f64; 2]>,
+    /// z(V): rasterized mesh depth at each pixel, metres.
+    pub z_mesh: Vec<f64>,
+    /// D: prior depth at each pixel.
+    pub d: Vec<f64>,
+    /// Δ_x(V, S), Δ_y(V, S): extents of the mesh's own points on S, metres.
+    pub mesh_extent: [f64; 2],
+    /// Hull vertices of {(a_k d, a_k)} for k = x, y: the extent of a_k (s d + o) over S is the
+    /// support function of this hull in direction (s, o) minus that in (−s, −o).
+    pub hulls: [Vec<[f64; 2]>; 2],
+    /// Σ1, Σd, Σd², Σz, Σzd, Σz² over S.
+    pub sums: [f64; 6],
+}
+
+impl Observation {
+    pub fn pixels(&self) -> usize {
+        self.z_mesh.len()
+    }
+
+    /// Extent of a_k (s d + o) over S for k = x, y, with the hull points attaining the max and min.
+    pub fn extent(&self, k: usize, s: f64, o: f64) -> (f64, [f64; 2], [f64; 2]) {
+        let hull = &self.hulls[k];
+        let val = |p: &[f64; 2]| s * p[0] + o * p[1];
+        let mut hi = hull[0];
+        let mut lo = hull[0];
+        for p in hull {
+            if val(p) > val(&hi) {
+                hi = *p;
+            }
+            if val(p) < val(&lo) {
+                lo = *p;
+            }
+        }
+        (val(&hi) - val(&lo), hi, lo)
+    }
+}
+
+/// Why observations could not be gathered.
+#[derive(Debug, thiserror::Error)]
+pub enum ObserveError {
+    #[error("frame {frame}: the mask is {found:?} pixels, the depth map {expected:?}")]
+    MaskSize { frame: usize, found: (u32, u32), expected: (u32, u32) },
+    #[error("frame {frame}: the depth map is {found:?} pixels, the camera {expected:?}")]
+    DepthSize { frame: usize, found: (u32, u32), expected: (u32, u32) },
+    #[error("frame {frame}: the depth map has no finite value")]
+    AllNanDepth { frame: usize },
+    #[error("{depth} depth maps but {masks} masks: one of each per frame is needed")]
+    FrameCount { depth: usize, masks: usize },
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// Monotone-chain convex hull (counter-clockwise, no repeated end point).
+fn hull(mut pts: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    pts.dedup();
+    if pts.len() < 3 {
+        return pts;
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+    let mut lower: Vec<[f64; 2]> = Vec::new();
+    for &p in &pts {
+        while lower.len() >= 2 && cross(lower[lower.len() - 2], lower[lower.len() - 1], p) <= 0.0 {
+            lower.pop();
+        }
+        lower.push(p);
+    }
+    let mut upper: Vec<[f64; 2]> = Vec::new();
+    for &p in pts.iter().rev() {
+        while upper.len() >= 2 && cross(upper[upper.len() - 2], upper[upper.len() - 1], p) <= 0.0 {
+            upper.pop();
+        }
+        upper.push(p);
+    }
+    lower.pop();
+    upper.pop();
+    lower.extend(upper);
+    lower
+}
+
+/// Gathers S_nt for every frame and every body track that has parameters in that frame.
+/// `excluded` frames (marked bad by the user) give no observations.
+pub fn observe(
+    k: &Intrinsics,
+    depth: &[DepthMap],
+    masks: &[InstanceMask],
+    bodies_cam: &[BodyTrack],
+    model: &BodyModel,
+    excluded: &[usize],
+    edge_reject: f64,
+    progress: &Progress,
+) -> Result<Vec<Observation>, ObserveError> {
+    if depth.len() != masks.len() {
+        return Err(ObserveError::FrameCount { depth: depth.len(), masks: masks.len() });
+    }
+    for (t, (d, m)) in depth.iter().zip(masks).enumerate() {
+        if (d.width, d.height) != (k.width, k.height) {
+            return Err(ObserveError::DepthSize { frame: t, found: (d.width, d.height), expected: (k.width, k.height) });
+        }
+        if !m.0.same_size(d) {
+            return Err(ObserveError::MaskSize { frame: t, found: (m.0.width, m.0.height), expected: (d.width, d.height) });
+        }
+        if !d.data.iter().any(|v| v.is_finite()) {
+            return Err(ObserveError::AllNanDepth { frame: t });
+        }
+    }
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let per_frame: Vec<Vec<Observation>> = (0..depth.len())
+        .into_par_iter()
+        .map(|t| {
+            if progress.is_cancelled() {
+                return Err(ObserveError::Cancelled);
+            }
+            let mut out = Vec::new();
+            if !excluded.contains(&t) {
+                for track in bodies_cam {
+                    let Some(p) = track.at(t) else { continue };
+                    if let Some(o) = observe_one(k, &depth[t], &masks[t], model, t, track.id, p, edge_reject) {
+                        out.push(o);
+                    }
+                }
+            }
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            progress.step(n as f64 / depth.len() as f64, "rasterizing bodies");
+            Ok(out)
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(per_frame.into_iter().flatten().collect())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &BodyModel, frame: usize, track: u32, p: &crate::core::BodyParams, edge_reject: f64) -> Option<Observation> {
+    let id = track as u16 + 1;
+    if !mask.0.data.contains(&id) {
+        return None;
+    }
+    let posed = model.forward(p, true);
+    if posed.vertices.iter().all(|v| v.z <= 0.0) {
+        return None;
+    }
+    let mut r = Raster::new(*k);
+    r.near_m = 0.01;
+    r.draw(&posed.vertices, &model.faces, 0);
+    let (mut a, mut z_mesh, mut d) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, f) in r.fragments.data.iter().enumerate() {
+        if f.object != 0 || mask.0.data[i] != id || !depth.data[i].is_finite() {
+            continue;
+        }
+        let (u, v) = ((i % k.width as usize) as f64, (i / k.width as usize) as f64);
+        a.push([(u - k.cx) / k.fx, (v - k.cy) / k.fy]);
+        z_mesh.push(f.depth as f64);
+        d.push(depth.data[i] as f64);
+    }
+    // Pixels of S whose prior depth jumps away from the person's (the mask or the mesh spilling
+    // onto the background at a depth edge) are not the person's surface.
+    if edge_reject > 0.0 && !d.is_empty() {
+        let mut sorted = d.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        let keep: Vec<bool> = d.iter().map(|v| (v - median).abs() <= edge_reject * median).collect();
+        let filter = |v: &mut Vec<f64>| { let mut i = 0; v.retain(|_| { i += 1; keep[i - 1] }); };
+        filter(&mut z_mesh);
+        filter(&mut d);
+        let mut i = 0;
+        a.retain(|_| { i += 1; keep[i - 1] });
+    }
+    if z_mesh.len() < 3 {
+        return None;
+    }
+    let mut mesh_extent = [0.0; 2];
+    let mut hulls = [Vec::new(), Vec::new()];
+    for kk in 0..2 {
+        let coord: Vec<f64> = a.iter().zip(&z_mesh).map(|(a, z)| a[kk] * z).collect();
+        let (lo, hi) = coord.iter().fold((f64::MAX, f64::MIN), |(l, h), c| (l.min(*c), h.max(*c)));
+        mesh_extent[kk] = hi - lo;
+        hulls[kk] = hull(a.iter().zip(&d).map(|(a, d)| [a[kk] * d, a[kk]]).collect());
+    }
+    let mut sums = [0.0; 6];
+    for (z, dd) in z_mesh.iter().zip(&d) {
+        sums[0] += 1.0;
+        sums[1] += dd;
+        sums[2] += dd * dd;
+        sums[3] += z;
+        sums[4] += z * dd;
+        sums[5] += z * z;
+    }
+    Some(Observation { frame, track, a, z_mesh, d, mesh_extent, hulls, sums })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hull_support_gives_the_extent_of_any_affine_map() {
+        let pts: Vec<[f64; 2]> = (0..200).map(|i| { let t = i as f64 * 0.37; [t.sin() * (1.0 + 0.3 * t.cos()), (t * 1.3).cos()] }).collect();
+        let h = hull(pts.clone());
+        assert!(h.len() < pts.len());
+        let obs = Observation { frame: 0, track: 0, a: vec![], z_mesh: vec![], d: vec![], mesh_extent: [0.0; 2], hulls: [h.clone(), h], sums: [0.0; 6] };
+        for (s, o) in [(1.0, 0.0), (0.7, -0.4), (1.3, 2.0)] {
+            let vals: Vec<f64> = pts.iter().map(|p| s * p[0] + o * p[1]).collect();
+            let brute = vals.iter().cloned().fold(f64::MIN, f64::max) - vals.iter().cloned().fold(f64::MAX, f64::min);
+            assert!((obs.extent(0, s, o).0 - brute).abs() < 1e-12);
+        }
+    }
+}

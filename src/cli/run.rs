@@ -1,0 +1,117 @@
+//! `synchmr run`: the pipeline on an input, with a progress bar per stage and a final report
+//! (per-stage wall time, frames per second, peak memory, and the metrics of `synchmr eval` when
+//! the input has ground truth).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+
+use anyhow::{bail, Context};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use synchmr::eval::report::evaluate;
+use synchmr::io::folders::{write_json, Reconstruction};
+use synchmr::pipeline::{Config, Event, Pipeline, StageId};
+
+#[derive(clap::Args, Debug)]
+#[command(after_help = "Stages of this build: decode, depth, people, bodies (priors from the input), calibrate.\nParameters and their defaults: docs/CONFIG.md.\n\nExamples:\n  synchmr run seq/ --out out/\n  synchmr run seq/ --out out/ --set calibrate.lambda=3      # re-runs calibrate only\n  synchmr run seq/ --out out/ --from calibrate               # force calibrate and what follows")]
+pub struct RunArgs {
+    /// A sequence folder or a folder of images
+    pub input: PathBuf,
+    /// The reconstruction folder to write (reused as a cache when it exists)
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Run this stage and every later one even if cached
+    #[arg(long, value_name = "STAGE")]
+    pub from: Option<String>,
+    /// TOML file with parameters (docs/CONFIG.md)
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one parameter, e.g. --set calibrate.lambda=3 (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Where priors come from: auto, simulated, import or models
+    #[arg(long, value_name = "SOURCE")]
+    pub priors: Option<String>,
+    /// Print the report as JSON
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
+    let mut docs = Vec::new();
+    if let Some(p) = &a.config {
+        docs.push((p.display().to_string(), std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?));
+    }
+    let mut sets = a.sets.clone();
+    if let Some(p) = &a.priors {
+        sets.push(format!("priors.source={p}"));
+    }
+    let config = Config::from_sources(&docs, &sets)?;
+    let from = match &a.from {
+        Some(f) => Some(StageId::parse(f).with_context(|| format!("--from {f:?}: no such stage in this build (stages: {})", StageId::ALL.map(|s| s.name()).join(", ")))?),
+        None => None,
+    };
+    let pipeline = Pipeline::new(&a.input, &a.out, config)?;
+
+    let multi = MultiProgress::new();
+    let style = ProgressStyle::with_template("{prefix:>10} [{bar:30}] {percent:>3}% {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> ");
+    let bars: Arc<Mutex<Vec<(StageId, ProgressBar)>>> = Arc::default();
+    let (m2, b2) = (multi.clone(), bars.clone());
+    let events = Arc::new(move |e: Event| {
+        let Ok(mut bars) = b2.lock() else { return };
+        let bar_of = |bars: &mut Vec<(StageId, ProgressBar)>, s: StageId| -> ProgressBar {
+            if let Some((_, b)) = bars.iter().find(|(x, _)| *x == s) {
+                return b.clone();
+            }
+            let b = m2.add(ProgressBar::new(1000));
+            b.set_style(style.clone());
+            b.set_prefix(s.name());
+            bars.push((s, b.clone()));
+            b
+        };
+        match e {
+            Event::Started { stage } => bar_of(&mut bars, stage).set_message("running"),
+            Event::Progress { stage, fraction, message } => {
+                let b = bar_of(&mut bars, stage);
+                b.set_position((fraction * 1000.0) as u64);
+                b.set_message(message);
+            }
+            Event::Finished { stage, seconds, cached } => {
+                let b = bar_of(&mut bars, stage);
+                b.set_position(1000);
+                b.finish_with_message(if cached { "cached".to_owned() } else { format!("{seconds:.2} s") });
+            }
+            Event::Failed { stage, error } => bar_of(&mut bars, stage).abandon_with_message(format!("failed: {error}")),
+            Event::Cancelled { stage } => bar_of(&mut bars, stage).abandon_with_message("cancelled"),
+        }
+    });
+    let report = pipeline.run(from, events, Arc::new(AtomicBool::new(false)))?;
+    drop(multi);
+
+    let mut metrics = None;
+    if let Some(seq) = pipeline.input.sequence().filter(|s| s.manifest.ground_truth) {
+        let recon = Reconstruction::open(&a.out)?;
+        let m = evaluate(&recon, seq)?;
+        write_json(&a.out.join("metrics.json"), &m)?;
+        metrics = Some(m);
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "report": report, "metrics": metrics }))?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!("{:<10} {:>7} {:>9} {:>10}  summary", "stage", "ran", "seconds", "frames/s");
+    for s in &report.stages {
+        let fps = s.frames_per_s.map_or("-".to_owned(), |f| format!("{f:.1}"));
+        println!("{:<10} {:>7} {:>9.2} {:>10}  {}", s.stage.name(), if s.ran { "yes" } else { "cached" }, s.seconds, fps, s.summary);
+    }
+    println!("total {:.2} s, peak memory {}, priors: {}", report.seconds, report.peak_rss_mb.map_or("n/a".into(), |m| format!("{m:.0} MiB")), report.priors);
+    if let Some(m) = metrics {
+        println!("\nagainst the ground truth (written to {}):", a.out.join("metrics.json").display());
+        print!("{}", m.table());
+    }
+    if report.stages.is_empty() {
+        bail!("no stage ran");
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,306 @@
+//! The pipeline runner, the spine the CLI and the GUI share: the stage graph (paper §3, the
+//! stage table of docs/PIPELINE.md), keys and caching (`cache`), parameters (`config`), inputs
+//! (`input`) and the background worker (`worker`). A stage that is not built yet is absent from
+//! the graph. Running computes every stage's key from its version, parameters, the keys of the
+//! stages it reads and the content of the input files it reads; a stage whose sealed outputs
+//! match its key is reused, any other runs, so a changed λ re-runs calibrate and what follows.
+
+pub mod cache;
+pub mod config;
+pub mod input;
+pub mod stages;
+pub mod worker;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use cache::{CacheState, StageRecord};
+pub use config::{Config, ConfigError, PriorSource};
+pub use input::{Input, InputError};
+use stages::{Ctx, StageError};
+
+use crate::body::BodyModel;
+use crate::core::Progress;
+use crate::io::folders::{write_json, FolderError, Reconstruction, ReconstructionManifest, FORMAT_VERSION, RECONSTRUCTION_FORMAT};
+
+/// The stages of this build, in run order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StageId {
+    Decode,
+    Depth,
+    People,
+    Bodies,
+    Calibrate,
+}
+
+impl StageId {
+    pub const ALL: [StageId; 5] = [StageId::Decode, StageId::Depth, StageId::People, StageId::Bodies, StageId::Calibrate];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            StageId::Decode => "decode",
+            StageId::Depth => "depth",
+            StageId::People => "people",
+            StageId::Bodies => "bodies",
+            StageId::Calibrate => "calibrate",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|x| x.name() == s)
+    }
+
+    /// Bumped when a stage's output for the same inputs changes, so old caches are not reused.
+    pub fn version(self) -> u32 {
+        1
+    }
+
+    /// The stages whose outputs this one reads.
+    pub fn deps(self) -> &'static [StageId] {
+        match self {
+            StageId::Decode => &[],
+            StageId::Depth | StageId::People | StageId::Bodies => &[StageId::Decode],
+            StageId::Calibrate => &[StageId::Decode, StageId::Depth, StageId::People, StageId::Bodies],
+        }
+    }
+
+    /// Whether `self` reads, directly or not, the output of `other`.
+    pub fn depends_on(self, other: StageId) -> bool {
+        self.deps().iter().any(|d| *d == other || d.depends_on(other))
+    }
+
+    /// This stage's parameters as they enter its key.
+    fn params(self, c: &Config) -> serde_json::Value {
+        match self {
+            StageId::Decode => serde_json::to_value(&c.decode),
+            StageId::Depth | StageId::People | StageId::Bodies => serde_json::to_value(&c.priors),
+            StageId::Calibrate => serde_json::to_value(&c.calibrate),
+        }
+        .unwrap_or_default()
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    #[error(transparent)]
+    Input(#[from] InputError),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Folder(#[from] FolderError),
+    #[error("stage {stage}: {source}")]
+    Stage { stage: &'static str, source: StageError },
+    #[error("cancelled during {0}; the stages finished before it are kept")]
+    Cancelled(&'static str),
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+}
+
+/// What happens in a run, for the CLI's bars and the GUI's stage panel.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Event {
+    Started { stage: StageId },
+    Progress { stage: StageId, fraction: f64, message: String },
+    Finished { stage: StageId, seconds: f64, cached: bool },
+    Failed { stage: StageId, error: String },
+    Cancelled { stage: StageId },
+}
+
+/// A stage's state without running anything.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StageStatus {
+    Done,
+    /// Outputs exist for other parameters or inputs, or were corrupted.
+    Stale,
+    Missing,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct StageReport {
+    pub stage: StageId,
+    pub ran: bool,
+    pub seconds: f64,
+    pub frames_per_s: Option<f64>,
+    pub summary: serde_json::Value,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct RunReport {
+    pub stages: Vec<StageReport>,
+    pub seconds: f64,
+    pub peak_rss_mb: Option<f64>,
+    pub priors: String,
+}
+
+/// Peak resident memory of this process (Linux `VmHWM`), MiB.
+pub fn peak_rss_mb() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+pub const CONFIG_FILE: &str = "config.toml";
+
+/// A reconstruction: its input, its folder and its parameters.
+pub struct Pipeline {
+    pub input: Input,
+    pub out: PathBuf,
+    pub config: Config,
+}
+
+impl Pipeline {
+    pub fn new(input: &Path, out: &Path, config: Config) -> Result<Self, PipelineError> {
+        Ok(Self { input: Input::open(input)?, out: out.to_owned(), config })
+    }
+
+    /// Opens an existing reconstruction folder with the parameters it was last run with.
+    pub fn open(out: &Path) -> Result<Self, PipelineError> {
+        let recon = Reconstruction::open(out)?;
+        let cfg_path = out.join(CONFIG_FILE);
+        let text = std::fs::read_to_string(&cfg_path).map_err(|source| PipelineError::Io { path: cfg_path.clone(), source })?;
+        let config = Config::from_sources(&[(cfg_path.display().to_string(), text)], &[])?;
+        Ok(Self { input: Input::open(Path::new(&recon.manifest.input))?, out: out.to_owned(), config })
+    }
+
+    fn stage_dir(&self, s: StageId) -> PathBuf {
+        self.out.join("stages").join(s.name())
+    }
+
+    /// Every stage's key, in order (keys of inputs come first).
+    pub fn keys(&self) -> Result<BTreeMap<StageId, String>, PipelineError> {
+        let mut keys = BTreeMap::new();
+        let frames = match &self.input {
+            Input::Sequence(s) => if self.config.decode.max_frames == 0 { s.frame_count() } else { s.frame_count().min(self.config.decode.max_frames) },
+            Input::Images { files, .. } => if self.config.decode.max_frames == 0 { files.len() } else { files.len().min(self.config.decode.max_frames) },
+        };
+        for s in StageId::ALL {
+            let sources = match s {
+                StageId::Decode => stages::decode_sources(&self.input, &self.config),
+                StageId::Depth | StageId::People | StageId::Bodies => stages::prior_sources(&self.input, s.name(), frames),
+                StageId::Calibrate => Vec::new(),
+            };
+            let mut hashes = Vec::with_capacity(sources.len());
+            for p in &sources {
+                // A missing source file gets no hash: the stage itself reports it when it runs.
+                hashes.push(cache::hash_file(p).map(|(n, h)| format!("{n}:{h}")).unwrap_or_else(|_| "missing".into()));
+            }
+            let deps: BTreeMap<&str, &String> = s.deps().iter().map(|d| (d.name(), &keys[d])).collect();
+            let desc = serde_json::json!({ "stage": s.name(), "version": s.version(), "params": s.params(&self.config), "deps": deps, "sources": hashes });
+            keys.insert(s, cache::key_of(&desc));
+        }
+        Ok(keys)
+    }
+
+    /// The state of every stage, without running anything.
+    pub fn status(&self) -> Result<Vec<(StageId, StageStatus)>, PipelineError> {
+        let keys = self.keys()?;
+        Ok(StageId::ALL
+            .iter()
+            .map(|&s| {
+                let st = match cache::check(&self.stage_dir(s), &keys[&s]) {
+                    CacheState::Valid(_) => StageStatus::Done,
+                    CacheState::Missing => StageStatus::Missing,
+                    CacheState::Stale | CacheState::Corrupt { .. } => StageStatus::Stale,
+                };
+                (s, st)
+            })
+            .collect())
+    }
+
+    /// Runs what is needed. `from` forces that stage and every later one to run again.
+    pub fn run(&self, from: Option<StageId>, events: Arc<dyn Fn(Event) + Send + Sync>, cancel: Arc<AtomicBool>) -> Result<RunReport, PipelineError> {
+        let start = Instant::now();
+        std::fs::create_dir_all(&self.out).map_err(|source| PipelineError::Io { path: self.out.clone(), source })?;
+        let label = stages::prior_label(&self.input, self.config.priors.source).map_err(|source| PipelineError::Stage { stage: "depth", source })?;
+        let first = self.input.sequence().map(|s| s.intrinsics());
+        // The manifest and the parameters first, so the folder can be opened whatever happens next.
+        let cfg_path = self.out.join(CONFIG_FILE);
+        crate::io::atomic::write_bytes(&cfg_path, self.config.to_toml().as_bytes()).map_err(|source| PipelineError::Io { path: cfg_path, source })?;
+        let keys = self.keys()?;
+        let mut reports = Vec::new();
+        let mut model: Option<BodyModel> = None;
+        let mut forced = false;
+        for s in StageId::ALL {
+            forced |= from == Some(s);
+            let dir = self.stage_dir(s);
+            let state = cache::check(&dir, &keys[&s]);
+            if let (false, CacheState::Valid(rec)) = (forced, &state) {
+                events(Event::Finished { stage: s, seconds: 0.0, cached: true });
+                reports.push(StageReport { stage: s, ran: false, seconds: rec.seconds, frames_per_s: None, summary: rec.summary.clone() });
+                continue;
+            }
+            events(Event::Started { stage: s });
+            cache::invalidate(&dir).map_err(|source| PipelineError::Io { path: dir.clone(), source })?;
+            let t0 = Instant::now();
+            let sink = events.clone();
+            let progress = Progress::new(move |f, m| sink(Event::Progress { stage: s, fraction: f, message: m.to_owned() }), cancel.clone());
+            let ctx = Ctx { root: &self.out, dir: dir.clone(), input: &self.input, config: &self.config, progress: &progress };
+            let result = match s {
+                StageId::Decode => stages::decode(&ctx),
+                StageId::Depth => stages::depth(&ctx),
+                StageId::People => stages::people(&ctx),
+                StageId::Bodies => stages::bodies(&ctx),
+                StageId::Calibrate => {
+                    if model.is_none() {
+                        let name = self.input.sequence().map_or("bundled".to_owned(), |q| q.manifest.body_model.clone());
+                        let root = self.input.path().to_owned();
+                        model = Some(crate::eval::report::resolve_body_model(&name, &root).map_err(|e| PipelineError::Stage { stage: s.name(), source: e.into() })?);
+                    }
+                    stages::calibrate(&ctx, model.as_ref().expect("loaded above"))
+                }
+            };
+            let summary = match result {
+                Ok(v) => v,
+                Err(StageError::Cancelled) => {
+                    events(Event::Cancelled { stage: s });
+                    return Err(PipelineError::Cancelled(s.name()));
+                }
+                Err(e) => {
+                    events(Event::Failed { stage: s, error: e.to_string() });
+                    return Err(PipelineError::Stage { stage: s.name(), source: e });
+                }
+            };
+            let seconds = t0.elapsed().as_secs_f64();
+            let inputs = s.deps().iter().map(|d| (d.name().to_owned(), keys[d].clone())).collect();
+            let record = StageRecord { stage: s.name().into(), version: s.version(), key: keys[&s].clone(), params: s.params(&self.config), inputs, files: vec![], seconds, summary: summary.clone() };
+            cache::seal(&dir, record).map_err(|source| PipelineError::Io { path: dir.clone(), source })?;
+            if s == StageId::Decode {
+                self.write_manifest(label, first)?;
+            }
+            let frames = stages::read_decode_info(&self.out).ok().map(|i| i.frames as f64 / seconds.max(1e-9));
+            events(Event::Finished { stage: s, seconds, cached: false });
+            reports.push(StageReport { stage: s, ran: true, seconds, frames_per_s: frames, summary });
+        }
+        let report = RunReport { stages: reports, seconds: start.elapsed().as_secs_f64(), peak_rss_mb: peak_rss_mb(), priors: label.into() };
+        write_json(&self.out.join("report.json"), &report)?;
+        Ok(report)
+    }
+
+    fn write_manifest(&self, priors: &str, _seq_k: Option<crate::core::Intrinsics>) -> Result<(), PipelineError> {
+        let info = stages::read_decode_info(&self.out).map_err(|source| PipelineError::Stage { stage: "decode", source })?;
+        let input = std::fs::canonicalize(self.input.path()).unwrap_or_else(|_| self.input.path().to_owned());
+        let body_model = self.input.sequence().map_or("bundled".to_owned(), |s| if s.manifest.body_model == "bundled" { "bundled".to_owned() } else { s.root.join(&s.manifest.body_model).display().to_string() });
+        Reconstruction::create(
+            &self.out,
+            ReconstructionManifest {
+                format: RECONSTRUCTION_FORMAT.into(),
+                version: FORMAT_VERSION,
+                input: input.display().to_string(),
+                fps: info.fps,
+                frame_count: info.frames,
+                intrinsics: info.intrinsics,
+                body_model,
+                priors: priors.into(),
+            },
+        )?;
+        Ok(())
+    }
+}

@@ -1,0 +1,277 @@
+//! The stages of this build as pure functions of their inputs and parameters: each reads what it
+//! needs from the input or from earlier stages' folders and writes its outputs into its own folder;
+//! the runner (mod.rs) owns keys, caching and threads. `decode` brings frames to the working
+//! resolution; `depth`, `people` and `bodies` take their priors from the input (simulated or
+//! imported; the ONNX model backends are not in this build); `calibrate` is §3.2.2.
+
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::config::{Config, PriorSource};
+use super::input::Input;
+use crate::body::BodyModel;
+use crate::calibrate::{self, CalibrateError};
+use crate::core::{Grid, InstanceMask, Intrinsics, Progress};
+use crate::io::bodies::{read_track, write_track};
+use crate::io::folders::{frame_file, FolderError};
+use crate::io::images::{self, ImageError};
+use crate::io::npz::NpzError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    #[error(transparent)]
+    Image(#[from] ImageError),
+    #[error(transparent)]
+    Folder(#[from] FolderError),
+    #[error(transparent)]
+    Npz(#[from] NpzError),
+    #[error(transparent)]
+    Calibrate(#[from] CalibrateError),
+    #[error(transparent)]
+    Body(#[from] crate::body::BodyModelError),
+    #[error("{0}")]
+    Input(String),
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("cancelled")]
+    Cancelled,
+}
+
+impl From<crate::core::Cancelled> for StageError {
+    fn from(_: crate::core::Cancelled) -> Self {
+        StageError::Cancelled
+    }
+}
+
+/// What `decode` found: the working frames' count, rate and camera.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DecodeInfo {
+    pub frames: usize,
+    pub fps: f64,
+    pub intrinsics: Intrinsics,
+    /// Size of the input frames before resizing.
+    pub input_size: [u32; 2],
+    pub source_kind: String,
+}
+
+pub const DECODE_INFO: &str = "decode.json";
+
+pub fn read_decode_info(root: &Path) -> Result<DecodeInfo, StageError> {
+    let p = root.join("stages/decode").join(DECODE_INFO);
+    let text = std::fs::read_to_string(&p).map_err(|source| StageError::Io { path: p.clone(), source })?;
+    serde_json::from_str(&text).map_err(|e| StageError::Io { path: p, source: std::io::Error::other(e) })
+}
+
+pub struct Ctx<'a> {
+    pub root: &'a Path,
+    pub dir: PathBuf,
+    pub input: &'a Input,
+    pub config: &'a Config,
+    pub progress: &'a Progress,
+}
+
+impl Ctx<'_> {
+    fn stage(&self, name: &str) -> PathBuf {
+        self.root.join("stages").join(name)
+    }
+}
+
+/// The working size for an input of `w` × `h` with the long side set to `long_side` (0 = keep).
+pub fn working_size(w: u32, h: u32, long_side: u32) -> (u32, u32) {
+    if long_side == 0 || w.max(h) == long_side {
+        return (w, h);
+    }
+    let s = long_side as f64 / w.max(h) as f64;
+    (((w as f64 * s).round() as u32).max(1), ((h as f64 * s).round() as u32).max(1))
+}
+
+fn resize_rgb(img: &crate::core::RgbImage, w: u32, h: u32) -> crate::core::RgbImage {
+    if (img.width, img.height) == (w, h) {
+        return img.clone();
+    }
+    let buf = image::RgbImage::from_raw(img.width, img.height, img.data.iter().flatten().copied().collect()).unwrap_or_default();
+    let out = image::imageops::resize(&buf, w, h, image::imageops::FilterType::Triangle);
+    Grid { width: w, height: h, data: out.pixels().map(|p| p.0).collect() }
+}
+
+/// Nearest-neighbour resampling for depth and masks (no mixing across edges or ids).
+fn resize_nearest<T: Clone>(g: &Grid<T>, w: u32, h: u32) -> Grid<T> {
+    if (g.width, g.height) == (w, h) {
+        return g.clone();
+    }
+    let mut data = Vec::with_capacity(w as usize * h as usize);
+    for y in 0..h {
+        let sy = ((y as f64 + 0.5) * g.height as f64 / h as f64) as u32;
+        for x in 0..w {
+            let sx = ((x as f64 + 0.5) * g.width as f64 / w as f64) as u32;
+            data.push(g.data[g.index(sx.min(g.width - 1), sy.min(g.height - 1))].clone());
+        }
+    }
+    Grid { width: w, height: h, data }
+}
+
+fn count(frames: usize, max: usize) -> usize {
+    if max == 0 { frames } else { frames.min(max) }
+}
+
+/// The files `decode` reads, for its key.
+pub fn decode_sources(input: &Input, config: &Config) -> Vec<PathBuf> {
+    match input {
+        Input::Sequence(s) => {
+            let mut v: Vec<PathBuf> = (0..count(s.frame_count(), config.decode.max_frames)).map(|i| s.frame_path(i)).collect();
+            v.push(s.root.join(crate::io::folders::SEQUENCE_MANIFEST));
+            v
+        }
+        Input::Images { files, .. } => files.iter().take(count(files.len(), config.decode.max_frames)).cloned().collect(),
+    }
+}
+
+pub fn decode(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+    let long = ctx.config.decode.long_side;
+    let (paths, fps, k_in, kind): (Vec<PathBuf>, f64, Option<Intrinsics>, &str) = match ctx.input {
+        Input::Sequence(s) => ((0..count(s.frame_count(), ctx.config.decode.max_frames)).map(|i| s.frame_path(i)).collect(), s.manifest.fps, Some(s.intrinsics()), "sequence"),
+        Input::Images { files, .. } => (files.iter().take(count(files.len(), ctx.config.decode.max_frames)).cloned().collect(), ctx.config.decode.fps, None, "images"),
+    };
+    let first = images::read_rgb(&paths[0])?;
+    let (w0, h0) = (first.width, first.height);
+    let (w, h) = working_size(w0, h0, long);
+    let k = match k_in {
+        Some(k) => k.scaled_to(w, h),
+        None => Intrinsics::default_for(w, h),
+    };
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    paths.par_iter().enumerate().try_for_each(|(i, p)| -> Result<(), StageError> {
+        ctx.progress.check()?;
+        let img = images::read_rgb(p)?;
+        if (img.width, img.height) != (w0, h0) {
+            return Err(StageError::Input(format!("{}: is {}x{}, but the first frame ({}) is {w0}x{h0}; all frames must have one size", p.display(), img.width, img.height, paths[0].display())));
+        }
+        images::write_rgb(&ctx.dir.join("frames").join(frame_file(i, "png")), &resize_rgb(&img, w, h))?;
+        let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        ctx.progress.step(n as f64 / paths.len() as f64, "frames");
+        Ok(())
+    })?;
+    let info = DecodeInfo { frames: paths.len(), fps, intrinsics: k, input_size: [w0, h0], source_kind: kind.into() };
+    crate::io::folders::write_json(&ctx.dir.join(DECODE_INFO), &info)?;
+    Ok(serde_json::json!({ "frames": info.frames, "width": w, "height": h }))
+}
+
+/// Resolves `auto` and checks that the input can provide the priors asked for. Returns the label
+/// written into every output (`simulated` or `imported`).
+pub fn prior_label(input: &Input, source: PriorSource) -> Result<&'static str, StageError> {
+    let has = input.priors_source();
+    let no_models = || StageError::Input("the ONNX model backends (depth, people, bodies) are not part of this build yet; give a sequence folder with priors (e.g. from `synchmr synth`) and --priors simulated|import|auto".into());
+    match (source, has.as_deref()) {
+        (PriorSource::Models, _) | (PriorSource::Auto, None) => Err(no_models()),
+        (PriorSource::Simulated, Some("simulated")) | (PriorSource::Auto, Some("simulated")) => Ok("simulated"),
+        (PriorSource::Simulated, other) => Err(StageError::Input(format!("{}: --priors simulated needs a synthetic sequence with simulated priors; this input has {}", input.path().display(), other.map_or("no priors".to_owned(), |o| format!("{o} priors"))))),
+        (PriorSource::Import, None) => Err(StageError::Input(format!("{}: --priors import needs a sequence folder with priors/ (docs/FORMAT.md)", input.path().display()))),
+        (PriorSource::Import | PriorSource::Auto, Some(_)) => Ok("imported"),
+    }
+}
+
+/// The prior files a stage imports, for its key.
+pub fn prior_sources(input: &Input, stage: &str, frames: usize) -> Vec<PathBuf> {
+    let Some(s) = input.sequence() else { return Vec::new() };
+    match stage {
+        "depth" => (0..frames).map(|i| s.root.join("priors/depth").join(frame_file(i, "npy"))).collect(),
+        "people" => (0..frames).map(|i| s.root.join("priors/masks").join(frame_file(i, "png"))).collect(),
+        _ => {
+            let dir = s.root.join("priors/bodies_cam");
+            let mut v: Vec<PathBuf> = std::fs::read_dir(&dir).map(|r| r.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "npz")).collect()).unwrap_or_default();
+            v.sort();
+            v
+        }
+    }
+}
+
+fn sequence_of<'a>(ctx: &'a Ctx<'_>) -> Result<&'a crate::io::folders::Sequence, StageError> {
+    ctx.input.sequence().ok_or_else(|| StageError::Input("priors can only be imported from a sequence folder".into()))
+}
+
+pub fn depth(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+    let label = prior_label(ctx.input, ctx.config.priors.source)?;
+    let seq = sequence_of(ctx)?;
+    let info = read_decode_info(ctx.root)?;
+    let (w, h) = (info.intrinsics.width, info.intrinsics.height);
+    (0..info.frames).into_par_iter().try_for_each(|i| -> Result<(), StageError> {
+        ctx.progress.check()?;
+        let d = seq.prior_depth(i)?;
+        images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &resize_nearest(&d, w, h))?;
+        Ok(())
+    })?;
+    let kind = seq.manifest.priors.as_ref().map_or("metric-with-bias".to_owned(), |p| p.depth_kind.clone());
+    Ok(serde_json::json!({ "priors": label, "depth_kind": kind }))
+}
+
+pub fn people(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+    let label = prior_label(ctx.input, ctx.config.priors.source)?;
+    let seq = sequence_of(ctx)?;
+    let info = read_decode_info(ctx.root)?;
+    let (w, h) = (info.intrinsics.width, info.intrinsics.height);
+    (0..info.frames).into_par_iter().try_for_each(|i| -> Result<(), StageError> {
+        ctx.progress.check()?;
+        let m = seq.prior_masks(i)?;
+        images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(resize_nearest(&m.0, w, h)))?;
+        Ok(())
+    })?;
+    Ok(serde_json::json!({ "priors": label }))
+}
+
+pub fn bodies(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+    let label = prior_label(ctx.input, ctx.config.priors.source)?;
+    let seq = sequence_of(ctx)?;
+    let info = read_decode_info(ctx.root)?;
+    let mut tracks = 0;
+    for (n, path) in prior_sources(ctx.input, "bodies", info.frames).iter().enumerate() {
+        ctx.progress.check()?;
+        let mut t = read_track(path, n as u32)?;
+        // Keep the frames that were decoded.
+        let keep: Vec<usize> = (0..t.len()).filter(|&i| t.frame_ids[i] < info.frames).collect();
+        t.frame_ids = keep.iter().map(|&i| t.frame_ids[i]).collect();
+        t.params = keep.iter().map(|&i| t.params[i].clone()).collect();
+        t.interpolated = keep.iter().map(|&i| t.interpolated[i]).collect();
+        write_track(&ctx.dir.join("bodies").join(format!("person_{:02}.npz", t.id)), &t)?;
+        tracks += 1;
+    }
+    let _ = seq;
+    Ok(serde_json::json!({ "priors": label, "tracks": tracks }))
+}
+
+/// Reads the camera-frame tracks the `bodies` stage wrote.
+pub fn read_bodies(root: &Path) -> Result<Vec<crate::core::BodyTrack>, StageError> {
+    let dir = root.join("stages/bodies/bodies");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).map_err(|source| StageError::Io { path: dir.clone(), source })?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    files.sort();
+    files.iter().enumerate().map(|(n, p)| Ok(read_track(p, n as u32)?)).collect()
+}
+
+pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
+    let info = read_decode_info(ctx.root)?;
+    let depth: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_depth(&ctx.stage("depth").join("depth").join(frame_file(i, "npy")))).collect::<Result<_, _>>()?;
+    let masks: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(i, "png")))).collect::<Result<_, _>>()?;
+    let bodies = read_bodies(ctx.root)?;
+    let observe_progress = ctx.progress.clone();
+    let obs = calibrate::observe(&info.intrinsics, &depth, &masks, &bodies, model, &[], ctx.config.calibrate.edge_reject, &observe_progress).map_err(|e| match e {
+        calibrate::ObserveError::Cancelled => StageError::Cancelled,
+        e => StageError::Calibrate(e.into()),
+    })?;
+    ctx.progress.check()?;
+    let cal = calibrate::calibrate(&obs, info.frames, &ctx.config.calibrate, ctx.progress).map_err(|e| match e {
+        CalibrateError::Cancelled => StageError::Cancelled,
+        e => e.into(),
+    })?;
+    depth.par_iter().enumerate().try_for_each(|(i, d)| -> Result<(), StageError> {
+        ctx.progress.check()?;
+        images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &calibrate::apply(&cal, i, d))?;
+        Ok(())
+    })?;
+    crate::io::folders::write_json(&ctx.dir.join("calibration.json"), &cal)?;
+    Ok(serde_json::json!({
+        "scale": cal.scale, "offset_m": cal.offset_m, "mode": cal.mode, "observations": cal.observations.len(),
+        "outliers": cal.observations.iter().filter(|o| o.outlier).count(),
+        "e_before": cal.energies_before.total, "e_after": cal.energies_after.total, "iterations": cal.iterations,
+    }))
+}
