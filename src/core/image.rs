@@ -42,6 +42,22 @@ impl<T: Clone> Grid<T> {
         self.width == other.width && self.height == other.height
     }
 
+    /// Nearest-neighbour resampling (for depth and ids: no mixing across edges).
+    pub fn resize_nearest(&self, w: u32, h: u32) -> Self {
+        if (self.width, self.height) == (w, h) || self.data.is_empty() {
+            return self.clone();
+        }
+        let mut data = Vec::with_capacity(w as usize * h as usize);
+        for y in 0..h {
+            let sy = (((y as f64 + 0.5) * self.height as f64 / h as f64) as u32).min(self.height - 1);
+            for x in 0..w {
+                let sx = (((x as f64 + 0.5) * self.width as f64 / w as f64) as u32).min(self.width - 1);
+                data.push(self.data[self.index(sx, sy)].clone());
+            }
+        }
+        Grid { width: w, height: h, data }
+    }
+
     pub fn map<U>(&self, f: impl Fn(&T) -> U) -> Grid<U> {
         Grid { width: self.width, height: self.height, data: self.data.iter().map(f).collect() }
     }

@@ -131,13 +131,22 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
     }
     if recon.has_depth() && seq.has_gt_depth() {
         let mut acc = DepthAccumulator::default();
-        for i in 0..seq.frame_count() {
-            acc.add(&recon.depth(i)?, &seq.gt_depth(i)?, None);
+        // The reconstruction may be at a lower working resolution: compare at the truth's.
+        let mut raw = DepthAccumulator::default();
+        let frames = recon.manifest.frame_count.min(seq.frame_count());
+        for i in 0..frames {
+            let gt = seq.gt_depth(i)?;
+            acc.add(&recon.depth(i)?.resize_nearest(gt.width, gt.height), &gt, None);
+            if let Ok(prior) = seq.prior_depth(i) {
+                raw.add(&prior, &gt, None);
+            }
         }
-        if let Some(d) = acc.finish() {
-            m.set_f64("depth.delta1", d.delta1);
-            m.set_f64("depth.rel", d.rel);
-            m.set_f64("depth.rmse_m", d.rmse_m);
+        for (prefix, a) in [("depth", acc), ("priors.depth", raw)] {
+            if let Some(d) = a.finish() {
+                m.set_f64(&format!("{prefix}.delta1"), d.delta1);
+                m.set_f64(&format!("{prefix}.rel"), d.rel);
+                m.set_f64(&format!("{prefix}.rmse_m"), d.rmse_m);
+            }
         }
     }
     let est_tracks = recon.bodies()?;

@@ -104,6 +104,9 @@ fn check_shape(origin: &str, prefix: &str, user: &toml::Table, defaults: &toml::
         match (d, v) {
             (toml::Value::Table(dt), toml::Value::Table(ut)) => check_shape(origin, &key, ut, dt)?,
             (toml::Value::Float(_), toml::Value::Integer(_) | toml::Value::Float(_)) => {}
+            (toml::Value::Integer(_), toml::Value::Integer(i)) if *i < 0 => {
+                return Err(ConfigError::Type { origin: origin.into(), key, expected: "a whole number ≥ 0".into(), found: i.to_string() });
+            }
             (toml::Value::Integer(_), toml::Value::Integer(_)) => {}
             (toml::Value::String(_), toml::Value::String(_)) | (toml::Value::Boolean(_), toml::Value::Boolean(_)) => {}
             (d, v) => {
@@ -165,7 +168,19 @@ impl Config {
         }
         widen(&mut merged, &defaults);
         let origin = documents.last().map(|d| d.0.clone()).unwrap_or_else(|| "--set".into());
-        let config: Config = toml::Value::Table(merged).try_into().map_err(|e: toml::de::Error| ConfigError::Value { origin: origin.clone(), what: e.message().to_owned() })?;
+        let config: Config = toml::Value::Table(merged.clone()).try_into().map_err(|e: toml::de::Error| {
+            // Name the table the bad value is in: deserialise the sections one at a time.
+            let section = merged.iter().find(|(k, v)| {
+                let mut one = toml::Table::new();
+                one.insert((*k).clone(), (*v).clone());
+                toml::Value::Table(one).try_into::<Config>().is_err()
+            });
+            let what = match section {
+                Some((k, _)) => format!("[{k}]: {}", e.message()),
+                None => e.message().to_owned(),
+            };
+            ConfigError::Value { origin: origin.clone(), what }
+        })?;
         config.validate().map_err(|what| ConfigError::Value { origin, what })?;
         Ok(config)
     }

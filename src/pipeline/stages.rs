@@ -78,9 +78,10 @@ impl Ctx<'_> {
     }
 }
 
-/// The working size for an input of `w` × `h` with the long side set to `long_side` (0 = keep).
+/// The working size for an input of `w` × `h`: the long side brought down to `long_side` (0 or a
+/// smaller input keeps the input's size; frames are never upsampled).
 pub fn working_size(w: u32, h: u32, long_side: u32) -> (u32, u32) {
-    if long_side == 0 || w.max(h) == long_side {
+    if long_side == 0 || w.max(h) <= long_side {
         return (w, h);
     }
     let s = long_side as f64 / w.max(h) as f64;
@@ -94,22 +95,6 @@ fn resize_rgb(img: &crate::core::RgbImage, w: u32, h: u32) -> crate::core::RgbIm
     let buf = image::RgbImage::from_raw(img.width, img.height, img.data.iter().flatten().copied().collect()).unwrap_or_default();
     let out = image::imageops::resize(&buf, w, h, image::imageops::FilterType::Triangle);
     Grid { width: w, height: h, data: out.pixels().map(|p| p.0).collect() }
-}
-
-/// Nearest-neighbour resampling for depth and masks (no mixing across edges or ids).
-fn resize_nearest<T: Clone>(g: &Grid<T>, w: u32, h: u32) -> Grid<T> {
-    if (g.width, g.height) == (w, h) {
-        return g.clone();
-    }
-    let mut data = Vec::with_capacity(w as usize * h as usize);
-    for y in 0..h {
-        let sy = ((y as f64 + 0.5) * g.height as f64 / h as f64) as u32;
-        for x in 0..w {
-            let sx = ((x as f64 + 0.5) * g.width as f64 / w as f64) as u32;
-            data.push(g.data[g.index(sx.min(g.width - 1), sy.min(g.height - 1))].clone());
-        }
-    }
-    Grid { width: w, height: h, data }
 }
 
 fn count(frames: usize, max: usize) -> usize {
@@ -199,7 +184,7 @@ pub fn depth(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     (0..info.frames).into_par_iter().try_for_each(|i| -> Result<(), StageError> {
         ctx.progress.check()?;
         let d = seq.prior_depth(i)?;
-        images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &resize_nearest(&d, w, h))?;
+        images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &d.resize_nearest(w, h))?;
         Ok(())
     })?;
     let kind = seq.manifest.priors.as_ref().map_or("metric-with-bias".to_owned(), |p| p.depth_kind.clone());
@@ -214,7 +199,7 @@ pub fn people(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     (0..info.frames).into_par_iter().try_for_each(|i| -> Result<(), StageError> {
         ctx.progress.check()?;
         let m = seq.prior_masks(i)?;
-        images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(resize_nearest(&m.0, w, h)))?;
+        images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(m.0.resize_nearest(w, h)))?;
         Ok(())
     })?;
     Ok(serde_json::json!({ "priors": label }))

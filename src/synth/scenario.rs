@@ -215,6 +215,15 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
                 persons.push(Person::new(seed, i as u64, vec![start, b, a], duration, 0.15));
             }
         }
+        Scenario::Pan => {
+            // Near-to-far walks across the room in front of the panning camera (at +z, looking
+            // to −z), so people are seen from about 1.5 m to the far wall.
+            for i in 0..people {
+                let x = |rng: &mut rand_chacha::ChaCha8Rng| rng.random_range(-hx * 0.7..hx * 0.7);
+                let waypoints = vec![DVec2::new(x(&mut rng), hz * 0.55), DVec2::new(x(&mut rng), -hz * 0.9), DVec2::new(x(&mut rng), 0.0)];
+                persons.push(Person::new(seed, i as u64, waypoints, duration, 0.2));
+            }
+        }
         _ => {
             // Within a disc around the room centre, so that the orbiting camera stays outside.
             let r = DVec2::new(hx, hz).min_element().min(1.6);

@@ -1,0 +1,157 @@
+//! The pipeline runner: which stages run when something changes, cancellation, corrupted caches,
+//! configuration errors, reopening a reconstruction, and `synchmr run` end to end.
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+
+use synchmr::pipeline::worker::{Message, Worker};
+use synchmr::pipeline::{Config, Event, Pipeline, StageId, StageStatus};
+use synchmr::synth::{generate, Scenario, SynthOptions};
+
+fn sequence(dir: &Path) {
+    let mut o = SynthOptions::new(Scenario::Orbit, 4);
+    o.frames = 10;
+    (o.width, o.height) = (256, 192);
+    generate(o, dir, &|_, _| {}).unwrap();
+}
+
+fn config(sets: &[&str]) -> Config {
+    Config::from_sources(&[], &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>()).unwrap()
+}
+
+/// Runs and returns the stages that actually ran.
+fn ran(seq: &Path, out: &Path, sets: &[&str], from: Option<StageId>) -> Vec<StageId> {
+    let p = Pipeline::new(seq, out, config(sets)).unwrap();
+    let report = p.run(from, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
+    report.stages.iter().filter(|s| s.ran).map(|s| s.stage).collect()
+}
+
+#[test]
+fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, out) = (dir.path().join("seq"), dir.path().join("out"));
+    sequence(&seq);
+    use StageId::*;
+    assert_eq!(ran(&seq, &out, &[], None), vec![Decode, Depth, People, Bodies, Calibrate]);
+    assert_eq!(ran(&seq, &out, &[], None), vec![]);
+    assert_eq!(ran(&seq, &out, &["calibrate.lambda=3"], None), vec![Calibrate]);
+    assert_eq!(ran(&seq, &out, &["calibrate.lambda=3"], None), vec![]);
+    assert_eq!(ran(&seq, &out, &["calibrate.lambda=3", "decode.max_frames=8"], None), vec![Decode, Depth, People, Bodies, Calibrate]);
+    assert_eq!(ran(&seq, &out, &["calibrate.lambda=3", "decode.max_frames=8"], Some(People)), vec![People, Bodies, Calibrate]);
+    // A changed input file changes the keys of the stages that read it, and of those after them.
+    let prior = seq.join("priors/depth/000002.npy");
+    let mut d = synchmr::io::images::read_depth(&prior).unwrap();
+    d.data[100] += 0.5;
+    synchmr::io::images::write_depth(&prior, &d).unwrap();
+    assert_eq!(ran(&seq, &out, &["calibrate.lambda=3", "decode.max_frames=8"], None), vec![Depth, Calibrate]);
+    // The folder reopens with its parameters and says everything is done, running nothing.
+    let reopened = Pipeline::open(&out).unwrap();
+    assert_eq!(reopened.config.calibrate.lambda, 3.0);
+    assert!(reopened.status().unwrap().iter().all(|(_, s)| *s == StageStatus::Done));
+}
+
+#[test]
+fn corrupted_outputs_are_recomputed_not_trusted() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, out) = (dir.path().join("seq"), dir.path().join("out"));
+    sequence(&seq);
+    ran(&seq, &out, &[], None);
+    let f = out.join("stages/calibrate/depth/000003.npy");
+    let mut bytes = std::fs::read(&f).unwrap();
+    let n = bytes.len();
+    bytes[n - 7] ^= 0x55;
+    std::fs::write(&f, &bytes).unwrap();
+    let p = Pipeline::new(&seq, &out, config(&[])).unwrap();
+    let status = p.status().unwrap();
+    assert_eq!(status.iter().find(|s| s.0 == StageId::Calibrate).unwrap().1, StageStatus::Stale);
+    assert_eq!(ran(&seq, &out, &[], None), vec![StageId::Calibrate]);
+    // A truncated record (a write interrupted by a crash) is not trusted either.
+    std::fs::write(out.join("stages/people/stage.json"), b"{\"stage\": \"peo").unwrap();
+    assert_eq!(ran(&seq, &out, &[], None), vec![StageId::People]);
+    // A missing output file too.
+    std::fs::remove_file(out.join("stages/decode/frames/000004.png")).unwrap();
+    assert_eq!(ran(&seq, &out, &[], None), vec![StageId::Decode]);
+}
+
+#[test]
+fn cancel_stops_the_running_stage_keeps_the_earlier_ones_and_the_next_run_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, out) = (dir.path().join("seq"), dir.path().join("out"));
+    sequence(&seq);
+    let worker = Worker::spawn();
+    worker.run(seq.clone(), out.clone(), config(&[]), None);
+    let mut events = Vec::new();
+    let result = loop {
+        match worker.messages.recv_timeout(std::time::Duration::from_secs(120)).expect("the worker answers") {
+            Message::Event(e) => {
+                if matches!(e, Event::Progress { stage: StageId::Calibrate, .. }) {
+                    worker.cancel();
+                }
+                events.push(e);
+            }
+            Message::Done(r) => break r,
+        }
+    };
+    let err = result.expect_err("the run was cancelled");
+    assert!(err.contains("cancelled during calibrate"), "{err}");
+    assert!(events.iter().any(|e| matches!(e, Event::Cancelled { stage: StageId::Calibrate })));
+    let p = Pipeline::new(&seq, &out, config(&[])).unwrap();
+    let status = p.status().unwrap();
+    for (s, st) in &status {
+        let expected = if *s == StageId::Calibrate { StageStatus::Missing } else { StageStatus::Done };
+        assert_eq!(*st, expected, "{s:?}");
+    }
+    assert_eq!(ran(&seq, &out, &[], None), vec![StageId::Calibrate]);
+}
+
+#[test]
+fn run_cli_writes_a_reconstruction_its_report_and_metrics_and_rejects_bad_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, out) = (dir.path().join("seq"), dir.path().join("out put"));
+    sequence(&seq);
+    let bin = env!("CARGO_BIN_EXE_synchmr");
+    let o = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(&out).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    for s in ["decode", "depth", "people", "bodies", "calibrate", "peak memory", "depth.rel", "priors: simulated"] {
+        assert!(text.contains(s), "missing {s:?} in\n{text}");
+    }
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert!(m["depth"]["delta1"].as_f64().unwrap() > 0.9, "{m}");
+    assert_eq!(m["input"]["priors"], "simulated");
+    let o = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(&out).args(["--set", "calibrate.lamda=3"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("unknown key `calibrate.lamda`"), "{err}");
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(&cfg, "[calibrate]\niterations = -3\n").unwrap();
+    let o = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(&out).arg("--config").arg(&cfg).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.code() == Some(1) && err.contains("bad.toml") && err.contains("iterations"), "{err}");
+    let o = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(&out).args(["--priors", "models"]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("model backends"), "{err}");
+    // An image folder without priors says what it needs.
+    let o = std::process::Command::new(bin).arg("run").arg(seq.join("frames")).arg("--out").arg(dir.path().join("img")).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.code() == Some(1) && err.contains("not part of this build"), "{err}");
+}
+
+#[test]
+fn events_arrive_in_order_for_every_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, out) = (dir.path().join("seq"), dir.path().join("out"));
+    sequence(&seq);
+    let log: Arc<Mutex<Vec<Event>>> = Arc::default();
+    let l2 = log.clone();
+    let p = Pipeline::new(&seq, &out, config(&[])).unwrap();
+    p.run(None, Arc::new(move |e| l2.lock().unwrap().push(e)), Arc::new(AtomicBool::new(false))).unwrap();
+    let log = log.lock().unwrap();
+    for s in StageId::ALL {
+        let start = log.iter().position(|e| *e == Event::Started { stage: s }).unwrap();
+        let end = log.iter().position(|e| matches!(e, Event::Finished { stage, cached: false, .. } if *stage == s)).unwrap();
+        assert!(start < end);
+        assert!(log[start..end].iter().all(|e| !matches!(e, Event::Progress { stage, fraction, .. } if *stage == s && !(0.0..=1.0).contains(fraction))));
+    }
+}
