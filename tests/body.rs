@@ -228,3 +228,27 @@ fn walking_pose_is_plausible_and_renders() {
     let mean = finite.iter().sum::<f64>() / finite.len() as f64;
     assert!(mean < to_cam(&j[0]).z && mean > to_cam(&j[0]).z - 0.3, "{mean}");
 }
+
+#[test]
+fn body_back_faces_can_be_culled_without_changing_the_render() {
+    use synchmr::body::motion::walk_pose;
+    use synchmr::core::raster::Raster;
+    use synchmr::core::Intrinsics;
+    let m = BodyModel::bundled().unwrap();
+    let k = Intrinsics::default_for(320, 240);
+    for (phase, turn) in [(0.3, 0.0), (2.0, 1.2), (4.0, 3.0)] {
+        let mut p = BodyParams { body_pose: walk_pose(phase, 1.0), ..Default::default() };
+        p.global_orient = synchmr::core::rotation::axis_angle_from_quat(glam::DQuat::from_rotation_y(turn) * glam::DQuat::from_rotation_x(std::f64::consts::PI));
+        p.transl = DVec3::new(0.2, 0.1, 3.0);
+        let v = m.forward(&p, false).vertices;
+        let render = |cull| {
+            let mut r = Raster::new(k);
+            r.cull_positive_area = cull;
+            r.draw(&v, &m.faces, 0);
+            r.depth_of(0)
+        };
+        let (full, culled) = (render(None), render(Some(synchmr::body::BACK_FACE_POSITIVE)));
+        let same = full.data.iter().zip(&culled.data).filter(|(a, b)| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())).count();
+        assert!(same as f64 / full.data.len() as f64 > 0.9995, "{same} of {}", full.data.len());
+    }
+}

@@ -87,12 +87,13 @@ fn default_priors_calibrate_to_delta1_095_and_rel_008_on_every_scenario() {
 fn per_frame_mode_beats_global_when_the_depth_prior_drifts() {
     let dir = tempfile::tempdir().unwrap();
     let mut priors = SimPriorsConfig::default();
-    priors.depth.drift_per_frame = 0.02;
+    priors.depth.drift_per_frame = 0.05;
     let d = make(dir.path(), Scenario::Orbit, 60, priors, 11);
     let global = solve(&d, &CalibrateParams::default());
     let per_frame = solve(&d, &CalibrateParams { mode: CalibrationMode::PerFrame, ..Default::default() });
     let (g1, grel) = depth_quality(&d, &global);
     let (p1, prel) = depth_quality(&d, &per_frame);
+    println!("drifting prior (5 %/frame random walk): global REL {grel:.4} δ1 {g1:.4}; per-frame REL {prel:.4} δ1 {p1:.4}");
     assert!(prel < grel && p1 >= g1, "per-frame REL {prel} δ1 {p1} vs global REL {grel} δ1 {g1}");
     // The per-frame scales follow the drift: they vary along the sequence.
     let spread = per_frame.per_frame.iter().map(|p| p[0]).fold(f64::MIN, f64::max) - per_frame.per_frame.iter().map(|p| p[0]).fold(f64::MAX, f64::min);

@@ -155,3 +155,59 @@ fn events_arrive_in_order_for_every_stage() {
         assert!(log[start..end].iter().all(|e| !matches!(e, Event::Progress { stage, fraction, .. } if *stage == s && !(0.0..=1.0).contains(fraction))));
     }
 }
+
+/// Encodes a sequence's frames to an MPEG-4 video with the ffmpeg program the setup installs.
+fn encode(frames: &Path, out: &Path) {
+    let status = std::process::Command::new("ffmpeg")
+        .args(["-y", "-loglevel", "error", "-framerate", "30", "-i"])
+        .arg(frames.join("%06d.png"))
+        .args(["-c:v", "mpeg4", "-q:v", "2", "-pix_fmt", "yuv420p"])
+        .arg(out)
+        .status()
+        .expect("ffmpeg is installed by tools/setup.sh");
+    assert!(status.success());
+}
+
+#[test]
+fn video_input_is_decoded_to_working_frames_and_broken_videos_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("seq");
+    sequence(&seq);
+    let video = dir.path().join("walk.mp4");
+    encode(&seq.join("frames"), &video);
+    let out = dir.path().join("out");
+    let p = Pipeline::new(&video, &out, config(&["decode.long_side=128"])).unwrap();
+    let err = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap_err().to_string();
+    // Decoding works; the priors need the model backends, which this build does not have.
+    assert!(err.contains("stage depth") && err.contains("model backends"), "{err}");
+    let info = synchmr::pipeline::stages::read_decode_info(&out).unwrap();
+    assert_eq!((info.frames, info.intrinsics.width, info.intrinsics.height), (10, 128, 96));
+    assert!((info.fps - 30.0).abs() < 1e-6);
+    assert_eq!(info.intrinsics.fx, (128.0 + 96.0) / 2.0);
+    // The decoded frame looks like the source frame (MPEG-4 at high quality, then downscaled).
+    let src = synchmr::io::images::read_rgb(&seq.join("frames/000005.png")).unwrap();
+    let dec = synchmr::io::images::read_rgb(&out.join("stages/decode/frames/000005.png")).unwrap();
+    let (mut err_sum, mut n) = (0.0, 0.0);
+    for y in 0..96 {
+        for x in 0..128 {
+            let a = dec.data[dec.index(x, y)];
+            let b = src.data[src.index(x * 2, y * 2)];
+            err_sum += (0..3).map(|c| (a[c] as f64 - b[c] as f64).abs()).sum::<f64>() / 3.0;
+            n += 1.0;
+        }
+    }
+    assert!(err_sum / n < 12.0, "mean abs difference {}", err_sum / n);
+    assert_eq!(p.status().unwrap()[0], (StageId::Decode, StageStatus::Done));
+
+    // Truncated and garbage videos fail in decode with the file named.
+    let bytes = std::fs::read(&video).unwrap();
+    let cut = dir.path().join("cut.mp4");
+    std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+    let junk = dir.path().join("junk.mp4");
+    std::fs::write(&junk, b"this is not a video at all").unwrap();
+    for (f, what) in [(&cut, "cut.mp4"), (&junk, "junk.mp4")] {
+        let p = Pipeline::new(f, &dir.path().join(format!("o-{what}")), config(&[])).unwrap();
+        let e = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap_err().to_string();
+        assert!(e.contains("stage decode") && e.contains(what), "{e}");
+    }
+}

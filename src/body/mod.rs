@@ -10,3 +10,7 @@ pub mod motion;
 
 pub use lbs::Posed;
 pub use model::{BodyModel, BodyModelError};
+
+/// The sign of the projected area of a back-facing body triangle in an OpenCV camera (the
+/// bundled model and SMPL wind their faces counter-clockwise seen from outside).
+pub const BACK_FACE_POSITIVE: bool = true;

@@ -24,6 +24,18 @@ pub use observe::{observe, Observation, ObserveError};
 
 use crate::core::{DepthMap, Progress};
 
+/// How the extents Δ_x, Δ_y of E_size are measured.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SizeExtent {
+    /// max − min over S, literally as in the paper: decided by the two outermost pixels.
+    Minmax,
+    /// The mean over the outermost 2 % of S at each end, minus the other end's: the same extent,
+    /// without letting one mislabelled boundary pixel decide it.
+    #[default]
+    Trimmed,
+}
+
 /// One (s, o) for the video, or one per frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -59,6 +71,7 @@ pub struct CalibrateParams {
     /// μ: temporal smoothness of (s_t, o_t) in per-frame mode.
     pub smoothness: f64,
     pub robust: RobustLoss,
+    pub size_extent: SizeExtent,
     /// Huber threshold on depth residuals, metres.
     pub huber_delta_m: f64,
     /// Pixels of S whose prior depth differs from the person's median by more than this fraction
@@ -71,7 +84,7 @@ pub struct CalibrateParams {
 
 impl Default for CalibrateParams {
     fn default() -> Self {
-        Self { lambda: 1.0, depth_weight: 1.0, size_weight: 1.0, iterations: 30, mode: CalibrationMode::Global, smoothness: 1.0, robust: RobustLoss::None, huber_delta_m: 0.3, edge_reject: 0.25, outlier_mads: 3.0 }
+        Self { lambda: 1.0, depth_weight: 1.0, size_weight: 1.0, iterations: 30, mode: CalibrationMode::Global, smoothness: 1.0, robust: RobustLoss::None, size_extent: SizeExtent::Trimmed, huber_delta_m: 0.3, edge_reject: 0.25, outlier_mads: 3.0 }
     }
 }
 
@@ -190,11 +203,20 @@ impl Problem<'_> {
                 }
             }
             for k in 0..2 {
-                let (ext, hi, lo) = o.extent(k, s, off);
-                let diff = o.mesh_extent[k] - ext;
+                let (mesh, ext, ds, d_o) = match self.p.size_extent {
+                    SizeExtent::Minmax => {
+                        let (ext, hi, lo) = o.extent(k, s, off);
+                        (o.mesh_extent[k], ext, hi[0] - lo[0], hi[1] - lo[1])
+                    }
+                    SizeExtent::Trimmed => {
+                        let (ext, ds, d_o) = o.trimmed_extent(k, s, off);
+                        (o.trimmed_mesh_extent(k), ext, ds, d_o)
+                    }
+                };
+                let diff = mesh - ext;
                 e_size += diff * diff;
-                g[is] += ws * -2.0 * diff * (hi[0] - lo[0]);
-                g[io] += ws * -2.0 * diff * (hi[1] - lo[1]);
+                g[is] += ws * -2.0 * diff * ds;
+                g[io] += ws * -2.0 * diff * d_o;
             }
         }
         let e_depth = e_depth / self.total_px.max(1.0);
@@ -344,7 +366,13 @@ pub fn calibrate(observations: &[Observation], frames: usize, params: &Calibrate
         .zip(&active)
         .map(|(o, &a)| {
             let [s, off] = per_frame[o.frame.min(frames - 1)];
-            let size = (0..2).map(|k| (o.mesh_extent[k] - o.extent(k, s, off).0).powi(2)).sum::<f64>().sqrt();
+            let size = (0..2)
+                .map(|k| match params.size_extent {
+                    SizeExtent::Minmax => (o.mesh_extent[k] - o.extent(k, s, off).0).powi(2),
+                    SizeExtent::Trimmed => (o.trimmed_mesh_extent(k) - o.trimmed_extent(k, s, off).0).powi(2),
+                })
+                .sum::<f64>()
+                .sqrt();
             ObservationReport { frame: o.frame, track: o.track, pixels: o.pixels(), depth_rms_before_m: rms(o, 1.0, 0.0), depth_rms_after_m: rms(o, s, off), size_error_after_m: size, outlier: !a }
         })
         .collect();

@@ -10,6 +10,9 @@ use crate::body::BodyModel;
 use crate::core::raster::Raster;
 use crate::core::{BodyTrack, DepthMap, InstanceMask, Intrinsics, Progress};
 
+/// The fraction of S at each end of an axis that a trimmed extent averages over.
+const TAIL: f64 = 0.02;
+
 /// One (frame, person) pair with a non-empty S.
 #[derive(Clone, Debug)]
 pub struct Observation {
@@ -28,11 +31,26 @@ pub struct Observation {
     pub hulls: [Vec<[f64; 2]>; 2],
     /// Σ1, Σd, Σd², Σz, Σzd, Σz² over S.
     pub sums: [f64; 6],
+    /// Trimmed extents: for k = x, y, the mean of a_k z(V), a_k d and a_k over the pixels of S
+    /// in the highest and in the lowest `tail` fraction of a_k (the image's outermost columns or
+    /// rows of the person): [hi_z, hi_d, hi_a, lo_z, lo_d, lo_a].
+    pub tails: [[f64; 6]; 2],
 }
 
 impl Observation {
     pub fn pixels(&self) -> usize {
         self.z_mesh.len()
+    }
+
+    /// Trimmed extent of a_k (s d + o) over S, and its derivatives in s and o; the mesh's trimmed
+    /// extent is `trimmed_mesh_extent(k)`.
+    pub fn trimmed_extent(&self, k: usize, s: f64, o: f64) -> (f64, f64, f64) {
+        let [_, hd, ha, _, ld, la] = self.tails[k];
+        (s * (hd - ld) + o * (ha - la), hd - ld, ha - la)
+    }
+
+    pub fn trimmed_mesh_extent(&self, k: usize) -> f64 {
+        self.tails[k][0] - self.tails[k][3]
     }
 
     /// Extent of a_k (s d + o) over S for k = x, y, with the hull points attaining the max and min.
@@ -153,19 +171,40 @@ fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &Bo
         return None;
     }
     let posed = model.forward(p, true);
-    if posed.vertices.iter().all(|v| v.z <= 0.0) {
+    // Rasterize only the body's box on the image: the cost follows the person, not the frame.
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for v in &posed.vertices {
+        if let Some(q) = k.project(*v) {
+            (x0, y0, x1, y1) = (x0.min(q.x), y0.min(q.y), x1.max(q.x), y1.max(q.y));
+        }
+    }
+    if posed.vertices.iter().any(|v| v.z <= 0.01) {
+        // Partly behind the camera: the projected box is meaningless, use the whole frame.
+        (x0, y0, x1, y1) = (0.0, 0.0, k.width as f64, k.height as f64);
+    }
+    let bx0 = (x0.floor().max(0.0) as u32).min(k.width);
+    let by0 = (y0.floor().max(0.0) as u32).min(k.height);
+    let bx1 = ((x1.ceil() + 1.0).max(0.0) as u32).min(k.width);
+    let by1 = ((y1.ceil() + 1.0).max(0.0) as u32).min(k.height);
+    if bx1 <= bx0 || by1 <= by0 {
         return None;
     }
-    let mut r = Raster::new(*k);
+    let crop = Intrinsics { width: bx1 - bx0, height: by1 - by0, cx: k.cx - bx0 as f64, cy: k.cy - by0 as f64, ..*k };
+    let mut r = Raster::new(crop);
     r.near_m = 0.01;
+    r.cull_positive_area = Some(crate::body::BACK_FACE_POSITIVE);
     r.draw(&posed.vertices, &model.faces, 0);
     let (mut a, mut z_mesh, mut d) = (Vec::new(), Vec::new(), Vec::new());
-    for (i, f) in r.fragments.data.iter().enumerate() {
-        if f.object != 0 || mask.0.data[i] != id || !depth.data[i].is_finite() {
+    for (ci, f) in r.fragments.data.iter().enumerate() {
+        if f.object != 0 {
             continue;
         }
-        let (u, v) = ((i % k.width as usize) as f64, (i / k.width as usize) as f64);
-        a.push([(u - k.cx) / k.fx, (v - k.cy) / k.fy]);
+        let (u, v) = ((ci % crop.width as usize) as u32 + bx0, (ci / crop.width as usize) as u32 + by0);
+        let i = (v * k.width + u) as usize;
+        if mask.0.data[i] != id || !depth.data[i].is_finite() {
+            continue;
+        }
+        a.push([(u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy]);
         z_mesh.push(f.depth as f64);
         d.push(depth.data[i] as f64);
     }
@@ -193,6 +232,19 @@ fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &Bo
         mesh_extent[kk] = hi - lo;
         hulls[kk] = hull(a.iter().zip(&d).map(|(a, d)| [a[kk] * d, a[kk]]).collect());
     }
+    let mut tails = [[0.0; 6]; 2];
+    for (kk, t) in tails.iter_mut().enumerate() {
+        let mut order: Vec<usize> = (0..a.len()).collect();
+        order.sort_by(|&i, &j| a[i][kk].total_cmp(&a[j][kk]));
+        let m = ((order.len() as f64 * TAIL).ceil() as usize).clamp(1, order.len());
+        let mean = |idx: &[usize]| {
+            let n = idx.len() as f64;
+            let f = |g: &dyn Fn(usize) -> f64| idx.iter().map(|&i| g(i)).sum::<f64>() / n;
+            [f(&|i| a[i][kk] * z_mesh[i]), f(&|i| a[i][kk] * d[i]), f(&|i| a[i][kk])]
+        };
+        let (lo, hi) = (mean(&order[..m]), mean(&order[order.len() - m..]));
+        *t = [hi[0], hi[1], hi[2], lo[0], lo[1], lo[2]];
+    }
     let mut sums = [0.0; 6];
     for (z, dd) in z_mesh.iter().zip(&d) {
         sums[0] += 1.0;
@@ -202,7 +254,7 @@ fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &Bo
         sums[4] += z * dd;
         sums[5] += z * z;
     }
-    Some(Observation { frame, track, a, z_mesh, d, mesh_extent, hulls, sums })
+    Some(Observation { frame, track, a, z_mesh, d, mesh_extent, hulls, sums, tails })
 }
 
 #[cfg(test)]
@@ -214,7 +266,7 @@ mod tests {
         let pts: Vec<[f64; 2]> = (0..200).map(|i| { let t = i as f64 * 0.37; [t.sin() * (1.0 + 0.3 * t.cos()), (t * 1.3).cos()] }).collect();
         let h = hull(pts.clone());
         assert!(h.len() < pts.len());
-        let obs = Observation { frame: 0, track: 0, a: vec![], z_mesh: vec![], d: vec![], mesh_extent: [0.0; 2], hulls: [h.clone(), h], sums: [0.0; 6] };
+        let obs = Observation { frame: 0, track: 0, a: vec![], z_mesh: vec![], d: vec![], mesh_extent: [0.0; 2], hulls: [h.clone(), h], sums: [0.0; 6], tails: [[0.0; 6]; 2] };
         for (s, o) in [(1.0, 0.0), (0.7, -0.4), (1.3, 2.0)] {
             let vals: Vec<f64> = pts.iter().map(|p| s * p[0] + o * p[1]).collect();
             let brute = vals.iter().cloned().fold(f64::MIN, f64::max) - vals.iter().cloned().fold(f64::MAX, f64::min);

@@ -43,6 +43,10 @@ impl Fragment {
 pub struct Raster {
     pub intrinsics: Intrinsics,
     pub near_m: f32,
+    /// Skip triangles whose projected area has this sign (`Some(true)`: positive). For closed,
+    /// consistently wound meshes such as bodies, culling the back faces halves the work and
+    /// changes nothing in the result.
+    pub cull_positive_area: Option<bool>,
     pub fragments: Grid<Fragment>,
 }
 
@@ -70,7 +74,7 @@ const MAX_PIXELS: f32 = 1.0e6;
 
 impl Raster {
     pub fn new(intrinsics: Intrinsics) -> Self {
-        Self { intrinsics, near_m: 0.05, fragments: Grid::new(intrinsics.width, intrinsics.height, Fragment::EMPTY) }
+        Self { intrinsics, near_m: 0.05, cull_positive_area: None, fragments: Grid::new(intrinsics.width, intrinsics.height, Fragment::EMPTY) }
     }
 
     pub fn clear(&mut self) {
@@ -81,30 +85,49 @@ impl Raster {
     pub fn draw(&mut self, vertices_in_cam: &[DVec3], triangles: &[[u32; 3]], object: u32) {
         let k = self.intrinsics;
         let near = self.near_m;
+        let cull = self.cull_positive_area;
         let verts: Vec<Vec3> = vertices_in_cam.iter().map(|v| v.as_vec3()).collect();
-        let setups: Vec<Setup> = triangles
-            .par_iter()
+        // Chunks of triangles per task: one output vector per chunk, not per triangle.
+        const CHUNK: usize = 4096;
+        let chunks: Vec<Vec<Setup>> = triangles
+            .par_chunks(CHUNK)
             .enumerate()
-            .flat_map_iter(|(ti, tri)| {
-                let mut out = Vec::new();
-                let corner = |i: usize| verts.get(tri[i] as usize).copied();
-                if let (Some(a), Some(b), Some(c)) = (corner(0), corner(1), corner(2)) {
-                    clip_and_setup(&k, near, [a, b, c], ti as u32, &mut out);
+            .map(|(c, tris)| {
+                let mut out = Vec::with_capacity(tris.len());
+                for (j, tri) in tris.iter().enumerate() {
+                    let corner = |i: usize| verts.get(tri[i] as usize).copied();
+                    if let (Some(a), Some(b), Some(cc)) = (corner(0), corner(1), corner(2)) {
+                        let before = out.len();
+                        clip_and_setup(&k, near, [a, b, cc], (c * CHUNK + j) as u32, &mut out);
+                        if let Some(positive) = cull {
+                            if out.len() > before && (out[before].area > 0) == positive {
+                                out.truncate(before);
+                            }
+                        }
+                    }
                 }
                 out
             })
             .collect();
+        let setups: Vec<Setup> = chunks.concat();
         if setups.is_empty() {
             return;
         }
         let width = self.fragments.width as usize;
-        self.fragments.data.par_chunks_mut(BAND_ROWS * width).enumerate().for_each(|(band, rows)| {
+        // Bin the triangles by band, so each band walks only its own.
+        let bands = (self.fragments.height as usize).div_ceil(BAND_ROWS);
+        let mut bins: Vec<Vec<u32>> = vec![Vec::new(); bands];
+        for (i, s) in setups.iter().enumerate() {
+            let (b0, b1) = (s.min_y.max(0) as usize / BAND_ROWS, (s.max_y.max(0) as usize / BAND_ROWS).min(bands - 1));
+            for bin in &mut bins[b0..=b1] {
+                bin.push(i as u32);
+            }
+        }
+        self.fragments.data.par_chunks_mut(BAND_ROWS * width).zip(bins.par_iter()).enumerate().for_each(|(band, (rows, bin))| {
             let y0 = (band * BAND_ROWS) as i32;
             let y1 = y0 + (rows.len() / width) as i32 - 1;
-            for s in &setups {
-                if s.max_y < y0 || s.min_y > y1 {
-                    continue;
-                }
+            for &i in bin {
+                let s = &setups[i as usize];
                 scan(s, rows, width, y0.max(s.min_y), y1.min(s.max_y), object);
             }
         });
@@ -138,19 +161,22 @@ fn clip_and_setup(k: &Intrinsics, near: f32, v: [Vec3; 3], triangle: u32, out: &
         return;
     }
     // Sutherland–Hodgman against z = near: a polygon of 3 or 4 vertices, fanned into triangles.
-    let mut poly: Vec<(Vec3, Vec3)> = Vec::with_capacity(4);
+    let mut poly = [(Vec3::ZERO, Vec3::ZERO); 4];
+    let mut n = 0;
     for i in 0..3 {
         let j = (i + 1) % 3;
         let (a, b) = ((v[i], bary[i]), (v[j], bary[j]));
         if inside[i] {
-            poly.push(a);
+            poly[n] = a;
+            n += 1;
         }
         if inside[i] != inside[j] {
             let t = (near - a.0.z) / (b.0.z - a.0.z);
-            poly.push((a.0.lerp(b.0, t), a.1.lerp(b.1, t)));
+            poly[n] = (a.0.lerp(b.0, t), a.1.lerp(b.1, t));
+            n += 1;
         }
     }
-    for i in 1..poly.len().saturating_sub(1) {
+    for i in 1..n.saturating_sub(1) {
         push_setup(k, [poly[0].0, poly[i].0, poly[i + 1].0], [poly[0].1, poly[i].1, poly[i + 1].1], triangle, out);
     }
 }

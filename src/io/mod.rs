@@ -8,3 +8,4 @@ pub mod folders;
 pub mod images;
 pub mod npz;
 pub mod tum;
+pub mod video;

@@ -1,7 +1,6 @@
 //! What `synchmr run` accepts: a sequence folder (docs/FORMAT.md; from `synchmr synth` or a user,
 //! possibly with priors), or a folder of images (PNG/JPEG, sorted by name, all the same size).
-//! Video files need the ffmpeg decoder, which is not part of this build yet: they are refused
-//! with a message that says so.
+//! Or a video file (mp4, mov, mkv, …), decoded with FFmpeg.
 
 use std::path::{Path, PathBuf};
 
@@ -11,14 +10,13 @@ use crate::io::folders::{Sequence, SEQUENCE_MANIFEST};
 pub enum Input {
     Sequence(Sequence),
     Images { dir: PathBuf, files: Vec<PathBuf> },
+    Video(PathBuf),
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum InputError {
     #[error("{0}: does not exist")]
     Missing(PathBuf),
-    #[error("{0}: a video file; video decoding (ffmpeg) is not part of this build yet — give a sequence folder or a folder of images")]
-    Video(PathBuf),
     #[error("{0}: not a sequence folder (no sequence.json) and has no .png/.jpg images")]
     Empty(PathBuf),
     #[error("{0}: not a folder or a video file synchmr reads")]
@@ -42,7 +40,7 @@ impl Input {
             return Err(InputError::Missing(path.into()));
         }
         if path.is_file() {
-            return Err(if has_ext(path, &VIDEO_EXTENSIONS) { InputError::Video(path.into()) } else { InputError::Unknown(path.into()) });
+            return if has_ext(path, &VIDEO_EXTENSIONS) { Ok(Input::Video(path.into())) } else { Err(InputError::Unknown(path.into())) };
         }
         if path.join(SEQUENCE_MANIFEST).is_file() {
             return Ok(Input::Sequence(Sequence::open(path)?));
@@ -60,6 +58,7 @@ impl Input {
         match self {
             Input::Sequence(s) => &s.root,
             Input::Images { dir, .. } => dir,
+            Input::Video(p) => p,
         }
     }
 
@@ -67,14 +66,14 @@ impl Input {
     pub fn priors_source(&self) -> Option<String> {
         match self {
             Input::Sequence(s) => s.manifest.priors.as_ref().map(|p| p.source.clone()),
-            Input::Images { .. } => None,
+            Input::Images { .. } | Input::Video(_) => None,
         }
     }
 
     pub fn sequence(&self) -> Option<&Sequence> {
         match self {
             Input::Sequence(s) => Some(s),
-            Input::Images { .. } => None,
+            Input::Images { .. } | Input::Video(_) => None,
         }
     }
 }

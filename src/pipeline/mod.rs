@@ -180,6 +180,7 @@ impl Pipeline {
         let frames = match &self.input {
             Input::Sequence(s) => if self.config.decode.max_frames == 0 { s.frame_count() } else { s.frame_count().min(self.config.decode.max_frames) },
             Input::Images { files, .. } => if self.config.decode.max_frames == 0 { files.len() } else { files.len().min(self.config.decode.max_frames) },
+            Input::Video(_) => 0,
         };
         for s in StageId::ALL {
             let sources = match s {
@@ -219,8 +220,8 @@ impl Pipeline {
     pub fn run(&self, from: Option<StageId>, events: Arc<dyn Fn(Event) + Send + Sync>, cancel: Arc<AtomicBool>) -> Result<RunReport, PipelineError> {
         let start = Instant::now();
         std::fs::create_dir_all(&self.out).map_err(|source| PipelineError::Io { path: self.out.clone(), source })?;
-        let label = stages::prior_label(&self.input, self.config.priors.source).map_err(|source| PipelineError::Stage { stage: "depth", source })?;
-        let first = self.input.sequence().map(|s| s.intrinsics());
+        // Checked again by the prior stages, which fail with the reason; decode runs regardless.
+        let label = stages::prior_label(&self.input, self.config.priors.source).unwrap_or("none");
         // The manifest and the parameters first, so the folder can be opened whatever happens next.
         let cfg_path = self.out.join(CONFIG_FILE);
         crate::io::atomic::write_bytes(&cfg_path, self.config.to_toml().as_bytes()).map_err(|source| PipelineError::Io { path: cfg_path, source })?;
@@ -273,7 +274,7 @@ impl Pipeline {
             let record = StageRecord { stage: s.name().into(), version: s.version(), key: keys[&s].clone(), params: s.params(&self.config), inputs, files: vec![], seconds, summary: summary.clone() };
             cache::seal(&dir, record).map_err(|source| PipelineError::Io { path: dir.clone(), source })?;
             if s == StageId::Decode {
-                self.write_manifest(label, first)?;
+                self.write_manifest(label)?;
             }
             let frames = stages::read_decode_info(&self.out).ok().map(|i| i.frames as f64 / seconds.max(1e-9));
             events(Event::Finished { stage: s, seconds, cached: false });
@@ -284,7 +285,7 @@ impl Pipeline {
         Ok(report)
     }
 
-    fn write_manifest(&self, priors: &str, _seq_k: Option<crate::core::Intrinsics>) -> Result<(), PipelineError> {
+    fn write_manifest(&self, priors: &str) -> Result<(), PipelineError> {
         let info = stages::read_decode_info(&self.out).map_err(|source| PipelineError::Stage { stage: "decode", source })?;
         let input = std::fs::canonicalize(self.input.path()).unwrap_or_else(|_| self.input.path().to_owned());
         let body_model = self.input.sequence().map_or("bundled".to_owned(), |s| if s.manifest.body_model == "bundled" { "bundled".to_owned() } else { s.root.join(&s.manifest.body_model).display().to_string() });

@@ -110,12 +110,17 @@ pub fn decode_sources(input: &Input, config: &Config) -> Vec<PathBuf> {
             v
         }
         Input::Images { files, .. } => files.iter().take(count(files.len(), config.decode.max_frames)).cloned().collect(),
+        Input::Video(p) => vec![p.clone()],
     }
 }
 
 pub fn decode(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     let long = ctx.config.decode.long_side;
+    if let Input::Video(path) = ctx.input {
+        return decode_video(ctx, path);
+    }
     let (paths, fps, k_in, kind): (Vec<PathBuf>, f64, Option<Intrinsics>, &str) = match ctx.input {
+        Input::Video(_) => unreachable!("handled above"),
         Input::Sequence(s) => ((0..count(s.frame_count(), ctx.config.decode.max_frames)).map(|i| s.frame_path(i)).collect(), s.manifest.fps, Some(s.intrinsics()), "sequence"),
         Input::Images { files, .. } => (files.iter().take(count(files.len(), ctx.config.decode.max_frames)).cloned().collect(), ctx.config.decode.fps, None, "images"),
     };
@@ -141,6 +146,26 @@ pub fn decode(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     let info = DecodeInfo { frames: paths.len(), fps, intrinsics: k, input_size: [w0, h0], source_kind: kind.into() };
     crate::io::folders::write_json(&ctx.dir.join(DECODE_INFO), &info)?;
     Ok(serde_json::json!({ "frames": info.frames, "width": w, "height": h }))
+}
+
+fn decode_video(ctx: &Ctx<'_>, path: &Path) -> Result<serde_json::Value, StageError> {
+    let long = ctx.config.decode.long_side;
+    let (mut out_w, mut out_h) = (0, 0);
+    let (info, frames) = crate::io::video::decode(path, ctx.config.decode.max_frames, |w, h| working_size(w, h, long), |i, img| {
+        ctx.progress.check().map_err(|_| "cancelled".to_owned())?;
+        (out_w, out_h) = (img.width, img.height);
+        images::write_rgb(&ctx.dir.join("frames").join(frame_file(i, "png")), &img).map_err(|e| e.to_string())?;
+        ctx.progress.step(0.5, &format!("frame {}", i + 1));
+        Ok(())
+    })
+    .map_err(|e| match e {
+        crate::io::video::VideoError::Consumer(m) if m == "cancelled" => StageError::Cancelled,
+        e => StageError::Input(e.to_string()),
+    })?;
+    let k = Intrinsics::default_for(out_w, out_h);
+    let decode_info = DecodeInfo { frames, fps: info.fps, intrinsics: k, input_size: [info.width, info.height], source_kind: "video".into() };
+    crate::io::folders::write_json(&ctx.dir.join(DECODE_INFO), &decode_info)?;
+    Ok(serde_json::json!({ "frames": frames, "width": out_w, "height": out_h, "fps": info.fps }))
 }
 
 /// Resolves `auto` and checks that the input can provide the priors asked for. Returns the label

@@ -43,7 +43,7 @@ pub struct DepthPriorConfig {
 
 impl Default for DepthPriorConfig {
     fn default() -> Self {
-        Self { scale_range: [0.6, 1.6], offset_range_m: [-1.5, 1.5], target_rel: [0.26, 0.34], target_delta1: [0.45, 0.65], warp_amplitude: 0.06, drift_per_frame: 0.003, noise_rel: 0.02 }
+        Self { scale_range: [0.6, 1.6], offset_range_m: [-0.5, 0.5], target_rel: [0.25, 0.35], target_delta1: [0.45, 0.65], warp_amplitude: 0.1, drift_per_frame: 0.003, noise_rel: 0.02 }
     }
 }
 

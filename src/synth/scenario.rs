@@ -52,7 +52,8 @@ impl Scenario {
         match self {
             Scenario::Orbit => 2,
             Scenario::Pan => 2,
-            Scenario::Selfie => 1,
+            // The walker at arm's length, and someone in the background.
+            Scenario::Selfie => 2,
             Scenario::Crowd => 4,
             Scenario::Long => 2,
         }
@@ -189,7 +190,6 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
     let mut rng = rng_for(seed, 0xCA3E4A, scenario as u64, 0);
     let duration = frames as f64 / fps;
     let (hx, hz) = (scene.size.x / 2.0 - 1.3, scene.size.z / 2.0 - 1.3);
-    let free = |rng: &mut rand_chacha::ChaCha8Rng| DVec2::new(rng.random_range(-hx..hx), rng.random_range(-hz..hz));
     let mut persons = Vec::new();
     match scenario {
         Scenario::Selfie => {
@@ -197,9 +197,15 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
             let a = DVec2::new(-hx * 0.8, rng.random_range(-hz * 0.3..hz * 0.3));
             let b = DVec2::new(hx * 0.8, a.y + rng.random_range(-0.5..0.5));
             persons.push(Person::new(seed, 0, vec![a, b], duration, 0.0));
+            // Bystanders behind the walker, in the camera's view (it looks back along the walk),
+            // 2.5–4 m further and a metre or two to the side, strolling across.
             for i in 1..people {
-                let (a, b) = (free(&mut rng), free(&mut rng));
-                persons.push(Person::new(seed, i as u64, vec![a, b], duration, 0.3));
+                let dir = (b - a).normalize();
+                let side = DVec2::new(-dir.y, dir.x) * rng.random_range(1.0..2.0) * if i % 2 == 1 { 1.0 } else { -1.0 };
+                let back = a + dir * rng.random_range(0.5..1.5) + side;
+                let across = back + DVec2::new(-dir.y, dir.x) * -side.dot(DVec2::new(-dir.y, dir.x)).signum() * 1.5;
+                let clamp = |p: DVec2| DVec2::new(p.x.clamp(-hx, hx), p.y.clamp(-hz, hz));
+                persons.push(Person::new(seed, i as u64, vec![clamp(back), clamp(across)], duration, 0.5));
             }
         }
         Scenario::Crowd => {
