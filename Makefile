@@ -22,6 +22,7 @@ BIN := $(CARGO_TARGET_DIR)/release/synchmr
 demo: build
 	$(BIN) synth --scenario orbit --seed 1 --out demo/orbit
 	$(BIN) eval --priors demo/orbit
+	$(BIN) run demo/orbit --out demo/orbit-out
 
 # Regenerates the pictures in screenshots/ (README, issues).
 screenshots: build
