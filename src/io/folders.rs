@@ -108,6 +108,23 @@ fn person_files(dir: &Path) -> Result<Vec<(u32, PathBuf)>, FolderError> {
     Ok(out)
 }
 
+/// Reads a folder's manifest and checks its `format` and `version`; `what` names the folder kind.
+fn open_manifest<T: serde::de::DeserializeOwned>(root: &Path, file: &str, format: &str, what: &str, get: impl Fn(&T) -> (&str, u32)) -> Result<(T, PathBuf), FolderError> {
+    let path = root.join(file);
+    if !path.is_file() {
+        return Err(FolderError::Manifest { path, what: format!("not found: {} is not a {what} folder (see docs/FORMAT.md)", root.display()) });
+    }
+    let m: T = read_json(&path)?;
+    let (found, version) = get(&m);
+    if found != format {
+        return Err(FolderError::Manifest { path, what: format!("`format` is {found:?}, expected {format:?}") });
+    }
+    if version != FORMAT_VERSION {
+        return Err(FolderError::Manifest { path, what: format!("`version` {version} is not supported (this build reads version {FORMAT_VERSION})") });
+    }
+    Ok((m, path))
+}
+
 fn read_tracks(dir: &Path) -> Result<Vec<BodyTrack>, FolderError> {
     person_files(dir)?.into_iter().map(|(id, p)| read_track(&p, id).map_err(FolderError::from)).collect()
 }
@@ -121,18 +138,8 @@ pub struct Sequence {
 
 impl Sequence {
     pub fn open(root: &Path) -> Result<Self, FolderError> {
-        let path = root.join(SEQUENCE_MANIFEST);
-        if !path.is_file() {
-            return Err(FolderError::Manifest { path, what: format!("not found: {} is not a sequence folder (see docs/FORMAT.md)", root.display()) });
-        }
-        let m: SequenceManifest = read_json(&path)?;
+        let (m, path) = open_manifest::<SequenceManifest>(root, SEQUENCE_MANIFEST, SEQUENCE_FORMAT, "sequence", |m| (&m.format, m.version))?;
         let bad = |what: String| FolderError::Manifest { path: path.clone(), what };
-        if m.format != SEQUENCE_FORMAT {
-            return Err(bad(format!("`format` is {:?}, expected {SEQUENCE_FORMAT:?}", m.format)));
-        }
-        if m.version != FORMAT_VERSION {
-            return Err(bad(format!("`version` {} is not supported (this build reads version {FORMAT_VERSION})", m.version)));
-        }
         if !(m.fps.is_finite() && m.fps > 0.0) {
             return Err(bad(format!("`fps` = {} must be a positive number", m.fps)));
         }
@@ -254,18 +261,8 @@ pub struct Reconstruction {
 
 impl Reconstruction {
     pub fn open(root: &Path) -> Result<Self, FolderError> {
-        let path = root.join(RECONSTRUCTION_MANIFEST);
-        if !path.is_file() {
-            return Err(FolderError::Manifest { path, what: format!("not found: {} is not a reconstruction folder (see docs/FORMAT.md)", root.display()) });
-        }
-        let m: ReconstructionManifest = read_json(&path)?;
+        let (m, path) = open_manifest::<ReconstructionManifest>(root, RECONSTRUCTION_MANIFEST, RECONSTRUCTION_FORMAT, "reconstruction", |m| (&m.format, m.version))?;
         let bad = |what: String| FolderError::Manifest { path: path.clone(), what };
-        if m.format != RECONSTRUCTION_FORMAT {
-            return Err(bad(format!("`format` is {:?}, expected {RECONSTRUCTION_FORMAT:?}", m.format)));
-        }
-        if m.version != FORMAT_VERSION {
-            return Err(bad(format!("`version` {} is not supported (this build reads version {FORMAT_VERSION})", m.version)));
-        }
         m.intrinsics.validate().map_err(|e| bad(format!("`intrinsics`: {e}")))?;
         Ok(Self { root: root.to_owned(), manifest: m })
     }

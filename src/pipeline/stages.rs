@@ -201,38 +201,33 @@ fn sequence_of<'a>(ctx: &'a Ctx<'_>) -> Result<&'a crate::io::folders::Sequence,
     ctx.input.sequence().ok_or_else(|| StageError::Input("priors can only be imported from a sequence folder".into()))
 }
 
-pub fn depth(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+/// Imports one prior file per decoded frame with `copy(sequence, frame, (w, h))`, in parallel.
+fn import_frames(ctx: &Ctx<'_>, copy: impl Fn(&crate::io::folders::Sequence, usize, (u32, u32)) -> Result<(), StageError> + Sync) -> Result<&'static str, StageError> {
     let label = prior_label(ctx.input, ctx.config.priors.source)?;
     let seq = sequence_of(ctx)?;
     let info = read_decode_info(ctx.root)?;
-    let (w, h) = (info.intrinsics.width, info.intrinsics.height);
+    let size = (info.intrinsics.width, info.intrinsics.height);
     (0..info.frames).into_par_iter().try_for_each(|i| -> Result<(), StageError> {
         ctx.progress.check()?;
-        let d = seq.prior_depth(i)?;
-        images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &d.resize_nearest(w, h))?;
-        Ok(())
+        copy(seq, i, size)
     })?;
-    let kind = seq.manifest.priors.as_ref().map_or("metric-with-bias".to_owned(), |p| p.depth_kind.clone());
+    Ok(label)
+}
+
+pub fn depth(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+    let label = import_frames(ctx, |seq, i, (w, h)| Ok(images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &seq.prior_depth(i)?.resize_nearest(w, h))?))?;
+    let kind = sequence_of(ctx)?.manifest.priors.as_ref().map_or("metric-with-bias".to_owned(), |p| p.depth_kind.clone());
     Ok(serde_json::json!({ "priors": label, "depth_kind": kind }))
 }
 
 pub fn people(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
-    let label = prior_label(ctx.input, ctx.config.priors.source)?;
-    let seq = sequence_of(ctx)?;
-    let info = read_decode_info(ctx.root)?;
-    let (w, h) = (info.intrinsics.width, info.intrinsics.height);
-    (0..info.frames).into_par_iter().try_for_each(|i| -> Result<(), StageError> {
-        ctx.progress.check()?;
-        let m = seq.prior_masks(i)?;
-        images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(m.0.resize_nearest(w, h)))?;
-        Ok(())
-    })?;
+    let label = import_frames(ctx, |seq, i, (w, h)| Ok(images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(seq.prior_masks(i)?.0.resize_nearest(w, h)))?))?;
     Ok(serde_json::json!({ "priors": label }))
 }
 
 pub fn bodies(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     let label = prior_label(ctx.input, ctx.config.priors.source)?;
-    let seq = sequence_of(ctx)?;
+    sequence_of(ctx)?;
     let info = read_decode_info(ctx.root)?;
     let mut tracks = 0;
     for (n, path) in prior_sources(ctx.input, "bodies", info.frames).iter().enumerate() {
@@ -246,7 +241,6 @@ pub fn bodies(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         write_track(&ctx.dir.join("bodies").join(format!("person_{:02}.npz", t.id)), &t)?;
         tracks += 1;
     }
-    let _ = seq;
     Ok(serde_json::json!({ "priors": label, "tracks": tracks }))
 }
 
