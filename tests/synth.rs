@@ -69,6 +69,7 @@ fn truth_is_consistent_with_itself() {
     errors.sort_by(f64::total_cmp);
     assert!(errors.len() > 1500, "{} pixels checked", errors.len());
     let (median, p95) = (errors[errors.len() / 2], errors[errors.len() * 95 / 100]);
+    println!("reprojection of {} static pixels, frame {i} → {j}: median {median:.4} px, 95th percentile {p95:.4} px", errors.len());
     assert!(median < 0.05 && p95 < 0.5, "reprojection error: median {median} px, 95th percentile {p95} px");
 
     // Masks are exactly the pixels where each body, rendered alone from its true parameters, is
