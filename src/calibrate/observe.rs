@@ -115,7 +115,9 @@ fn hull(mut pts: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
 }
 
 /// Gathers S_nt for every frame and every body track that has parameters in that frame.
-/// `excluded` frames (marked bad by the user) give no observations.
+/// `excluded` frames (marked bad by the user) give no observations; `edge_reject` is
+/// `CalibrateParams::edge_reject`.
+#[allow(clippy::too_many_arguments)]
 pub fn observe(
     k: &Intrinsics,
     depth: &[DepthMap],

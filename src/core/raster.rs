@@ -99,10 +99,11 @@ impl Raster {
                     if let (Some(a), Some(b), Some(cc)) = (corner(0), corner(1), corner(2)) {
                         let before = out.len();
                         clip_and_setup(&k, near, [a, b, cc], (c * CHUNK + j) as u32, &mut out);
-                        if let Some(positive) = cull {
-                            if out.len() > before && (out[before].area > 0) == positive {
-                                out.truncate(before);
-                            }
+                        if let Some(positive) = cull
+                            && out.len() > before
+                            && (out[before].area > 0) == positive
+                        {
+                            out.truncate(before);
                         }
                     }
                 }

@@ -30,7 +30,7 @@ impl ErrorStats {
         sorted.sort_by(f64::total_cmp);
         let mid = sorted.len() / 2;
         // numpy's median: the mean of the two middle values for an even count.
-        let median = if sorted.len() % 2 == 0 { 0.5 * (sorted[mid - 1] + sorted[mid]) } else { sorted[mid] };
+        let median = if sorted.len().is_multiple_of(2) { 0.5 * (sorted[mid - 1] + sorted[mid]) } else { sorted[mid] };
         Self {
             rmse: (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
             mean: errors.iter().sum::<f64>() / n,
@@ -206,8 +206,8 @@ pub fn accel_error(pred: &JointSeq, gt: &JointSeq) -> f64 {
 pub fn jitter(pred: &JointSeq, fps: f64) -> f64 {
     let mut vals = Vec::new();
     for t in 0..pred.len().saturating_sub(3) {
-        for j in 0..pred[t].len() {
-            let d3 = pred[t + 3][j] - 3.0 * pred[t + 2][j] + 3.0 * pred[t + 1][j] - pred[t][j];
+        for (j, p0) in pred[t].iter().enumerate() {
+            let d3 = pred[t + 3][j] - 3.0 * pred[t + 2][j] + 3.0 * pred[t + 1][j] - *p0;
             vals.push(d3.length() * fps.powi(3));
         }
     }

@@ -161,9 +161,12 @@ pub fn check_shape(path: &Path, key: &str, shape: &[usize], expected: &[Option<u
     Err(NpzError::Shape { path: path.to_owned(), key: key.to_owned(), found: shape.to_vec(), expected: format!("({text})") })
 }
 
+/// Writes one array into an open archive.
+type Entry = Box<dyn FnOnce(&mut NpzWriter<File>) -> Result<(), String>>;
+
 /// Collects arrays and writes them as one compressed archive, atomically (temp file + rename).
 pub struct NpzOut {
-    entries: Vec<Box<dyn FnOnce(&mut NpzWriter<File>) -> Result<(), String>>>,
+    entries: Vec<Entry>,
 }
 
 impl Default for NpzOut {
