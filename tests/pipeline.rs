@@ -213,3 +213,19 @@ fn video_input_is_decoded_to_working_frames_and_broken_videos_are_named() {
         assert!(e.contains("stage decode") && e.contains(what), "{e}");
     }
 }
+
+#[test]
+fn the_documented_defaults_are_the_defaults() {
+    let doc = std::fs::read_to_string("docs/CONFIG.md").unwrap();
+    let block = doc.split("```toml").nth(1).and_then(|b| b.split("```").next()).expect("a toml block in docs/CONFIG.md");
+    let parsed = Config::from_sources(&[("docs/CONFIG.md".into(), block.into())], &[]).unwrap();
+    assert_eq!(parsed, Config::default());
+    // And every default key is documented (a new key must be added to the page).
+    let table: toml::Table = block.parse().unwrap();
+    let defaults = toml::Table::try_from(Config::default()).unwrap();
+    for (section, keys) in &defaults {
+        for key in keys.as_table().unwrap().keys() {
+            assert!(table.get(section).and_then(|t| t.get(key)).is_some(), "{section}.{key} is not in docs/CONFIG.md");
+        }
+    }
+}
