@@ -237,22 +237,6 @@ impl Problem<'_> {
     }
 }
 
-impl CostFunction for Problem<'_> {
-    type Param = Vec<f64>;
-    type Output = f64;
-    fn cost(&self, x: &Self::Param) -> Result<f64, argmin::core::Error> {
-        Ok(self.eval(x).0.total)
-    }
-}
-
-impl Gradient for Problem<'_> {
-    type Param = Vec<f64>;
-    type Gradient = Vec<f64>;
-    fn gradient(&self, x: &Self::Param) -> Result<Vec<f64>, argmin::core::Error> {
-        Ok(self.eval(x).1)
-    }
-}
-
 /// The least-squares (s, o) of E_depth alone, from the sufficient statistics: the starting point.
 fn closed_form(obs: &[&Observation]) -> (f64, f64) {
     let mut t = [0.0; 6];
@@ -281,14 +265,14 @@ fn solve(problem: &Problem<'_>, x0: Vec<f64>) -> Result<(Vec<f64>, u64), Calibra
     Ok((best, state.get_iter()))
 }
 
-/// argmin takes the problem by value; this forwards to a borrowed one.
+/// argmin takes its problem by value; the caller keeps the problem, so argmin gets a borrow.
 struct ProblemRef<'a, 'b>(&'a Problem<'b>);
 
 impl CostFunction for ProblemRef<'_, '_> {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, x: &Self::Param) -> Result<f64, argmin::core::Error> {
-        self.0.cost(x)
+        Ok(self.0.eval(x).0.total)
     }
 }
 
@@ -296,7 +280,7 @@ impl Gradient for ProblemRef<'_, '_> {
     type Param = Vec<f64>;
     type Gradient = Vec<f64>;
     fn gradient(&self, x: &Self::Param) -> Result<Vec<f64>, argmin::core::Error> {
-        self.0.gradient(x)
+        Ok(self.0.eval(x).1)
     }
 }
 

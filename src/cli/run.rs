@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use synchmr::eval::report::evaluate;
 use synchmr::io::folders::{write_json, Reconstruction};
@@ -109,9 +109,6 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     if let Some(m) = metrics {
         println!("\nagainst the ground truth (written to {}):", a.out.join("metrics.json").display());
         print!("{}", m.table());
-    }
-    if report.stages.is_empty() {
-        bail!("no stage ran");
     }
     Ok(ExitCode::SUCCESS)
 }

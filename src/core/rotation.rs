@@ -72,16 +72,6 @@ pub fn angle_between(a: DQuat, b: DQuat) -> f64 {
     2.0 * DVec3::new(d.x, d.y, d.z).length().atan2(d.w.abs())
 }
 
-/// SO(3) exponential map: rotation matrix of a rotation vector (same as Rodrigues).
-pub fn so3_exp(omega: DVec3) -> DMat3 {
-    matrix_from_axis_angle(omega)
-}
-
-/// SO(3) logarithm: rotation vector of a rotation matrix.
-pub fn so3_log(m: DMat3) -> DVec3 {
-    axis_angle_from_matrix(m)
-}
-
 /// The skew-symmetric matrix [v]× with [v]× w = v × w.
 pub fn skew(v: DVec3) -> DMat3 {
     DMat3::from_cols(DVec3::new(0.0, v.z, -v.y), DVec3::new(-v.z, 0.0, v.x), DVec3::new(v.y, -v.x, 0.0))

@@ -178,8 +178,8 @@ impl Pipeline {
     pub fn keys(&self) -> Result<BTreeMap<StageId, String>, PipelineError> {
         let mut keys = BTreeMap::new();
         let frames = match &self.input {
-            Input::Sequence(s) => if self.config.decode.max_frames == 0 { s.frame_count() } else { s.frame_count().min(self.config.decode.max_frames) },
-            Input::Images { files, .. } => if self.config.decode.max_frames == 0 { files.len() } else { files.len().min(self.config.decode.max_frames) },
+            Input::Sequence(s) => stages::count(s.frame_count(), self.config.decode.max_frames),
+            Input::Images { files, .. } => stages::count(files.len(), self.config.decode.max_frames),
             Input::Video(_) => 0,
         };
         for s in StageId::ALL {
@@ -229,6 +229,8 @@ impl Pipeline {
         let mut reports = Vec::new();
         let mut model: Option<BodyModel> = None;
         let mut forced = false;
+        // The decoded frame count, for frames/s; known once decode is done or cached.
+        let mut frames: Option<f64> = None;
         for s in StageId::ALL {
             forced |= from == Some(s);
             let dir = self.stage_dir(s);
@@ -276,9 +278,11 @@ impl Pipeline {
             if s == StageId::Decode {
                 self.write_manifest(label)?;
             }
-            let frames = stages::read_decode_info(&self.out).ok().map(|i| i.frames as f64 / seconds.max(1e-9));
+            if frames.is_none() {
+                frames = stages::read_decode_info(&self.out).ok().map(|i| i.frames as f64);
+            }
             events(Event::Finished { stage: s, seconds, cached: false });
-            reports.push(StageReport { stage: s, ran: true, seconds, frames_per_s: frames, summary });
+            reports.push(StageReport { stage: s, ran: true, seconds, frames_per_s: frames.map(|n| n / seconds.max(1e-9)), summary });
         }
         let report = RunReport { stages: reports, seconds: start.elapsed().as_secs_f64(), peak_rss_mb: peak_rss_mb(), priors: label.into() };
         write_json(&self.out.join("report.json"), &report)?;

@@ -97,7 +97,8 @@ fn resize_rgb(img: &crate::core::RgbImage, w: u32, h: u32) -> crate::core::RgbIm
     Grid { width: w, height: h, data: out.pixels().map(|p| p.0).collect() }
 }
 
-fn count(frames: usize, max: usize) -> usize {
+/// How many of `frames` frames are used with `decode.max_frames = max` (0 = all).
+pub fn count(frames: usize, max: usize) -> usize {
     if max == 0 { frames } else { frames.min(max) }
 }
 
@@ -257,8 +258,7 @@ pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, 
     let depth: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_depth(&ctx.stage("depth").join("depth").join(frame_file(i, "npy")))).collect::<Result<_, _>>()?;
     let masks: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(i, "png")))).collect::<Result<_, _>>()?;
     let bodies = read_bodies(ctx.root)?;
-    let observe_progress = ctx.progress.clone();
-    let obs = calibrate::observe(&info.intrinsics, &depth, &masks, &bodies, model, &[], ctx.config.calibrate.edge_reject, &observe_progress).map_err(|e| match e {
+    let obs = calibrate::observe(&info.intrinsics, &depth, &masks, &bodies, model, &[], ctx.config.calibrate.edge_reject, ctx.progress).map_err(|e| match e {
         calibrate::ObserveError::Cancelled => StageError::Cancelled,
         e => StageError::Calibrate(e.into()),
     })?;

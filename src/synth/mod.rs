@@ -244,9 +244,9 @@ pub fn generate(options: SynthOptions, out: &Path, progress: &(dyn Fn(usize, usi
     write_json(&out.join("gt/depth_prior_truth.json"), &serde_json::json!({ "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "note": "D* = scale * D + offset_m, before warp, drift and noise" }))?;
 
     let mid = o.frames / 2;
-    let mid_truth = world.render_frame(mid);
+    let (mid_rgb, mid_masks) = (images::read_rgb(&out.join("frames").join(frame_file(mid, "png")))?, images::read_instance_mask(&out.join("gt/masks").join(frame_file(mid, "png")))?);
     let paths: Vec<Vec<DVec3>> = (0..n_people).map(|n| frames.iter().map(|f| f.joints_world[n][0]).collect()).collect();
-    let left = preview::overlay_masks(&mid_truth.rendered.rgb, &mid_truth.rendered.masks);
+    let left = preview::overlay_masks(&mid_rgb, &mid_masks);
     let right = preview::top_view(&world.scene, &world.motion.world_from_cam, &paths, o.height);
     images::write_rgb(&out.join("preview.png"), &preview::side_by_side(&left, &right))?;
 

@@ -21,6 +21,12 @@ use crate::body::BodyModel;
 use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
 use crate::core::{BodyParams, DepthMap, InstanceMask};
 
+/// A zero-mean normal with standard deviation `std` (negative or NaN configured values give 0).
+fn normal(std: f64) -> Normal<f64> {
+    let std = if std.is_finite() { std.max(0.0) } else { 0.0 };
+    Normal::new(0.0, std).unwrap_or_else(|_| Normal::new(0.0, 0.0).expect("a zero std is valid"))
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DepthPriorConfig {
@@ -174,7 +180,7 @@ pub fn draw_depth_truth(cfg: &DepthPriorConfig, seed: u64, frames: usize, gt_dep
         }
     }
     let Some((_, mut truth)) = best else { unreachable!("10 000 draws were made") };
-    let step = Normal::new(0.0, cfg.drift_per_frame.max(0.0)).unwrap_or(Normal::new(0.0, 0.0).expect("zero std is valid"));
+    let step = normal(cfg.drift_per_frame);
     let mut d = 0.0;
     for _ in 0..frames {
         truth.drift.push(d);
@@ -193,7 +199,7 @@ impl DepthTruth {
 
 /// The depth prior of one frame.
 pub fn depth_prior(cfg: &DepthPriorConfig, truth: &DepthTruth, seed: u64, frame: usize, gt: &DepthMap) -> DepthMap {
-    let noise = Normal::new(0.0, cfg.noise_rel.max(0.0)).unwrap_or(Normal::new(0.0, 0.0).expect("zero std is valid"));
+    let noise = normal(cfg.noise_rel);
     let (w, h) = (gt.width as f64, gt.height as f64);
     let drift = 1.0 + truth.drift.get(frame).copied().unwrap_or(0.0);
     let mut out = gt.clone();
@@ -220,7 +226,7 @@ pub struct BodyNoise {
 
 pub fn body_track_noise(cfg: &BodyPriorConfig, seed: u64, track: usize) -> BodyNoise {
     let mut rng = rng_for(seed, 0xB0D7, track as u64, 0);
-    let n = |s: f64| Normal::new(0.0, s.max(0.0)).unwrap_or(Normal::new(0.0, 0.0).expect("zero std is valid"));
+    let n = normal;
     let mut shape_bias = [0.0; 10];
     for b in shape_bias.iter_mut().take(4) {
         *b = n(cfg.shape_bias_std).sample(&mut rng);
@@ -236,7 +242,7 @@ pub fn body_prior(cfg: &BodyPriorConfig, noise: &BodyNoise, model: &BodyModel, s
     if rng.random_bool(cfg.drop_rate.clamp(0.0, 1.0)) {
         return None;
     }
-    let n = |s: f64| Normal::new(0.0, s.max(0.0)).unwrap_or(Normal::new(0.0, 0.0).expect("zero std is valid"));
+    let n = normal;
     let mut p = truth_cam.clone();
     for (b, bias) in p.betas.iter_mut().zip(noise.shape_bias) {
         *b += bias + n(cfg.shape_noise_std).sample(&mut rng);
