@@ -9,6 +9,7 @@ pub mod eval;
 pub mod humans;
 pub mod export;
 pub mod io;
+pub mod onnx;
 pub mod pipeline;
 pub mod scene;
 pub mod slam;
