@@ -1,5 +1,6 @@
 //! Refinement (`optimize` backend) of 4 people × 300 frames: placed world-frame tracks with the
-//! per-frame depth noise of a body regressor. Target < 2 s on 2 cores.
+//! per-frame depth noise of a body regressor, without and with a scene (a floor of 250 000 static
+//! points at 2 cm under the people, as the scene stage's cloud gives). Target < 2 s on 2 cores.
 
 use std::f64::consts::TAU;
 
@@ -8,7 +9,8 @@ use glam::{DQuat, DVec3};
 use synchmr::body::motion::walk_pose;
 use synchmr::body::BodyModel;
 use synchmr::core::{BodyParams, BodyTrack, Se3};
-use synchmr::humans::refine::{refine_track, RefineParams};
+use synchmr::humans::contact::{up_from_bodies, Support};
+use synchmr::humans::refine::{refine_track, RefineParams, SceneConstraint};
 
 fn bench(c: &mut Criterion) {
     let model = BodyModel::bundled().expect("bundled model");
@@ -27,9 +29,15 @@ fn bench(c: &mut Criterion) {
         })
         .collect();
     let p = RefineParams::default();
+    let floor_y = tracks.iter().flat_map(|t| model.forward(&t.params[0], false).vertices).map(|v| v.y).fold(f64::INFINITY, f64::min);
+    let floor: Vec<DVec3> = (0..500 * 500).map(|i| DVec3::new(-5.0 + 0.02 * (i % 500) as f64, floor_y, -3.0 + 0.02 * (i / 500) as f64)).collect();
+    let up = up_from_bodies(&model, &tracks).expect("upright bodies");
+    let scene = SceneConstraint::new(&model, Support::new(floor.iter().copied(), up, 0.05));
     let mut g = c.benchmark_group("refine_4_people_300_frames");
     g.sample_size(10);
-    g.bench_function("optimize", |b| b.iter(|| tracks.iter().map(|t| refine_track(&model, t, &cams, &p).len()).sum::<usize>()));
+    g.bench_function("optimize", |b| b.iter(|| tracks.iter().map(|t| refine_track(&model, t, &cams, None, &p).0.len()).sum::<usize>()));
+    g.bench_function("optimize_with_scene", |b| b.iter(|| tracks.iter().map(|t| refine_track(&model, t, &cams, Some(&scene), &p).0.len()).sum::<usize>()));
+    g.bench_function("index_scene_cloud", |b| b.iter(|| Support::new(floor.iter().copied(), up, 0.05).is_empty()));
     g.finish();
 }
 

@@ -83,7 +83,7 @@ fn folders_with_known_errors(root: &Path) -> (PathBuf, PathBuf) {
     let k = Intrinsics::default_for(8, 6);
     write_json(
         &seq.join(folders::SEQUENCE_MANIFEST),
-        &SequenceManifest { format: folders::SEQUENCE_FORMAT.into(), version: 1, name: "known".into(), fps: 30.0, frame_count: n, intrinsics: k, body_model: "bundled".into(), ground_truth: true, priors: None },
+        &SequenceManifest { format: folders::SEQUENCE_FORMAT.into(), version: 1, name: "known".into(), fps: 30.0, frame_count: n, intrinsics: k, body_model: "bundled".into(), ground_truth: true, priors: None, floor: None },
     )
     .unwrap();
     let poses: Vec<Se3> = (0..n).map(|i| {

@@ -1,5 +1,8 @@
-//! People in the world: placement (paper §3.3.1) against the synthetic truth, and the `place`
-//! stage end to end.
+//! People in the world: placement (paper §3.3.1) against the synthetic truth, the `place` and
+//! `refine` stages end to end, and the `onnx` denoiser backend's plumbing on a model the test
+//! builds.
+
+mod common;
 
 use synchmr::body::BodyModel;
 use synchmr::humans::place::{place_track, PlaceParams};
@@ -56,10 +59,114 @@ fn refinement_lowers_the_world_errors_of_the_placed_bodies() {
         m["bodies"].clone()
     };
     let (placed, refined) = (metrics("none"), metrics("optimize"));
-    for key in ["wa_mpjpe_mm", "w_mpjpe100_mm", "accel_error_mm", "foot_sliding_mm"] {
+    for key in ["wa_mpjpe_mm", "w_mpjpe100_mm", "accel_error_mm", "foot_sliding_mm", "penetration_mm"] {
         let (b, a) = (placed[key].as_f64().unwrap(), refined[key].as_f64().unwrap());
         eprintln!("{key}: {b:.1} -> {a:.1}");
         assert!(a < b, "{key}: placed {b:.1}, refined {a:.1}");
     }
     assert!(refined["accel_error_mm"].as_f64().unwrap() < 0.2 * placed["accel_error_mm"].as_f64().unwrap());
+
+    // The onnx backend through the stage: a model whose P_β is 0.1 leaves every placed β + 0.1.
+    let model_path = dir.path().join("denoiser with spaces.onnx");
+    std::fs::write(&model_path, known_residual_denoiser([1.0, 0.0, 0.0, 0.0])).unwrap();
+    let config = Config::from_sources(&[], &["refine.backend=onnx".into(), format!("refine.onnx_model={}", model_path.display())]).unwrap();
+    Pipeline::new(&root, &out, config).unwrap().run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
+    let denoised = Reconstruction::open(&out).unwrap().bodies().unwrap();
+    let placed_tracks = synchmr::pipeline::stages::read_tracks_in(&out.join("stages/place/bodies")).unwrap();
+    assert_eq!(denoised.len(), placed_tracks.len());
+    for (d, p) in denoised.iter().zip(&placed_tracks) {
+        for (a, b) in d.params.iter().zip(&p.params) {
+            assert!(a.betas.iter().zip(&b.betas).all(|(x, y)| (x - y - 0.1).abs() < 1e-6));
+        }
+    }
+}
+
+/// A denoiser with the contract of docs/MODELS.md whose heads compute known residuals:
+/// P_Γ = (first scene point of the frame) − Γ, so Γ₁ is that point; P_Φ = `q` (wxyz) on every
+/// frame; P_θ = identity; P_β = 0.1 × valid.
+fn known_residual_denoiser(q: [f32; 4]) -> Vec<u8> {
+    use common::onnx_builder::{Graph, D};
+    let mut g = Graph::default();
+    let smpl = g.input("smpl", &[D::N(1), D::N(100), D::N(109)]);
+    let valid = g.input("valid", &[D::N(1), D::N(100)]);
+    let scene = g.input("scene", &[D::N(1), D::N(100), D::Sym("L"), D::N(7)]);
+    let slice = |g: &mut Graph, x: &str, starts: Vec<i64>, ends: Vec<i64>, axes: Vec<i64>| {
+        let (s, e, a) = (g.constant_i64(starts), g.constant_i64(ends), g.constant_i64(axes));
+        g.node("Slice", &[x, &s, &e, &a], vec![], None)
+    };
+    let zero = g.constant(&[1], vec![0.0]);
+    // d_transl = scene[:, :, 0, 0:3] − smpl[:, :, 106:109]
+    let first = slice(&mut g, &scene, vec![0, 0], vec![1, 3], vec![2, 3]);
+    let shape3 = g.constant_i64(vec![1, 100, 3]);
+    let first = g.node("Reshape", &[&first, &shape3], vec![], None);
+    let transl = slice(&mut g, &smpl, vec![106], vec![109], vec![2]);
+    g.node("Sub", &[&first, &transl], vec![], Some("d_transl"));
+    // d_global_orient = 0 · smpl[:, :, 0:4] + q
+    let orient = slice(&mut g, &smpl, vec![0], vec![4], vec![2]);
+    let orient0 = g.node("Mul", &[&orient, &zero], vec![], None);
+    let qc = g.constant(&[4], q.to_vec());
+    g.node("Add", &[&orient0, &qc], vec![], Some("d_global_orient"));
+    // d_body_pose = 0 · reshape(smpl[:, :, 4:96]) + (1, 0, 0, 0)
+    let pose = slice(&mut g, &smpl, vec![4], vec![96], vec![2]);
+    let shape4 = g.constant_i64(vec![1, 100, 23, 4]);
+    let pose = g.node("Reshape", &[&pose, &shape4], vec![], None);
+    let pose0 = g.node("Mul", &[&pose, &zero], vec![], None);
+    let ident = g.constant(&[4], vec![1.0, 0.0, 0.0, 0.0]);
+    g.node("Add", &[&pose0, &ident], vec![], Some("d_body_pose"));
+    // d_betas = (0 · smpl[:, :, 96:106] + 0.1) · valid[:, :, None]
+    let betas = slice(&mut g, &smpl, vec![96], vec![106], vec![2]);
+    let betas0 = g.node("Mul", &[&betas, &zero], vec![], None);
+    let tenth = g.constant(&[1], vec![0.1]);
+    let betas1 = g.node("Add", &[&betas0, &tenth], vec![], None);
+    let axes = g.constant_i64(vec![2]);
+    let valid3 = g.node("Unsqueeze", &[&valid, &axes], vec![], None);
+    g.node("Mul", &[&betas1, &valid3], vec![], Some("d_betas"));
+    g.output("d_global_orient", &[D::N(1), D::N(100), D::N(4)]);
+    g.output("d_body_pose", &[D::N(1), D::N(100), D::N(23), D::N(4)]);
+    g.output("d_betas", &[D::N(1), D::N(100), D::N(10)]);
+    g.output("d_transl", &[D::N(1), D::N(100), D::N(3)]);
+    g.encode()
+}
+
+#[test]
+fn the_onnx_denoiser_backend_packs_windows_and_applies_the_heads_residuals() {
+    use glam::{DQuat, DVec3};
+    use synchmr::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
+    use synchmr::core::{BodyParams, BodyTrack};
+    use synchmr::humans::denoise::{denoise_track, DENOISER};
+    use synchmr::onnx::Model;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("denoiser.onnx");
+    // 90° about y as (w, x, y, z).
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    std::fs::write(&path, known_residual_denoiser([h, 0.0, h, 0.0])).unwrap();
+    let model = Model::load(&path, DENOISER).unwrap();
+    // Two runs: 130 frames (two overlapping windows) and, after a gap, 20 frames (one padded window).
+    let frame_ids: Vec<usize> = (0..130).chain(140..160).collect();
+    let params: Vec<BodyParams> = frame_ids
+        .iter()
+        .map(|&f| {
+            let t = f as f64;
+            let mut p = BodyParams { global_orient: DVec3::new(0.1, 0.02 * t, -0.3), transl: DVec3::new(3.0 + 0.01 * t, -1.0, 5.0 - 0.02 * t), ..Default::default() };
+            p.body_pose[3] = DVec3::new(0.5 + 0.001 * t, 0.0, 0.1);
+            p.betas[2] = 0.3;
+            p
+        })
+        .collect();
+    let n = frame_ids.len();
+    let track = BodyTrack { id: 4, frame_ids: frame_ids.clone(), params, interpolated: vec![false; n] };
+    let point = |f: usize| [0.1 * f as f32, 1.0 + 0.01 * f as f32, -2.0, 0.5, 0.5, 0.5, 0.0];
+    let frame_points = |f: usize| vec![point(f), [9.0, 9.0, 9.0, 1.0, 1.0, 1.0, 1.0], [7.0; 7]];
+    let out = denoise_track(&model, &track, 3, &frame_points).unwrap();
+    let turn = DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2);
+    for (k, &f) in frame_ids.iter().enumerate() {
+        let (before, after) = (&track.params[k], &out.params[k]);
+        let p = point(f);
+        assert!((after.transl - DVec3::new(p[0].into(), p[1].into(), p[2].into())).length() < 1e-5, "frame {f}: Γ₁ = {}", after.transl);
+        let want = axis_angle_from_quat(turn * quat_from_axis_angle(before.global_orient));
+        assert!((after.global_orient - want).length() < 1e-5, "frame {f}: Φ₁ = {} want {want}", after.global_orient);
+        assert!((after.body_pose[3] - before.body_pose[3]).length() < 1e-5, "frame {f}: θ changed");
+        assert!((after.betas[2] - 0.4).abs() < 1e-6 && (after.betas[0] - 0.1).abs() < 1e-6, "frame {f}: β₁ = {:?}", after.betas);
+    }
+    assert_eq!(out.frame_ids, frame_ids);
 }

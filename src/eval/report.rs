@@ -114,10 +114,12 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
     let mut m = Metrics::default();
     m.set("input.priors", recon.manifest.priors.clone());
     m.set("input.frames", seq.frame_count());
+    let mut world_alignment = None;
     if let Some(est) = recon.cameras()? {
         let gt = seq.gt_cameras()?;
         let r = metrics::compare_trajectories(&est, &gt, 0.01).map_err(|e| EvalError::Mismatch(format!("{}: {e}", recon.cameras_path().display())))?;
         add_trajectory(&mut m, &r);
+        world_alignment = Some(r.ate_sim3.alignment);
     }
     if recon.has_depth() && seq.has_gt_depth() {
         let mut acc = DepthAccumulator::default();
@@ -144,8 +146,29 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
         let gt_tracks = seq.gt_bodies_world()?;
         let model = BodyModel::named(&seq.manifest.body_model, &seq.root)?;
         add_bodies(&mut m, &model, &est_tracks, &gt_tracks, seq.manifest.fps);
+        if let (Some(floor), Some(alignment)) = (seq.manifest.floor, world_alignment) {
+            m.set_f64("bodies.penetration_mm", 1000.0 * floor_penetration(&model, &est_tracks, floor, &alignment));
+        }
     }
     Ok(m)
+}
+
+/// Penetration into the true floor: per (track, frame) the depth of the body's deepest vertex
+/// below the plane `floor` (0 when none is below), averaged, with the bodies mapped into the
+/// truth's world by the cameras' Sim(3) alignment (`world_from_est`), metres.
+pub fn floor_penetration(model: &BodyModel, tracks: &[crate::core::BodyTrack], floor: [f64; 4], world_from_est: &crate::core::Sim3) -> f64 {
+    let normal = glam::DVec3::new(floor[0], floor[1], floor[2]);
+    let (mut sum, mut count) = (0.0, 0usize);
+    for t in tracks {
+        for posed in model.forward_batch(&t.params, false) {
+            let lowest = posed.vertices.iter().map(|v| normal.dot(world_from_est.transform_point(*v)) + floor[3]).fold(f64::INFINITY, f64::min);
+            if lowest.is_finite() {
+                sum += (-lowest).max(0.0);
+                count += 1;
+            }
+        }
+    }
+    if count == 0 { 0.0 } else { sum / count as f64 }
 }
 
 /// Body metrics over every estimated track that has a ground-truth track of the same id,

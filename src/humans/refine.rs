@@ -9,20 +9,24 @@
 //! own with a banded Cholesky factorisation, so the cost is linear in the frames.
 
 use glam::{DMat3, DQuat, DVec3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::body::BodyModel;
 use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
 use crate::core::sequence::BODY_JOINTS;
 use crate::core::{BodyTrack, Se3};
+use super::contact::{foot_vertices, penetration, Support, SupportQuery, FEET};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RefineBackend {
     /// Keep the placed bodies.
     None,
-    /// Least squares with temporal terms (this module).
+    /// Least squares with temporal, scene and pose-prior terms (this module).
     Optimize,
+    /// The learned scene-aware denoiser run with ONNX Runtime (`humans::denoise`).
+    Onnx,
 }
 
 /// `[refine]` parameters; every weight is relative to the image-plane data term (1 per metre²).
@@ -36,23 +40,68 @@ pub struct RefineParams {
     pub accel_weight: f64,
     /// Weight of the rotations' accelerations (second differences of unit quaternions).
     pub rotation_accel_weight: f64,
+    /// Weight of a foot in contact resting on the static surface under it (per metre², per foot).
+    pub contact_weight: f64,
+    /// A foot moving less than this per frame (metres) is in contact.
+    pub contact_m_per_frame: f64,
+    /// Weight of lifting a body whose deepest vertex sinks below the static surface.
+    pub penetration_weight: f64,
+    /// Re-solves with the scene rows of the previous solution.
+    pub scene_iterations: usize,
+    /// Weight of the pose prior: 0 keeps the per-frame joint angles, larger values pull angles
+    /// beyond a joint's human range (`JOINT_RANGE_RAD`) back towards it.
+    pub pose_prior_weight: f64,
+    /// The learned denoiser (`backend = "onnx"`): an ONNX file with the contract of docs/MODELS.md.
+    pub onnx_model: String,
+    /// Scene points per frame given to the denoiser (when its input leaves L dynamic).
+    pub onnx_scene_points: usize,
 }
 
 impl Default for RefineParams {
     fn default() -> Self {
-        Self { backend: RefineBackend::Optimize, depth_weight: 0.02, accel_weight: 200.0, rotation_accel_weight: 20.0 }
+        Self {
+            backend: RefineBackend::Optimize,
+            depth_weight: 0.02,
+            accel_weight: 200.0,
+            rotation_accel_weight: 20.0,
+            contact_weight: 3.0,
+            contact_m_per_frame: 0.01,
+            penetration_weight: 3.0,
+            scene_iterations: 3,
+            pose_prior_weight: 4.0,
+            onnx_model: String::new(),
+            onnx_scene_points: 256,
+        }
     }
 }
 
 impl RefineParams {
     pub fn validate(&self) -> Result<(), String> {
-        for (v, k) in [(self.depth_weight, "depth_weight"), (self.accel_weight, "accel_weight"), (self.rotation_accel_weight, "rotation_accel_weight")] {
+        let weights = [
+            (self.depth_weight, "depth_weight"),
+            (self.accel_weight, "accel_weight"),
+            (self.rotation_accel_weight, "rotation_accel_weight"),
+            (self.contact_weight, "contact_weight"),
+            (self.contact_m_per_frame, "contact_m_per_frame"),
+            (self.penetration_weight, "penetration_weight"),
+            (self.pose_prior_weight, "pose_prior_weight"),
+        ];
+        for (v, k) in weights {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("refine.{k} = {v} must be 0 or a positive number"));
             }
         }
         if self.depth_weight == 0.0 && self.accel_weight == 0.0 {
             return Err("refine.depth_weight and refine.accel_weight cannot both be 0 (the depth would be free)".into());
+        }
+        if self.scene_iterations > 10 {
+            return Err(format!("refine.scene_iterations = {} must be at most 10", self.scene_iterations));
+        }
+        if self.backend == RefineBackend::Onnx && self.onnx_model.is_empty() {
+            return Err("refine.backend = \"onnx\" needs refine.onnx_model, the path of the denoiser's .onnx file".into());
+        }
+        if !(1..=65536).contains(&self.onnx_scene_points) {
+            return Err(format!("refine.onnx_scene_points = {} must be between 1 and 65536", self.onnx_scene_points));
         }
         Ok(())
     }
@@ -159,11 +208,135 @@ fn runs(frames: &[usize]) -> Vec<std::ops::Range<usize>> {
     out
 }
 
-/// Refines one placed (world-frame) track; `world_from_cam[f]` is frame f's camera.
-pub fn refine_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3], params: &RefineParams) -> BodyTrack {
+/// The static scene the bodies must agree with: the support surface of the scene stage's cloud.
+pub struct SceneConstraint {
+    pub support: Support,
+    pub query: SupportQuery,
+    /// Vertices of the left and right foot.
+    pub feet: [Vec<usize>; 2],
+}
+
+impl SceneConstraint {
+    pub fn new(model: &BodyModel, support: Support) -> Self {
+        Self { support, query: SupportQuery::default(), feet: foot_vertices(model) }
+    }
+}
+
+/// What a refinement did, for the stage's summary.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RefineReport {
+    /// Foot-contact rows in the last scene iteration of every run.
+    pub contact_rows: usize,
+}
+
+/// Largest rotation angle (radians) of each of the 23 body joints in a human range, SMPL order
+/// (hips, spine1, knees, spine2, ankles, spine3, feet, neck, collars, head, shoulders, elbows,
+/// wrists, hands); generous bounds after the ranges of motion in clinical tables, since only
+/// the magnitude of the axis-angle is bounded, not each direction.
+pub const JOINT_RANGE_RAD: [f64; BODY_JOINTS] = [
+    2.1, 2.1, 0.8, 2.6, 2.6, 0.8, 0.9, 0.9, 0.8, 0.6, 0.6, 0.9, 0.6, 0.6, 0.8, 2.6, 2.6, 2.6, 2.6, 1.4, 1.4, 0.8, 0.8,
+];
+
+/// One extra row of the pelvis system: `normal · x_k = target`, with a weight.
+#[derive(Clone, Copy, Debug)]
+struct PelvisRow {
+    k: usize,
+    normal: DVec3,
+    target: f64,
+    weight: f64,
+    contact: bool,
+}
+
+/// Solves a run's pelvis positions: per frame the image-plane data term (weak along `rays[k]`),
+/// the extra rows, and the acceleration penalty, as one banded system.
+fn solve_pelvis(measured: &[DVec3], rays: &[DVec3], rows: &[PelvisRow], params: &RefineParams) -> Option<Vec<DVec3>> {
+    let (n, dim) = (measured.len(), 3);
+    let mut a = vec![vec![0.0; 2 * dim + 1]; n * dim];
+    let mut b = vec![0.0; n * dim];
+    let mut add_block = |k: usize, m: DMat3, rhs: DVec3| {
+        for r in 0..3 {
+            for c in r..3 {
+                a[k * dim + r][c - r] += m.col(c)[r];
+            }
+            b[k * dim + r] += rhs[r];
+        }
+    };
+    for (k, (x, ray)) in measured.iter().zip(rays).enumerate() {
+        let m = DMat3::IDENTITY - DMat3::from_cols(*ray * ray.x, *ray * ray.y, *ray * ray.z) * (1.0 - params.depth_weight);
+        add_block(k, m, m * *x);
+    }
+    for r in rows {
+        let nn = DMat3::from_cols(r.normal * r.normal.x, r.normal * r.normal.y, r.normal * r.normal.z) * r.weight;
+        add_block(r.k, nn, r.normal * (r.weight * r.target));
+    }
+    add_second_differences(&mut a, n, dim, params.accel_weight);
+    banded_cholesky_solve(&mut a, &mut b).then(|| (0..n).map(|k| DVec3::new(b[k * dim], b[k * dim + 1], b[k * dim + 2])).collect())
+}
+
+/// The scene rows of a run at the current pelvis positions: each foot that barely moves rests on
+/// the surface under its sole; a body whose deepest vertex is below the surface is lifted by as
+/// much. `relative[k]` holds frame k's vertices and joints relative to its pelvis.
+fn scene_rows(scene: &SceneConstraint, relative: &[(Vec<DVec3>, Vec<DVec3>)], pelvis: &[DVec3], rays: &[DVec3], params: &RefineParams) -> Vec<PelvisRow> {
+    let up = scene.support.up();
+    let n = pelvis.len();
+    let foot = |k: usize, j: usize| relative[k].1.get(j).map_or(pelvis[k], |r| *r + pelvis[k]);
+    let frame_rows = |k: usize| {
+        let mut rows = Vec::new();
+        let (prev, next) = (k.saturating_sub(1), (k + 1).min(n - 1));
+        for (side, chain) in FEET.iter().enumerate() {
+            let speed = (foot(next, chain[1]) - foot(prev, chain[1])).length() / (next - prev).max(1) as f64;
+            if speed > params.contact_m_per_frame || params.contact_weight == 0.0 {
+                continue;
+            }
+            let sole = scene.feet[side].iter().filter_map(|&v| relative[k].0.get(v)).map(|r| *r + pelvis[k]).min_by(|a, b| up.dot(*a).total_cmp(&up.dot(*b)));
+            let Some(sole) = sole else { continue };
+            if let Some(h) = scene.support.height_at(sole, &scene.query) {
+                let gap = up.dot(sole) - h;
+                rows.push(across_ray(PelvisRow { k, normal: up, target: up.dot(pelvis[k]) - gap, weight: params.contact_weight, contact: true }, pelvis[k], rays[k]));
+            }
+        }
+        if params.penetration_weight > 0.0 {
+            let vertices: Vec<DVec3> = relative[k].0.iter().step_by(PENETRATION_STRIDE).map(|r| *r + pelvis[k]).collect();
+            let depth = penetration(&scene.support, &vertices, 1, &scene.query);
+            if depth > 0.0 {
+                rows.push(across_ray(PelvisRow { k, normal: up, target: up.dot(pelvis[k]) + depth, weight: params.penetration_weight, contact: false }, pelvis[k], rays[k]));
+            }
+        }
+        rows
+    };
+    (0..n).into_par_iter().flat_map_iter(frame_rows).collect()
+}
+
+/// A height row (`up · x = target`) turned into the same height change made across the viewing
+/// ray: along the ray the pelvis is nearly free (`depth_weight`), and a ray that meets the floor at
+/// a grazing angle would turn a centimetre of floor error into decimetres of depth.
+fn across_ray(row: PelvisRow, x: DVec3, ray: DVec3) -> PelvisRow {
+    let perp = row.normal - ray * row.normal.dot(ray);
+    let len = perp.length();
+    if len < 0.3 {
+        return row;
+    }
+    let dir = perp / len;
+    let rise = row.target - row.normal.dot(x);
+    PelvisRow { normal: dir, target: dir.dot(x) + rise / len, ..row }
+}
+
+/// Every this many vertices are tested for penetration (the bundled mesh is dense; a sole or a
+/// hand is still sampled at about 2 cm).
+pub const PENETRATION_STRIDE: usize = 8;
+
+/// The deepest penetration of a track's bodies into the scene, per frame (metres).
+pub fn track_penetration(model: &BodyModel, track: &BodyTrack, scene: &SceneConstraint) -> Vec<f64> {
+    model.forward_batch(&track.params, false).par_iter().map(|p| penetration(&scene.support, &p.vertices, PENETRATION_STRIDE, &scene.query)).collect()
+}
+
+/// Refines one placed (world-frame) track; `world_from_cam[f]` is frame f's camera; `scene`, when
+/// given, adds the feet-contact and no-penetration rows.
+pub fn refine_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3], scene: Option<&SceneConstraint>, params: &RefineParams) -> (BodyTrack, RefineReport) {
     let mut out = track.clone();
-    if params.backend == RefineBackend::None {
-        return out;
+    let mut report = RefineReport::default();
+    if params.backend != RefineBackend::Optimize {
+        return (out, report);
     }
     for run in runs(&track.frame_ids) {
         let n = run.len();
@@ -196,39 +369,63 @@ pub fn refine_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3]
             }
         }
 
-        // Pelvis: data across the viewing ray, weak along it, accelerations penalised.
-        let dim = 3;
-        let mut a = vec![vec![0.0; 2 * dim + 1]; n * dim];
-        let mut b = vec![0.0; n * dim];
+        // Pose prior: each joint's rotation angle beyond its human range is pulled back, the
+        // closed-form minimiser of (a − â)² + w (a − limit)² along the joint's own axis.
+        if params.pose_prior_weight > 0.0 {
+            for i in run.clone() {
+                for (j, r) in out.params[i].body_pose.iter_mut().enumerate() {
+                    let (angle, limit) = (r.length(), JOINT_RANGE_RAD[j]);
+                    if angle > limit {
+                        *r *= (limit + (angle - limit) / (1.0 + params.pose_prior_weight)) / angle;
+                    }
+                }
+            }
+        }
+
+        // Pelvis: data across the viewing ray, weak along it, accelerations penalised; then, with
+        // a scene, the feet in contact and the deepest vertices as extra rows, re-solved.
         let mut measured = Vec::with_capacity(n);
-        for (k, i) in run.clone().enumerate() {
+        let mut rays = Vec::with_capacity(n);
+        for i in run.clone() {
             let f = track.frame_ids[i];
             let x = model.joints(&track.params[i])[0];
             measured.push(x);
             let centre = world_from_cam.get(f).map_or(DVec3::ZERO, |g| g.translation);
-            let ray = (x - centre).try_normalize().unwrap_or(DVec3::Z);
-            let m = DMat3::IDENTITY - DMat3::from_cols(ray * ray.x, ray * ray.y, ray * ray.z) * (1.0 - params.depth_weight);
-            let rhs = m * x;
-            for r in 0..3 {
-                for c in r..3 {
-                    a[k * dim + r][c - r] += m.col(c)[r];
-                }
-                b[k * dim + r] = rhs[r];
-            }
+            rays.push((x - centre).try_normalize().unwrap_or(DVec3::Z));
         }
-        add_second_differences(&mut a, n, dim, params.accel_weight);
-        if banded_cholesky_solve(&mut a, &mut b) {
+        let mut pelvis = solve_pelvis(&measured, &rays, &[], params);
+        if let (Some(scene), Some(first)) = (scene, pelvis.clone()) {
+            // Rotations are final: the posed body relative to its pelvis, once per frame.
+            let relative: Vec<(Vec<DVec3>, Vec<DVec3>)> = model
+                .forward_batch(&out.params[run.clone()], false)
+                .into_iter()
+                .map(|posed| {
+                    let p0 = posed.joints[0];
+                    (posed.vertices.iter().map(|v| *v - p0).collect(), posed.joints.iter().map(|j| *j - p0).collect())
+                })
+                .collect();
+            let mut current = first;
+            for _ in 0..params.scene_iterations {
+                let rows = scene_rows(scene, &relative, &current, &rays, params);
+                report.contact_rows += rows.iter().filter(|r| r.contact).count();
+                match solve_pelvis(&measured, &rays, &rows, params) {
+                    Some(x) => current = x,
+                    None => break,
+                }
+            }
+            pelvis = Some(current);
+        }
+        if let Some(x) = pelvis {
             for (k, i) in run.clone().enumerate() {
-                let x = DVec3::new(b[k * dim], b[k * dim + 1], b[k * dim + 2]);
-                if x.is_finite() {
+                if x[k].is_finite() {
                     // The pelvis moved by the change of Γ (after the new orientation was set,
                     // the pelvis is Γ + J_0(β): it does not depend on the rotations).
-                    out.params[i].transl += x - measured[k];
+                    out.params[i].transl += x[k] - measured[k];
                 }
             }
         }
     }
-    out
+    (out, report)
 }
 
 #[cfg(test)]
@@ -275,10 +472,10 @@ mod tests {
             .map(|(f, x)| BodyParams { transl: *x * (1.0 + 0.08 * if f % 2 == 0 { 1.0 } else { -1.0 }) - c, ..Default::default() })
             .collect();
         let track = BodyTrack { id: 0, frame_ids: (0..n).collect(), params, interpolated: vec![false; n] };
-        let refined = refine_track(&model, &track, &cams, &RefineParams::default());
+        let (refined, _) = refine_track(&model, &track, &cams, None, &RefineParams::default());
         let err = |t: &BodyTrack| (5..n - 5).map(|f| (model.joints(&t.params[f])[0] - truth[f]).length()).fold(0.0, f64::max);
         let (before, after) = (err(&track), err(&refined));
         assert!(after < 0.25 * before, "pelvis error {before} → {after} m");
-        assert_eq!(refine_track(&model, &track, &cams, &RefineParams { backend: RefineBackend::None, ..Default::default() }), track);
+        assert_eq!(refine_track(&model, &track, &cams, None, &RefineParams { backend: RefineBackend::None, ..Default::default() }).0, track);
     }
 }

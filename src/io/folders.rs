@@ -69,6 +69,10 @@ pub struct SequenceManifest {
     pub ground_truth: bool,
     #[serde(default)]
     pub priors: Option<PriorsInfo>,
+    /// The true floor as a plane `[nx, ny, nz, d]` (n·x + d = 0, n unit and pointing up), when the
+    /// sequence knows it (synthetic rooms: `[0, 1, 0, 0]`); `eval` measures penetration against it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub floor: Option<[f64; 4]>,
 }
 
 fn default_body_model() -> String {
@@ -348,6 +352,7 @@ mod tests {
             body_model: "bundled".into(),
             ground_truth: false,
             priors: None,
+            floor: None,
         }
     }
 

@@ -66,7 +66,13 @@ impl StageId {
 
     /// Bumped when a stage's output for the same inputs changes, so old caches are not reused.
     pub fn version(self) -> u32 {
-        1
+        match self {
+            // 2: depth brought to the BA by a ratio field instead of one median ratio.
+            StageId::Scene => 2,
+            // 2: scene terms, pose prior, the onnx backend.
+            StageId::Refine => 2,
+            _ => 1,
+        }
     }
 
     /// The stages whose outputs this one reads.
@@ -78,7 +84,7 @@ impl StageId {
             StageId::Slam => &[StageId::Decode, StageId::Depth, StageId::People, StageId::Bodies, StageId::Calibrate],
             StageId::Scene => &[StageId::Decode, StageId::People, StageId::Calibrate, StageId::Slam],
             StageId::Place => &[StageId::Decode, StageId::Bodies, StageId::Slam],
-            StageId::Refine => &[StageId::Decode, StageId::Slam, StageId::Place],
+            StageId::Refine => &[StageId::Decode, StageId::Slam, StageId::Scene, StageId::Place],
         }
     }
 
@@ -202,6 +208,8 @@ impl Pipeline {
             let sources = match s {
                 StageId::Decode => stages::decode_sources(&self.input, &self.config),
                 StageId::Depth | StageId::People | StageId::Bodies => stages::prior_sources(&self.input, s.name(), frames),
+                // The denoiser's weights decide the output as much as its parameters do.
+                StageId::Refine if self.config.refine.backend == crate::humans::refine::RefineBackend::Onnx => vec![PathBuf::from(&self.config.refine.onnx_model)],
                 StageId::Calibrate | StageId::Slam | StageId::Scene | StageId::Place | StageId::Refine => Vec::new(),
             };
             let mut hashes = Vec::with_capacity(sources.len());

@@ -254,7 +254,7 @@ pub fn read_bodies(root: &Path) -> Result<Vec<crate::core::BodyTrack>, StageErro
 }
 
 /// The `.npz` tracks of a stage's folder, in file-name order (ids default to that order).
-fn read_tracks_in(dir: &Path) -> Result<Vec<crate::core::BodyTrack>, StageError> {
+pub fn read_tracks_in(dir: &Path) -> Result<Vec<crate::core::BodyTrack>, StageError> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir).map_err(|source| StageError::Io { path: dir.into(), source })?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "npz")).collect();
     files.sort();
     files.iter().enumerate().map(|(n, p)| Ok(read_track(p, n as u32)?)).collect()
@@ -366,8 +366,8 @@ pub fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stag
     Ok(serde_json::json!({ "tracks": summary, "interpolated_frames": filled }))
 }
 
-/// The scene's cloud: each keyframe's calibrated depth brought to the SLAM's scale (the median
-/// ratio of the BA depth to it over static grid cells: D^m gives the detail, the BA the scale),
+/// The scene's cloud: each keyframe's calibrated depth brought to the BA's depths by a smooth ratio
+/// field (`scene::rescale_to_ba`: the BA gives the scale and the low frequencies, D^m the detail),
 /// lifted with the SLAM poses, kept where a neighbouring keyframe agrees, voxel-averaged. Writes
 /// `cloud.ply` (x y z, rgb, human flag; static points first).
 pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
@@ -386,27 +386,17 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         let mut depth = images::read_depth(&ctx.stage("calibrate").join("depth").join(frame_file(f, "npy")))?;
         let rgb = images::read_rgb(&ctx.stage("decode").join("frames").join(frame_file(f, "png")))?;
         let masks = images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(f, "png")))?;
-        let mut ratios = Vec::new();
-        for gy in 0..gh {
-            for gx in 0..gw {
-                let (x, y) = (gx as u32 * stride + stride / 2, gy as u32 * stride + stride / 2);
+        let a = crate::scene::rescale_to_ba(
+            &mut depth,
+            stride,
+            (gw, gh),
+            |gx, gy| {
                 let d = inv[[k, gy, gx]];
-                if let (Some(&dm), Some(&id)) = (depth.get(x, y), masks.0.get(x, y))
-                    && id == 0
-                    && dm.is_finite()
-                    && dm > 0.0
-                    && d > 0.0
-                {
-                    ratios.push(1.0 / d / dm as f64);
-                }
-            }
-        }
-        ratios.sort_by(f64::total_cmp);
-        let a = ratios.get(ratios.len() / 2).copied().unwrap_or(1.0);
+                if d > 0.0 { 1.0 / d } else { 0.0 }
+            },
+            |x, y| masks.0.get(x, y) == Some(&0),
+        );
         ratios_used.push(a);
-        for v in depth.data.iter_mut() {
-            *v *= a as f32;
-        }
         loaded.push((depth, rgb, masks, traj.world_from_cam[f]));
         ctx.progress.step(0.5 * (k + 1) as f64 / frames.len().max(1) as f64, "reading keyframes");
     }
@@ -440,20 +430,88 @@ fn write_world_track(dir: &Path, model: &BodyModel, w: &crate::core::BodyTrack) 
     Ok(())
 }
 
-/// §3.3.2 (`optimize` backend, src/humans/refine.rs): the placed tracks, smoothed where the
-/// per-frame estimates are weak. Writes the same files as `place`.
+/// §3.3.2: the placed tracks refined by the configured backend — `optimize` (src/humans/refine.rs:
+/// temporal terms, feet on the static cloud, no penetration, pose prior) or `onnx` (the learned
+/// denoiser, src/humans/denoise.rs) — or kept (`none`). Writes the same files as `place`; the
+/// summary has each track's mean deepest penetration into the static cloud before and after.
 pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
-    use crate::humans::refine::refine_track;
+    use crate::humans::contact::{up_from_bodies, Support};
+    use crate::humans::refine::{refine_track, track_penetration, RefineBackend, SceneConstraint};
+    let params = &ctx.config.refine;
     let traj = crate::io::tum::read_tum(&ctx.stage("slam").join("cameras.tum"))?;
     let placed_tracks = read_tracks_in(&ctx.stage("place").join("bodies"))?;
+    let cloud_path = ctx.stage("scene").join("cloud.ply");
+    let cloud = crate::io::ply::read_ply(&cloud_path).map_err(|e| StageError::Input(e.to_string()))?;
+    let is_static = |i: usize| cloud.human.as_ref().is_none_or(|h| h.get(i) == Some(&0));
+    let static_count = (0..cloud.points.len()).filter(|i| is_static(*i)).count();
+    let static_points = cloud.points.iter().enumerate().filter(|(i, _)| is_static(*i)).map(|(_, p)| p.as_dvec3());
+    let up = up_from_bodies(model, &placed_tracks).unwrap_or(glam::DVec3::NEG_Y);
+    let scene = SceneConstraint::new(model, Support::new(static_points, up, 0.05));
+    let denoiser = match params.backend {
+        RefineBackend::Onnx => Some(crate::onnx::Model::load(Path::new(&params.onnx_model), crate::humans::denoise::DENOISER).map_err(|e| StageError::Input(e.to_string()))?),
+        _ => None,
+    };
+    let mean = |v: &[f64]| 1000.0 * v.iter().sum::<f64>() / v.len().max(1) as f64;
     let mut moved = Vec::new();
     for (n, placed) in placed_tracks.iter().enumerate() {
         ctx.progress.check()?;
-        let refined = refine_track(model, placed, &traj.world_from_cam, &ctx.config.refine);
+        let (refined, contact_rows) = match &denoiser {
+            Some(m) => {
+                let l = crate::humans::denoise::scene_points_per_frame(m, params.onnx_scene_points);
+                let mut points = std::collections::HashMap::new();
+                for &f in &placed.frame_ids {
+                    points.insert(f, frame_scene_points(ctx, &traj, f, l)?);
+                }
+                let t = crate::humans::denoise::denoise_track(m, placed, l, &|f| points.get(&f).cloned().unwrap_or_default()).map_err(|e| StageError::Input(e.to_string()))?;
+                (t, 0)
+            }
+            None => {
+                let (t, r) = refine_track(model, placed, &traj.world_from_cam, (!scene.support.is_empty()).then_some(&scene), params);
+                (t, r.contact_rows)
+            }
+        };
         let shift = placed.params.iter().zip(&refined.params).map(|(a, b)| (a.transl - b.transl).length()).fold(0.0, f64::max);
         write_world_track(&ctx.dir, model, &refined)?;
-        moved.push(serde_json::json!({ "id": refined.id, "frames": refined.len(), "max_root_shift_m": shift }));
+        moved.push(serde_json::json!({
+            "id": refined.id, "frames": refined.len(), "max_root_shift_m": shift, "contact_rows": contact_rows,
+            "penetration_mm_before": mean(&track_penetration(model, placed, &scene)),
+            "penetration_mm_after": mean(&track_penetration(model, &refined, &scene)),
+        }));
         ctx.progress.step((n + 1) as f64 / placed_tracks.len().max(1) as f64, "refining tracks");
     }
-    Ok(serde_json::json!({ "backend": ctx.config.refine.backend, "tracks": moved }))
+    Ok(serde_json::json!({ "backend": params.backend, "up_in_world": up.to_array(), "static_points": static_count, "tracks": moved }))
+}
+
+/// `count` points of frame `f`'s dynamic cloud for the denoiser: a regular grid of pixels with a
+/// valid calibrated depth, lifted with the SLAM camera (x, y, z world), with colour (0–1) and
+/// the human flag; fewer valid pixels than `count` repeat from the first.
+fn frame_scene_points(ctx: &Ctx<'_>, traj: &crate::io::tum::Trajectory, f: usize, count: usize) -> Result<Vec<[f32; 7]>, StageError> {
+    let info = read_decode_info(ctx.root)?;
+    let depth = images::read_depth(&ctx.stage("calibrate").join("depth").join(frame_file(f, "npy")))?;
+    let rgb = images::read_rgb(&ctx.stage("decode").join("frames").join(frame_file(f, "png")))?;
+    let masks = images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(f, "png")))?;
+    let Some(world_from_cam) = traj.world_from_cam.get(f) else {
+        return Err(StageError::Input(format!("no SLAM pose for frame {f}")));
+    };
+    let step = ((f64::from(depth.width) * f64::from(depth.height) / count.max(1) as f64).sqrt().floor() as u32).max(1);
+    let mut out = Vec::with_capacity(count);
+    'rows: for y in (step / 2..depth.height).step_by(step as usize) {
+        for x in (step / 2..depth.width).step_by(step as usize) {
+            let (Some(&d), Some(c), Some(&id)) = (depth.get(x, y), rgb.get(x, y), masks.0.get(x, y)) else { continue };
+            if !(d.is_finite() && d > 0.0) {
+                continue;
+            }
+            let p = world_from_cam.transform_point(info.intrinsics.unproject(glam::DVec2::new(f64::from(x) + 0.5, f64::from(y) + 0.5), f64::from(d)));
+            out.push([p.x as f32, p.y as f32, p.z as f32, f32::from(c[0]) / 255.0, f32::from(c[1]) / 255.0, f32::from(c[2]) / 255.0, f32::from(u8::from(id > 0))]);
+            if out.len() == count {
+                break 'rows;
+            }
+        }
+    }
+    let valid = out.len();
+    for i in valid..count {
+        let p = out.get(i % valid.max(1)).copied().unwrap_or([0.0; 7]);
+        out.push(p);
+    }
+    Ok(out)
 }

@@ -235,6 +235,72 @@ pub fn consistent_cloud(k: &Intrinsics, views: &[FrameView<'_>], params: &SceneP
     SceneCloud { static_points: voxel_average(&sp, &sc, params.voxel_m), human_points: humans, lifted, kept }
 }
 
+/// Brings a keyframe's calibrated depth D^m to the bundle adjustment's depths, "upsampling the BA
+/// depths guided by D^m": on the BA grid (one cell per `stride` pixels, centred) the ratio
+/// BA depth / D^m is taken at static cells, smoothed by a 5 × 5 median (cells without a ratio
+/// take their neighbours', or the frame's median), and interpolated bilinearly to every pixel,
+/// so the low frequencies come from the BA and the detail from D^m. `ba_depth(gx, gy)` gives the
+/// BA depth (metres, ≤ 0 where unknown); `is_static(x, y)` whether a pixel is background.
+/// Returns the frame's median ratio (for the stage's summary); a frame without any static ratio
+/// is left as it is (ratio 1).
+pub fn rescale_to_ba(depth: &mut DepthMap, stride: u32, grid: (usize, usize), ba_depth: impl Fn(usize, usize) -> f64, is_static: impl Fn(u32, u32) -> bool) -> f64 {
+    let (gw, gh) = grid;
+    let mut raw = vec![f64::NAN; gw * gh];
+    for gy in 0..gh {
+        for gx in 0..gw {
+            let (x, y) = (gx as u32 * stride + stride / 2, gy as u32 * stride + stride / 2);
+            let d = ba_depth(gx, gy);
+            if let Some(&dm) = depth.get(x, y)
+                && is_static(x, y)
+                && dm.is_finite()
+                && dm > 0.0
+                && d > 0.0
+            {
+                raw[gy * gw + gx] = d / f64::from(dm);
+            }
+        }
+    }
+    let mut all: Vec<f64> = raw.iter().copied().filter(|r| r.is_finite()).collect();
+    if all.is_empty() {
+        return 1.0;
+    }
+    let mid = all.len() / 2;
+    let median = *all.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let mut field = vec![median; gw * gh];
+    let mut window = Vec::with_capacity(25);
+    for gy in 0..gh {
+        for gx in 0..gw {
+            window.clear();
+            for y in gy.saturating_sub(2)..(gy + 3).min(gh) {
+                for x in gx.saturating_sub(2)..(gx + 3).min(gw) {
+                    let r = raw[y * gw + x];
+                    if r.is_finite() {
+                        window.push(r);
+                    }
+                }
+            }
+            if window.len() >= 3 {
+                let m = window.len() / 2;
+                field[gy * gw + gx] = *window.select_nth_unstable_by(m, f64::total_cmp).1;
+            }
+        }
+    }
+    let at = |gx: usize, gy: usize| field[gy.min(gh - 1) * gw + gx.min(gw - 1)];
+    for y in 0..depth.height {
+        let fy = ((f64::from(y) + 0.5) / f64::from(stride) - 0.5).clamp(0.0, (gh - 1) as f64);
+        let (y0, ty) = (fy.floor() as usize, fy.fract());
+        for x in 0..depth.width {
+            let fx = ((f64::from(x) + 0.5) / f64::from(stride) - 0.5).clamp(0.0, (gw - 1) as f64);
+            let (x0, tx) = (fx.floor() as usize, fx.fract());
+            let r = (at(x0, y0) * (1.0 - tx) + at(x0 + 1, y0) * tx) * (1.0 - ty) + (at(x0, y0 + 1) * (1.0 - tx) + at(x0 + 1, y0 + 1) * tx) * ty;
+            if let Some(v) = depth.data.get_mut((y * depth.width + x) as usize) {
+                *v *= r as f32;
+            }
+        }
+    }
+    median
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

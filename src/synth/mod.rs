@@ -260,6 +260,7 @@ pub fn generate(options: SynthOptions, out: &Path, progress: &(dyn Fn(usize, usi
         body_model: "bundled".into(),
         ground_truth: true,
         priors: Some(PriorsInfo { source: "simulated".into(), depth_kind: "metric-with-bias".into() }),
+        floor: Some([0.0, 1.0, 0.0, 0.0]),
     };
     // The manifest last: a folder with a manifest is complete.
     write_json(&out.join(SEQUENCE_MANIFEST), &manifest)?;
