@@ -65,3 +65,140 @@ fn models_that_do_not_fit_are_refused_naming_the_file_and_the_mismatch() {
     let missing = dir.path().join("absent.onnx");
     assert!(matches!(Model::load(&missing, CONTRACT), Err(OnnxError::ModelMissing { .. })));
 }
+
+/// The denoiser that tools/denoiser_reference.py exports (width 32, 2 layers, random weights)
+/// fits the `onnx` refinement backend's contract, and ONNX Runtime reproduces PyTorch's outputs
+/// on the inputs saved beside it (tests/fixtures/denoiser/, made by
+/// `denoiser_reference.py --export … --golden … --width 32 --layers 2 --heads 4 --randomize-heads`).
+#[test]
+fn the_pytorch_reference_denoiser_fits_the_contract_and_matches_pytorch() {
+    use synchmr::humans::denoise::DENOISER;
+    use synchmr::io::npz::Npz;
+    let dir = std::path::Path::new("tests/fixtures/denoiser");
+    let model = Model::load(&dir.join("reference_tiny.onnx"), DENOISER).unwrap();
+    let mut golden = Npz::open(&dir.join("reference_tiny_golden.npz")).unwrap();
+    let mut input = |key: &str| {
+        let a = golden.floats(key, "").unwrap();
+        (a.shape().to_vec(), a.iter().map(|v| *v as f32).collect::<Vec<f32>>())
+    };
+    let inputs = vec![input("smpl"), input("valid"), input("scene")];
+    assert_eq!(inputs[2].0, vec![1, 100, 16, 7]);
+    let outputs = model.run(inputs).unwrap();
+    for ((shape, values), key) in outputs.iter().zip(["d_global_orient", "d_body_pose", "d_betas", "d_transl"]) {
+        let want = golden.floats(key, "").unwrap();
+        assert_eq!(shape, want.shape(), "{key}");
+        let worst = values.iter().zip(want.iter()).map(|(a, b)| (f64::from(*a) - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-4, "{key}: ONNX Runtime differs from PyTorch by {worst}");
+        // Random heads: the residuals are not the identity, so the comparison is not trivial.
+        let spread = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(spread > 0.01, "{key}");
+    }
+}
+
+/// A flow "network" that answers a constant flow proportional to the frames' brightness change:
+/// (mean(image2) − mean(image1)) · k, so that image1 → image2 and back are consistent. With
+/// `fixed` the model takes 80 × 60 inputs (the frames are resampled to it).
+fn brightness_flow_model(k: [f32; 2], fixed: bool) -> Vec<u8> {
+    use common::onnx_builder::{attr_int, Graph};
+    let mut g = Graph::default();
+    let (h, w) = if fixed { (D::N(60), D::N(80)) } else { (D::Sym("H"), D::Sym("W")) };
+    let (h2, w2) = if fixed { (D::N(60), D::N(80)) } else { (D::Sym("H"), D::Sym("W")) };
+    let a = g.input("image1", &[D::N(1), D::N(3), h, w]);
+    let b = g.input("image2", &[D::N(1), D::N(3), h2, w2]);
+    let ma = g.node("ReduceMean", &[&a], vec![attr_int("keepdims", 0)], None);
+    let mb = g.node("ReduceMean", &[&b], vec![attr_int("keepdims", 0)], None);
+    let diff = g.node("Sub", &[&mb, &ma], vec![], None);
+    let kc = g.constant(&[1, 2, 1, 1], k.to_vec());
+    let per_pixel = g.node("Mul", &[&diff, &kc], vec![], None);
+    let (s, e, ax) = (g.constant_i64(vec![0]), g.constant_i64(vec![2]), g.constant_i64(vec![1]));
+    let two = g.node("Slice", &[&a, &s, &e, &ax], vec![], None);
+    let zero = g.constant(&[1], vec![0.0]);
+    let zeros = g.node("Mul", &[&two, &zero], vec![], None);
+    g.node("Add", &[&zeros, &per_pixel], vec![], Some("flow"));
+    let (h3, w3) = if fixed { (D::N(60), D::N(80)) } else { (D::Sym("H"), D::Sym("W")) };
+    g.output("flow", &[D::N(1), D::N(2), h3, w3]);
+    g.encode()
+}
+
+#[test]
+fn a_learned_flow_model_gives_the_slam_its_targets_and_confidences() {
+    use glam::DVec2;
+    use synchmr::core::Grid;
+    use synchmr::slam::flow::Correspondence;
+    use synchmr::slam::learned_flow::OnnxFlow;
+    use synchmr::slam::pyramid::Pyramid;
+    // A smooth texture and the same texture moved by (3, −2) pixels and brightened by 20 levels.
+    let texture = |sx: f64, sy: f64, lift: f64| {
+        let mut img = Grid::new(160, 120, [0u8; 3]);
+        for y in 0..120u32 {
+            for x in 0..160u32 {
+                let (u, v) = (x as f64 - sx, y as f64 - sy);
+                let f = 0.45 + 0.2 * (u * 0.31).sin() * (v * 0.17).cos() + 0.15 * ((u + 2.0 * v) * 0.11).sin();
+                let g = (f * 255.0 + lift).clamp(0.0, 255.0).round() as u8;
+                img.set(x, y, [g, g, g]);
+            }
+        }
+        img
+    };
+    let (a, b) = (Pyramid::new(&texture(0.0, 0.0, 0.0), 3), Pyramid::new(&texture(3.0, -2.0, 20.0), 3));
+    let c = Pyramid::new(&texture(-5.0, 4.0, 20.0), 3);
+    let mean = |p: &Pyramid| p.levels[0].data.iter().map(|v| f64::from(*v)).sum::<f64>() / p.levels[0].data.len() as f64;
+    let dm = (mean(&b) - mean(&a)) as f32;
+    let dir = tempfile::tempdir().unwrap();
+    let points: Vec<DVec2> = (0..6).flat_map(|i| (0..4).map(move |j| DVec2::new(30.0 + 20.0 * i as f64, 25.0 + 20.0 * j as f64))).collect();
+    let mut guesses: Vec<Option<DVec2>> = points.iter().map(|p| Some(*p)).collect();
+    guesses[5] = None;
+    // Dynamic input size: flow in frame pixels. Fixed 80 × 60: flow in half-size pixels.
+    for (fixed, k) in [(false, [3.0 / dm, -2.0 / dm]), (true, [1.5 / dm, -1.0 / dm])] {
+        let path = dir.path().join(format!("flow_{fixed}.onnx"));
+        std::fs::write(&path, brightness_flow_model(k, fixed)).unwrap();
+        let flow = OnnxFlow::load(&path).unwrap();
+        let matches = flow.track(&a, &b, &points, &guesses);
+        assert!(flow.take_error().is_none());
+        for (i, (p, m)) in points.iter().zip(&matches).enumerate() {
+            if i == 5 {
+                assert_eq!(m.confidence, 0.0, "a point without a guess is not matched");
+                continue;
+            }
+            assert!((m.target - (*p + DVec2::new(3.0, -2.0))).length() < 1e-3, "fixed {fixed}: {p} → {}", m.target);
+            assert!(m.confidence > 0.9, "fixed {fixed}: confidence {}", m.confidence);
+        }
+        // A frame moved the other way (same brightness change, so the same flow answer): the
+        // answer is wrong there, and the patches' ZNCC says so.
+        let wrong = flow.track(&a, &c, &points, &guesses);
+        let mean_conf = wrong.iter().map(|m| f64::from(m.confidence)).sum::<f64>() / wrong.len() as f64;
+        assert!(mean_conf < 0.3, "wrong matches trusted: mean confidence {mean_conf}");
+    }
+}
+
+/// A stage backed by a model that does not fit stops with the model's path and the mismatch, and
+/// the stages before it stay done.
+#[test]
+fn a_stage_backed_by_a_wrong_or_missing_model_fails_naming_the_file() {
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+    use synchmr::pipeline::{Config, Pipeline, StageId, StageStatus};
+    use synchmr::synth::{generate, Scenario, SynthOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("seq");
+    let mut o = SynthOptions::new(Scenario::Pan, 1);
+    o.frames = 12;
+    (o.width, o.height) = (128, 96);
+    generate(o, &root, &|_, _| {}).unwrap();
+    let wrong = dir.path().join("flow net.onnx");
+    std::fs::write(&wrong, affine_model("x", 3)).unwrap();
+    let missing = dir.path().join("no denoiser.onnx");
+    let cases = [
+        (vec!["slam.flow=onnx".to_string(), format!("slam.flow_model={}", wrong.display())], "stage slam", "does not fit the optical flow contract: it has no input named `image1`", &wrong, StageId::Calibrate),
+        (vec!["refine.backend=onnx".to_string(), format!("refine.onnx_model={}", missing.display())], "stage refine", "no such model file (the scene-aware denoiser model)", &missing, StageId::Place),
+    ];
+    for (sets, stage, wanted, path, last_done) in cases {
+        let out = dir.path().join(format!("out-{stage}"));
+        let config = Config::from_sources(&[], &sets).unwrap();
+        let p = Pipeline::new(&root, &out, config).unwrap();
+        let err = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap_err().to_string();
+        assert!(err.contains(stage) && err.contains(wanted) && err.contains(&path.display().to_string()), "{err}");
+        let status = p.status().unwrap();
+        assert!(status.iter().filter(|(s, _)| *s <= last_done).all(|(_, st)| *st == StageStatus::Done), "{status:?}");
+    }
+}

@@ -208,7 +208,8 @@ impl Pipeline {
             let sources = match s {
                 StageId::Decode => stages::decode_sources(&self.input, &self.config),
                 StageId::Depth | StageId::People | StageId::Bodies => stages::prior_sources(&self.input, s.name(), frames),
-                // The denoiser's weights decide the output as much as its parameters do.
+                // A network's weights decide the output as much as its parameters do.
+                StageId::Slam if self.config.slam.flow == crate::slam::FlowBackend::Onnx => vec![PathBuf::from(&self.config.slam.flow_model)],
                 StageId::Refine if self.config.refine.backend == crate::humans::refine::RefineBackend::Onnx => vec![PathBuf::from(&self.config.refine.onnx_model)],
                 StageId::Calibrate | StageId::Slam | StageId::Scene | StageId::Place | StageId::Refine => Vec::new(),
             };

@@ -310,7 +310,20 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
         };
         Ok(FrameInput { rgb, people, depth })
     };
-    let mut r = slam::run(&info.intrinsics, info.frames, &load, params, ctx.progress).map_err(|e| match e {
+    let learned = match params.flow {
+        slam::FlowBackend::Onnx => Some(slam::learned_flow::OnnxFlow::load(Path::new(&params.flow_model)).map_err(|e| StageError::Input(e.to_string()))?),
+        slam::FlowBackend::LucasKanade => None,
+    };
+    let lk = slam::flow::LucasKanade::default();
+    let flow: &dyn slam::flow::Correspondence = match &learned {
+        Some(f) => f,
+        None => &lk,
+    };
+    let result = slam::run_with(&info.intrinsics, info.frames, &load, params, flow, ctx.progress);
+    if let Some(e) = learned.as_ref().and_then(|f| f.take_error()) {
+        return Err(StageError::Input(e.to_string()));
+    }
+    let mut r = result.map_err(|e| match e {
         SlamError::Cancelled(_) => StageError::Cancelled,
         SlamError::Input(m) => StageError::Input(m),
     })?;

@@ -116,6 +116,20 @@ impl LucasKanade {
         Some(q)
     }
 
+    /// Confidence of a match p → q with forward–backward disagreement `fb` (level-0 pixels):
+    /// ZNCC of the patches mapped from [min_zncc, 1] to [0, 1], times exp(−(fb / fb_scale)²).
+    /// `None` where a patch leaves the image or is flat.
+    pub fn confidence(&self, src: &Level, dst: &Level, p: DVec2, q: DVec2, fb: f64) -> Option<f32> {
+        self.score(src, dst, p, q, fb, &mut Buffers::default())
+    }
+
+    fn score(&self, src: &Level, dst: &Level, p: DVec2, q: DVec2, fb: f64, buf: &mut Buffers) -> Option<f32> {
+        let z = self.zncc(src, dst, p, q, buf)?;
+        let photometric = ((z - self.min_zncc) / (1.0 - self.min_zncc)).clamp(0.0, 1.0);
+        let consistency = (-(fb / self.fb_scale_px).powi(2)).exp();
+        Some((photometric * consistency) as f32)
+    }
+
     /// Zero-mean normalised cross-correlation of the level-0 patches at p and q.
     fn zncc(&self, src: &Level, dst: &Level, p: DVec2, q: DVec2, buf: &mut Buffers) -> Option<f64> {
         if !src.patch(p.x, p.y, self.radius, &mut buf.wide) || !dst.patch(q.x, q.y, self.radius, &mut buf.vals) {
@@ -154,10 +168,10 @@ impl Correspondence for LucasKanade {
                 let Some(q) = self.track_one(src, dst, p, g, buf) else { return Match::NONE };
                 let Some(back) = self.track_one(dst, src, q, p, buf) else { return Match::NONE };
                 let fb = (back - p).length();
-                let Some(z) = self.zncc(&src.levels[0], &dst.levels[0], p, q, buf) else { return Match::NONE };
-                let photometric = ((z - self.min_zncc) / (1.0 - self.min_zncc)).clamp(0.0, 1.0);
-                let consistency = (-(fb / self.fb_scale_px).powi(2)).exp();
-                Match { target: q, confidence: (photometric * consistency) as f32 }
+                match self.score(&src.levels[0], &dst.levels[0], p, q, fb, buf) {
+                    Some(confidence) => Match { target: q, confidence },
+                    None => Match::NONE,
+                }
             })
             .collect()
     }

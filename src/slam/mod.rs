@@ -9,6 +9,7 @@
 
 pub mod ba;
 pub mod flow;
+pub mod learned_flow;
 pub mod pyramid;
 pub mod scale;
 
@@ -105,6 +106,20 @@ pub struct SlamParams {
     pub huber_px: f64,
     /// The BA grid's cell size (8: DROID-SLAM's 1/8 resolution).
     pub grid_stride: u32,
+    /// Where the correspondences come from.
+    pub flow: FlowBackend,
+    /// `flow = "onnx"`: path of the flow network's .onnx file (contract in docs/MODELS.md).
+    pub flow_model: String,
+}
+
+/// The source of the correspondence targets p*_ij.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FlowBackend {
+    /// Pyramidal inverse-compositional Lucas–Kanade (`flow::LucasKanade`), seeded by the poses.
+    LucasKanade,
+    /// A learned flow network run with ONNX Runtime (`learned_flow::OnnxFlow`).
+    Onnx,
 }
 
 impl Default for SlamParams {
@@ -121,6 +136,8 @@ impl Default for SlamParams {
             depth_weight: 30.0,
             huber_px: 2.0,
             grid_stride: 8,
+            flow: FlowBackend::LucasKanade,
+            flow_model: String::new(),
         }
     }
 }
@@ -136,6 +153,9 @@ impl SlamParams {
         }
         if self.window < 2 {
             return Err(format!("slam.window = {} must be at least 2", self.window));
+        }
+        if self.flow == FlowBackend::Onnx && self.flow_model.is_empty() {
+            return Err("slam.flow = \"onnx\" needs slam.flow_model, the path of the flow network's .onnx file".into());
         }
         if self.neighbours == 0 {
             return Err("slam.neighbours must be at least 1".into());
@@ -271,7 +291,7 @@ struct Slam<'a> {
     k: Intrinsics,
     grid: GridSpec,
     params: &'a SlamParams,
-    flow: LucasKanade,
+    flow: &'a dyn Correspondence,
     /// Pixel thresholds at this resolution.
     keyframe_px: f64,
     proximity_px: f64,
@@ -373,8 +393,20 @@ impl Slam<'_> {
     }
 }
 
-/// Runs SLAM over `frames` frames read by `load`.
+/// Runs SLAM over `frames` frames read by `load`, with the default (Lucas–Kanade) correspondences.
 pub fn run(k: &Intrinsics, frames: usize, load: &(dyn Fn(usize) -> Result<FrameInput, String> + Sync), params: &SlamParams, progress: &Progress) -> Result<SlamResult, SlamError> {
+    run_with(k, frames, load, params, &LucasKanade::default(), progress)
+}
+
+/// Runs SLAM with the given source of correspondences (a learned flow: `learned_flow::OnnxFlow`).
+pub fn run_with(
+    k: &Intrinsics,
+    frames: usize,
+    load: &(dyn Fn(usize) -> Result<FrameInput, String> + Sync),
+    params: &SlamParams,
+    flow: &dyn Correspondence,
+    progress: &Progress,
+) -> Result<SlamResult, SlamError> {
     params.validate().map_err(SlamError::Input)?;
     if frames == 0 {
         return Err(SlamError::Input("no frames".into()));
@@ -387,7 +419,7 @@ pub fn run(k: &Intrinsics, frames: usize, load: &(dyn Fn(usize) -> Result<FrameI
         k: *k,
         grid,
         params,
-        flow: LucasKanade::default(),
+        flow,
         keyframe_px: params.keyframe_flow_px * res_scale,
         proximity_px: params.proximity_flow_px * res_scale,
         ba: BaParams { iterations: params.local_iterations, huber_px: params.huber_px, depth_weight: if params.mode.depth() == DepthInput::None { 0.0 } else { params.depth_weight } },
