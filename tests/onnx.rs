@@ -202,3 +202,45 @@ fn a_stage_backed_by_a_wrong_or_missing_model_fails_naming_the_file() {
         assert!(status.iter().filter(|(s, _)| *s <= last_done).all(|(_, st)| *st == StageStatus::Done), "{status:?}");
     }
 }
+
+/// `synchmr models`: the runtime, each backend's selected file and whether it loads; exit 1 when a
+/// selected model or its runtime does not load (a runtime that is missing, or not a library).
+#[test]
+fn synchmr_models_reports_the_runtime_and_each_selected_model() {
+    let exe = env!("CARGO_BIN_EXE_synchmr");
+    let dir = tempfile::tempdir().unwrap();
+    let wrong = dir.path().join("wrong.onnx");
+    std::fs::write(&wrong, affine_model("x", 3)).unwrap();
+    let reference = "tests/fixtures/denoiser/reference_tiny.onnx";
+    let run = |sets: &[String], runtime: Option<&str>| {
+        let mut cmd = std::process::Command::new(exe);
+        cmd.arg("models");
+        for s in sets {
+            cmd.args(["--set", s]);
+        }
+        if let Some(r) = runtime {
+            cmd.env("ORT_DYLIB_PATH", r);
+        }
+        let out = cmd.output().unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stdout).into_owned())
+    };
+    let (code, text) = run(&[], None);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("(loads)") && text.contains("in  smpl [1, 100, 109]") && text.contains("out flow [1, 2, H, W]"), "{text}");
+    let denoiser = ["refine.backend=onnx".to_string(), format!("refine.onnx_model={reference}")];
+    let (code, text) = run(&denoiser, None);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains(&format!("{reference} (loads, fits the contract)")), "{text}");
+    let (code, text) = run(&["slam.flow=onnx".to_string(), format!("slam.flow_model={}", wrong.display())], None);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("does not fit the optical flow contract: it has no input named `image1`"), "{text}");
+    let (code, text) = run(&denoiser, Some("/nonexistent/libonnxruntime.so.1.31.1"));
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("ONNX Runtime 1.31.1 was not found (looked at /nonexistent/libonnxruntime.so.1.31.1); run tools/setup.sh"), "{text}");
+    let (code, text) = run(&denoiser, Some("Cargo.toml"));
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("Cargo.toml: cannot load ONNX Runtime"), "{text}");
+    // Nothing selected: a missing runtime is reported but not an error.
+    let (code, _) = run(&[], Some("/nonexistent/libonnxruntime.so.1.31.1"));
+    assert_eq!(code, Some(0));
+}

@@ -4,6 +4,7 @@
 mod ablate;
 mod eval;
 mod export;
+mod models;
 mod run;
 mod synth;
 
@@ -30,8 +31,8 @@ pub enum Command {
     Eval(eval::EvalArgs),
     /// Export a reconstruction (or a sequence's ground truth) as glTF, USD, PLY, TUM or NPZ
     Export(export::ExportArgs),
-    /// List the model backends, the files they load and their contracts [not in this build yet]
-    Models(NotYet),
+    /// List the ONNX model backends, the files the config selects, whether they load, and their contracts
+    Models(models::ModelsArgs),
     /// Open the desktop viewer on an input or a reconstruction [not in this build yet]
     View(NotYet),
 }
@@ -56,7 +57,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Ablate(a)) => ablate::run(a),
         Some(Command::Synth(a)) => synth::run(a),
         Some(Command::Export(a)) => export::run(a),
-        Some(Command::Models(_)) => Ok(not_yet("`synchmr models` (ONNX backends)")),
+        Some(Command::Models(a)) => models::run(a),
         Some(Command::View(_)) => Ok(not_yet("`synchmr view` (the desktop app)")),
     }
 }

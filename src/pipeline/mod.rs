@@ -8,6 +8,7 @@
 pub mod cache;
 pub mod config;
 pub mod input;
+pub mod models;
 pub mod stages;
 pub mod worker;
 

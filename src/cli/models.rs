@@ -1,0 +1,57 @@
+//! `synchmr models`: the ONNX Runtime library, every model backend with the file the config
+//! selects and whether it loads against its contract, and the contracts themselves.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use synchmr::onnx;
+use synchmr::pipeline::models::backends;
+use synchmr::pipeline::Config;
+
+#[derive(clap::Args, Debug)]
+#[command(after_help = "Exit status 1 when a selected model or the runtime it needs does not load.\nContracts in full: docs/MODELS.md.\n\nExample:\n  synchmr models --set refine.backend=onnx --set refine.onnx_model=denoiser.onnx")]
+pub struct ModelsArgs {
+    /// TOML file with parameters (docs/CONFIG.md), as for `synchmr run`
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one parameter (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+pub fn run(a: ModelsArgs) -> anyhow::Result<ExitCode> {
+    let mut docs = Vec::new();
+    if let Some(p) = &a.config {
+        docs.push((p.display().to_string(), std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?));
+    }
+    let config = Config::from_sources(&docs, &a.sets)?;
+    let mut ok = true;
+    let list = backends(&config);
+    let needed = list.iter().any(|b| b.file.is_some());
+    match onnx::runtime() {
+        Ok((_, path)) => println!("ONNX Runtime   {} (loads)", path.display()),
+        Err(e) => {
+            println!("ONNX Runtime   {e}");
+            ok &= !needed;
+        }
+    }
+    println!();
+    for b in &list {
+        println!("{} ({}, {})", b.contract.name, b.stage, b.key);
+        match (&b.file, b.check()) {
+            (Some(f), Some(Ok(()))) => println!("  file     {} (loads, fits the contract)", f.display()),
+            (Some(_), Some(Err(e))) => {
+                println!("  file     {e}");
+                ok = false;
+            }
+            _ => println!("  file     none: {}", b.unused_because),
+        }
+        for line in b.contract.describe() {
+            println!("  {line}");
+        }
+        println!();
+    }
+    println!("Not in this build yet: person detection, landmarks and masks (MediaPipe), monocular depth and body regressors; their stages read priors from a sequence folder.");
+    Ok(if ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}
