@@ -9,7 +9,7 @@ CACHE ?= $(HOME)/.cache/synchmr
 export CARGO_TARGET_DIR ?= $(CACHE)/target
 VENV_PY := $(CACHE)/venv/bin/python
 
-.PHONY: setup build demo peers screenshots test check-fixtures check-exports clean-cache
+.PHONY: setup build demo peers screenshots test check-fixtures check-exports denoiser-fixture clean-cache
 
 setup:
 	@bash tools/setup.sh
@@ -36,6 +36,11 @@ screenshots: build
 	cargo run --release --locked --example render_body -- screenshots/body_walking.png
 	for s in orbit pan selfie crowd long; do $(BIN) synth --scenario $$s --seed 1 --out /tmp/synchmr-shot-$$s && cp /tmp/synchmr-shot-$$s/preview.png screenshots/synth_$$s.png; done
 
+# The tiny reference denoiser of tests/fixtures/denoiser (needs torch and onnx: TORCH_PY=python with them).
+TORCH_PY ?= python3
+denoiser-fixture:
+	$(TORCH_PY) tools/denoiser_reference.py --export tests/fixtures/denoiser/reference_tiny.onnx --golden tests/fixtures/denoiser/reference_tiny_golden.npz --width 32 --layers 2 --heads 4 --randomize-heads
+
 check-fixtures: setup
 	$(VENV_PY) tools/check_fixtures.py
 
@@ -46,6 +51,7 @@ check-exports: setup
 
 test: setup
 	cargo test --locked --all-targets
+	$(VENV_PY) -m py_compile tools/denoiser_reference.py
 	$(VENV_PY) tools/check_fixtures.py
 	$(VENV_PY) tools/check_exports.py $(CARGO_TARGET_DIR)/debug/synchmr $(CACHE)/node/node_modules
 
