@@ -10,6 +10,7 @@ pub mod humans;
 pub mod export;
 pub mod io;
 pub mod onnx;
+pub mod people;
 pub mod pipeline;
 pub mod scene;
 pub mod slam;

@@ -68,6 +68,8 @@ impl StageId {
     /// Bumped when a stage's output for the same inputs changes, so old caches are not reused.
     pub fn version(self) -> u32 {
         match self {
+            // 2: the depth measurement re-fitted to the BA's depths (slam.depth_refit).
+            StageId::Slam => 2,
             // 2: depth brought to the BA by a ratio field instead of one median ratio.
             StageId::Scene => 2,
             // 2: scene terms, pose prior, the onnx backend.

@@ -108,8 +108,23 @@ pub struct SlamParams {
     pub grid_stride: u32,
     /// Where the correspondences come from.
     pub flow: FlowBackend,
+    /// After the global BA, re-fit the depth measurement to the BA's depths and re-run the global
+    /// BA, this many rounds (depth modes only).
+    pub depth_refit: DepthRefit,
+    pub depth_refit_rounds: usize,
     /// `flow = "onnx"`: path of the flow network's .onnx file (contract in docs/MODELS.md).
     pub flow_model: String,
+}
+
+/// How the depth measurement is re-fitted after the global BA (`refit_depth_measurement`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DepthRefit {
+    None,
+    /// One scale per keyframe.
+    Scale,
+    /// One scale per keyframe and one image-space field shared by all.
+    Field,
 }
 
 /// The source of the correspondence targets p*_ij.
@@ -138,6 +153,8 @@ impl Default for SlamParams {
             grid_stride: 8,
             flow: FlowBackend::LucasKanade,
             flow_model: String::new(),
+            depth_refit: DepthRefit::Field,
+            depth_refit_rounds: 4,
         }
     }
 }
@@ -153,6 +170,9 @@ impl SlamParams {
         }
         if self.window < 2 {
             return Err(format!("slam.window = {} must be at least 2", self.window));
+        }
+        if self.depth_refit_rounds > 20 {
+            return Err(format!("slam.depth_refit_rounds = {} must be at most 20", self.depth_refit_rounds));
         }
         if self.flow == FlowBackend::Onnx && self.flow_model.is_empty() {
             return Err("slam.flow = \"onnx\" needs slam.flow_model, the path of the flow network's .onnx file".into());
@@ -393,6 +413,44 @@ impl Slam<'_> {
     }
 }
 
+/// Re-fits the depth measurement to the BA's own depths where they disagree smoothly: per keyframe a
+/// scale a_k (monocular depth flickers in scale from frame to frame), and with `Field` also one
+/// image-space multiplicative field shared by all keyframes (a depth network's bias that depends
+/// on where in the image a pixel is), each the median ratio of BA inverse depth to measured inverse
+/// depth over static pixels, normalised so that the scales' geometric mean and the field's median
+/// are 1: the metric scale stays the calibration's.
+fn refit_depth_measurement(states: &mut [KeyframeState], kfs: &[Keyframe], gw: usize, gh: usize, refit: DepthRefit) {
+    if refit == DepthRefit::None {
+        return;
+    }
+    let ratio = |st: &KeyframeState, kf: &Keyframe, px: usize| {
+        let (d, m) = (st.inv_depth[px], st.prior[px]);
+        (!kf.human[px] && m.is_finite() && m > 0.0 && d > 0.0).then(|| d / m)
+    };
+    let scales: Vec<f64> = states.iter().zip(kfs).map(|(st, kf)| median((0..st.prior.len()).filter_map(|px| ratio(st, kf, px)).collect()).unwrap_or(1.0)).collect();
+    let log_mean = scales.iter().map(|a| a.ln()).sum::<f64>() / scales.len().max(1) as f64;
+    let scales: Vec<f64> = scales.iter().map(|a| a / log_mean.exp()).collect();
+    let mut field = vec![1.0; gw * gh];
+    if refit == DepthRefit::Field {
+        let raw: Vec<Option<f64>> = (0..gw * gh).map(|px| median(states.iter().zip(kfs).zip(&scales).filter_map(|((st, kf), a)| ratio(st, kf, px).map(|r| r / a)).collect())).collect();
+        for gy in 0..gh {
+            for gx in 0..gw {
+                let near: Vec<f64> = (gy.saturating_sub(2)..(gy + 3).min(gh)).flat_map(|y| (gx.saturating_sub(2)..(gx + 3).min(gw)).map(move |x| (x, y))).filter_map(|(x, y)| raw[y * gw + x]).collect();
+                field[gy * gw + gx] = median(near).unwrap_or(1.0);
+            }
+        }
+        let mid = median(field.clone()).unwrap_or(1.0);
+        for f in field.iter_mut() {
+            *f /= mid;
+        }
+    }
+    for (st, a) in states.iter_mut().zip(&scales) {
+        for (m, f) in st.prior.iter_mut().zip(&field) {
+            *m *= a * f;
+        }
+    }
+}
+
 /// Runs SLAM over `frames` frames read by `load`, with the default (Lucas–Kanade) correspondences.
 pub fn run(k: &Intrinsics, frames: usize, load: &(dyn Fn(usize) -> Result<FrameInput, String> + Sync), params: &SlamParams, progress: &Progress) -> Result<SlamResult, SlamError> {
     run_with(k, frames, load, params, &LucasKanade::default(), progress)
@@ -533,6 +591,14 @@ pub fn run_with(
     let global = BaParams { iterations: params.global_iterations, ..slam.ba };
     ba::bundle_adjust(k, &slam.grid, &mut slam.states, &slam.edges, &all_free, &depth_free, &global);
     progress.check()?;
+    for _ in 0..params.depth_refit_rounds {
+        if params.mode.depth() == DepthInput::None {
+            break;
+        }
+        refit_depth_measurement(&mut slam.states, &slam.kfs, slam.grid.width, slam.grid.height, params.depth_refit);
+        ba::bundle_adjust(k, &slam.grid, &mut slam.states, &slam.edges, &all_free, &depth_free, &global);
+        progress.check()?;
+    }
 
     // Frames: keyframes from the BA; the others by motion-only BA against the keyframe before
     // (the frontend's correspondences) and after (tracked now), started from the frontend's pose
@@ -609,4 +675,38 @@ pub fn read_keyframes(path: &Path, frame_count: usize) -> Result<KeyframeGrids, 
         }
     }
     Ok(KeyframeGrids { frames, inv_depth, stride })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::Grid;
+
+    #[test]
+    fn the_depth_refit_recovers_per_keyframe_scales_and_a_shared_image_field() {
+        let (gw, gh) = (16, 12);
+        // The BA's inverse depths = measurement × scale_k × field(p): scales with geometric mean
+        // 1, a smooth field with median 1 (a sinusoid across the image, odd about the centre).
+        let scales = [0.95, 1.0, 1.0 / 0.95];
+        let field = |px: usize| 1.0 + 0.08 * ((px % gw) as f64 / (gw - 1) as f64 * std::f64::consts::PI - std::f64::consts::FRAC_PI_2).sin();
+        let tiny = Pyramid::new(&Grid::new(8, 8, [0u8; 3]), 1);
+        let mut states = Vec::new();
+        let mut kfs = Vec::new();
+        for (k, a) in scales.iter().enumerate() {
+            let prior: Vec<f64> = (0..gw * gh).map(|px| 0.2 + 0.01 * ((px * 7 + k) % 13) as f64).collect();
+            let inv_depth = prior.iter().enumerate().map(|(px, m)| m * a * field(px)).collect();
+            states.push(KeyframeState { cam_from_world: Se3::IDENTITY, inv_depth, prior });
+            kfs.push(Keyframe { frame: k, pyramid: tiny.clone(), human: (0..gw * gh).map(|px| px == 5).collect() });
+        }
+        let mut scale_only = states.clone();
+        refit_depth_measurement(&mut states, &kfs, gw, gh, DepthRefit::Field);
+        let worst = states.iter().flat_map(|s| s.prior.iter().zip(&s.inv_depth).map(|(m, d)| (m / d - 1.0).abs())).fold(0.0, f64::max);
+        // The 5 × 5 median smooths the field's curvature a little.
+        assert!(worst < 0.01, "measurement off the BA depth by {worst}");
+        refit_depth_measurement(&mut scale_only, &kfs, gw, gh, DepthRefit::Scale);
+        for (st, a) in scale_only.iter().zip(scales) {
+            let ratio = median(st.inv_depth.iter().zip(&st.prior).map(|(d, m)| d / m).collect()).unwrap();
+            assert!((ratio - 1.0).abs() < 0.01, "scale {a}: median ratio after the refit {ratio}");
+        }
+    }
 }

@@ -1,0 +1,127 @@
+//! The shipped MediaPipe pose models through synchmr's ONNX Runtime integration, against the
+//! golden outputs of Python onnxruntime (../shared/models/MODELS.md; copies in tests/fixtures/mediapipe/).
+
+use std::path::Path;
+
+use synchmr::io::npz::Npz;
+use synchmr::onnx::Model;
+use synchmr::people::mediapipe::{PoseModels, Roi, LANDMARKER, LANDMARKS};
+
+/// Copies of ../shared/models/golden_* (Python onnxruntime 1.32 on the shipped models).
+const SHARED: &str = "tests/fixtures/mediapipe";
+
+fn golden_crop() -> Vec<f32> {
+    let img = image::open(Path::new(SHARED).join("golden_person_256.png")).unwrap().to_rgb8();
+    img.pixels().flat_map(|p| p.0.map(|v| f32::from(v) / 255.0)).collect()
+}
+
+#[test]
+fn the_landmark_model_matches_python_onnxruntime_on_the_golden_image() {
+    let model = Model::load(Path::new("assets/models/pose_landmark_full.onnx"), LANDMARKER).unwrap();
+    let out = model.run(vec![(vec![1, 256, 256, 3], golden_crop())]).unwrap();
+    let mut golden = Npz::open(&Path::new(SHARED).join("golden_pose_landmark_full.npz")).unwrap();
+    for ((shape, values), key) in out.iter().zip(["landmarks", "presence", "mask_logits", "world_landmarks"]) {
+        let want = golden.floats(key, "").unwrap();
+        assert_eq!(shape.as_slice(), want.shape(), "{key}");
+        let worst = values.iter().zip(want.iter()).map(|(a, b)| (f64::from(*a) - b).abs() / b.abs().max(1.0)).fold(0.0, f64::max);
+        assert!(worst < 1e-4, "{key}: differs from Python onnxruntime by {worst} (relative above 1)");
+    }
+    // Post-processing on the identity ROI (the crop is the image): landmarks stay in crop pixels.
+    let models = PoseModels::bundled().unwrap();
+    let roi = Roi { centre: glam::DVec2::new(128.0, 128.0), side: 256.0, rotation: 0.0 };
+    let person = models.landmarks_of_crop(golden_crop(), roi).unwrap();
+    let raw = golden.floats("landmarks", "").unwrap();
+    for k in 0..LANDMARKS {
+        assert!((person.image[k].x - raw[[0, 5 * k]]).abs() < 1e-3 && (person.image[k].y - raw[[0, 5 * k + 1]]).abs() < 1e-3, "landmark {k}");
+    }
+    assert!(person.pose_presence > 0.99);
+}
+
+/// Detection, ROI, crop and back-projection end to end: on the golden image (a rendered body), the
+/// detector finds one person, and the landmarks found through its rotated ROI land where the
+/// landmark model puts them on the whole image (the golden run).
+#[test]
+fn detection_and_landmarks_through_the_roi_agree_with_the_direct_run() {
+    use synchmr::people::mediapipe::{DetectParams, BODY_LANDMARKS};
+    let img = synchmr::io::images::read_rgb(&Path::new(SHARED).join("golden_person_256.png")).unwrap();
+    let models = PoseModels::bundled().unwrap();
+    let dets = models.detect(&img, &DetectParams::default()).unwrap();
+    assert_eq!(dets.len(), 1, "{dets:?}");
+    let people = models.people(&img, &DetectParams::default()).unwrap();
+    assert_eq!(people.len(), 1);
+    let (_, person) = &people[0];
+    let mut golden = Npz::open(&Path::new(SHARED).join("golden_pose_landmark_full.npz")).unwrap();
+    let raw = golden.floats("landmarks", "").unwrap();
+    let mut errors: Vec<f64> = (0..BODY_LANDMARKS).map(|k| (person.image[k] - glam::DVec2::new(raw[[0, 5 * k]], raw[[0, 5 * k + 1]])).length()).collect();
+    errors.sort_by(f64::total_cmp);
+    eprintln!("ROI {:?}; landmark differences px: median {:.2}, max {:.2}", person.roi, errors[errors.len() / 2], errors[errors.len() - 1]);
+    assert!(errors[errors.len() / 2] < 6.0, "median {:.2} px", errors[errors.len() / 2]);
+}
+
+/// The detector, landmarks, masks and tracker on the rendered people of synthetic scenes: how many
+/// of the visible people are found, how well their masks overlap the true ones, and whether each
+/// person keeps one id. (They are rendered bodies, not photographs: the detector is less sure of
+/// them than of people in real video.)
+#[test]
+fn people_of_synthetic_scenes_are_found_masked_and_tracked() {
+    use synchmr::people::mediapipe::{person_mask, DetectParams};
+    use synchmr::people::track::{Observation, Tracker, TrackerParams};
+    use synchmr::synth::{generate, Scenario, SynthOptions};
+    let models = PoseModels::bundled().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    // Measured at seed 1, 24 frames, 512 × 384: orbit 42 of 48, crowd 46 of 86 (its fourth person
+    // is never found), no false detections, median mask IoU 0.95 / 0.85, no identity switches.
+    for (scenario, min_recall, min_iou) in [(Scenario::Orbit, 0.8, 0.9), (Scenario::Crowd, 0.5, 0.8)] {
+        let root = dir.path().join(format!("{scenario:?}"));
+        let mut o = SynthOptions::new(scenario, 1);
+        o.frames = 24;
+        generate(o, &root, &|_, _| {}).unwrap();
+        let seq = synchmr::io::folders::Sequence::open(&root).unwrap();
+        let mut tracker = Tracker::new(TrackerParams::default());
+        let (mut visible, mut found, mut false_pos) = (0usize, 0usize, 0usize);
+        let mut ious = Vec::new();
+        // For each true person, the track ids given to their detections.
+        let mut ids_of: std::collections::BTreeMap<u16, std::collections::BTreeSet<u32>> = Default::default();
+        for f in 0..seq.frame_count() {
+            let img = seq.frame(f).unwrap();
+            let truth = seq.gt_masks(f).unwrap();
+            let people = models.people(&img, &DetectParams::default()).unwrap();
+            let obs: Vec<Observation> = people.iter().map(|(d, l)| Observation { min: d.min, max: d.max, keypoints: (0..33).map(|k| (l.image[k], l.visibility[k])).collect() }).collect();
+            let ids = tracker.update(&obs);
+            let mut area: std::collections::BTreeMap<u16, usize> = Default::default();
+            for v in truth.0.data.iter().filter(|v| **v > 0) {
+                *area.entry(*v).or_default() += 1;
+            }
+            // A person counts as visible with at least 3000 pixels (about 2 % of the frame).
+            visible += area.values().filter(|a| **a >= 3000).count();
+            for ((_, l), id) in people.iter().zip(&ids) {
+                let mask = person_mask(l, img.width, img.height);
+                let best = area.keys().map(|&t| {
+                    let (mut inter, mut union) = (0usize, 0usize);
+                    for (m, v) in mask.data.iter().zip(&truth.0.data) {
+                        let tv = *v == t;
+                        inter += usize::from(*m && tv);
+                        union += usize::from(*m || tv);
+                    }
+                    (t, inter as f64 / union.max(1) as f64)
+                }).max_by(|a, b| a.1.total_cmp(&b.1));
+                match best {
+                    Some((t, iou)) if iou > 0.3 => {
+                        found += usize::from(area[&t] >= 3000);
+                        ious.push(iou);
+                        ids_of.entry(t).or_default().insert(*id);
+                    }
+                    _ => false_pos += 1,
+                }
+            }
+        }
+        ious.sort_by(f64::total_cmp);
+        let median_iou = ious.get(ious.len() / 2).copied().unwrap_or(0.0);
+        let id_switches: usize = ids_of.values().map(|s| s.len().saturating_sub(1)).sum();
+        eprintln!("{scenario:?}: found {found} of {visible} visible people, {false_pos} false detections, median mask IoU {median_iou:.3}, {} true people tracked with {id_switches} extra ids", ids_of.len());
+        assert!(found as f64 >= min_recall * visible as f64, "{scenario:?}: found {found} of {visible}");
+        assert_eq!(false_pos, 0, "{scenario:?}");
+        assert!(median_iou >= min_iou, "{scenario:?}: median mask IoU {median_iou}");
+        assert_eq!(id_switches, 0, "{scenario:?}");
+    }
+}
