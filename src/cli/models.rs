@@ -29,6 +29,7 @@ pub fn run(a: ModelsArgs) -> anyhow::Result<ExitCode> {
     let mut ok = true;
     let list = backends(&config);
     let needed = list.iter().any(|b| b.file.is_some());
+    let runtime_ok = onnx::runtime().is_ok();
     match onnx::runtime() {
         Ok((_, path)) => println!("ONNX Runtime   {} (loads)", path.display()),
         Err(e) => {
@@ -39,19 +40,31 @@ pub fn run(a: ModelsArgs) -> anyhow::Result<ExitCode> {
     println!();
     for b in &list {
         println!("{} ({}, {})", b.contract.name, b.stage, b.key);
-        match (&b.file, b.check()) {
-            (Some(f), Some(Ok(()))) => println!("  file     {} (loads, fits the contract)", f.display()),
-            (Some(_), Some(Err(e))) => {
-                println!("  file     {e}");
-                ok = false;
-            }
-            _ => println!("  file     none: {}", b.unused_because),
+        match (&b.file, b.bundled) {
+            (_, Some((label, _))) if runtime_ok => match b.check() {
+                Some(Ok(())) => println!("  shipped  {label} (loads, fits the contract)"),
+                Some(Err(e)) => {
+                    println!("  shipped  {e}");
+                    ok = false;
+                }
+                None => {}
+            },
+            (_, Some((label, _))) => println!("  shipped  {label} (needs the runtime)"),
+            (Some(f), None) => match b.check() {
+                Some(Ok(())) => println!("  file     {} (loads, fits the contract)", f.display()),
+                Some(Err(e)) => {
+                    println!("  file     {e}");
+                    ok = false;
+                }
+                None => {}
+            },
+            (None, None) => println!("  file     none: {}", b.unused_because),
         }
         for line in b.contract.describe() {
             println!("  {line}");
         }
         println!();
     }
-    println!("Not in this build yet: person detection, landmarks and masks (MediaPipe), monocular depth and body regressors; their stages read priors from a sequence folder.");
+    println!("Not in this build yet: the people stage on these models (the library is there), body fitting from landmarks, monocular depth and body-regressor backends; those stages read priors from a sequence folder.");
     Ok(if ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }

@@ -3,10 +3,13 @@
 //! by least squares that (a) keep each body's image-plane position where the per-frame estimate put
 //! it while letting its depth move (the per-frame depth is what monocular body regressors get most
 //! wrong), (b) penalise accelerations: second differences of the pelvis position and of the
-//! sign-continuous quaternions of Φ and θ, and (d) keep the pose near the per-frame estimate. The
-//! scene terms (feet on the static cloud, no penetration) and the learned denoiser (`onnx`) are not
-//! in this build. Each track's frames form runs of consecutive frames; each run is solved on its
-//! own with a banded Cholesky factorisation, so the cost is linear in the frames.
+//! sign-continuous quaternions of Φ and θ, (c) hold the body to the static scene without assuming a
+//! ground plane: a foot in contact rests on the support surface the scene stage's cloud has under
+//! it, and no body sinks below that surface (`contact`; the height change is made across the
+//! viewing ray, see `across_ray`), and (d) a pose prior pulls joint angles beyond a human range
+//! back towards it. The learned denoiser is the `onnx` backend (`denoise`). Each track's frames
+//! form runs of consecutive frames; each run is solved on its own with a banded Cholesky
+//! factorisation, so the cost is linear in the frames.
 
 use glam::{DMat3, DQuat, DVec3};
 use rayon::prelude::*;
@@ -229,6 +232,11 @@ pub struct RefineReport {
     pub contact_rows: usize,
 }
 
+/// How many (frame, joint) rotations of a track are beyond `JOINT_RANGE_RAD`.
+pub fn joints_beyond_range(track: &BodyTrack) -> usize {
+    track.params.iter().map(|p| p.body_pose.iter().zip(&JOINT_RANGE_RAD).filter(|(r, l)| r.length() > **l + 1e-9).count()).sum()
+}
+
 /// Largest rotation angle (radians) of each of the 23 body joints in a human range, SMPL order
 /// (hips, spine1, knees, spine2, ankles, spine3, feet, neck, collars, head, shoulders, elbows,
 /// wrists, hands); generous bounds after the ranges of motion in clinical tables, since only
@@ -405,14 +413,16 @@ pub fn refine_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3]
                 })
                 .collect();
             let mut current = first;
+            let mut last_contacts = 0;
             for _ in 0..params.scene_iterations {
                 let rows = scene_rows(scene, &relative, &current, &rays, params);
-                report.contact_rows += rows.iter().filter(|r| r.contact).count();
+                last_contacts = rows.iter().filter(|r| r.contact).count();
                 match solve_pelvis(&measured, &rays, &rows, params) {
                     Some(x) => current = x,
                     None => break,
                 }
             }
+            report.contact_rows += last_contacts;
             pelvis = Some(current);
         }
         if let Some(x) = pelvis {
@@ -432,6 +442,25 @@ pub fn refine_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3]
 mod tests {
     use super::*;
     use crate::core::BodyParams;
+
+    #[test]
+    fn the_pose_prior_pulls_a_knee_beyond_its_range_back() {
+        let model = BodyModel::bundled().unwrap();
+        let n = 10;
+        let mut p = BodyParams::default();
+        p.body_pose[3] = DVec3::new(3.0, 0.0, 0.0); // left knee, 3.0 rad > 2.6
+        p.body_pose[4] = DVec3::new(1.0, 0.0, 0.0); // right knee, in range
+        let track = BodyTrack { id: 0, frame_ids: (0..n).collect(), params: vec![p; n], interpolated: vec![false; n] };
+        let cams = vec![Se3::IDENTITY; n];
+        let params = RefineParams { pose_prior_weight: 4.0, ..Default::default() };
+        let (out, _) = refine_track(&model, &track, &cams, None, &params);
+        // argmin (a − 3)² + 4 (a − 2.6)² = 2.6 + 0.4 / 5.
+        assert!((out.params[5].body_pose[3].length() - 2.68).abs() < 1e-6, "{}", out.params[5].body_pose[3]);
+        assert!((out.params[5].body_pose[4].length() - 1.0).abs() < 1e-6);
+        assert_eq!((joints_beyond_range(&track), joints_beyond_range(&out)), (n, n));
+        let off = RefineParams { pose_prior_weight: 0.0, ..Default::default() };
+        assert!((refine_track(&model, &track, &cams, None, &off).0.params[5].body_pose[3].length() - 3.0).abs() < 1e-6);
+    }
 
     #[test]
     fn banded_solve_matches_a_dense_solve() {

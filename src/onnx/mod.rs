@@ -189,12 +189,23 @@ impl Model {
         if !path.is_file() {
             return Err(OnnxError::ModelMissing { path: path.to_path_buf(), what: contract.name.to_string() });
         }
+        Self::build(path, None, contract)
+    }
+
+    /// A model compiled into the binary; `label` names it in errors and listings.
+    pub fn from_memory(bytes: &[u8], label: &Path, contract: Contract) -> Result<Model, OnnxError> {
+        Self::build(label, Some(bytes), contract)
+    }
+
+    fn build(path: &Path, bytes: Option<&[u8]>, contract: Contract) -> Result<Model, OnnxError> {
         let (env, _) = runtime()?;
         let load = |message: String| OnnxError::ModelLoad { path: path.to_path_buf(), message };
-        let session = Session::builder(env)
-            .map_err(|e| load(e.to_string()))?
-            .commit_from_file(path)
-            .map_err(|e| load(e.to_string()))?;
+        let mut builder = Session::builder(env).map_err(|e| load(e.to_string()))?;
+        let session = match bytes {
+            Some(b) => builder.commit_from_memory(b),
+            None => builder.commit_from_file(path),
+        }
+        .map_err(|e| load(e.to_string()))?;
         let io = |outlets: &[ort::value::Outlet]| outlets.iter().map(|o| (o.name().to_string(), o.dtype().clone())).collect::<Vec<_>>();
         let contract_err = |problem: String| OnnxError::Contract { path: path.to_path_buf(), contract: contract.name, problem };
         let input_shapes = check_side("input", &io(session.inputs()), contract.inputs).map_err(contract_err)?;

@@ -19,6 +19,16 @@ pub const ANCHORS: usize = 2254;
 pub const LANDMARKS: usize = 39;
 pub const BODY_LANDMARKS: usize = 33;
 
+const BUNDLED_DETECTOR: &[u8] = include_bytes!("../../assets/models/pose_detection.onnx");
+const BUNDLED_LANDMARKER: &[u8] = include_bytes!("../../assets/models/pose_landmark_full.onnx");
+pub const BUNDLED_DETECTOR_LABEL: &str = "<bundled>/pose_detection.onnx";
+pub const BUNDLED_LANDMARKER_LABEL: &str = "<bundled>/pose_landmark_full.onnx";
+
+/// The shipped models: label, bytes, contract.
+pub fn bundled_models() -> [(&'static str, &'static [u8], Contract); 2] {
+    [(BUNDLED_DETECTOR_LABEL, BUNDLED_DETECTOR, DETECTOR), (BUNDLED_LANDMARKER_LABEL, BUNDLED_LANDMARKER, LANDMARKER)]
+}
+
 pub const DETECTOR: Contract = Contract {
     name: "pose detector",
     inputs: &[TensorSpec { name: "input_1", dims: &[Dim::Fixed(1), Dim::Fixed(224), Dim::Fixed(224), Dim::Fixed(3)], meaning: "letterboxed RGB, −1…1" }],
@@ -208,10 +218,13 @@ impl PoseModels {
         Ok(Self { detector: Model::load(detector, DETECTOR)?, landmarker: Model::load(landmarker, LANDMARKER)?, anchors: anchors() })
     }
 
-    /// The bundled models (assets/models/).
+    /// The models shipped in the binary (assets/models/, NOTICE there).
     pub fn bundled() -> Result<Self, OnnxError> {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models");
-        Self::load(&dir.join("pose_detection.onnx"), &dir.join("pose_landmark_full.onnx"))
+        Ok(Self {
+            detector: Model::from_memory(BUNDLED_DETECTOR, std::path::Path::new(BUNDLED_DETECTOR_LABEL), DETECTOR)?,
+            landmarker: Model::from_memory(BUNDLED_LANDMARKER, std::path::Path::new(BUNDLED_LANDMARKER_LABEL), LANDMARKER)?,
+            anchors: anchors(),
+        })
     }
 
     /// People in `img`: detection on the letterboxed frame, weighted NMS.

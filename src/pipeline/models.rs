@@ -1,4 +1,5 @@
-//! The model backends of this build, for `synchmr models` and the app: which stage each backs,
+//! The model backends of this build, for `synchmr models` and the app: which stage each backs
+//! (the shipped MediaPipe pose models, and the user-supplied ONNX files),
 //! the config key naming its file, the file the current config would load, and its contract
 //! (docs/MODELS.md). Checking a backend loads the model exactly as its stage would.
 
@@ -19,18 +20,25 @@ pub struct Backend {
     pub file: Option<PathBuf>,
     /// Why no file is used, when `file` is `None` (the classical default is selected, …).
     pub unused_because: String,
+    /// A model shipped in the binary instead of a file: its label and bytes.
+    pub bundled: Option<(&'static str, &'static [u8])>,
 }
 
 /// Every ONNX backend with the files `config` selects.
 pub fn backends(config: &Config) -> Vec<Backend> {
     let file = |s: &str| (!s.is_empty()).then(|| PathBuf::from(s));
-    vec![
+    let mut list: Vec<Backend> = crate::people::mediapipe::bundled_models()
+        .into_iter()
+        .map(|(label, bytes, contract)| Backend { stage: "people", key: "shipped", contract, file: None, unused_because: String::new(), bundled: Some((label, bytes)) })
+        .collect();
+    list.extend([
         Backend {
             stage: "slam",
             key: "slam.flow_model",
             contract: crate::slam::learned_flow::FLOW,
             file: (config.slam.flow == FlowBackend::Onnx).then(|| file(&config.slam.flow_model)).flatten(),
             unused_because: "slam.flow = \"lucas-kanade\" (the classical default)".into(),
+            bundled: None,
         },
         Backend {
             stage: "refine",
@@ -38,13 +46,19 @@ pub fn backends(config: &Config) -> Vec<Backend> {
             contract: crate::humans::denoise::DENOISER,
             file: (config.refine.backend == RefineBackend::Onnx).then(|| file(&config.refine.onnx_model)).flatten(),
             unused_because: format!("refine.backend = \"{}\"", serde_json::to_value(config.refine.backend).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()),
+            bundled: None,
         },
-    ]
+    ]);
+    list
 }
 
 impl Backend {
-    /// Loads the selected file against the contract (`None` when no file is selected).
+    /// Loads the selected file (or the shipped model) against the contract; `None` when neither
+    /// is selected.
     pub fn check(&self) -> Option<Result<(), OnnxError>> {
+        if let Some((label, bytes)) = self.bundled {
+            return Some(Model::from_memory(bytes, std::path::Path::new(label), self.contract).map(|_| ()));
+        }
         self.file.as_ref().map(|f| Model::load(f, self.contract).map(|_| ()))
     }
 }

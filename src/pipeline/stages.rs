@@ -449,7 +449,7 @@ fn write_world_track(dir: &Path, model: &BodyModel, w: &crate::core::BodyTrack) 
 /// summary has each track's mean deepest penetration into the static cloud before and after.
 pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
     use crate::humans::contact::{up_from_bodies, Support};
-    use crate::humans::refine::{refine_track, track_penetration, RefineBackend, SceneConstraint};
+    use crate::humans::refine::{joints_beyond_range, refine_track, track_penetration, RefineBackend, SceneConstraint};
     let params = &ctx.config.refine;
     let traj = crate::io::tum::read_tum(&ctx.stage("slam").join("cameras.tum"))?;
     let placed_tracks = read_tracks_in(&ctx.stage("place").join("bodies"))?;
@@ -471,9 +471,10 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
         let (refined, contact_rows) = match &denoiser {
             Some(m) => {
                 let l = crate::humans::denoise::scene_points_per_frame(m, params.onnx_scene_points);
+                let k = read_decode_info(ctx.root)?.intrinsics;
                 let mut points = std::collections::HashMap::new();
                 for &f in &placed.frame_ids {
-                    points.insert(f, frame_scene_points(ctx, &traj, f, l)?);
+                    points.insert(f, frame_scene_points(ctx, &k, &traj, f, l)?);
                 }
                 let t = crate::humans::denoise::denoise_track(m, placed, l, &|f| points.get(&f).cloned().unwrap_or_default()).map_err(|e| StageError::Input(e.to_string()))?;
                 (t, 0)
@@ -489,6 +490,8 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
             "id": refined.id, "frames": refined.len(), "max_root_shift_m": shift, "contact_rows": contact_rows,
             "penetration_mm_before": mean(&track_penetration(model, placed, &scene)),
             "penetration_mm_after": mean(&track_penetration(model, &refined, &scene)),
+            "joints_beyond_range_before": joints_beyond_range(placed),
+            "joints_beyond_range_after": joints_beyond_range(&refined),
         }));
         ctx.progress.step((n + 1) as f64 / placed_tracks.len().max(1) as f64, "refining tracks");
     }
@@ -498,8 +501,7 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
 /// `count` points of frame `f`'s dynamic cloud for the denoiser: a regular grid of pixels with a
 /// valid calibrated depth, lifted with the SLAM camera (x, y, z world), with colour (0–1) and
 /// the human flag; fewer valid pixels than `count` repeat from the first.
-fn frame_scene_points(ctx: &Ctx<'_>, traj: &crate::io::tum::Trajectory, f: usize, count: usize) -> Result<Vec<[f32; 7]>, StageError> {
-    let info = read_decode_info(ctx.root)?;
+fn frame_scene_points(ctx: &Ctx<'_>, k: &crate::core::Intrinsics, traj: &crate::io::tum::Trajectory, f: usize, count: usize) -> Result<Vec<[f32; 7]>, StageError> {
     let depth = images::read_depth(&ctx.stage("calibrate").join("depth").join(frame_file(f, "npy")))?;
     let rgb = images::read_rgb(&ctx.stage("decode").join("frames").join(frame_file(f, "png")))?;
     let masks = images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(f, "png")))?;
@@ -514,7 +516,7 @@ fn frame_scene_points(ctx: &Ctx<'_>, traj: &crate::io::tum::Trajectory, f: usize
             if !(d.is_finite() && d > 0.0) {
                 continue;
             }
-            let p = world_from_cam.transform_point(info.intrinsics.unproject(glam::DVec2::new(f64::from(x) + 0.5, f64::from(y) + 0.5), f64::from(d)));
+            let p = world_from_cam.transform_point(k.unproject(glam::DVec2::new(f64::from(x) + 0.5, f64::from(y) + 0.5), f64::from(d)));
             out.push([p.x as f32, p.y as f32, p.z as f32, f32::from(c[0]) / 255.0, f32::from(c[1]) / 255.0, f32::from(c[2]) / 255.0, f32::from(u8::from(id > 0))]);
             if out.len() == count {
                 break 'rows;

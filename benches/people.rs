@@ -1,0 +1,49 @@
+//! Per-frame time of the people models at 512 × 384 on the rendered frames of a synthetic scene:
+//! detection (letterbox + detector + decoding), landmarks per person (crop + model + masks), and
+//! everything `PoseModels::people` does (the detection rounds). Target ≥ 10 frames/s for one
+//! person (issue: real priors).
+
+use std::time::Instant;
+
+use synchmr::io::folders::Sequence;
+use synchmr::people::mediapipe::{person_mask, DetectParams, PoseModels};
+use synchmr::synth::{generate, Scenario, SynthOptions};
+
+fn main() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut o = SynthOptions::new(Scenario::Selfie, 1);
+    o.frames = 20;
+    generate(o, dir.path(), &|_, _| {}).expect("synthetic sequence");
+    let seq = Sequence::open(dir.path()).expect("sequence");
+    let frames: Vec<_> = (0..seq.frame_count()).map(|f| seq.frame(f).expect("frame")).collect();
+    let models = PoseModels::bundled().expect("shipped models and ONNX Runtime (tools/setup.sh)");
+    let p = DetectParams::default();
+    // Warm-up: the first inference allocates.
+    let _ = models.people(&frames[0], &p);
+    let t = Instant::now();
+    let mut dets = Vec::new();
+    for f in &frames {
+        dets.push(models.detect(f, &p).expect("detect"));
+    }
+    let detect_ms = t.elapsed().as_secs_f64() * 1000.0 / frames.len() as f64;
+    let t = Instant::now();
+    let mut n = 0;
+    for (f, d) in frames.iter().zip(&dets) {
+        for det in d {
+            let l = models.landmarks(f, det.roi()).expect("landmarks");
+            let _ = person_mask(&l, f.width, f.height);
+            n += 1;
+        }
+    }
+    let landmark_ms = t.elapsed().as_secs_f64() * 1000.0 / n.max(1) as f64;
+    let t = Instant::now();
+    let mut people = 0;
+    for f in &frames {
+        people += models.people(f, &p).expect("people").len();
+    }
+    let frame_ms = t.elapsed().as_secs_f64() * 1000.0 / frames.len() as f64;
+    println!("people at {}x{}, {} frames of `selfie`:", frames[0].width, frames[0].height, frames.len());
+    println!("  detection            {detect_ms:7.1} ms/frame");
+    println!("  landmarks + mask     {landmark_ms:7.1} ms/person ({n} people)");
+    println!("  people() per frame   {frame_ms:7.1} ms ({:.1} frames/s, {:.2} people/frame, detection rounds included)", 1000.0 / frame_ms, people as f64 / frames.len() as f64);
+}
