@@ -90,13 +90,7 @@ pub struct Detection {
 
 impl Detection {
     fn iou(&self, o: &Detection) -> f64 {
-        let lo = self.min.max(o.min);
-        let hi = self.max.min(o.max);
-        let inter = (hi - lo).max(DVec2::ZERO);
-        let area = |d: &Detection| ((d.max - d.min).max(DVec2::ZERO)).element_product();
-        let i = inter.element_product();
-        let u = area(self) + area(o) - i;
-        if u > 0.0 { i / u } else { 0.0 }
+        super::box_iou((self.min, self.max), (o.min, o.max))
     }
 
     /// The landmark model's rotated square ROI (MediaPipe's AlignmentPointsRects with target
@@ -353,11 +347,16 @@ fn weighted_nms(mut cands: Vec<Detection>, iou: f64) -> Vec<Detection> {
     out
 }
 
-/// A person's mask rasterised into an image-size grid.
+/// A person's mask rasterised into an image-size grid (only the ROI's bounding box is visited).
 pub fn person_mask(l: &PersonLandmarks, width: u32, height: u32) -> Grid<bool> {
     let mut m = Grid::new(width, height, false);
-    for y in 0..height {
-        for x in 0..width {
+    let corners = [DVec2::ZERO, DVec2::X, DVec2::Y, DVec2::ONE].map(|c| l.roi.to_image(c));
+    let lo = corners.iter().fold(DVec2::splat(f64::INFINITY), |a, c| a.min(*c));
+    let hi = corners.iter().fold(DVec2::splat(f64::NEG_INFINITY), |a, c| a.max(*c));
+    let span = |a: f64, b: f64, n: u32| (a.floor().clamp(0.0, f64::from(n)) as u32, (b.ceil().clamp(0.0, f64::from(n))) as u32);
+    let ((x0, x1), (y0, y1)) = (span(lo.x, hi.x, width), span(lo.y, hi.y, height));
+    for y in y0..y1 {
+        for x in x0..x1 {
             if l.is_person(DVec2::new(f64::from(x) + 0.5, f64::from(y) + 0.5)) {
                 m.set(x, y, true);
             }

@@ -18,13 +18,6 @@ pub struct Observation {
 }
 
 impl Observation {
-    fn iou(&self, o: &Observation) -> f64 {
-        let inter = (self.max.min(o.max) - self.min.max(o.min)).max(DVec2::ZERO).element_product();
-        let area = |b: &Observation| (b.max - b.min).max(DVec2::ZERO).element_product();
-        let union = area(self) + area(o) - inter;
-        if union > 0.0 { inter / union } else { 0.0 }
-    }
-
     /// Mean over the landmarks both see of exp(−d² / 2(κ s)²), s the box diagonal.
     fn keypoint_similarity(&self, o: &Observation) -> f64 {
         let s = (self.max - self.min).length().max((o.max - o.min).length()).max(1.0);
@@ -40,7 +33,7 @@ impl Observation {
     }
 
     fn similarity(&self, o: &Observation) -> f64 {
-        0.5 * self.iou(o) + 0.5 * self.keypoint_similarity(o)
+        0.5 * super::box_iou((self.min, self.max), (o.min, o.max)) + 0.5 * self.keypoint_similarity(o)
     }
 }
 
