@@ -465,16 +465,19 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
         _ => None,
     };
     let mean = |v: &[f64]| 1000.0 * v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let k = read_decode_info(ctx.root)?.intrinsics;
+    // Each frame's scene points for the denoiser, lifted once for all the tracks that see it.
+    let mut points: std::collections::HashMap<usize, Vec<[f32; 7]>> = std::collections::HashMap::new();
     let mut moved = Vec::new();
     for (n, placed) in placed_tracks.iter().enumerate() {
         ctx.progress.check()?;
         let (refined, contact_rows) = match &denoiser {
             Some(m) => {
                 let l = crate::humans::denoise::scene_points_per_frame(m, params.onnx_scene_points);
-                let k = read_decode_info(ctx.root)?.intrinsics;
-                let mut points = std::collections::HashMap::new();
                 for &f in &placed.frame_ids {
-                    points.insert(f, frame_scene_points(ctx, &k, &traj, f, l)?);
+                    if !points.contains_key(&f) {
+                        points.insert(f, frame_scene_points(ctx, &k, &traj, f, l)?);
+                    }
                 }
                 let t = crate::humans::denoise::denoise_track(m, placed, l, &|f| points.get(&f).cloned().unwrap_or_default()).map_err(|e| StageError::Input(e.to_string()))?;
                 (t, 0)
