@@ -3,6 +3,8 @@
 
 use std::path::Path;
 
+mod common;
+
 use synchmr::io::npz::Npz;
 use synchmr::onnx::Model;
 use synchmr::people::mediapipe::{PoseModels, Roi, LANDMARKER, LANDMARKS};
@@ -124,4 +126,43 @@ fn people_of_synthetic_scenes_are_found_masked_and_tracked() {
         assert!(median_iou >= min_iou, "{scenario:?}: median mask IoU {median_iou}");
         assert_eq!(id_switches, 0, "{scenario:?}");
     }
+}
+
+/// The video smoke test: a synthetic sequence encoded to mp4 with ffmpeg runs end to end on
+/// its pixels (decode → detection → landmarks → body fit → monocular SLAM scaled by the people →
+/// scene → placement → refinement) with no priors, and what comes out is checked against the
+/// sequence's truth. Measured (orbit, seed 1, 40 frames, 512 × 384): see the asserts' comments.
+#[test]
+fn a_synthetic_video_runs_end_to_end_on_its_pixels() {
+    use synchmr::synth::{generate, Scenario, SynthOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("orbit seq");
+    let mut o = SynthOptions::new(Scenario::Orbit, 1);
+    o.frames = 40;
+    generate(o, &seq, &|_, _| {}).unwrap();
+    let video = dir.path().join("orbit video.mp4");
+    common::encode_video(&seq.join("frames"), &video);
+    let bin = env!("CARGO_BIN_EXE_synchmr");
+    let out = dir.path().join("out");
+    let run = std::process::Command::new(bin).arg("run").arg(&video).arg("--out").arg(&out).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let table = String::from_utf8_lossy(&run.stdout);
+    assert!(table.contains("priors: models"), "{table}");
+    let eval = std::process::Command::new(bin).arg("eval").arg(&out).arg("--gt").arg(&seq).arg("--json").output().unwrap();
+    assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
+    let m: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
+    let get = |a: &str, b: &str| m[a][b].as_f64().unwrap_or_else(|| panic!("{a}.{b} missing in {m}"));
+    eprintln!("{}", serde_json::to_string_pretty(&m).unwrap());
+    // Both people are found and followed (a person may be split into two tracks where the detector
+    // loses them for a while: at most one extra track each).
+    assert_eq!(get("bodies_cam", "tracks_matched"), 2.0);
+    assert!((2.0..=4.0).contains(&get("bodies_cam", "tracks")), "{m}");
+    // Bodies in metres: the fitted pose, the height and the depth of the pelvis.
+    assert!(get("bodies_cam", "pa_mpjpe_mm") < 90.0, "{m}");
+    assert!(get("bodies_cam", "stature_error_mm") < 300.0, "{m}");
+    assert!(get("bodies_cam", "root_depth_error_pct") < 25.0, "{m}");
+    // The camera: its shape from the frames, its scale from the people's size.
+    assert!(get("camera", "ate_sim3_pct_of_path") < 1.0, "{m}");
+    assert!(get("camera", "scale_error") < 0.15, "{m}");
+    assert!(get("bodies", "wa_mpjpe_mm") < 200.0, "{m}");
 }

@@ -5,6 +5,8 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
+mod common;
+
 use synchmr::pipeline::worker::{Message, Worker};
 use synchmr::pipeline::{Config, Event, Pipeline, StageId, StageStatus};
 use synchmr::synth::{generate, Scenario, SynthOptions};
@@ -149,13 +151,10 @@ fn run_cli_writes_a_reconstruction_its_report_and_metrics_and_rejects_bad_config
     let o = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(&out).arg("--config").arg(&cfg).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.code() == Some(1) && err.contains("bad.toml") && err.contains("iterations"), "{err}");
-    let o = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(&out).args(["--priors", "models"]).output().unwrap();
+    // An image folder has no simulated priors to give.
+    let o = std::process::Command::new(bin).arg("run").arg(seq.join("frames")).arg("--out").arg(dir.path().join("img")).args(["--priors", "simulated"]).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("model backends"), "{err}");
-    // An image folder without priors says what it needs.
-    let o = std::process::Command::new(bin).arg("run").arg(seq.join("frames")).arg("--out").arg(dir.path().join("img")).output().unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.code() == Some(1) && err.contains("not part of this build"), "{err}");
+    assert!(o.status.code() == Some(1) && err.contains("needs a synthetic sequence with simulated priors") && err.contains("frames"), "{err}");
 }
 
 #[test]
@@ -176,30 +175,18 @@ fn events_arrive_in_order_for_every_stage() {
     }
 }
 
-/// Encodes a sequence's frames to an MPEG-4 video with the ffmpeg program the setup installs.
-fn encode(frames: &Path, out: &Path) {
-    let status = std::process::Command::new("ffmpeg")
-        .args(["-y", "-loglevel", "error", "-framerate", "30", "-i"])
-        .arg(frames.join("%06d.png"))
-        .args(["-c:v", "mpeg4", "-q:v", "2", "-pix_fmt", "yuv420p"])
-        .arg(out)
-        .status()
-        .expect("ffmpeg is installed by tools/setup.sh");
-    assert!(status.success());
-}
-
 #[test]
 fn video_input_is_decoded_to_working_frames_and_broken_videos_are_named() {
     let dir = tempfile::tempdir().unwrap();
     let seq = dir.path().join("seq");
     sequence(&seq);
     let video = dir.path().join("walk.mp4");
-    encode(&seq.join("frames"), &video);
+    common::encode_video(&seq.join("frames"), &video);
     let out = dir.path().join("out");
     let p = Pipeline::new(&video, &out, config(&["decode.long_side=128"])).unwrap();
-    let err = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap_err().to_string();
-    // Decoding works; the priors need the model backends, which this build does not have.
-    assert!(err.contains("stage depth") && err.contains("model backends"), "{err}");
+    // Without priors the frames feed the model backends (tests/people.rs checks what they find).
+    let report = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
+    assert_eq!(report.priors, "models");
     let info = synchmr::pipeline::stages::read_decode_info(&out).unwrap();
     assert_eq!((info.frames, info.intrinsics.width, info.intrinsics.height), (10, 128, 96));
     assert!((info.fps - 30.0).abs() < 1e-6);

@@ -41,6 +41,13 @@ impl BodyModel {
             .collect()
     }
 
+    /// Standing height of the shaped rest mesh (its extent along y), metres.
+    pub fn stature(&self, betas: &[f64]) -> f64 {
+        let v = self.shaped_vertices(betas);
+        let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p.y), hi.max(p.y)));
+        hi - lo
+    }
+
     /// c(β): the pelvis of the shaped rest mesh, the centre Φ rotates about.
     pub fn pelvis(&self, betas: &[f64]) -> DVec3 {
         let nb = self.num_betas.min(betas.len());

@@ -4,6 +4,7 @@
 
 pub mod camera;
 pub mod image;
+pub mod landmarks;
 pub mod progress;
 pub mod raster;
 pub mod rotation;

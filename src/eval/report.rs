@@ -141,16 +141,85 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
             }
         }
     }
-    let est_tracks = recon.bodies()?;
-    if !est_tracks.is_empty() {
-        let gt_tracks = seq.gt_bodies_world()?;
+    let mut est_tracks = recon.bodies()?;
+    let est_cam = recon.camera_bodies()?;
+    if !est_cam.is_empty() || !est_tracks.is_empty() {
         let model = BodyModel::named(&seq.manifest.body_model, &seq.root)?;
+        let gt_cam = seq.gt_bodies_cam()?;
+        // Tracks found in the frames have ids of their own: each takes the id of the true person
+        // it follows (camera-frame bodies, before any later stage could move them); one that
+        // follows nobody gets an id no true person has.
+        let ids = match_to_truth(&model, &est_cam, &gt_cam);
+        let mut est_cam = est_cam;
+        for t in est_cam.iter_mut().chain(est_tracks.iter_mut()) {
+            t.id = ids.get(&t.id).copied().unwrap_or(u32::MAX - t.id);
+        }
+        add_camera_bodies(&mut m, &model, &est_cam, &gt_cam);
+        let gt_tracks = seq.gt_bodies_world()?;
         add_bodies(&mut m, &model, &est_tracks, &gt_tracks, seq.manifest.fps);
         if let (Some(floor), Some(alignment)) = (seq.manifest.floor, world_alignment) {
             m.set_f64("bodies.penetration_mm", 1000.0 * floor_penetration(&model, &est_tracks, floor, &alignment));
         }
     }
     Ok(m)
+}
+
+/// Each estimated track's true person: pairs by increasing mean pelvis distance over the frames
+/// both have (at least 3, closer than 1 m), each true person taken once. Tracks without a match
+/// are left out of the map.
+pub fn match_to_truth(model: &BodyModel, est: &[crate::core::BodyTrack], gt: &[crate::core::BodyTrack]) -> BTreeMap<u32, u32> {
+    let mut pairs = Vec::new();
+    for e in est {
+        for g in gt {
+            let d: Vec<f64> = e.frame_ids.iter().zip(&e.params).filter_map(|(f, p)| g.at(*f).map(|q| (model.joints(p)[0] - model.joints(q)[0]).length())).collect();
+            if d.len() >= 3 {
+                let mean = d.iter().sum::<f64>() / d.len() as f64;
+                if mean < 1.0 {
+                    pairs.push((mean, e.id, g.id));
+                }
+            }
+        }
+    }
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut out = BTreeMap::new();
+    for (_, e, g) in pairs {
+        if !out.contains_key(&e) && !out.values().any(|v| *v == g) {
+            out.insert(e, g);
+        }
+    }
+    out
+}
+
+/// The camera-frame bodies against the true camera-frame bodies (`bodies_cam.*`): PA-MPJPE,
+/// pelvis-aligned MPJPE, the pelvis's error (3D and along z as a percentage of its true depth)
+/// and the error of the track's standing height, averaged over matched (track, frame) pairs.
+pub fn add_camera_bodies(m: &mut Metrics, model: &BodyModel, est: &[crate::core::BodyTrack], gt: &[crate::core::BodyTrack]) {
+    m.set("bodies_cam.tracks", est.len());
+    let (mut pa, mut mpjpe, mut root, mut depth, mut stature, mut n, mut matched) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize, 0usize);
+    for e in est {
+        let Some(g) = gt.iter().find(|g| g.id == e.id) else { continue };
+        matched += 1;
+        for (f, p) in e.frame_ids.iter().zip(&e.params) {
+            let Some(q) = g.at(*f) else { continue };
+            let (pj, gj) = (model.joints(p)[..24].to_vec(), model.joints(q)[..24].to_vec());
+            pa += metrics::pa_mpjpe(&[pj.clone()], &[gj.clone()]);
+            mpjpe += pj.iter().zip(&gj).map(|(a, b)| ((*a - pj[0]) - (*b - gj[0])).length()).sum::<f64>() / 24.0;
+            root += (pj[0] - gj[0]).length();
+            depth += (pj[0].z - gj[0].z).abs() / gj[0].z.abs().max(1e-6);
+            stature += (model.stature(&p.betas) - model.stature(&q.betas)).abs();
+            n += 1;
+        }
+    }
+    m.set("bodies_cam.tracks_matched", matched);
+    m.set("bodies_cam.frames_matched", n);
+    if n > 0 {
+        let n = n as f64;
+        m.set_f64("bodies_cam.pa_mpjpe_mm", 1000.0 * pa / n);
+        m.set_f64("bodies_cam.mpjpe_mm", 1000.0 * mpjpe / n);
+        m.set_f64("bodies_cam.root_error_mm", 1000.0 * root / n);
+        m.set_f64("bodies_cam.root_depth_error_pct", 100.0 * depth / n);
+        m.set_f64("bodies_cam.stature_error_mm", 1000.0 * stature / n);
+    }
 }
 
 /// Penetration into the true floor: per (track, frame) the depth of the body's deepest vertex

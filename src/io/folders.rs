@@ -326,6 +326,12 @@ impl Reconstruction {
         read_tracks(&self.stage_dir("bodies").join("bodies"))
     }
     /// World-frame bodies: the refined ones if refinement ran, else the placed ones.
+    /// The per-frame camera-frame bodies (`bodies` stage), if it has run.
+    pub fn camera_bodies(&self) -> Result<Vec<BodyTrack>, FolderError> {
+        let dir = self.stage_dir("bodies").join("bodies");
+        if dir.is_dir() { read_tracks(&dir) } else { Ok(Vec::new()) }
+    }
+
     pub fn bodies(&self) -> Result<Vec<BodyTrack>, FolderError> {
         for stage in ["refine", "place"] {
             let dir = self.stage_dir(stage).join("bodies");

@@ -6,6 +6,7 @@ pub mod atomic;
 pub mod bodies;
 pub mod folders;
 pub mod images;
+pub mod landmarks;
 pub mod npz;
 pub mod ply;
 pub mod tum;

@@ -22,6 +22,8 @@ pub enum NpzError {
     Dtype { path: PathBuf, key: String, found: String, expected: &'static str },
     #[error("{path}: `{key}` has shape {found:?}, expected {expected}")]
     Shape { path: PathBuf, key: String, found: Vec<usize>, expected: String },
+    #[error("{path}: `{key}`: {what}")]
+    Values { path: PathBuf, key: String, what: String },
     #[error("{path}: `{key}` contains a non-finite value (NaN or Inf) at flat index {index}")]
     NonFinite { path: PathBuf, key: String, index: usize },
     #[error("{path}: `{key}` cannot be read: {reason}")]

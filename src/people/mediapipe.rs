@@ -17,7 +17,7 @@ pub const ANCHORS: usize = 2254;
 /// Landmarks per person: 33 BlazePose body landmarks and 6 auxiliary (the last two of which are
 /// MediaPipe's ROI points for the next frame).
 pub const LANDMARKS: usize = 39;
-pub const BODY_LANDMARKS: usize = 33;
+pub const BODY_LANDMARKS: usize = crate::core::landmarks::LANDMARKS;
 
 const BUNDLED_DETECTOR: &[u8] = include_bytes!("../../assets/models/pose_detection.onnx");
 const BUNDLED_LANDMARKER: &[u8] = include_bytes!("../../assets/models/pose_landmark_full.onnx");

@@ -1,7 +1,8 @@
 //! People from real pixels (paper §3.2.1's inputs for a video without priors): detection,
 //! landmarks and masks with the shipped MediaPipe pose models (`mediapipe`), and tracks with stable
-//! ids across frames (`track`).
+//! ids across frames (`track`); camera-frame bodies fitted to the landmarks (`fit`).
 
+pub mod fit;
 pub mod mediapipe;
 pub mod track;
 

@@ -82,7 +82,9 @@ impl StageId {
     pub fn deps(self) -> &'static [StageId] {
         match self {
             StageId::Decode => &[],
-            StageId::Depth | StageId::People | StageId::Bodies => &[StageId::Decode],
+            StageId::Depth | StageId::People => &[StageId::Decode],
+            // Fitted to the people's landmarks when the priors come from the models.
+            StageId::Bodies => &[StageId::Decode, StageId::People],
             StageId::Calibrate => &[StageId::Decode, StageId::Depth, StageId::People, StageId::Bodies],
             StageId::Slam => &[StageId::Decode, StageId::Depth, StageId::People, StageId::Bodies, StageId::Calibrate],
             StageId::Scene => &[StageId::Decode, StageId::People, StageId::Calibrate, StageId::Slam],
@@ -279,8 +281,7 @@ impl Pipeline {
                 StageId::Depth => stages::depth(&ctx),
                 StageId::Scene => stages::scene(&ctx),
                 StageId::People => stages::people(&ctx),
-                StageId::Bodies => stages::bodies(&ctx),
-                StageId::Calibrate | StageId::Slam | StageId::Place | StageId::Refine => {
+                StageId::Bodies | StageId::Calibrate | StageId::Slam | StageId::Place | StageId::Refine => {
                     if model.is_none() {
                         let name = self.input.sequence().map_or("bundled".to_owned(), |q| q.manifest.body_model.clone());
                         let root = self.input.path().to_owned();
@@ -288,6 +289,7 @@ impl Pipeline {
                     }
                     let m = model.as_ref().expect("loaded above");
                     match s {
+                        StageId::Bodies => stages::bodies(&ctx, m),
                         StageId::Calibrate => stages::calibrate(&ctx, m),
                         StageId::Slam => stages::slam(&ctx, m),
                         StageId::Place => stages::place(&ctx, m),

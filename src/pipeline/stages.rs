@@ -2,8 +2,11 @@
 //! needs from the input or from earlier stages' folders and writes its outputs into its own folder;
 //! the runner (mod.rs) owns keys, caching and threads. `decode` brings frames to the working
 //! resolution; `depth`, `people` and `bodies` take their priors from the input (simulated or
-//! imported; the ONNX model backends are not in this build); `calibrate` is §3.2.2; `slam` is
-//! §3.2.3 (src/slam); `scene` builds its cloud (src/scene); `place` is §3.3.1 (src/humans).
+//! imported) or compute them from the frames (`models`: the shipped MediaPipe people models and the
+//! landmark body fit of src/people; no depth network ships, so without one `calibrate` has nothing
+//! to calibrate, SLAM runs monocular with its scale from the people, and the scene is the BA's
+//! depths); `calibrate` is §3.2.2; `slam` is §3.2.3 (src/slam); `scene` builds its cloud
+//! (src/scene); `place` is §3.3.1 and `refine` §3.3.2 (src/humans).
 
 use std::path::{Path, PathBuf};
 
@@ -173,17 +176,35 @@ fn decode_video(ctx: &Ctx<'_>, path: &Path) -> Result<serde_json::Value, StageEr
 }
 
 /// Resolves `auto` and checks that the input can provide the priors asked for. Returns the label
-/// written into every output (`simulated` or `imported`).
+/// written into every output: `simulated` or `imported` (from the sequence folder), or `models`
+/// (computed from the frames: the shipped people models, the landmark body fit, and a depth model
+/// when one is configured).
 pub fn prior_label(input: &Input, source: PriorSource) -> Result<&'static str, StageError> {
     let has = input.priors_source();
-    let no_models = || StageError::Input("the ONNX model backends (depth, people, bodies) are not part of this build yet; give a sequence folder with priors (e.g. from `synchmr synth`) and --priors simulated|import|auto".into());
     match (source, has.as_deref()) {
-        (PriorSource::Models, _) | (PriorSource::Auto, None) => Err(no_models()),
+        (PriorSource::Models, _) | (PriorSource::Auto, None) => Ok(MODELS),
         (PriorSource::Simulated, Some("simulated")) | (PriorSource::Auto, Some("simulated")) => Ok("simulated"),
         (PriorSource::Simulated, other) => Err(StageError::Input(format!("{}: --priors simulated needs a synthetic sequence with simulated priors; this input has {}", input.path().display(), other.map_or("no priors".to_owned(), |o| format!("{o} priors"))))),
         (PriorSource::Import, None) => Err(StageError::Input(format!("{}: --priors import needs a sequence folder with priors/ (docs/FORMAT.md)", input.path().display()))),
         (PriorSource::Import | PriorSource::Auto, Some(_)) => Ok("imported"),
     }
+}
+
+/// The label of priors computed from the frames.
+pub const MODELS: &str = "models";
+
+fn from_models(ctx: &Ctx<'_>) -> Result<bool, StageError> {
+    Ok(prior_label(ctx.input, ctx.config.priors.source)? == MODELS)
+}
+
+/// Whether the `depth` stage wrote a depth map per frame (it writes none without a depth model).
+pub fn has_depth_prior(root: &Path) -> bool {
+    root.join("stages/depth/depth").join(frame_file(0, "npy")).is_file()
+}
+
+/// Whether the `calibrate` stage wrote calibrated depth.
+pub fn has_calibrated_depth(root: &Path) -> bool {
+    root.join("stages/calibrate/depth").join(frame_file(0, "npy")).is_file()
 }
 
 /// The prior files a stage imports, for its key.
@@ -219,17 +240,28 @@ fn import_frames(ctx: &Ctx<'_>, copy: impl Fn(&crate::io::folders::Sequence, usi
 }
 
 pub fn depth(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+    if from_models(ctx)? {
+        // No depth network ships with synchmr (docs/MODELS.md): SLAM then runs monocular and
+        // takes its metric scale from the people.
+        return Ok(serde_json::json!({ "priors": MODELS, "depth_kind": "none" }));
+    }
     let label = import_frames(ctx, |seq, i, (w, h)| Ok(images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &seq.prior_depth(i)?.resize_nearest(w, h))?))?;
     let kind = sequence_of(ctx)?.manifest.priors.as_ref().map_or("metric-with-bias".to_owned(), |p| p.depth_kind.clone());
     Ok(serde_json::json!({ "priors": label, "depth_kind": kind }))
 }
 
 pub fn people(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+    if from_models(ctx)? {
+        return people_from_frames(ctx);
+    }
     let label = import_frames(ctx, |seq, i, (w, h)| Ok(images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(seq.prior_masks(i)?.0.resize_nearest(w, h)))?))?;
     Ok(serde_json::json!({ "priors": label }))
 }
 
-pub fn bodies(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+pub fn bodies(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
+    if from_models(ctx)? {
+        return bodies_from_landmarks(ctx, model);
+    }
     let label = prior_label(ctx.input, ctx.config.priors.source)?;
     sequence_of(ctx)?;
     let info = read_decode_info(ctx.root)?;
@@ -248,19 +280,112 @@ pub fn bodies(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     Ok(serde_json::json!({ "priors": label, "tracks": tracks }))
 }
 
+/// People from the frames with the shipped MediaPipe models: everyone in each frame (detection in
+/// rounds, landmarks, masks), associated into tracks. Writes `masks/` (instance ids = track id + 1)
+/// and `landmarks/person_NN.npz`.
+fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+    use crate::core::landmarks::LandmarkFrame;
+    use crate::people::mediapipe::{person_mask, DetectParams, PoseModels};
+    use crate::people::track::{Observation, Tracker, TrackerParams};
+    let info = read_decode_info(ctx.root)?;
+    let models = PoseModels::bundled().map_err(|e| StageError::Input(e.to_string()))?;
+    let frames_dir = ctx.stage("decode").join("frames");
+    let mut tracker = Tracker::new(TrackerParams::default());
+    let mut tracks: std::collections::BTreeMap<u32, Vec<LandmarkFrame>> = Default::default();
+    let (mut found, mut frames_with_people) = (0usize, 0usize);
+    for i in 0..info.frames {
+        ctx.progress.check()?;
+        let img = images::read_rgb(&frames_dir.join(frame_file(i, "png")))?;
+        let people = models.people(&img, &DetectParams::default()).map_err(|e| StageError::Input(e.to_string()))?;
+        let obs: Vec<Observation> = people.iter().map(|(d, l)| Observation { min: d.min, max: d.max, keypoints: l.image.iter().zip(&l.visibility).map(|(p, v)| (*p, *v)).collect() }).collect();
+        let ids = tracker.update(&obs);
+        let mut mask = Grid::new(img.width, img.height, 0u16);
+        for ((_, l), &id) in people.iter().zip(&ids) {
+            let Ok(value) = u16::try_from(id + 1) else { continue };
+            for (px, on) in mask.data.iter_mut().zip(&person_mask(l, img.width, img.height).data) {
+                if *on && *px == 0 {
+                    *px = value;
+                }
+            }
+            tracks.entry(id).or_default().push(LandmarkFrame {
+                frame: i,
+                // The model's 39 outputs are the 33 body landmarks and 6 auxiliary ROI points.
+                image: std::array::from_fn(|k| l.image[k]),
+                visibility: std::array::from_fn(|k| l.visibility[k]),
+                world: std::array::from_fn(|k| l.world[k]),
+                size_px: l.roi.side,
+            });
+        }
+        found += people.len();
+        frames_with_people += usize::from(!people.is_empty());
+        images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(mask))?;
+        ctx.progress.step((i + 1) as f64 / info.frames as f64, &format!("frame {}: {} people", i + 1, people.len()));
+    }
+    let dir = ctx.dir.join("landmarks");
+    std::fs::create_dir_all(&dir).map_err(|source| StageError::Io { path: dir.clone(), source })?;
+    for (id, frames) in &tracks {
+        crate::io::landmarks::write_landmarks(&dir.join(format!("person_{id:02}.npz")), *id, frames)?;
+    }
+    Ok(serde_json::json!({
+        "priors": MODELS, "detections": found, "frames_with_people": frames_with_people,
+        "tracks": tracks.iter().map(|(id, f)| serde_json::json!({ "id": id, "frames": f.len() })).collect::<Vec<_>>(),
+    }))
+}
+
+/// Tracks seen in fewer frames than this get no body (a spurious detection, or too little to fit).
+const MIN_TRACK_FRAMES: usize = 5;
+
+/// Camera-frame bodies fitted to the `people` stage's landmark tracks (`people::fit`).
+fn bodies_from_landmarks(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
+    use crate::people::fit::{fit_track, FitParams};
+    let info = read_decode_info(ctx.root)?;
+    let dir = ctx.stage("people").join("landmarks");
+    let tracks: Vec<(u32, Vec<crate::core::landmarks::LandmarkFrame>)> = npz_files_in(&dir)?.iter().enumerate().map(|(n, p)| crate::io::landmarks::read_landmarks(p, n as u32)).collect::<Result<_, _>>()?;
+    let fitted: Vec<_> = tracks
+        .par_iter()
+        .filter(|(_, frames)| frames.len() >= MIN_TRACK_FRAMES)
+        .map(|(id, frames)| {
+            ctx.progress.check()?;
+            Ok(fit_track(model, &info.intrinsics, *id, frames, &FitParams::default()))
+        })
+        .collect::<Result<_, StageError>>()?;
+    let bodies_dir = ctx.dir.join("bodies");
+    std::fs::create_dir_all(&bodies_dir).map_err(|source| StageError::Io { path: bodies_dir.clone(), source })?;
+    let mut summary = Vec::new();
+    for (track, report) in &fitted {
+        if track.is_empty() {
+            continue;
+        }
+        write_track(&bodies_dir.join(format!("person_{:02}.npz", track.id)), track)?;
+        summary.push(serde_json::json!({
+            "id": track.id, "frames": report.frames_fitted, "skipped": report.frames_skipped,
+            "median_reprojection_px": report.median_reprojection_px, "height_m": model.stature(&report.betas),
+        }));
+    }
+    Ok(serde_json::json!({ "priors": MODELS, "backend": "landmark-fit", "tracks": summary.len(), "fits": summary, "short_tracks_dropped": tracks.len() - fitted.len() }))
+}
+
 /// Reads the camera-frame tracks the `bodies` stage wrote.
 pub fn read_bodies(root: &Path) -> Result<Vec<crate::core::BodyTrack>, StageError> {
     read_tracks_in(&root.join("stages/bodies/bodies"))
 }
 
-/// The `.npz` tracks of a stage's folder, in file-name order (ids default to that order).
-pub fn read_tracks_in(dir: &Path) -> Result<Vec<crate::core::BodyTrack>, StageError> {
+/// The `.npz` files of a folder, sorted by name.
+fn npz_files_in(dir: &Path) -> Result<Vec<PathBuf>, StageError> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir).map_err(|source| StageError::Io { path: dir.into(), source })?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "npz")).collect();
     files.sort();
-    files.iter().enumerate().map(|(n, p)| Ok(read_track(p, n as u32)?)).collect()
+    Ok(files)
+}
+
+/// The `.npz` tracks of a stage's folder, in file-name order (ids default to that order).
+pub fn read_tracks_in(dir: &Path) -> Result<Vec<crate::core::BodyTrack>, StageError> {
+    npz_files_in(dir)?.iter().enumerate().map(|(n, p)| Ok(read_track(p, n as u32)?)).collect()
 }
 
 pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
+    if !has_depth_prior(ctx.root) {
+        return Ok(serde_json::json!({ "mode": "none", "reason": "no depth prior (no depth model is configured): SLAM runs monocular and takes its scale from the people" }));
+    }
     let info = read_decode_info(ctx.root)?;
     let depth: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_depth(&ctx.stage("depth").join("depth").join(frame_file(i, "npy")))).collect::<Result<_, _>>()?;
     let masks: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(i, "png")))).collect::<Result<_, _>>()?;
@@ -293,7 +418,15 @@ pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, 
 pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
     use crate::slam::{self, DepthInput, FrameInput, SlamError};
     let info = read_decode_info(ctx.root)?;
-    let params = &ctx.config.slam;
+    let requested = ctx.config.slam.mode;
+    // Without a depth prior the depth modes fall back to their monocular counterpart.
+    let available = match requested.depth() {
+        DepthInput::None => true,
+        DepthInput::Prior => has_depth_prior(ctx.root),
+        DepthInput::Calibrated => has_calibrated_depth(ctx.root),
+    };
+    let fallback = if requested.uses_masks() { slam::SlamMode::RgbMask } else { slam::SlamMode::Rgb };
+    let params = &slam::SlamParams { mode: if available { requested } else { fallback }, ..ctx.config.slam.clone() };
     let depth_dir = match params.mode.depth() {
         DepthInput::None => None,
         DepthInput::Prior => Some(ctx.stage("depth").join("depth")),
@@ -348,10 +481,10 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
     let low: Vec<usize> = r.confidence.iter().enumerate().filter(|(_, c)| **c < 0.3).map(|(i, _)| i).collect();
     crate::io::folders::write_json(
         &ctx.dir.join("slam.json"),
-        &serde_json::json!({ "mode": params.mode, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes, "edges": r.edges, "confidence": r.confidence, "low_confidence_frames": low }),
+        &serde_json::json!({ "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes, "edges": r.edges, "confidence": r.confidence, "low_confidence_frames": low }),
     )?;
     Ok(serde_json::json!({
-        "mode": params.mode, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes.len(), "edges": r.edges,
+        "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes.len(), "edges": r.edges,
         "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(),
     }))
 }
@@ -394,9 +527,11 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     let (gh, gw) = (inv.shape()[1], inv.shape()[2]);
     let mut loaded = Vec::new();
     let mut ratios_used = Vec::new();
+    let calibrated = has_calibrated_depth(ctx.root);
     for (k, &f) in frames.iter().enumerate() {
         ctx.progress.check()?;
-        let mut depth = images::read_depth(&ctx.stage("calibrate").join("depth").join(frame_file(f, "npy")))?;
+        // Without calibrated depth the cloud is the BA's depths, upsampled (ratio to a depth of 1).
+        let mut depth = if calibrated { images::read_depth(&ctx.stage("calibrate").join("depth").join(frame_file(f, "npy")))? } else { Grid::new(info.intrinsics.width, info.intrinsics.height, 1.0) };
         let rgb = images::read_rgb(&ctx.stage("decode").join("frames").join(frame_file(f, "png")))?;
         let masks = images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(f, "png")))?;
         let a = crate::scene::rescale_to_ba(
@@ -428,7 +563,8 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     Ok(serde_json::json!({
         "keyframes": frames.len(), "static_points": ns, "human_points": nh,
         "consistent_fraction": cloud.kept as f64 / cloud.lifted.max(1) as f64,
-        "depth_to_slam_scale_median": ratios_used.get(ratios_used.len() / 2),
+        "depth": if calibrated { "calibrated, brought to the BA" } else { "the BA's, upsampled (no calibrated depth)" },
+        "depth_to_slam_scale_median": if calibrated { ratios_used.get(ratios_used.len() / 2).copied() } else { None },
     }))
 }
 
