@@ -5,6 +5,7 @@
 pub mod body;
 pub mod calibrate;
 pub mod core;
+pub mod depth;
 pub mod eval;
 pub mod humans;
 pub mod export;

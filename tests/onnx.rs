@@ -189,6 +189,7 @@ fn a_stage_backed_by_a_wrong_or_missing_model_fails_naming_the_file() {
     std::fs::write(&wrong, affine_model("x", 3)).unwrap();
     let missing = dir.path().join("no denoiser.onnx");
     let cases = [
+        (vec!["priors.source=models".to_string(), format!("depth.model={}", wrong.display())], "stage depth", "does not fit the monocular depth contract: it has no input named `pixel_values`", &wrong, StageId::Decode),
         (vec!["slam.flow=onnx".to_string(), format!("slam.flow_model={}", wrong.display())], "stage slam", "does not fit the optical flow contract: it has no input named `image1`", &wrong, StageId::Calibrate),
         (vec!["refine.backend=onnx".to_string(), format!("refine.onnx_model={}", missing.display())], "stage refine", "no such model file (the scene-aware denoiser model)", &missing, StageId::Place),
     ];
@@ -243,4 +244,85 @@ fn synchmr_models_reports_the_runtime_and_each_selected_model() {
     // Nothing selected: a missing runtime is reported but not an error.
     let (code, _) = run(&[], Some("/nonexistent/libonnxruntime.so.1.31.1"));
     assert_eq!(code, Some(0));
+}
+
+/// predicted_depth = a · (mean over the channels) + b, at the input's size; `fixed` pins the
+/// input to 48 × 64.
+fn channel_mean_depth_model(a: f32, b: f32, fixed: bool) -> Vec<u8> {
+    use common::onnx_builder::{attr_int, attr_ints};
+    let mut g = Graph::default();
+    let (h, w) = if fixed { (D::N(48), D::N(64)) } else { (D::Sym("H"), D::Sym("W")) };
+    let x = g.input("pixel_values", &[D::N(1), D::N(3), h, w]);
+    let m = g.node("ReduceMean", &[&x], vec![attr_ints("axes", &[1]), attr_int("keepdims", 0)], None);
+    let (ca, cb) = (g.constant(&[1], vec![a]), g.constant(&[1], vec![b]));
+    let scaled = g.node("Mul", &[&m, &ca], vec![], None);
+    g.node("Add", &[&scaled, &cb], vec![], Some("predicted_depth"));
+    let (h, w) = if fixed { (D::N(48), D::N(64)) } else { (D::Sym("H"), D::Sym("W")) };
+    g.output("predicted_depth", &[D::N(1), h, w]);
+    g.encode()
+}
+
+/// Each model family's normalisation reaches the network (a uniform frame stays uniform through
+/// any resize, so the output is known exactly), a fixed input size is honoured, the output comes
+/// back at the frame's size, and each output kind is read as documented.
+#[test]
+fn a_depth_model_gets_its_familys_preprocessing_and_its_output_comes_back_at_frame_size() {
+    use synchmr::core::Grid;
+    use synchmr::depth::{DepthModel, DepthOutput, Preprocess};
+    let dir = tempfile::tempdir().unwrap();
+    let colour = [200u8, 100, 50];
+    let frame = Grid::new(80, 60, colour);
+    let normalised = |mean: [f32; 3], std: [f32; 3]| (0..3).map(|c| (f32::from(colour[c]) / 255.0 - mean[c]) / std[c]).sum::<f32>() / 3.0;
+    let families = [
+        (Preprocess::DepthAnything, normalised([0.485, 0.456, 0.406], [0.229, 0.224, 0.225])),
+        (Preprocess::Midas, normalised([0.5; 3], [0.5; 3])),
+        (Preprocess::Zoedepth, normalised([0.5; 3], [0.5; 3])),
+    ];
+    for fixed in [false, true] {
+        let path = dir.path().join(format!("depth_{fixed}.onnx"));
+        std::fs::write(&path, channel_mean_depth_model(2.0, 3.0, fixed)).unwrap();
+        for (pre, m) in families {
+            let d = DepthModel::load(&path, DepthOutput::Metric, pre).unwrap().predict(&frame).unwrap();
+            assert_eq!((d.width, d.height), (80, 60));
+            let want = 2.0 * m + 3.0;
+            assert!(d.data.iter().all(|v| (v - want).abs() < 1e-4), "{pre:?} fixed {fixed}: {} vs {want}", d.data[0]);
+        }
+        // Disparity: normalised to a median of 1 and inverted.
+        let d = DepthModel::load(&path, DepthOutput::InverseRelative, Preprocess::Midas).unwrap().predict(&frame).unwrap();
+        assert!(d.data.iter().all(|v| (v - 1.0).abs() < 1e-5), "{}", d.data[0]);
+    }
+    // A non-positive depth is no depth.
+    let path = dir.path().join("negative.onnx");
+    std::fs::write(&path, channel_mean_depth_model(1.0, -10.0, false)).unwrap();
+    let d = DepthModel::load(&path, DepthOutput::Relative, Preprocess::Midas).unwrap().predict(&frame).unwrap();
+    assert!(d.data.iter().all(|v| v.is_nan()));
+}
+
+/// With a depth network the frames' priors get calibrated: `depth` writes D^m per frame from the
+/// network, `calibrate` solves (s, o) against the fitted people, and the SLAM runs in its
+/// calibrated mode.
+#[test]
+fn a_depth_network_feeds_calibration_and_the_calibrated_slam() {
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+    use synchmr::pipeline::{Config, Pipeline};
+    use synchmr::synth::{generate, Scenario, SynthOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("seq");
+    let mut o = SynthOptions::new(Scenario::Orbit, 1);
+    o.frames = 16;
+    generate(o, &root, &|_, _| {}).unwrap();
+    let model = dir.path().join("depth.onnx");
+    // A relative depth that grows with brightness: wrong, but a depth the calibration can scale.
+    std::fs::write(&model, channel_mean_depth_model(1.0, 4.0, false)).unwrap();
+    let sets = ["priors.source=models".to_string(), format!("depth.model={}", model.display()), "depth.output=relative".into()];
+    let p = Pipeline::new(&root, &dir.path().join("out"), Config::from_sources(&[], &sets).unwrap()).unwrap();
+    let report = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
+    let summary = |name: &str| report.stages.iter().find(|s| s.stage.name() == name).unwrap().summary.clone();
+    assert_eq!(summary("depth")["depth_kind"], "relative");
+    assert!(summary("depth")["valid_fraction"].as_f64().unwrap() > 0.99);
+    let cal = summary("calibrate");
+    assert!(cal["observations"].as_u64().unwrap() > 0 && cal["scale"].as_f64().is_some_and(|s| s.is_finite() && s > 0.0), "{cal}");
+    assert_eq!(summary("slam")["mode"], "rgb-calibrated-mask");
+    assert!(dir.path().join("out/stages/depth/depth/000015.npy").is_file());
 }

@@ -15,6 +15,9 @@ pub struct ModelsArgs {
     /// TOML file with parameters (docs/CONFIG.md), as for `synchmr run`
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+    /// models.toml naming the file behind each model stage (docs/MODELS.md)
+    #[arg(long, value_name = "FILE")]
+    pub models: Option<PathBuf>,
     /// Override one parameter (repeatable)
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
@@ -25,7 +28,12 @@ pub fn run(a: ModelsArgs) -> anyhow::Result<ExitCode> {
     if let Some(p) = &a.config {
         docs.push((p.display().to_string(), std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?));
     }
-    let config = Config::from_sources(&docs, &a.sets)?;
+    let mut sets = match &a.models {
+        Some(p) => synchmr::pipeline::config::models_file_sets(p)?,
+        None => Vec::new(),
+    };
+    sets.extend(a.sets.iter().cloned());
+    let config = Config::from_sources(&docs, &sets)?;
     let mut ok = true;
     let list = backends(&config);
     let needed = list.iter().any(|b| b.file.is_some());

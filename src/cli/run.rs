@@ -14,9 +14,9 @@ use synchmr::io::folders::{write_json, Reconstruction};
 use synchmr::pipeline::{Config, Event, Pipeline, StageId};
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Stages of this build: decode, depth, people, bodies (priors from the input), calibrate, slam, scene, place, refine.\nParameters and their defaults: docs/CONFIG.md.\n\nExamples:\n  synchmr run seq/ --out out/\n  synchmr run seq/ --out out/ --set calibrate.lambda=3      # re-runs calibrate and the stages after it\n  synchmr run seq/ --out out/ --set slam.mode=rgb-mask      # monocular SLAM, scale from the people\n  synchmr run seq/ --out out/ --from calibrate               # force calibrate and what follows")]
+#[command(after_help = "Stages of this build: decode, depth, people, bodies (priors from the input, or computed from the frames: --priors models, the default for a video or images), calibrate, slam, scene, place, refine.\nParameters and their defaults: docs/CONFIG.md.\n\nExamples:\n  synchmr run video.mp4 --out out/                         # people, bodies and a monocular SLAM from the pixels\n  synchmr run video.mp4 --out out/ --models models.toml    # with a depth network: calibrated depth (docs/MODELS.md)\n  synchmr run seq/ --out out/\n  synchmr run seq/ --out out/ --set calibrate.lambda=3      # re-runs calibrate and the stages after it\n  synchmr run seq/ --out out/ --set slam.mode=rgb-mask      # monocular SLAM, scale from the people\n  synchmr run seq/ --out out/ --from calibrate               # force calibrate and what follows")]
 pub struct RunArgs {
-    /// A sequence folder or a folder of images
+    /// A video, a folder of images, or a sequence folder
     pub input: PathBuf,
     /// The reconstruction folder to write (reused as a cache when it exists)
     #[arg(long, value_name = "DIR")]
@@ -27,6 +27,9 @@ pub struct RunArgs {
     /// TOML file with parameters (docs/CONFIG.md)
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+    /// models.toml naming the file behind each model stage (docs/MODELS.md)
+    #[arg(long, value_name = "FILE")]
+    pub models: Option<PathBuf>,
     /// Override one parameter, e.g. --set calibrate.lambda=3 (repeatable)
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
@@ -43,7 +46,11 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     if let Some(p) = &a.config {
         docs.push((p.display().to_string(), std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?));
     }
-    let mut sets = a.sets.clone();
+    let mut sets = match &a.models {
+        Some(p) => synchmr::pipeline::config::models_file_sets(p)?,
+        None => Vec::new(),
+    };
+    sets.extend(a.sets.iter().cloned());
     if let Some(p) = &a.priors {
         sets.push(format!("priors.source={p}"));
     }

@@ -65,6 +65,33 @@ impl<T: Clone> Grid<T> {
 
 /// Metric depth in metres along the optical axis; NaN where nothing was measured.
 pub type DepthMap = Grid<f32>;
+
+impl Grid<f32> {
+    /// Bilinear resampling with pixel centres aligned and edges clamped (for a network's smooth
+    /// output; unlike `image`'s resize it keeps values outside 0–1).
+    pub fn resize_bilinear(&self, w: u32, h: u32) -> Self {
+        if (self.width, self.height) == (w, h) || self.data.is_empty() {
+            return self.clone();
+        }
+        let coord = |d: u32, n: u32, m: u32| {
+            let s = ((d as f64 + 0.5) * n as f64 / m as f64 - 0.5).clamp(0.0, (n - 1) as f64);
+            let i = (s.floor() as u32).min(n - 1);
+            (i, (i + 1).min(n - 1), (s - i as f64) as f32)
+        };
+        let mut data = Vec::with_capacity(w as usize * h as usize);
+        for y in 0..h {
+            let (y0, y1, fy) = coord(y, self.height, h);
+            for x in 0..w {
+                let (x0, x1, fx) = coord(x, self.width, w);
+                let at = |xx: u32, yy: u32| self.data[self.index(xx, yy)];
+                let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+                let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+                data.push(top * (1.0 - fy) + bottom * fy);
+            }
+        }
+        Grid { width: w, height: h, data }
+    }
+}
 /// A binary mask.
 pub type Mask = Grid<bool>;
 /// An RGB8 image.

@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::calibrate::CalibrateParams;
+use crate::depth::DepthParams;
 use crate::humans::place::PlaceParams;
 use crate::humans::refine::RefineParams;
 use crate::scene::SceneParams;
@@ -66,6 +67,7 @@ pub struct PriorsParams {
 pub struct Config {
     pub decode: DecodeParams,
     pub priors: PriorsParams,
+    pub depth: DepthParams,
     pub calibrate: CalibrateParams,
     pub slam: SlamParams,
     pub scene: SceneParams,
@@ -212,6 +214,44 @@ impl Config {
     }
 }
 
+/// The keys of a `models.toml` and what each sets: which file backs each model stage (paths
+/// relative to the file's folder), as a shorthand for the config keys it stands for.
+pub const MODELS_FILE_KEYS: [(&str, &str); 5] = [
+    ("depth", "depth.model (used when the priors come from the models: a video, images, or --priors models)"),
+    ("depth_output", "depth.output: metric, relative or inverse-relative"),
+    ("depth_preprocess", "depth.preprocess: depth-anything, midas or zoedepth"),
+    ("flow", "slam.flow = onnx and slam.flow_model"),
+    ("denoiser", "refine.backend = onnx and refine.onnx_model"),
+];
+
+/// Reads a `models.toml` into the `--set` overrides it stands for.
+pub fn models_file_sets(path: &std::path::Path) -> Result<Vec<String>, ConfigError> {
+    let origin = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Value { origin: origin.clone(), what: format!("cannot read: {e}") })?;
+    let t: toml::Table = text.parse().map_err(|e: toml::de::Error| ConfigError::Syntax { origin: origin.clone(), reason: e.message().to_owned() })?;
+    let base = path.parent().unwrap_or(std::path::Path::new("."));
+    let quoted = |s: &str| toml::Value::String(s.to_owned()).to_string();
+    let mut sets = Vec::new();
+    for (k, v) in &t {
+        let Some(text) = v.as_str() else {
+            return Err(ConfigError::Type { origin: origin.clone(), key: k.clone(), expected: "a string".into(), found: type_name(v).into() });
+        };
+        let file = || quoted(&base.join(text).display().to_string());
+        match k.as_str() {
+            "depth" => sets.push(format!("depth.model={}", file())),
+            "depth_output" => sets.push(format!("depth.output={}", quoted(text))),
+            "depth_preprocess" => sets.push(format!("depth.preprocess={}", quoted(text))),
+            "flow" => sets.extend(["slam.flow=onnx".to_owned(), format!("slam.flow_model={}", file())]),
+            "denoiser" => sets.extend(["refine.backend=onnx".to_owned(), format!("refine.onnx_model={}", file())]),
+            _ => {
+                let known = MODELS_FILE_KEYS.iter().map(|(k, _)| *k).collect::<Vec<_>>().join(", ");
+                return Err(ConfigError::UnknownKey { origin, key: k.clone(), within: " of a models.toml".into(), known });
+            }
+        }
+    }
+    Ok(sets)
+}
+
 fn merge(into: &mut toml::Table, from: toml::Table) {
     for (k, v) in from {
         match (into.get_mut(&k), v) {
@@ -266,5 +306,22 @@ mod tests {
         let e = err(&[], &["priors.source=guess"]);
         assert!(e.contains("guess"), "{e}");
         assert!(err(&[], &["nonsense"]).contains("expected key=value"));
+    }
+
+    #[test]
+    fn a_models_file_names_each_stage_file_relative_to_itself() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("models.toml");
+        std::fs::write(&p, "depth = \"nets/depth anything.onnx\"\ndepth_output = \"inverse-relative\"\ndenoiser = \"/abs/denoiser.onnx\"\n").unwrap();
+        let c = Config::from_sources(&[], &models_file_sets(&p).unwrap()).unwrap();
+        assert_eq!(c.depth.model, dir.path().join("nets/depth anything.onnx").display().to_string());
+        assert_eq!(c.depth.output, crate::depth::DepthOutput::InverseRelative);
+        assert_eq!((c.refine.backend, c.refine.onnx_model.as_str()), (crate::humans::refine::RefineBackend::Onnx, "/abs/denoiser.onnx"));
+        std::fs::write(&p, "hmr = \"x.onnx\"\n").unwrap();
+        let e = models_file_sets(&p).unwrap_err().to_string();
+        assert!(e.contains("models.toml: unknown key `hmr`") && e.contains("depth, depth_output"), "{e}");
+        std::fs::write(&p, "depth_output = \"sideways\"\n").unwrap();
+        let e = Config::from_sources(&[], &models_file_sets(&p).unwrap()).unwrap_err().to_string();
+        assert!(e.contains("sideways"), "{e}");
     }
 }

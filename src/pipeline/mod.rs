@@ -102,7 +102,8 @@ impl StageId {
     fn params(self, c: &Config) -> serde_json::Value {
         match self {
             StageId::Decode => serde_json::to_value(&c.decode),
-            StageId::Depth | StageId::People | StageId::Bodies => serde_json::to_value(&c.priors),
+            StageId::Depth => serde_json::to_value(serde_json::json!({ "priors": c.priors, "depth": c.depth })),
+            StageId::People | StageId::Bodies => serde_json::to_value(&c.priors),
             StageId::Calibrate => serde_json::to_value(&c.calibrate),
             StageId::Slam => serde_json::to_value(&c.slam),
             StageId::Scene => serde_json::to_value(&c.scene),
@@ -212,6 +213,11 @@ impl Pipeline {
         for s in StageId::ALL {
             let sources = match s {
                 StageId::Decode => stages::decode_sources(&self.input, &self.config),
+                StageId::Depth if !self.config.depth.model.is_empty() => {
+                    let mut v = stages::prior_sources(&self.input, s.name(), frames);
+                    v.push(PathBuf::from(&self.config.depth.model));
+                    v
+                }
                 StageId::Depth | StageId::People | StageId::Bodies => stages::prior_sources(&self.input, s.name(), frames),
                 // A network's weights decide the output as much as its parameters do.
                 StageId::Slam if self.config.slam.flow == crate::slam::FlowBackend::Onnx => vec![PathBuf::from(&self.config.slam.flow_model)],

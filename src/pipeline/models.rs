@@ -33,6 +33,14 @@ pub fn backends(config: &Config) -> Vec<Backend> {
         .collect();
     list.extend([
         Backend {
+            stage: "depth",
+            key: "depth.model",
+            contract: crate::depth::DEPTH,
+            file: file(&config.depth.model),
+            unused_because: "depth.model = \"\" (none: SLAM runs monocular and takes its scale from the people)".into(),
+            bundled: None,
+        },
+        Backend {
             stage: "slam",
             key: "slam.flow_model",
             contract: crate::slam::learned_flow::FLOW,

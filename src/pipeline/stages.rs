@@ -241,13 +241,33 @@ fn import_frames(ctx: &Ctx<'_>, copy: impl Fn(&crate::io::folders::Sequence, usi
 
 pub fn depth(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     if from_models(ctx)? {
-        // No depth network ships with synchmr (docs/MODELS.md): SLAM then runs monocular and
-        // takes its metric scale from the people.
-        return Ok(serde_json::json!({ "priors": MODELS, "depth_kind": "none" }));
+        return depth_from_model(ctx);
     }
     let label = import_frames(ctx, |seq, i, (w, h)| Ok(images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &seq.prior_depth(i)?.resize_nearest(w, h))?))?;
     let kind = sequence_of(ctx)?.manifest.priors.as_ref().map_or("metric-with-bias".to_owned(), |p| p.depth_kind.clone());
     Ok(serde_json::json!({ "priors": label, "depth_kind": kind }))
+}
+
+/// D^m from the configured depth network, frame by frame; without one (none ships with synchmr,
+/// docs/MODELS.md) nothing is written and SLAM runs monocular with its scale from the people.
+fn depth_from_model(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+    let p = &ctx.config.depth;
+    if p.model.is_empty() {
+        return Ok(serde_json::json!({ "priors": MODELS, "depth_kind": "none" }));
+    }
+    let model = crate::depth::DepthModel::load(Path::new(&p.model), p.output, p.preprocess).map_err(|e| StageError::Input(e.to_string()))?;
+    let info = read_decode_info(ctx.root)?;
+    let frames_dir = ctx.stage("decode").join("frames");
+    let mut valid = 0usize;
+    for i in 0..info.frames {
+        ctx.progress.check()?;
+        let d = model.predict(&images::read_rgb(&frames_dir.join(frame_file(i, "png")))?).map_err(|e| StageError::Input(e.to_string()))?;
+        valid += d.data.iter().filter(|v| v.is_finite()).count();
+        images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &d)?;
+        ctx.progress.step((i + 1) as f64 / info.frames as f64, &format!("frame {}", i + 1));
+    }
+    let pixels = info.frames * (info.intrinsics.width * info.intrinsics.height) as usize;
+    Ok(serde_json::json!({ "priors": MODELS, "depth_kind": p.output.name(), "model": p.model, "preprocess": p.preprocess, "valid_fraction": valid as f64 / pixels.max(1) as f64 }))
 }
 
 pub fn people(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
