@@ -326,3 +326,70 @@ fn a_depth_network_feeds_calibration_and_the_calibrated_slam() {
     assert_eq!(summary("slam")["mode"], "rgb-calibrated-mask");
     assert!(dir.path().join("out/stages/depth/depth/000015.npy").is_file());
 }
+
+/// An HMR2.0-style regressor that sees the crop (its mean enters β₀ with weight 0) and answers
+/// with fixed rotations (Φ = π about x: upright in OpenCV axes, θ = rest), β = (0.5, 0, …) and the
+/// crop camera (0.8, 0.1, −0.2).
+fn fixed_hmr_model() -> Vec<u8> {
+    use common::onnx_builder::attr_int;
+    let mut g = Graph::default();
+    let x = g.input("image", &[D::N(1), D::N(3), D::N(256), D::N(256)]);
+    let mean = g.node("ReduceMean", &[&x], vec![attr_int("keepdims", 0)], None);
+    let zero = g.constant(&[1], vec![0.0]);
+    let nothing = g.node("Mul", &[&mean, &zero], vec![], None);
+    let out = |g: &mut Graph, name: &str, dims: &[i64], values: Vec<f32>| {
+        let c = g.constant(dims, values);
+        g.node("Add", &[&c, &nothing], vec![], Some(name));
+        g.output(name, &dims.iter().map(|d| D::N(*d)).collect::<Vec<_>>());
+    };
+    out(&mut g, "global_orient", &[1, 1, 3, 3], vec![1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]);
+    out(&mut g, "body_pose", &[1, 23, 3, 3], (0..23).flat_map(|_| [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]).collect());
+    out(&mut g, "betas", &[1, 10], (0..10).map(|i| if i == 0 { 0.5 } else { 0.0 }).collect());
+    out(&mut g, "pred_cam", &[1, 3], vec![0.8, 0.1, -0.2]);
+    g.encode()
+}
+
+/// `bodies.backend = "hmr"`: each tracked person's crop goes through the regressor and its crop
+/// camera becomes the full-frame translation of 4DHumans' `cam_crop_to_full`.
+#[test]
+fn a_body_regressor_gives_camera_frame_bodies_from_crops_around_each_track() {
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+    use synchmr::people::hmr::{cam_crop_to_full, crop_box};
+    use synchmr::pipeline::{Config, Pipeline};
+    use synchmr::synth::{generate, Scenario, SynthOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("seq");
+    let mut o = SynthOptions::new(Scenario::Orbit, 1);
+    o.frames = 12;
+    generate(o, &root, &|_, _| {}).unwrap();
+    let model = dir.path().join("hmr.onnx");
+    std::fs::write(&model, fixed_hmr_model()).unwrap();
+    let models_toml = dir.path().join("models.toml");
+    std::fs::write(&models_toml, "hmr = \"hmr.onnx\"\n").unwrap();
+    let mut sets = synchmr::pipeline::config::models_file_sets(&models_toml).unwrap();
+    sets.push("priors.source=models".into());
+    let out = dir.path().join("out");
+    let p = Pipeline::new(&root, &out, Config::from_sources(&[], &sets).unwrap()).unwrap();
+    let report = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
+    let bodies = report.stages.iter().find(|s| s.stage.name() == "bodies").unwrap().summary.clone();
+    assert_eq!(bodies["backend"], "hmr");
+    let k = synchmr::pipeline::stages::read_decode_info(&out).unwrap().intrinsics;
+    let tracks = synchmr::pipeline::stages::read_bodies(&out).unwrap();
+    assert!(!tracks.is_empty(), "{bodies}");
+    let mut checked = 0;
+    for t in &tracks {
+        let (_, landmarks) = synchmr::io::landmarks::read_landmarks(&out.join(format!("stages/people/landmarks/person_{:02}.npz", t.id)), 0).unwrap();
+        for (f, params) in t.frame_ids.iter().zip(&t.params) {
+            let l = landmarks.iter().find(|l| l.frame == *f).unwrap();
+            let (centre, side) = crop_box(l, 0.5).unwrap();
+            let want = cam_crop_to_full([0.8, 0.1, -0.2], centre, side, &k).unwrap();
+            assert!((params.transl - want).length() < 1e-4, "frame {f}: {} vs {want}", params.transl);
+            assert!((params.global_orient - glam::DVec3::new(std::f64::consts::PI, 0.0, 0.0)).length() < 1e-4, "{}", params.global_orient);
+            assert!(params.body_pose.iter().all(|j| j.length() < 1e-6));
+            assert!((params.betas[0] - 0.5).abs() < 1e-6);
+            checked += 1;
+        }
+    }
+    assert!(checked >= 10, "{checked}");
+}

@@ -10,7 +10,7 @@ pub const LANDMARKS: usize = 33;
 #[derive(Clone, Debug, PartialEq)]
 pub struct LandmarkFrame {
     pub frame: usize,
-    /// Image pixels of the working resolution.
+    /// Image pixels of the working resolution, (0, 0) the centre of the top-left pixel (OpenCV).
     pub image: [DVec2; LANDMARKS],
     pub visibility: [f32; LANDMARKS],
     /// Metres, hip-centred, camera-aligned axes (x right, y down, z away from the camera).

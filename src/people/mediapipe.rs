@@ -134,7 +134,7 @@ impl Roi {
 }
 
 /// Bilinear RGB (0…1) at image pixel centre coordinates; black outside.
-fn sample_rgb(img: &RgbImage, p: DVec2) -> [f32; 3] {
+pub(crate) fn sample_rgb(img: &RgbImage, p: DVec2) -> [f32; 3] {
     let (x, y) = (p.x - 0.5, p.y - 0.5);
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);

@@ -1,12 +1,35 @@
 //! People from real pixels (paper §3.2.1's inputs for a video without priors): detection,
 //! landmarks and masks with the shipped MediaPipe pose models (`mediapipe`), and tracks with stable
-//! ids across frames (`track`); camera-frame bodies fitted to the landmarks (`fit`).
+//! ids across frames (`track`); camera-frame bodies fitted to the landmarks (`fit`, the default) or
+//! regressed by a user's HMR2.0-style network (`hmr`).
 
 pub mod fit;
+pub mod hmr;
 pub mod mediapipe;
 pub mod track;
 
 use glam::DVec2;
+use serde::{Deserialize, Serialize};
+
+/// Where the camera-frame bodies of the models' priors come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum BodiesBackend {
+    /// The body model fitted to the MediaPipe landmarks (`fit`; needs no weights).
+    #[default]
+    LandmarkFit,
+    /// A user-supplied HMR2.0-style regressor (`hmr`).
+    Hmr,
+}
+
+/// The `[bodies]` table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct BodiesParams {
+    pub backend: BodiesBackend,
+    /// backend = "hmr": the regressor's ONNX file.
+    pub hmr_model: String,
+}
 
 /// Intersection over union of two axis-aligned boxes given by their corners.
 pub fn box_iou(a: (DVec2, DVec2), b: (DVec2, DVec2)) -> f64 {

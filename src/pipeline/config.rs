@@ -68,6 +68,7 @@ pub struct Config {
     pub decode: DecodeParams,
     pub priors: PriorsParams,
     pub depth: DepthParams,
+    pub bodies: crate::people::BodiesParams,
     pub calibrate: CalibrateParams,
     pub slam: SlamParams,
     pub scene: SceneParams,
@@ -216,10 +217,11 @@ impl Config {
 
 /// The keys of a `models.toml` and what each sets: which file backs each model stage (paths
 /// relative to the file's folder), as a shorthand for the config keys it stands for.
-pub const MODELS_FILE_KEYS: [(&str, &str); 5] = [
+pub const MODELS_FILE_KEYS: [(&str, &str); 6] = [
     ("depth", "depth.model (used when the priors come from the models: a video, images, or --priors models)"),
     ("depth_output", "depth.output: metric, relative or inverse-relative"),
     ("depth_preprocess", "depth.preprocess: depth-anything, midas or zoedepth"),
+    ("hmr", "bodies.backend = hmr and bodies.hmr_model"),
     ("flow", "slam.flow = onnx and slam.flow_model"),
     ("denoiser", "refine.backend = onnx and refine.onnx_model"),
 ];
@@ -241,6 +243,7 @@ pub fn models_file_sets(path: &std::path::Path) -> Result<Vec<String>, ConfigErr
             "depth" => sets.push(format!("depth.model={}", file())),
             "depth_output" => sets.push(format!("depth.output={}", quoted(text))),
             "depth_preprocess" => sets.push(format!("depth.preprocess={}", quoted(text))),
+            "hmr" => sets.extend(["bodies.backend=hmr".to_owned(), format!("bodies.hmr_model={}", file())]),
             "flow" => sets.extend(["slam.flow=onnx".to_owned(), format!("slam.flow_model={}", file())]),
             "denoiser" => sets.extend(["refine.backend=onnx".to_owned(), format!("refine.onnx_model={}", file())]),
             _ => {
@@ -317,9 +320,9 @@ mod tests {
         assert_eq!(c.depth.model, dir.path().join("nets/depth anything.onnx").display().to_string());
         assert_eq!(c.depth.output, crate::depth::DepthOutput::InverseRelative);
         assert_eq!((c.refine.backend, c.refine.onnx_model.as_str()), (crate::humans::refine::RefineBackend::Onnx, "/abs/denoiser.onnx"));
-        std::fs::write(&p, "hmr = \"x.onnx\"\n").unwrap();
+        std::fs::write(&p, "smpl = \"x.onnx\"\n").unwrap();
         let e = models_file_sets(&p).unwrap_err().to_string();
-        assert!(e.contains("models.toml: unknown key `hmr`") && e.contains("depth, depth_output"), "{e}");
+        assert!(e.contains("models.toml: unknown key `smpl`") && e.contains("depth, depth_output"), "{e}");
         std::fs::write(&p, "depth_output = \"sideways\"\n").unwrap();
         let e = Config::from_sources(&[], &models_file_sets(&p).unwrap()).unwrap_err().to_string();
         assert!(e.contains("sideways"), "{e}");

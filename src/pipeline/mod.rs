@@ -103,7 +103,8 @@ impl StageId {
         match self {
             StageId::Decode => serde_json::to_value(&c.decode),
             StageId::Depth => serde_json::to_value(serde_json::json!({ "priors": c.priors, "depth": c.depth })),
-            StageId::People | StageId::Bodies => serde_json::to_value(&c.priors),
+            StageId::People => serde_json::to_value(&c.priors),
+            StageId::Bodies => serde_json::to_value(serde_json::json!({ "priors": c.priors, "bodies": c.bodies })),
             StageId::Calibrate => serde_json::to_value(&c.calibrate),
             StageId::Slam => serde_json::to_value(&c.slam),
             StageId::Scene => serde_json::to_value(&c.scene),
@@ -216,6 +217,11 @@ impl Pipeline {
                 StageId::Depth if !self.config.depth.model.is_empty() => {
                     let mut v = stages::prior_sources(&self.input, s.name(), frames);
                     v.push(PathBuf::from(&self.config.depth.model));
+                    v
+                }
+                StageId::Bodies if self.config.bodies.backend == crate::people::BodiesBackend::Hmr => {
+                    let mut v = stages::prior_sources(&self.input, s.name(), frames);
+                    v.push(PathBuf::from(&self.config.bodies.hmr_model));
                     v
                 }
                 StageId::Depth | StageId::People | StageId::Bodies => stages::prior_sources(&self.input, s.name(), frames),

@@ -41,6 +41,14 @@ pub fn backends(config: &Config) -> Vec<Backend> {
             bundled: None,
         },
         Backend {
+            stage: "bodies",
+            key: "bodies.hmr_model",
+            contract: crate::people::hmr::HMR,
+            file: (config.bodies.backend == crate::people::BodiesBackend::Hmr).then(|| file(&config.bodies.hmr_model)).flatten(),
+            unused_because: "bodies.backend = \"landmark-fit\" (the default: the body model fitted to the MediaPipe landmarks)".into(),
+            bundled: None,
+        },
+        Backend {
             stage: "slam",
             key: "slam.flow_model",
             contract: crate::slam::learned_flow::FLOW,

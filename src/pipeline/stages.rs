@@ -329,8 +329,9 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
             }
             tracks.entry(id).or_default().push(LandmarkFrame {
                 frame: i,
-                // The model's 39 outputs are the 33 body landmarks and 6 auxiliary ROI points.
-                image: std::array::from_fn(|k| l.image[k]),
+                // The model's 39 outputs are the 33 body landmarks and 6 auxiliary ROI points; its
+                // pixel centres are at +0.5, the cameras' at integers.
+                image: std::array::from_fn(|k| l.image[k] - 0.5),
                 visibility: std::array::from_fn(|k| l.visibility[k]),
                 world: std::array::from_fn(|k| l.world[k]),
                 size_px: l.roi.side,
@@ -355,20 +356,37 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
 /// Tracks seen in fewer frames than this get no body (a spurious detection, or too little to fit).
 const MIN_TRACK_FRAMES: usize = 5;
 
-/// Camera-frame bodies fitted to the `people` stage's landmark tracks (`people::fit`).
+/// Camera-frame bodies for the `people` stage's landmark tracks: fitted to the landmarks
+/// (`people::fit`) or regressed from crops around them (`people::hmr`).
 fn bodies_from_landmarks(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
     use crate::people::fit::{fit_track, FitParams};
     let info = read_decode_info(ctx.root)?;
     let dir = ctx.stage("people").join("landmarks");
     let tracks: Vec<(u32, Vec<crate::core::landmarks::LandmarkFrame>)> = npz_files_in(&dir)?.iter().enumerate().map(|(n, p)| crate::io::landmarks::read_landmarks(p, n as u32)).collect::<Result<_, _>>()?;
-    let fitted: Vec<_> = tracks
-        .par_iter()
-        .filter(|(_, frames)| frames.len() >= MIN_TRACK_FRAMES)
-        .map(|(id, frames)| {
-            ctx.progress.check()?;
-            Ok(fit_track(model, &info.intrinsics, *id, frames, &FitParams::default()))
-        })
-        .collect::<Result<_, StageError>>()?;
+    let long: Vec<_> = tracks.iter().filter(|(_, frames)| frames.len() >= MIN_TRACK_FRAMES).collect();
+    let fitted: Vec<_> = match ctx.config.bodies.backend {
+        crate::people::BodiesBackend::LandmarkFit => long
+            .par_iter()
+            .map(|(id, frames)| {
+                ctx.progress.check()?;
+                Ok(fit_track(model, &info.intrinsics, *id, frames, &FitParams::default()))
+            })
+            .collect::<Result<_, StageError>>()?,
+        crate::people::BodiesBackend::Hmr => {
+            let hmr = crate::people::hmr::Regressor::load(Path::new(&ctx.config.bodies.hmr_model)).map_err(|e| StageError::Input(e.to_string()))?;
+            let frames_dir = ctx.stage("decode").join("frames");
+            let image_of = |f: usize| images::read_rgb(&frames_dir.join(frame_file(f, "png"))).map_err(|e| e.to_string());
+            let mut out = Vec::new();
+            for (n, (id, frames)) in long.iter().enumerate() {
+                ctx.progress.check()?;
+                let t = hmr.track(*id, frames, &image_of, &info.intrinsics).map_err(StageError::Input)?;
+                let report = crate::people::fit::FitReport { frames_fitted: t.len(), frames_skipped: frames.len() - t.len(), median_reprojection_px: f64::NAN, betas: t.params.first().map_or([0.0; 10], |p| p.betas) };
+                out.push((t, report));
+                ctx.progress.step((n + 1) as f64 / long.len() as f64, "regressing bodies");
+            }
+            out
+        }
+    };
     let bodies_dir = ctx.dir.join("bodies");
     std::fs::create_dir_all(&bodies_dir).map_err(|source| StageError::Io { path: bodies_dir.clone(), source })?;
     let mut summary = Vec::new();
@@ -382,7 +400,7 @@ fn bodies_from_landmarks(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json:
             "median_reprojection_px": report.median_reprojection_px, "height_m": model.stature(&report.betas),
         }));
     }
-    Ok(serde_json::json!({ "priors": MODELS, "backend": "landmark-fit", "tracks": summary.len(), "fits": summary, "short_tracks_dropped": tracks.len() - fitted.len() }))
+    Ok(serde_json::json!({ "priors": MODELS, "backend": ctx.config.bodies.backend, "tracks": summary.len(), "fits": summary, "short_tracks_dropped": tracks.len() - fitted.len() }))
 }
 
 /// Reads the camera-frame tracks the `bodies` stage wrote.
