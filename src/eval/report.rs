@@ -148,11 +148,14 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
         let gt_cam = seq.gt_bodies_cam()?;
         // Tracks found in the frames have ids of their own: each takes the id of the true person
         // it follows (camera-frame bodies, before any later stage could move them); one that
-        // follows nobody gets an id no true person has.
-        let ids = match_to_truth(&model, &est_cam, &gt_cam);
+        // follows nobody gets an id no true person has. Without camera-frame bodies the ids are
+        // taken as they are.
         let mut est_cam = est_cam;
-        for t in est_cam.iter_mut().chain(est_tracks.iter_mut()) {
-            t.id = ids.get(&t.id).copied().unwrap_or(u32::MAX - t.id);
+        if !est_cam.is_empty() {
+            let ids = match_to_truth(&model, &est_cam, &gt_cam);
+            for t in est_cam.iter_mut().chain(est_tracks.iter_mut()) {
+                t.id = ids.get(&t.id).copied().unwrap_or(u32::MAX - t.id);
+            }
         }
         add_camera_bodies(&mut m, &model, &est_cam, &gt_cam);
         let gt_tracks = seq.gt_bodies_world()?;

@@ -538,6 +538,7 @@ pub fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stag
         return Err(StageError::Input(format!("{}: {} poses for {} frames", ctx.stage("slam").join("cameras.tum").display(), traj.len(), info.frames)));
     }
     let tracks = read_bodies(ctx.root)?;
+    create_body_dirs(&ctx.dir)?;
     let mut filled = 0;
     let mut summary = Vec::new();
     for t in &tracks {
@@ -606,6 +607,16 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     }))
 }
 
+/// The (possibly empty: a video with nobody in it) `bodies/` and `joints/` of a stage that writes
+/// world-frame tracks.
+fn create_body_dirs(dir: &Path) -> Result<(), StageError> {
+    for sub in ["bodies", "joints"] {
+        let d = dir.join(sub);
+        std::fs::create_dir_all(&d).map_err(|source| StageError::Io { path: d.clone(), source })?;
+    }
+    Ok(())
+}
+
 /// A world-frame track and its joints: `bodies/person_NN.npz`, `joints/person_NN.npz`.
 fn write_world_track(dir: &Path, model: &BodyModel, w: &crate::core::BodyTrack) -> Result<(), StageError> {
     write_track(&dir.join("bodies").join(format!("person_{:02}.npz", w.id)), w)?;
@@ -627,6 +638,7 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
     let params = &ctx.config.refine;
     let traj = crate::io::tum::read_tum(&ctx.stage("slam").join("cameras.tum"))?;
     let placed_tracks = read_tracks_in(&ctx.stage("place").join("bodies"))?;
+    create_body_dirs(&ctx.dir)?;
     let cloud_path = ctx.stage("scene").join("cloud.ply");
     let cloud = crate::io::ply::read_ply(&cloud_path).map_err(|e| StageError::Input(e.to_string()))?;
     let is_static = |i: usize| cloud.human.as_ref().is_none_or(|h| h.get(i) == Some(&0));
