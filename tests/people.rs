@@ -166,3 +166,44 @@ fn a_synthetic_video_runs_end_to_end_on_its_pixels() {
     assert!(get("camera", "scale_error") < 0.15, "{m}");
     assert!(get("bodies", "wa_mpjpe_mm") < 200.0, "{m}");
 }
+
+/// Videos the models cannot do much with still run to the end and say what they could not do:
+/// nobody in view (no tracks; the path is up to scale, and the run says so) and a camera that
+/// does not move (a path of length ~0, the people still found and placed).
+#[test]
+fn a_video_with_nobody_in_it_and_one_from_a_static_camera_run_through() {
+    use synchmr::synth::{generate, Scenario, SynthOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_synchmr");
+    let mut o = SynthOptions::new(Scenario::Orbit, 2);
+    (o.frames, o.people, o.width, o.height) = (20, 0, 320, 240);
+    let empty = dir.path().join("empty");
+    generate(o, &empty, &|_, _| {}).unwrap();
+    let video = dir.path().join("empty.mp4");
+    common::encode_video(&empty.join("frames"), &video);
+    let run = std::process::Command::new(bin).arg("run").arg(&video).arg("--out").arg(dir.path().join("empty-out")).arg("--json").output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(String::from_utf8_lossy(&run.stderr).contains("up to scale"), "{}", String::from_utf8_lossy(&run.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let stage = |n: &str| r["report"]["stages"].as_array().unwrap().iter().find(|s| s["stage"] == n).unwrap()["summary"].clone();
+    assert_eq!(stage("bodies")["tracks"], 0);
+    assert_eq!(stage("refine")["tracks"].as_array().unwrap().len(), 0);
+    // A static camera: one frame of a scene with two people, twenty times.
+    let mut o = SynthOptions::new(Scenario::Orbit, 1);
+    o.frames = 1;
+    let scene = dir.path().join("scene");
+    generate(o, &scene, &|_, _| {}).unwrap();
+    let frames = dir.path().join("still");
+    for i in 0..20 {
+        std::fs::create_dir_all(&frames).unwrap();
+        std::fs::copy(scene.join("frames/000000.png"), frames.join(format!("{i:06}.png"))).unwrap();
+    }
+    let video = dir.path().join("still.mp4");
+    common::encode_video(&frames, &video);
+    let run = std::process::Command::new(bin).arg("run").arg(&video).arg("--out").arg(dir.path().join("still-out")).arg("--json").output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let stage = |n: &str| r["report"]["stages"].as_array().unwrap().iter().find(|s| s["stage"] == n).unwrap()["summary"].clone();
+    assert!(stage("slam")["path_length_m"].as_f64().unwrap() < 0.01, "{}", stage("slam"));
+    assert!(stage("bodies")["tracks"].as_u64().unwrap() >= 1, "{}", stage("bodies"));
+}

@@ -103,6 +103,11 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         write_json(&a.out.join("metrics.json"), &m)?;
         metrics = Some(m);
     }
+    if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam) {
+        if slam.summary["metric"] == false && slam.summary["scale_from_people"].is_null() {
+            eprintln!("note: the camera path and the scene are up to scale: no depth measurement, and the people's motion gave no scale (docs/SLAM.md)");
+        }
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "report": report, "metrics": metrics }))?);
         return Ok(ExitCode::SUCCESS);
@@ -113,11 +118,6 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         println!("{:<10} {:>7} {:>9.2} {:>10}  {}", s.stage.name(), if s.ran { "yes" } else { "cached" }, s.seconds, fps, s.summary);
     }
     println!("total {:.2} s, peak memory {}, priors: {}", report.seconds, report.peak_rss_mb.map_or("n/a".into(), |m| format!("{m:.0} MiB")), report.priors);
-    if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam) {
-        if slam.summary["metric"] == false && slam.summary["scale_from_people"].is_null() {
-            eprintln!("note: the camera path and the scene are up to scale: no depth measurement, and the people's motion gave no scale (docs/SLAM.md)");
-        }
-    }
     if let Some(m) = metrics {
         println!("\nagainst the ground truth (written to {}):", a.out.join("metrics.json").display());
         print!("{}", m.table());
