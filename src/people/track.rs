@@ -3,7 +3,9 @@
 //! Hungarian algorithm (`pathfinding::kuhn_munkres`) on a similarity of box overlap and keypoint
 //! agreement (an OKS-like score on the landmarks both see), against where each track's person is
 //! predicted to be (constant velocity); a track survives `memory` frames without a match
-//! (occlusion) and keeps its id when the person comes back.
+//! (occlusion) and keeps its id when the person comes back. After the last frame, `stitch` joins
+//! tracklets that are one person lost for longer than that (the detector misses a person for a
+//! second or two more often than people swap places).
 
 use glam::DVec2;
 use pathfinding::prelude::{kuhn_munkres, Matrix};
@@ -131,9 +133,75 @@ impl Tracker {
     }
 }
 
+/// A tracklet's two ends: first and last frame, and the person's box centre and size there.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ends {
+    pub id: u32,
+    pub first: usize,
+    pub last: usize,
+    pub first_at: (DVec2, f64),
+    pub last_at: (DVec2, f64),
+}
+
+/// Joins tracklets across gaps of up to `max_gap` frames: B can continue A when B starts after A
+/// ends, their sizes agree within 1.5×, and B's first centre is within (0.5 + gap / 30) person
+/// sizes of A's last one. Candidate pairs are taken cheapest first (size-relative distance plus
+/// the gap's share of `max_gap`), each tracklet continuing at most one and continued by at most
+/// one. Returns each joined tracklet's id → the id of the chain's first tracklet.
+pub fn stitch(ends: &[Ends], max_gap: usize) -> std::collections::BTreeMap<u32, u32> {
+    let mut pairs = Vec::new();
+    for a in ends {
+        for b in ends {
+            if b.first <= a.last || b.first - a.last > max_gap {
+                continue;
+            }
+            let gap = (b.first - a.last) as f64;
+            let size = a.last_at.1.max(b.first_at.1).max(1.0);
+            let ratio = a.last_at.1.max(1e-9) / b.first_at.1.max(1e-9);
+            let d = (b.first_at.0 - a.last_at.0).length() / size;
+            if (1.0 / 1.5..=1.5).contains(&ratio) && d <= 0.5 + gap / 30.0 {
+                pairs.push((d + gap / max_gap.max(1) as f64, a.id, b.id));
+            }
+        }
+    }
+    pairs.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let mut next: std::collections::BTreeMap<u32, u32> = Default::default();
+    let mut prev: std::collections::BTreeMap<u32, u32> = Default::default();
+    for (_, a, b) in pairs {
+        if !next.contains_key(&a) && !prev.contains_key(&b) {
+            next.insert(a, b);
+            prev.insert(b, a);
+        }
+    }
+    let mut out = std::collections::BTreeMap::new();
+    for &b in prev.keys() {
+        let mut root = b;
+        while let Some(&p) = prev.get(&root) {
+            root = p;
+        }
+        out.insert(b, root);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tracklets_of_one_person_lost_for_a_while_are_joined_and_others_are_not() {
+        let e = |id, first, last, a: (f64, f64), b: (f64, f64)| Ends { id, first, last, first_at: (DVec2::new(a.0, a.1), 300.0), last_at: (DVec2::new(b.0, b.1), 300.0) };
+        let ends = [
+            e(0, 0, 100, (50.0, 200.0), (340.0, 150.0)),
+            e(1, 0, 300, (260.0, 180.0), (330.0, 230.0)),
+            e(2, 120, 170, (300.0, 190.0), (290.0, 210.0)), // 0 lost for 20 frames, 55 px on
+            e(3, 180, 260, (320.0, 240.0), (270.0, 200.0)), // then 2 for 10
+            e(4, 200, 210, (900.0, 200.0), (905.0, 200.0)), // someone else, far away
+            e(5, 400, 420, (275.0, 205.0), (280.0, 205.0)), // too long after anyone
+        ];
+        let m = stitch(&ends, 45);
+        assert_eq!(m.into_iter().collect::<Vec<_>>(), vec![(2, 0), (3, 0)]);
+    }
 
     fn person(x: f64, y: f64) -> Observation {
         let keypoints = (0..10).map(|k| (DVec2::new(x + 3.0 * k as f64, y + 10.0 * k as f64), 0.9)).collect();

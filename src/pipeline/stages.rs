@@ -342,15 +342,54 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(mask))?;
         ctx.progress.step((i + 1) as f64 / info.frames as f64, &format!("frame {}: {} people", i + 1, people.len()));
     }
+    let joined = stitch_tracks(ctx, &mut tracks, info.frames)?;
     let dir = ctx.dir.join("landmarks");
     std::fs::create_dir_all(&dir).map_err(|source| StageError::Io { path: dir.clone(), source })?;
     for (id, frames) in &tracks {
         crate::io::landmarks::write_landmarks(&dir.join(format!("person_{id:02}.npz")), *id, frames)?;
     }
     Ok(serde_json::json!({
-        "priors": MODELS, "detections": found, "frames_with_people": frames_with_people,
+        "priors": MODELS, "detections": found, "frames_with_people": frames_with_people, "tracklets_joined": joined,
         "tracks": tracks.iter().map(|(id, f)| serde_json::json!({ "id": id, "frames": f.len() })).collect::<Vec<_>>(),
     }))
+}
+
+/// Gaps (frames) across which `people::track::stitch` may join two tracklets of one person.
+const STITCH_GAP: usize = 45;
+
+/// Joins the tracklets of one person (`people::track::stitch`): their landmarks become one track
+/// and the masks of the frames they cover are rewritten with the joined id. Returns how many
+/// tracklets were joined to an earlier one.
+fn stitch_tracks(ctx: &Ctx<'_>, tracks: &mut std::collections::BTreeMap<u32, Vec<crate::core::landmarks::LandmarkFrame>>, frames: usize) -> Result<usize, StageError> {
+    use crate::people::track::{stitch, Ends};
+    let at = |f: &crate::core::landmarks::LandmarkFrame| crate::people::hmr::crop_box(f, 0.5).unwrap_or((glam::DVec2::ZERO, 0.0));
+    let ends: Vec<Ends> = tracks
+        .iter()
+        .filter_map(|(id, fs)| Some(Ends { id: *id, first: fs.first()?.frame, last: fs.last()?.frame, first_at: at(fs.first()?), last_at: at(fs.last()?) }))
+        .filter(|e| e.first_at.1 > 0.0 && e.last_at.1 > 0.0)
+        .collect();
+    let joined = stitch(&ends, STITCH_GAP);
+    let mut touched = std::collections::BTreeSet::new();
+    for (from, to) in &joined {
+        if let Some(mut moved) = tracks.remove(from) {
+            touched.extend(moved.iter().map(|f| f.frame));
+            let target = tracks.entry(*to).or_default();
+            target.append(&mut moved);
+            target.sort_by_key(|f| f.frame);
+        }
+    }
+    let masks = ctx.dir.join("masks");
+    for f in touched.into_iter().filter(|f| *f < frames) {
+        let path = masks.join(frame_file(f, "png"));
+        let mut m = images::read_instance_mask(&path)?;
+        for v in m.0.data.iter_mut().filter(|v| **v > 0) {
+            if let Some(to) = joined.get(&(u32::from(*v) - 1)) {
+                *v = u16::try_from(to + 1).unwrap_or(*v);
+            }
+        }
+        images::write_instance_mask(&path, &m)?;
+    }
+    Ok(joined.len())
 }
 
 /// Tracks seen in fewer frames than this get no body (a spurious detection, or too little to fit).
