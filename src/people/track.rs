@@ -133,7 +133,8 @@ impl Tracker {
     }
 }
 
-/// A tracklet's two ends: first and last frame, and the person's box centre and size there.
+/// A tracklet's two ends: first and last frame, the person's box centre and size there, and
+/// their look there (mean colour of the mask above and below the hips, 0–1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Ends {
     pub id: u32,
@@ -141,13 +142,22 @@ pub struct Ends {
     pub last: usize,
     pub first_at: (DVec2, f64),
     pub last_at: (DVec2, f64),
+    pub first_look: [f64; 6],
+    pub last_look: [f64; 6],
+}
+
+/// Largest difference of looks (RMS over the six colour values) for two tracklets to be one person.
+const MAX_LOOK: f64 = 0.08;
+
+fn look_distance(a: &[f64; 6], b: &[f64; 6]) -> f64 {
+    (a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / 6.0).sqrt()
 }
 
 /// Joins tracklets across gaps of up to `max_gap` frames: B can continue A when B starts after A
-/// ends, their sizes agree within 1.5×, and B's first centre is within (0.5 + gap / 30) person
-/// sizes of A's last one. Candidate pairs are taken cheapest first (size-relative distance plus
-/// the gap's share of `max_gap`), each tracklet continuing at most one and continued by at most
-/// one. Returns each joined tracklet's id → the id of the chain's first tracklet.
+/// ends, their sizes agree within 1.5×, B's first centre is within (0.5 + gap / 30) person sizes
+/// of A's last one, and they look alike (clothes: `MAX_LOOK`). Candidate pairs are taken cheapest
+/// first (size-relative distance plus the gap's share of `max_gap` plus the look difference in
+/// units of `MAX_LOOK`), each tracklet continuing at most one and continued by at most one. Returns each joined tracklet's id → the id of the chain's first tracklet.
 pub fn stitch(ends: &[Ends], max_gap: usize) -> std::collections::BTreeMap<u32, u32> {
     let mut pairs = Vec::new();
     for a in ends {
@@ -159,8 +169,9 @@ pub fn stitch(ends: &[Ends], max_gap: usize) -> std::collections::BTreeMap<u32, 
             let size = a.last_at.1.max(b.first_at.1).max(1.0);
             let ratio = a.last_at.1.max(1e-9) / b.first_at.1.max(1e-9);
             let d = (b.first_at.0 - a.last_at.0).length() / size;
-            if (1.0 / 1.5..=1.5).contains(&ratio) && d <= 0.5 + gap / 30.0 {
-                pairs.push((d + gap / max_gap.max(1) as f64, a.id, b.id));
+            let look = look_distance(&a.last_look, &b.first_look);
+            if (1.0 / 1.5..=1.5).contains(&ratio) && d <= 0.5 + gap / 30.0 && look <= MAX_LOOK {
+                pairs.push((d + gap / max_gap.max(1) as f64 + look / MAX_LOOK, a.id, b.id));
             }
         }
     }
@@ -190,7 +201,7 @@ mod tests {
 
     #[test]
     fn tracklets_of_one_person_lost_for_a_while_are_joined_and_others_are_not() {
-        let e = |id, first, last, a: (f64, f64), b: (f64, f64)| Ends { id, first, last, first_at: (DVec2::new(a.0, a.1), 300.0), last_at: (DVec2::new(b.0, b.1), 300.0) };
+        let e = |id, first, last, a: (f64, f64), b: (f64, f64)| Ends { id, first, last, first_at: (DVec2::new(a.0, a.1), 300.0), last_at: (DVec2::new(b.0, b.1), 300.0), first_look: [0.5; 6], last_look: [0.5; 6] };
         let ends = [
             e(0, 0, 100, (50.0, 200.0), (340.0, 150.0)),
             e(1, 0, 300, (260.0, 180.0), (330.0, 230.0)),
@@ -201,6 +212,11 @@ mod tests {
         ];
         let m = stitch(&ends, 45);
         assert_eq!(m.into_iter().collect::<Vec<_>>(), vec![(2, 0), (3, 0)]);
+        // Someone in other trousers where person 0 was lost is not person 0 (but may still be
+        // continued by tracklet 3, whose look at its start is that tracklet's at its end).
+        let mut other = ends;
+        other[2].first_look = [0.5, 0.5, 0.5, 0.2, 0.2, 0.6];
+        assert_eq!(stitch(&other, 45).into_iter().collect::<Vec<_>>(), vec![(3, 2)]);
     }
 
     fn person(x: f64, y: f64) -> Observation {

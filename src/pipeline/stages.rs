@@ -312,6 +312,7 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     let frames_dir = ctx.stage("decode").join("frames");
     let mut tracker = Tracker::new(TrackerParams::default());
     let mut tracks: std::collections::BTreeMap<u32, Vec<LandmarkFrame>> = Default::default();
+    let mut looks: std::collections::BTreeMap<u32, Vec<[f64; 6]>> = Default::default();
     let (mut found, mut frames_with_people) = (0usize, 0usize);
     for i in 0..info.frames {
         ctx.progress.check()?;
@@ -322,11 +323,20 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         let mut mask = Grid::new(img.width, img.height, 0u16);
         for ((_, l), &id) in people.iter().zip(&ids) {
             let Ok(value) = u16::try_from(id + 1) else { continue };
-            for (px, on) in mask.data.iter_mut().zip(&person_mask(l, img.width, img.height).data) {
+            // The person's look (mean colour above and below the hips) for joining tracklets.
+            let hips_y = (l.image[23].y + l.image[24].y) / 2.0;
+            let (mut sums, mut counts) = ([0.0f64; 6], [0usize; 2]);
+            for (i, (px, on)) in mask.data.iter_mut().zip(&person_mask(l, img.width, img.height).data).enumerate() {
                 if *on && *px == 0 {
                     *px = value;
+                    let half = usize::from((i / img.width as usize) as f64 + 0.5 > hips_y);
+                    for c in 0..3 {
+                        sums[3 * half + c] += f64::from(img.data[i][c]) / 255.0;
+                    }
+                    counts[half] += 1;
                 }
             }
+            looks.entry(id).or_default().push(std::array::from_fn(|k| sums[k] / counts[k / 3].max(1) as f64));
             tracks.entry(id).or_default().push(LandmarkFrame {
                 frame: i,
                 // The model's 39 outputs are the 33 body landmarks and 6 auxiliary ROI points; its
@@ -342,7 +352,7 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(mask))?;
         ctx.progress.step((i + 1) as f64 / info.frames as f64, &format!("frame {}: {} people", i + 1, people.len()));
     }
-    let joined = stitch_tracks(ctx, &mut tracks, info.frames)?;
+    let joined = stitch_tracks(ctx, &mut tracks, &looks, info.frames)?;
     let dir = ctx.dir.join("landmarks");
     std::fs::create_dir_all(&dir).map_err(|source| StageError::Io { path: dir.clone(), source })?;
     for (id, frames) in &tracks {
@@ -360,12 +370,18 @@ const STITCH_GAP: usize = 45;
 /// Joins the tracklets of one person (`people::track::stitch`): their landmarks become one track
 /// and the masks of the frames they cover are rewritten with the joined id. Returns how many
 /// tracklets were joined to an earlier one.
-fn stitch_tracks(ctx: &Ctx<'_>, tracks: &mut std::collections::BTreeMap<u32, Vec<crate::core::landmarks::LandmarkFrame>>, frames: usize) -> Result<usize, StageError> {
+fn stitch_tracks(ctx: &Ctx<'_>, tracks: &mut std::collections::BTreeMap<u32, Vec<crate::core::landmarks::LandmarkFrame>>, looks: &std::collections::BTreeMap<u32, Vec<[f64; 6]>>, frames: usize) -> Result<usize, StageError> {
     use crate::people::track::{stitch, Ends};
     let at = |f: &crate::core::landmarks::LandmarkFrame| crate::people::hmr::crop_box(f, 0.5).unwrap_or((glam::DVec2::ZERO, 0.0));
+    // A tracklet's look at an end: the mean over its 5 frames there.
+    let look = |v: &[[f64; 6]]| -> [f64; 6] { std::array::from_fn(|k| v.iter().map(|l| l[k]).sum::<f64>() / v.len().max(1) as f64) };
     let ends: Vec<Ends> = tracks
         .iter()
-        .filter_map(|(id, fs)| Some(Ends { id: *id, first: fs.first()?.frame, last: fs.last()?.frame, first_at: at(fs.first()?), last_at: at(fs.last()?) }))
+        .filter_map(|(id, fs)| {
+            let l = looks.get(id)?;
+            let n = l.len().min(5);
+            Some(Ends { id: *id, first: fs.first()?.frame, last: fs.last()?.frame, first_at: at(fs.first()?), last_at: at(fs.last()?), first_look: look(&l[..n]), last_look: look(&l[l.len() - n..]) })
+        })
         .filter(|e| e.first_at.1 > 0.0 && e.last_at.1 > 0.0)
         .collect();
     let joined = stitch(&ends, STITCH_GAP);
