@@ -187,6 +187,11 @@ fn video_input_is_decoded_to_working_frames_and_broken_videos_are_named() {
     // Without priors the frames feed the model backends (tests/people.rs checks what they find).
     let report = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
     assert_eq!(report.priors, "models");
+    // A body model of the user's that is not there fails the first stage that needs one.
+    let missing = dir.path().join("no such body.npz");
+    let set = format!("bodies.body_model={}", missing.display());
+    let err = Pipeline::new(&video, &out, config(&["decode.long_side=128", &set])).unwrap().run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap_err().to_string();
+    assert!(err.contains("stage bodies") && err.contains("no such body.npz"), "{err}");
     let info = synchmr::pipeline::stages::read_decode_info(&out).unwrap();
     assert_eq!((info.frames, info.intrinsics.width, info.intrinsics.height), (10, 128, 96));
     assert!((info.fps - 30.0).abs() < 1e-6);

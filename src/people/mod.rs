@@ -29,6 +29,9 @@ pub struct BodiesParams {
     pub backend: BodiesBackend,
     /// backend = "hmr": the regressor's ONNX file.
     pub hmr_model: String,
+    /// An SMPL-family `.npz` (docs/FORMAT.md) to fit and pose with instead of the input's own
+    /// ("" = a sequence's `body_model`, else the bundled one).
+    pub body_model: String,
 }
 
 /// Intersection over union of two axis-aligned boxes given by their corners.

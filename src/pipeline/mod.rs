@@ -199,6 +199,15 @@ impl Pipeline {
         Ok(Self { input: Input::open(Path::new(&recon.manifest.input))?, out: out.to_owned(), config })
     }
 
+    /// The body model of this run: `bodies.body_model` if set, else the sequence's, else the
+    /// bundled one (`bundled` or a file's path).
+    fn body_model_source(&self) -> String {
+        if !self.config.bodies.body_model.is_empty() {
+            return self.config.bodies.body_model.clone();
+        }
+        self.input.sequence().map_or("bundled".to_owned(), |s| if s.manifest.body_model == "bundled" { "bundled".to_owned() } else { s.root.join(&s.manifest.body_model).display().to_string() })
+    }
+
     fn stage_dir(&self, s: StageId) -> PathBuf {
         self.out.join("stages").join(s.name())
     }
@@ -219,12 +228,18 @@ impl Pipeline {
                     v.push(PathBuf::from(&self.config.depth.model));
                     v
                 }
-                StageId::Bodies if self.config.bodies.backend == crate::people::BodiesBackend::Hmr => {
+                StageId::Bodies => {
                     let mut v = stages::prior_sources(&self.input, s.name(), frames);
-                    v.push(PathBuf::from(&self.config.bodies.hmr_model));
+                    if self.config.bodies.backend == crate::people::BodiesBackend::Hmr {
+                        v.push(PathBuf::from(&self.config.bodies.hmr_model));
+                    }
+                    // Every later stage poses bodies with it, and reads the bodies stage's key.
+                    if !self.config.bodies.body_model.is_empty() {
+                        v.push(PathBuf::from(&self.config.bodies.body_model));
+                    }
                     v
                 }
-                StageId::Depth | StageId::People | StageId::Bodies => stages::prior_sources(&self.input, s.name(), frames),
+                StageId::Depth | StageId::People => stages::prior_sources(&self.input, s.name(), frames),
                 // A network's weights decide the output as much as its parameters do.
                 StageId::Slam if self.config.slam.flow == crate::slam::FlowBackend::Onnx => vec![PathBuf::from(&self.config.slam.flow_model)],
                 StageId::Refine if self.config.refine.backend == crate::humans::refine::RefineBackend::Onnx => vec![PathBuf::from(&self.config.refine.onnx_model)],
@@ -295,9 +310,7 @@ impl Pipeline {
                 StageId::People => stages::people(&ctx),
                 StageId::Bodies | StageId::Calibrate | StageId::Slam | StageId::Place | StageId::Refine => {
                     if model.is_none() {
-                        let name = self.input.sequence().map_or("bundled".to_owned(), |q| q.manifest.body_model.clone());
-                        let root = self.input.path().to_owned();
-                        model = Some(crate::body::BodyModel::named(&name, &root).map_err(|e| PipelineError::Stage { stage: s.name(), source: e.into() })?);
+                        model = Some(crate::body::BodyModel::named(&self.body_model_source(), Path::new("")).map_err(|e| PipelineError::Stage { stage: s.name(), source: e.into() })?);
                     }
                     let m = model.as_ref().expect("loaded above");
                     match s {
@@ -341,7 +354,7 @@ impl Pipeline {
     fn write_manifest(&self, priors: &str) -> Result<(), PipelineError> {
         let info = stages::read_decode_info(&self.out).map_err(|source| PipelineError::Stage { stage: "decode", source })?;
         let input = std::fs::canonicalize(self.input.path()).unwrap_or_else(|_| self.input.path().to_owned());
-        let body_model = self.input.sequence().map_or("bundled".to_owned(), |s| if s.manifest.body_model == "bundled" { "bundled".to_owned() } else { s.root.join(&s.manifest.body_model).display().to_string() });
+        let body_model = self.body_model_source();
         Reconstruction::create(
             &self.out,
             ReconstructionManifest {

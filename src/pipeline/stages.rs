@@ -326,12 +326,12 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
             // The person's look (mean colour above and below the hips) for joining tracklets.
             let hips_y = (l.image[23].y + l.image[24].y) / 2.0;
             let (mut sums, mut counts) = ([0.0f64; 6], [0usize; 2]);
-            for (i, (px, on)) in mask.data.iter_mut().zip(&person_mask(l, img.width, img.height).data).enumerate() {
+            for (p, (px, on)) in mask.data.iter_mut().zip(&person_mask(l, img.width, img.height).data).enumerate() {
                 if *on && *px == 0 {
                     *px = value;
-                    let half = usize::from((i / img.width as usize) as f64 + 0.5 > hips_y);
+                    let half = usize::from((p / img.width as usize) as f64 + 0.5 > hips_y);
                     for c in 0..3 {
-                        sums[3 * half + c] += f64::from(img.data[i][c]) / 255.0;
+                        sums[3 * half + c] += f64::from(img.data[p][c]) / 255.0;
                     }
                     counts[half] += 1;
                 }
@@ -435,7 +435,7 @@ fn bodies_from_landmarks(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json:
             for (n, (id, frames)) in long.iter().enumerate() {
                 ctx.progress.check()?;
                 let t = hmr.track(*id, frames, &image_of, &info.intrinsics).map_err(StageError::Input)?;
-                let report = crate::people::fit::FitReport { frames_fitted: t.len(), frames_skipped: frames.len() - t.len(), median_reprojection_px: f64::NAN, betas: t.params.first().map_or([0.0; 10], |p| p.betas) };
+                let report = crate::people::fit::FitReport { frames_fitted: t.len(), frames_skipped: frames.len() - t.len(), median_reprojection_px: f64::NAN, betas: t.params.first().map_or([0.0; crate::core::sequence::NUM_BETAS], |p| p.betas) };
                 out.push((t, report));
                 ctx.progress.step((n + 1) as f64 / long.len() as f64, "regressing bodies");
             }
