@@ -73,6 +73,6 @@ pub fn run(a: ModelsArgs) -> anyhow::Result<ExitCode> {
         }
         println!();
     }
-    println!("Not in this build yet: the people stage on these models (the library is there), body fitting from landmarks, monocular depth and body-regressor backends; those stages read priors from a sequence folder.");
+    println!("Without any file: the people stage runs the shipped models above, the bodies are the body model fitted to their landmarks (bodies.backend = \"landmark-fit\"), and without depth.model the SLAM is monocular, scaled by the people (docs/MODELS.md).");
     Ok(if ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
