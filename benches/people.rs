@@ -6,7 +6,6 @@
 use std::time::Instant;
 
 use synchmr::body::BodyModel;
-use synchmr::core::landmarks::LandmarkFrame;
 use synchmr::io::folders::Sequence;
 use synchmr::people::fit::{fit_track, FitParams};
 use synchmr::people::mediapipe::{person_mask, DetectParams, PoseModels};
@@ -48,8 +47,8 @@ fn main() {
         let found = models.people(f, &p).expect("people");
         people += found.len();
         // The one person, for the fit below.
-        if let Some((_, l)) = found.first() {
-            track.push(LandmarkFrame { frame: i, image: std::array::from_fn(|k| l.image[k] - 0.5), visibility: std::array::from_fn(|k| l.visibility[k]), world: std::array::from_fn(|k| l.world[k]), size_px: l.roi.side });
+        if let Some(person) = found.first() {
+            track.push(person.landmarks.to_frame(i));
         }
     }
     let frame_ms = t.elapsed().as_secs_f64() * 1000.0 / frames.len() as f64;

@@ -51,7 +51,7 @@ fn detection_and_landmarks_through_the_roi_agree_with_the_direct_run() {
     assert_eq!(dets.len(), 1, "{dets:?}");
     let people = models.people(&img, &DetectParams::default()).unwrap();
     assert_eq!(people.len(), 1);
-    let (_, person) = &people[0];
+    let person = &people[0].landmarks;
     let mut golden = Npz::open(&Path::new(SHARED).join("golden_pose_landmark_full.npz")).unwrap();
     let raw = golden.floats("landmarks", "").unwrap();
     let mut errors: Vec<f64> = (0..BODY_LANDMARKS).map(|k| (person.image[k] - glam::DVec2::new(raw[[0, 5 * k]], raw[[0, 5 * k + 1]])).length()).collect();
@@ -66,7 +66,7 @@ fn detection_and_landmarks_through_the_roi_agree_with_the_direct_run() {
 /// them than of people in real video.)
 #[test]
 fn people_of_synthetic_scenes_are_found_masked_and_tracked() {
-    use synchmr::people::mediapipe::{person_mask, DetectParams};
+    use synchmr::people::mediapipe::DetectParams;
     use synchmr::people::track::{Observation, Tracker, TrackerParams};
     use synchmr::synth::{generate, Scenario, SynthOptions};
     let models = PoseModels::bundled().unwrap();
@@ -88,7 +88,7 @@ fn people_of_synthetic_scenes_are_found_masked_and_tracked() {
             let img = seq.frame(f).unwrap();
             let truth = seq.gt_masks(f).unwrap();
             let people = models.people(&img, &DetectParams::default()).unwrap();
-            let obs: Vec<Observation> = people.iter().map(|(d, l)| Observation { min: d.min, max: d.max, keypoints: (0..33).map(|k| (l.image[k], l.visibility[k])).collect() }).collect();
+            let obs: Vec<Observation> = people.iter().map(|p| Observation { min: p.detection.min, max: p.detection.max, keypoints: (0..33).map(|k| (p.landmarks.image[k], p.landmarks.visibility[k])).collect() }).collect();
             let ids = tracker.update(&obs);
             let mut area: std::collections::BTreeMap<u16, usize> = Default::default();
             for v in truth.0.data.iter().filter(|v| **v > 0) {
@@ -96,8 +96,8 @@ fn people_of_synthetic_scenes_are_found_masked_and_tracked() {
             }
             // A person counts as visible with at least 3000 pixels (about 2 % of the frame).
             visible += area.values().filter(|a| **a >= 3000).count();
-            for ((_, l), id) in people.iter().zip(&ids) {
-                let mask = person_mask(l, img.width, img.height);
+            for (person, id) in people.iter().zip(&ids) {
+                let mask = &person.mask;
                 let best = area.keys().map(|&t| {
                     let (mut inter, mut union) = (0usize, 0usize);
                     for (m, v) in mask.data.iter().zip(&truth.0.data) {

@@ -46,11 +46,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     if let Some(p) = &a.config {
         docs.push((p.display().to_string(), std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?));
     }
-    let mut sets = match &a.models {
-        Some(p) => synchmr::pipeline::config::models_file_sets(p)?,
-        None => Vec::new(),
-    };
-    sets.extend(a.sets.iter().cloned());
+    let mut sets = synchmr::pipeline::config::sets_with_models(a.models.as_deref(), &a.sets)?;
     if let Some(p) = &a.priors {
         sets.push(format!("priors.source={p}"));
     }

@@ -182,6 +182,29 @@ impl PersonLandmarks {
     }
 }
 
+impl PersonLandmarks {
+    /// The 33 body landmarks of frame `frame` in the stages' form: the cameras' pixel convention
+    /// ((0, 0) the centre of the top-left pixel; the model's pixel centres are at +0.5), the
+    /// 6 auxiliary ROI points left out, the ROI's side as the person's size.
+    pub fn to_frame(&self, frame: usize) -> crate::core::landmarks::LandmarkFrame {
+        crate::core::landmarks::LandmarkFrame {
+            frame,
+            image: std::array::from_fn(|k| self.image[k] - 0.5),
+            visibility: std::array::from_fn(|k| self.visibility[k]),
+            world: std::array::from_fn(|k| self.world[k]),
+            size_px: self.roi.side,
+        }
+    }
+}
+
+/// One person found in a frame: the detection, its landmarks, and its mask at the frame's size.
+#[derive(Clone, Debug)]
+pub struct Person {
+    pub detection: Detection,
+    pub landmarks: PersonLandmarks,
+    pub mask: Grid<bool>,
+}
+
 /// The two MediaPipe models.
 #[derive(Debug)]
 pub struct PoseModels {
@@ -298,13 +321,13 @@ impl PoseModels {
     /// are found in rounds: detect, run the landmarks on each new detection (one that does not
     /// overlap a person already found), then grey out the found people's masks and detect again,
     /// until a round finds nobody new or `max_people` are found.
-    pub fn people(&self, img: &RgbImage, p: &DetectParams) -> Result<Vec<(Detection, PersonLandmarks)>, OnnxError> {
-        let mut out: Vec<(Detection, PersonLandmarks)> = Vec::new();
+    pub fn people(&self, img: &RgbImage, p: &DetectParams) -> Result<Vec<Person>, OnnxError> {
+        let mut out: Vec<Person> = Vec::new();
         let mut work = img.clone();
         for _ in 0..p.max_people {
             let mut new = false;
             for d in self.detect(&work, p)? {
-                if out.len() >= p.max_people || out.iter().any(|(o, _)| o.iou(&d) > p.nms_iou) {
+                if out.len() >= p.max_people || out.iter().any(|o| o.detection.iou(&d) > p.nms_iou) {
                     continue;
                 }
                 let l = self.landmarks(img, d.roi())?;
@@ -315,7 +338,7 @@ impl PoseModels {
                             *px = [128; 3];
                         }
                     }
-                    out.push((d, l));
+                    out.push(Person { detection: d, landmarks: l, mask });
                     new = true;
                 }
             }

@@ -226,6 +226,17 @@ pub const MODELS_FILE_KEYS: [(&str, &str); 6] = [
     ("denoiser", "refine.backend = onnx and refine.onnx_model"),
 ];
 
+/// The `--set` overrides of a run: those a `models.toml` stands for, if one is given, then the
+/// user's own (which win).
+pub fn sets_with_models(models: Option<&std::path::Path>, sets: &[String]) -> Result<Vec<String>, ConfigError> {
+    let mut out = match models {
+        Some(p) => models_file_sets(p)?,
+        None => Vec::new(),
+    };
+    out.extend(sets.iter().cloned());
+    Ok(out)
+}
+
 /// Reads a `models.toml` into the `--set` overrides it stands for.
 pub fn models_file_sets(path: &std::path::Path) -> Result<Vec<String>, ConfigError> {
     let origin = path.display().to_string();

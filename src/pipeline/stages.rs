@@ -305,7 +305,7 @@ pub fn bodies(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
 /// and `landmarks/person_NN.npz`.
 fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     use crate::core::landmarks::LandmarkFrame;
-    use crate::people::mediapipe::{person_mask, DetectParams, PoseModels};
+    use crate::people::mediapipe::{DetectParams, PoseModels};
     use crate::people::track::{Observation, Tracker, TrackerParams};
     let info = read_decode_info(ctx.root)?;
     let models = PoseModels::bundled().map_err(|e| StageError::Input(e.to_string()))?;
@@ -318,15 +318,16 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         ctx.progress.check()?;
         let img = images::read_rgb(&frames_dir.join(frame_file(i, "png")))?;
         let people = models.people(&img, &DetectParams::default()).map_err(|e| StageError::Input(e.to_string()))?;
-        let obs: Vec<Observation> = people.iter().map(|(d, l)| Observation { min: d.min, max: d.max, keypoints: l.image.iter().zip(&l.visibility).map(|(p, v)| (*p, *v)).collect() }).collect();
+        let obs: Vec<Observation> = people.iter().map(|p| Observation { min: p.detection.min, max: p.detection.max, keypoints: p.landmarks.image.iter().zip(&p.landmarks.visibility).map(|(q, v)| (*q, *v)).collect() }).collect();
         let ids = tracker.update(&obs);
         let mut mask = Grid::new(img.width, img.height, 0u16);
-        for ((_, l), &id) in people.iter().zip(&ids) {
+        for (person, &id) in people.iter().zip(&ids) {
+            let l = &person.landmarks;
             let Ok(value) = u16::try_from(id + 1) else { continue };
             // The person's look (mean colour above and below the hips) for joining tracklets.
             let hips_y = (l.image[23].y + l.image[24].y) / 2.0;
             let (mut sums, mut counts) = ([0.0f64; 6], [0usize; 2]);
-            for (p, (px, on)) in mask.data.iter_mut().zip(&person_mask(l, img.width, img.height).data).enumerate() {
+            for (p, (px, on)) in mask.data.iter_mut().zip(&person.mask.data).enumerate() {
                 if *on && *px == 0 {
                     *px = value;
                     let half = usize::from((p / img.width as usize) as f64 + 0.5 > hips_y);
@@ -337,15 +338,7 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
                 }
             }
             looks.entry(id).or_default().push(std::array::from_fn(|k| sums[k] / counts[k / 3].max(1) as f64));
-            tracks.entry(id).or_default().push(LandmarkFrame {
-                frame: i,
-                // The model's 39 outputs are the 33 body landmarks and 6 auxiliary ROI points; its
-                // pixel centres are at +0.5, the cameras' at integers.
-                image: std::array::from_fn(|k| l.image[k] - 0.5),
-                visibility: std::array::from_fn(|k| l.visibility[k]),
-                world: std::array::from_fn(|k| l.world[k]),
-                size_px: l.roi.side,
-            });
+            tracks.entry(id).or_default().push(l.to_frame(i));
         }
         found += people.len();
         frames_with_people += usize::from(!people.is_empty());
