@@ -9,7 +9,11 @@ CACHE ?= $(HOME)/.cache/synchmr
 export CARGO_TARGET_DIR ?= $(CACHE)/target
 VENV_PY := $(CACHE)/venv/bin/python
 
-.PHONY: setup build demo peers screenshots test check-fixtures check-exports denoiser-fixture clean-cache
+# The app on the demo's reconstruction (needs a display; `xvfb-run -a make app` has none to show).
+app: demo
+	$(BIN) view demo/orbit-out
+
+.PHONY: setup build demo app peers screenshots test check-fixtures check-exports denoiser-fixture clean-cache
 
 setup:
 	@bash tools/setup.sh
@@ -35,6 +39,8 @@ peers: build
 screenshots: build
 	cargo run --release --locked --example render_body -- screenshots/body_walking.png
 	for s in orbit pan selfie crowd long; do $(BIN) synth --scenario $$s --seed 1 --out /tmp/synchmr-shot-$$s && cp /tmp/synchmr-shot-$$s/preview.png screenshots/synth_$$s.png; done
+	$(BIN) run /tmp/synchmr-shot-orbit --out /tmp/synchmr-shot-orbit-out
+	xvfb-run -a -s '-screen 0 1600x1000x24' $(BIN) view /tmp/synchmr-shot-orbit-out --frame 60 --screenshot screenshots/app_orbit.png
 
 # The tiny reference denoiser of tests/fixtures/denoiser (needs torch and onnx: TORCH_PY=python with them).
 TORCH_PY ?= python3

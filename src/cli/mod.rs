@@ -1,5 +1,5 @@
-//! Argument parsing (clap) and dispatch. Subcommands whose stage is not built yet say so and exit
-//! with status 2 instead of pretending to work.
+//! Argument parsing (clap) and dispatch: no subcommand (or `view`) opens the desktop app; every
+//! other subcommand is a headless part of what the app does.
 
 mod ablate;
 mod eval;
@@ -7,6 +7,7 @@ mod export;
 mod models;
 mod run;
 mod synth;
+mod view;
 
 use std::process::ExitCode;
 
@@ -33,31 +34,19 @@ pub enum Command {
     Export(export::ExportArgs),
     /// List the ONNX model backends, the files the config selects, whether they load, and their contracts
     Models(models::ModelsArgs),
-    /// Open the desktop viewer on an input or a reconstruction [not in this build yet]
-    View(NotYet),
-}
-
-/// Accepts any arguments so that the "not built yet" message, not a parse error, is what a user sees.
-#[derive(clap::Args, Debug)]
-pub struct NotYet {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
-    pub args: Vec<String>,
-}
-
-fn not_yet(what: &str) -> ExitCode {
-    eprintln!("synchmr: {what} is not part of this build yet (see the project's open issues).");
-    ExitCode::from(2)
+    /// Open the desktop app on an input (video, image folder, sequence folder) or a reconstruction folder
+    View(view::ViewArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        None => Ok(not_yet("the desktop app")),
+        None => view::run(view::ViewArgs::default()),
         Some(Command::Eval(a)) => eval::run(a),
         Some(Command::Run(a)) => run::run(a),
         Some(Command::Ablate(a)) => ablate::run(a),
         Some(Command::Synth(a)) => synth::run(a),
         Some(Command::Export(a)) => export::run(a),
         Some(Command::Models(a)) => models::run(a),
-        Some(Command::View(_)) => Ok(not_yet("`synchmr view` (the desktop app)")),
+        Some(Command::View(a)) => view::run(a),
     }
 }

@@ -16,3 +16,9 @@ pub use image::{DepthMap, Grid, InstanceMask, Mask, RgbImage};
 pub use progress::{Cancelled, Progress};
 pub use sequence::{BodyParams, BodyTrack, FrameIndex};
 pub use transform::{Se3, Sim3};
+
+/// synchmr's cache folder: `$SYNCHMR_CACHE`, else `~/.cache/synchmr` (the ONNX Runtime that
+/// `tools/setup.sh` installs, the app's demo).
+pub fn cache_dir() -> Option<std::path::PathBuf> {
+    std::env::var_os("SYNCHMR_CACHE").map(std::path::PathBuf::from).or_else(|| std::env::var_os("HOME").map(|h| std::path::PathBuf::from(h).join(".cache/synchmr")))
+}

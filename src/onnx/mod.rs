@@ -103,10 +103,7 @@ pub fn runtime_candidates() -> Vec<PathBuf> {
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
         return vec![PathBuf::from(p)];
     }
-    let cache = std::env::var_os("SYNCHMR_CACHE")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/synchmr")));
-    cache.map(|c| vec![c.join("onnxruntime").join(format!("libonnxruntime.so.{RUNTIME_VERSION}"))]).unwrap_or_default()
+    crate::core::cache_dir().map(|c| vec![c.join("onnxruntime").join(format!("libonnxruntime.so.{RUNTIME_VERSION}"))]).unwrap_or_default()
 }
 
 /// The process-wide runtime, loaded on first use. A failure is remembered: `ort` can load one

@@ -1,0 +1,346 @@
+//! What the app shows of a reconstruction folder, loaded off the UI thread: the SLAM cameras G_t,
+//! the scene cloud P^w, the bodies (refined, else placed world-frame; camera-frame before SLAM),
+//! the ground truth of a synthetic input brought into the reconstruction's world by the Sim(3)
+//! that aligns the camera centres (evo's `-as`, as `synchmr eval` does), the calibration's s, o and
+//! energies (Eq. 4–6), SLAM confidence, and the frames worth a look (flags). Per-frame geometry
+//! (posed meshes, the frame's back-projected calibrated depth) is built on demand.
+
+use std::path::{Path, PathBuf};
+
+use glam::{DVec3, Vec3};
+
+use crate::body::BodyModel;
+use crate::core::{BodyTrack, Intrinsics, Se3, Sim3};
+use crate::eval::align::{umeyama, Alignment};
+use crate::io::folders::{Reconstruction, Sequence};
+use crate::render::{pack_color, PointVertex};
+
+/// Why a frame is flagged on the timeline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum FlagKind {
+    /// A calibration observation rejected as an outlier or with a large depth residual.
+    CalibrationResidual,
+    /// SLAM's confidence below its threshold.
+    SlamConfidence,
+    /// A body interpolated over a gap.
+    Interpolated,
+    /// A foot near the floor moving faster than a contact allows.
+    FootSliding,
+}
+
+impl FlagKind {
+    pub const ALL: [FlagKind; 4] = [FlagKind::CalibrationResidual, FlagKind::SlamConfidence, FlagKind::Interpolated, FlagKind::FootSliding];
+
+    pub fn label(self) -> &'static str {
+        match self {
+            FlagKind::CalibrationResidual => "calibration residual high",
+            FlagKind::SlamConfidence => "SLAM confidence low",
+            FlagKind::Interpolated => "interpolated body",
+            FlagKind::FootSliding => "foot sliding",
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Flag {
+    pub frame: usize,
+    pub kind: FlagKind,
+    pub track: Option<u32>,
+}
+
+/// The ground truth, in the reconstruction's world.
+pub struct GroundTruth {
+    pub cameras: Vec<Se3>,
+    pub tracks: Vec<BodyTrack>,
+    /// recon_world_from_gt_world.
+    pub to_recon: Sim3,
+}
+
+pub struct SceneData {
+    pub root: PathBuf,
+    pub frame_count: usize,
+    pub fps: f64,
+    pub intrinsics: Intrinsics,
+    /// world_from_cam per frame, once SLAM has run.
+    pub cameras: Option<Vec<Se3>>,
+    pub cloud: Vec<PointVertex>,
+    pub tracks: Vec<BodyTrack>,
+    /// Whether `tracks` are world-frame (after place/refine) or camera-frame.
+    pub tracks_in_world: bool,
+    pub model: Option<BodyModel>,
+    pub gt: Option<GroundTruth>,
+    pub up: Vec3,
+    pub floor_height: f32,
+    pub centre: Vec3,
+    pub radius: f32,
+    pub flags: Vec<Flag>,
+    pub calibration: Option<serde_json::Value>,
+    pub slam: Option<serde_json::Value>,
+    pub metrics: Option<serde_json::Value>,
+    /// Problems met while loading; each names its file. The rest of the data is still shown.
+    pub warnings: Vec<String>,
+}
+
+fn read_json(path: &Path) -> Option<serde_json::Value> {
+    std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str(&t).ok())
+}
+
+impl SceneData {
+    /// Loads what exists; a missing stage leaves its part empty. Fails only when the folder is
+    /// not a reconstruction.
+    pub fn load(root: &Path, input: Option<&Path>) -> Result<Self, String> {
+        let recon = Reconstruction::open(root).map_err(|e| e.to_string())?;
+        let m = &recon.manifest;
+        let mut warnings = Vec::new();
+        let mut warn = |r: Result<(), String>| {
+            if let Err(e) = r {
+                warnings.push(e);
+            }
+        };
+        let mut intrinsics = m.intrinsics;
+        if let Ok(f) = recon.frame(0) {
+            if f.width != intrinsics.width || f.height != intrinsics.height {
+                intrinsics = intrinsics.scaled_to(f.width, f.height);
+            }
+        }
+        let cameras = match recon.cameras() {
+            Ok(Some(t)) if t.world_from_cam.len() == m.frame_count => Some(t.world_from_cam),
+            Ok(Some(t)) => {
+                warn(Err(format!("{}: {} poses for {} frames; cameras not shown", recon.cameras_path().display(), t.world_from_cam.len(), m.frame_count)));
+                None
+            }
+            Ok(None) => None,
+            Err(e) => {
+                warn(Err(e.to_string()));
+                None
+            }
+        };
+        let (tracks, tracks_in_world) = if cameras.is_some() {
+            match recon.bodies() {
+                Ok(t) if !t.is_empty() => (t, true),
+                Ok(_) => (Vec::new(), true),
+                Err(e) => {
+                    warn(Err(e.to_string()));
+                    (Vec::new(), true)
+                }
+            }
+        } else {
+            (recon.bodies_cam().unwrap_or_default(), false)
+        };
+        let model = match BodyModel::named(&m.body_model, &recon.root) {
+            Ok(b) => Some(b),
+            Err(e) => {
+                warn(Err(e.to_string()));
+                None
+            }
+        };
+        let cloud = match recon.scene_cloud() {
+            Ok(Some(c)) => c
+                .points
+                .iter()
+                .enumerate()
+                .map(|(i, p)| PointVertex { position: p.to_array(), color: pack_color(c.rgb.get(i).copied().unwrap_or([200; 3]), c.human.as_ref().and_then(|h| h.get(i)).map_or(0, |&h| if h > 0 { 255 } else { 0 })) })
+                .collect(),
+            Ok(None) => Vec::new(),
+            Err(e) => {
+                warn(Err(e.to_string()));
+                Vec::new()
+            }
+        };
+        // Up: the people's, else −y of frame 0's camera (the SLAM world is that camera's frame).
+        let up_d = model.as_ref().filter(|_| tracks_in_world).and_then(|b| crate::humans::contact::up_from_bodies(b, &tracks)).unwrap_or(DVec3::NEG_Y);
+        let up = up_d.as_vec3();
+        let floor_height = model.as_ref().filter(|_| tracks_in_world).and_then(|b| floor_along(b, &tracks, up_d)).unwrap_or_else(|| {
+            // Without people, a point low in the cloud.
+            let mut h: Vec<f32> = cloud.iter().map(|p| Vec3::from(p.position).dot(up)).collect();
+            h.sort_by(f32::total_cmp);
+            h.get(h.len() / 50).copied().unwrap_or(0.0)
+        });
+        let (centre, radius) = bounds(&cameras, &cloud);
+        let gt = input.and_then(|p| Sequence::open(p).ok()).filter(|s| s.manifest.ground_truth).and_then(|s| ground_truth(&s, cameras.as_deref()));
+        let calibration = read_json(&recon.stage_dir("calibrate").join("calibration.json"));
+        let slam = read_json(&recon.stage_dir("slam").join("slam.json"));
+        let metrics = read_json(&root.join("metrics.json"));
+        let mut data = Self {
+            root: root.to_owned(),
+            frame_count: m.frame_count,
+            fps: m.fps,
+            intrinsics,
+            cameras,
+            cloud,
+            tracks,
+            tracks_in_world,
+            model,
+            gt,
+            up,
+            floor_height,
+            centre,
+            radius,
+            flags: Vec::new(),
+            calibration,
+            slam,
+            metrics,
+            warnings,
+        };
+        data.flags = data.compute_flags();
+        Ok(data)
+    }
+
+    fn compute_flags(&self) -> Vec<Flag> {
+        let mut flags = Vec::new();
+        if let Some(obs) = self.calibration.as_ref().and_then(|c| c.get("observations")).and_then(|o| o.as_array()) {
+            let rms_of = |o: &serde_json::Value| o.get("depth_rms_after_m").and_then(|v| v.as_f64()).unwrap_or(0.0);
+            let mut all: Vec<f64> = obs.iter().map(rms_of).collect();
+            all.sort_by(f64::total_cmp);
+            // Relative to this sequence's typical residual, so a noisy prior does not flag every frame.
+            let limit = CALIBRATION_RESIDUAL_FLAG_M.max(CALIBRATION_RESIDUAL_FLAG_X_MEDIAN * all.get(all.len() / 2).copied().unwrap_or(0.0));
+            for o in obs {
+                let outlier = o.get("outlier").and_then(|v| v.as_bool()).unwrap_or(false);
+                if let (true, Some(f)) = (outlier || rms_of(o) > limit, o.get("frame").and_then(|v| v.as_u64())) {
+                    flags.push(Flag { frame: f as usize, kind: FlagKind::CalibrationResidual, track: o.get("track").and_then(|v| v.as_u64()).map(|t| t as u32) });
+                }
+            }
+        }
+        if let Some(low) = self.slam.as_ref().and_then(|s| s.get("low_confidence_frames")).and_then(|v| v.as_array()) {
+            flags.extend(low.iter().filter_map(|f| f.as_u64()).map(|f| Flag { frame: f as usize, kind: FlagKind::SlamConfidence, track: None }));
+        }
+        for t in &self.tracks {
+            for (i, &f) in t.frame_ids.iter().enumerate() {
+                if t.interpolated.get(i).copied().unwrap_or(false) {
+                    flags.push(Flag { frame: f, kind: FlagKind::Interpolated, track: Some(t.id) });
+                }
+            }
+        }
+        if let (Some(model), true) = (&self.model, self.tracks_in_world) {
+            flags.extend(foot_sliding(model, &self.tracks, self.up.as_dvec3()));
+        }
+        flags.sort_by_key(|f| (f.frame, f.kind));
+        flags.dedup_by(|a, b| a.frame == b.frame && a.kind == b.kind && a.track == b.track);
+        flags
+    }
+
+    /// The body of each track present at `frame`: (track id, params).
+    pub fn bodies_at(&self, frame: usize) -> Vec<(u32, &crate::core::BodyParams)> {
+        self.tracks.iter().filter_map(|t| t.frame_ids.binary_search(&frame).ok().and_then(|i| t.params.get(i)).map(|p| (t.id, p))).collect()
+    }
+
+    /// world_from_cam of `frame` (identity before SLAM: the camera's own frame is the world).
+    pub fn camera(&self, frame: usize) -> Se3 {
+        self.cameras.as_ref().and_then(|c| c.get(frame)).copied().unwrap_or(Se3::IDENTITY)
+    }
+
+    /// The frame's calibrated depth back-projected into the world (every `stride`-th pixel).
+    pub fn frame_cloud(&self, frame: usize, stride: usize) -> Vec<PointVertex> {
+        let recon = match Reconstruction::open(&self.root) {
+            Ok(r) => r,
+            Err(_) => return Vec::new(),
+        };
+        let (Ok(depth), Ok(rgb)) = (recon.depth(frame), recon.frame(frame)) else { return Vec::new() };
+        let masks = recon.masks(frame).ok().flatten();
+        let k = self.intrinsics.scaled_to(depth.width, depth.height);
+        let g = self.camera(frame);
+        let stride = stride.max(1);
+        let mut out = Vec::new();
+        for y in (0..depth.height).step_by(stride) {
+            for x in (0..depth.width).step_by(stride) {
+                let i = (y * depth.width + x) as usize;
+                let d = depth.data.get(i).copied().unwrap_or(f32::NAN);
+                if !d.is_finite() || d <= 0.0 {
+                    continue;
+                }
+                let p = g.transform_point(k.unproject(glam::DVec2::new(f64::from(x), f64::from(y)), f64::from(d)));
+                let c = if rgb.width == depth.width && rgb.height == depth.height { rgb.data.get(i).copied().unwrap_or([200; 3]) } else { [200; 3] };
+                let human = masks.as_ref().and_then(|m| m.0.data.get(i)).is_some_and(|&v| v > 0);
+                out.push(PointVertex { position: p.as_vec3().to_array(), color: pack_color(c, if human { 255 } else { 0 }) });
+            }
+        }
+        out
+    }
+}
+
+/// A calibration observation is flagged when it was rejected as an outlier, or when its depth
+/// residual after calibration exceeds both this and this many times the median residual.
+pub const CALIBRATION_RESIDUAL_FLAG_M: f64 = 0.15;
+pub const CALIBRATION_RESIDUAL_FLAG_X_MEDIAN: f64 = 2.5;
+/// A foot within this of the track's floor contact height counts as on the floor…
+const FOOT_CONTACT_M: f64 = 0.05;
+/// …and sliding when it moves faster than this across the floor.
+const FOOT_SLIDE_M_PER_FRAME: f64 = 0.03;
+
+/// The height of the floor along `up`: the median over tracks of each track's lowest ankle.
+fn floor_along(model: &BodyModel, tracks: &[BodyTrack], up: DVec3) -> Option<f32> {
+    let mut lows = Vec::new();
+    for t in tracks {
+        let mut low = f64::INFINITY;
+        for p in t.params.iter().step_by(5) {
+            let j = model.joints(p);
+            for a in [7usize, 8, 10, 11] {
+                if let Some(v) = j.get(a) {
+                    low = low.min(v.dot(up));
+                }
+            }
+        }
+        if low.is_finite() {
+            lows.push(low);
+        }
+    }
+    lows.sort_by(f64::total_cmp);
+    // Ankle joints sit ~8 cm above the sole.
+    lows.get(lows.len() / 2).map(|&l| (l - 0.08) as f32)
+}
+
+fn foot_sliding(model: &BodyModel, tracks: &[BodyTrack], up: DVec3) -> Vec<Flag> {
+    let mut flags = Vec::new();
+    for t in tracks {
+        let feet: Vec<[DVec3; 2]> = t.params.iter().map(|p| {
+            let j = model.joints(p);
+            [j.get(10).copied().unwrap_or_default(), j.get(11).copied().unwrap_or_default()]
+        }).collect();
+        let low = feet.iter().flat_map(|f| f.iter().map(|p| p.dot(up))).fold(f64::INFINITY, f64::min);
+        for i in 1..feet.len() {
+            if t.frame_ids[i] != t.frame_ids[i - 1] + 1 {
+                continue;
+            }
+            let slides = (0..2).any(|k| {
+                let (a, b) = (feet[i - 1][k], feet[i][k]);
+                let on_floor = a.dot(up) - low < FOOT_CONTACT_M && b.dot(up) - low < FOOT_CONTACT_M;
+                let d = b - a;
+                on_floor && (d - up * d.dot(up)).length() > FOOT_SLIDE_M_PER_FRAME
+            });
+            if slides {
+                flags.push(Flag { frame: t.frame_ids[i], kind: FlagKind::FootSliding, track: Some(t.id) });
+            }
+        }
+    }
+    flags
+}
+
+fn bounds(cameras: &Option<Vec<Se3>>, cloud: &[PointVertex]) -> (Vec3, f32) {
+    let mut pts: Vec<Vec3> = cloud.iter().step_by((cloud.len() / 5000).max(1)).map(|p| Vec3::from(p.position)).collect();
+    if let Some(c) = cameras {
+        pts.extend(c.iter().map(|g| g.translation.as_vec3()));
+    }
+    if pts.is_empty() {
+        return (Vec3::new(0.0, 0.0, 3.0), 3.0);
+    }
+    let centre = pts.iter().copied().sum::<Vec3>() / pts.len() as f32;
+    let mut d: Vec<f32> = pts.iter().map(|p| p.distance(centre)).collect();
+    d.sort_by(f32::total_cmp);
+    (centre, d.get(d.len() * 9 / 10).copied().unwrap_or(3.0).max(0.5))
+}
+
+fn ground_truth(seq: &Sequence, cameras: Option<&[Se3]>) -> Option<GroundTruth> {
+    let gt_cams = seq.gt_cameras().ok()?.world_from_cam;
+    let tracks = seq.gt_bodies_world().unwrap_or_default();
+    let to_recon = match cameras {
+        Some(est) if est.len() == gt_cams.len() && est.len() >= 3 => {
+            let x: Vec<DVec3> = gt_cams.iter().map(|g| g.translation).collect();
+            let y: Vec<DVec3> = est.iter().map(|g| g.translation).collect();
+            umeyama(&x, &y, Alignment::Sim3)?
+        }
+        // Before SLAM, the world is frame 0's camera: bring the truth into it.
+        _ => Sim3::from_se3(gt_cams.first()?.inverse()),
+    };
+    let cameras = gt_cams.iter().map(|g| to_recon.transform_pose(*g)).collect();
+    Some(GroundTruth { cameras, tracks, to_recon })
+}

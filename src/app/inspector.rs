@@ -1,0 +1,325 @@
+//! The inspector of the current frame: the image with the instance masks, the bodies projected
+//! through the camera (K · G_t⁻¹ · M(Φ^w, θ, β, Γ^w), so a misplaced body shows as a
+//! misalignment) and their joints; the depth map, raw (the prior D_t) or calibrated
+//! (D^m_t = s D_t + o, Eq. 4); the calibration's s, o and energies E_depth, E_size (Eq. 5–6)
+//! with per-frame plots; SLAM confidence; metrics against the ground truth; the tracks.
+
+use eframe::egui;
+use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
+
+use super::data::SceneData;
+use super::viewport::track_rgb;
+use super::App;
+use crate::io::folders::{frame_file, Reconstruction};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+enum Tab {
+    #[default]
+    Frame,
+    Depth,
+    Calibration,
+    Metrics,
+    Tracks,
+}
+
+#[derive(Default)]
+pub struct Inspector {
+    tab: Tab,
+    show_masks: bool,
+    show_bodies: bool,
+    calibrated_depth: bool,
+    /// The decoded frame (RGBA8) and which frame it is.
+    rgba: Option<(usize, Vec<u8>, u32, u32)>,
+    image: Option<(usize, bool, egui::TextureHandle)>,
+    depth: Option<(usize, bool, Option<egui::TextureHandle>, [f32; 2])>,
+    initialised: bool,
+}
+
+impl Inspector {
+    pub fn invalidate(&mut self) {
+        self.rgba = None;
+        self.image = None;
+        self.depth = None;
+    }
+
+    /// The frame's image as RGBA8, cached.
+    pub fn frame_rgba(&mut self, d: &SceneData, frame: usize) -> Option<(&[u8], u32, u32)> {
+        if self.rgba.as_ref().is_none_or(|(f, ..)| *f != frame) {
+            let recon = Reconstruction::open(&d.root).ok()?;
+            let img = recon.frame(frame).ok()?;
+            let px: Vec<u8> = img.data.iter().flat_map(|c| [c[0], c[1], c[2], 255]).collect();
+            self.rgba = Some((frame, px, img.width, img.height));
+        }
+        self.rgba.as_ref().map(|(_, px, w, h)| (px.as_slice(), *w, *h))
+    }
+
+    pub fn panel(&mut self, app: &mut App, ui: &mut egui::Ui) {
+        if !self.initialised {
+            self.show_masks = true;
+            self.show_bodies = true;
+            self.calibrated_depth = true;
+            self.initialised = true;
+        }
+        ui.horizontal(|ui| {
+            for (t, name) in [(Tab::Frame, "Frame"), (Tab::Depth, "Depth"), (Tab::Calibration, "Calibration"), (Tab::Metrics, "Metrics"), (Tab::Tracks, "Tracks")] {
+                ui.selectable_value(&mut self.tab, t, name);
+            }
+        });
+        ui.separator();
+        let Some(d) = app.data.take() else {
+            ui.label(egui::RichText::new("no reconstruction loaded yet").weak());
+            return;
+        };
+        egui::ScrollArea::vertical().show(ui, |ui| match self.tab {
+            Tab::Frame => self.frame_tab(ui, &d, app.frame, app.selected_track),
+            Tab::Depth => self.depth_tab(ui, &d, app.frame),
+            Tab::Calibration => calibration_tab(ui, &d, app.frame),
+            Tab::Metrics => metrics_tab(ui, &d),
+            Tab::Tracks => tracks_tab(ui, &d, app),
+        });
+        app.data = Some(d);
+    }
+
+    fn frame_tab(&mut self, ui: &mut egui::Ui, d: &SceneData, frame: usize, selected: Option<u32>) {
+        ui.horizontal(|ui| {
+            ui.checkbox(&mut self.show_masks, "masks");
+            ui.checkbox(&mut self.show_bodies, "projected bodies");
+        });
+        let masks = self.show_masks;
+        if self.image.as_ref().is_none_or(|(f, m, _)| *f != frame || *m != masks) {
+            let mask = Reconstruction::open(&d.root).ok().and_then(|r| r.masks(frame).ok().flatten());
+            let Some((px, w, h)) = self.frame_rgba(d, frame) else {
+                ui.label(egui::RichText::new(format!("frame {frame}: no decoded image (run decode)")).weak());
+                return;
+            };
+            let mut px = px.to_vec();
+            if let (true, Some(m)) = (masks, mask) {
+                if m.0.width == w && m.0.height == h {
+                    for (i, &v) in m.0.data.iter().enumerate() {
+                        if v > 0 {
+                            let c = track_rgb(u32::from(v) - 1);
+                            for k in 0..3 {
+                                px[i * 4 + k] = ((u16::from(px[i * 4 + k]) + u16::from(c[k])) / 2) as u8;
+                            }
+                        }
+                    }
+                }
+            }
+            let img = egui::ColorImage::from_rgba_unmultiplied([w as usize, h as usize], &px);
+            let tex = ui.ctx().load_texture(format!("frame-{frame}"), img, egui::TextureOptions::LINEAR);
+            self.image = Some((frame, masks, tex));
+        }
+        let Some((_, _, tex)) = &self.image else { return };
+        let size = tex.size_vec2();
+        let w = ui.available_width();
+        let scale = w / size.x.max(1.0);
+        let (rect, _) = ui.allocate_exact_size(size * scale, egui::Sense::hover());
+        ui.painter().image(tex.id(), rect, egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)), egui::Color32::WHITE);
+        if self.show_bodies {
+            draw_projected_bodies(ui.painter(), rect, d, frame, selected, size);
+        }
+        let bodies = d.bodies_at(frame);
+        ui.label(format!("frame {frame} · {} people · image {}×{}", bodies.len(), size.x, size.y));
+        let flags: Vec<String> = d.flags.iter().filter(|f| f.frame == frame).map(|f| format!("{}{}", f.kind.label(), f.track.map(|t| format!(" (track {t})")).unwrap_or_default())).collect();
+        if !flags.is_empty() {
+            ui.colored_label(egui::Color32::from_rgb(240, 170, 80), format!("flags: {}", flags.join(", ")));
+        }
+    }
+
+    fn depth_tab(&mut self, ui: &mut egui::Ui, d: &SceneData, frame: usize) {
+        ui.horizontal(|ui| {
+            ui.radio_value(&mut self.calibrated_depth, false, "raw prior D");
+            ui.radio_value(&mut self.calibrated_depth, true, "calibrated D_m = s·D + o");
+        });
+        let calibrated = self.calibrated_depth;
+        if self.depth.as_ref().is_none_or(|(f, c, ..)| *f != frame || *c != calibrated) {
+            let path = if calibrated { d.root.join("stages/calibrate/depth").join(frame_file(frame, "npy")) } else { d.root.join("stages/depth/depth").join(frame_file(frame, "npy")) };
+            let (tex, range) = match crate::io::images::read_depth(&path) {
+                Ok(depth) => {
+                    let mut v: Vec<f32> = depth.data.iter().copied().filter(|x| x.is_finite()).collect();
+                    v.sort_by(f32::total_cmp);
+                    let lo = v.get(v.len() / 50).copied().unwrap_or(0.0);
+                    let hi = v.get(v.len() * 49 / 50).copied().unwrap_or(1.0).max(lo + 1e-3);
+                    let px: Vec<egui::Color32> = depth.data.iter().map(|&z| if z.is_finite() { ramp(((z - lo) / (hi - lo)).clamp(0.0, 1.0)) } else { egui::Color32::BLACK }).collect();
+                    let img = egui::ColorImage { size: [depth.width as usize, depth.height as usize], source_size: egui::vec2(depth.width as f32, depth.height as f32), pixels: px };
+                    (Some(ui.ctx().load_texture(format!("depth-{frame}"), img, egui::TextureOptions::NEAREST)), [lo, hi])
+                }
+                Err(_) => (None, [0.0, 0.0]),
+            };
+            self.depth = Some((frame, calibrated, tex, range));
+        }
+        match &self.depth {
+            Some((_, _, Some(tex), [lo, hi])) => {
+                let size = tex.size_vec2();
+                let scale = ui.available_width() / size.x.max(1.0);
+                ui.image((tex.id(), size * scale));
+                ui.label(format!("{lo:.2} m (blue) … {hi:.2} m (red), 2nd–98th percentile"));
+            }
+            _ => {
+                ui.label(egui::RichText::new(if calibrated { "no calibrated depth for this frame (calibrate runs when there is a depth prior)" } else { "no depth prior for this frame (no depth network set: docs/MODELS.md)" }).weak());
+            }
+        }
+    }
+}
+
+/// A blue → red ramp for depth maps.
+fn ramp(t: f32) -> egui::Color32 {
+    let r = (255.0 * (1.5 - (4.0 * t - 3.0).abs()).clamp(0.0, 1.0)) as u8;
+    let g = (255.0 * (1.5 - (4.0 * t - 2.0).abs()).clamp(0.0, 1.0)) as u8;
+    let b = (255.0 * (1.5 - (4.0 * t - 1.0).abs()).clamp(0.0, 1.0)) as u8;
+    egui::Color32::from_rgb(r, g, b)
+}
+
+/// Joints (skeleton) and every 20th vertex of each body, projected through the frame's camera.
+fn draw_projected_bodies(painter: &egui::Painter, rect: egui::Rect, d: &SceneData, frame: usize, selected: Option<u32>, image_size: egui::Vec2) {
+    let Some(model) = &d.model else { return };
+    let k = d.intrinsics.scaled_to(image_size.x as u32, image_size.y as u32);
+    let cam_from_world = if d.tracks_in_world { d.camera(frame).inverse() } else { crate::core::Se3::IDENTITY };
+    let sx = rect.width() / image_size.x.max(1.0);
+    let to_screen = |p: glam::DVec3| -> Option<egui::Pos2> {
+        let px = k.project(cam_from_world.transform_point(p))?;
+        // Pixel centres: (0, 0) is the centre of the top-left pixel.
+        Some(rect.min + egui::vec2((px.x as f32 + 0.5) * sx, (px.y as f32 + 0.5) * sx))
+    };
+    for (id, p) in d.bodies_at(frame) {
+        let [r, g, b] = track_rgb(id);
+        let alpha = if selected.is_some_and(|s| s != id) { 90 } else { 220 };
+        let c = egui::Color32::from_rgba_unmultiplied(r, g, b, alpha);
+        let posed = model.forward(p, false);
+        for v in posed.vertices.iter().step_by(20) {
+            if let Some(s) = to_screen(*v) {
+                painter.circle_filled(s, 1.0, c);
+            }
+        }
+        for (j, &parent) in crate::body::model::SMPL_PARENTS.iter().enumerate() {
+            if parent < 0 {
+                continue;
+            }
+            if let (Some(a), Some(b)) = (posed.joints.get(j).and_then(|x| to_screen(*x)), posed.joints.get(parent as usize).and_then(|x| to_screen(*x))) {
+                painter.line_segment([a, b], egui::Stroke::new(2.0, egui::Color32::WHITE.gamma_multiply(alpha as f32 / 255.0)));
+            }
+        }
+    }
+}
+
+fn f64_at(v: &serde_json::Value, path: &[&str]) -> Option<f64> {
+    let mut x = v;
+    for k in path {
+        x = x.get(k)?;
+    }
+    x.as_f64()
+}
+
+fn calibration_tab(ui: &mut egui::Ui, d: &SceneData, frame: usize) {
+    let Some(c) = &d.calibration else {
+        ui.label(egui::RichText::new("no calibration (it runs when there is a depth prior)").weak());
+        slam_plot(ui, d, frame);
+        return;
+    };
+    egui::Grid::new("calibration").num_columns(2).striped(true).show(ui, |ui| {
+        for (label, path) in [("mode", &["mode"][..]), ("s (scale)", &["scale"]), ("o (offset, m)", &["offset_m"]), ("E_depth before", &["energies_before", "e_depth"]), ("E_depth after", &["energies_after", "e_depth"]), ("E_size before", &["energies_before", "e_size"]), ("E_size after", &["energies_after", "e_size"]), ("iterations", &["iterations"])] {
+            ui.label(label);
+            let mut x = c;
+            for k in path {
+                x = x.get(*k).unwrap_or(&serde_json::Value::Null);
+            }
+            ui.label(match x {
+                serde_json::Value::Number(n) => n.as_f64().map_or(n.to_string(), |f| format!("{f:.4}")),
+                serde_json::Value::String(s) => s.clone(),
+                other => other.to_string(),
+            });
+            ui.end_row();
+        }
+    });
+    if let Some(pf) = c.get("per_frame").and_then(|v| v.as_array()) {
+        let s: PlotPoints = pf.iter().enumerate().filter_map(|(i, v)| Some([i as f64, v.get(0)?.as_f64()?])).collect();
+        let o: PlotPoints = pf.iter().enumerate().filter_map(|(i, v)| Some([i as f64, v.get(1)?.as_f64()?])).collect();
+        ui.label("per-frame s and o");
+        Plot::new("s_o").height(140.0).legend(Legend::default()).show(ui, |p| {
+            p.line(Line::new("s", s));
+            p.line(Line::new("o (m)", o));
+            p.vline(egui_plot::VLine::new("frame", frame as f64));
+        });
+    }
+    if let Some(obs) = c.get("observations").and_then(|v| v.as_array()) {
+        let pts: PlotPoints = obs.iter().filter_map(|o| Some([o.get("frame")?.as_f64()?, o.get("depth_rms_after_m")?.as_f64()?])).collect();
+        let out: PlotPoints = obs.iter().filter(|o| o.get("outlier").and_then(|v| v.as_bool()).unwrap_or(false)).filter_map(|o| Some([o.get("frame")?.as_f64()?, o.get("depth_rms_after_m")?.as_f64()?])).collect();
+        ui.label("depth residual after calibration per observation (m); outliers in red");
+        Plot::new("residuals").height(140.0).show(ui, |p| {
+            p.points(Points::new("residual", pts).radius(2.0));
+            p.points(Points::new("outlier", out).radius(3.0).color(egui::Color32::RED));
+            p.vline(egui_plot::VLine::new("frame", frame as f64));
+        });
+    }
+    slam_plot(ui, d, frame);
+}
+
+fn slam_plot(ui: &mut egui::Ui, d: &SceneData, frame: usize) {
+    let Some(conf) = d.slam.as_ref().and_then(|s| s.get("confidence")).and_then(|v| v.as_array()) else { return };
+    let pts: PlotPoints = conf.iter().enumerate().filter_map(|(i, v)| Some([i as f64, v.as_f64()?])).collect();
+    let mode = d.slam.as_ref().and_then(|s| s.get("mode")).and_then(|v| v.as_str()).unwrap_or("?");
+    let metric = d.slam.as_ref().and_then(|s| s.get("metric")).and_then(|v| v.as_bool()).unwrap_or(false);
+    ui.label(format!("SLAM confidence per frame ({mode}{})", if metric { ", metric" } else { ", up to scale" }));
+    Plot::new("slam_conf").height(120.0).show(ui, |p| {
+        p.line(Line::new("confidence", pts));
+        p.vline(egui_plot::VLine::new("frame", frame as f64));
+    });
+}
+
+fn metrics_tab(ui: &mut egui::Ui, d: &SceneData) {
+    let Some(m) = &d.metrics else {
+        ui.label(egui::RichText::new("no metrics.json: `synchmr run` writes it for inputs with ground truth (or `synchmr eval OUT --gt SEQ`)").weak());
+        return;
+    };
+    let mut rows = Vec::new();
+    flatten("", m, &mut rows);
+    egui::Grid::new("metrics").num_columns(2).striped(true).show(ui, |ui| {
+        for (k, v) in rows {
+            ui.label(k);
+            ui.label(v);
+            ui.end_row();
+        }
+    });
+    if let Some(ate) = f64_at(m, &["trajectory", "ate_sim3", "rmse_m"]) {
+        ui.label(format!("ATE (Sim3) RMSE {ate:.4} m"));
+    }
+}
+
+fn flatten(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, String)>) {
+    match v {
+        serde_json::Value::Object(map) => {
+            for (k, x) in map {
+                flatten(&if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") }, x, out);
+            }
+        }
+        serde_json::Value::Number(n) => out.push((prefix.to_owned(), n.as_f64().map_or(n.to_string(), |f| format!("{f:.4}")))),
+        serde_json::Value::Array(a) if a.len() > 8 => out.push((prefix.to_owned(), format!("[{} values]", a.len()))),
+        other => out.push((prefix.to_owned(), other.to_string())),
+    }
+}
+
+fn tracks_tab(ui: &mut egui::Ui, d: &SceneData, app: &mut App) {
+    ui.label(if d.tracks_in_world { "world-frame tracks (refined, else placed)" } else { "camera-frame tracks (SLAM has not run)" });
+    if ui.selectable_label(app.selected_track.is_none(), "all tracks").clicked() {
+        app.selected_track = None;
+    }
+    for t in &d.tracks {
+        let [r, g, b] = track_rgb(t.id);
+        let interp = t.interpolated.iter().filter(|&&x| x).count();
+        let first = t.frame_ids.first().copied().unwrap_or(0);
+        let last = t.frame_ids.last().copied().unwrap_or(0);
+        let text = egui::RichText::new(format!("track {} · frames {first}–{last} · {} bodies · {interp} interpolated", t.id, t.len())).color(egui::Color32::from_rgb(r, g, b));
+        if ui.selectable_label(app.selected_track == Some(t.id), text).clicked() {
+            app.selected_track = Some(t.id);
+            if t.frame_ids.binary_search(&app.frame).is_err() {
+                app.frame = first;
+            }
+        }
+    }
+    if d.gt.is_some() {
+        ui.label(egui::RichText::new("ground truth shown in grey-green, aligned by Sim(3) on the camera centres").weak());
+    }
+    for w in &d.warnings {
+        ui.colored_label(egui::Color32::from_rgb(240, 170, 80), w);
+    }
+}

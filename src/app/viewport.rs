@@ -1,0 +1,179 @@
+//! The 3D viewport: builds the renderer's geometry for the current frame — bodies posed by LBS
+//! (Eq. 1's M(Φ, θ, β, Γ), per track in its colour, the selected one brighter, ground truth in
+//! grey-green), the trajectory and frusta of G_t with the frame's image on the near plane, grid
+//! and axes — renders into a texture egui shows, and turns mouse input into orbit/pan/dolly.
+
+use glam::{DVec3, Mat4, Vec3};
+
+use super::data::SceneData;
+use crate::export::{frustum_corners, track_colour};
+use crate::render::{camera::view_through, grid_lines, pack_color, vertex_normals, LineVertex, MeshVertex, OrbitCamera, PointColor, View};
+
+/// What the viewport shows; persisted with the project.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct ViewSettings {
+    pub camera: OrbitCamera,
+    pub point_size_px: f32,
+    pub point_color: PointColor,
+    /// Per-frame cloud (the frame's calibrated depth) instead of the fused one.
+    pub frame_cloud: bool,
+    pub show_cloud: bool,
+    /// The cloud's points on people (the scene stage flags them; they smear along each walk).
+    pub show_human_points: bool,
+    pub show_bodies: bool,
+    pub show_cameras: bool,
+    pub show_gt: bool,
+    pub show_grid: bool,
+    /// Look through the reconstructed camera of the current frame.
+    pub follow_camera: bool,
+}
+
+impl Default for ViewSettings {
+    fn default() -> Self {
+        Self { camera: OrbitCamera::default(), point_size_px: 3.0, point_color: PointColor::Rgb, frame_cloud: false, show_cloud: true, show_human_points: false, show_bodies: true, show_cameras: true, show_gt: true, show_grid: true, follow_camera: false }
+    }
+}
+
+pub const GT_COLOUR: [u8; 3] = [150, 200, 150];
+
+fn srgb8(c: [f32; 3]) -> [u8; 3] {
+    c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+}
+
+pub fn track_rgb(id: u32) -> [u8; 3] {
+    srgb8(track_colour(id))
+}
+
+/// Posed meshes of the bodies at `frame` (and the truth's when asked) as one vertex/index list.
+pub fn body_meshes(data: &SceneData, frame: usize, selected: Option<u32>, with_gt: bool) -> (Vec<MeshVertex>, Vec<u32>) {
+    let mut vertices = Vec::new();
+    let mut indices = Vec::new();
+    let Some(model) = &data.model else { return (vertices, indices) };
+    let faces = &model.faces;
+    let mut push = |positions: Vec<Vec3>, rgb: [u8; 3]| {
+        let base = vertices.len() as u32;
+        let normals = vertex_normals(&positions, faces);
+        vertices.extend(positions.iter().zip(&normals).map(|(p, n)| MeshVertex { position: p.to_array(), normal: n.to_array(), color: pack_color(rgb, 255), _pad: 0 }));
+        indices.extend(faces.iter().flat_map(|f| f.map(|i| base + i)));
+    };
+    for (id, p) in data.bodies_at(frame) {
+        let posed = model.forward(p, model.has_pose_correctives());
+        let mut rgb = track_rgb(id);
+        if selected.is_some_and(|s| s != id) {
+            rgb = rgb.map(|c| (f32::from(c) * 0.55) as u8);
+        }
+        // Camera-frame bodies (before SLAM) are shown in the still camera's world.
+        let g = if data.tracks_in_world { crate::core::Se3::IDENTITY } else { data.camera(frame) };
+        push(posed.vertices.iter().map(|v| g.transform_point(*v).as_vec3()).collect(), rgb);
+    }
+    if let (true, Some(gt)) = (with_gt, &data.gt) {
+        for t in &gt.tracks {
+            if let Some(p) = t.frame_ids.binary_search(&frame).ok().and_then(|i| t.params.get(i)) {
+                let posed = model.forward(p, model.has_pose_correctives());
+                push(posed.vertices.iter().map(|v| gt.to_recon.transform_point(*v).as_vec3()).collect(), GT_COLOUR);
+            }
+        }
+    }
+    (vertices, indices)
+}
+
+/// Grid, axes, the trajectory, frusta (every `every`-th and the current one) and the truth's
+/// trajectory. Returns the lines and the current frame's near-plane corners for its image.
+pub fn lines(data: &SceneData, frame: usize, settings: &ViewSettings) -> (Vec<LineVertex>, Option<[Vec3; 4]>) {
+    let mut v = Vec::new();
+    let up = data.up;
+    if settings.show_grid {
+        let floor_centre = data.centre - up * (data.centre.dot(up) - data.floor_height);
+        let half = (data.radius * 1.5).clamp(2.0, 50.0).ceil();
+        v.extend(grid_lines(floor_centre, up, half, if half > 10.0 { 1.0 } else { 0.5 }, pack_color([90, 90, 100], 140)));
+        // Axes at the world origin: x red, y green, z blue.
+        for (axis, c) in [(Vec3::X, [230, 60, 60]), (Vec3::Y, [60, 200, 60]), (Vec3::Z, [70, 110, 240])] {
+            v.push(LineVertex { position: [0.0; 3], color: pack_color(c, 255) });
+            v.push(LineVertex { position: (axis * 0.5).to_array(), color: pack_color(c, 255) });
+        }
+    }
+    let mut image_quad = None;
+    if settings.show_cameras {
+        if let Some(cams) = &data.cameras {
+            let c = pack_color([240, 200, 60], 255);
+            for w in cams.windows(2) {
+                v.push(LineVertex { position: w[0].translation.as_vec3().to_array(), color: c });
+                v.push(LineVertex { position: w[1].translation.as_vec3().to_array(), color: c });
+            }
+        }
+        let scale = (data.radius * 0.04).clamp(0.08, 0.5) as f64;
+        let every = (data.frame_count / 12).max(1);
+        let frusta: Vec<usize> = (0..data.frame_count).step_by(every).filter(|_| data.cameras.is_some()).chain(std::iter::once(frame)).collect();
+        for f in frusta {
+            let current = f == frame;
+            let depth = if current { scale * 2.0 } else { scale };
+            let corners = frustum_corners(&data.intrinsics, depth);
+            let g = data.camera(f);
+            let o = g.translation.as_vec3();
+            let w: Vec<Vec3> = corners.iter().map(|c| g.transform_point(*c).as_vec3()).collect();
+            let col = pack_color(if current { [255, 255, 255] } else { [200, 160, 60] }, 255);
+            for i in 0..4 {
+                v.push(LineVertex { position: o.to_array(), color: col });
+                v.push(LineVertex { position: w[i].to_array(), color: col });
+                v.push(LineVertex { position: w[i].to_array(), color: col });
+                v.push(LineVertex { position: w[(i + 1) % 4].to_array(), color: col });
+            }
+            if current && w.len() == 4 {
+                image_quad = Some([w[0], w[1], w[2], w[3]]);
+            }
+        }
+        if let (true, Some(gt)) = (settings.show_gt, &data.gt) {
+            let c = pack_color(GT_COLOUR, 255);
+            for w in gt.cameras.windows(2) {
+                v.push(LineVertex { position: w[0].translation.as_vec3().to_array(), color: c });
+                v.push(LineVertex { position: w[1].translation.as_vec3().to_array(), color: c });
+            }
+        }
+    }
+    (v, image_quad)
+}
+
+/// The renderer's view for these settings and a target of `size` pixels.
+pub fn view(data: &SceneData, frame: usize, settings: &ViewSettings, size: [u32; 2]) -> View {
+    let aspect = size[0] as f32 / size[1].max(1) as f32;
+    let (view_from_world, clip_from_view) = if settings.follow_camera {
+        let g = data.camera(frame);
+        let m = Mat4::from_cols_array(&g.to_mat4().to_cols_array().map(|x| x as f32));
+        let fov = data.intrinsics.fov_y() as f32;
+        (view_through(m), crate::render::camera::perspective(fov, aspect, 0.02, 500.0))
+    } else {
+        (settings.camera.view_from_world(), settings.camera.clip_from_view(aspect))
+    };
+    let eye = view_from_world.inverse().transform_point3(Vec3::ZERO);
+    let d = eye.distance(data.centre);
+    View {
+        view_from_world,
+        clip_from_view,
+        point_size_px: settings.point_size_px,
+        point_color: settings.point_color,
+        up: data.up,
+        floor_height: data.floor_height,
+        depth_ramp_m: [(d - data.radius).max(0.1), d + data.radius],
+        height_ramp_m: 2.5,
+        background: [0.11, 0.115, 0.13],
+    }
+}
+
+/// A camera looking at the whole reconstruction from above and behind the first camera.
+pub fn home_camera(data: &SceneData) -> OrbitCamera {
+    let mut c = OrbitCamera { up: data.up.to_array(), ..OrbitCamera::default() };
+    // Face the direction the first camera looks, from behind it.
+    let forward = data.camera(0).transform_vector(DVec3::Z).as_vec3();
+    let up = data.up;
+    let flat = (forward - up * forward.dot(up)).normalize_or_zero();
+    let reference = if up.dot(Vec3::Z).abs() < 0.9 { Vec3::Z } else { Vec3::X };
+    let a = (reference - up * reference.dot(up)).normalize_or_zero();
+    let b = up.cross(a);
+    if flat != Vec3::ZERO {
+        c.yaw = (-flat).dot(b).atan2((-flat).dot(a));
+    }
+    c.pitch = 0.5;
+    c.focus(data.centre, data.radius);
+    c
+}

@@ -1,0 +1,146 @@
+//! The desktop app, headless (egui_kittest with the wgpu renderer on lavapipe): open a synthetic
+//! sequence and run it; move λ and see calibrate and every later stage go stale; "Run from
+//! calibrate" re-runs exactly those; scrubbing changes the frame shown; snapshots of the main
+//! views under tests/snapshots/ (regenerate with UPDATE_SNAPSHOTS=1 after a deliberate change).
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use eframe::egui;
+use egui::accesskit::Role;
+use egui_kittest::kittest::Queryable;
+use egui_kittest::{Harness, SnapshotOptions};
+use synchmr::app::{App, AppOptions, StageState};
+use synchmr::pipeline::StageId;
+use synchmr::synth::{generate, Scenario, SynthOptions};
+
+const SIZE: [f32; 2] = [1280.0, 800.0];
+
+fn harness(options: AppOptions) -> Harness<'static, App> {
+    Harness::builder().with_size(SIZE).wgpu().build_eframe(move |cc| App::new(cc, options))
+}
+
+/// Steps the UI until the worker and the loader are idle.
+fn settle(h: &mut Harness<'_, App>) {
+    let start = Instant::now();
+    while h.state().busy() {
+        h.step();
+        assert!(start.elapsed() < Duration::from_secs(900), "the app did not finish: {:?}", h.state().log);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    h.run_steps(4);
+}
+
+/// Snapshots tolerate a few text-antialiasing and float-order pixels, not a changed view.
+fn snapshot_options() -> SnapshotOptions {
+    SnapshotOptions::new().threshold(2.0).max_failed_pixels(4000)
+}
+
+fn small_sequence(dir: &Path) -> std::path::PathBuf {
+    let seq = dir.join("orbit");
+    let mut o = SynthOptions::new(Scenario::Orbit, 3);
+    o.frames = 24;
+    o.width = 256;
+    o.height = 192;
+    o.people = 2;
+    generate(o, &seq, &|_, _| {}).expect("synth");
+    seq
+}
+
+#[test]
+fn start_screen_offers_the_ways_in() {
+    let mut h = harness(AppOptions::default());
+    h.run_steps(3);
+    for label in ["Open video…", "Open folder…", "Open reconstruction…", "Run the demo"] {
+        h.get_by_label(label);
+    }
+    h.snapshot_options("start_screen", &snapshot_options());
+}
+
+#[test]
+fn run_then_edit_lambda_then_rerun_from_calibrate_then_scrub() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let seq = small_sequence(dir.path());
+    let out = dir.path().join("orbit.synchmr");
+    let mut h = harness(AppOptions { input: Some(seq.clone()), out: Some(out.clone()), ..Default::default() });
+    h.run_steps(2);
+    // Nothing has run: every stage is missing.
+    for s in StageId::ALL {
+        assert_eq!(h.state().stage_state(s), StageState::Missing, "{}", s.name());
+    }
+    h.get_by_role_and_label(Role::Button, "Run").click();
+    h.step();
+    assert!(h.state().run.running, "Run starts the worker");
+    settle(&mut h);
+    assert_eq!(h.state().run.last_result.as_ref().map(|r| r.is_ok()), Some(true), "{:?}", h.state().log);
+    for s in StageId::ALL {
+        assert_eq!(h.state().stage_state(s), StageState::Done, "{}", s.name());
+    }
+    assert_eq!(h.state().run.ran, StageId::ALL.to_vec());
+    let data = h.state().data.as_ref().expect("the reconstruction is loaded after the run");
+    assert_eq!(data.frame_count, 24);
+    assert!(!data.cloud.is_empty() && data.cameras.is_some() && data.tracks.len() == 2 && data.gt.is_some());
+    h.snapshot_options("after_run", &snapshot_options());
+
+    // λ: calibrate and everything after it go stale, nothing before it.
+    h.get_by_role_and_label(Role::Slider, "λ").set_value_accesskit(3.0);
+    h.run_steps(2);
+    let lambda = h.state().project.as_ref().and_then(|p| p.config.as_ref().ok()).map(|c| c.calibrate.lambda);
+    assert_eq!(lambda, Some(3.0));
+    for s in StageId::ALL {
+        let expect = if s.depends_on(StageId::Calibrate) || s == StageId::Calibrate { StageState::Stale } else { StageState::Done };
+        assert_eq!(h.state().stage_state(s), expect, "{} after moving λ", s.name());
+    }
+    let stale: Vec<StageId> = StageId::ALL.into_iter().filter(|s| h.state().stage_state(*s) == StageState::Stale).collect();
+    assert_eq!(stale, vec![StageId::Calibrate, StageId::Slam, StageId::Scene, StageId::Place, StageId::Refine]);
+
+    h.get_by_label("Run from calibrate").click();
+    h.step();
+    settle(&mut h);
+    assert_eq!(h.state().run.ran, stale, "Run from calibrate re-runs only calibrate and later");
+    for s in StageId::ALL {
+        assert_eq!(h.state().stage_state(s), StageState::Done, "{} after the re-run", s.name());
+    }
+    let saved = std::fs::read_to_string(out.join("config.toml")).expect("config.toml");
+    assert!(saved.contains("lambda = 3.0"), "the run's parameters are saved: {saved}");
+
+    // Scrubbing: the timeline's slider moves the frame and the views follow.
+    assert_eq!(h.state().frame, 0);
+    let before = h.render().expect("render");
+    h.get_by_role_and_label(Role::Slider, "frame").set_value_accesskit(12.0);
+    h.run_steps(3);
+    assert_eq!(h.state().frame, 12);
+    let after = h.render().expect("render");
+    let changed = before.pixels().zip(after.pixels()).filter(|(a, b)| a != b).count();
+    assert!(changed > 2000, "scrubbing to frame 12 changed only {changed} pixels");
+    h.snapshot_options("scrubbed_frame_12", &snapshot_options());
+    h.get_by_label("Next").click();
+    h.run_steps(2);
+    assert_eq!(h.state().frame, 13);
+
+    // Reopening the reconstruction folder restores the frame and the parameters.
+    drop(h);
+    let h2 = {
+        let mut h2 = harness(AppOptions { input: Some(out.clone()), ..Default::default() });
+        settle(&mut h2);
+        h2
+    };
+    assert_eq!(h2.state().frame, 13);
+    assert_eq!(h2.state().project.as_ref().and_then(|p| p.config.as_ref().ok()).map(|c| c.calibrate.lambda), Some(3.0));
+    for s in StageId::ALL {
+        assert_eq!(h2.state().stage_state(s), StageState::Done, "{} on reopening", s.name());
+    }
+}
+
+#[test]
+fn a_bad_input_is_an_error_banner_not_a_crash() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let bad = dir.path().join("not-a-sequence");
+    std::fs::create_dir_all(&bad).expect("mkdir");
+    std::fs::write(bad.join("sequence.json"), "{ not json").expect("write");
+    let mut h = harness(AppOptions { input: Some(bad.clone()), ..Default::default() });
+    h.run_steps(3);
+    let e = h.state().error.clone().expect("an error is shown");
+    assert!(e.contains("sequence.json"), "the error names the file: {e}");
+    h.get_by_label_contains("sequence.json");
+}
