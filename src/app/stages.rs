@@ -29,18 +29,12 @@ impl StageState {
     }
 }
 
-/// The config section each stage's parameters live in.
+/// The config section each stage's parameters live in: the stage's own name, but for people,
+/// whose only parameter is where the priors come from.
 pub fn section_of(stage: StageId) -> &'static str {
     match stage {
-        StageId::Decode => "decode",
-        StageId::Depth => "depth",
         StageId::People => "priors",
-        StageId::Bodies => "bodies",
-        StageId::Calibrate => "calibrate",
-        StageId::Slam => "slam",
-        StageId::Scene => "scene",
-        StageId::Place => "place",
-        StageId::Refine => "refine",
+        s => s.name(),
     }
 }
 
