@@ -118,6 +118,26 @@ fn run_then_edit_lambda_then_rerun_from_calibrate_then_scrub() {
     h.run_steps(2);
     assert_eq!(h.state().frame, 13);
 
+    // Editing: split track 0 at frame 13 (an identity swap); the bodies stage and everything
+    // after it go stale; a run applies it and gives three tracks.
+    h.get_by_label("Tracks").click();
+    h.run_steps(2);
+    h.get_by_label("Split 0 at 13").click();
+    h.run_steps(2);
+    for s in StageId::ALL {
+        let expect = if s == StageId::Bodies || s.depends_on(StageId::Bodies) { StageState::Stale } else { StageState::Done };
+        assert_eq!(h.state().stage_state(s), expect, "{} after a split", s.name());
+    }
+    h.get_by_role_and_label(Role::Button, "Run").click();
+    h.step();
+    settle(&mut h);
+    let after_split: Vec<StageId> = StageId::ALL.into_iter().filter(|s| *s == StageId::Bodies || s.depends_on(StageId::Bodies)).collect();
+    assert_eq!(h.state().run.ran, after_split);
+    let tracks: Vec<(u32, usize, usize)> = h.state().data.as_ref().map(|d| d.tracks.iter().map(|t| (t.id, t.frame_ids[0], *t.frame_ids.last().unwrap_or(&0))).collect()).unwrap_or_default();
+    assert_eq!(tracks.len(), 3, "{tracks:?}");
+    assert!(tracks.iter().any(|&(id, first, _)| id == 2 && first == 13), "the split-off track starts at frame 13: {tracks:?}");
+    assert!(tracks.iter().any(|&(id, _, last)| id == 0 && last == 12), "track 0 ends at frame 12: {tracks:?}");
+
     // Reopening the reconstruction folder restores the frame and the parameters.
     drop(h);
     let h2 = {
@@ -127,9 +147,31 @@ fn run_then_edit_lambda_then_rerun_from_calibrate_then_scrub() {
     };
     assert_eq!(h2.state().frame, 13);
     assert_eq!(h2.state().project.as_ref().and_then(|p| p.config.as_ref().ok()).map(|c| c.calibrate.lambda), Some(3.0));
+    assert_eq!(h2.state().project.as_ref().map(|p| p.edits().split), Some(vec![[0, 13]]));
     for s in StageId::ALL {
         assert_eq!(h2.state().stage_state(s), StageState::Done, "{} on reopening", s.name());
     }
+}
+
+#[test]
+fn an_edit_naming_no_track_fails_the_bodies_stage_with_the_reason() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let seq = small_sequence(dir.path());
+    let mut h = harness(AppOptions { input: Some(seq), out: Some(dir.path().join("out")), ..Default::default() });
+    h.run_steps(2);
+    if let Some(p) = h.state_mut().project.as_mut() {
+        p.edit(|e| e.delete.push(9));
+    }
+    h.get_by_role_and_label(Role::Button, "Run").click();
+    h.step();
+    settle(&mut h);
+    match h.state().stage_state(StageId::Bodies) {
+        StageState::Failed(e) => assert!(e.contains("edits.delete: no track 9 (tracks: 0, 1)"), "{e}"),
+        other => panic!("bodies is {other:?}, expected failed: {:?}", h.state().log),
+    }
+    // The stages before it stay done, the message is on screen.
+    assert_eq!(h.state().stage_state(StageId::People), StageState::Done);
+    assert!(h.query_all_by_label_contains("edits.delete: no track 9").next().is_some(), "the error is on screen");
 }
 
 #[test]

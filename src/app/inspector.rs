@@ -303,6 +303,8 @@ fn tracks_tab(ui: &mut egui::Ui, d: &SceneData, app: &mut App) {
     if ui.selectable_label(app.selected_track.is_none(), "all tracks").clicked() {
         app.selected_track = None;
     }
+    let frame = app.frame;
+    let ids: Vec<u32> = d.tracks.iter().map(|t| t.id).collect();
     for t in &d.tracks {
         let [r, g, b] = track_rgb(t.id);
         let interp = t.interpolated.iter().filter(|&&x| x).count();
@@ -313,6 +315,45 @@ fn tracks_tab(ui: &mut egui::Ui, d: &SceneData, app: &mut App) {
             app.selected_track = Some(t.id);
             if t.frame_ids.binary_search(&app.frame).is_err() {
                 app.frame = first;
+            }
+        }
+        let Some(p) = app.project.as_mut() else { continue };
+        ui.horizontal(|ui| {
+            ui.add_space(12.0);
+            let splittable = first < frame && frame <= last;
+            if ui.add_enabled(splittable, egui::Button::new(format!("Split {} at {frame}", t.id)).small()).on_hover_text("the rows from this frame on become a new track (an identity swap)").clicked() {
+                p.edit(|e| e.split.push([t.id, frame as u32]));
+            }
+            if ui.add(egui::Button::new(format!("Delete {}", t.id)).small()).clicked() {
+                p.edit(|e| e.delete.push(t.id));
+            }
+            egui::ComboBox::from_id_salt(("merge", t.id)).selected_text(format!("Merge {} into…", t.id)).show_ui(ui, |ui| {
+                for &other in ids.iter().filter(|&&o| o != t.id) {
+                    if ui.selectable_label(false, format!("track {other}")).clicked() {
+                        p.edit(|e| e.merge.push([other, t.id]));
+                    }
+                }
+            });
+        });
+    }
+    if let Some(p) = app.project.as_mut() {
+        ui.separator();
+        let mut bad = p.edits().bad_frames.contains(&frame);
+        if ui.checkbox(&mut bad, format!("frame {frame} is bad (no body used for calibration or refinement)")).changed() {
+            p.edit(|e| {
+                if bad {
+                    e.bad_frames.push(frame);
+                    e.bad_frames.sort_unstable();
+                } else {
+                    e.bad_frames.retain(|&f| f != frame);
+                }
+            });
+        }
+        let e = p.edits();
+        if !e.is_empty() {
+            ui.label(format!("edits (applied by the bodies stage on the next run): split {:?} · merge {:?} · delete {:?} · bad frames {:?}", e.split, e.merge, e.delete, e.bad_frames));
+            if ui.small_button("Clear edits").clicked() {
+                p.edit(|e| *e = Default::default());
             }
         }
     }

@@ -106,6 +106,23 @@ impl Project {
         }
     }
 
+    /// The track edits as edited (none while the parameters do not parse).
+    pub fn edits(&self) -> crate::people::edits::TrackEdits {
+        self.config.as_ref().map(|c| c.edits.clone()).unwrap_or_default()
+    }
+
+    /// Changes the track edits (the `[edits]` table) and re-computes the stages' states: the
+    /// bodies stage and everything after it go stale.
+    pub fn edit(&mut self, change: impl FnOnce(&mut crate::people::edits::TrackEdits)) {
+        let mut e = self.edits();
+        change(&mut e);
+        if let Ok(toml::Value::Table(t)) = toml::Value::try_from(&e) {
+            self.doc.insert("edits".into(), toml::Value::Table(t));
+        }
+        self.reparse();
+        self.refresh_status();
+    }
+
     pub fn mark_done(&mut self, stage: StageId) {
         if let Some(e) = self.status.iter_mut().find(|(s, _)| *s == stage) {
             e.1 = StageStatus::Done;

@@ -103,7 +103,9 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
             let state = state_of(app, s);
             let colour = state_colour(ui, &state);
             let header = egui::RichText::new(format!("{}  ·  {}", s.name(), state.label())).color(colour);
-            egui::CollapsingHeader::new(header).id_salt(s.name()).default_open(s == StageId::Calibrate).show(ui, |ui| {
+            let failed = matches!(state, StageState::Failed(_));
+            // A failed stage opens, so its error is in view.
+            egui::CollapsingHeader::new(header).id_salt(s.name()).default_open(s == StageId::Calibrate).open(failed.then_some(true)).show(ui, |ui| {
                 if let StageState::Running(f) = state {
                     ui.add(egui::ProgressBar::new(f as f32).text(app.run.message.clone()));
                 }

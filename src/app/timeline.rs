@@ -76,6 +76,13 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
             hovered_flag = Some(fl.clone());
         }
     }
+    // Frames marked bad by the user (an edit, applied on the next run).
+    if let Some(p) = &app.project {
+        for f in p.edits().bad_frames {
+            let x = x_of(f);
+            painter.line_segment([egui::pos2(x, rect.top()), egui::pos2(x, rect.bottom())], egui::Stroke::new(w.max(2.0), egui::Color32::from_rgba_unmultiplied(255, 60, 60, 120)));
+        }
+    }
     // The playhead.
     painter.line_segment([egui::pos2(x_of(app.frame), rect.top()), egui::pos2(x_of(app.frame), rect.bottom())], egui::Stroke::new(1.5, egui::Color32::WHITE));
     if let Some(fl) = &hovered_flag {

@@ -7,6 +7,7 @@ pub mod fit;
 pub mod hmr;
 pub mod mediapipe;
 pub mod track;
+pub mod edits;
 
 use glam::DVec2;
 use serde::{Deserialize, Serialize};

@@ -74,6 +74,8 @@ pub struct Config {
     pub scene: SceneParams,
     pub place: PlaceParams,
     pub refine: RefineParams,
+    /// Track edits (split, merge, delete, bad frames), applied by the bodies stage.
+    pub edits: crate::people::edits::TrackEdits,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -120,6 +122,8 @@ fn check_shape(origin: &str, prefix: &str, user: &toml::Table, defaults: &toml::
             }
             (toml::Value::Integer(_), toml::Value::Integer(_)) => {}
             (toml::Value::String(_), toml::Value::String(_)) | (toml::Value::Boolean(_), toml::Value::Boolean(_)) => {}
+            // The elements' types are checked when the table is read into the config.
+            (toml::Value::Array(_), toml::Value::Array(_)) => {}
             (d, v) => {
                 return Err(ConfigError::Type { origin: origin.into(), key, expected: type_name(d).into(), found: format!("{} ({v})", type_name(v)) });
             }

@@ -104,7 +104,9 @@ impl StageId {
             StageId::Decode => serde_json::to_value(&c.decode),
             StageId::Depth => serde_json::to_value(serde_json::json!({ "priors": c.priors, "depth": c.depth })),
             StageId::People => serde_json::to_value(&c.priors),
-            StageId::Bodies => serde_json::to_value(serde_json::json!({ "priors": c.priors, "bodies": c.bodies })),
+            // Edits enter the key only when there are some, so unedited reconstructions keep theirs.
+            StageId::Bodies if c.edits.is_empty() => serde_json::to_value(serde_json::json!({ "priors": c.priors, "bodies": c.bodies })),
+            StageId::Bodies => serde_json::to_value(serde_json::json!({ "priors": c.priors, "bodies": c.bodies, "edits": c.edits })),
             StageId::Calibrate => serde_json::to_value(&c.calibrate),
             StageId::Slam => serde_json::to_value(&c.slam),
             StageId::Scene => serde_json::to_value(&c.scene),

@@ -285,7 +285,7 @@ pub fn bodies(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
     let label = prior_label(ctx.input, ctx.config.priors.source)?;
     sequence_of(ctx)?;
     let info = read_decode_info(ctx.root)?;
-    let mut tracks = 0;
+    let mut read = Vec::new();
     for (n, path) in prior_sources(ctx.input, "bodies", info.frames).iter().enumerate() {
         ctx.progress.check()?;
         let mut t = read_track(path, n as u32)?;
@@ -294,10 +294,13 @@ pub fn bodies(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
         t.frame_ids = keep.iter().map(|&i| t.frame_ids[i]).collect();
         t.params = keep.iter().map(|&i| t.params[i].clone()).collect();
         t.interpolated = keep.iter().map(|&i| t.interpolated[i]).collect();
-        write_track(&ctx.dir.join("bodies").join(format!("person_{:02}.npz", t.id)), &t)?;
-        tracks += 1;
+        read.push(t);
     }
-    Ok(serde_json::json!({ "priors": label, "tracks": tracks }))
+    let (tracks, edits) = apply_edits(ctx, read)?;
+    for t in &tracks {
+        write_track(&ctx.dir.join("bodies").join(format!("person_{:02}.npz", t.id)), t)?;
+    }
+    Ok(serde_json::json!({ "priors": label, "tracks": tracks.len(), "edits": edits }))
 }
 
 /// People from the frames with the shipped MediaPipe models: everyone in each frame (detection in
@@ -442,13 +445,41 @@ fn bodies_from_landmarks(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json:
         if track.is_empty() {
             continue;
         }
-        write_track(&bodies_dir.join(format!("person_{:02}.npz", track.id)), track)?;
         summary.push(serde_json::json!({
             "id": track.id, "frames": report.frames_fitted, "skipped": report.frames_skipped,
             "median_reprojection_px": report.median_reprojection_px, "height_m": model.stature(&report.betas),
         }));
     }
-    Ok(serde_json::json!({ "priors": MODELS, "backend": ctx.config.bodies.backend, "tracks": summary.len(), "fits": summary, "short_tracks_dropped": tracks.len() - fitted.len() }))
+    let (edited, edits) = apply_edits(ctx, fitted.into_iter().map(|(t, _)| t).filter(|t| !t.is_empty()).collect())?;
+    for track in &edited {
+        write_track(&bodies_dir.join(format!("person_{:02}.npz", track.id)), track)?;
+    }
+    Ok(serde_json::json!({ "priors": MODELS, "backend": ctx.config.bodies.backend, "tracks": edited.len(), "fits": summary, "short_tracks_dropped": tracks.len() - summary.len(), "edits": edits }))
+}
+
+pub const EDITS_FILE: &str = "edits.json";
+
+/// The user's track edits (`[edits]`), applied to the bodies stage's tracks; what they did is
+/// written to `edits.json` beside them (absent without edits) for the stages that pair masks
+/// with bodies.
+fn apply_edits(ctx: &Ctx<'_>, tracks: Vec<crate::core::BodyTrack>) -> Result<(Vec<crate::core::BodyTrack>, serde_json::Value), StageError> {
+    let edits = &ctx.config.edits;
+    if edits.is_empty() {
+        return Ok((tracks, serde_json::Value::Null));
+    }
+    let (tracks, report) = edits.apply(tracks).map_err(StageError::Input)?;
+    crate::io::folders::write_json(&ctx.dir.join(EDITS_FILE), &report)?;
+    let summary = serde_json::json!({ "new_ids": report.new_ids, "id_changes": report.id_changes.len(), "rows_dropped_bad_frames": report.rows_dropped_bad_frames });
+    Ok((tracks, summary))
+}
+
+/// What the track edits did (`stages/bodies/edits.json`), if there were any.
+pub fn read_edit_report(root: &Path) -> Result<Option<crate::people::edits::EditReport>, StageError> {
+    let path = root.join("stages").join("bodies").join(EDITS_FILE);
+    match std::fs::read_to_string(&path) {
+        Ok(text) => serde_json::from_str(&text).map(Some).map_err(|e| StageError::Input(format!("{}: {e}", path.display()))),
+        Err(_) => Ok(None),
+    }
 }
 
 /// Reads the camera-frame tracks the `bodies` stage wrote.
@@ -474,7 +505,15 @@ pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, 
     }
     let info = read_decode_info(ctx.root)?;
     let depth: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_depth(&ctx.stage("depth").join("depth").join(frame_file(i, "npy")))).collect::<Result<_, _>>()?;
-    let masks: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(i, "png")))).collect::<Result<_, _>>()?;
+    let mut masks: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(i, "png")))).collect::<Result<_, _>>()?;
+    // S_nt pairs track n with mask value n + 1: rename the masks as the edits renamed the tracks.
+    if let Some(report) = read_edit_report(ctx.root)? {
+        masks.par_iter_mut().enumerate().for_each(|(f, m)| {
+            for v in m.0.data.iter_mut().filter(|v| **v > 0) {
+                *v = (report.rename(u32::from(*v) - 1, f) + 1).min(u32::from(u16::MAX)) as u16;
+            }
+        });
+    }
     let bodies = read_bodies(ctx.root)?;
     let obs = calibrate::observe(&info.intrinsics, &depth, &masks, &bodies, model, &[], ctx.config.calibrate.edge_reject, ctx.progress).map_err(|e| match e {
         calibrate::ObserveError::Cancelled => StageError::Cancelled,
