@@ -159,4 +159,14 @@ fn odd_but_valid_inputs_run_through() {
     let out = std::process::Command::new(bin).arg("run").arg(&video).arg("--out").arg(d.join("one-out")).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success() && err.contains("up to scale"), "{err}");
+    // A sequence so small that its SLAM camera never moves: the reconstruction stands, its
+    // undefined metrics are a note (found while seeding tests/fuzz.rs).
+    let tiny = d.join("tiny");
+    let mut o = SynthOptions::new(Scenario::Orbit, 5);
+    (o.frames, o.width, o.height) = (6, 64, 48);
+    generate(o, &tiny, &|_, _| {}).unwrap();
+    let out = std::process::Command::new(bin).arg("run").arg(&tiny).arg("--out").arg(d.join("tiny-out")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("note: no metrics against the ground truth") && err.contains("never moves"), "{err}");
 }

@@ -71,6 +71,9 @@ pub struct App {
     renderer: Option<Renderer>,
     viewport_texture: Option<(egui::TextureId, [u32; 2])>,
     geometry_key: Option<GeometryKey>,
+    /// What the viewport texture shows: re-rendered only when the geometry, the camera or the
+    /// size changes (a software rasterizer spends ~0.5 s on 0.5M points).
+    last_render: Option<(GeometryKey, crate::render::OrbitCamera, [u32; 2])>,
     pub frame: usize,
     pub playing: bool,
     pub speed: f32,
@@ -104,7 +107,6 @@ struct GeometryKey {
     frame: usize,
     selected: Option<u32>,
     view: ViewSettings,
-    generation: u64,
 }
 
 impl App {
@@ -118,6 +120,7 @@ impl App {
             renderer,
             viewport_texture: None,
             geometry_key: None,
+            last_render: None,
             frame: 0,
             playing: false,
             speed: 1.0,
@@ -576,7 +579,7 @@ impl App {
             ui.painter().text(rect.center(), egui::Align2::CENTER_CENTER, "the 3D view needs the wgpu renderer", egui::FontId::proportional(14.0), ui.visuals().weak_text_color());
             return;
         };
-        let key = GeometryKey { frame: self.frame, selected: self.selected_track, view: ViewSettings { camera: Default::default(), ..self.view.clone() }, generation: 0 };
+        let key = GeometryKey { frame: self.frame, selected: self.selected_track, view: ViewSettings { camera: Default::default(), ..self.view.clone() } };
         if self.geometry_key.as_ref() != Some(&key) {
             let cloud_changed = self.geometry_key.as_ref().is_none_or(|k| k.view.show_cloud != key.view.show_cloud || k.view.show_human_points != key.view.show_human_points || k.view.frame_cloud != key.view.frame_cloud || (key.view.frame_cloud && k.frame != key.frame));
             if cloud_changed {
@@ -603,18 +606,25 @@ impl App {
             });
             self.geometry_key = Some(key);
         }
-        let view = viewport::view(d, self.frame, &self.view, size);
-        let target = renderer.render(size, &view);
-        let mut egui_renderer = rs.renderer.write();
+        let shown = self.geometry_key.clone().map(|k| (k, self.view.camera, size));
         let id = match self.viewport_texture {
-            Some((id, s)) if s == size => id,
-            Some((id, _)) => {
-                egui_renderer.update_egui_texture_from_wgpu_texture(&rs.device, target, eframe::wgpu::FilterMode::Linear, id);
+            Some((id, _)) if shown.is_some() && self.last_render == shown => id,
+            texture => {
+                let view = viewport::view(d, self.frame, &self.view, size);
+                let target = renderer.render(size, &view);
+                let mut egui_renderer = rs.renderer.write();
+                let id = match texture {
+                    Some((id, s)) if s == size => id,
+                    Some((id, _)) => {
+                        egui_renderer.update_egui_texture_from_wgpu_texture(&rs.device, target, eframe::wgpu::FilterMode::Linear, id);
+                        id
+                    }
+                    None => egui_renderer.register_native_texture(&rs.device, target, eframe::wgpu::FilterMode::Linear),
+                };
+                self.last_render = shown;
                 id
             }
-            None => egui_renderer.register_native_texture(&rs.device, target, eframe::wgpu::FilterMode::Linear),
         };
-        drop(egui_renderer);
         self.viewport_texture = Some((id, size));
         ui.painter().image(id, rect, egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)), egui::Color32::WHITE);
         let info = format!("{} points · {} tracks{}", renderer.point_count(), d.bodies_at(self.frame).len(), if self.view.follow_camera { " · through the camera" } else { "" });

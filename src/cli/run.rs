@@ -95,9 +95,15 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     let mut metrics = None;
     if let Some(seq) = pipeline.input.sequence().filter(|s| s.manifest.ground_truth) {
         let recon = Reconstruction::open(&a.out)?;
-        let m = evaluate(&recon, seq)?;
-        write_json(&a.out.join("metrics.json"), &m)?;
-        metrics = Some(m);
+        // The reconstruction stands without its metrics: an undefined one (a camera that never
+        // moves has no Sim(3) alignment) is reported, not a failed run.
+        match evaluate(&recon, seq) {
+            Ok(m) => {
+                write_json(&a.out.join("metrics.json"), &m)?;
+                metrics = Some(m);
+            }
+            Err(e) => eprintln!("note: no metrics against the ground truth: {e}"),
+        }
     }
     if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam) {
         if slam.summary["metric"] == false && slam.summary["scale_from_people"].is_null() {
