@@ -1,7 +1,8 @@
 //! The viewport's renderer: ms per frame at 1280×720 for 0.5M / 2M / 5M cloud points with 4 posed
 //! bodies, frusta and a grid, on whatever adapter wgpu picks (a GPU when there is one, else
 //! lavapipe; the adapter is printed). Each iteration renders one frame and waits for the GPU.
-//! Interactive means ≤ 33 ms per frame (30 fps) at 2M points on a GPU.
+//! Interactive means ≤ 33 ms per frame (30 fps) at 2M points on a GPU; while the camera moves the
+//! viewer draws a 300k-point budget of the (shuffled) cloud, measured last.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use glam::{DVec3, Vec3};
@@ -67,6 +68,7 @@ fn bench(c: &mut Criterion) {
         depth_ramp_m: [2.0, 16.0],
         height_ramp_m: 2.5,
         background: [0.1, 0.1, 0.1],
+        point_budget: 0,
     };
     let mut g = c.benchmark_group("render_1280x720_4_bodies");
     g.sample_size(10);
@@ -79,6 +81,17 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // What the viewer draws while the camera moves: its default budget of a shuffled cloud.
+    let mut points = scene_points(2_000_000);
+    synchmr::render::shuffle_points(&mut points);
+    renderer.set_points(&points);
+    let moving = View { point_budget: 300_000, ..view };
+    g.bench_function("points/2000000_moving_budget_300000", |b| {
+        b.iter(|| {
+            renderer.render(size, &moving);
+            renderer.wait().expect("gpu");
+        })
+    });
     g.finish();
 }
 

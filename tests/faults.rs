@@ -6,11 +6,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use synchmr::pipeline::{Config, Event, Pipeline, PipelineError, StageId, StageStatus};
+use synchmr::pipeline::{Config, Event, Pipeline, StageId, StageStatus};
 use synchmr::synth::{generate, Scenario, SynthOptions};
 
 fn sequence(dir: &Path) -> std::path::PathBuf {
@@ -78,25 +78,29 @@ fn a_run_killed_in_each_stage_recomputes_only_what_was_lost() {
     eprintln!("{}", report.join(", "));
 }
 
+/// Cancel from the background worker (what the app's Cancel button calls) as each stage starts.
 #[test]
 fn a_run_cancelled_in_each_stage_keeps_what_finished() {
+    use synchmr::pipeline::worker::{Message, Worker};
     let dir = tempfile::tempdir().expect("tempdir");
     let seq = sequence(dir.path());
+    let worker = Worker::spawn();
     for s in StageId::ALL {
         let out = dir.path().join(format!("out-{}", s.name()));
-        let cancel = Arc::new(AtomicBool::new(false));
-        let flag = cancel.clone();
-        let events = Arc::new(move |e: Event| {
-            if e == (Event::Started { stage: s }) {
-                flag.store(true, Ordering::SeqCst);
+        worker.run(seq.clone(), out.clone(), Config::default(), None);
+        let result = loop {
+            match worker.messages.recv_timeout(Duration::from_secs(300)).expect("the worker answers") {
+                Message::Event(Event::Started { stage }) if stage == s => worker.cancel(),
+                Message::Event(_) => {}
+                Message::Done(r) => break r,
             }
-        });
-        let r = Pipeline::new(&seq, &out, Config::default()).and_then(|p| p.run(None, events, cancel));
-        // The stage stops at its first check; one that never checks finishes and the next one stops.
-        let stopped = match r {
-            Err(PipelineError::Cancelled(name)) => StageId::parse(name).expect("a stage name"),
-            other => panic!("cancel in {}: expected Cancelled, got {:?}", s.name(), other.map(|_| ())),
         };
+        // The stage stops at its first check; one that never checks finishes and the next one stops.
+        let message = match result {
+            Err(e) => e,
+            Ok(_) => panic!("cancel in {}: the run completed", s.name()),
+        };
+        let stopped = StageId::ALL.into_iter().find(|x| message == format!("cancelled during {}; the stages finished before it are kept", x.name())).unwrap_or_else(|| panic!("cancel in {}: {message}", s.name()));
         assert!(stopped >= s, "cancelled in {} but {} stopped", s.name(), stopped.name());
         eprintln!("cancel at the start of {}: {} stopped", s.name(), stopped.name());
         let st = status(&seq, &out);

@@ -156,6 +156,19 @@ fn check_config(text: &str) {
     }
 }
 
+/// The seeds themselves are valid: mutations start from files every reader accepts.
+#[test]
+fn the_seed_corpus_is_valid() {
+    let s = seeds();
+    io::tum::parse_tum(&String::from_utf8_lossy(&s.tum), Path::new("seed.tum")).expect("TUM seed");
+    Config::from_sources(&[("seed.toml".into(), String::from_utf8_lossy(&s.config).into_owned())], &[]).expect("config seed");
+    io::bodies::read_track(file("person_00.npz", &s.track).path(), 0).expect("track seed");
+    io::images::read_depth(file("000000.npy", &s.depth).path()).expect("depth seed");
+    io::images::read_instance_mask(file("000000.png", &s.mask).path()).expect("mask seed");
+    io::ply::read_ply(file("cloud.ply", &s.ply).path()).expect("PLY seed");
+    io::folders::Sequence::open(&s.seq).expect("manifest seed");
+}
+
 proptest! {
     #[test]
     fn tum_reader_on_mutated_trajectories(ms in mutations()) {

@@ -147,6 +147,8 @@ impl SceneData {
                 Vec::new()
             }
         };
+        let mut cloud = cloud;
+        crate::render::shuffle_points(&mut cloud);
         // Up: the people's, else −y of frame 0's camera (the SLAM world is that camera's frame).
         let up_d = model.as_ref().filter(|_| tracks_in_world).and_then(|b| crate::humans::contact::up_from_bodies(b, &tracks)).unwrap_or(DVec3::NEG_Y);
         let up = up_d.as_vec3();
@@ -254,6 +256,7 @@ impl SceneData {
                 out.push(PointVertex { position: p.as_vec3().to_array(), color: pack_color(c, if human { 255 } else { 0 }) });
             }
         }
+        crate::render::shuffle_points(&mut out);
         out
     }
 }

@@ -73,7 +73,7 @@ pub struct App {
     geometry_key: Option<GeometryKey>,
     /// What the viewport texture shows: re-rendered only when the geometry, the camera or the
     /// size changes (a software rasterizer spends ~0.5 s on 0.5M points).
-    last_render: Option<(GeometryKey, crate::render::OrbitCamera, [u32; 2])>,
+    last_render: Option<(GeometryKey, crate::render::OrbitCamera, [u32; 2], bool)>,
     pub frame: usize,
     pub playing: bool,
     pub speed: f32,
@@ -506,6 +506,7 @@ impl App {
                     }
                 });
                 ui.add(egui::Slider::new(&mut self.view.point_size_px, 1.0..=12.0).text("point size (px)"));
+                ui.add(egui::Slider::new(&mut self.view.moving_point_budget, 50_000..=5_000_000).logarithmic(true).text("points while moving"));
                 ui.checkbox(&mut self.view.show_bodies, "Bodies");
                 ui.checkbox(&mut self.view.show_cameras, "Cameras");
                 ui.checkbox(&mut self.view.show_gt, "Ground truth");
@@ -562,10 +563,12 @@ impl App {
             self.view.camera.orbit(delta.x, delta.y);
             self.view.follow_camera = false;
         }
+        let mut moving = response.dragged();
         if response.hovered() {
             let scroll = ui.input(|i| i.smooth_scroll_delta.y);
             if scroll != 0.0 {
                 self.view.camera.dolly(scroll);
+                moving = true;
             }
         }
         if response.double_clicked() {
@@ -606,11 +609,16 @@ impl App {
             });
             self.geometry_key = Some(key);
         }
-        let shown = self.geometry_key.clone().map(|k| (k, self.view.camera, size));
+        let shown = self.geometry_key.clone().map(|k| (k, self.view.camera, size, moving));
         let id = match self.viewport_texture {
             Some((id, _)) if shown.is_some() && self.last_render == shown => id,
             texture => {
-                let view = viewport::view(d, self.frame, &self.view, size);
+                let mut view = viewport::view(d, self.frame, &self.view, size);
+                if moving {
+                    view.point_budget = self.view.moving_point_budget;
+                    // The full cloud follows once the camera stops.
+                    ui.ctx().request_repaint();
+                }
                 let target = renderer.render(size, &view);
                 let mut egui_renderer = rs.renderer.write();
                 let id = match texture {

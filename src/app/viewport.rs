@@ -27,11 +27,13 @@ pub struct ViewSettings {
     pub show_grid: bool,
     /// Look through the reconstructed camera of the current frame.
     pub follow_camera: bool,
+    /// Points drawn while the camera moves (all of them once it stops).
+    pub moving_point_budget: u32,
 }
 
 impl Default for ViewSettings {
     fn default() -> Self {
-        Self { camera: OrbitCamera::default(), point_size_px: 3.0, point_color: PointColor::Rgb, frame_cloud: false, show_cloud: true, show_human_points: false, show_bodies: true, show_cameras: true, show_gt: true, show_grid: true, follow_camera: false }
+        Self { camera: OrbitCamera::default(), point_size_px: 3.0, point_color: PointColor::Rgb, frame_cloud: false, show_cloud: true, show_human_points: false, show_bodies: true, show_cameras: true, show_gt: true, show_grid: true, follow_camera: false, moving_point_budget: 300_000 }
     }
 }
 
@@ -157,6 +159,7 @@ pub fn view(data: &SceneData, frame: usize, settings: &ViewSettings, size: [u32;
         depth_ramp_m: [(d - data.radius).max(0.1), d + data.radius],
         height_ramp_m: 2.5,
         background: [0.11, 0.115, 0.13],
+        point_budget: 0,
     }
 }
 

@@ -126,6 +126,9 @@ pub struct View {
     pub depth_ramp_m: [f32; 2],
     pub height_ramp_m: f32,
     pub background: [f32; 3],
+    /// Draw at most this many points (0: all). Clouds are uploaded in a shuffled order, so the
+    /// first N are a uniform sample: the viewer draws a budget while the camera moves.
+    pub point_budget: u32,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -509,7 +512,8 @@ impl Renderer {
             if let Some(b) = self.points.live() {
                 pass.set_pipeline(&self.points_pipeline);
                 pass.set_vertex_buffer(0, b.slice(..));
-                pass.draw(0..6, 0..self.points.count);
+                let n = if view.point_budget > 0 { view.point_budget.min(self.points.count) } else { self.points.count };
+                pass.draw(0..6, 0..n);
             }
             if let (Some(b), Some((group, _, _))) = (self.image_quad.live(), &self.image_group) {
                 pass.set_pipeline(&self.image_pipeline);
@@ -565,6 +569,14 @@ impl Renderer {
         buffer.unmap();
         image::RgbaImage::from_raw(w, h, pixels).ok_or_else(|| RenderError::Readback("image size".into()))
     }
+}
+
+/// Shuffles a cloud (deterministically) so that any prefix of it is a uniform sample, for
+/// [`View::point_budget`].
+pub fn shuffle_points(points: &mut [PointVertex]) {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    points.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed));
 }
 
 /// Vertex normals of a triangle mesh (area-weighted face normals, normalised).
