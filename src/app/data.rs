@@ -77,6 +77,8 @@ pub struct SceneData {
     pub calibration: Option<serde_json::Value>,
     pub slam: Option<serde_json::Value>,
     pub metrics: Option<serde_json::Value>,
+    /// MediaPipe landmarks per track (priors from the models only): the people stage's tracks.
+    pub landmarks: Vec<(u32, Vec<crate::core::landmarks::LandmarkFrame>)>,
     /// Problems met while loading; each names its file. The rest of the data is still shown.
     pub warnings: Vec<String>,
 }
@@ -163,6 +165,17 @@ impl SceneData {
         let calibration = read_json(&recon.stage_dir("calibrate").join("calibration.json"));
         let slam = read_json(&recon.stage_dir("slam").join("slam.json"));
         let metrics = read_json(&root.join("metrics.json"));
+        let mut landmarks = Vec::new();
+        if let Ok(entries) = std::fs::read_dir(recon.stage_dir("people").join("landmarks")) {
+            let mut files: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "npz")).collect();
+            files.sort();
+            for (n, f) in files.iter().enumerate() {
+                match crate::io::landmarks::read_landmarks(f, n as u32) {
+                    Ok(l) => landmarks.push(l),
+                    Err(e) => warnings.push(e.to_string()),
+                }
+            }
+        }
         let mut data = Self {
             root: root.to_owned(),
             frame_count: m.frame_count,
@@ -182,6 +195,7 @@ impl SceneData {
             calibration,
             slam,
             metrics,
+            landmarks,
             warnings,
         };
         data.flags = data.compute_flags();

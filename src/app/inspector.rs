@@ -27,6 +27,7 @@ pub struct Inspector {
     tab: Tab,
     show_masks: bool,
     show_bodies: bool,
+    show_landmarks: bool,
     calibrated_depth: bool,
     /// The decoded frame (RGBA8) and which frame it is.
     rgba: Option<(usize, Vec<u8>, u32, u32)>,
@@ -57,6 +58,7 @@ impl Inspector {
         if !self.initialised {
             self.show_masks = true;
             self.show_bodies = true;
+            self.show_landmarks = true;
             self.calibrated_depth = true;
             self.initialised = true;
         }
@@ -84,6 +86,9 @@ impl Inspector {
         ui.horizontal(|ui| {
             ui.checkbox(&mut self.show_masks, "masks");
             ui.checkbox(&mut self.show_bodies, "projected bodies");
+            if !d.landmarks.is_empty() {
+                ui.checkbox(&mut self.show_landmarks, "landmarks");
+            }
         });
         let masks = self.show_masks;
         if self.image.as_ref().is_none_or(|(f, m, _)| *f != frame || *m != masks) {
@@ -117,6 +122,9 @@ impl Inspector {
         ui.painter().image(tex.id(), rect, egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)), egui::Color32::WHITE);
         if self.show_bodies {
             draw_projected_bodies(ui.painter(), rect, d, frame, selected, size);
+        }
+        if self.show_landmarks {
+            draw_landmarks(ui.painter(), rect, d, frame, size);
         }
         let bodies = d.bodies_at(frame);
         ui.label(format!("frame {frame} · {} people · image {}×{}", bodies.len(), size.x, size.y));
@@ -198,6 +206,23 @@ fn draw_projected_bodies(painter: &egui::Painter, rect: egui::Rect, d: &SceneDat
             if let (Some(a), Some(b)) = (posed.joints.get(j).and_then(|x| to_screen(*x)), posed.joints.get(parent as usize).and_then(|x| to_screen(*x))) {
                 painter.line_segment([a, b], egui::Stroke::new(2.0, egui::Color32::WHITE.gamma_multiply(alpha as f32 / 255.0)));
             }
+        }
+    }
+}
+
+/// The people stage's MediaPipe landmarks of this frame (visible ones), as small squares.
+fn draw_landmarks(painter: &egui::Painter, rect: egui::Rect, d: &SceneData, frame: usize, image_size: egui::Vec2) {
+    let sx = rect.width() / image_size.x.max(1.0);
+    for (id, frames) in &d.landmarks {
+        let Some(lf) = frames.iter().find(|f| f.frame == frame) else { continue };
+        let [r, g, b] = track_rgb(*id);
+        let stroke = egui::Stroke::new(1.0, egui::Color32::from_rgb(r, g, b));
+        for (p, v) in lf.image.iter().zip(&lf.visibility) {
+            if *v < 0.5 {
+                continue;
+            }
+            let c = rect.min + egui::vec2((p.x as f32 + 0.5) * sx, (p.y as f32 + 0.5) * sx);
+            painter.rect_stroke(egui::Rect::from_center_size(c, egui::vec2(4.0, 4.0)), 0.0, stroke, egui::StrokeKind::Middle);
         }
     }
 }
