@@ -237,7 +237,7 @@ impl SceneData {
 
     /// The body of each track present at `frame`: (track id, params).
     pub fn bodies_at(&self, frame: usize) -> Vec<(u32, &crate::core::BodyParams)> {
-        self.tracks.iter().filter_map(|t| t.frame_ids.binary_search(&frame).ok().and_then(|i| t.params.get(i)).map(|p| (t.id, p))).collect()
+        self.tracks.iter().filter_map(|t| t.at(frame).map(|p| (t.id, p))).collect()
     }
 
     /// world_from_cam of `frame` (identity before SLAM: the camera's own frame is the world).

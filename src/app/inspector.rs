@@ -178,7 +178,8 @@ fn ramp(t: f32) -> egui::Color32 {
     egui::Color32::from_rgb(r, g, b)
 }
 
-/// Joints (skeleton) and every 20th vertex of each body, projected through the frame's camera.
+/// Each body's mesh (filled, translucent), every 40th vertex and its skeleton, projected through
+/// the frame's camera.
 fn draw_projected_bodies(painter: &egui::Painter, rect: egui::Rect, d: &SceneData, frame: usize, selected: Option<u32>, image_size: egui::Vec2) {
     let Some(model) = &d.model else { return };
     let k = d.intrinsics.scaled_to(image_size.x as u32, image_size.y as u32);
@@ -194,9 +195,22 @@ fn draw_projected_bodies(painter: &egui::Painter, rect: egui::Rect, d: &SceneDat
         let alpha = if selected.is_some_and(|s| s != id) { 90 } else { 220 };
         let c = egui::Color32::from_rgba_unmultiplied(r, g, b, alpha);
         let posed = model.forward(p, false);
-        for v in posed.vertices.iter().step_by(20) {
+        // The mesh filled, translucent: where it leaves the person's pixels, the body is off.
+        let fill = egui::Color32::from_rgba_unmultiplied(r, g, b, alpha / 4);
+        let screen: Vec<Option<egui::Pos2>> = posed.vertices.iter().map(|v| to_screen(*v)).collect();
+        let mut mesh = egui::Mesh::default();
+        for p in &screen {
+            mesh.colored_vertex(p.unwrap_or(rect.min), fill);
+        }
+        for f in &model.faces {
+            if f.iter().all(|&i| screen.get(i as usize).is_some_and(Option::is_some)) {
+                mesh.add_triangle(f[0], f[1], f[2]);
+            }
+        }
+        painter.add(egui::Shape::mesh(mesh));
+        for v in posed.vertices.iter().step_by(40) {
             if let Some(s) = to_screen(*v) {
-                painter.circle_filled(s, 1.0, c);
+                painter.circle_filled(s, 0.8, c);
             }
         }
         for (j, &parent) in crate::body::model::SMPL_PARENTS.iter().enumerate() {

@@ -71,7 +71,7 @@ pub fn body_meshes(data: &SceneData, frame: usize, selected: Option<u32>, with_g
     }
     if let (true, Some(gt)) = (with_gt, &data.gt) {
         for t in &gt.tracks {
-            if let Some(p) = t.frame_ids.binary_search(&frame).ok().and_then(|i| t.params.get(i)) {
+            if let Some(p) = t.at(frame) {
                 let posed = model.forward(p, model.has_pose_correctives());
                 push(posed.vertices.iter().map(|v| gt.to_recon.transform_point(*v).as_vec3()).collect(), GT_COLOUR);
             }

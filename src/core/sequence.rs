@@ -68,6 +68,14 @@ impl BodyTrack {
         self.frame_ids.binary_search(&frame).ok().map(|i| &self.params[i])
     }
 
+    /// Keeps the rows whose frame passes `keep` (frame ids, parameters and flags together).
+    pub fn retain_frames(&mut self, keep: impl Fn(FrameIndex) -> bool) {
+        let rows: Vec<usize> = (0..self.len()).filter(|&i| keep(self.frame_ids[i])).collect();
+        self.frame_ids = rows.iter().map(|&i| self.frame_ids[i]).collect();
+        self.params = rows.iter().filter_map(|&i| self.params.get(i).cloned()).collect();
+        self.interpolated = rows.iter().map(|&i| self.interpolated.get(i).copied().unwrap_or(false)).collect();
+    }
+
     /// Checks the invariants a file could break; returns what is wrong.
     pub fn validate(&self) -> Result<(), String> {
         if self.params.len() != self.frame_ids.len() || self.interpolated.len() != self.frame_ids.len() {

@@ -315,9 +315,9 @@ fn select_tracks(tracks: Vec<BodyTrack>, opts: &ExportOptions, frames: &Range<us
     Ok(tracks
         .into_iter()
         .filter(|t| opts.tracks.as_ref().is_none_or(|w| w.contains(&t.id)))
-        .map(|t| {
-            let keep: Vec<usize> = (0..t.len()).filter(|&i| frames.contains(&t.frame_ids[i])).collect();
-            BodyTrack { id: t.id, frame_ids: keep.iter().map(|&i| t.frame_ids[i]).collect(), params: keep.iter().map(|&i| t.params[i].clone()).collect(), interpolated: keep.iter().map(|&i| t.interpolated[i]).collect() }
+        .map(|mut t| {
+            t.retain_frames(|f| frames.contains(&f));
+            t
         })
         .filter(|t| !t.is_empty())
         .collect())

@@ -102,11 +102,9 @@ impl TrackEdits {
         }
         if !self.bad_frames.is_empty() {
             for t in &mut tracks {
-                let keep: Vec<usize> = (0..t.len()).filter(|&i| !self.bad_frames.contains(&t.frame_ids[i])).collect();
-                report.rows_dropped_bad_frames += t.len() - keep.len();
-                t.frame_ids = keep.iter().map(|&i| t.frame_ids[i]).collect();
-                t.params = keep.iter().map(|&i| t.params[i].clone()).collect();
-                t.interpolated = keep.iter().map(|&i| t.interpolated.get(i).copied().unwrap_or(false)).collect();
+                let before = t.len();
+                t.retain_frames(|f| !self.bad_frames.contains(&f));
+                report.rows_dropped_bad_frames += before - t.len();
             }
             tracks.retain(|t| !t.is_empty());
         }

@@ -290,10 +290,7 @@ pub fn bodies(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
         ctx.progress.check()?;
         let mut t = read_track(path, n as u32)?;
         // Keep the frames that were decoded.
-        let keep: Vec<usize> = (0..t.len()).filter(|&i| t.frame_ids[i] < info.frames).collect();
-        t.frame_ids = keep.iter().map(|&i| t.frame_ids[i]).collect();
-        t.params = keep.iter().map(|&i| t.params[i].clone()).collect();
-        t.interpolated = keep.iter().map(|&i| t.interpolated[i]).collect();
+        t.retain_frames(|f| f < info.frames);
         read.push(t);
     }
     let (tracks, edits) = apply_edits(ctx, read)?;
