@@ -395,8 +395,12 @@ impl App {
     }
 
     fn save_state(&mut self, force: bool) {
+        // Throttled before the state is built: building it serialises every parameter.
+        if !force && self.last_save.elapsed() < Duration::from_secs(1) {
+            return;
+        }
         let Some(state) = self.project_state() else { return };
-        if self.saved_state.as_ref() == Some(&state) || (!force && self.last_save.elapsed() < Duration::from_secs(1)) {
+        if self.saved_state.as_ref() == Some(&state) {
             return;
         }
         if let Some(p) = &self.project {
@@ -589,11 +593,17 @@ impl App {
                 if !self.view.show_cloud {
                     renderer.set_points(&[]);
                 } else {
-                    let points = if self.view.frame_cloud { d.frame_cloud(self.frame, 1) } else { d.cloud.clone() };
-                    if self.view.show_human_points {
-                        renderer.set_points(&points);
+                    let frame_points;
+                    let points = if self.view.frame_cloud {
+                        frame_points = d.frame_cloud(self.frame, 1);
+                        &frame_points
                     } else {
-                        let keep: Vec<_> = points.into_iter().filter(|p| p.color >> 24 == 0).collect();
+                        &d.cloud
+                    };
+                    if self.view.show_human_points {
+                        renderer.set_points(points);
+                    } else {
+                        let keep: Vec<_> = points.iter().copied().filter(|p| p.color >> 24 == 0).collect();
                         renderer.set_points(&keep);
                     }
                 }

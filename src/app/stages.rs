@@ -97,7 +97,7 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
     }
     ui.separator();
     let mut run_from = None;
-    let mut edited = false;
+    let mut edited = Edit::default();
     egui::ScrollArea::vertical().show(ui, |ui| {
         for s in StageId::ALL {
             let state = state_of(app, s);
@@ -117,7 +117,7 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
                     if let Some(toml::Value::Table(t)) = p.doc.get_mut(section) {
                         egui::Grid::new(("params", s.name())).num_columns(2).striped(true).show(ui, |ui| {
                             for (key, value) in t.iter_mut() {
-                                edited |= value_widget(ui, section, key, value);
+                                edited = edited.or(value_widget(ui, section, key, value));
                                 ui.end_row();
                             }
                         });
@@ -131,20 +131,44 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
             });
         }
     });
-    if edited {
+    if edited.changed {
         if let Some(p) = &mut app.project {
             p.reparse();
-            p.refresh_status();
         }
         app.run.failed = None;
+    }
+    // The stages' keys hash their source files: once a drag settles, not on every frame of it.
+    if edited.settled {
+        if let Some(p) = &mut app.project {
+            p.refresh_status();
+        }
     }
     if let Some(s) = run_from {
         app.start_run(Some(s));
     }
 }
 
-/// One parameter's widget; returns whether it changed.
-fn value_widget(ui: &mut egui::Ui, section: &str, key: &str, value: &mut toml::Value) -> bool {
+/// What a parameter's widget did this frame.
+#[derive(Clone, Copy, Default)]
+struct Edit {
+    /// The value changed.
+    changed: bool,
+    /// An edit is complete (not in the middle of a drag): the stages' states are worth updating.
+    settled: bool,
+}
+
+impl Edit {
+    fn of(r: &egui::Response) -> Self {
+        Self { changed: r.changed(), settled: (r.changed() && !r.dragged()) || r.drag_stopped() }
+    }
+
+    fn or(self, other: Edit) -> Self {
+        Self { changed: self.changed || other.changed, settled: self.settled || other.settled }
+    }
+}
+
+/// One parameter's widget.
+fn value_widget(ui: &mut egui::Ui, section: &str, key: &str, value: &mut toml::Value) -> Edit {
     let slider = SLIDERS.iter().find(|(s, k, ..)| *s == section && *k == key);
     let label = ui.label(key).on_hover_text(format!("{section}.{key} (docs/CONFIG.md)")).id;
     match value {
@@ -157,15 +181,18 @@ fn value_widget(ui: &mut egui::Ui, section: &str, key: &str, value: &mut toml::V
                 ui.add(egui::DragValue::new(f).speed(speed)).labelled_by(label)
             }
             };
-            r.changed()
+            Edit::of(&r)
         }
-        toml::Value::Integer(i) => ui.add(egui::DragValue::new(i).speed(1.0)).labelled_by(label).changed(),
-        toml::Value::Boolean(b) => ui.checkbox(b, "").labelled_by(label).changed(),
+        toml::Value::Integer(i) => Edit::of(&ui.add(egui::DragValue::new(i).speed(1.0)).labelled_by(label)),
+        toml::Value::Boolean(b) => Edit::of(&ui.checkbox(b, "").labelled_by(label)),
         // Checked when the field is left: a half-typed value is not an error yet.
-        toml::Value::String(s) => ui.add(egui::TextEdit::singleline(s).desired_width(150.0)).labelled_by(label).lost_focus(),
+        toml::Value::String(s) => {
+            let left = ui.add(egui::TextEdit::singleline(s).desired_width(150.0)).labelled_by(label).lost_focus();
+            Edit { changed: left, settled: left }
+        }
         other => {
             ui.label(egui::RichText::new(other.to_string()).weak());
-            false
+            Edit::default()
         }
     }
 }

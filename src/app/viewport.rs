@@ -98,11 +98,7 @@ pub fn lines(data: &SceneData, frame: usize, settings: &ViewSettings) -> (Vec<Li
     let mut image_quad = None;
     if settings.show_cameras {
         if let Some(cams) = &data.cameras {
-            let c = pack_color([240, 200, 60], 255);
-            for w in cams.windows(2) {
-                v.push(LineVertex { position: w[0].translation.as_vec3().to_array(), color: c });
-                v.push(LineVertex { position: w[1].translation.as_vec3().to_array(), color: c });
-            }
+            trajectory(&mut v, cams, pack_color([240, 200, 60], 255));
         }
         let scale = (data.radius * 0.04).clamp(0.08, 0.5) as f64;
         let every = (data.frame_count / 12).max(1);
@@ -126,14 +122,18 @@ pub fn lines(data: &SceneData, frame: usize, settings: &ViewSettings) -> (Vec<Li
             }
         }
         if let (true, Some(gt)) = (settings.show_gt, &data.gt) {
-            let c = pack_color(GT_COLOUR, 255);
-            for w in gt.cameras.windows(2) {
-                v.push(LineVertex { position: w[0].translation.as_vec3().to_array(), color: c });
-                v.push(LineVertex { position: w[1].translation.as_vec3().to_array(), color: c });
-            }
+            trajectory(&mut v, &gt.cameras, pack_color(GT_COLOUR, 255));
         }
     }
     (v, image_quad)
+}
+
+/// The camera centres as a polyline (line-list pairs).
+fn trajectory(v: &mut Vec<LineVertex>, cameras: &[crate::core::Se3], color: u32) {
+    for w in cameras.windows(2) {
+        v.push(LineVertex { position: w[0].translation.as_vec3().to_array(), color });
+        v.push(LineVertex { position: w[1].translation.as_vec3().to_array(), color });
+    }
 }
 
 /// The renderer's view for these settings and a target of `size` pixels.
