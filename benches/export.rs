@@ -49,7 +49,7 @@ fn scene() -> Scene {
         cameras,
         tracks,
         model: BodyModel::bundled().expect("bundled model"),
-        cloud: PointCloud { points_in_world, rgb },
+        cloud: PointCloud { points_in_world, rgb, confidence: Vec::new() },
         up: Up::PosY,
         frusta_every: 30,
         description: "benchmark scene".into(),

@@ -1,8 +1,10 @@
 //! The viewport's renderer: ms per frame at 1280×720 for 0.5M / 2M / 5M cloud points with 4 posed
 //! bodies, frusta and a grid, on whatever adapter wgpu picks (a GPU when there is one, else
 //! lavapipe; the adapter is printed). Each iteration renders one frame and waits for the GPU.
-//! Interactive means ≤ 33 ms per frame (30 fps) at 2M points on a GPU; while the camera moves the
-//! viewer draws a 300k-point budget of the (shuffled) cloud, measured last.
+//! Both point paths are measured: the compute rasteriser (the default where the device has compute
+//! shaders) and the instanced quads (the fallback). Interactive means ≤ 33 ms per frame (30 fps)
+//! at 2M points; while the camera moves the viewer draws a 300k-point budget of the (shuffled)
+//! cloud, measured last.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use glam::{DVec3, Vec3};
@@ -72,21 +74,34 @@ fn bench(c: &mut Criterion) {
     };
     let mut g = c.benchmark_group("render_1280x720_4_bodies");
     g.sample_size(10);
+    // What every frame costs besides the points: the bodies, grid and clearing the targets.
+    renderer.set_points(&[]);
+    g.bench_function("no_points", |b| {
+        b.iter(|| {
+            renderer.render(size, &view);
+            renderer.wait().expect("gpu");
+        })
+    });
+    let paths: &[bool] = if renderer.point_raster() == "compute" { &[true, false] } else { &[false] };
     for n in [500_000usize, 2_000_000, 5_000_000] {
         renderer.set_points(&scene_points(n));
-        g.bench_with_input(BenchmarkId::new("points", n), &n, |b, _| {
-            b.iter(|| {
-                renderer.render(size, &view);
-                renderer.wait().expect("gpu");
-            })
-        });
+        for &compute in paths {
+            renderer.set_compute_points(compute);
+            g.bench_with_input(BenchmarkId::new(format!("points_{}", renderer.point_raster()), n), &n, |b, _| {
+                b.iter(|| {
+                    renderer.render(size, &view);
+                    renderer.wait().expect("gpu");
+                })
+            });
+        }
     }
+    renderer.set_compute_points(true);
     // What the viewer draws while the camera moves: its default budget of a shuffled cloud.
     let mut points = scene_points(2_000_000);
     synchmr::render::shuffle_points(&mut points);
     renderer.set_points(&points);
     let moving = View { point_budget: 300_000, ..view };
-    g.bench_function("points/2000000_moving_budget_300000", |b| {
+    g.bench_function(format!("points_{}/2000000_moving_budget_300000", renderer.point_raster()), |b| {
         b.iter(|| {
             renderer.render(size, &moving);
             renderer.wait().expect("gpu");

@@ -3,7 +3,7 @@ struct Globals {
     clip_from_world: mat4x4<f32>,
     view_from_world: mat4x4<f32>,
     // x, y: target size in pixels; z: point splat diameter in pixels; w: point colour mode
-    // (0 RGB, 1 depth, 2 height along up, 3 human flag).
+    // (0 RGB, 1 depth, 2 height along up, 3 human flag, 4 confidence).
     viewport: vec4<f32>,
     // xyz: the world's up (unit); w: height of the floor along it.
     up: vec4<f32>,
@@ -30,4 +30,22 @@ fn ramp(t_in: f32) -> vec3<f32> {
 // happens in linear light.
 fn to_linear(c: vec3<f32>) -> vec3<f32> {
     return pow(c, vec3<f32>(2.2));
+}
+
+// A cloud point's colour in the view's colour mode. `color` holds sRGB in its low three bytes and,
+// in the top byte, the human flag (bit 7) and the scene stage's confidence (bits 0–6, 0–127).
+fn point_colour(position: vec3<f32>, color: u32) -> vec3<f32> {
+    let mode = u32(globals.viewport.w);
+    if mode == 1u {
+        let z = -(globals.view_from_world * vec4<f32>(position, 1.0)).z;
+        return ramp((z - globals.ramp.x) / max(globals.ramp.y - globals.ramp.x, 1e-3));
+    } else if mode == 2u {
+        let h = dot(position, globals.up.xyz) - globals.up.w;
+        return ramp(h / max(globals.ramp.z, 1e-3));
+    } else if mode == 3u {
+        return select(vec3<f32>(0.55, 0.57, 0.62), vec3<f32>(1.0, 0.35, 0.2), (color >> 31u) == 1u);
+    } else if mode == 4u {
+        return ramp(f32((color >> 24u) & 0x7fu) / 127.0);
+    }
+    return unpack_rgba(color).rgb;
 }

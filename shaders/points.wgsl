@@ -1,8 +1,9 @@
-// Point splats: one screen-aligned quad per point (instanced), a disc of `viewport.z` pixels,
-// depth-tested, so millions of points stay cheap (no geometry shader, no sorting).
+// Point splats, the fallback where compute shaders are missing (`points_raster.wgsl` is the
+// default): one screen-aligned quad per point (instanced), a disc of `viewport.z` pixels,
+// depth-tested (no geometry shader, no sorting).
 struct PointIn {
     @location(0) position: vec3<f32>,
-    // RGB in the low three bytes; the human flag in the top one.
+    // As `point_colour` reads it (common.wgsl).
     @location(1) color: u32,
 };
 
@@ -22,19 +23,7 @@ fn vs_main(@builtin(vertex_index) vi: u32, p: PointIn) -> PointOut {
     let offset = corner * globals.viewport.z / globals.viewport.xy * clip.w;
     out.clip = vec4<f32>(clip.xy + offset, clip.z, clip.w);
     out.corner = corner;
-    let rgba = unpack_rgba(p.color);
-    let mode = u32(globals.viewport.w);
-    if mode == 1u {
-        let z = -(globals.view_from_world * vec4<f32>(p.position, 1.0)).z;
-        out.color = ramp((z - globals.ramp.x) / max(globals.ramp.y - globals.ramp.x, 1e-3));
-    } else if mode == 2u {
-        let h = dot(p.position, globals.up.xyz) - globals.up.w;
-        out.color = ramp(h / max(globals.ramp.z, 1e-3));
-    } else if mode == 3u {
-        out.color = select(vec3<f32>(0.55, 0.57, 0.62), vec3<f32>(1.0, 0.35, 0.2), rgba.a > 0.5);
-    } else {
-        out.color = rgba.rgb;
-    }
+    out.color = point_colour(p.position, p.color);
     return out;
 }
 

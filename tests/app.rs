@@ -80,7 +80,16 @@ fn run_then_edit_lambda_then_rerun_from_calibrate_then_scrub() {
     let data = h.state().data.as_ref().expect("the reconstruction is loaded after the run");
     assert_eq!(data.frame_count, 24);
     assert!(!data.cloud.is_empty() && data.cameras.is_some() && data.tracks.len() == 2 && data.gt.is_some());
+    let (confident, points) = (data.cloud.iter().filter(|p| (p.color >> 24) & 0x7f > 0).count(), data.cloud.len());
     h.snapshot_options("after_run", &snapshot_options());
+    // The scene stage's confidence reaches the viewer (bits 0–6 of the colour's top byte) and
+    // colours the cloud.
+    assert!(confident * 2 > points, "{confident} of {points} points have a confidence");
+    h.state_mut().view.point_color = synchmr::render::PointColor::Confidence;
+    h.run_steps(2);
+    h.snapshot_options("confidence_colour", &snapshot_options());
+    h.state_mut().view.point_color = synchmr::render::PointColor::Rgb;
+    h.run_steps(2);
 
     // λ: calibrate and everything after it go stale, nothing before it.
     h.get_by_role_and_label(Role::Slider, "λ").set_value_accesskit(3.0);

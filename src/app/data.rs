@@ -13,7 +13,7 @@ use crate::body::BodyModel;
 use crate::core::{BodyTrack, Intrinsics, Se3, Sim3};
 use crate::eval::align::{umeyama, Alignment};
 use crate::io::folders::{Reconstruction, Sequence};
-use crate::render::{pack_color, PointVertex};
+use crate::render::{pack_point_color, PointVertex};
 
 /// Why a frame is flagged on the timeline.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -141,7 +141,11 @@ impl SceneData {
                 .points
                 .iter()
                 .enumerate()
-                .map(|(i, p)| PointVertex { position: p.to_array(), color: pack_color(c.rgb.get(i).copied().unwrap_or([200; 3]), c.human.as_ref().and_then(|h| h.get(i)).map_or(0, |&h| if h > 0 { 255 } else { 0 })) })
+                .map(|(i, p)| {
+                    let human = c.human.as_ref().and_then(|h| h.get(i)).is_some_and(|&h| h > 0);
+                    let confidence = c.confidence.as_ref().and_then(|w| w.get(i)).copied().unwrap_or(0.0);
+                    PointVertex { position: p.to_array(), color: pack_point_color(c.rgb.get(i).copied().unwrap_or([200; 3]), human, confidence) }
+                })
                 .collect(),
             Ok(None) => Vec::new(),
             Err(e) => {
@@ -267,7 +271,7 @@ impl SceneData {
                 let p = g.transform_point(k.unproject(glam::DVec2::new(f64::from(x), f64::from(y)), f64::from(d)));
                 let c = if rgb.width == depth.width && rgb.height == depth.height { rgb.data.get(i).copied().unwrap_or([200; 3]) } else { [200; 3] };
                 let human = masks.as_ref().and_then(|m| m.0.data.get(i)).is_some_and(|&v| v > 0);
-                out.push(PointVertex { position: p.as_vec3().to_array(), color: pack_color(c, if human { 255 } else { 0 }) });
+                out.push(PointVertex { position: p.as_vec3().to_array(), color: pack_point_color(c, human, 0.0) });
             }
         }
         crate::render::shuffle_points(&mut out);

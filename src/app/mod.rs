@@ -508,7 +508,9 @@ impl App {
                     for c in crate::render::PointColor::ALL {
                         ui.selectable_value(&mut self.view.point_color, c, c.label());
                     }
-                });
+                })
+                .response
+                .on_hover_text("confidence: the fraction of neighbouring keyframes that see a scene-cloud point at the same depth (blue 0 … red 1); this frame's depth and people's points have none (0)");
                 ui.add(egui::Slider::new(&mut self.view.point_size_px, 1.0..=12.0).text("point size (px)"));
                 ui.add(egui::Slider::new(&mut self.view.moving_point_budget, 50_000..=5_000_000).logarithmic(true).text("points while moving"));
                 ui.checkbox(&mut self.view.show_bodies, "Bodies");
@@ -603,7 +605,7 @@ impl App {
                     if self.view.show_human_points {
                         renderer.set_points(points);
                     } else {
-                        let keep: Vec<_> = points.iter().copied().filter(|p| p.color >> 24 == 0).collect();
+                        let keep: Vec<_> = points.iter().copied().filter(|p| p.color >> 31 == 0).collect();
                         renderer.set_points(&keep);
                     }
                 }

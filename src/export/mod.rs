@@ -238,7 +238,8 @@ impl Scene {
         } else if let Some(c) = scene_cloud {
             // The scene stage's multi-view consistent cloud, its static points only.
             let keep: Vec<usize> = (0..c.points.len()).filter(|&i| c.human.as_ref().is_none_or(|h| h[i] == 0)).collect();
-            PointCloud { points_in_world: keep.iter().map(|&i| c.points[i]).collect(), rgb: keep.iter().map(|&i| c.rgb[i]).collect() }.thinned(opts.max_points)
+            let confidence = c.confidence.as_ref().map(|w| keep.iter().map(|&i| w[i]).collect()).unwrap_or_default();
+            PointCloud { points_in_world: keep.iter().map(|&i| c.points[i]).collect(), rgb: keep.iter().map(|&i| c.rgb[i]).collect(), confidence }.thinned(opts.max_points)
         } else if !recon.has_depth() {
             PointCloud::default()
         } else {

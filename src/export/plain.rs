@@ -13,7 +13,7 @@ pub fn write_ply(scene: &Scene, path: &Path) -> Result<Vec<PathBuf>, ExportError
     if scene.cloud.is_empty() {
         return Err(ExportError::Invalid("the scene has no point cloud (no depth in the source, or --max-points 0)".into()));
     }
-    let cloud = PlyCloud { points: scene.cloud.points_in_world.clone(), rgb: scene.cloud.rgb.clone(), human: None };
+    let cloud = PlyCloud { points: scene.cloud.points_in_world.clone(), rgb: scene.cloud.rgb.clone(), human: None, confidence: None };
     ply::write_ply(path, &cloud, &format!("synchmr {}: {}", env!("CARGO_PKG_VERSION"), scene.description)).map_err(|e| ExportError::Invalid(e.to_string()))?;
     Ok(vec![path.to_owned()])
 }

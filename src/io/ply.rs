@@ -1,5 +1,6 @@
 //! Point clouds as binary little-endian PLY: `x y z` float32, `red green blue` uint8 and, when
-//! given, a `human` uint8 flag (the paper's human-mask channel of P^wm). The reader takes exactly
+//! given, a `human` uint8 flag (the paper's human-mask channel of P^wm) and a `confidence`
+//! float32 (the scene stage's multi-view agreement, 0–1). The reader takes exactly
 //! what the writer writes (any order of those properties, nothing else) and names the file and the
 //! problem otherwise.
 
@@ -25,6 +26,7 @@ pub struct PlyCloud {
     pub points: Vec<Vec3>,
     pub rgb: Vec<[u8; 3]>,
     pub human: Option<Vec<u8>>,
+    pub confidence: Option<Vec<f32>>,
 }
 
 pub fn write_ply(path: &Path, cloud: &PlyCloud, comment: &str) -> Result<(), PlyError> {
@@ -33,8 +35,11 @@ pub fn write_ply(path: &Path, cloud: &PlyCloud, comment: &str) -> Result<(), Ply
     if cloud.human.is_some() {
         header.push_str("property uchar human\n");
     }
+    if cloud.confidence.is_some() {
+        header.push_str("property float confidence\n");
+    }
     header.push_str("end_header\n");
-    let stride = if cloud.human.is_some() { 16 } else { 15 };
+    let stride = 15 + usize::from(cloud.human.is_some()) + 4 * usize::from(cloud.confidence.is_some());
     let mut bytes = Vec::with_capacity(header.len() + n * stride);
     bytes.extend_from_slice(header.as_bytes());
     for i in 0..n {
@@ -44,6 +49,9 @@ pub fn write_ply(path: &Path, cloud: &PlyCloud, comment: &str) -> Result<(), Ply
         bytes.extend_from_slice(&cloud.rgb.get(i).copied().unwrap_or([128; 3]));
         if let Some(h) = &cloud.human {
             bytes.push(h.get(i).copied().unwrap_or(0));
+        }
+        if let Some(w) = &cloud.confidence {
+            bytes.extend_from_slice(&w.get(i).copied().unwrap_or(0.0).to_le_bytes());
         }
     }
     atomic::write_bytes(path, &bytes).map_err(|source| PlyError::Write { path: path.into(), source })
@@ -67,7 +75,7 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
             ["format", f, ..] => return Err(bad(format!("format `{f}` is not supported (binary_little_endian 1.0 only)"))),
             ["element", "vertex", c] => n = Some(c.parse::<usize>().map_err(|_| bad(format!("bad vertex count `{c}`")))?),
             ["element", e, ..] => return Err(bad(format!("element `{e}` is not supported (a point cloud has vertices only)"))),
-            ["property", "float", name] if ["x", "y", "z"].contains(name) => props.push(((*name).into(), 4)),
+            ["property", "float", name] if ["x", "y", "z", "confidence"].contains(name) => props.push(((*name).into(), 4)),
             ["property", "uchar", name] if ["red", "green", "blue", "human"].contains(name) => props.push(((*name).into(), 1)),
             ["property", t, name] => return Err(bad(format!("property `{t} {name}` is not supported"))),
             _ => return Err(bad(format!("unexpected header line `{line}`"))),
@@ -84,10 +92,10 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
     if body.len() != n * stride {
         return Err(bad(format!("{} bytes of vertex data for {n} vertices of {stride} bytes: truncated or padded", body.len())));
     }
-    let has_human = props.iter().any(|p| p.0 == "human");
-    let mut cloud = PlyCloud { points: Vec::with_capacity(n), rgb: Vec::with_capacity(n), human: has_human.then(|| Vec::with_capacity(n)) };
+    let has = |name: &str| props.iter().any(|p| p.0 == name);
+    let mut cloud = PlyCloud { points: Vec::with_capacity(n), rgb: Vec::with_capacity(n), human: has("human").then(|| Vec::with_capacity(n)), confidence: has("confidence").then(|| Vec::with_capacity(n)) };
     for rec in body.chunks_exact(stride) {
-        let (mut p, mut c, mut h, mut off) = ([0f32; 3], [128u8; 3], 0u8, 0);
+        let (mut p, mut c, mut h, mut w, mut off) = ([0f32; 3], [128u8; 3], 0u8, 0f32, 0);
         for (name, size) in &props {
             let v = &rec[off..off + size];
             match name.as_str() {
@@ -98,6 +106,7 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
                 "red" => c[0] = v[0],
                 "green" => c[1] = v[0],
                 "blue" => c[2] = v[0],
+                "confidence" => w = f32::from_le_bytes([v[0], v[1], v[2], v[3]]),
                 _ => h = v[0],
             }
             off += size;
@@ -109,6 +118,12 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
         cloud.rgb.push(c);
         if let Some(hs) = cloud.human.as_mut() {
             hs.push(h);
+        }
+        if let Some(ws) = cloud.confidence.as_mut() {
+            if !w.is_finite() {
+                return Err(bad(format!("vertex {}'s confidence is not finite", cloud.points.len())));
+            }
+            ws.push(w);
         }
     }
     Ok(cloud)
@@ -122,9 +137,13 @@ mod tests {
     fn round_trip_and_bad_files() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("c.ply");
-        let cloud = PlyCloud { points: vec![Vec3::new(1.0, -2.0, 3.5), Vec3::ZERO], rgb: vec![[1, 2, 3], [250, 0, 9]], human: Some(vec![0, 1]) };
+        let cloud = PlyCloud { points: vec![Vec3::new(1.0, -2.0, 3.5), Vec3::ZERO], rgb: vec![[1, 2, 3], [250, 0, 9]], human: Some(vec![0, 1]), confidence: None };
         write_ply(&p, &cloud, "test").unwrap();
         assert_eq!(read_ply(&p).unwrap(), cloud);
+        let with_confidence = PlyCloud { confidence: Some(vec![0.25, 1.0]), ..cloud.clone() };
+        write_ply(&p, &with_confidence, "test").unwrap();
+        assert_eq!(read_ply(&p).unwrap(), with_confidence);
+        write_ply(&p, &cloud, "test").unwrap();
         let bytes = std::fs::read(&p).unwrap();
         std::fs::write(&p, &bytes[..bytes.len() - 3]).unwrap();
         assert!(read_ply(&p).unwrap_err().to_string().contains("c.ply: 29 bytes of vertex data for 2 vertices of 16 bytes"));

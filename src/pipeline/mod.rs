@@ -71,7 +71,8 @@ impl StageId {
             // 2: the depth measurement re-fitted to the BA's depths (slam.depth_refit).
             StageId::Slam => 2,
             // 2: depth brought to the BA by a ratio field instead of one median ratio.
-            StageId::Scene => 2,
+            // 3: a per-point confidence in cloud.ply.
+            StageId::Scene => 3,
             // 2: scene terms, pose prior, the onnx backend.
             StageId::Refine => 2,
             _ => 1,

@@ -638,7 +638,8 @@ pub fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stag
 /// The scene's cloud: each keyframe's calibrated depth brought to the BA's depths by a smooth ratio
 /// field (`scene::rescale_to_ba`: the BA gives the scale and the low frequencies, D^m the detail),
 /// lifted with the SLAM poses, kept where a neighbouring keyframe agrees, voxel-averaged. Writes
-/// `cloud.ply` (x y z, rgb, human flag; static points first).
+/// `cloud.ply` (x y z, rgb, human flag, confidence; static points first, people's with confidence
+/// 0: they are not checked).
 pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     use crate::io::ply::{write_ply, PlyCloud};
     use crate::scene::{consistent_cloud, FrameView};
@@ -675,7 +676,11 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     let cloud = consistent_cloud(&info.intrinsics, &views, &ctx.config.scene);
     ctx.progress.check()?;
     let (ns, nh) = (cloud.static_points.len(), cloud.human_points.len());
-    let mut out = PlyCloud { points: cloud.static_points.points_in_world, rgb: cloud.static_points.rgb, human: Some(vec![0; ns]) };
+    let mut sorted = cloud.static_points.confidence.clone();
+    sorted.sort_by(f32::total_cmp);
+    let confidence_median = sorted.get(sorted.len() / 2).copied();
+    let confidence: Vec<f32> = cloud.static_points.confidence.iter().copied().chain(std::iter::repeat_n(0.0, nh)).collect();
+    let mut out = PlyCloud { points: cloud.static_points.points_in_world, rgb: cloud.static_points.rgb, human: Some(vec![0; ns]), confidence: Some(confidence) };
     out.points.extend(cloud.human_points.points_in_world);
     out.rgb.extend(cloud.human_points.rgb);
     if let Some(h) = out.human.as_mut() {
@@ -686,6 +691,7 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     Ok(serde_json::json!({
         "keyframes": frames.len(), "static_points": ns, "human_points": nh,
         "consistent_fraction": cloud.kept as f64 / cloud.lifted.max(1) as f64,
+        "confidence_median": confidence_median,
         "depth": if calibrated { "calibrated, brought to the BA" } else { "the BA's, upsampled (no calibrated depth)" },
         "depth_to_slam_scale_median": if calibrated { ratios_used.get(ratios_used.len() / 2).copied() } else { None },
     }))

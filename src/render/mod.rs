@@ -78,6 +78,13 @@ pub fn pack_color(rgb: [u8; 3], flag: u8) -> u32 {
     u32::from_le_bytes([rgb[0], rgb[1], rgb[2], flag])
 }
 
+/// A cloud point's colour: sRGB, the human flag (bit 7 of the top byte) and a confidence in
+/// [0, 1] (bits 0–6), as `point_colour` in `shaders/common.wgsl` reads them.
+pub fn pack_point_color(rgb: [u8; 3], human: bool, confidence: f32) -> u32 {
+    let c = (confidence.clamp(0.0, 1.0) * 127.0).round() as u8;
+    pack_color(rgb, if human { 0x80 | c } else { c })
+}
+
 /// How the cloud's points are coloured.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -90,10 +97,12 @@ pub enum PointColor {
     Height,
     /// Points the scene stage marked as on a person.
     Human,
+    /// The scene stage's confidence in the point (how many keyframes agree on its depth).
+    Confidence,
 }
 
 impl PointColor {
-    pub const ALL: [PointColor; 4] = [PointColor::Rgb, PointColor::Depth, PointColor::Height, PointColor::Human];
+    pub const ALL: [PointColor; 5] = [PointColor::Rgb, PointColor::Depth, PointColor::Height, PointColor::Human, PointColor::Confidence];
 
     pub fn label(self) -> &'static str {
         match self {
@@ -101,6 +110,7 @@ impl PointColor {
             PointColor::Depth => "depth",
             PointColor::Height => "height",
             PointColor::Human => "human flag",
+            PointColor::Confidence => "confidence",
         }
     }
 
@@ -110,6 +120,7 @@ impl PointColor {
             PointColor::Depth => 1.0,
             PointColor::Height => 2.0,
             PointColor::Human => 3.0,
+            PointColor::Confidence => 4.0,
         }
     }
 }
@@ -182,6 +193,103 @@ impl Stream {
     }
 }
 
+/// The compute point rasteriser (`shaders/points_raster.wgsl`, `points_resolve.wgsl`) and the
+/// per-pixel buffer it draws into.
+struct Raster {
+    depth: wgpu::ComputePipeline,
+    colour: wgpu::ComputePipeline,
+    resolve: wgpu::RenderPipeline,
+    points_layout: wgpu::BindGroupLayout,
+    resolve_layout: wgpu::BindGroupLayout,
+    /// Depth keys then colours, 2 × width × height u32, and the size it is for.
+    buffer: Option<(wgpu::Buffer, [u32; 2])>,
+    /// The most points one bind group may hold (the storage binding limit, aligned).
+    chunk: u64,
+    max_groups: u32,
+}
+
+const RASTER_WORKGROUP: u32 = 256;
+
+fn storage_entry(binding: u32, visibility: wgpu::ShaderStages, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry { binding, visibility, ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Storage { read_only }, has_dynamic_offset: false, min_binding_size: None }, count: None }
+}
+
+impl Raster {
+    /// The compute path where the device has compute shaders with storage buffers, else none (the
+    /// instanced quads draw the points).
+    fn new(device: &wgpu::Device, globals_layout: &wgpu::BindGroupLayout) -> Option<Self> {
+        let limits = device.limits();
+        if limits.max_compute_workgroup_size_x < RASTER_WORKGROUP || limits.max_compute_invocations_per_workgroup < RASTER_WORKGROUP || limits.max_storage_buffers_per_shader_stage < 2 || limits.max_compute_workgroups_per_dimension == 0 {
+            return None;
+        }
+        let points_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("raster points"),
+            entries: &[storage_entry(0, wgpu::ShaderStages::COMPUTE, true), storage_entry(1, wgpu::ShaderStages::COMPUTE, false)],
+        });
+        let resolve_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("raster resolve"), entries: &[storage_entry(0, wgpu::ShaderStages::FRAGMENT, true)] });
+        let compute_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("raster"), bind_group_layouts: &[Some(globals_layout), Some(&points_layout)], immediate_size: 0 });
+        let resolve_pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("raster resolve"), bind_group_layouts: &[Some(globals_layout), Some(&resolve_layout)], immediate_size: 0 });
+        let module = shader(device, "points raster", include_str!("../../shaders/points_raster.wgsl"));
+        let compute = |entry: &str| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor { label: Some(entry), layout: Some(&compute_layout), module: &module, entry_point: Some(entry), compilation_options: Default::default(), cache: None })
+        };
+        let resolve_module = shader(device, "points resolve", include_str!("../../shaders/points_resolve.wgsl"));
+        let resolve = pipeline(device, PipelineSpec { name: "points resolve", module: &resolve_module, layout: &resolve_pipeline_layout, buffers: &[], topology: wgpu::PrimitiveTopology::TriangleList, blend: None });
+        let align = u64::from(limits.min_storage_buffer_offset_alignment.max(16));
+        let bytes = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let chunk = (bytes / align * align / std::mem::size_of::<PointVertex>() as u64).max(1);
+        Some(Self { depth: compute("depth"), colour: compute("colour"), resolve, points_layout, resolve_layout, buffer: None, chunk, max_groups: limits.max_compute_workgroups_per_dimension })
+    }
+
+    fn ensure_buffer(&mut self, device: &wgpu::Device, size: [u32; 2]) -> &wgpu::Buffer {
+        if self.buffer.as_ref().is_none_or(|(_, s)| *s != size) {
+            let bytes = 2 * u64::from(size[0]) * u64::from(size[1]) * 4;
+            let buffer = device.create_buffer(&wgpu::BufferDescriptor { label: Some("point raster"), size: bytes, usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+            self.buffer = Some((buffer, size));
+        }
+        match &self.buffer {
+            Some((b, _)) => b,
+            None => unreachable!("made above"),
+        }
+    }
+
+    /// Records the two compute passes over the first `count` points of `points`, and returns the
+    /// bind group the resolve draw reads.
+    fn rasterise(&mut self, device: &wgpu::Device, encoder: &mut wgpu::CommandEncoder, globals: &wgpu::BindGroup, points: &wgpu::Buffer, count: u64, size: [u32; 2]) -> wgpu::BindGroup {
+        let stride = std::mem::size_of::<PointVertex>() as u64;
+        let (chunk, max_groups) = (self.chunk, self.max_groups);
+        let raster = self.ensure_buffer(device, size).clone();
+        // Only the depth keys need clearing: a colour is read where a key was written this frame.
+        encoder.clear_buffer(&raster, 0, Some(u64::from(size[0]) * u64::from(size[1]) * 4));
+        let groups: Vec<(wgpu::BindGroup, [u32; 2])> = (0..count.div_ceil(chunk))
+            .map(|c| {
+                let n = chunk.min(count - c * chunk);
+                let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("raster points"),
+                    layout: &self.points_layout,
+                    entries: &[
+                        wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: points, offset: c * chunk * stride, size: wgpu::BufferSize::new(n * stride) }) },
+                        wgpu::BindGroupEntry { binding: 1, resource: raster.as_entire_binding() },
+                    ],
+                });
+                let workgroups = n.div_ceil(u64::from(RASTER_WORKGROUP)).max(1) as u32;
+                let x = workgroups.min(max_groups);
+                (group, [x, workgroups.div_ceil(x)])
+            })
+            .collect();
+        for pipeline in [&self.depth, &self.colour] {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("point raster"), timestamp_writes: None });
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(0, globals, &[]);
+            for (group, [x, y]) in &groups {
+                pass.set_bind_group(1, group, &[]);
+                pass.dispatch_workgroups(*x, *y, 1);
+            }
+        }
+        device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("raster resolve"), layout: &self.resolve_layout, entries: &[wgpu::BindGroupEntry { binding: 0, resource: raster.as_entire_binding() }] })
+    }
+}
+
 /// The renderer: pipelines, the scene's buffers and the targets it draws into.
 pub struct Renderer {
     device: wgpu::Device,
@@ -189,6 +297,9 @@ pub struct Renderer {
     globals: wgpu::Buffer,
     globals_group: wgpu::BindGroup,
     points_pipeline: wgpu::RenderPipeline,
+    raster: Option<Raster>,
+    /// Points by the compute rasteriser (when the device has one) rather than instanced quads.
+    compute_points: bool,
     mesh_pipeline: wgpu::RenderPipeline,
     lines_pipeline: wgpu::RenderPipeline,
     image_pipeline: wgpu::RenderPipeline,
@@ -255,7 +366,7 @@ impl Renderer {
             label: Some("globals"),
             entries: &[wgpu::BindGroupLayoutEntry {
                 binding: 0,
-                visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+                visibility: wgpu::ShaderStages::VERTEX_FRAGMENT | wgpu::ShaderStages::COMPUTE,
                 ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
                 count: None,
             }],
@@ -332,6 +443,7 @@ impl Renderer {
                 blend: None,
             },
         );
+        let raster = Raster::new(device, &globals_layout);
         let sampler = device.create_sampler(&wgpu::SamplerDescriptor { label: Some("frame"), mag_filter: wgpu::FilterMode::Linear, min_filter: wgpu::FilterMode::Linear, ..Default::default() });
         Self {
             device: device.clone(),
@@ -339,12 +451,14 @@ impl Renderer {
             globals,
             globals_group,
             points_pipeline,
+            compute_points: raster.is_some(),
+            raster,
             mesh_pipeline,
             lines_pipeline,
             image_pipeline,
             image_layout,
             sampler,
-            points: Stream::new("points", wgpu::BufferUsages::VERTEX),
+            points: Stream::new("points", wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::STORAGE),
             mesh_vertices: Stream::new("mesh vertices", wgpu::BufferUsages::VERTEX),
             mesh_indices: Stream::new("mesh indices", wgpu::BufferUsages::INDEX),
             lines: Stream::new("lines", wgpu::BufferUsages::VERTEX),
@@ -377,6 +491,21 @@ impl Renderer {
 
     pub fn device(&self) -> &wgpu::Device {
         &self.device
+    }
+
+    /// How the points are drawn: "compute" (the default where the device can) or "quads".
+    pub fn point_raster(&self) -> &'static str {
+        if self.compute_points {
+            "compute"
+        } else {
+            "quads"
+        }
+    }
+
+    /// Draws the points with the compute rasteriser when `on` and the device has one, else as
+    /// instanced quads (benchmarks compare the two).
+    pub fn set_compute_points(&mut self, on: bool) {
+        self.compute_points = on && self.raster.is_some();
     }
 
     pub fn set_points(&mut self, points: &[PointVertex]) {
@@ -483,6 +612,11 @@ impl Renderer {
         };
         self.queue.write_buffer(&self.globals, 0, bytemuck::bytes_of(&g));
         let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("viewport") });
+        let n_points = if view.point_budget > 0 { view.point_budget.min(self.points.count) } else { self.points.count };
+        let rasterised = match (&mut self.raster, self.points.live()) {
+            (Some(raster), Some(points)) if self.compute_points => Some(raster.rasterise(&self.device, &mut encoder, &self.globals_group, points, u64::from(n_points), size)),
+            _ => None,
+        };
         if let Some(t) = &self.targets {
             let [r, gr, b] = view.background.map(f64::from);
             let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
@@ -509,11 +643,18 @@ impl Renderer {
                 pass.set_index_buffer(ib.slice(..), wgpu::IndexFormat::Uint32);
                 pass.draw_indexed(0..self.mesh_indices.count, 0, 0..1);
             }
-            if let Some(b) = self.points.live() {
-                pass.set_pipeline(&self.points_pipeline);
-                pass.set_vertex_buffer(0, b.slice(..));
-                let n = if view.point_budget > 0 { view.point_budget.min(self.points.count) } else { self.points.count };
-                pass.draw(0..6, 0..n);
+            match (&rasterised, &self.raster, self.points.live()) {
+                (Some(group), Some(raster), _) => {
+                    pass.set_pipeline(&raster.resolve);
+                    pass.set_bind_group(1, group, &[]);
+                    pass.draw(0..3, 0..1);
+                }
+                (None, _, Some(b)) => {
+                    pass.set_pipeline(&self.points_pipeline);
+                    pass.set_vertex_buffer(0, b.slice(..));
+                    pass.draw(0..6, 0..n_points);
+                }
+                _ => {}
             }
             if let (Some(b), Some((group, _, _))) = (self.image_quad.live(), &self.image_group) {
                 pass.set_pipeline(&self.image_pipeline);

@@ -17,6 +17,9 @@ use crate::core::{DepthMap, InstanceMask, Intrinsics, RgbImage, Se3};
 pub struct PointCloud {
     pub points_in_world: Vec<Vec3>,
     pub rgb: Vec<[u8; 3]>,
+    /// Per point, the fraction of the neighbouring keyframes that see it at the same depth (the
+    /// scene stage's multi-view consistency); empty where not measured (`fuse`, people).
+    pub confidence: Vec<f32>,
 }
 
 impl PointCloud {
@@ -37,6 +40,9 @@ impl PointCloud {
         let keep: Vec<usize> = (0..max).map(|i| i * n / max).collect();
         self.points_in_world = keep.iter().map(|&i| self.points_in_world[i]).collect();
         self.rgb = keep.iter().map(|&i| self.rgb[i]).collect();
+        if !self.confidence.is_empty() {
+            self.confidence = keep.iter().map(|&i| self.confidence.get(i).copied().unwrap_or(0.0)).collect();
+        }
         self
     }
 }
@@ -87,7 +93,7 @@ pub fn fuse<'a>(intrinsics: &Intrinsics, frames: impl IntoIterator<Item = FrameV
             }
         }
     }
-    voxel_average(&points, &colours, params.voxel_m)
+    voxel_average(&points, &colours, None, params.voxel_m)
 }
 
 /// `[scene]` parameters.
@@ -98,7 +104,8 @@ pub struct SceneParams {
     pub pixel_stride: u32,
     /// Edge of the averaging voxel of the fused cloud, metres.
     pub voxel_m: f64,
-    /// A point is kept when a neighbouring keyframe's depth agrees within this fraction.
+    /// A point is kept when a neighbouring keyframe's depth agrees within this fraction; its
+    /// confidence is the fraction of the neighbours seeing it that agree.
     pub consistency: f64,
     /// Keyframes on each side checked for consistency.
     pub neighbours: usize,
@@ -128,31 +135,36 @@ impl SceneParams {
     }
 }
 
-/// Averages points per voxel (edge `voxel_m`; 0 keeps them all), in first-seen order.
-pub fn voxel_average(points: &[DVec3], rgb: &[[u8; 3]], voxel_m: f64) -> PointCloud {
+/// Averages points (their colours and, when given, confidences) per voxel (edge `voxel_m`; 0
+/// keeps them all), in first-seen order.
+pub fn voxel_average(points: &[DVec3], rgb: &[[u8; 3]], confidence: Option<&[f32]>, voxel_m: f64) -> PointCloud {
     if voxel_m <= 0.0 {
-        return PointCloud { points_in_world: points.iter().map(|p| p.as_vec3()).collect(), rgb: rgb.to_vec() };
+        return PointCloud { points_in_world: points.iter().map(|p| p.as_vec3()).collect(), rgb: rgb.to_vec(), confidence: confidence.map(<[f32]>::to_vec).unwrap_or_default() };
     }
-    let mut voxels: HashMap<[i64; 3], (DVec3, [u32; 3], u32)> = HashMap::new();
+    let mut voxels: HashMap<[i64; 3], (DVec3, [u32; 3], f64, u32)> = HashMap::new();
     let mut order: Vec<[i64; 3]> = Vec::new();
-    for (p, c) in points.iter().zip(rgb) {
+    for (i, (p, c)) in points.iter().zip(rgb).enumerate() {
         let q = (*p / voxel_m).floor();
         let key = [q.x as i64, q.y as i64, q.z as i64];
         let e = voxels.entry(key).or_insert_with(|| {
             order.push(key);
-            (DVec3::ZERO, [0; 3], 0)
+            (DVec3::ZERO, [0; 3], 0.0, 0)
         });
         e.0 += *p;
         for (sum, v) in e.1.iter_mut().zip(c) {
             *sum += *v as u32;
         }
-        e.2 += 1;
+        e.2 += confidence.and_then(|w| w.get(i)).map_or(0.0, |&w| f64::from(w));
+        e.3 += 1;
     }
-    let mut cloud = PointCloud { points_in_world: Vec::with_capacity(order.len()), rgb: Vec::with_capacity(order.len()) };
+    let mut cloud = PointCloud { points_in_world: Vec::with_capacity(order.len()), rgb: Vec::with_capacity(order.len()), confidence: Vec::new() };
     for key in order {
-        if let Some((sum, rgb, n)) = voxels.get(&key) {
+        if let Some((sum, rgb, w, n)) = voxels.get(&key) {
             cloud.points_in_world.push((*sum / *n as f64).as_vec3());
             cloud.rgb.push(rgb.map(|c| ((c + n / 2) / n) as u8));
+            if confidence.is_some() {
+                cloud.confidence.push((*w / f64::from(*n)) as f32);
+            }
         }
     }
     cloud
@@ -174,8 +186,9 @@ pub struct SceneCloud {
 pub fn consistent_cloud(k: &Intrinsics, views: &[FrameView<'_>], params: &SceneParams) -> SceneCloud {
     use rayon::prelude::*;
     let stride = params.pixel_stride.max(1) as usize;
-    // Per keyframe: kept static points and colours, people's points and colours, static samples.
-    type Lifted = (Vec<DVec3>, Vec<[u8; 3]>, Vec<DVec3>, Vec<[u8; 3]>, usize);
+    // Per keyframe: kept static points, colours and confidences, people's points and colours,
+    // static samples.
+    type Lifted = (Vec<DVec3>, Vec<[u8; 3]>, Vec<f32>, Vec<DVec3>, Vec<[u8; 3]>, usize);
     let per_view: Vec<Lifted> = (0..views.len())
         .into_par_iter()
         .map(|i| {
@@ -183,7 +196,7 @@ pub fn consistent_cloud(k: &Intrinsics, views: &[FrameView<'_>], params: &SceneP
             let lo = i.saturating_sub(params.neighbours);
             let hi = (i + params.neighbours + 1).min(views.len());
             let others: Vec<(Se3, &FrameView<'_>)> = (lo..hi).filter(|&j| j != i).map(|j| (views[j].world_from_cam.inverse(), &views[j])).collect();
-            let (mut sp, mut sc, mut hp, mut hc, mut lifted) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), 0);
+            let (mut sp, mut sc, mut sw, mut hp, mut hc, mut lifted) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), 0);
             for y in (0..v.depth.height).step_by(stride) {
                 for x in (0..v.depth.width).step_by(stride) {
                     let Some(&d) = v.depth.get(x, y) else { continue };
@@ -198,41 +211,46 @@ pub fn consistent_cloud(k: &Intrinsics, views: &[FrameView<'_>], params: &SceneP
                         continue;
                     }
                     lifted += 1;
-                    let seen_same = others.iter().any(|(cam_from_world, o)| {
+                    // Of the neighbours that see the point on their static background, how many
+                    // measure the same depth.
+                    let (mut seen, mut same) = (0u32, 0u32);
+                    for (cam_from_world, o) in &others {
                         let pc = cam_from_world.transform_point(pw);
-                        let Some(q) = k.project(pc) else { return false };
+                        let Some(q) = k.project(pc) else { continue };
                         let (u, w) = (q.x.round(), q.y.round());
-                        if u < 0.0 || w < 0.0 {
-                            return false;
+                        if u < 0.0 || w < 0.0 || o.people.and_then(|m| m.0.get(u as u32, w as u32)).is_some_and(|&id| id != 0) {
+                            continue;
                         }
-                        let (u, w) = (u as u32, w as u32);
-                        if o.people.and_then(|m| m.0.get(u, w)).is_some_and(|&id| id != 0) {
-                            return false;
+                        let Some(&dj) = o.depth.get(u as u32, w as u32).filter(|d| d.is_finite() && **d > 0.0) else { continue };
+                        seen += 1;
+                        if ((pc.z - f64::from(dj)).abs() / f64::from(dj)) < params.consistency {
+                            same += 1;
                         }
-                        o.depth.get(u, w).is_some_and(|&dj| dj.is_finite() && dj > 0.0 && ((pc.z - dj as f64).abs() / dj as f64) < params.consistency)
-                    });
-                    if seen_same {
+                    }
+                    if same > 0 {
                         sp.push(pw);
                         sc.push(c);
+                        sw.push(same as f32 / seen as f32);
                     }
                 }
             }
-            (sp, sc, hp, hc, lifted)
+            (sp, sc, sw, hp, hc, lifted)
         })
         .collect();
-    let (mut sp, mut sc, mut lifted): (Vec<DVec3>, Vec<[u8; 3]>, usize) = (Vec::new(), Vec::new(), 0);
+    let (mut sp, mut sc, mut sw, mut lifted): (Vec<DVec3>, Vec<[u8; 3]>, Vec<f32>, usize) = (Vec::new(), Vec::new(), Vec::new(), 0);
     let mut humans = PointCloud::default();
-    for (a, b, c, d, n) in per_view {
+    for (a, b, w, c, d, n) in per_view {
         sp.extend(a);
         sc.extend(b);
+        sw.extend(w);
         lifted += n;
         // People move: averaging them across keyframes would smear them, so per keyframe.
-        let h = voxel_average(&c, &d, params.voxel_m);
+        let h = voxel_average(&c, &d, None, params.voxel_m);
         humans.points_in_world.extend(h.points_in_world);
         humans.rgb.extend(h.rgb);
     }
     let kept = sp.len();
-    SceneCloud { static_points: voxel_average(&sp, &sc, params.voxel_m), human_points: humans, lifted, kept }
+    SceneCloud { static_points: voxel_average(&sp, &sc, Some(&sw), params.voxel_m), human_points: humans, lifted, kept }
 }
 
 /// Brings a keyframe's calibrated depth D^m to the bundle adjustment's depths, "upsampling the BA
@@ -333,5 +351,30 @@ mod tests {
         let one = fuse(&k, [FrameView { depth: &depth, rgb: &rgb, people: Some(&people), world_from_cam: a }], &params);
         assert!(cloud.len() < one.len() * 3 / 2, "{} vs {}", cloud.len(), one.len());
         assert_eq!(cloud.clone().thinned(10).len(), 10);
+    }
+
+    #[test]
+    fn confidence_is_the_fraction_of_neighbours_that_agree() {
+        let k = Intrinsics::default_for(40, 30);
+        let (right, wrong) = (Grid::new(40, 30, 2.0f32), Grid::new(40, 30, 2.4f32));
+        let rgb = Grid::new(40, 30, [90u8, 90, 90]);
+        let at = |x: f64| Se3::new(glam::DQuat::IDENTITY, DVec3::new(x, 0.0, 0.0));
+        let params = SceneParams { pixel_stride: 1, voxel_m: 0.0, ..Default::default() };
+        let all_right = [0.0, 0.05, 0.1].map(|x| FrameView { depth: &right, rgb: &rgb, people: None, world_from_cam: at(x) });
+        let cloud = consistent_cloud(&k, &all_right, &params);
+        assert_eq!(cloud.static_points.confidence.len(), cloud.static_points.len());
+        assert!(cloud.static_points.confidence.iter().all(|&w| w == 1.0));
+        // The third keyframe's depth is 20 % off: it contradicts the other two, they outvote it.
+        let mut views = all_right;
+        views[2].depth = &wrong;
+        let cloud = consistent_cloud(&k, &views, &params);
+        let c = &cloud.static_points;
+        assert!(c.points_in_world.iter().all(|p| (p.z - 2.0).abs() < 1e-3), "a point of the wrong depth was kept");
+        let mut w = c.confidence.clone();
+        w.sort_by(f32::total_cmp);
+        assert_eq!(w[w.len() / 2], 0.5, "each kept point has one neighbour for it and one against");
+        // Averaged per voxel, confidence stays a fraction.
+        let fused = voxel_average(&c.points_in_world.iter().map(|p| p.as_dvec3()).collect::<Vec<_>>(), &c.rgb, Some(&c.confidence), 0.1);
+        assert!(fused.confidence.iter().all(|w| (0.0..=1.0).contains(w)) && fused.confidence.len() == fused.len());
     }
 }
