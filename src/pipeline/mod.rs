@@ -69,7 +69,8 @@ impl StageId {
     pub fn version(self) -> u32 {
         match self {
             // 2: the depth measurement re-fitted to the BA's depths (slam.depth_refit).
-            StageId::Slam => 2,
+            // 3: per-keyframe scales of the measurement solved in the BA (slam.keyframe_scale).
+            StageId::Slam => 3,
             // 2: depth brought to the BA by a ratio field instead of one median ratio.
             // 3: a per-point confidence in cloud.ply.
             StageId::Scene => 3,

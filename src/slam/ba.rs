@@ -4,11 +4,15 @@
 //!   E = Σ_(i,j) Σ_p w'_ij(p) ρ(‖p*_ij − Π(T_j T_i⁻¹ ∘ Π⁻¹(p, 1/d_i(p)))‖²) + Σ_i Σ_p α² (d_i(p) − 1/D^m_i(p))²
 //!
 //! with w' = (1 − [M_i, M_j]) ⊙ w (human pixels carry no weight, decided by the caller), ρ Huber,
-//! and the second term the RGB-D mode's depth measurement fed the calibrated depth D^m. Gauss–
-//! Newton: the depths are block-diagonal, so each host keyframe's depths are eliminated with the
-//! Schur complement onto the poses they touch, the reduced camera system is solved with faer's
-//! Cholesky, and the depths are back-substituted. Poses are `cam_from_world` T_i, updated on the
-//! left: T ← exp(ξ) T, ξ = (ρ, ω).
+//! and the second term the RGB-D mode's depth measurement fed the calibrated depth D^m. With
+//! `keyframe_scale` the measurement of each keyframe i > 0 is e^σ_i / D^m_i, σ_i solved jointly:
+//! monocular depth flickers in scale from frame to frame, and a fixed measurement would pin the
+//! keyframes' relative scales — which the flow observes only weakly — to that flicker; keyframe 0's
+//! measurement keeps the metric scale (the caller may re-centre the σ afterwards). Gauss–Newton:
+//! the depths are block-diagonal, so each host keyframe's depths are eliminated with the Schur
+//! complement onto the poses (and the σ) they touch, the reduced camera system is solved with
+//! faer's Cholesky, and the depths are back-substituted. Poses are `cam_from_world` T_i, updated
+//! on the left: T ← exp(ξ) T, ξ = (ρ, ω).
 
 use faer::linalg::solvers::Solve;
 use glam::{DVec2, DVec3};
@@ -70,6 +74,9 @@ pub struct BaParams {
     pub huber_px: f64,
     /// α: weight of the depth measurement, pixels per (1/m) of inverse-depth error.
     pub depth_weight: f64,
+    /// Solve a scale e^σ of each keyframe's depth measurement (keyframe 0's fixed); the solved
+    /// scales are folded into `KeyframeState::prior` at the end.
+    pub keyframe_scale: bool,
 }
 
 /// SE(3) adjoint for twists ordered (ρ, ω): [[R, [t]× R], [0, R]].
@@ -128,17 +135,19 @@ pub fn project(k: &Intrinsics, t_ji: &Se3, adj_ji: &[[f64; 6]; 6], p: DVec2, d: 
 struct HostSystem {
     /// Keyframes whose poses these rows touch; slot 0 is the host.
     slots: Vec<usize>,
-    /// Reduced (6·slots)² block and right-hand side.
+    /// Whether the last variable is the host's measurement scale σ (after the 6·slots pose ones).
+    scale: bool,
+    /// Reduced (6·slots + scale)² block and right-hand side.
     s: Vec<f64>,
     b: Vec<f64>,
-    /// Kept for back-substitution: per grid pixel Hdd, bd and the coupling C (6·slots).
+    /// Kept for back-substitution: per grid pixel Hdd, bd and the coupling C (6·slots + scale).
     hdd: Vec<f64>,
     bd: Vec<f64>,
     c: Vec<f64>,
     cost: f64,
 }
 
-fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[&Edge], host: usize, depth_free: bool, params: &BaParams) -> HostSystem {
+fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[&Edge], host: usize, depth_free: bool, log_scale: Option<f64>, params: &BaParams) -> HostSystem {
     let mut slots = vec![host];
     for e in edges {
         if !slots.contains(&e.j) {
@@ -146,7 +155,8 @@ fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[
         }
     }
     let ns = slots.len();
-    let dim = 6 * ns;
+    let scale = depth_free && log_scale.is_some() && params.depth_weight > 0.0;
+    let dim = 6 * ns + usize::from(scale);
     let g = grid.len();
     let mut h = vec![0.0; dim * dim];
     let mut b = vec![0.0; dim];
@@ -204,13 +214,22 @@ fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[
     }
     if depth_free {
         let a2 = params.depth_weight * params.depth_weight;
+        let factor = log_scale.unwrap_or(0.0).exp();
+        let sv = dim - 1;
         for px in 0..g {
-            let prior = kf.prior[px];
+            let prior = kf.prior[px] * factor;
             if a2 > 0.0 && prior.is_finite() {
                 let r = prior - kf.inv_depth[px];
                 hdd[px] += a2;
                 bd[px] += a2 * r;
                 cost += 0.5 * a2 * r * r;
+                if scale {
+                    // The residual d − e^σ m has ∂/∂σ = −e^σ m.
+                    let js = -prior;
+                    h[sv * dim + sv] += a2 * js * js;
+                    b[sv] += a2 * js * r;
+                    c[px * dim + sv] += a2 * js;
+                }
             }
             // Levenberg-style damping keeps unobserved depths put.
             hdd[px] += 1e-2;
@@ -234,7 +253,11 @@ fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[
             }
         }
     }
-    HostSystem { slots, s: h, b, hdd, bd, c, cost }
+    if scale {
+        // A whisper of a prior on σ keeps a keyframe without a measurement solvable.
+        h[(dim - 1) * dim + dim - 1] += 1e-9;
+    }
+    HostSystem { slots, scale, s: h, b, hdd, bd, c, cost }
 }
 
 /// Runs `params.iterations` Gauss–Newton steps. `pose_free[i]` / `depth_free[i]` say which
@@ -253,34 +276,50 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
     let mut hosts: Vec<usize> = edges.iter().filter(|e| pose_free[e.i] || pose_free[e.j] || depth_free[e.i]).map(|e| e.i).collect();
     hosts.sort_unstable();
     hosts.dedup();
+    // The measurement scales σ: keyframe 0's is the metric gauge; others move with their depths.
+    let mut log_scale = vec![0.0f64; n];
+    let mut scale_var = vec![None; n];
+    let mut nscale = 0;
+    if params.keyframe_scale && params.depth_weight > 0.0 {
+        for &h in &hosts {
+            if h > 0 && depth_free[h] {
+                scale_var[h] = Some(6 * np + nscale);
+                nscale += 1;
+            }
+        }
+    }
     let mut cost = 0.0;
     for _ in 0..params.iterations {
         let systems: Vec<HostSystem> = hosts
             .par_iter()
             .map(|&host| {
                 let es: Vec<&Edge> = edges.iter().filter(|e| e.i == host && (pose_free[e.i] || pose_free[e.j] || depth_free[e.i])).collect();
-                host_system(k, grid, kfs, &es, host, depth_free[host], params)
+                host_system(k, grid, kfs, &es, host, depth_free[host], scale_var[host].map(|_| log_scale[host]), params)
             })
             .collect();
         cost = systems.iter().map(|s| s.cost).sum();
-        let dim = 6 * np;
+        let dim = 6 * np + nscale;
         let mut delta = vec![0.0; dim];
-        if np > 0 {
+        // A host system's variable → the reduced system's (none where it is held).
+        let global_index = |sys: &HostSystem, local: usize| -> Option<usize> {
+            let slot = local / 6;
+            match sys.slots.get(slot) {
+                Some(&kf) => pose_var[kf].map(|v| 6 * v + local % 6),
+                None => scale_var[sys.slots[0]].filter(|_| sys.scale),
+            }
+        };
+        if dim > 0 {
             let mut s = faer::Mat::<f64>::zeros(dim, dim);
             let mut rhs = faer::Mat::<f64>::zeros(dim, 1);
             for sys in &systems {
-                let sd = 6 * sys.slots.len();
-                for (a, &ka) in sys.slots.iter().enumerate() {
-                    let Some(va) = pose_var[ka] else { continue };
-                    for q in 0..6 {
-                        rhs[(6 * va + q, 0)] += sys.b[6 * a + q];
-                    }
-                    for (bb, &kb) in sys.slots.iter().enumerate() {
-                        let Some(vb) = pose_var[kb] else { continue };
-                        for q in 0..6 {
-                            for r in 0..6 {
-                                s[(6 * va + q, 6 * vb + r)] += sys.s[(6 * a + q) * sd + 6 * bb + r];
-                            }
+                let sd = sys.b.len();
+                let map: Vec<Option<usize>> = (0..sd).map(|l| global_index(sys, l)).collect();
+                for (la, ga) in map.iter().enumerate() {
+                    let Some(ga) = *ga else { continue };
+                    rhs[(ga, 0)] += sys.b[la];
+                    for (lb, gb) in map.iter().enumerate() {
+                        if let Some(gb) = *gb {
+                            s[(ga, gb)] += sys.s[la * sd + lb];
                         }
                     }
                 }
@@ -303,13 +342,8 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
             .par_iter()
             .filter(|sys| depth_free[sys.slots[0]])
             .map(|sys| {
-                let sd = 6 * sys.slots.len();
-                let mut xs = vec![0.0; sd];
-                for (a, &ka) in sys.slots.iter().enumerate() {
-                    if let Some(va) = pose_var[ka] {
-                        xs[6 * a..6 * a + 6].copy_from_slice(&delta[6 * va..6 * va + 6]);
-                    }
-                }
+                let sd = sys.b.len();
+                let xs: Vec<f64> = (0..sd).map(|l| global_index(sys, l).map_or(0.0, |g| delta[g])).collect();
                 let dd = (0..sys.hdd.len()).map(|px| (sys.bd[px] - sys.c[px * sd..(px + 1) * sd].iter().zip(&xs).map(|(c, x)| c * x).sum::<f64>()) / sys.hdd[px]).collect();
                 (sys.slots[0], dd)
             })
@@ -327,6 +361,18 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
                 let step = Se3::exp(DVec3::new(x[0], x[1], x[2]), DVec3::new(x[3], x[4], x[5]));
                 kfs[i].cam_from_world = step * kfs[i].cam_from_world;
             }
+            if let Some(v) = scale_var[i]
+                && delta[v].is_finite()
+            {
+                // A keyframe's measurement is not rescaled by more than a third per step.
+                log_scale[i] += delta[v].clamp(-0.3, 0.3);
+            }
+        }
+    }
+    for (kf, ls) in kfs.iter_mut().zip(&log_scale) {
+        if *ls != 0.0 {
+            let f = ls.exp();
+            kf.prior.iter_mut().for_each(|m| *m *= f);
         }
     }
     cost
@@ -464,7 +510,7 @@ mod tests {
                 prior: depth[i].iter().enumerate().map(|(px, d)| d * (1.0 + 0.02 * ((px % 7) as f64 - 3.0) / 3.0)).collect(),
             })
             .collect();
-        let params = BaParams { iterations: 12, huber_px: 2.0, depth_weight: 1.0 };
+        let params = BaParams { iterations: 12, huber_px: 2.0, depth_weight: 1.0, keyframe_scale: false };
         bundle_adjust(&k, &grid, &mut kfs, &es, &[false, true, true], &[true, true, true], &params);
         for i in 1..3 {
             let err = (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation).length();
@@ -478,5 +524,30 @@ mod tests {
         let (pose, used) = motion_only(&k, &grid, &kfs, &obs, Se3::IDENTITY, 20, 2.0);
         assert!(used > 100.0);
         assert!((pose.inverse().translation - poses[2].inverse().translation).length() < 5e-3);
+    }
+
+    #[test]
+    fn keyframe_scales_absorb_a_flickering_measurement() {
+        let (k, grid, poses, depth) = scene();
+        let es = edges(&k, &grid, &poses, &depth);
+        // Keyframe 0's measurement is right; 1's says everything is 10 % nearer, 2's 8 % farther.
+        let flicker = [1.0, 1.1, 0.92];
+        let start = |i: usize| KeyframeState { cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY }, inv_depth: vec![0.25; grid.len()], prior: depth[i].iter().map(|d| d * flicker[i]).collect() };
+        let error = |kfs: &[KeyframeState]| (1..3).map(|i| (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation).length()).fold(0.0, f64::max);
+        let solve = |keyframe_scale: bool| {
+            let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
+            let params = BaParams { iterations: 15, huber_px: 2.0, depth_weight: 3.0, keyframe_scale };
+            bundle_adjust(&k, &grid, &mut kfs, &es, &[false, true, true], &[true, true, true], &params);
+            kfs
+        };
+        let fixed = solve(false);
+        let free = solve(true);
+        assert!(error(&free) < 2e-3, "with keyframe scales: {} m", error(&free));
+        assert!(error(&fixed) > 5.0 * error(&free), "the fixed measurement should pull the poses: {} vs {} m", error(&fixed), error(&free));
+        // The solved scales undo the flicker: the folded measurement matches the truth.
+        for (i, kf) in free.iter().enumerate() {
+            let ratio = kf.prior.iter().zip(&depth[i]).map(|(m, d)| m / d).sum::<f64>() / grid.len() as f64;
+            assert!((ratio - 1.0).abs() < 0.01, "keyframe {i}: measurement / truth {ratio}");
+        }
     }
 }

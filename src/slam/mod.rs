@@ -112,6 +112,10 @@ pub struct SlamParams {
     /// BA, this many rounds (depth modes only).
     pub depth_refit: DepthRefit,
     pub depth_refit_rounds: usize,
+    /// Solve a scale of each keyframe's depth measurement jointly in the BA (keyframe 0's is the
+    /// metric anchor, the world re-centred on their mean afterwards): the flow, not the depth
+    /// network's frame-to-frame flicker, decides the keyframes' relative scales.
+    pub keyframe_scale: bool,
     /// `flow = "onnx"`: path of the flow network's .onnx file (contract in docs/MODELS.md).
     pub flow_model: String,
 }
@@ -155,6 +159,7 @@ impl Default for SlamParams {
             flow_model: String::new(),
             depth_refit: DepthRefit::Field,
             depth_refit_rounds: 4,
+            keyframe_scale: true,
         }
     }
 }
@@ -226,6 +231,9 @@ struct Keyframe {
     pyramid: Pyramid,
     /// Grid pixels that belong (or are next) to a person.
     human: Vec<bool>,
+    /// Median inverse depth of the measurement as it came (NaN without one): the BA's per-keyframe
+    /// scales are re-centred on it.
+    measured: f64,
 }
 
 /// Per grid pixel: near a person (cell or 8-neighbour with a person pixel).
@@ -451,6 +459,31 @@ fn refit_depth_measurement(states: &mut [KeyframeState], kfs: &[Keyframe], gw: u
     }
 }
 
+/// The BA solved each keyframe's measurement scale relative to keyframe 0's; the metric scale is
+/// the measurement's on average, so the world is scaled (translations and depths together, which
+/// the flow does not see) until the keyframes' scales have a geometric mean of 1.
+fn recentre_scale(states: &mut [KeyframeState], kfs: &[Keyframe]) {
+    let logs: Vec<f64> = states
+        .iter()
+        .zip(kfs)
+        .filter_map(|(st, kf)| {
+            let now = median(st.prior.clone())?;
+            let r = now / kf.measured;
+            (r.is_finite() && r > 0.0).then(|| r.ln())
+        })
+        .collect();
+    if logs.is_empty() {
+        return;
+    }
+    // Inverse depths are a factor c too large on average: the world grows by c.
+    let c = (logs.iter().sum::<f64>() / logs.len() as f64).exp();
+    for st in states.iter_mut() {
+        st.cam_from_world.translation *= c;
+        st.inv_depth.iter_mut().for_each(|d| *d /= c);
+        st.prior.iter_mut().for_each(|m| *m /= c);
+    }
+}
+
 /// Runs SLAM over `frames` frames read by `load`, with the default (Lucas–Kanade) correspondences.
 pub fn run(k: &Intrinsics, frames: usize, load: &(dyn Fn(usize) -> Result<FrameInput, String> + Sync), params: &SlamParams, progress: &Progress) -> Result<SlamResult, SlamError> {
     run_with(k, frames, load, params, &LucasKanade::default(), progress)
@@ -480,7 +513,12 @@ pub fn run_with(
         flow,
         keyframe_px: params.keyframe_flow_px * res_scale,
         proximity_px: params.proximity_flow_px * res_scale,
-        ba: BaParams { iterations: params.local_iterations, huber_px: params.huber_px, depth_weight: if params.mode.depth() == DepthInput::None { 0.0 } else { params.depth_weight } },
+        ba: BaParams {
+            iterations: params.local_iterations,
+            huber_px: params.huber_px,
+            depth_weight: if params.mode.depth() == DepthInput::None { 0.0 } else { params.depth_weight },
+            keyframe_scale: params.keyframe_scale,
+        },
         kfs: Vec::new(),
         states: Vec::new(),
         edges: Vec::new(),
@@ -503,8 +541,9 @@ pub fn run_with(
     check_size(&f0, 0)?;
     let (pyr, human, prior) = prepare(f0);
     let init = median(prior.clone()).unwrap_or(1.0);
+    let measured = median(prior.clone()).unwrap_or(f64::NAN);
     slam.states.push(KeyframeState { cam_from_world: Se3::IDENTITY, inv_depth: prior.iter().map(|p| if p.is_finite() { *p } else { init }).collect(), prior });
-    slam.kfs.push(Keyframe { frame: 0, pyramid: pyr, human });
+    slam.kfs.push(Keyframe { frame: 0, pyramid: pyr, human, measured });
     let mut cam_from_world = vec![Se3::IDENTITY; frames];
     let mut confidence = vec![0.0; frames];
     confidence[0] = 1.0;
@@ -536,8 +575,9 @@ pub fn run_with(
             // A new keyframe: depths from the measurement, else carried over from the last one.
             let carried = median(slam.states[last].inv_depth.clone()).unwrap_or(1.0);
             let inv_depth = prior.iter().map(|p| if p.is_finite() { *p } else { carried }).collect();
+            let measured = median(prior.clone()).unwrap_or(f64::NAN);
             slam.states.push(KeyframeState { cam_from_world: pose, inv_depth, prior });
-            slam.kfs.push(Keyframe { frame: t, pyramid: pyr, human });
+            slam.kfs.push(Keyframe { frame: t, pyramid: pyr, human, measured });
             let new = slam.kfs.len() - 1;
             for back in 1..=params.neighbours.min(new) {
                 slam.add_edge(new - back, new);
@@ -598,6 +638,9 @@ pub fn run_with(
         refit_depth_measurement(&mut slam.states, &slam.kfs, slam.grid.width, slam.grid.height, params.depth_refit);
         ba::bundle_adjust(k, &slam.grid, &mut slam.states, &slam.edges, &all_free, &depth_free, &global);
         progress.check()?;
+    }
+    if params.keyframe_scale && params.mode.depth() != DepthInput::None {
+        recentre_scale(&mut slam.states, &slam.kfs);
     }
 
     // Frames: keyframes from the BA; the others by motion-only BA against the keyframe before
@@ -696,7 +739,7 @@ mod tests {
             let prior: Vec<f64> = (0..gw * gh).map(|px| 0.2 + 0.01 * ((px * 7 + k) % 13) as f64).collect();
             let inv_depth = prior.iter().enumerate().map(|(px, m)| m * a * field(px)).collect();
             states.push(KeyframeState { cam_from_world: Se3::IDENTITY, inv_depth, prior });
-            kfs.push(Keyframe { frame: k, pyramid: tiny.clone(), human: (0..gw * gh).map(|px| px == 5).collect() });
+            kfs.push(Keyframe { frame: k, pyramid: tiny.clone(), human: (0..gw * gh).map(|px| px == 5).collect(), measured: f64::NAN });
         }
         let mut scale_only = states.clone();
         refit_depth_measurement(&mut states, &kfs, gw, gh, DepthRefit::Field);
