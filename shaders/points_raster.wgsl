@@ -33,16 +33,17 @@ fn splat_of(p: Point) -> Splat {
     var s: Splat;
     s.visible = false;
     let clip = globals.clip_from_world * vec4<f32>(p.x, p.y, p.z, 1.0);
-    if clip.w <= 0.0 {
+    // Written as "not inside" so that a NaN position is dropped too.
+    if !(clip.w > 0.0) {
         return s;
     }
     let ndc = clip.xyz / clip.w;
-    if ndc.z < 0.0 || ndc.z > 1.0 {
+    if !(ndc.z >= 0.0 && ndc.z <= 1.0) {
         return s;
     }
     let size = globals.viewport.xy;
     s.centre = vec2<f32>((ndc.x * 0.5 + 0.5) * size.x, (0.5 - ndc.y * 0.5) * size.y);
-    if s.centre.x < 0.0 || s.centre.y < 0.0 || s.centre.x >= size.x || s.centre.y >= size.y {
+    if !(s.centre.x >= 0.0 && s.centre.y >= 0.0 && s.centre.x < size.x && s.centre.y < size.y) {
         return s;
     }
     // Positive floats order as their bits; inverted so that a cleared (zero) buffer is "far".

@@ -149,6 +149,8 @@ fn the_compute_rasteriser_matches_a_cpu_reference_and_the_quads_cover_less() {
             let p = Vec3::new(rng.random_range(-2.0..2.0), rng.random_range(-1.5..1.5), rng.random_range(-2.0..2.0));
             PointVertex { position: p.to_array(), color: pack_point_color([rng.random(), rng.random(), rng.random()], rng.random_bool(0.5), rng.random()) }
         })
+        // A point without a position is dropped, not drawn at a corner.
+        .chain([PointVertex { position: [f32::NAN; 3], color: pack_point_color([255; 3], false, 1.0) }])
         .collect();
     let camera = OrbitCamera { target: [0.0, 0.0, 0.0], distance: 6.0, yaw: 0.4, pitch: 0.3, ..Default::default() };
     let mut r = renderer();

@@ -206,6 +206,8 @@ struct Raster {
     /// The most points one bind group may hold (the storage binding limit, aligned).
     chunk: u64,
     max_groups: u32,
+    /// The largest storage binding: the per-pixel buffer must fit in one.
+    max_binding: u64,
 }
 
 const RASTER_WORKGROUP: u32 = 256;
@@ -238,7 +240,12 @@ impl Raster {
         let align = u64::from(limits.min_storage_buffer_offset_alignment.max(16));
         let bytes = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         let chunk = (bytes / align * align / std::mem::size_of::<PointVertex>() as u64).max(1);
-        Some(Self { depth: compute("depth"), colour: compute("colour"), resolve, points_layout, resolve_layout, buffer: None, chunk, max_groups: limits.max_compute_workgroups_per_dimension })
+        Some(Self { depth: compute("depth"), colour: compute("colour"), resolve, points_layout, resolve_layout, buffer: None, chunk, max_groups: limits.max_compute_workgroups_per_dimension, max_binding: bytes })
+    }
+
+    /// Whether a target of `size` pixels fits the per-pixel buffer (a key and a colour per pixel).
+    fn fits(&self, size: [u32; 2]) -> bool {
+        8 * u64::from(size[0]) * u64::from(size[1]) <= self.max_binding
     }
 
     fn ensure_buffer(&mut self, device: &wgpu::Device, size: [u32; 2]) -> &wgpu::Buffer {
@@ -444,6 +451,8 @@ impl Renderer {
             },
         );
         let raster = Raster::new(device, &globals_layout);
+        // Storage only where the compute path reads it (WebGL-class devices refuse the usage).
+        let point_usage = if raster.is_some() { wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::STORAGE } else { wgpu::BufferUsages::VERTEX };
         let sampler = device.create_sampler(&wgpu::SamplerDescriptor { label: Some("frame"), mag_filter: wgpu::FilterMode::Linear, min_filter: wgpu::FilterMode::Linear, ..Default::default() });
         Self {
             device: device.clone(),
@@ -458,7 +467,7 @@ impl Renderer {
             image_pipeline,
             image_layout,
             sampler,
-            points: Stream::new("points", wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::STORAGE),
+            points: Stream::new("points", point_usage),
             mesh_vertices: Stream::new("mesh vertices", wgpu::BufferUsages::VERTEX),
             mesh_indices: Stream::new("mesh indices", wgpu::BufferUsages::INDEX),
             lines: Stream::new("lines", wgpu::BufferUsages::VERTEX),
@@ -614,7 +623,8 @@ impl Renderer {
         let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("viewport") });
         let n_points = if view.point_budget > 0 { view.point_budget.min(self.points.count) } else { self.points.count };
         let rasterised = match (&mut self.raster, self.points.live()) {
-            (Some(raster), Some(points)) if self.compute_points => Some(raster.rasterise(&self.device, &mut encoder, &self.globals_group, points, u64::from(n_points), size)),
+            // A target too large for one storage binding falls back to the quads.
+            (Some(raster), Some(points)) if self.compute_points && raster.fits(size) => Some(raster.rasterise(&self.device, &mut encoder, &self.globals_group, points, u64::from(n_points), size)),
             _ => None,
         };
         if let Some(t) = &self.targets {
