@@ -80,7 +80,7 @@ fn run_then_edit_lambda_then_rerun_from_calibrate_then_scrub() {
     let data = h.state().data.as_ref().expect("the reconstruction is loaded after the run");
     assert_eq!(data.frame_count, 24);
     assert!(!data.cloud.is_empty() && data.cameras.is_some() && data.tracks.len() == 2 && data.gt.is_some());
-    let (confident, points) = (data.cloud.iter().filter(|p| (p.color >> 24) & 0x7f > 0).count(), data.cloud.len());
+    let (confident, points) = (data.cloud.iter().filter(|p| synchmr::render::point_confidence(p.color) > 0.0).count(), data.cloud.len());
     h.snapshot_options("after_run", &snapshot_options());
     // The scene stage's confidence reaches the viewer (bits 0–6 of the colour's top byte) and
     // colours the cloud.

@@ -605,7 +605,7 @@ impl App {
                     if self.view.show_human_points {
                         renderer.set_points(points);
                     } else {
-                        let keep: Vec<_> = points.iter().copied().filter(|p| p.color >> 31 == 0).collect();
+                        let keep: Vec<_> = points.iter().copied().filter(|p| !crate::render::point_is_human(p.color)).collect();
                         renderer.set_points(&keep);
                     }
                 }

@@ -85,6 +85,16 @@ pub fn pack_point_color(rgb: [u8; 3], human: bool, confidence: f32) -> u32 {
     pack_color(rgb, if human { 0x80 | c } else { c })
 }
 
+/// The human flag of a colour made by [`pack_point_color`].
+pub fn point_is_human(color: u32) -> bool {
+    color >> 31 == 1
+}
+
+/// The confidence (0–1, in steps of 1/127) of a colour made by [`pack_point_color`].
+pub fn point_confidence(color: u32) -> f32 {
+    ((color >> 24) & 0x7f) as f32 / 127.0
+}
+
 /// How the cloud's points are coloured.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
