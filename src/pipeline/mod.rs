@@ -70,7 +70,8 @@ impl StageId {
         match self {
             // 2: the depth measurement re-fitted to the BA's depths (slam.depth_refit).
             // 3: per-keyframe scales of the measurement solved in the BA (slam.keyframe_scale).
-            StageId::Slam => 3,
+            // 4: the measurement's shared image-space field solved in the BA (slam.depth_field).
+            StageId::Slam => 4,
             // 2: depth brought to the BA by a ratio field instead of one median ratio.
             // 3: a per-point confidence in cloud.ply.
             StageId::Scene => 3,

@@ -603,11 +603,11 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
     let low: Vec<usize> = r.confidence.iter().enumerate().filter(|(_, c)| **c < 0.3).map(|(i, _)| i).collect();
     crate::io::folders::write_json(
         &ctx.dir.join("slam.json"),
-        &serde_json::json!({ "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes, "edges": r.edges, "confidence": r.confidence, "low_confidence_frames": low }),
+        &serde_json::json!({ "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes, "edges": r.edges, "confidence": r.confidence, "low_confidence_frames": low, "depth_field": r.depth_field, "depth_field_range_pct": r.depth_field_range_pct }),
     )?;
     Ok(serde_json::json!({
         "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes.len(), "edges": r.edges,
-        "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(),
+        "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(), "depth_field_range_pct": r.depth_field_range_pct,
     }))
 }
 

@@ -8,9 +8,12 @@
 //! `keyframe_scale` the measurement of each keyframe i > 0 is e^σ_i / D^m_i, σ_i solved jointly:
 //! monocular depth flickers in scale from frame to frame, and a fixed measurement would pin the
 //! keyframes' relative scales — which the flow observes only weakly — to that flicker; keyframe 0's
-//! measurement keeps the metric scale (the caller may re-centre the σ afterwards). Gauss–Newton:
+//! measurement keeps the metric scale (the caller may re-centre the σ afterwards). With
+//! `depth_field` it is further e^(c·φ(p)): one smooth image-space field shared by all keyframes
+//! (a depth network's bias that depends on where a pixel is in the image), c nine cubic
+//! coefficients of the reduced system coupled to every host's depths. Gauss–Newton:
 //! the depths are block-diagonal, so each host keyframe's depths are eliminated with the Schur
-//! complement onto the poses (and the σ) they touch, the reduced camera system is solved with
+//! complement onto the poses, σ and c they touch, the reduced camera system is solved with
 //! faer's Cholesky, and the depths are back-substituted. Poses are `cam_from_world` T_i, updated
 //! on the left: T ← exp(ξ) T, ξ = (ρ, ω).
 
@@ -28,14 +31,45 @@ pub struct GridSpec {
     pub height: usize,
     pub stride: u32,
     pub points: Vec<DVec2>,
+    /// φ(p) of every grid pixel: the basis of the measurement's image-space field.
+    pub field_basis: Vec<[f64; FIELD_TERMS]>,
+}
+
+/// Terms of the shared image-space field of the depth measurement: the cubic monomials of the
+/// normalised image coordinates without the constant (the keyframes' scales hold that).
+pub const FIELD_TERMS: usize = 9;
+
+/// φ(u, v) for u, v ∈ [−1, 1] across the image; the even squares are centred on their mean over
+/// the image so that the field moves the measurement's scale as little as possible.
+pub fn field_basis(u: f64, v: f64) -> [f64; FIELD_TERMS] {
+    [u, v, u * u - 1.0 / 3.0, u * v, v * v - 1.0 / 3.0, u * u * u, u * u * v, u * v * v, v * v * v]
+}
+
+/// The correction of the depth measurement shared by all keyframes, solved in the BA with
+/// `BaParams::depth_field`: an image-space field, a depth network's bias that depends on where in
+/// the image a pixel is.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SharedCorrection {
+    /// c: the log-multiplicative field c·φ(p).
+    pub field: [f64; FIELD_TERMS],
+}
+
+impl SharedCorrection {
+    /// The corrected inverse-depth measurement e^(σ + c·φ) m of a pixel whose measured inverse
+    /// depth is m (NaN stays NaN).
+    pub fn apply(&self, m: f64, log_scale: f64, phi: &[f64; FIELD_TERMS]) -> f64 {
+        m * (log_scale + self.field.iter().zip(phi).map(|(c, b)| c * b).sum::<f64>()).exp()
+    }
 }
 
 impl GridSpec {
     pub fn new(k: &Intrinsics, stride: u32) -> Self {
         let (w, h) = ((k.width / stride).max(1) as usize, (k.height / stride).max(1) as usize);
         let c = (stride as f64 - 1.0) / 2.0;
-        let points = (0..h).flat_map(|y| (0..w).map(move |x| DVec2::new(x as f64 * stride as f64 + c, y as f64 * stride as f64 + c))).collect();
-        Self { width: w, height: h, stride, points }
+        let points: Vec<DVec2> = (0..h).flat_map(|y| (0..w).map(move |x| DVec2::new(x as f64 * stride as f64 + c, y as f64 * stride as f64 + c))).collect();
+        let (iw, ih) = (k.width.max(1) as f64, k.height.max(1) as f64);
+        let field_basis = points.iter().map(|p| field_basis(2.0 * (p.x + 0.5) / iw - 1.0, 2.0 * (p.y + 0.5) / ih - 1.0)).collect();
+        Self { width: w, height: h, stride, points, field_basis }
     }
 
     pub fn len(&self) -> usize {
@@ -77,7 +111,18 @@ pub struct BaParams {
     /// Solve a scale e^σ of each keyframe's depth measurement (keyframe 0's fixed); the solved
     /// scales are folded into `KeyframeState::prior` at the end.
     pub keyframe_scale: bool,
+    /// Solve the measurement's `SharedCorrection` (the field's coefficients c): the measurement of
+    /// grid pixel p becomes e^(σ_i + c·φ(p)) / D^m_i(p).
+    pub depth_field: bool,
+    /// Weight of a prior holding the field at its value when the BA starts (pixels² per unit² of
+    /// log-depth): the evidence of the keyframes a local BA leaves out.
+    pub field_anchor: f64,
 }
+
+/// Prior weight on each field coefficient (pixels² per unit² of log-depth):
+/// keeps the correction at zero where the flow does not see depth (a camera that only turns) and
+/// is negligible beside the data where it does.
+const FIELD_PRIOR: f64 = 1e3;
 
 /// SE(3) adjoint for twists ordered (ρ, ω): [[R, [t]× R], [0, R]].
 fn adjoint(t: &Se3) -> [[f64; 6]; 6] {
@@ -135,19 +180,22 @@ pub fn project(k: &Intrinsics, t_ji: &Se3, adj_ji: &[[f64; 6]; 6], p: DVec2, d: 
 struct HostSystem {
     /// Keyframes whose poses these rows touch; slot 0 is the host.
     slots: Vec<usize>,
-    /// Whether the last variable is the host's measurement scale σ (after the 6·slots pose ones).
+    /// Whether variable 6·slots is the host's measurement scale σ (after the pose ones).
     scale: bool,
-    /// Reduced (6·slots + scale)² block and right-hand side.
+    /// Whether the last `FIELD_TERMS` variables are the shared field's coefficients.
+    field: bool,
+    /// Reduced (6·slots + scale + field)² block and right-hand side.
     s: Vec<f64>,
     b: Vec<f64>,
-    /// Kept for back-substitution: per grid pixel Hdd, bd and the coupling C (6·slots + scale).
+    /// Kept for back-substitution: per grid pixel Hdd, bd and the coupling C (one per variable).
     hdd: Vec<f64>,
     bd: Vec<f64>,
     c: Vec<f64>,
     cost: f64,
 }
 
-fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[&Edge], host: usize, depth_free: bool, log_scale: Option<f64>, params: &BaParams) -> HostSystem {
+#[allow(clippy::too_many_arguments)]
+fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[&Edge], host: usize, depth_free: bool, log_scale: Option<f64>, shared: &SharedCorrection, params: &BaParams) -> HostSystem {
     let mut slots = vec![host];
     for e in edges {
         if !slots.contains(&e.j) {
@@ -156,7 +204,9 @@ fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[
     }
     let ns = slots.len();
     let scale = depth_free && log_scale.is_some() && params.depth_weight > 0.0;
-    let dim = 6 * ns + usize::from(scale);
+    let field_free = depth_free && params.depth_field && params.depth_weight > 0.0;
+    let f0 = 6 * ns + usize::from(scale);
+    let dim = f0 + if field_free { FIELD_TERMS } else { 0 };
     let g = grid.len();
     let mut h = vec![0.0; dim * dim];
     let mut b = vec![0.0; dim];
@@ -214,21 +264,36 @@ fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[
     }
     if depth_free {
         let a2 = params.depth_weight * params.depth_weight;
-        let factor = log_scale.unwrap_or(0.0).exp();
-        let sv = dim - 1;
+        let log_scale = log_scale.unwrap_or(0.0);
+        let sv = 6 * ns;
         for px in 0..g {
-            let prior = kf.prior[px] * factor;
+            let phi = &grid.field_basis[px];
+            let prior = shared.apply(kf.prior[px], log_scale, phi);
             if a2 > 0.0 && prior.is_finite() {
                 let r = prior - kf.inv_depth[px];
                 hdd[px] += a2;
                 bd[px] += a2 * r;
                 cost += 0.5 * a2 * r * r;
+                // The residual d − μ, μ = e^(σ + c·φ) m, has ∂/∂σ = −μ and ∂/∂c = −μ φ.
+                let js = -prior;
                 if scale {
-                    // The residual d − e^σ m has ∂/∂σ = −e^σ m.
-                    let js = -prior;
                     h[sv * dim + sv] += a2 * js * js;
                     b[sv] += a2 * js * r;
                     c[px * dim + sv] += a2 * js;
+                }
+                if field_free {
+                    let jf = phi.map(|pa| js * pa);
+                    for (a, ja) in jf.iter().enumerate() {
+                        b[f0 + a] += a2 * ja * r;
+                        c[px * dim + f0 + a] += a2 * ja;
+                        if scale {
+                            h[sv * dim + f0 + a] += a2 * js * ja;
+                            h[(f0 + a) * dim + sv] += a2 * js * ja;
+                        }
+                        for (q, jq) in jf.iter().enumerate() {
+                            h[(f0 + a) * dim + f0 + q] += a2 * ja * jq;
+                        }
+                    }
                 }
             }
             // Levenberg-style damping keeps unobserved depths put.
@@ -255,15 +320,18 @@ fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[
     }
     if scale {
         // A whisper of a prior on σ keeps a keyframe without a measurement solvable.
-        h[(dim - 1) * dim + dim - 1] += 1e-9;
+        h[6 * ns * dim + 6 * ns] += 1e-9;
     }
-    HostSystem { slots, scale, s: h, b, hdd, bd, c, cost }
+    HostSystem { slots, scale, field: field_free, s: h, b, hdd, bd, c, cost }
 }
 
 /// Runs `params.iterations` Gauss–Newton steps. `pose_free[i]` / `depth_free[i]` say which
 /// keyframes' poses and depths may move; edges touching nothing free are ignored. Returns the
 /// robust cost before the last step.
-pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState], edges: &[Edge], pose_free: &[bool], depth_free: &[bool], params: &BaParams) -> f64 {
+/// `shared` is the measurement's shared correction: used in every depth term, and solved with
+/// `params.depth_field`.
+#[allow(clippy::too_many_arguments)]
+pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState], edges: &[Edge], pose_free: &[bool], depth_free: &[bool], shared: &mut SharedCorrection, params: &BaParams) -> f64 {
     let n = kfs.len();
     let mut pose_var = vec![None; n];
     let mut np = 0;
@@ -288,25 +356,30 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
             }
         }
     }
+    let start = *shared;
     let mut cost = 0.0;
     for _ in 0..params.iterations {
         let systems: Vec<HostSystem> = hosts
             .par_iter()
             .map(|&host| {
                 let es: Vec<&Edge> = edges.iter().filter(|e| e.i == host && (pose_free[e.i] || pose_free[e.j] || depth_free[e.i])).collect();
-                host_system(k, grid, kfs, &es, host, depth_free[host], scale_var[host].map(|_| log_scale[host]), params)
+                host_system(k, grid, kfs, &es, host, depth_free[host], scale_var[host].map(|_| log_scale[host]), shared, params)
             })
             .collect();
         cost = systems.iter().map(|s| s.cost).sum();
-        let dim = 6 * np + nscale;
+        let field_var = systems.iter().any(|s| s.field).then_some(6 * np + nscale);
+        let dim = 6 * np + nscale + if field_var.is_some() { FIELD_TERMS } else { 0 };
         let mut delta = vec![0.0; dim];
         // A host system's variable → the reduced system's (none where it is held).
         let global_index = |sys: &HostSystem, local: usize| -> Option<usize> {
-            let slot = local / 6;
-            match sys.slots.get(slot) {
-                Some(&kf) => pose_var[kf].map(|v| 6 * v + local % 6),
-                None => scale_var[sys.slots[0]].filter(|_| sys.scale),
+            let poses = 6 * sys.slots.len();
+            if local < poses {
+                return pose_var[sys.slots[local / 6]].map(|v| 6 * v + local % 6);
             }
+            if sys.scale && local == poses {
+                return scale_var[sys.slots[0]];
+            }
+            field_var.filter(|_| sys.field).map(|f| f + local - poses - usize::from(sys.scale))
         };
         if dim > 0 {
             let mut s = faer::Mat::<f64>::zeros(dim, dim);
@@ -322,6 +395,12 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
                             s[(ga, gb)] += sys.s[la * sd + lb];
                         }
                     }
+                }
+            }
+            if let Some(f) = field_var {
+                for (a, (c, c0)) in shared.field.iter().zip(&start.field).enumerate() {
+                    s[(f + a, f + a)] += FIELD_PRIOR + params.field_anchor;
+                    rhs[(f + a, 0)] -= FIELD_PRIOR * c + params.field_anchor * (c - c0);
                 }
             }
             // Damping relative to the diagonal (Levenberg–Marquardt with a fixed factor).
@@ -366,6 +445,14 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
             {
                 // A keyframe's measurement is not rescaled by more than a third per step.
                 log_scale[i] += delta[v].clamp(-0.3, 0.3);
+            }
+        }
+        if let Some(f) = field_var {
+            // No more than 10 % of log-depth per coefficient and step, as the σ above.
+            for (a, c) in shared.field.iter_mut().enumerate() {
+                if delta[f + a].is_finite() {
+                    *c += delta[f + a].clamp(-0.1, 0.1);
+                }
             }
         }
     }
@@ -510,8 +597,8 @@ mod tests {
                 prior: depth[i].iter().enumerate().map(|(px, d)| d * (1.0 + 0.02 * ((px % 7) as f64 - 3.0) / 3.0)).collect(),
             })
             .collect();
-        let params = BaParams { iterations: 12, huber_px: 2.0, depth_weight: 1.0, keyframe_scale: false };
-        bundle_adjust(&k, &grid, &mut kfs, &es, &[false, true, true], &[true, true, true], &params);
+        let params = BaParams { iterations: 12, huber_px: 2.0, depth_weight: 1.0, keyframe_scale: false, depth_field: false, field_anchor: 0.0 };
+        bundle_adjust(&k, &grid, &mut kfs, &es, &[false, true, true], &[true, true, true], &mut SharedCorrection::default(), &params);
         for i in 1..3 {
             let err = (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation).length();
             let rot = kfs[i].cam_from_world.rotation.angle_between(poses[i].rotation);
@@ -536,8 +623,8 @@ mod tests {
         let error = |kfs: &[KeyframeState]| (1..3).map(|i| (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation).length()).fold(0.0, f64::max);
         let solve = |keyframe_scale: bool| {
             let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
-            let params = BaParams { iterations: 15, huber_px: 2.0, depth_weight: 3.0, keyframe_scale };
-            bundle_adjust(&k, &grid, &mut kfs, &es, &[false, true, true], &[true, true, true], &params);
+            let params = BaParams { iterations: 15, huber_px: 2.0, depth_weight: 3.0, keyframe_scale, depth_field: false, field_anchor: 0.0 };
+            bundle_adjust(&k, &grid, &mut kfs, &es, &[false, true, true], &[true, true, true], &mut SharedCorrection::default(), &params);
             kfs
         };
         let fixed = solve(false);
@@ -549,5 +636,41 @@ mod tests {
             let ratio = kf.prior.iter().zip(&depth[i]).map(|(m, d)| m / d).sum::<f64>() / grid.len() as f64;
             assert!((ratio - 1.0).abs() < 0.01, "keyframe {i}: measurement / truth {ratio}");
         }
+    }
+
+    #[test]
+    fn a_shared_field_absorbs_an_image_space_bias_of_the_measurement() {
+        let (k, grid, poses, depth) = scene();
+        let es = edges(&k, &grid, &poses, &depth);
+        // Every keyframe's measurement carries the same bias: depth 6 % too small at the left edge
+        // and too large at the right, bowed from top to bottom.
+        let truth = SharedCorrection { field: [0.06, 0.0, 0.0, 0.0, -0.04, 0.0, 0.02, 0.0, 0.0] };
+        let warped = SharedCorrection { field: truth.field.map(|c| -c) };
+        let start = |i: usize| KeyframeState {
+            cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
+            inv_depth: vec![0.25; grid.len()],
+            prior: depth[i].iter().zip(&grid.field_basis).map(|(d, phi)| warped.apply(*d, 0.0, phi)).collect(),
+        };
+        let error = |kfs: &[KeyframeState]| (1..3).map(|i| (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation).length()).fold(0.0, f64::max);
+        let solve = |depth_field: bool| {
+            let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
+            let mut shared = SharedCorrection::default();
+            let params = BaParams { iterations: 20, huber_px: 2.0, depth_weight: 30.0, keyframe_scale: true, depth_field, field_anchor: 0.0 };
+            bundle_adjust(&k, &grid, &mut kfs, &es, &[false, true, true], &[true, true, true], &mut shared, &params);
+            (kfs, shared)
+        };
+        let (fixed, _) = solve(false);
+        let (free, shared) = solve(true);
+        assert!(error(&free) < 2e-3, "with the field: {} m", error(&free));
+        assert!(error(&fixed) > 5.0 * error(&free), "the biased measurement should pull the poses: {} vs {} m", error(&fixed), error(&free));
+        // The cubic terms are not orthogonal over the grid (u³ leans on u), so the field is
+        // compared where it acts: its change of depth at every grid pixel.
+        let off: Vec<f64> = grid.field_basis.iter().map(|phi| shared.apply(1.0, 0.0, phi).ln() - truth.apply(1.0, 0.0, phi).ln()).collect();
+        let worst = off.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let rms = (off.iter().map(|v| v * v).sum::<f64>() / off.len() as f64).sqrt();
+        let bias_rms = (grid.field_basis.iter().map(|phi| truth.apply(1.0, 0.0, phi).ln().powi(2)).sum::<f64>() / off.len() as f64).sqrt();
+        // The bias spans −9.5 … +7.2 %; the weak prior on c and the grid's corners leave a little.
+        assert!(rms < 0.01 && worst < 0.025, "the solved field is off the bias by {:.2} % rms, {:.2} % at worst", 100.0 * rms, 100.0 * worst);
+        assert!(bias_rms > 4.0 * rms, "the field should remove most of the bias: {bias_rms} rms before, {rms} after");
     }
 }

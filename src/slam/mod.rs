@@ -5,7 +5,9 @@
 //! keyframes close in view and runs a global BA; non-keyframes then get their poses by motion-only
 //! BA against their two neighbouring keyframes. Human pixels are taken out of the weights
 //! (Σ' = diag((1 − [M_i, M_j]) ⊙ w)) and the calibrated depth D^m enters as the RGB-D mode's depth
-//! measurement, which makes the result metric; without any depth the result is up to scale.
+//! measurement, which makes the result metric; without any depth the result is up to scale. The
+//! measurement gets a scale per keyframe in the local BAs and one image-space field shared by all
+//! keyframes (`ba::SharedCorrection`), both solved with the poses and depths.
 
 pub mod ba;
 pub mod flow;
@@ -21,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::io::npz::{self, Npz, NpzError, NpzOut};
 
 use crate::core::{Cancelled, DepthMap, Intrinsics, Mask, Progress, RgbImage, Se3};
-use ba::{BaParams, Edge, GridSpec, KeyframeState};
+use ba::{BaParams, Edge, GridSpec, KeyframeState, SharedCorrection};
 use flow::{Correspondence, LucasKanade, Match};
 use pyramid::Pyramid;
 
@@ -112,10 +114,15 @@ pub struct SlamParams {
     /// BA, this many rounds (depth modes only).
     pub depth_refit: DepthRefit,
     pub depth_refit_rounds: usize,
-    /// Solve a scale of each keyframe's depth measurement jointly in the BA (keyframe 0's is the
-    /// metric anchor, the world re-centred on their mean afterwards): the flow, not the depth
-    /// network's frame-to-frame flicker, decides the keyframes' relative scales.
+    /// Solve a scale of each keyframe's depth measurement jointly in the frontend's local BAs
+    /// (keyframe 0's is the metric anchor, the world re-centred on their mean afterwards): the
+    /// flow between neighbouring keyframes, not the depth network's frame-to-frame flicker, decides
+    /// their relative scales. The global BA holds them.
     pub keyframe_scale: bool,
+    /// Solve one smooth image-space field of the depth measurement jointly in the BA, shared by all
+    /// keyframes (a depth network's bias that depends on where in the image a pixel is): a cubic
+    /// in the image coordinates, its scale left to the keyframes' scales.
+    pub depth_field: bool,
     /// `flow = "onnx"`: path of the flow network's .onnx file (contract in docs/MODELS.md).
     pub flow_model: String,
 }
@@ -160,6 +167,7 @@ impl Default for SlamParams {
             depth_refit: DepthRefit::Field,
             depth_refit_rounds: 4,
             keyframe_scale: true,
+            depth_field: true,
         }
     }
 }
@@ -224,6 +232,12 @@ pub struct SlamResult {
     pub edges: usize,
     /// Whether the result is metric (a depth measurement was used).
     pub metric: bool,
+    /// The measurement's shared image-space field the BA solved (`ba::field_basis` coefficients;
+    /// `None` where it was not solved).
+    pub depth_field: Option<[f64; ba::FIELD_TERMS]>,
+    /// The field's effect on depth over the grid, lowest and highest, in percent (−3 = the
+    /// measurement's depth made 3 % smaller).
+    pub depth_field_range_pct: Option<[f64; 2]>,
 }
 
 struct Keyframe {
@@ -305,6 +319,11 @@ fn prior_grid(grid: &GridSpec, depth: Option<&DepthMap>) -> Vec<f64> {
     out
 }
 
+/// The field anchor of a local BA per keyframe left out of it (pixels² per unit² of log-depth), so
+/// that one window cannot overturn what the earlier keyframes settled: without it the field of
+/// `crowd` jumped to a wrong solution at one keyframe and the poses followed.
+const FIELD_ANCHOR_PER_KEYFRAME: f64 = 1e4;
+
 fn median(mut v: Vec<f64>) -> Option<f64> {
     v.retain(|x| x.is_finite());
     if v.is_empty() {
@@ -327,6 +346,8 @@ struct Slam<'a> {
     kfs: Vec<Keyframe>,
     states: Vec<KeyframeState>,
     edges: Vec<Edge>,
+    /// The measurement's correction shared by all keyframes, solved by the BA.
+    shared: SharedCorrection,
 }
 
 impl Slam<'_> {
@@ -395,8 +416,15 @@ impl Slam<'_> {
         let depth_free: Vec<bool> = (0..n).map(|i| i >= from).collect();
         let lo = from.saturating_sub(self.params.neighbours);
         let edges: Vec<Edge> = self.edges.iter().filter(|e| e.i >= lo && e.j >= lo).cloned().collect();
-        let p = BaParams { iterations, ..self.ba };
-        ba::bundle_adjust(&self.k, &self.grid, &mut self.states, &edges, &pose_free, &depth_free, &p);
+        // The field is the same in every keyframe: those before the window keep holding it.
+        let p = BaParams { iterations, field_anchor: FIELD_ANCHOR_PER_KEYFRAME * lo as f64, ..self.ba };
+        ba::bundle_adjust(&self.k, &self.grid, &mut self.states, &edges, &pose_free, &depth_free, &mut self.shared, &p);
+    }
+
+    /// A new keyframe's starting inverse depths: its measurement with the shared correction solved
+    /// so far, else `fallback`.
+    fn initial_depths(&self, prior: &[f64], fallback: f64) -> Vec<f64> {
+        prior.iter().zip(&self.grid.field_basis).map(|(p, phi)| Some(self.shared.apply(*p, 0.0, phi)).filter(|d| d.is_finite()).unwrap_or(fallback)).collect()
     }
 
     /// Mean parallax of trusted correspondences from keyframe `i` into a camera at
@@ -426,13 +454,15 @@ impl Slam<'_> {
 /// image-space multiplicative field shared by all keyframes (a depth network's bias that depends
 /// on where in the image a pixel is), each the median ratio of BA inverse depth to measured inverse
 /// depth over static pixels, normalised so that the scales' geometric mean and the field's median
-/// are 1: the metric scale stays the calibration's.
-fn refit_depth_measurement(states: &mut [KeyframeState], kfs: &[Keyframe], gw: usize, gh: usize, refit: DepthRefit) {
+/// are 1: the metric scale stays the calibration's. The ratios are taken against the measurement
+/// with the BA's shared correction applied, so what is re-fitted is what that correction leaves.
+fn refit_depth_measurement(states: &mut [KeyframeState], kfs: &[Keyframe], grid: &GridSpec, shared: &SharedCorrection, refit: DepthRefit) {
     if refit == DepthRefit::None {
         return;
     }
+    let (gw, gh) = (grid.width, grid.height);
     let ratio = |st: &KeyframeState, kf: &Keyframe, px: usize| {
-        let (d, m) = (st.inv_depth[px], st.prior[px]);
+        let (d, m) = (st.inv_depth[px], shared.apply(st.prior[px], 0.0, &grid.field_basis[px]));
         (!kf.human[px] && m.is_finite() && m > 0.0 && d > 0.0).then(|| d / m)
     };
     let scales: Vec<f64> = states.iter().zip(kfs).map(|(st, kf)| median((0..st.prior.len()).filter_map(|px| ratio(st, kf, px)).collect()).unwrap_or(1.0)).collect();
@@ -518,10 +548,13 @@ pub fn run_with(
             huber_px: params.huber_px,
             depth_weight: if params.mode.depth() == DepthInput::None { 0.0 } else { params.depth_weight },
             keyframe_scale: params.keyframe_scale,
+            depth_field: params.depth_field,
+            field_anchor: 0.0,
         },
         kfs: Vec::new(),
         states: Vec::new(),
         edges: Vec::new(),
+        shared: SharedCorrection::default(),
     };
     let masks = params.mode.uses_masks();
     let prepare = |f: FrameInput| -> (Pyramid, Vec<bool>, Vec<f64>) {
@@ -574,7 +607,7 @@ pub fn run_with(
         if parallax > slam.keyframe_px || kept < 0.5 * kf_confidence || lost || t == frames - 1 {
             // A new keyframe: depths from the measurement, else carried over from the last one.
             let carried = median(slam.states[last].inv_depth.clone()).unwrap_or(1.0);
-            let inv_depth = prior.iter().map(|p| if p.is_finite() { *p } else { carried }).collect();
+            let inv_depth = slam.initial_depths(&prior, carried);
             let measured = median(prior.clone()).unwrap_or(f64::NAN);
             slam.states.push(KeyframeState { cam_from_world: pose, inv_depth, prior });
             slam.kfs.push(Keyframe { frame: t, pyramid: pyr, human, measured });
@@ -628,15 +661,18 @@ pub fn run_with(
     slam.retrack(|_| true);
     let all_free: Vec<bool> = (0..n).map(|i| i > 0).collect();
     let depth_free = vec![true; n];
-    let global = BaParams { iterations: params.global_iterations, ..slam.ba };
-    ba::bundle_adjust(k, &slam.grid, &mut slam.states, &slam.edges, &all_free, &depth_free, &global);
+    // The keyframes' measurement scales stay as the local BAs left them: each was solved against
+    // its neighbours, and freed over the whole graph they let the flow's slow scale drift bend a
+    // long path (long: 2.7 mm ATE-Sim(3) held, 10.4 mm freed).
+    let global = BaParams { iterations: params.global_iterations, keyframe_scale: false, ..slam.ba };
+    ba::bundle_adjust(k, &slam.grid, &mut slam.states, &slam.edges, &all_free, &depth_free, &mut slam.shared, &global);
     progress.check()?;
     for _ in 0..params.depth_refit_rounds {
         if params.mode.depth() == DepthInput::None {
             break;
         }
-        refit_depth_measurement(&mut slam.states, &slam.kfs, slam.grid.width, slam.grid.height, params.depth_refit);
-        ba::bundle_adjust(k, &slam.grid, &mut slam.states, &slam.edges, &all_free, &depth_free, &global);
+        refit_depth_measurement(&mut slam.states, &slam.kfs, &slam.grid, &slam.shared, params.depth_refit);
+        ba::bundle_adjust(k, &slam.grid, &mut slam.states, &slam.edges, &all_free, &depth_free, &mut slam.shared, &global);
         progress.check()?;
     }
     if params.keyframe_scale && params.mode.depth() != DepthInput::None {
@@ -670,6 +706,7 @@ pub fn run_with(
         cam_from_world[t] = pose;
     }
     progress.step(1.0, "done");
+    let field_solved = params.depth_field && params.mode.depth() != DepthInput::None && params.depth_weight > 0.0;
     Ok(SlamResult {
         world_from_cam: cam_from_world.iter().map(|t| t.inverse()).collect(),
         keyframes: kf_frames,
@@ -679,6 +716,12 @@ pub fn run_with(
         confidence,
         edges: slam.edges.len(),
         metric: params.mode.depth() != DepthInput::None,
+        depth_field: field_solved.then_some(slam.shared.field),
+        depth_field_range_pct: field_solved.then(|| {
+            // The corrected inverse depth is e^(c·φ) times the measured one: depth × e^(−c·φ).
+            let pct = |phi: &[f64; ba::FIELD_TERMS]| 100.0 * (slam.shared.apply(1.0, 0.0, phi).recip() - 1.0);
+            slam.grid.field_basis.iter().map(pct).fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| [lo.min(v), hi.max(v)])
+        }),
     })
 }
 
@@ -727,7 +770,10 @@ mod tests {
 
     #[test]
     fn the_depth_refit_recovers_per_keyframe_scales_and_a_shared_image_field() {
-        let (gw, gh) = (16, 12);
+        let grid = GridSpec::new(&Intrinsics::default_for(128, 96), 8);
+        let (gw, gh) = (grid.width, grid.height);
+        assert_eq!((gw, gh), (16, 12));
+        let no_field = SharedCorrection::default();
         // The BA's inverse depths = measurement × scale_k × field(p): scales with geometric mean
         // 1, a smooth field with median 1 (a sinusoid across the image, odd about the centre).
         let scales = [0.95, 1.0, 1.0 / 0.95];
@@ -742,11 +788,11 @@ mod tests {
             kfs.push(Keyframe { frame: k, pyramid: tiny.clone(), human: (0..gw * gh).map(|px| px == 5).collect(), measured: f64::NAN });
         }
         let mut scale_only = states.clone();
-        refit_depth_measurement(&mut states, &kfs, gw, gh, DepthRefit::Field);
+        refit_depth_measurement(&mut states, &kfs, &grid, &no_field, DepthRefit::Field);
         let worst = states.iter().flat_map(|s| s.prior.iter().zip(&s.inv_depth).map(|(m, d)| (m / d - 1.0).abs())).fold(0.0, f64::max);
         // The 5 × 5 median smooths the field's curvature a little.
         assert!(worst < 0.01, "measurement off the BA depth by {worst}");
-        refit_depth_measurement(&mut scale_only, &kfs, gw, gh, DepthRefit::Scale);
+        refit_depth_measurement(&mut scale_only, &kfs, &grid, &no_field, DepthRefit::Scale);
         for (st, a) in scale_only.iter().zip(scales) {
             let ratio = median(st.inv_depth.iter().zip(&st.prior).map(|(d, m)| d / m).collect()).unwrap();
             assert!((ratio - 1.0).abs() < 0.01, "scale {a}: median ratio after the refit {ratio}");
