@@ -2,12 +2,12 @@
 //! with default simulated priors): gathering S_nt (rasterizing every body) and the L-BFGS solve,
 //! in memory. Target < 1 s on 2 cores.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{Criterion, criterion_group, criterion_main};
 use synchmr::body::BodyModel;
 use synchmr::calibrate::{self, CalibrateParams};
 use synchmr::core::Progress;
 use synchmr::io::folders::Sequence;
-use synchmr::synth::{generate, Scenario, SynthOptions};
+use synchmr::synth::{Scenario, SynthOptions, generate};
 
 fn bench(c: &mut Criterion) {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -15,8 +15,12 @@ fn bench(c: &mut Criterion) {
     o.frames = 100;
     generate(o, dir.path(), &|_, _| {}).expect("synth");
     let seq = Sequence::open(dir.path()).expect("sequence");
-    let depth: Vec<_> = (0..100).map(|i| seq.prior_depth(i).expect("depth")).collect();
-    let masks: Vec<_> = (0..100).map(|i| seq.prior_masks(i).expect("masks")).collect();
+    let depth: Vec<_> = (0..100)
+        .map(|i| seq.prior_depth(i).expect("depth"))
+        .collect();
+    let masks: Vec<_> = (0..100)
+        .map(|i| seq.prior_masks(i).expect("masks"))
+        .collect();
     let bodies = seq.prior_bodies_cam().expect("bodies");
     let model = BodyModel::bundled().expect("model");
     let k = seq.intrinsics();
@@ -25,12 +29,40 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("observe_and_solve", |b| {
         b.iter(|| {
-            let obs = calibrate::observe(&k, &depth, &masks, &bodies, &model, &[], p.edge_reject, &Progress::none()).expect("observe");
-            calibrate::calibrate(&obs, 100, &p, &Progress::none()).expect("calibrate").scale
+            let obs = calibrate::observe(
+                &k,
+                &depth,
+                &masks,
+                &bodies,
+                &model,
+                &[],
+                p.edge_reject,
+                &Progress::none(),
+            )
+            .expect("observe");
+            calibrate::calibrate(&obs, 100, &p, &Progress::none())
+                .expect("calibrate")
+                .scale
         })
     });
-    let obs = calibrate::observe(&k, &depth, &masks, &bodies, &model, &[], p.edge_reject, &Progress::none()).expect("observe");
-    g.bench_function("solve_only", |b| b.iter(|| calibrate::calibrate(&obs, 100, &p, &Progress::none()).expect("calibrate").scale));
+    let obs = calibrate::observe(
+        &k,
+        &depth,
+        &masks,
+        &bodies,
+        &model,
+        &[],
+        p.edge_reject,
+        &Progress::none(),
+    )
+    .expect("observe");
+    g.bench_function("solve_only", |b| {
+        b.iter(|| {
+            calibrate::calibrate(&obs, 100, &p, &Progress::none())
+                .expect("calibrate")
+                .scale
+        })
+    });
     g.finish();
 }
 

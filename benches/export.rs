@@ -4,12 +4,12 @@
 
 use std::f64::consts::TAU;
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{Criterion, criterion_group, criterion_main};
 use glam::{DQuat, DVec3, Vec3};
-use synchmr::body::motion::walk_pose;
 use synchmr::body::BodyModel;
+use synchmr::body::motion::walk_pose;
 use synchmr::core::{BodyParams, BodyTrack, Intrinsics, Se3};
-use synchmr::export::{export, Format, Scene, Up};
+use synchmr::export::{Format, Scene, Up, export};
 use synchmr::scene::PointCloud;
 
 const FRAMES: usize = 1000;
@@ -24,13 +24,30 @@ fn scene() -> Scene {
                     let t = f as f64 / 30.0;
                     let mut betas = [0.0; 10];
                     betas[0] = 0.5 * id as f64 - 0.5;
-                    BodyParams { global_orient: DVec3::new(0.0, 0.3 * t, 0.0), body_pose: walk_pose(TAU * 0.9 * t + id as f64, 1.0), betas, transl: DVec3::new(id as f64 - 1.0 + 0.8 * t.sin(), 0.0, 0.5 * t) }
+                    BodyParams {
+                        global_orient: DVec3::new(0.0, 0.3 * t, 0.0),
+                        body_pose: walk_pose(TAU * 0.9 * t + id as f64, 1.0),
+                        betas,
+                        transl: DVec3::new(id as f64 - 1.0 + 0.8 * t.sin(), 0.0, 0.5 * t),
+                    }
                 })
                 .collect();
-            BodyTrack { id, frame_ids: (0..FRAMES).collect(), params, interpolated: vec![false; FRAMES] }
+            BodyTrack {
+                id,
+                frame_ids: (0..FRAMES).collect(),
+                params,
+                interpolated: vec![false; FRAMES],
+            }
         })
         .collect();
-    let cameras = (0..FRAMES).map(|f| Se3::new(DQuat::from_rotation_y(f as f64 * 0.002), DVec3::new((f as f64 * 0.01).sin(), 1.5, -4.0))).collect();
+    let cameras = (0..FRAMES)
+        .map(|f| {
+            Se3::new(
+                DQuat::from_rotation_y(f as f64 * 0.002),
+                DVec3::new((f as f64 * 0.01).sin(), 1.5, -4.0),
+            )
+        })
+        .collect();
     // A deterministic spread of points over a 10 m room.
     let mut state = 0x2545_f491_4f6c_dd1du64;
     let mut next = || {
@@ -39,8 +56,12 @@ fn scene() -> Scene {
         state ^= state << 17;
         (state >> 40) as f32 / (1u64 << 24) as f32
     };
-    let points_in_world = (0..POINTS).map(|_| Vec3::new(10.0 * next() - 5.0, 3.0 * next(), 10.0 * next() - 5.0)).collect();
-    let rgb = (0..POINTS).map(|i| [(i % 251) as u8, (i % 241) as u8, (i % 239) as u8]).collect();
+    let points_in_world = (0..POINTS)
+        .map(|_| Vec3::new(10.0 * next() - 5.0, 3.0 * next(), 10.0 * next() - 5.0))
+        .collect();
+    let rgb = (0..POINTS)
+        .map(|i| [(i % 251) as u8, (i % 241) as u8, (i % 239) as u8])
+        .collect();
     Scene {
         name: "bench".into(),
         fps: 30.0,
@@ -49,7 +70,11 @@ fn scene() -> Scene {
         cameras,
         tracks,
         model: BodyModel::bundled().expect("bundled model"),
-        cloud: PointCloud { points_in_world, rgb, confidence: Vec::new() },
+        cloud: PointCloud {
+            points_in_world,
+            rgb,
+            confidence: Vec::new(),
+        },
         up: Up::PosY,
         frusta_every: 30,
         description: "benchmark scene".into(),
@@ -63,7 +88,9 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     for format in [Format::Glb, Format::Usda, Format::Ply] {
         let path = dir.path().join(format!("scene.{}", format.extension()));
-        g.bench_function(format.extension(), |b| b.iter(|| export(&scene, format, &path).expect("export").bytes));
+        g.bench_function(format.extension(), |b| {
+            b.iter(|| export(&scene, format, &path).expect("export").bytes)
+        });
     }
     g.finish();
 }

@@ -7,9 +7,9 @@ use std::time::Instant;
 
 use synchmr::body::BodyModel;
 use synchmr::io::folders::Sequence;
-use synchmr::people::fit::{fit_track, FitParams};
-use synchmr::people::mediapipe::{person_mask, DetectParams, PoseModels};
-use synchmr::synth::{generate, Scenario, SynthOptions};
+use synchmr::people::fit::{FitParams, fit_track};
+use synchmr::people::mediapipe::{DetectParams, PoseModels, person_mask};
+use synchmr::synth::{Scenario, SynthOptions, generate};
 
 fn main() {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -19,7 +19,9 @@ fn main() {
     o.people = 1;
     generate(o, dir.path(), &|_, _| {}).expect("synthetic sequence");
     let seq = Sequence::open(dir.path()).expect("sequence");
-    let frames: Vec<_> = (0..seq.frame_count()).map(|f| seq.frame(f).expect("frame")).collect();
+    let frames: Vec<_> = (0..seq.frame_count())
+        .map(|f| seq.frame(f).expect("frame"))
+        .collect();
     let models = PoseModels::bundled().expect("shipped models and ONNX Runtime (tools/setup.sh)");
     let p = DetectParams::default();
     // Warm-up: the first inference allocates.
@@ -57,10 +59,26 @@ fn main() {
     let t = Instant::now();
     let (fitted, _) = fit_track(&body, &k, 0, &track, &FitParams::default());
     let fit_ms = t.elapsed().as_secs_f64() * 1000.0 / fitted.len().max(1) as f64;
-    println!("people at {}x{}, {} frames of `orbit` with one person:", frames[0].width, frames[0].height, frames.len());
+    println!(
+        "people at {}x{}, {} frames of `orbit` with one person:",
+        frames[0].width,
+        frames[0].height,
+        frames.len()
+    );
     println!("  detection            {detect_ms:7.1} ms/frame");
     println!("  landmarks + mask     {landmark_ms:7.1} ms/person ({n} people)");
-    println!("  people() per frame   {frame_ms:7.1} ms ({:.1} frames/s, {:.2} people/frame, detection rounds included)", 1000.0 / frame_ms, people as f64 / frames.len() as f64);
-    println!("  body fit             {fit_ms:7.1} ms/person-frame ({} frames, shape included)", fitted.len());
-    println!("  one person, all      {:7.1} ms/frame ({:.1} frames/s: people() + fit)", frame_ms + fit_ms, 1000.0 / (frame_ms + fit_ms));
+    println!(
+        "  people() per frame   {frame_ms:7.1} ms ({:.1} frames/s, {:.2} people/frame, detection rounds included)",
+        1000.0 / frame_ms,
+        people as f64 / frames.len() as f64
+    );
+    println!(
+        "  body fit             {fit_ms:7.1} ms/person-frame ({} frames, shape included)",
+        fitted.len()
+    );
+    println!(
+        "  one person, all      {:7.1} ms/frame ({:.1} frames/s: people() + fit)",
+        frame_ms + fit_ms,
+        1000.0 / (frame_ms + fit_ms)
+    );
 }

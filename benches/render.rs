@@ -6,13 +6,16 @@
 //! at 2M points; while the camera moves the viewer draws a 300k-point budget of the (shuffled)
 //! cloud, measured last.
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use glam::{DVec3, Vec3};
 use rand::{Rng, SeedableRng};
-use synchmr::body::motion::walk_pose;
 use synchmr::body::BodyModel;
+use synchmr::body::motion::walk_pose;
 use synchmr::core::BodyParams;
-use synchmr::render::{grid_lines, pack_color, vertex_normals, MeshVertex, OrbitCamera, PointColor, PointVertex, Renderer, View};
+use synchmr::render::{
+    MeshVertex, OrbitCamera, PointColor, PointVertex, Renderer, View, grid_lines, pack_color,
+    vertex_normals,
+};
 
 fn scene_points(n: usize) -> Vec<PointVertex> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
@@ -25,7 +28,10 @@ fn scene_points(n: usize) -> Vec<PointVertex> {
                 1 => Vec3::new(-5.0 + 10.0 * u, 3.0 * v, 4.0),
                 _ => Vec3::new(5.0, 3.0 * v, -4.0 + 8.0 * u),
             };
-            PointVertex { position: p.to_array(), color: pack_color([(u * 255.0) as u8, 120, (v * 255.0) as u8], 0) }
+            PointVertex {
+                position: p.to_array(),
+                color: pack_color([(u * 255.0) as u8, 120, (v * 255.0) as u8], 0),
+            }
         })
         .collect()
 }
@@ -34,12 +40,21 @@ fn bodies(model: &BodyModel) -> (Vec<MeshVertex>, Vec<u32>) {
     let mut vertices = Vec::new();
     let mut indices = Vec::new();
     for id in 0..4u32 {
-        let p = BodyParams { body_pose: walk_pose(id as f64, 1.0), transl: DVec3::new(id as f64 - 1.5, 0.9, 0.0), ..Default::default() };
+        let p = BodyParams {
+            body_pose: walk_pose(id as f64, 1.0),
+            transl: DVec3::new(id as f64 - 1.5, 0.9, 0.0),
+            ..Default::default()
+        };
         let posed = model.forward(&p, false);
         let pos: Vec<Vec3> = posed.vertices.iter().map(|v| v.as_vec3()).collect();
         let n = vertex_normals(&pos, &model.faces);
         let base = vertices.len() as u32;
-        vertices.extend(pos.iter().zip(&n).map(|(p, n)| MeshVertex { position: p.to_array(), normal: n.to_array(), color: pack_color([200, 120, 80], 255), _pad: 0 }));
+        vertices.extend(pos.iter().zip(&n).map(|(p, n)| MeshVertex {
+            position: p.to_array(),
+            normal: n.to_array(),
+            color: pack_color([200, 120, 80], 255),
+            _pad: 0,
+        }));
         indices.extend(model.faces.iter().flat_map(|f| f.map(|i| base + i)));
     }
     (vertices, indices)
@@ -57,8 +72,18 @@ fn bench(c: &mut Criterion) {
     let model = BodyModel::bundled().expect("bundled model");
     let (v, i) = bodies(&model);
     renderer.set_meshes(&v, &i);
-    renderer.set_lines(&grid_lines(Vec3::ZERO, Vec3::Y, 6.0, 0.5, pack_color([90, 90, 100], 140)));
-    let camera = OrbitCamera { target: [0.0, 1.0, 0.0], distance: 9.0, ..Default::default() };
+    renderer.set_lines(&grid_lines(
+        Vec3::ZERO,
+        Vec3::Y,
+        6.0,
+        0.5,
+        pack_color([90, 90, 100], 140),
+    ));
+    let camera = OrbitCamera {
+        target: [0.0, 1.0, 0.0],
+        distance: 9.0,
+        ..Default::default()
+    };
     let size = [1280u32, 720];
     let view = View {
         view_from_world: camera.view_from_world(),
@@ -82,17 +107,25 @@ fn bench(c: &mut Criterion) {
             renderer.wait().expect("gpu");
         })
     });
-    let paths: &[bool] = if renderer.point_raster() == "compute" { &[true, false] } else { &[false] };
+    let paths: &[bool] = if renderer.point_raster() == "compute" {
+        &[true, false]
+    } else {
+        &[false]
+    };
     for n in [500_000usize, 2_000_000, 5_000_000] {
         renderer.set_points(&scene_points(n));
         for &compute in paths {
             renderer.set_compute_points(compute);
-            g.bench_with_input(BenchmarkId::new(format!("points_{}", renderer.point_raster()), n), &n, |b, _| {
-                b.iter(|| {
-                    renderer.render(size, &view);
-                    renderer.wait().expect("gpu");
-                })
-            });
+            g.bench_with_input(
+                BenchmarkId::new(format!("points_{}", renderer.point_raster()), n),
+                &n,
+                |b, _| {
+                    b.iter(|| {
+                        renderer.render(size, &view);
+                        renderer.wait().expect("gpu");
+                    })
+                },
+            );
         }
     }
     renderer.set_compute_points(true);
@@ -100,13 +133,22 @@ fn bench(c: &mut Criterion) {
     let mut points = scene_points(2_000_000);
     synchmr::render::shuffle_points(&mut points);
     renderer.set_points(&points);
-    let moving = View { point_budget: 300_000, ..view };
-    g.bench_function(format!("points_{}/2000000_moving_budget_300000", renderer.point_raster()), |b| {
-        b.iter(|| {
-            renderer.render(size, &moving);
-            renderer.wait().expect("gpu");
-        })
-    });
+    let moving = View {
+        point_budget: 300_000,
+        ..view
+    };
+    g.bench_function(
+        format!(
+            "points_{}/2000000_moving_budget_300000",
+            renderer.point_raster()
+        ),
+        |b| {
+            b.iter(|| {
+                renderer.render(size, &moving);
+                renderer.wait().expect("gpu");
+            })
+        },
+    );
     g.finish();
 }
 

@@ -6,13 +6,13 @@
 //! Run: cargo bench --bench slam
 
 use std::path::Path;
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use synchmr::pipeline::{Config, Pipeline};
 use synchmr::slam::SlamMode;
-use synchmr::synth::{generate, Scenario, SynthOptions};
+use synchmr::synth::{Scenario, SynthOptions, generate};
 
 fn prepare(dir: &Path, scenario: Scenario, frames: usize) {
     let mut o = SynthOptions::new(scenario, 1);
@@ -22,12 +22,19 @@ fn prepare(dir: &Path, scenario: Scenario, frames: usize) {
 
 /// Runs the pipeline with `mode` and returns the SLAM stage's seconds.
 fn slam_seconds(dir: &Path, mode: SlamMode) -> f64 {
-    let config = Config::from_sources(&[], &[format!("slam.mode={}", mode.name())]).expect("config");
+    let config =
+        Config::from_sources(&[], &[format!("slam.mode={}", mode.name())]).expect("config");
     let p = Pipeline::new(&dir.join("seq"), &dir.join("out"), config).expect("pipeline");
     let t0 = Instant::now();
-    let report = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).expect("run");
+    let report = p
+        .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+        .expect("run");
     let total = t0.elapsed().as_secs_f64();
-    report.stages.iter().find(|s| s.stage.name() == "slam").map_or(total, |s| s.seconds)
+    report
+        .stages
+        .iter()
+        .find(|s| s.stage.name() == "slam")
+        .map_or(total, |s| s.seconds)
 }
 
 fn main() {
@@ -51,5 +58,8 @@ fn main() {
     let b = tempfile::tempdir().expect("temp dir");
     prepare(b.path(), Scenario::Long, 600);
     let t = slam_seconds(b.path(), SlamMode::RgbCalibratedMask);
-    println!("slam default mode, long, 600 frames: {t:.2} s = {:.2} s per 100 frames", t / 6.0);
+    println!(
+        "slam default mode, long, 600 frames: {t:.2} s = {:.2} s per 100 frames",
+        t / 6.0
+    );
 }

@@ -5,20 +5,26 @@
 //! cargo run --release --example render_body [-- OUT.png]
 
 use glam::{DQuat, DVec3};
-use synchmr::body::motion::walk_pose;
 use synchmr::body::BodyModel;
-use synchmr::core::raster::{Raster, NO_OBJECT};
+use synchmr::body::motion::walk_pose;
+use synchmr::core::raster::{NO_OBJECT, Raster};
 use synchmr::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
 use synchmr::core::{BodyParams, Grid, Intrinsics};
 
 fn main() -> anyhow::Result<()> {
-    let out = std::env::args().nth(1).unwrap_or_else(|| "screenshots/body_walking.png".into());
+    let out = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| "screenshots/body_walking.png".into());
     let model = BodyModel::bundled()?;
     let k = Intrinsics::default_for(480, 640);
-    let mut p = BodyParams { body_pose: walk_pose(std::f64::consts::FRAC_PI_2, 1.0), ..Default::default() };
+    let mut p = BodyParams {
+        body_pose: walk_pose(std::f64::consts::FRAC_PI_2, 1.0),
+        ..Default::default()
+    };
     // Body y-up/+z-forward into the OpenCV camera (y down, looking along +z), turned 60° so the
     // stride shows: R = R_y(60°) · R_x(180°).
-    let r = DQuat::from_rotation_y(60f64.to_radians()) * quat_from_axis_angle(DVec3::new(std::f64::consts::PI, 0.0, 0.0));
+    let r = DQuat::from_rotation_y(60f64.to_radians())
+        * quat_from_axis_angle(DVec3::new(std::f64::consts::PI, 0.0, 0.0));
     p.global_orient = axis_angle_from_quat(r);
     let pelvis = model.pelvis(&p.betas);
     p.transl = DVec3::new(0.0, 0.0, 2.6) - pelvis;

@@ -10,7 +10,7 @@ use std::os::unix::ffi::OsStringExt;
 use std::path::{Path, PathBuf};
 
 use synchmr::io::npz::NpzOut;
-use synchmr::synth::{generate, Scenario, SynthOptions};
+use synchmr::synth::{Scenario, SynthOptions, generate};
 
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
@@ -69,7 +69,11 @@ fn malformed_inputs_fail_with_the_file_and_what_is_wrong() {
     std::fs::create_dir_all(&mixed).unwrap();
     std::fs::copy(seq.join("frames/000000.png"), mixed.join("000000.png")).unwrap();
     std::fs::copy(seq.join("frames/000001.png"), mixed.join("000001.png")).unwrap();
-    synchmr::io::images::write_rgb(&mixed.join("000002.png"), &synchmr::core::Grid::new(64, 48, [90u8; 3])).unwrap();
+    synchmr::io::images::write_rgb(
+        &mixed.join("000002.png"),
+        &synchmr::core::Grid::new(64, 48, [90u8; 3]),
+    )
+    .unwrap();
     // Trajectories.
     let tum = |name: &str, text: &str| {
         let p = d.join(name);
@@ -77,8 +81,14 @@ fn malformed_inputs_fail_with_the_file_and_what_is_wrong() {
         p
     };
     let gt = PathBuf::from("tests/fixtures/evo/rigid_gt.txt");
-    let unsorted = tum("unsorted.txt", "0 0 0 0 0 0 0 1\n0.2 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0 1\n");
-    let duplicate = tum("duplicate.txt", "0 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0 1\n0.1 1 0 0 0 0 0 1\n");
+    let unsorted = tum(
+        "unsorted.txt",
+        "0 0 0 0 0 0 0 1\n0.2 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0 1\n",
+    );
+    let duplicate = tum(
+        "duplicate.txt",
+        "0 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0 1\n0.1 1 0 0 0 0 0 1\n",
+    );
     let short_line = tum("short.txt", "0 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 1\n");
     let not_finite = tum("nan.txt", "0 0 0 0 0 0 0 1\n0.1 0 0 nan 0 0 0 1\n");
     // Body priors: a key missing, a wrong shape, a NaN, a wrong dtype, not an archive.
@@ -87,51 +97,167 @@ fn malformed_inputs_fail_with_the_file_and_what_is_wrong() {
         o.add("global_orient", &[n, 3], vec![0.0f64; 3 * n]);
         o.write(p).unwrap();
     });
-    let wrong_shape = with_body_prior(&seq, &d.join("wrong shape"), |p| track_npz(p, n, (vec![n, 2], vec![0.0; 2 * n]), None));
+    let wrong_shape = with_body_prior(&seq, &d.join("wrong shape"), |p| {
+        track_npz(p, n, (vec![n, 2], vec![0.0; 2 * n]), None)
+    });
     let nan = with_body_prior(&seq, &d.join("nan"), |p| {
         let mut t = vec![1.0; 3 * n];
         t[4] = f64::NAN;
         track_npz(p, n, (vec![n, 3], t), None)
     });
     // Integral floats are accepted as frame ids (some writers store them so); halves are not.
-    let wrong_dtype = with_body_prior(&seq, &d.join("wrong dtype"), |p| track_npz(p, n, (vec![n, 3], vec![1.0; 3 * n]), Some((0..n).map(|i| i as f64 + 0.5).collect())));
-    let garbage = with_body_prior(&seq, &d.join("garbage"), |p| std::fs::write(p, b"PK\x03\x04 not really").unwrap());
+    let wrong_dtype = with_body_prior(&seq, &d.join("wrong dtype"), |p| {
+        track_npz(
+            p,
+            n,
+            (vec![n, 3], vec![1.0; 3 * n]),
+            Some((0..n).map(|i| i as f64 + 0.5).collect()),
+        )
+    });
+    let garbage = with_body_prior(&seq, &d.join("garbage"), |p| {
+        std::fs::write(p, b"PK\x03\x04 not really").unwrap()
+    });
     let bad_toml = d.join("bad.toml");
     std::fs::write(&bad_toml, "[calibrate]\nlambda = \"big\"\n").unwrap();
 
     let os = |s: &str| OsString::from(s);
     let run = |input: &Path, extra: &[&str]| -> Vec<OsString> {
-        let mut v = vec![os("run"), input.as_os_str().to_owned(), os("--out"), d.join(format!("out-{}", input.file_name().unwrap().to_string_lossy())).into_os_string()];
+        let mut v = vec![
+            os("run"),
+            input.as_os_str().to_owned(),
+            os("--out"),
+            d.join(format!(
+                "out-{}",
+                input.file_name().unwrap().to_string_lossy()
+            ))
+            .into_os_string(),
+        ];
         v.extend(extra.iter().map(|s| os(s)));
         v
     };
-    let eval = |est: &Path| vec![os("eval"), os("--est-traj"), est.as_os_str().to_owned(), os("--gt-traj"), gt.as_os_str().to_owned()];
+    let eval = |est: &Path| {
+        vec![
+            os("eval"),
+            os("--est-traj"),
+            est.as_os_str().to_owned(),
+            os("--gt-traj"),
+            gt.as_os_str().to_owned(),
+        ]
+    };
     let cases: Vec<(&str, Vec<OsString>, Vec<&str>)> = vec![
-        ("empty video", run(&d.join("empty.mp4"), &[]), vec!["stage decode", "empty.mp4: cannot open as a video"]),
-        ("video cut short", run(&d.join("cut.mp4"), &[]), vec!["stage decode", "cut.mp4: cannot open as a video"]),
-        ("images of two sizes", run(&mixed, &[]), vec!["000002.png: is 64x48, but the first frame", "000000.png) is 128x96"]),
-        ("no such input", run(&d.join("nothing here"), &[]), vec!["nothing here: does not exist"]),
-        ("unsorted timestamps", eval(&unsorted), vec!["unsorted.txt:3: timestamp 0.1 comes after 0.2"]),
-        ("duplicate timestamps", eval(&duplicate), vec!["duplicate.txt:3: duplicate timestamp 0.1"]),
-        ("a short TUM line", eval(&short_line), vec!["short.txt:2: expected 8 values", "found 7"]),
-        ("a NaN in a trajectory", eval(&not_finite), vec!["nan.txt:2: value 4 `nan` is not finite"]),
-        ("npz without a key", run(&missing_key, &["--priors", "import"]), vec!["stage bodies", "person_00.npz: key `body_pose` is missing"]),
-        ("npz of the wrong shape", run(&wrong_shape, &["--priors", "import"]), vec!["person_00.npz: `transl` has shape [8, 2], expected (8, 3)"]),
-        ("npz with a NaN", run(&nan, &["--priors", "import"]), vec!["person_00.npz: `transl` contains a non-finite value (NaN or Inf) at flat index 4"]),
-        ("npz of the wrong dtype", run(&wrong_dtype, &["--priors", "import"]), vec!["person_00.npz: `frame_ids` has dtype non-integral float, expected an integer array"]),
-        ("not an npz", run(&garbage, &["--priors", "import"]), vec!["person_00.npz: not a readable .npz archive"]),
-        ("unknown config key", run(&seq, &["--set", "slam.mood=rgb"]), vec!["--set slam.mood=rgb: unknown key `slam.mood`", "mode"]),
-        ("config value out of range", run(&seq, &["--set", "decode.long_side=5"]), vec!["decode.long_side = 5: must be 0 (keep) or in 32..=8192"]),
-        ("config of the wrong type", vec![os("run"), seq.as_os_str().to_owned(), os("--out"), d.join("o").into_os_string(), os("--config"), bad_toml.as_os_str().to_owned()], vec!["bad.toml: `calibrate.lambda` must be a number, got a string"]),
-        ("a stage that does not exist", run(&seq, &["--from", "dance"]), vec!["--from \"dance\": no such stage", "calibrate"]),
+        (
+            "empty video",
+            run(&d.join("empty.mp4"), &[]),
+            vec!["stage decode", "empty.mp4: cannot open as a video"],
+        ),
+        (
+            "video cut short",
+            run(&d.join("cut.mp4"), &[]),
+            vec!["stage decode", "cut.mp4: cannot open as a video"],
+        ),
+        (
+            "images of two sizes",
+            run(&mixed, &[]),
+            vec![
+                "000002.png: is 64x48, but the first frame",
+                "000000.png) is 128x96",
+            ],
+        ),
+        (
+            "no such input",
+            run(&d.join("nothing here"), &[]),
+            vec!["nothing here: does not exist"],
+        ),
+        (
+            "unsorted timestamps",
+            eval(&unsorted),
+            vec!["unsorted.txt:3: timestamp 0.1 comes after 0.2"],
+        ),
+        (
+            "duplicate timestamps",
+            eval(&duplicate),
+            vec!["duplicate.txt:3: duplicate timestamp 0.1"],
+        ),
+        (
+            "a short TUM line",
+            eval(&short_line),
+            vec!["short.txt:2: expected 8 values", "found 7"],
+        ),
+        (
+            "a NaN in a trajectory",
+            eval(&not_finite),
+            vec!["nan.txt:2: value 4 `nan` is not finite"],
+        ),
+        (
+            "npz without a key",
+            run(&missing_key, &["--priors", "import"]),
+            vec!["stage bodies", "person_00.npz: key `body_pose` is missing"],
+        ),
+        (
+            "npz of the wrong shape",
+            run(&wrong_shape, &["--priors", "import"]),
+            vec!["person_00.npz: `transl` has shape [8, 2], expected (8, 3)"],
+        ),
+        (
+            "npz with a NaN",
+            run(&nan, &["--priors", "import"]),
+            vec![
+                "person_00.npz: `transl` contains a non-finite value (NaN or Inf) at flat index 4",
+            ],
+        ),
+        (
+            "npz of the wrong dtype",
+            run(&wrong_dtype, &["--priors", "import"]),
+            vec![
+                "person_00.npz: `frame_ids` has dtype non-integral float, expected an integer array",
+            ],
+        ),
+        (
+            "not an npz",
+            run(&garbage, &["--priors", "import"]),
+            vec!["person_00.npz: not a readable .npz archive"],
+        ),
+        (
+            "unknown config key",
+            run(&seq, &["--set", "slam.mood=rgb"]),
+            vec!["--set slam.mood=rgb: unknown key `slam.mood`", "mode"],
+        ),
+        (
+            "config value out of range",
+            run(&seq, &["--set", "decode.long_side=5"]),
+            vec!["decode.long_side = 5: must be 0 (keep) or in 32..=8192"],
+        ),
+        (
+            "config of the wrong type",
+            vec![
+                os("run"),
+                seq.as_os_str().to_owned(),
+                os("--out"),
+                d.join("o").into_os_string(),
+                os("--config"),
+                bad_toml.as_os_str().to_owned(),
+            ],
+            vec!["bad.toml: `calibrate.lambda` must be a number, got a string"],
+        ),
+        (
+            "a stage that does not exist",
+            run(&seq, &["--from", "dance"]),
+            vec!["--from \"dance\": no such stage", "calibrate"],
+        ),
     ];
     let bin = env!("CARGO_BIN_EXE_synchmr");
     let mut failures = Vec::new();
     for (name, args, wanted) in &cases {
         let out = std::process::Command::new(bin).args(args).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
-        if out.status.code() != Some(1) || err.contains("panicked") || !wanted.iter().all(|w| err.contains(w)) {
-            failures.push(format!("{name}: exit {:?}, stderr: {err}", out.status.code()));
+        if out.status.code() != Some(1)
+            || err.contains("panicked")
+            || !wanted.iter().all(|w| err.contains(w))
+        {
+            failures.push(format!(
+                "{name}: exit {:?}, stderr: {err}",
+                out.status.code()
+            ));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
@@ -149,14 +275,30 @@ fn odd_but_valid_inputs_run_through() {
     (o.frames, o.width, o.height) = (8, 128, 96);
     generate(o, &seq, &|_, _| {}).unwrap();
     let bin = env!("CARGO_BIN_EXE_synchmr");
-    let out = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(d.join(OsString::from_vec(b"out \xff".to_vec()))).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = std::process::Command::new(bin)
+        .arg("run")
+        .arg(&seq)
+        .arg("--out")
+        .arg(d.join(OsString::from_vec(b"out \xff".to_vec())))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let single = d.join("single");
     std::fs::create_dir_all(&single).unwrap();
     std::fs::copy(seq.join("frames/000000.png"), single.join("000000.png")).unwrap();
     let video = d.join("one frame.mp4");
     common::encode_video(&single, &video);
-    let out = std::process::Command::new(bin).arg("run").arg(&video).arg("--out").arg(d.join("one-out")).output().unwrap();
+    let out = std::process::Command::new(bin)
+        .arg("run")
+        .arg(&video)
+        .arg("--out")
+        .arg(d.join("one-out"))
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success() && err.contains("up to scale"), "{err}");
     // A sequence so small that its SLAM camera never moves: the reconstruction stands, its
@@ -165,8 +307,17 @@ fn odd_but_valid_inputs_run_through() {
     let mut o = SynthOptions::new(Scenario::Orbit, 5);
     (o.frames, o.width, o.height) = (6, 64, 48);
     generate(o, &tiny, &|_, _| {}).unwrap();
-    let out = std::process::Command::new(bin).arg("run").arg(&tiny).arg("--out").arg(d.join("tiny-out")).output().unwrap();
+    let out = std::process::Command::new(bin)
+        .arg("run")
+        .arg(&tiny)
+        .arg("--out")
+        .arg(d.join("tiny-out"))
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    assert!(err.contains("note: no metrics against the ground truth") && err.contains("never moves"), "{err}");
+    assert!(
+        err.contains("note: no metrics against the ground truth") && err.contains("never moves"),
+        "{err}"
+    );
 }

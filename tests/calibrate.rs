@@ -9,7 +9,7 @@ use synchmr::calibrate::{self, CalibrateParams, CalibrationMode};
 use synchmr::core::{BodyTrack, DepthMap, InstanceMask, Progress};
 use synchmr::eval::metrics::DepthAccumulator;
 use synchmr::io::folders::Sequence;
-use synchmr::synth::{generate, Scenario, SimPriorsConfig, SynthOptions};
+use synchmr::synth::{Scenario, SimPriorsConfig, SynthOptions, generate};
 
 struct Data {
     seq: Sequence,
@@ -28,20 +28,46 @@ fn make(dir: &Path, scenario: Scenario, frames: usize, priors: SimPriorsConfig, 
     let depth = (0..frames).map(|i| seq.prior_depth(i).unwrap()).collect();
     let masks = (0..frames).map(|i| seq.prior_masks(i).unwrap()).collect();
     let bodies = seq.prior_bodies_cam().unwrap();
-    let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("gt/depth_prior_truth.json")).unwrap()).unwrap();
-    Data { seq, depth, masks, bodies, truth: (t["scale"].as_f64().unwrap(), t["offset_m"].as_f64().unwrap()) }
+    let t: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("gt/depth_prior_truth.json")).unwrap(),
+    )
+    .unwrap();
+    Data {
+        seq,
+        depth,
+        masks,
+        bodies,
+        truth: (
+            t["scale"].as_f64().unwrap(),
+            t["offset_m"].as_f64().unwrap(),
+        ),
+    }
 }
 
 fn solve(d: &Data, p: &CalibrateParams) -> calibrate::Calibration {
     let model = BodyModel::bundled().unwrap();
-    let obs = calibrate::observe(&d.seq.intrinsics(), &d.depth, &d.masks, &d.bodies, &model, &[], p.edge_reject, &Progress::none()).unwrap();
+    let obs = calibrate::observe(
+        &d.seq.intrinsics(),
+        &d.depth,
+        &d.masks,
+        &d.bodies,
+        &model,
+        &[],
+        p.edge_reject,
+        &Progress::none(),
+    )
+    .unwrap();
     calibrate::calibrate(&obs, d.depth.len(), p, &Progress::none()).unwrap()
 }
 
 fn depth_quality(d: &Data, cal: &calibrate::Calibration) -> (f64, f64) {
     let mut acc = DepthAccumulator::default();
     for (i, prior) in d.depth.iter().enumerate() {
-        acc.add(&calibrate::apply(cal, i, prior), &d.seq.gt_depth(i).unwrap(), None);
+        acc.add(
+            &calibrate::apply(cal, i, prior),
+            &d.seq.gt_depth(i).unwrap(),
+            None,
+        );
     }
     let s = acc.finish().unwrap();
     (s.delta1, s.rel)
@@ -49,15 +75,33 @@ fn depth_quality(d: &Data, cal: &calibrate::Calibration) -> (f64, f64) {
 
 #[test]
 fn exact_priors_give_back_scale_and_offset_to_half_a_percent() {
-    for (scenario, seed) in [(Scenario::Orbit, 3), (Scenario::Pan, 5), (Scenario::Selfie, 7)] {
+    for (scenario, seed) in [
+        (Scenario::Orbit, 3),
+        (Scenario::Pan, 5),
+        (Scenario::Selfie, 7),
+    ] {
         let dir = tempfile::tempdir().unwrap();
         let d = make(dir.path(), scenario, 16, SimPriorsConfig::exact(), seed);
         for mode in [CalibrationMode::Global, CalibrationMode::PerFrame] {
-            let cal = solve(&d, &CalibrateParams { mode, ..Default::default() });
+            let cal = solve(
+                &d,
+                &CalibrateParams {
+                    mode,
+                    ..Default::default()
+                },
+            );
             let (s, o) = d.truth;
-            assert!((cal.scale - s).abs() / s < 0.005, "{scenario:?} {mode:?}: scale {} vs {s}", cal.scale);
+            assert!(
+                (cal.scale - s).abs() / s < 0.005,
+                "{scenario:?} {mode:?}: scale {} vs {s}",
+                cal.scale
+            );
             // The offset to 0.5 % of the scene depth it acts on (o* itself can be near zero).
-            assert!((cal.offset_m - o).abs() < 0.005 * 3.0, "{scenario:?} {mode:?}: offset {} vs {o}", cal.offset_m);
+            assert!(
+                (cal.offset_m - o).abs() < 0.005 * 3.0,
+                "{scenario:?} {mode:?}: offset {} vs {o}",
+                cal.offset_m
+            );
             assert!(cal.energies_after.total < 1e-6 * cal.energies_before.total.max(1e-9));
         }
     }
@@ -65,7 +109,8 @@ fn exact_priors_give_back_scale_and_offset_to_half_a_percent() {
 
 #[test]
 fn default_priors_calibrate_to_delta1_095_and_rel_008_on_every_scenario() {
-    let mut table = String::from("scenario  s*      s       o*      o       prior REL  prior δ1  REL    δ1\n");
+    let mut table =
+        String::from("scenario  s*      s       o*      o       prior REL  prior δ1  REL    δ1\n");
     for scenario in Scenario::ALL {
         let dir = tempfile::tempdir().unwrap();
         let d = make(dir.path(), scenario, 60, SimPriorsConfig::default(), 1);
@@ -76,9 +121,27 @@ fn default_priors_calibrate_to_delta1_095_and_rel_008_on_every_scenario() {
             raw.add(p, &d.seq.gt_depth(i).unwrap(), None);
         }
         let raw = raw.finish().unwrap();
-        table.push_str(&format!("{:<9} {:.3}  {:.3}  {:+.3}  {:+.3}  {:.3}      {:.3}     {:.3}  {:.3}\n", scenario.name(), d.truth.0, cal.scale, d.truth.1, cal.offset_m, raw.rel, raw.delta1, rel, d1));
-        assert!(d1 >= 0.95 && rel <= 0.08, "{scenario:?}: δ1 {d1}, REL {rel}\n{table}");
-        assert!(raw.rel > 0.2, "{scenario:?}: the prior was too easy (REL {})", raw.rel);
+        table.push_str(&format!(
+            "{:<9} {:.3}  {:.3}  {:+.3}  {:+.3}  {:.3}      {:.3}     {:.3}  {:.3}\n",
+            scenario.name(),
+            d.truth.0,
+            cal.scale,
+            d.truth.1,
+            cal.offset_m,
+            raw.rel,
+            raw.delta1,
+            rel,
+            d1
+        ));
+        assert!(
+            d1 >= 0.95 && rel <= 0.08,
+            "{scenario:?}: δ1 {d1}, REL {rel}\n{table}"
+        );
+        assert!(
+            raw.rel > 0.2,
+            "{scenario:?}: the prior was too easy (REL {})",
+            raw.rel
+        );
     }
     println!("{table}");
 }
@@ -90,20 +153,46 @@ fn per_frame_mode_beats_global_when_the_depth_prior_drifts() {
     priors.depth.drift_per_frame = 0.05;
     let d = make(dir.path(), Scenario::Orbit, 60, priors, 11);
     let global = solve(&d, &CalibrateParams::default());
-    let per_frame = solve(&d, &CalibrateParams { mode: CalibrationMode::PerFrame, ..Default::default() });
+    let per_frame = solve(
+        &d,
+        &CalibrateParams {
+            mode: CalibrationMode::PerFrame,
+            ..Default::default()
+        },
+    );
     let (g1, grel) = depth_quality(&d, &global);
     let (p1, prel) = depth_quality(&d, &per_frame);
-    println!("drifting prior (5 %/frame random walk): global REL {grel:.4} δ1 {g1:.4}; per-frame REL {prel:.4} δ1 {p1:.4}");
-    assert!(prel < grel && p1 >= g1, "per-frame REL {prel} δ1 {p1} vs global REL {grel} δ1 {g1}");
+    println!(
+        "drifting prior (5 %/frame random walk): global REL {grel:.4} δ1 {g1:.4}; per-frame REL {prel:.4} δ1 {p1:.4}"
+    );
+    assert!(
+        prel < grel && p1 >= g1,
+        "per-frame REL {prel} δ1 {p1} vs global REL {grel} δ1 {g1}"
+    );
     // The per-frame scales follow the drift: they vary along the sequence.
-    let spread = per_frame.per_frame.iter().map(|p| p[0]).fold(f64::MIN, f64::max) - per_frame.per_frame.iter().map(|p| p[0]).fold(f64::MAX, f64::min);
+    let spread = per_frame
+        .per_frame
+        .iter()
+        .map(|p| p[0])
+        .fold(f64::MIN, f64::max)
+        - per_frame
+            .per_frame
+            .iter()
+            .map(|p| p[0])
+            .fold(f64::MAX, f64::min);
     assert!(spread > 0.02, "{spread}");
 }
 
 #[test]
 fn lambda_moves_the_solution_when_body_depths_are_biased_but_sizes_are_right() {
     let dir = tempfile::tempdir().unwrap();
-    let mut d = make(dir.path(), Scenario::Orbit, 30, SimPriorsConfig::exact(), 13);
+    let mut d = make(
+        dir.path(),
+        Scenario::Orbit,
+        30,
+        SimPriorsConfig::exact(),
+        13,
+    );
     // Push every body 10 % further along its viewing ray: same shape (size right), wrong depth.
     let model = BodyModel::bundled().unwrap();
     for t in d.bodies.iter_mut() {
@@ -113,14 +202,32 @@ fn lambda_moves_the_solution_when_body_depths_are_biased_but_sizes_are_right() {
             p.transl = pelvis * 1.1 - c;
         }
     }
-    let at = |lambda: f64| solve(&d, &CalibrateParams { lambda, outlier_mads: 0.0, ..Default::default() });
+    let at = |lambda: f64| {
+        solve(
+            &d,
+            &CalibrateParams {
+                lambda,
+                outlier_mads: 0.0,
+                ..Default::default()
+            },
+        )
+    };
     let (c0, c1, c10) = (at(0.0), at(1.0), at(10.0));
     // E_depth alone follows the biased meshes: 10 % too deep.
     assert!((c0.scale * 3.0 + c0.offset_m) / (d.truth.0 * 3.0 + d.truth.1) > 1.05);
     // E_size changes the solution, more with larger λ.
-    let moved = |c: &calibrate::Calibration| (c.scale - c0.scale).abs() + (c.offset_m - c0.offset_m).abs();
-    assert!(moved(&c1) > 1e-3 && moved(&c10) > moved(&c1), "λ=1 moved {}, λ=10 moved {}", moved(&c1), moved(&c10));
-    println!("λ=0: s {:.4} o {:.4}; λ=1: s {:.4} o {:.4}; λ=10: s {:.4} o {:.4}; truth s {:.4} o {:.4}", c0.scale, c0.offset_m, c1.scale, c1.offset_m, c10.scale, c10.offset_m, d.truth.0, d.truth.1);
+    let moved =
+        |c: &calibrate::Calibration| (c.scale - c0.scale).abs() + (c.offset_m - c0.offset_m).abs();
+    assert!(
+        moved(&c1) > 1e-3 && moved(&c10) > moved(&c1),
+        "λ=1 moved {}, λ=10 moved {}",
+        moved(&c1),
+        moved(&c10)
+    );
+    println!(
+        "λ=0: s {:.4} o {:.4}; λ=1: s {:.4} o {:.4}; λ=10: s {:.4} o {:.4}; truth s {:.4} o {:.4}",
+        c0.scale, c0.offset_m, c1.scale, c1.offset_m, c10.scale, c10.offset_m, d.truth.0, d.truth.1
+    );
 }
 
 #[test]
@@ -129,24 +236,58 @@ fn bad_inputs_are_clear_errors() {
     let d = make(dir.path(), Scenario::Pan, 4, SimPriorsConfig::exact(), 2);
     let model = BodyModel::bundled().unwrap();
     let k = d.seq.intrinsics();
-    let observe = |depth: &[DepthMap], masks: &[InstanceMask], bodies: &[BodyTrack]| calibrate::observe(&k, depth, masks, bodies, &model, &[], 0.25, &Progress::none());
+    let observe = |depth: &[DepthMap], masks: &[InstanceMask], bodies: &[BodyTrack]| {
+        calibrate::observe(
+            &k,
+            depth,
+            masks,
+            bodies,
+            &model,
+            &[],
+            0.25,
+            &Progress::none(),
+        )
+    };
     // Nobody in any frame.
-    let empty: Vec<InstanceMask> = d.masks.iter().map(|m| InstanceMask::empty(m.0.width, m.0.height)).collect();
+    let empty: Vec<InstanceMask> = d
+        .masks
+        .iter()
+        .map(|m| InstanceMask::empty(m.0.width, m.0.height))
+        .collect();
     let obs = observe(&d.depth, &empty, &d.bodies).unwrap();
-    let e = calibrate::calibrate(&obs, 4, &CalibrateParams::default(), &Progress::none()).unwrap_err().to_string();
+    let e = calibrate::calibrate(&obs, 4, &CalibrateParams::default(), &Progress::none())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("no frame has a person"), "{e}");
     // All-NaN depth.
     let mut nan = d.depth.clone();
     nan[2].data.iter_mut().for_each(|v| *v = f32::NAN);
-    assert!(observe(&nan, &d.masks, &d.bodies).unwrap_err().to_string().contains("frame 2: the depth map has no finite value"));
+    assert!(
+        observe(&nan, &d.masks, &d.bodies)
+            .unwrap_err()
+            .to_string()
+            .contains("frame 2: the depth map has no finite value")
+    );
     // Masks of the wrong size.
     let mut small = d.masks.clone();
     small[1] = InstanceMask::empty(10, 10);
-    let e = observe(&d.depth, &small, &d.bodies).unwrap_err().to_string();
+    let e = observe(&d.depth, &small, &d.bodies)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("frame 1: the mask is (10, 10) pixels"), "{e}");
-    let e = observe(&d.depth[..3], &d.masks, &d.bodies).unwrap_err().to_string();
+    let e = observe(&d.depth[..3], &d.masks, &d.bodies)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("3 depth maps but 4 masks"), "{e}");
-    let bad = CalibrateParams { lambda: f64::NAN, ..Default::default() };
+    let bad = CalibrateParams {
+        lambda: f64::NAN,
+        ..Default::default()
+    };
     let obs = observe(&d.depth, &d.masks, &d.bodies).unwrap();
-    assert!(calibrate::calibrate(&obs, 4, &bad, &Progress::none()).unwrap_err().to_string().contains("calibrate.lambda"));
+    assert!(
+        calibrate::calibrate(&obs, 4, &bad, &Progress::none())
+            .unwrap_err()
+            .to_string()
+            .contains("calibrate.lambda")
+    );
 }

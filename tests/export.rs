@@ -6,11 +6,11 @@
 use std::path::Path;
 use std::process::Command;
 
-use synchmr::export::{export, ExportOptions, Format, Scene};
+use synchmr::export::{ExportOptions, Format, Scene, export};
 use synchmr::io::bodies::read_track;
 use synchmr::io::folders::Sequence;
 use synchmr::io::tum::read_tum;
-use synchmr::synth::{generate, Scenario, SynthOptions};
+use synchmr::synth::{Scenario, SynthOptions, generate};
 
 fn sequence(dir: &Path, scenario: Scenario, frames: usize) -> Sequence {
     let mut o = SynthOptions::new(scenario, 3);
@@ -25,14 +25,21 @@ fn sequence(dir: &Path, scenario: Scenario, frames: usize) -> Sequence {
 fn gltf_holds_one_skin_per_track_an_animated_camera_and_the_cloud() {
     let dir = tempfile::tempdir().unwrap();
     let seq = sequence(&dir.path().join("seq"), Scenario::Crowd, 12);
-    let opts = ExportOptions { frames: Some(2..12), frusta_every: 5, ..Default::default() };
+    let opts = ExportOptions {
+        frames: Some(2..12),
+        frusta_every: 5,
+        ..Default::default()
+    };
     let scene = Scene::from_ground_truth(&seq, &opts).unwrap();
     let truth = seq.gt_bodies_world().unwrap();
     assert_eq!(scene.tracks.len(), truth.len());
     let path = dir.path().join("crowd.glb");
     let summary = export(&scene, Format::Glb, &path).unwrap();
     assert_eq!((summary.frames, summary.tracks), (10, truth.len()));
-    assert_eq!(summary.max_shape_deviation_m, 0.0, "ground-truth tracks keep one shape");
+    assert_eq!(
+        summary.max_shape_deviation_m, 0.0,
+        "ground-truth tracks keep one shape"
+    );
 
     let glb = gltf::Gltf::from_slice(&std::fs::read(&path).unwrap()).unwrap();
     let buffers = [glb.blob.clone().unwrap()];
@@ -44,21 +51,51 @@ fn gltf_holds_one_skin_per_track_an_animated_camera_and_the_cloud() {
         let ibm: Vec<_> = reader.read_inverse_bind_matrices().unwrap().collect();
         assert_eq!(ibm.len(), 24);
         // Inverse bind matrices are pure translations by −J_k.
-        assert!(ibm.iter().all(|m| m[0][0] == 1.0 && m[1][1] == 1.0 && m[2][2] == 1.0 && m[0][1] == 0.0));
+        assert!(
+            ibm.iter()
+                .all(|m| m[0][0] == 1.0 && m[1][1] == 1.0 && m[2][2] == 1.0 && m[0][1] == 0.0)
+        );
     }
     let anim = doc.animations().next().unwrap();
-    let times: Vec<f32> = anim.channels().flat_map(|c| c.reader(|b| Some(&buffers[b.index()][..])).read_inputs().unwrap().collect::<Vec<_>>()).collect();
+    let times: Vec<f32> = anim
+        .channels()
+        .flat_map(|c| {
+            c.reader(|b| Some(&buffers[b.index()][..]))
+                .read_inputs()
+                .unwrap()
+                .collect::<Vec<_>>()
+        })
+        .collect();
     let last = times.iter().copied().fold(0.0f32, f32::max);
-    assert!((last - 9.0 / 30.0).abs() < 1e-6, "the 10 exported frames span 9/30 s, got {last}");
+    assert!(
+        (last - 9.0 / 30.0).abs() < 1e-6,
+        "the 10 exported frames span 9/30 s, got {last}"
+    );
     let cam = doc.cameras().next().unwrap();
-    let gltf::camera::Projection::Perspective(p) = cam.projection() else { panic!("perspective camera") };
+    let gltf::camera::Projection::Perspective(p) = cam.projection() else {
+        panic!("perspective camera")
+    };
     let k = seq.intrinsics();
     assert!((p.yfov() as f64 - 2.0 * (k.height as f64 / (2.0 * k.fy)).atan()).abs() < 1e-6);
-    let modes: Vec<_> = doc.meshes().map(|m| m.primitives().next().unwrap().mode()).collect();
-    assert!(modes.contains(&gltf::mesh::Mode::Points) && modes.contains(&gltf::mesh::Mode::LineStrip) && modes.contains(&gltf::mesh::Mode::Lines));
-    let cloud = doc.meshes().find(|m| m.name() == Some("scene_cloud")).unwrap();
+    let modes: Vec<_> = doc
+        .meshes()
+        .map(|m| m.primitives().next().unwrap().mode())
+        .collect();
+    assert!(
+        modes.contains(&gltf::mesh::Mode::Points)
+            && modes.contains(&gltf::mesh::Mode::LineStrip)
+            && modes.contains(&gltf::mesh::Mode::Lines)
+    );
+    let cloud = doc
+        .meshes()
+        .find(|m| m.name() == Some("scene_cloud"))
+        .unwrap();
     let prim = cloud.primitives().next().unwrap();
-    let n = prim.reader(|b| Some(&buffers[b.index()][..])).read_positions().unwrap().count();
+    let n = prim
+        .reader(|b| Some(&buffers[b.index()][..]))
+        .read_positions()
+        .unwrap()
+        .count();
     assert_eq!(n, scene.cloud.len());
     assert!(n > 1000, "the fused cloud has {n} points");
 }
@@ -72,10 +109,19 @@ fn ply_tum_and_npz_carry_the_truth_unchanged() {
     let ply = dir.path().join("cloud.ply");
     export(&scene, Format::Ply, &ply).unwrap();
     let bytes = std::fs::read(&ply).unwrap();
-    let end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .unwrap()
+        + 11;
     let header = std::str::from_utf8(&bytes[..end]).unwrap();
     assert!(header.starts_with("ply\nformat binary_little_endian 1.0\n"));
-    let n: usize = header.lines().find_map(|l| l.strip_prefix("element vertex ")).unwrap().parse().unwrap();
+    let n: usize = header
+        .lines()
+        .find_map(|l| l.strip_prefix("element vertex "))
+        .unwrap()
+        .parse()
+        .unwrap();
     assert_eq!(n, scene.cloud.len());
     assert_eq!(bytes.len() - end, n * 15);
     let rec = &bytes[end + 15 * (n / 2)..end + 15 * (n / 2) + 15];
@@ -84,7 +130,14 @@ fn ply_tum_and_npz_carry_the_truth_unchanged() {
     assert_eq!(&rec[12..15], &scene.cloud.rgb[n / 2]);
     // Every cloud point lies on the static scene: its distance to the camera of some frame's
     // depth is what the truth says (spot check: inside the room).
-    assert!(scene.cloud.points_in_world.iter().all(|p| p.y > -0.05 && p.y < 6.0), "points below the floor or above the ceiling");
+    assert!(
+        scene
+            .cloud
+            .points_in_world
+            .iter()
+            .all(|p| p.y > -0.05 && p.y < 6.0),
+        "points below the floor or above the ceiling"
+    );
 
     let tum = dir.path().join("cameras.tum");
     export(&scene, Format::Tum, &tum).unwrap();
@@ -92,7 +145,10 @@ fn ply_tum_and_npz_carry_the_truth_unchanged() {
     let b = seq.gt_cameras().unwrap();
     assert_eq!(a.len(), b.len());
     for (x, y) in a.world_from_cam.iter().zip(&b.world_from_cam) {
-        assert!((x.translation - y.translation).length() < 1e-6 && x.rotation.angle_between(y.rotation) < 1e-6);
+        assert!(
+            (x.translation - y.translation).length() < 1e-6
+                && x.rotation.angle_between(y.rotation) < 1e-6
+        );
     }
 
     let npz = dir.path().join("bodies.npz");
@@ -100,7 +156,12 @@ fn ply_tum_and_npz_carry_the_truth_unchanged() {
     let truth = seq.gt_bodies_world().unwrap();
     assert_eq!(s.files.len(), truth.len());
     for (f, t) in s.files.iter().zip(&truth) {
-        assert!(f.to_string_lossy().ends_with(&format!("bodies_person_{:02}.npz", t.id)), "{}", f.display());
+        assert!(
+            f.to_string_lossy()
+                .ends_with(&format!("bodies_person_{:02}.npz", t.id)),
+            "{}",
+            f.display()
+        );
         assert_eq!(&read_track(f, 99).unwrap(), t);
     }
 }
@@ -113,25 +174,63 @@ fn scene_with_cloud(seq: &Sequence) -> Scene {
 fn bad_requests_are_named_and_nothing_is_half_written() {
     let dir = tempfile::tempdir().unwrap();
     let seq = sequence(&dir.path().join("seq"), Scenario::Orbit, 6);
-    let err = |opts: ExportOptions| Scene::from_ground_truth(&seq, &opts).err().unwrap().to_string();
-    assert!(err(ExportOptions { frames: Some(4..9), ..Default::default() }).contains("frame range 4..9 is empty or outside the 6 frames"));
-    assert!(err(ExportOptions { frames: Some(3..3), ..Default::default() }).contains("frame range 3..3 is empty"));
-    assert!(err(ExportOptions { tracks: Some(vec![7]), ..Default::default() }).contains("track 7 is not in the reconstruction (tracks: [0, 1])"));
-    let empty = Scene::from_ground_truth(&seq, &ExportOptions { max_points: 0, ..Default::default() }).unwrap();
-    let e = export(&empty, Format::Ply, &dir.path().join("c.ply")).unwrap_err().to_string();
+    let err = |opts: ExportOptions| {
+        Scene::from_ground_truth(&seq, &opts)
+            .err()
+            .unwrap()
+            .to_string()
+    };
+    assert!(
+        err(ExportOptions {
+            frames: Some(4..9),
+            ..Default::default()
+        })
+        .contains("frame range 4..9 is empty or outside the 6 frames")
+    );
+    assert!(
+        err(ExportOptions {
+            frames: Some(3..3),
+            ..Default::default()
+        })
+        .contains("frame range 3..3 is empty")
+    );
+    assert!(
+        err(ExportOptions {
+            tracks: Some(vec![7]),
+            ..Default::default()
+        })
+        .contains("track 7 is not in the reconstruction (tracks: [0, 1])")
+    );
+    let empty = Scene::from_ground_truth(
+        &seq,
+        &ExportOptions {
+            max_points: 0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let e = export(&empty, Format::Ply, &dir.path().join("c.ply"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("no point cloud"), "{e}");
     // A target under a regular file cannot be written: the error names it, an earlier export stays.
     let blocker = dir.path().join("file");
     std::fs::write(&blocker, b"x").unwrap();
-    let e = export(&empty, Format::Glb, &blocker.join("a.glb")).unwrap_err().to_string();
+    let e = export(&empty, Format::Glb, &blocker.join("a.glb"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("file/a.glb: cannot write"), "{e}");
     let good = dir.path().join("keep.glb");
     export(&empty, Format::Glb, &good).unwrap();
     let before = std::fs::read(&good).unwrap();
     // Block the writer's temp file (a directory in its place): the export fails, the old file stays.
-    let tmp = dir.path().join(format!(".keep.glb.{}.tmp", std::process::id()));
+    let tmp = dir
+        .path()
+        .join(format!(".keep.glb.{}.tmp", std::process::id()));
     std::fs::create_dir(&tmp).unwrap();
-    let e = export(&scene_with_cloud(&seq), Format::Glb, &good).unwrap_err().to_string();
+    let e = export(&scene_with_cloud(&seq), Format::Glb, &good)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("keep.glb: cannot write"), "{e}");
     assert_eq!(std::fs::read(&good).unwrap(), before);
     std::fs::remove_dir(&tmp).unwrap();
@@ -140,18 +239,51 @@ fn bad_requests_are_named_and_nothing_is_half_written() {
     let bin = env!("CARGO_BIN_EXE_synchmr");
     let run = |args: &[&str]| {
         let o = Command::new(bin).args(args).output().unwrap();
-        (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
     };
     let out = dir.path().join("x.glb");
-    let (code, e) = run(&["export", dir.path().to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let (code, e) = run(&[
+        "export",
+        dir.path().to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert_eq!(code, Some(1));
     assert!(e.contains("neither a reconstruction folder (reconstruction.json) nor a sequence folder (sequence.json)"), "{e}");
     let seq_dir = dir.path().join("seq");
-    let (_, e) = run(&["export", seq_dir.to_str().unwrap(), "--out", dir.path().join("x.fbx").to_str().unwrap()]);
-    assert!(e.contains("cannot tell the format from") && e.contains("x.fbx"), "{e}");
-    let (_, e) = run(&["export", seq_dir.to_str().unwrap(), "--out", out.to_str().unwrap(), "--frames", "2-4"]);
-    assert!(e.contains("--frames \"2-4\" must look like START:END"), "{e}");
-    let (code, _) = run(&["export", seq_dir.to_str().unwrap(), "--out", out.to_str().unwrap(), "--frames", "2:"]);
+    let (_, e) = run(&[
+        "export",
+        seq_dir.to_str().unwrap(),
+        "--out",
+        dir.path().join("x.fbx").to_str().unwrap(),
+    ]);
+    assert!(
+        e.contains("cannot tell the format from") && e.contains("x.fbx"),
+        "{e}"
+    );
+    let (_, e) = run(&[
+        "export",
+        seq_dir.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--frames",
+        "2-4",
+    ]);
+    assert!(
+        e.contains("--frames \"2-4\" must look like START:END"),
+        "{e}"
+    );
+    let (code, _) = run(&[
+        "export",
+        seq_dir.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--frames",
+        "2:",
+    ]);
     assert_eq!(code, Some(0));
     assert!(out.is_file());
 }

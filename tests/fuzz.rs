@@ -12,7 +12,7 @@ use std::sync::OnceLock;
 use proptest::prelude::*;
 use synchmr::io;
 use synchmr::pipeline::Config;
-use synchmr::synth::{generate, Scenario, SynthOptions};
+use synchmr::synth::{Scenario, SynthOptions, generate};
 
 /// The seed corpus: one valid file of each kind, from a small synthetic sequence and its run.
 struct Seeds {
@@ -39,7 +39,13 @@ fn seeds() -> &'static Seeds {
         generate(o, &seq, &|_, _| {}).expect("synth");
         let out = root.join("out");
         let bin = env!("CARGO_BIN_EXE_synchmr");
-        let r = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(&out).output().expect("run");
+        let r = std::process::Command::new(bin)
+            .arg("run")
+            .arg(&seq)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("run");
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
         let read = |p: &Path| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         let work = root.join("work");
@@ -73,8 +79,22 @@ fn mutation() -> impl Strategy<Value = Mutation> {
         (any::<usize>(), 1u8..=255).prop_map(|(i, b)| Mutation::Flip(i, b)),
         (any::<usize>(), any::<u8>()).prop_map(|(i, b)| Mutation::Set(i, b)),
         any::<usize>().prop_map(Mutation::Truncate),
-        (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..16)).prop_map(|(i, v)| Mutation::Insert(i, v)),
-        (any::<usize>(), prop_oneof![Just(vec![0xff; 8]), Just(vec![0; 8]), Just(f64::NAN.to_le_bytes().to_vec()), Just(u32::MAX.to_le_bytes().to_vec()), Just(b"NaN".to_vec())]).prop_map(|(i, v)| Mutation::Splice(i, v)),
+        (
+            any::<usize>(),
+            proptest::collection::vec(any::<u8>(), 1..16)
+        )
+            .prop_map(|(i, v)| Mutation::Insert(i, v)),
+        (
+            any::<usize>(),
+            prop_oneof![
+                Just(vec![0xff; 8]),
+                Just(vec![0; 8]),
+                Just(f64::NAN.to_le_bytes().to_vec()),
+                Just(u32::MAX.to_le_bytes().to_vec()),
+                Just(b"NaN".to_vec())
+            ]
+        )
+            .prop_map(|(i, v)| Mutation::Splice(i, v)),
     ]
 }
 
@@ -136,7 +156,9 @@ impl Drop for CaseFile {
 fn file(name: &str, bytes: &[u8]) -> CaseFile {
     use std::sync::atomic::{AtomicU64, Ordering};
     static N: AtomicU64 = AtomicU64::new(0);
-    let d = seeds().work.join(N.fetch_add(1, Ordering::Relaxed).to_string());
+    let d = seeds()
+        .work
+        .join(N.fetch_add(1, Ordering::Relaxed).to_string());
     std::fs::create_dir_all(&d).expect("mkdir");
     let p = d.join(name);
     std::fs::write(&p, bytes).expect("write");
@@ -145,14 +167,25 @@ fn file(name: &str, bytes: &[u8]) -> CaseFile {
 
 fn check_tum(text: &str) {
     if let Ok(t) = io::tum::parse_tum(text, Path::new("fuzz.tum")) {
-        assert!(t.timestamps.windows(2).all(|w| w[0] < w[1]), "accepted timestamps that do not increase");
-        assert!(t.world_from_cam.iter().all(|g| (g.rotation.length() - 1.0).abs() < 1e-6 && g.translation.is_finite()), "accepted a pose that is not finite or normalised");
+        assert!(
+            t.timestamps.windows(2).all(|w| w[0] < w[1]),
+            "accepted timestamps that do not increase"
+        );
+        assert!(
+            t.world_from_cam
+                .iter()
+                .all(|g| (g.rotation.length() - 1.0).abs() < 1e-6 && g.translation.is_finite()),
+            "accepted a pose that is not finite or normalised"
+        );
     }
 }
 
 fn check_config(text: &str) {
     if let Ok(c) = Config::from_sources(&[("fuzz.toml".into(), text.to_owned())], &[]) {
-        assert!(c.validate().is_ok(), "accepted a config that does not validate");
+        assert!(
+            c.validate().is_ok(),
+            "accepted a config that does not validate"
+        );
     }
 }
 
@@ -161,7 +194,14 @@ fn check_config(text: &str) {
 fn the_seed_corpus_is_valid() {
     let s = seeds();
     io::tum::parse_tum(&String::from_utf8_lossy(&s.tum), Path::new("seed.tum")).expect("TUM seed");
-    Config::from_sources(&[("seed.toml".into(), String::from_utf8_lossy(&s.config).into_owned())], &[]).expect("config seed");
+    Config::from_sources(
+        &[(
+            "seed.toml".into(),
+            String::from_utf8_lossy(&s.config).into_owned(),
+        )],
+        &[],
+    )
+    .expect("config seed");
     io::bodies::read_track(file("person_00.npz", &s.track).path(), 0).expect("track seed");
     io::images::read_depth(file("000000.npy", &s.depth).path()).expect("depth seed");
     io::images::read_instance_mask(file("000000.png", &s.mask).path()).expect("mask seed");

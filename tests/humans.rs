@@ -5,9 +5,9 @@
 mod common;
 
 use synchmr::body::BodyModel;
-use synchmr::humans::place::{place_track, PlaceParams};
+use synchmr::humans::place::{PlaceParams, place_track};
 use synchmr::io::folders::Sequence;
-use synchmr::synth::{generate, Scenario, SimPriorsConfig, SynthOptions};
+use synchmr::synth::{Scenario, SimPriorsConfig, SynthOptions, generate};
 
 #[test]
 fn exact_camera_frame_bodies_placed_with_the_true_cameras_are_the_true_world_bodies() {
@@ -30,17 +30,25 @@ fn exact_camera_frame_bodies_placed_with_the_true_cameras_are_the_true_world_bod
             assert_eq!(placed.frame_ids, gt.frame_ids);
             for (p, g) in placed.params.iter().zip(&gt.params) {
                 let (a, b) = (model.forward(p, false), model.forward(g, false));
-                worst = a.vertices.iter().zip(&b.vertices).map(|(x, y)| (*x - *y).length()).fold(worst, f64::max);
+                worst = a
+                    .vertices
+                    .iter()
+                    .zip(&b.vertices)
+                    .map(|(x, y)| (*x - *y).length())
+                    .fold(worst, f64::max);
             }
         }
-        assert!(worst < 1e-6, "{scenario:?}: placed vertices {worst} m from the truth");
+        assert!(
+            worst < 1e-6,
+            "{scenario:?}: placed vertices {worst} m from the truth"
+        );
     }
 }
 
 #[test]
 fn refinement_lowers_the_world_errors_of_the_placed_bodies() {
-    use std::sync::atomic::AtomicBool;
     use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
     use synchmr::eval::report::evaluate;
     use synchmr::io::folders::Reconstruction;
     use synchmr::pipeline::{Config, Pipeline};
@@ -54,29 +62,61 @@ fn refinement_lowers_the_world_errors_of_the_placed_bodies() {
     let out = dir.path().join("out");
     let metrics = |backend: &str| {
         let config = Config::from_sources(&[], &[format!("refine.backend={backend}")]).unwrap();
-        Pipeline::new(&root, &out, config).unwrap().run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
-        let m = serde_json::to_value(evaluate(&Reconstruction::open(&out).unwrap(), &seq).unwrap()).unwrap();
+        Pipeline::new(&root, &out, config)
+            .unwrap()
+            .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+            .unwrap();
+        let m = serde_json::to_value(evaluate(&Reconstruction::open(&out).unwrap(), &seq).unwrap())
+            .unwrap();
         m["bodies"].clone()
     };
     let (placed, refined) = (metrics("none"), metrics("optimize"));
-    for key in ["wa_mpjpe_mm", "w_mpjpe100_mm", "accel_error_mm", "foot_sliding_mm", "penetration_mm"] {
-        let (b, a) = (placed[key].as_f64().unwrap(), refined[key].as_f64().unwrap());
+    for key in [
+        "wa_mpjpe_mm",
+        "w_mpjpe100_mm",
+        "accel_error_mm",
+        "foot_sliding_mm",
+        "penetration_mm",
+    ] {
+        let (b, a) = (
+            placed[key].as_f64().unwrap(),
+            refined[key].as_f64().unwrap(),
+        );
         eprintln!("{key}: {b:.1} -> {a:.1}");
         assert!(a < b, "{key}: placed {b:.1}, refined {a:.1}");
     }
-    assert!(refined["accel_error_mm"].as_f64().unwrap() < 0.2 * placed["accel_error_mm"].as_f64().unwrap());
+    assert!(
+        refined["accel_error_mm"].as_f64().unwrap()
+            < 0.2 * placed["accel_error_mm"].as_f64().unwrap()
+    );
 
     // The onnx backend through the stage: a model whose P_β is 0.1 leaves every placed β + 0.1.
     let model_path = dir.path().join("denoiser with spaces.onnx");
     std::fs::write(&model_path, known_residual_denoiser([1.0, 0.0, 0.0, 0.0])).unwrap();
-    let config = Config::from_sources(&[], &["refine.backend=onnx".into(), format!("refine.onnx_model={}", model_path.display())]).unwrap();
-    Pipeline::new(&root, &out, config).unwrap().run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
+    let config = Config::from_sources(
+        &[],
+        &[
+            "refine.backend=onnx".into(),
+            format!("refine.onnx_model={}", model_path.display()),
+        ],
+    )
+    .unwrap();
+    Pipeline::new(&root, &out, config)
+        .unwrap()
+        .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+        .unwrap();
     let denoised = Reconstruction::open(&out).unwrap().bodies().unwrap();
-    let placed_tracks = synchmr::pipeline::stages::read_tracks_in(&out.join("stages/place/bodies")).unwrap();
+    let placed_tracks =
+        synchmr::pipeline::stages::read_tracks_in(&out.join("stages/place/bodies")).unwrap();
     assert_eq!(denoised.len(), placed_tracks.len());
     for (d, p) in denoised.iter().zip(&placed_tracks) {
         for (a, b) in d.params.iter().zip(&p.params) {
-            assert!(a.betas.iter().zip(&b.betas).all(|(x, y)| (x - y - 0.1).abs() < 1e-6));
+            assert!(
+                a.betas
+                    .iter()
+                    .zip(&b.betas)
+                    .all(|(x, y)| (x - y - 0.1).abs() < 1e-6)
+            );
         }
     }
 }
@@ -85,13 +125,17 @@ fn refinement_lowers_the_world_errors_of_the_placed_bodies() {
 /// P_Γ = (first scene point of the frame) − Γ, so Γ₁ is that point; P_Φ = `q` (wxyz) on every
 /// frame; P_θ = identity; P_β = 0.1 × valid.
 fn known_residual_denoiser(q: [f32; 4]) -> Vec<u8> {
-    use common::onnx_builder::{Graph, D};
+    use common::onnx_builder::{D, Graph};
     let mut g = Graph::default();
     let smpl = g.input("smpl", &[D::N(1), D::N(100), D::N(109)]);
     let valid = g.input("valid", &[D::N(1), D::N(100)]);
     let scene = g.input("scene", &[D::N(1), D::N(100), D::Sym("L"), D::N(7)]);
     let slice = |g: &mut Graph, x: &str, starts: Vec<i64>, ends: Vec<i64>, axes: Vec<i64>| {
-        let (s, e, a) = (g.constant_i64(starts), g.constant_i64(ends), g.constant_i64(axes));
+        let (s, e, a) = (
+            g.constant_i64(starts),
+            g.constant_i64(ends),
+            g.constant_i64(axes),
+        );
         g.node("Slice", &[x, &s, &e, &a], vec![], None)
     };
     let zero = g.constant(&[1], vec![0.0]);
@@ -133,7 +177,7 @@ fn the_onnx_denoiser_backend_packs_windows_and_applies_the_heads_residuals() {
     use glam::{DQuat, DVec3};
     use synchmr::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
     use synchmr::core::{BodyParams, BodyTrack};
-    use synchmr::humans::denoise::{denoise_track, DENOISER};
+    use synchmr::humans::denoise::{DENOISER, denoise_track};
     use synchmr::onnx::Model;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("denoiser.onnx");
@@ -147,26 +191,60 @@ fn the_onnx_denoiser_backend_packs_windows_and_applies_the_heads_residuals() {
         .iter()
         .map(|&f| {
             let t = f as f64;
-            let mut p = BodyParams { global_orient: DVec3::new(0.1, 0.02 * t, -0.3), transl: DVec3::new(3.0 + 0.01 * t, -1.0, 5.0 - 0.02 * t), ..Default::default() };
+            let mut p = BodyParams {
+                global_orient: DVec3::new(0.1, 0.02 * t, -0.3),
+                transl: DVec3::new(3.0 + 0.01 * t, -1.0, 5.0 - 0.02 * t),
+                ..Default::default()
+            };
             p.body_pose[3] = DVec3::new(0.5 + 0.001 * t, 0.0, 0.1);
             p.betas[2] = 0.3;
             p
         })
         .collect();
     let n = frame_ids.len();
-    let track = BodyTrack { id: 4, frame_ids: frame_ids.clone(), params, interpolated: vec![false; n] };
-    let point = |f: usize| [0.1 * f as f32, 1.0 + 0.01 * f as f32, -2.0, 0.5, 0.5, 0.5, 0.0];
+    let track = BodyTrack {
+        id: 4,
+        frame_ids: frame_ids.clone(),
+        params,
+        interpolated: vec![false; n],
+    };
+    let point = |f: usize| {
+        [
+            0.1 * f as f32,
+            1.0 + 0.01 * f as f32,
+            -2.0,
+            0.5,
+            0.5,
+            0.5,
+            0.0,
+        ]
+    };
     let frame_points = |f: usize| vec![point(f), [9.0, 9.0, 9.0, 1.0, 1.0, 1.0, 1.0], [7.0; 7]];
     let out = denoise_track(&model, &track, 3, &frame_points).unwrap();
     let turn = DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2);
     for (k, &f) in frame_ids.iter().enumerate() {
         let (before, after) = (&track.params[k], &out.params[k]);
         let p = point(f);
-        assert!((after.transl - DVec3::new(p[0].into(), p[1].into(), p[2].into())).length() < 1e-5, "frame {f}: Γ₁ = {}", after.transl);
+        assert!(
+            (after.transl - DVec3::new(p[0].into(), p[1].into(), p[2].into())).length() < 1e-5,
+            "frame {f}: Γ₁ = {}",
+            after.transl
+        );
         let want = axis_angle_from_quat(turn * quat_from_axis_angle(before.global_orient));
-        assert!((after.global_orient - want).length() < 1e-5, "frame {f}: Φ₁ = {} want {want}", after.global_orient);
-        assert!((after.body_pose[3] - before.body_pose[3]).length() < 1e-5, "frame {f}: θ changed");
-        assert!((after.betas[2] - 0.4).abs() < 1e-6 && (after.betas[0] - 0.1).abs() < 1e-6, "frame {f}: β₁ = {:?}", after.betas);
+        assert!(
+            (after.global_orient - want).length() < 1e-5,
+            "frame {f}: Φ₁ = {} want {want}",
+            after.global_orient
+        );
+        assert!(
+            (after.body_pose[3] - before.body_pose[3]).length() < 1e-5,
+            "frame {f}: θ changed"
+        );
+        assert!(
+            (after.betas[2] - 0.4).abs() < 1e-6 && (after.betas[0] - 0.1).abs() < 1e-6,
+            "frame {f}: β₁ = {:?}",
+            after.betas
+        );
     }
     assert_eq!(out.frame_ids, frame_ids);
 }

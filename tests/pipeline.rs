@@ -9,7 +9,7 @@ mod common;
 
 use synchmr::pipeline::worker::{Message, Worker};
 use synchmr::pipeline::{Config, Event, Pipeline, StageId, StageStatus};
-use synchmr::synth::{generate, Scenario, SynthOptions};
+use synchmr::synth::{Scenario, SynthOptions, generate};
 
 fn sequence(dir: &Path) {
     let mut o = SynthOptions::new(Scenario::Orbit, 4);
@@ -25,8 +25,15 @@ fn config(sets: &[&str]) -> Config {
 /// Runs and returns the stages that actually ran.
 fn ran(seq: &Path, out: &Path, sets: &[&str], from: Option<StageId>) -> Vec<StageId> {
     let p = Pipeline::new(seq, out, config(sets)).unwrap();
-    let report = p.run(from, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
-    report.stages.iter().filter(|s| s.ran).map(|s| s.stage).collect()
+    let report = p
+        .run(from, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+        .unwrap();
+    report
+        .stages
+        .iter()
+        .filter(|s| s.ran)
+        .map(|s| s.stage)
+        .collect()
 }
 
 #[test]
@@ -35,23 +42,71 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
     let (seq, out) = (dir.path().join("seq"), dir.path().join("out"));
     sequence(&seq);
     use StageId::*;
-    assert_eq!(ran(&seq, &out, &[], None), vec![Decode, Depth, People, Bodies, Calibrate, Slam, Scene, Place, Refine]);
+    assert_eq!(
+        ran(&seq, &out, &[], None),
+        vec![
+            Decode, Depth, People, Bodies, Calibrate, Slam, Scene, Place, Refine
+        ]
+    );
     assert_eq!(ran(&seq, &out, &[], None), vec![]);
-    assert_eq!(ran(&seq, &out, &["calibrate.lambda=3"], None), vec![Calibrate, Slam, Scene, Place, Refine]);
+    assert_eq!(
+        ran(&seq, &out, &["calibrate.lambda=3"], None),
+        vec![Calibrate, Slam, Scene, Place, Refine]
+    );
     assert_eq!(ran(&seq, &out, &["calibrate.lambda=3"], None), vec![]);
-    assert_eq!(ran(&seq, &out, &["calibrate.lambda=3", "slam.depth_weight=10"], None), vec![Slam, Scene, Place, Refine]);
-    assert_eq!(ran(&seq, &out, &["calibrate.lambda=3", "decode.max_frames=8"], None), vec![Decode, Depth, People, Bodies, Calibrate, Slam, Scene, Place, Refine]);
-    assert_eq!(ran(&seq, &out, &["calibrate.lambda=3", "decode.max_frames=8"], Some(People)), vec![People, Bodies, Calibrate, Slam, Scene, Place, Refine]);
+    assert_eq!(
+        ran(
+            &seq,
+            &out,
+            &["calibrate.lambda=3", "slam.depth_weight=10"],
+            None
+        ),
+        vec![Slam, Scene, Place, Refine]
+    );
+    assert_eq!(
+        ran(
+            &seq,
+            &out,
+            &["calibrate.lambda=3", "decode.max_frames=8"],
+            None
+        ),
+        vec![
+            Decode, Depth, People, Bodies, Calibrate, Slam, Scene, Place, Refine
+        ]
+    );
+    assert_eq!(
+        ran(
+            &seq,
+            &out,
+            &["calibrate.lambda=3", "decode.max_frames=8"],
+            Some(People)
+        ),
+        vec![People, Bodies, Calibrate, Slam, Scene, Place, Refine]
+    );
     // A changed input file changes the keys of the stages that read it, and of those after them.
     let prior = seq.join("priors/depth/000002.npy");
     let mut d = synchmr::io::images::read_depth(&prior).unwrap();
     d.data[100] += 0.5;
     synchmr::io::images::write_depth(&prior, &d).unwrap();
-    assert_eq!(ran(&seq, &out, &["calibrate.lambda=3", "decode.max_frames=8"], None), vec![Depth, Calibrate, Slam, Scene, Place, Refine]);
+    assert_eq!(
+        ran(
+            &seq,
+            &out,
+            &["calibrate.lambda=3", "decode.max_frames=8"],
+            None
+        ),
+        vec![Depth, Calibrate, Slam, Scene, Place, Refine]
+    );
     // The folder reopens with its parameters and says everything is done, running nothing.
     let reopened = Pipeline::open(&out).unwrap();
     assert_eq!(reopened.config.calibrate.lambda, 3.0);
-    assert!(reopened.status().unwrap().iter().all(|(_, s)| *s == StageStatus::Done));
+    assert!(
+        reopened
+            .status()
+            .unwrap()
+            .iter()
+            .all(|(_, s)| *s == StageStatus::Done)
+    );
 }
 
 #[test]
@@ -67,7 +122,10 @@ fn corrupted_outputs_are_recomputed_not_trusted() {
     std::fs::write(&f, &bytes).unwrap();
     let p = Pipeline::new(&seq, &out, config(&[])).unwrap();
     let status = p.status().unwrap();
-    assert_eq!(status.iter().find(|s| s.0 == StageId::Calibrate).unwrap().1, StageStatus::Stale);
+    assert_eq!(
+        status.iter().find(|s| s.0 == StageId::Calibrate).unwrap().1,
+        StageStatus::Stale
+    );
     // Only the damaged stage: its recomputed output is the same, so later stages stay valid.
     assert_eq!(ran(&seq, &out, &[], None), vec![StageId::Calibrate]);
     // A truncated record (a write interrupted by a crash) is not trusted either.
@@ -89,9 +147,19 @@ fn cancel_stops_the_running_stage_keeps_the_earlier_ones_and_the_next_run_resume
     worker.run(seq.clone(), out.clone(), config(&[]), None);
     let mut events = Vec::new();
     let result = loop {
-        match worker.messages.recv_timeout(std::time::Duration::from_secs(120)).expect("the worker answers") {
+        match worker
+            .messages
+            .recv_timeout(std::time::Duration::from_secs(120))
+            .expect("the worker answers")
+        {
             Message::Event(e) => {
-                if matches!(e, Event::Progress { stage: StageId::Calibrate, .. }) {
+                if matches!(
+                    e,
+                    Event::Progress {
+                        stage: StageId::Calibrate,
+                        ..
+                    }
+                ) {
                     worker.cancel();
                 }
                 events.push(e);
@@ -101,28 +169,73 @@ fn cancel_stops_the_running_stage_keeps_the_earlier_ones_and_the_next_run_resume
     };
     let err = result.expect_err("the run was cancelled");
     assert!(err.contains("cancelled during calibrate"), "{err}");
-    assert!(events.iter().any(|e| matches!(e, Event::Cancelled { stage: StageId::Calibrate })));
+    assert!(events.iter().any(|e| matches!(
+        e,
+        Event::Cancelled {
+            stage: StageId::Calibrate
+        }
+    )));
     let p = Pipeline::new(&seq, &out, config(&[])).unwrap();
     let status = p.status().unwrap();
     for (s, st) in &status {
-        let expected = if *s >= StageId::Calibrate { StageStatus::Missing } else { StageStatus::Done };
+        let expected = if *s >= StageId::Calibrate {
+            StageStatus::Missing
+        } else {
+            StageStatus::Done
+        };
         assert_eq!(*st, expected, "{s:?}");
     }
-    assert_eq!(ran(&seq, &out, &[], None), vec![StageId::Calibrate, StageId::Slam, StageId::Scene, StageId::Place, StageId::Refine]);
+    assert_eq!(
+        ran(&seq, &out, &[], None),
+        vec![
+            StageId::Calibrate,
+            StageId::Slam,
+            StageId::Scene,
+            StageId::Place,
+            StageId::Refine
+        ]
+    );
     // Cancelling SLAM keeps calibration.
-    worker.run(seq.clone(), out.clone(), config(&["slam.depth_weight=5"]), None);
+    worker.run(
+        seq.clone(),
+        out.clone(),
+        config(&["slam.depth_weight=5"]),
+        None,
+    );
     let result = loop {
-        match worker.messages.recv_timeout(std::time::Duration::from_secs(120)).expect("the worker answers") {
+        match worker
+            .messages
+            .recv_timeout(std::time::Duration::from_secs(120))
+            .expect("the worker answers")
+        {
             Message::Event(e) => {
-                if matches!(e, Event::Progress { stage: StageId::Slam, .. }) {
+                if matches!(
+                    e,
+                    Event::Progress {
+                        stage: StageId::Slam,
+                        ..
+                    }
+                ) {
                     worker.cancel();
                 }
             }
             Message::Done(r) => break r,
         }
     };
-    assert!(result.expect_err("cancelled").contains("cancelled during slam"));
-    assert_eq!(ran(&seq, &out, &["slam.depth_weight=5"], None), vec![StageId::Slam, StageId::Scene, StageId::Place, StageId::Refine]);
+    assert!(
+        result
+            .expect_err("cancelled")
+            .contains("cancelled during slam")
+    );
+    assert_eq!(
+        ran(&seq, &out, &["slam.depth_weight=5"], None),
+        vec![
+            StageId::Slam,
+            StageId::Scene,
+            StageId::Place,
+            StageId::Refine
+        ]
+    );
 }
 
 #[test]
@@ -131,30 +244,79 @@ fn run_cli_writes_a_reconstruction_its_report_and_metrics_and_rejects_bad_config
     let (seq, out) = (dir.path().join("seq"), dir.path().join("out put"));
     sequence(&seq);
     let bin = env!("CARGO_BIN_EXE_synchmr");
-    let o = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(&out).output().unwrap();
+    let o = std::process::Command::new(bin)
+        .arg("run")
+        .arg(&seq)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
-    for s in ["decode", "depth", "people", "bodies", "calibrate", "peak memory", "depth.rel", "priors: simulated"] {
+    for s in [
+        "decode",
+        "depth",
+        "people",
+        "bodies",
+        "calibrate",
+        "peak memory",
+        "depth.rel",
+        "priors: simulated",
+    ] {
         assert!(text.contains(s), "missing {s:?} in\n{text}");
     }
-    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     // Calibration quality is tested on longer sequences (tests/calibrate.rs); here the plumbing:
     // the calibrated depth and the raw prior are both measured.
-    assert!(m["depth"]["delta1"].as_f64().is_some() && m["priors"]["depth"]["rel"].as_f64().is_some(), "{m}");
+    assert!(
+        m["depth"]["delta1"].as_f64().is_some() && m["priors"]["depth"]["rel"].as_f64().is_some(),
+        "{m}"
+    );
     assert_eq!(m["input"]["priors"], "simulated");
-    let o = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(&out).args(["--set", "calibrate.lamda=3"]).output().unwrap();
+    let o = std::process::Command::new(bin)
+        .arg("run")
+        .arg(&seq)
+        .arg("--out")
+        .arg(&out)
+        .args(["--set", "calibrate.lamda=3"])
+        .output()
+        .unwrap();
     assert_eq!(o.status.code(), Some(1));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("unknown key `calibrate.lamda`"), "{err}");
     let cfg = dir.path().join("bad.toml");
     std::fs::write(&cfg, "[calibrate]\niterations = -3\n").unwrap();
-    let o = std::process::Command::new(bin).arg("run").arg(&seq).arg("--out").arg(&out).arg("--config").arg(&cfg).output().unwrap();
+    let o = std::process::Command::new(bin)
+        .arg("run")
+        .arg(&seq)
+        .arg("--out")
+        .arg(&out)
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.code() == Some(1) && err.contains("bad.toml") && err.contains("iterations"), "{err}");
+    assert!(
+        o.status.code() == Some(1) && err.contains("bad.toml") && err.contains("iterations"),
+        "{err}"
+    );
     // An image folder has no simulated priors to give.
-    let o = std::process::Command::new(bin).arg("run").arg(seq.join("frames")).arg("--out").arg(dir.path().join("img")).args(["--priors", "simulated"]).output().unwrap();
+    let o = std::process::Command::new(bin)
+        .arg("run")
+        .arg(seq.join("frames"))
+        .arg("--out")
+        .arg(dir.path().join("img"))
+        .args(["--priors", "simulated"])
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.code() == Some(1) && err.contains("needs a synthetic sequence with simulated priors") && err.contains("frames"), "{err}");
+    assert!(
+        o.status.code() == Some(1)
+            && err.contains("needs a synthetic sequence with simulated priors")
+            && err.contains("frames"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -165,11 +327,22 @@ fn events_arrive_in_order_for_every_stage() {
     let log: Arc<Mutex<Vec<Event>>> = Arc::default();
     let l2 = log.clone();
     let p = Pipeline::new(&seq, &out, config(&[])).unwrap();
-    p.run(None, Arc::new(move |e| l2.lock().unwrap().push(e)), Arc::new(AtomicBool::new(false))).unwrap();
+    p.run(
+        None,
+        Arc::new(move |e| l2.lock().unwrap().push(e)),
+        Arc::new(AtomicBool::new(false)),
+    )
+    .unwrap();
     let log = log.lock().unwrap();
     for s in StageId::ALL {
-        let start = log.iter().position(|e| *e == Event::Started { stage: s }).unwrap();
-        let end = log.iter().position(|e| matches!(e, Event::Finished { stage, cached: false, .. } if *stage == s)).unwrap();
+        let start = log
+            .iter()
+            .position(|e| *e == Event::Started { stage: s })
+            .unwrap();
+        let end = log
+            .iter()
+            .position(|e| matches!(e, Event::Finished { stage, cached: false, .. } if *stage == s))
+            .unwrap();
         assert!(start < end);
         assert!(log[start..end].iter().all(|e| !matches!(e, Event::Progress { stage, fraction, .. } if *stage == s && !(0.0..=1.0).contains(fraction))));
     }
@@ -185,15 +358,27 @@ fn video_input_is_decoded_to_working_frames_and_broken_videos_are_named() {
     let out = dir.path().join("out");
     let p = Pipeline::new(&video, &out, config(&["decode.long_side=128"])).unwrap();
     // Without priors the frames feed the model backends (tests/people.rs checks what they find).
-    let report = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
+    let report = p
+        .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+        .unwrap();
     assert_eq!(report.priors, "models");
     // A body model of the user's that is not there fails the first stage that needs one.
     let missing = dir.path().join("no such body.npz");
     let set = format!("bodies.body_model={}", missing.display());
-    let err = Pipeline::new(&video, &out, config(&["decode.long_side=128", &set])).unwrap().run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap_err().to_string();
-    assert!(err.contains("stage bodies") && err.contains("no such body.npz"), "{err}");
+    let err = Pipeline::new(&video, &out, config(&["decode.long_side=128", &set]))
+        .unwrap()
+        .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("stage bodies") && err.contains("no such body.npz"),
+        "{err}"
+    );
     let info = synchmr::pipeline::stages::read_decode_info(&out).unwrap();
-    assert_eq!((info.frames, info.intrinsics.width, info.intrinsics.height), (10, 128, 96));
+    assert_eq!(
+        (info.frames, info.intrinsics.width, info.intrinsics.height),
+        (10, 128, 96)
+    );
     assert!((info.fps - 30.0).abs() < 1e-6);
     assert_eq!(info.intrinsics.fx, (128.0 + 96.0) / 2.0);
     // The decoded frame looks like the source frame (MPEG-4 at high quality, then downscaled).
@@ -204,7 +389,10 @@ fn video_input_is_decoded_to_working_frames_and_broken_videos_are_named() {
         for x in 0..128 {
             let a = dec.data[dec.index(x, y)];
             let b = src.data[src.index(x * 2, y * 2)];
-            err_sum += (0..3).map(|c| (a[c] as f64 - b[c] as f64).abs()).sum::<f64>() / 3.0;
+            err_sum += (0..3)
+                .map(|c| (a[c] as f64 - b[c] as f64).abs())
+                .sum::<f64>()
+                / 3.0;
             n += 1.0;
         }
     }
@@ -219,7 +407,10 @@ fn video_input_is_decoded_to_working_frames_and_broken_videos_are_named() {
     std::fs::write(&junk, b"this is not a video at all").unwrap();
     for (f, what) in [(&cut, "cut.mp4"), (&junk, "junk.mp4")] {
         let p = Pipeline::new(f, &dir.path().join(format!("o-{what}")), config(&[])).unwrap();
-        let e = p.run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap_err().to_string();
+        let e = p
+            .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("stage decode") && e.contains(what), "{e}");
     }
 }
@@ -227,7 +418,11 @@ fn video_input_is_decoded_to_working_frames_and_broken_videos_are_named() {
 #[test]
 fn the_documented_defaults_are_the_defaults() {
     let doc = std::fs::read_to_string("docs/CONFIG.md").unwrap();
-    let block = doc.split("```toml").nth(1).and_then(|b| b.split("```").next()).expect("a toml block in docs/CONFIG.md");
+    let block = doc
+        .split("```toml")
+        .nth(1)
+        .and_then(|b| b.split("```").next())
+        .expect("a toml block in docs/CONFIG.md");
     let parsed = Config::from_sources(&[("docs/CONFIG.md".into(), block.into())], &[]).unwrap();
     assert_eq!(parsed, Config::default());
     // And every default key is documented (a new key must be added to the page).
@@ -235,7 +430,10 @@ fn the_documented_defaults_are_the_defaults() {
     let defaults = toml::Table::try_from(Config::default()).unwrap();
     for (section, keys) in &defaults {
         for key in keys.as_table().unwrap().keys() {
-            assert!(table.get(section).and_then(|t| t.get(key)).is_some(), "{section}.{key} is not in docs/CONFIG.md");
+            assert!(
+                table.get(section).and_then(|t| t.get(key)).is_some(),
+                "{section}.{key} is not in docs/CONFIG.md"
+            );
         }
     }
 }

@@ -3,7 +3,9 @@
 //! depth-tests against meshes both ways, and draws what a CPU reference of its definition draws.
 
 use glam::{Vec3, Vec4};
-use synchmr::render::{pack_color, pack_point_color, MeshVertex, OrbitCamera, PointColor, PointVertex, Renderer, View};
+use synchmr::render::{
+    MeshVertex, OrbitCamera, PointColor, PointVertex, Renderer, View, pack_color, pack_point_color,
+};
 
 const SIZE: [u32; 2] = [160, 120];
 
@@ -26,7 +28,10 @@ fn view(camera: &OrbitCamera, size_px: f32) -> View {
 fn pixel_of(v: &View, p: Vec3) -> (u32, u32) {
     let c: Vec4 = v.clip_from_view * v.view_from_world * p.extend(1.0);
     let n = c / c.w;
-    (((n.x * 0.5 + 0.5) * SIZE[0] as f32) as u32, ((0.5 - n.y * 0.5) * SIZE[1] as f32) as u32)
+    (
+        ((n.x * 0.5 + 0.5) * SIZE[0] as f32) as u32,
+        ((0.5 - n.y * 0.5) * SIZE[1] as f32) as u32,
+    )
 }
 
 fn renderer() -> Renderer {
@@ -44,8 +49,18 @@ fn rgb_at(image: &image::RgbaImage, (x, y): (u32, u32)) -> [u8; 3] {
 #[test]
 fn points_land_on_their_pixels_nearest_first_and_depth_test_against_meshes() {
     let mut r = renderer();
-    assert_eq!(r.point_raster(), "compute", "lavapipe has compute shaders: the default path must be the compute one");
-    let camera = OrbitCamera { target: [0.0, 0.0, 0.0], distance: 5.0, yaw: 0.0, pitch: 0.0, ..Default::default() };
+    assert_eq!(
+        r.point_raster(),
+        "compute",
+        "lavapipe has compute shaders: the default path must be the compute one"
+    );
+    let camera = OrbitCamera {
+        target: [0.0, 0.0, 0.0],
+        distance: 5.0,
+        yaw: 0.0,
+        pitch: 0.0,
+        ..Default::default()
+    };
     let v = view(&camera, 3.0);
     let eye = camera.eye();
     let towards = (Vec3::ZERO - eye).normalize();
@@ -59,24 +74,60 @@ fn points_land_on_their_pixels_nearest_first_and_depth_test_against_meshes() {
     let behind = Vec3::new(-0.8, -0.3, -0.5);
     let in_front = Vec3::new(-0.8, 0.5, 0.5);
     let points = [
-        PointVertex { position: far.to_array(), color: pack_point_color(red, false, 1.0) },
-        PointVertex { position: near.to_array(), color: pack_point_color(green, false, 1.0) },
-        PointVertex { position: behind.to_array(), color: pack_point_color(red, false, 1.0) },
-        PointVertex { position: in_front.to_array(), color: pack_point_color(green, false, 1.0) },
+        PointVertex {
+            position: far.to_array(),
+            color: pack_point_color(red, false, 1.0),
+        },
+        PointVertex {
+            position: near.to_array(),
+            color: pack_point_color(green, false, 1.0),
+        },
+        PointVertex {
+            position: behind.to_array(),
+            color: pack_point_color(red, false, 1.0),
+        },
+        PointVertex {
+            position: in_front.to_array(),
+            color: pack_point_color(green, false, 1.0),
+        },
     ];
     // A quad facing the camera at z = 0 around x = -0.8 (the mesh shader shades it; not black).
     let n = (-towards).to_array();
-    let quad = [Vec3::new(-1.3, -0.8, 0.0), Vec3::new(-0.3, -0.8, 0.0), Vec3::new(-0.3, 0.8, 0.0), Vec3::new(-1.3, 0.8, 0.0)];
-    let vertices: Vec<MeshVertex> = quad.iter().map(|p| MeshVertex { position: p.to_array(), normal: n, color: pack_color(blue, 255), _pad: 0 }).collect();
+    let quad = [
+        Vec3::new(-1.3, -0.8, 0.0),
+        Vec3::new(-0.3, -0.8, 0.0),
+        Vec3::new(-0.3, 0.8, 0.0),
+        Vec3::new(-1.3, 0.8, 0.0),
+    ];
+    let vertices: Vec<MeshVertex> = quad
+        .iter()
+        .map(|p| MeshVertex {
+            position: p.to_array(),
+            normal: n,
+            color: pack_color(blue, 255),
+            _pad: 0,
+        })
+        .collect();
     r.set_meshes(&vertices, &[0, 1, 2, 0, 2, 3]);
     for order in [[0usize, 1, 2, 3], [1, 0, 3, 2]] {
         r.set_points(&order.map(|i| points[i]));
         r.render(SIZE, &v);
         let image = r.read_back().expect("read back");
-        assert_eq!(rgb_at(&image, pixel_of(&v, far)), green, "the nearer point wins its pixel (order {order:?})");
-        assert_eq!(rgb_at(&image, pixel_of(&v, in_front)), green, "a point in front of the mesh is drawn over it");
+        assert_eq!(
+            rgb_at(&image, pixel_of(&v, far)),
+            green,
+            "the nearer point wins its pixel (order {order:?})"
+        );
+        assert_eq!(
+            rgb_at(&image, pixel_of(&v, in_front)),
+            green,
+            "a point in front of the mesh is drawn over it"
+        );
         let hidden = rgb_at(&image, pixel_of(&v, behind));
-        assert!(hidden[2] > hidden[0] && hidden[0] < 50, "the mesh hides the point behind it: {hidden:?}");
+        assert!(
+            hidden[2] > hidden[0] && hidden[0] < 50,
+            "the mesh hides the point behind it: {hidden:?}"
+        );
         // A splat of 3 px covers its pixel's neighbours, not pixels two away.
         let (x, y) = pixel_of(&v, far);
         assert_eq!(rgb_at(&image, (x + 1, y)), green);
@@ -89,7 +140,11 @@ fn points_land_on_their_pixels_nearest_first_and_depth_test_against_meshes() {
 fn through_target(c: [u8; 3]) -> [u8; 3] {
     c.map(|v| {
         let x = (f64::from(v) / 255.0).powf(2.2);
-        let e = if x <= 0.003_130_8 { 12.92 * x } else { 1.055 * x.powf(1.0 / 2.4) - 0.055 };
+        let e = if x <= 0.003_130_8 {
+            12.92 * x
+        } else {
+            1.055 * x.powf(1.0 / 2.4) - 0.055
+        };
         (e * 255.0).round() as u8
     })
 }
@@ -125,7 +180,12 @@ fn reference(points: &[PointVertex], v: &View) -> Vec<Option<[u8; 3]>> {
             for dy in -reach..=reach {
                 for dx in -reach..=reach {
                     let (qx, qy) = (x + dx, y + dy);
-                    if ((dx * dx + dy * dy) as f32) > r * r || qx < 0 || qy < 0 || qx >= w || qy >= h {
+                    if ((dx * dx + dy * dy) as f32) > r * r
+                        || qx < 0
+                        || qy < 0
+                        || qx >= w
+                        || qy >= h
+                    {
                         continue;
                     }
                     if let Some((z, c)) = nearest[(qy * w + qx) as usize]
@@ -146,23 +206,47 @@ fn the_compute_rasteriser_matches_a_cpu_reference_and_the_quads_cover_less() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let points: Vec<PointVertex> = (0..20_000)
         .map(|_| {
-            let p = Vec3::new(rng.random_range(-2.0..2.0), rng.random_range(-1.5..1.5), rng.random_range(-2.0..2.0));
-            PointVertex { position: p.to_array(), color: pack_point_color([rng.random(), rng.random(), rng.random()], rng.random_bool(0.5), rng.random()) }
+            let p = Vec3::new(
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-2.0..2.0),
+            );
+            PointVertex {
+                position: p.to_array(),
+                color: pack_point_color(
+                    [rng.random(), rng.random(), rng.random()],
+                    rng.random_bool(0.5),
+                    rng.random(),
+                ),
+            }
         })
         // A point without a position is dropped, not drawn at a corner.
-        .chain([PointVertex { position: [f32::NAN; 3], color: pack_point_color([255; 3], false, 1.0) }])
+        .chain([PointVertex {
+            position: [f32::NAN; 3],
+            color: pack_point_color([255; 3], false, 1.0),
+        }])
         .collect();
-    let camera = OrbitCamera { target: [0.0, 0.0, 0.0], distance: 6.0, yaw: 0.4, pitch: 0.3, ..Default::default() };
+    let camera = OrbitCamera {
+        target: [0.0, 0.0, 0.0],
+        distance: 6.0,
+        yaw: 0.4,
+        pitch: 0.3,
+        ..Default::default()
+    };
     let mut r = renderer();
     r.set_points(&points);
-    let covered = |image: &image::RgbaImage| image.pixels().filter(|p| p.0[..3] != [0, 0, 0]).count();
+    let covered =
+        |image: &image::RgbaImage| image.pixels().filter(|p| p.0[..3] != [0, 0, 0]).count();
     for size in [1.0, 3.0, 6.0] {
         let v = view(&camera, size);
         r.render(SIZE, &v);
         let image = r.read_back().expect("read back");
         let expected = reference(&points, &v);
         let drawn = expected.iter().filter(|e| e.is_some()).count();
-        assert!(drawn > 3000, "{size} px: the cloud covers the view ({drawn} px)");
+        assert!(
+            drawn > 3000,
+            "{size} px: the cloud covers the view ({drawn} px)"
+        );
         let differ = image
             .pixels()
             .zip(&expected)
@@ -172,14 +256,32 @@ fn the_compute_rasteriser_matches_a_cpu_reference_and_the_quads_cover_less() {
             })
             .count();
         // Only points within float rounding of a pixel edge or of another point's depth may differ.
-        assert!((differ as f64) < 0.01 * drawn as f64, "{size} px: {differ} of {drawn} pixels differ from the reference");
+        assert!(
+            (differ as f64) < 0.01 * drawn as f64,
+            "{size} px: {differ} of {drawn} pixels differ from the reference"
+        );
     }
     // The colour modes: depth, height, human flag and confidence each colour the same pixels.
     let rgb = covered(&r.read_back().expect("read back"));
-    for mode in [PointColor::Depth, PointColor::Height, PointColor::Human, PointColor::Confidence] {
-        r.render(SIZE, &View { point_color: mode, ..view(&camera, 6.0) });
+    for mode in [
+        PointColor::Depth,
+        PointColor::Height,
+        PointColor::Human,
+        PointColor::Confidence,
+    ] {
+        r.render(
+            SIZE,
+            &View {
+                point_color: mode,
+                ..view(&camera, 6.0)
+            },
+        );
         let image = r.read_back().expect("read back");
-        assert!(covered(&image).abs_diff(rgb) < rgb / 50, "{mode:?}: {} vs {rgb} pixels", covered(&image));
+        assert!(
+            covered(&image).abs_diff(rgb) < rgb / 50,
+            "{mode:?}: {} vs {rgb} pixels",
+            covered(&image)
+        );
     }
     // At 1 px a quad's disc misses its pixel's centre for about a fifth of the points (1 − π/4);
     // the compute path always draws the point's own pixel (here many points share pixels).
@@ -190,9 +292,15 @@ fn the_compute_rasteriser_matches_a_cpu_reference_and_the_quads_cover_less() {
     r.set_compute_points(false);
     r.render(SIZE, &v);
     let quads = covered(&r.read_back().expect("read back"));
-    assert!(compute as f64 > 1.05 * quads as f64, "1 px: compute {compute} px, quads {quads} px");
+    assert!(
+        compute as f64 > 1.05 * quads as f64,
+        "1 px: compute {compute} px, quads {quads} px"
+    );
     // A budget draws a prefix: with none of the points, nothing but the background.
-    let empty = View { point_budget: 1, ..view(&camera, 2.0) };
+    let empty = View {
+        point_budget: 1,
+        ..view(&camera, 2.0)
+    };
     r.set_compute_points(true);
     r.render(SIZE, &empty);
     let image = r.read_back().expect("read back");

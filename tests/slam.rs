@@ -3,13 +3,13 @@
 //! The full numbers for every scenario and mode at 512×384 are `synchmr ablate`'s (docs/SLAM.md).
 
 use std::path::Path;
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
-use synchmr::eval::metrics::{compare_trajectories, TrajectoryReport};
+use synchmr::eval::metrics::{TrajectoryReport, compare_trajectories};
 use synchmr::io::folders::{Reconstruction, Sequence};
 use synchmr::pipeline::{Config, Pipeline};
-use synchmr::synth::{generate, Scenario, SynthOptions};
+use synchmr::synth::{Scenario, SynthOptions, generate};
 
 /// Seed 1 is the project's default seed (`synchmr synth`); the metric scale comes from the
 /// calibration, whose error on a short, low-resolution clip varies by seed (2–11 % at 320×240 and
@@ -24,14 +24,24 @@ fn sequence(dir: &Path, scenario: Scenario, frames: usize) -> Sequence {
 
 fn slam(seq: &Sequence, out: &Path, mode: &str) -> TrajectoryReport {
     let config = Config::from_sources(&[], &[format!("slam.mode={mode}")]).unwrap();
-    Pipeline::new(&seq.root, out, config).unwrap().run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false))).unwrap();
-    let est = Reconstruction::open(out).unwrap().cameras().unwrap().expect("cameras.tum");
+    Pipeline::new(&seq.root, out, config)
+        .unwrap()
+        .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+        .unwrap();
+    let est = Reconstruction::open(out)
+        .unwrap()
+        .cameras()
+        .unwrap()
+        .expect("cameras.tum");
     assert_eq!(est.len(), seq.frame_count());
     compare_trajectories(&est, &seq.gt_cameras().unwrap(), 0.01).unwrap()
 }
 
 fn pct(r: &TrajectoryReport) -> (f64, f64) {
-    (100.0 * r.ate_sim3.stats.rmse / r.gt_path_length_m, 100.0 * r.ate_se3.stats.rmse / r.gt_path_length_m)
+    (
+        100.0 * r.ate_sim3.stats.rmse / r.gt_path_length_m,
+        100.0 * r.ate_se3.stats.rmse / r.gt_path_length_m,
+    )
 }
 
 #[test]
@@ -40,19 +50,34 @@ fn human_aware_metric_slam_tracks_a_handheld_camera_to_a_percent_and_in_metres()
     let seq = sequence(&dir.path().join("seq"), Scenario::Orbit, 64);
     let full = slam(&seq, &dir.path().join("out"), "rgb-calibrated-mask");
     let (sim3, se3) = pct(&full);
-    eprintln!("orbit full: sim3 {sim3:.2} %, se3 {se3:.2} %, scale {:.3}", full.scale);
+    eprintln!(
+        "orbit full: sim3 {sim3:.2} %, se3 {se3:.2} %, scale {:.3}",
+        full.scale
+    );
     assert!(sim3 < 1.0, "ATE-Sim(3) {sim3:.2} % of the path");
     assert!(se3 < 3.0, "ATE-SE(3) {se3:.2} % of the path");
     assert!((full.scale - 1.0).abs() < 0.05, "scale {}", full.scale);
     // Without depth the SLAM is up to scale; the stage takes the scale from the people.
     let mono = slam(&seq, &dir.path().join("out"), "rgb-mask");
     let (mono_sim3, mono_se3) = pct(&mono);
-    eprintln!("orbit rgb-mask: sim3 {mono_sim3:.2} %, se3 {mono_se3:.2} %, scale {:.3}", mono.scale);
-    let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/stages/slam/slam.json")).unwrap()).unwrap();
+    eprintln!(
+        "orbit rgb-mask: sim3 {mono_sim3:.2} %, se3 {mono_se3:.2} %, scale {:.3}",
+        mono.scale
+    );
+    let info: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("out/stages/slam/slam.json")).unwrap(),
+    )
+    .unwrap();
     assert_eq!(info["metric"], false);
-    let s = info["scale_from_people"].as_f64().expect("a scale from the people");
+    let s = info["scale_from_people"]
+        .as_f64()
+        .expect("a scale from the people");
     assert!(s > 0.0 && mono_sim3 < 1.0, "{info}");
-    assert!((mono.scale - 1.0).abs() < 0.1, "scale after fitting it to the people: {}", mono.scale);
+    assert!(
+        (mono.scale - 1.0).abs() < 0.1,
+        "scale after fitting it to the people: {}",
+        mono.scale
+    );
 }
 
 #[test]
@@ -64,5 +89,8 @@ fn masks_keep_a_person_filling_the_frame_out_of_the_camera_motion() {
     let ((a, _), (b, _)) = (pct(&full), pct(&unmasked));
     eprintln!("selfie: masked {a:.2} %, unmasked {b:.2} %");
     assert!(a < 1.0, "masked ATE-Sim(3) {a:.2} %");
-    assert!(b > 2.0 * a, "the person should pull the unmasked camera: {b:.2} % vs {a:.2} %");
+    assert!(
+        b > 2.0 * a,
+        "the person should pull the unmasked camera: {b:.2} % vs {a:.2} %"
+    );
 }

@@ -8,7 +8,7 @@ use synchmr::body::BodyModel;
 use synchmr::core::raster::Raster;
 use synchmr::io::folders::Sequence;
 use synchmr::io::npz::Npz;
-use synchmr::synth::{generate, Scenario, SynthOptions};
+use synchmr::synth::{Scenario, SynthOptions, generate};
 
 fn make(dir: &Path, scenario: Scenario, frames: usize, size: (u32, u32)) -> Sequence {
     let mut o = SynthOptions::new(scenario, 3);
@@ -27,11 +27,18 @@ fn bilinear(d: &synchmr::core::DepthMap, p: DVec2) -> Option<f64> {
     let g = |dx: u32, dy: u32| *d.get(x0 as u32 + dx, y0 as u32 + dy).unwrap() as f64;
     let v = [g(0, 0), g(1, 0), g(0, 1), g(1, 1)];
     // Near an occlusion edge the four samples disagree; interpolating across it means nothing.
-    let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(*x), b.max(*x)));
+    let (lo, hi) = v
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(*x), b.max(*x)));
     if !lo.is_finite() || hi - lo > 0.05 * lo {
         return None;
     }
-    Some(v[0] * (1.0 - fx) * (1.0 - fy) + v[1] * fx * (1.0 - fy) + v[2] * (1.0 - fx) * fy + v[3] * fx * fy)
+    Some(
+        v[0] * (1.0 - fx) * (1.0 - fy)
+            + v[1] * fx * (1.0 - fy)
+            + v[2] * (1.0 - fx) * fy
+            + v[3] * fx * fy,
+    )
 }
 
 #[test]
@@ -46,7 +53,10 @@ fn truth_is_consistent_with_itself() {
     // j on the same surface point: lifting there and projecting back returns to the pixel.
     let (i, j) = (2, 9);
     let (di, dj) = (seq.gt_depth(i).unwrap(), seq.gt_depth(j).unwrap());
-    let (mi, mj) = (seq.gt_masks(i).unwrap().union(), seq.gt_masks(j).unwrap().union());
+    let (mi, mj) = (
+        seq.gt_masks(i).unwrap().union(),
+        seq.gt_masks(j).unwrap().union(),
+    );
     let (pi, pj) = (cams.world_from_cam[i], cams.world_from_cam[j]);
     let mut errors = Vec::new();
     for y in (0..k.height).step_by(3) {
@@ -59,18 +69,36 @@ fn truth_is_consistent_with_itself() {
             let in_j = pj.inverse().transform_point(world);
             let Some(q) = k.project(in_j) else { continue };
             let Some(zj) = bilinear(&dj, q) else { continue };
-            if *mj.get(q.x.round().min(k.width as f64 - 1.0) as u32, q.y.round().min(k.height as f64 - 1.0) as u32).unwrap() || (zj - in_j.z).abs() > 0.02 * in_j.z {
+            if *mj
+                .get(
+                    q.x.round().min(k.width as f64 - 1.0) as u32,
+                    q.y.round().min(k.height as f64 - 1.0) as u32,
+                )
+                .unwrap()
+                || (zj - in_j.z).abs() > 0.02 * in_j.z
+            {
                 continue; // occluded in frame j, or a person there
             }
-            let back = k.project(pi.inverse().transform_point(pj.transform_point(k.unproject(q, zj)))).unwrap();
+            let back = k
+                .project(
+                    pi.inverse()
+                        .transform_point(pj.transform_point(k.unproject(q, zj))),
+                )
+                .unwrap();
             errors.push((back - p).length());
         }
     }
     errors.sort_by(f64::total_cmp);
     assert!(errors.len() > 1500, "{} pixels checked", errors.len());
     let (median, p95) = (errors[errors.len() / 2], errors[errors.len() * 95 / 100]);
-    println!("reprojection of {} static pixels, frame {i} → {j}: median {median:.4} px, 95th percentile {p95:.4} px", errors.len());
-    assert!(median < 0.05 && p95 < 0.5, "reprojection error: median {median} px, 95th percentile {p95} px");
+    println!(
+        "reprojection of {} static pixels, frame {i} → {j}: median {median:.4} px, 95th percentile {p95:.4} px",
+        errors.len()
+    );
+    assert!(
+        median < 0.05 && p95 < 0.5,
+        "reprojection error: median {median} px, 95th percentile {p95} px"
+    );
 
     // Masks are exactly the pixels where each body, rendered alone from its true parameters, is
     // the nearest surface of the true depth.
@@ -81,20 +109,38 @@ fn truth_is_consistent_with_itself() {
         let cam_from_world = cams.world_from_cam[f].inverse();
         for b in &bodies {
             let posed = model.forward(b.at(f).unwrap(), false);
-            let v: Vec<DVec3> = posed.vertices.iter().map(|p| cam_from_world.transform_point(*p)).collect();
+            let v: Vec<DVec3> = posed
+                .vertices
+                .iter()
+                .map(|p| cam_from_world.transform_point(*p))
+                .collect();
             let mut r = Raster::new(k);
             r.near_m = 0.02;
             r.draw(&v, &model.faces, 0);
             let alone = r.depth_of(0);
             let (mut same, mut total) = (0, 0);
-            for (idx, (&m, (&za, &zt))) in masks.0.data.iter().zip(alone.data.iter().zip(&depth.data)).enumerate() {
+            for (idx, (&m, (&za, &zt))) in masks
+                .0
+                .data
+                .iter()
+                .zip(alone.data.iter().zip(&depth.data))
+                .enumerate()
+            {
                 let visible = za.is_finite() && (za - zt).abs() < 1e-5;
                 let in_mask = m == b.id as u16 + 1;
                 total += (visible || in_mask) as usize;
                 same += (visible && in_mask) as usize;
-                assert!(visible == in_mask || (za - zt).abs() < 1e-3, "frame {f} person {} pixel {idx}", b.id);
+                assert!(
+                    visible == in_mask || (za - zt).abs() < 1e-3,
+                    "frame {f} person {} pixel {idx}",
+                    b.id
+                );
             }
-            assert!(total == 0 || same as f64 / total as f64 > 0.999, "frame {f} person {}: {same}/{total}", b.id);
+            assert!(
+                total == 0 || same as f64 / total as f64 > 0.999,
+                "frame {f} person {}: {same}/{total}",
+                b.id
+            );
         }
     }
 
@@ -120,7 +166,12 @@ fn truth_is_consistent_with_itself() {
     }
     // Feet on the floor: the lowest vertex of every body is at y = 0 (world is y up).
     for b in &bodies {
-        let lowest = model.forward(b.at(5).unwrap(), false).vertices.iter().map(|v| v.y).fold(f64::MAX, f64::min);
+        let lowest = model
+            .forward(b.at(5).unwrap(), false)
+            .vertices
+            .iter()
+            .map(|v| v.y)
+            .fold(f64::MAX, f64::min);
         assert!(lowest.abs() < 1e-9, "{lowest}");
     }
 }
@@ -135,13 +186,22 @@ fn same_arguments_give_byte_identical_files() {
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).unwrap() {
             let p = e.unwrap().path();
-            if p.is_dir() { stack.push(p) } else { files.push(p) }
+            if p.is_dir() {
+                stack.push(p)
+            } else {
+                files.push(p)
+            }
         }
     }
     assert!(files.len() > 30, "{} files", files.len());
     for f in files {
         let rel = f.strip_prefix(a.path()).unwrap();
-        assert_eq!(std::fs::read(&f).unwrap(), std::fs::read(b.path().join(rel)).unwrap(), "{} differs", rel.display());
+        assert_eq!(
+            std::fs::read(&f).unwrap(),
+            std::fs::read(b.path().join(rel)).unwrap(),
+            "{} differs",
+            rel.display()
+        );
     }
 }
 
@@ -155,11 +215,31 @@ fn scenarios_have_their_properties_and_priors_are_as_hard_as_real_networks() {
         let m = evaluate_priors(&seq).unwrap();
         let get = |k: &str| m.get_f64(k).unwrap_or_else(|| panic!("{k} missing"));
         let name = scenario.name();
-        assert!((0.2..0.4).contains(&get("priors.depth.rel")), "{name}: depth REL {}", get("priors.depth.rel"));
-        assert!((0.35..0.7).contains(&get("priors.depth.delta1")), "{name}: depth δ1 {}", get("priors.depth.delta1"));
-        assert!((42.0..70.0).contains(&get("priors.bodies.pa_mpjpe_mm")), "{name}: PA-MPJPE {}", get("priors.bodies.pa_mpjpe_mm"));
-        assert!((5.0..15.0).contains(&get("priors.bodies.root_depth_error_pct")), "{name}: root depth {}", get("priors.bodies.root_depth_error_pct"));
-        assert!((0.85..0.98).contains(&get("priors.masks.iou")), "{name}: mask IoU {}", get("priors.masks.iou"));
+        assert!(
+            (0.2..0.4).contains(&get("priors.depth.rel")),
+            "{name}: depth REL {}",
+            get("priors.depth.rel")
+        );
+        assert!(
+            (0.35..0.7).contains(&get("priors.depth.delta1")),
+            "{name}: depth δ1 {}",
+            get("priors.depth.delta1")
+        );
+        assert!(
+            (42.0..70.0).contains(&get("priors.bodies.pa_mpjpe_mm")),
+            "{name}: PA-MPJPE {}",
+            get("priors.bodies.pa_mpjpe_mm")
+        );
+        assert!(
+            (5.0..15.0).contains(&get("priors.bodies.root_depth_error_pct")),
+            "{name}: root depth {}",
+            get("priors.bodies.root_depth_error_pct")
+        );
+        assert!(
+            (0.85..0.98).contains(&get("priors.masks.iou")),
+            "{name}: mask IoU {}",
+            get("priors.masks.iou")
+        );
         // Rooms of real size.
         let size = synchmr::synth::scene::StaticScene::room(3, None).size;
         assert!((4.0..=10.0).contains(&size.x) && (4.0..=10.0).contains(&size.z));
@@ -167,13 +247,41 @@ fn scenarios_have_their_properties_and_priors_are_as_hard_as_real_networks() {
         match scenario {
             // Rotation-dominant: a few centimetres of translation, tens of degrees of rotation.
             Scenario::Pan => {
-                let ends = cams.world_from_cam.iter().map(|p| (p.translation - cams.world_from_cam[0].translation).length()).fold(0.0, f64::max);
-                let turn = cams.world_from_cam.iter().map(|p| synchmr::core::rotation::angle_between(p.rotation, cams.world_from_cam[0].rotation)).fold(0.0, f64::max);
-                assert!(ends < 0.08 && turn > 0.3, "pan: moved {ends} m, turned {turn} rad");
+                let ends = cams
+                    .world_from_cam
+                    .iter()
+                    .map(|p| (p.translation - cams.world_from_cam[0].translation).length())
+                    .fold(0.0, f64::max);
+                let turn = cams
+                    .world_from_cam
+                    .iter()
+                    .map(|p| {
+                        synchmr::core::rotation::angle_between(
+                            p.rotation,
+                            cams.world_from_cam[0].rotation,
+                        )
+                    })
+                    .fold(0.0, f64::max);
+                assert!(
+                    ends < 0.08 && turn > 0.3,
+                    "pan: moved {ends} m, turned {turn} rad"
+                );
             }
             // One person filling more than 40 % of the frame on average.
             Scenario::Selfie => {
-                let frac: f64 = (0..30).map(|f| seq.gt_masks(f).unwrap().union().data.iter().filter(|v| **v).count() as f64 / (512.0 * 384.0)).sum::<f64>() / 30.0;
+                let frac: f64 = (0..30)
+                    .map(|f| {
+                        seq.gt_masks(f)
+                            .unwrap()
+                            .union()
+                            .data
+                            .iter()
+                            .filter(|v| **v)
+                            .count() as f64
+                            / (512.0 * 384.0)
+                    })
+                    .sum::<f64>()
+                    / 30.0;
                 assert!(frac > 0.4, "selfie: person covers {frac}");
             }
             Scenario::Crowd => assert!(seq.gt_bodies_world().unwrap().len() >= 3),
@@ -188,20 +296,50 @@ fn cli_synth_and_eval_priors_write_their_files() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("seq with space");
     let run = std::process::Command::new(env!("CARGO_BIN_EXE_synchmr"))
-        .args(["synth", "--scenario", "pan", "--seed", "2", "--frames", "4", "--size", "128x96", "--out"])
+        .args([
+            "synth",
+            "--scenario",
+            "pan",
+            "--seed",
+            "2",
+            "--frames",
+            "4",
+            "--size",
+            "128x96",
+            "--out",
+        ])
         .arg(&out)
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     assert!(String::from_utf8_lossy(&run.stdout).contains("4 frames, 2 people"));
-    let run = std::process::Command::new(env!("CARGO_BIN_EXE_synchmr")).args(["eval", "--priors"]).arg(&out).output().unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_synchmr"))
+        .args(["eval", "--priors"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     for k in ["rel", "delta1"] {
         assert!(m["priors"]["depth"][k].is_number());
     }
-    assert!(m["priors"]["masks"]["iou"].is_number() && m["priors"]["bodies"]["pa_mpjpe_mm"].is_number());
+    assert!(
+        m["priors"]["masks"]["iou"].is_number() && m["priors"]["bodies"]["pa_mpjpe_mm"].is_number()
+    );
     assert_eq!(m["priors"]["source"], "simulated");
-    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_synchmr")).args(["synth", "--scenario", "moon", "--out"]).arg(&out).output().unwrap();
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_synchmr"))
+        .args(["synth", "--scenario", "moon", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown scenario \"moon\""));
 }

@@ -11,9 +11,9 @@ use glam::{DVec3, Vec3};
 
 use crate::body::BodyModel;
 use crate::core::{BodyTrack, Intrinsics, Se3, Sim3};
-use crate::eval::align::{umeyama, Alignment};
+use crate::eval::align::{Alignment, umeyama};
 use crate::io::folders::{Reconstruction, Sequence};
-use crate::render::{pack_point_color, PointVertex};
+use crate::render::{PointVertex, pack_point_color};
 
 /// Why a frame is flagged on the timeline.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -29,7 +29,12 @@ pub enum FlagKind {
 }
 
 impl FlagKind {
-    pub const ALL: [FlagKind; 4] = [FlagKind::CalibrationResidual, FlagKind::SlamConfidence, FlagKind::Interpolated, FlagKind::FootSliding];
+    pub const ALL: [FlagKind; 4] = [
+        FlagKind::CalibrationResidual,
+        FlagKind::SlamConfidence,
+        FlagKind::Interpolated,
+        FlagKind::FootSliding,
+    ];
 
     pub fn label(self) -> &'static str {
         match self {
@@ -84,7 +89,9 @@ pub struct SceneData {
 }
 
 fn read_json(path: &Path) -> Option<serde_json::Value> {
-    std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str(&t).ok())
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
 }
 
 impl SceneData {
@@ -108,7 +115,12 @@ impl SceneData {
         let cameras = match recon.cameras() {
             Ok(Some(t)) if t.world_from_cam.len() == m.frame_count => Some(t.world_from_cam),
             Ok(Some(t)) => {
-                warn(Err(format!("{}: {} poses for {} frames; cameras not shown", recon.cameras_path().display(), t.world_from_cam.len(), m.frame_count)));
+                warn(Err(format!(
+                    "{}: {} poses for {} frames; cameras not shown",
+                    recon.cameras_path().display(),
+                    t.world_from_cam.len(),
+                    m.frame_count
+                )));
                 None
             }
             Ok(None) => None,
@@ -142,9 +154,25 @@ impl SceneData {
                 .iter()
                 .enumerate()
                 .map(|(i, p)| {
-                    let human = c.human.as_ref().and_then(|h| h.get(i)).is_some_and(|&h| h > 0);
-                    let confidence = c.confidence.as_ref().and_then(|w| w.get(i)).copied().unwrap_or(0.0);
-                    PointVertex { position: p.to_array(), color: pack_point_color(c.rgb.get(i).copied().unwrap_or([200; 3]), human, confidence) }
+                    let human = c
+                        .human
+                        .as_ref()
+                        .and_then(|h| h.get(i))
+                        .is_some_and(|&h| h > 0);
+                    let confidence = c
+                        .confidence
+                        .as_ref()
+                        .and_then(|w| w.get(i))
+                        .copied()
+                        .unwrap_or(0.0);
+                    PointVertex {
+                        position: p.to_array(),
+                        color: pack_point_color(
+                            c.rgb.get(i).copied().unwrap_or([200; 3]),
+                            human,
+                            confidence,
+                        ),
+                    }
                 })
                 .collect(),
             Ok(None) => Vec::new(),
@@ -156,22 +184,39 @@ impl SceneData {
         let mut cloud = cloud;
         crate::render::shuffle_points(&mut cloud);
         // Up: the people's, else −y of frame 0's camera (the SLAM world is that camera's frame).
-        let up_d = model.as_ref().filter(|_| tracks_in_world).and_then(|b| crate::humans::contact::up_from_bodies(b, &tracks)).unwrap_or(DVec3::NEG_Y);
+        let up_d = model
+            .as_ref()
+            .filter(|_| tracks_in_world)
+            .and_then(|b| crate::humans::contact::up_from_bodies(b, &tracks))
+            .unwrap_or(DVec3::NEG_Y);
         let up = up_d.as_vec3();
-        let floor_height = model.as_ref().filter(|_| tracks_in_world).and_then(|b| floor_along(b, &tracks, up_d)).unwrap_or_else(|| {
-            // Without people, a point low in the cloud.
-            let mut h: Vec<f32> = cloud.iter().map(|p| Vec3::from(p.position).dot(up)).collect();
-            h.sort_by(f32::total_cmp);
-            h.get(h.len() / 50).copied().unwrap_or(0.0)
-        });
+        let floor_height = model
+            .as_ref()
+            .filter(|_| tracks_in_world)
+            .and_then(|b| floor_along(b, &tracks, up_d))
+            .unwrap_or_else(|| {
+                // Without people, a point low in the cloud.
+                let mut h: Vec<f32> = cloud
+                    .iter()
+                    .map(|p| Vec3::from(p.position).dot(up))
+                    .collect();
+                h.sort_by(f32::total_cmp);
+                h.get(h.len() / 50).copied().unwrap_or(0.0)
+            });
         let (centre, radius) = bounds(&cameras, &cloud);
-        let gt = input.and_then(|p| Sequence::open(p).ok()).filter(|s| s.manifest.ground_truth).and_then(|s| ground_truth(&s, cameras.as_deref()));
+        let gt = input
+            .and_then(|p| Sequence::open(p).ok())
+            .filter(|s| s.manifest.ground_truth)
+            .and_then(|s| ground_truth(&s, cameras.as_deref()));
         let calibration = read_json(&recon.stage_dir("calibrate").join("calibration.json"));
         let slam = read_json(&recon.stage_dir("slam").join("slam.json"));
         let metrics = read_json(&root.join("metrics.json"));
         let mut landmarks = Vec::new();
         if let Ok(entries) = std::fs::read_dir(recon.stage_dir("people").join("landmarks")) {
-            let mut files: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "npz")).collect();
+            let mut files: Vec<PathBuf> = entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "npz"))
+                .collect();
             files.sort();
             for (n, f) in files.iter().enumerate() {
                 match crate::io::landmarks::read_landmarks(f, n as u32) {
@@ -208,26 +253,57 @@ impl SceneData {
 
     fn compute_flags(&self) -> Vec<Flag> {
         let mut flags = Vec::new();
-        if let Some(obs) = self.calibration.as_ref().and_then(|c| c.get("observations")).and_then(|o| o.as_array()) {
-            let rms_of = |o: &serde_json::Value| o.get("depth_rms_after_m").and_then(|v| v.as_f64()).unwrap_or(0.0);
+        if let Some(obs) = self
+            .calibration
+            .as_ref()
+            .and_then(|c| c.get("observations"))
+            .and_then(|o| o.as_array())
+        {
+            let rms_of = |o: &serde_json::Value| {
+                o.get("depth_rms_after_m")
+                    .and_then(|v| v.as_f64())
+                    .unwrap_or(0.0)
+            };
             let mut all: Vec<f64> = obs.iter().map(rms_of).collect();
             all.sort_by(f64::total_cmp);
             // Relative to this sequence's typical residual, so a noisy prior does not flag every frame.
-            let limit = CALIBRATION_RESIDUAL_FLAG_M.max(CALIBRATION_RESIDUAL_FLAG_X_MEDIAN * all.get(all.len() / 2).copied().unwrap_or(0.0));
+            let limit = CALIBRATION_RESIDUAL_FLAG_M.max(
+                CALIBRATION_RESIDUAL_FLAG_X_MEDIAN * all.get(all.len() / 2).copied().unwrap_or(0.0),
+            );
             for o in obs {
                 let outlier = o.get("outlier").and_then(|v| v.as_bool()).unwrap_or(false);
-                if let (true, Some(f)) = (outlier || rms_of(o) > limit, o.get("frame").and_then(|v| v.as_u64())) {
-                    flags.push(Flag { frame: f as usize, kind: FlagKind::CalibrationResidual, track: o.get("track").and_then(|v| v.as_u64()).map(|t| t as u32) });
+                if let (true, Some(f)) = (
+                    outlier || rms_of(o) > limit,
+                    o.get("frame").and_then(|v| v.as_u64()),
+                ) {
+                    flags.push(Flag {
+                        frame: f as usize,
+                        kind: FlagKind::CalibrationResidual,
+                        track: o.get("track").and_then(|v| v.as_u64()).map(|t| t as u32),
+                    });
                 }
             }
         }
-        if let Some(low) = self.slam.as_ref().and_then(|s| s.get("low_confidence_frames")).and_then(|v| v.as_array()) {
-            flags.extend(low.iter().filter_map(|f| f.as_u64()).map(|f| Flag { frame: f as usize, kind: FlagKind::SlamConfidence, track: None }));
+        if let Some(low) = self
+            .slam
+            .as_ref()
+            .and_then(|s| s.get("low_confidence_frames"))
+            .and_then(|v| v.as_array())
+        {
+            flags.extend(low.iter().filter_map(|f| f.as_u64()).map(|f| Flag {
+                frame: f as usize,
+                kind: FlagKind::SlamConfidence,
+                track: None,
+            }));
         }
         for t in &self.tracks {
             for (i, &f) in t.frame_ids.iter().enumerate() {
                 if t.interpolated.get(i).copied().unwrap_or(false) {
-                    flags.push(Flag { frame: f, kind: FlagKind::Interpolated, track: Some(t.id) });
+                    flags.push(Flag {
+                        frame: f,
+                        kind: FlagKind::Interpolated,
+                        track: Some(t.id),
+                    });
                 }
             }
         }
@@ -241,12 +317,19 @@ impl SceneData {
 
     /// The body of each track present at `frame`: (track id, params).
     pub fn bodies_at(&self, frame: usize) -> Vec<(u32, &crate::core::BodyParams)> {
-        self.tracks.iter().filter_map(|t| t.at(frame).map(|p| (t.id, p))).collect()
+        self.tracks
+            .iter()
+            .filter_map(|t| t.at(frame).map(|p| (t.id, p)))
+            .collect()
     }
 
     /// world_from_cam of `frame` (identity before SLAM: the camera's own frame is the world).
     pub fn camera(&self, frame: usize) -> Se3 {
-        self.cameras.as_ref().and_then(|c| c.get(frame)).copied().unwrap_or(Se3::IDENTITY)
+        self.cameras
+            .as_ref()
+            .and_then(|c| c.get(frame))
+            .copied()
+            .unwrap_or(Se3::IDENTITY)
     }
 
     /// The frame's calibrated depth back-projected into the world (every `stride`-th pixel).
@@ -255,7 +338,9 @@ impl SceneData {
             Ok(r) => r,
             Err(_) => return Vec::new(),
         };
-        let (Ok(depth), Ok(rgb)) = (recon.depth(frame), recon.frame(frame)) else { return Vec::new() };
+        let (Ok(depth), Ok(rgb)) = (recon.depth(frame), recon.frame(frame)) else {
+            return Vec::new();
+        };
         let masks = recon.masks(frame).ok().flatten();
         let k = self.intrinsics.scaled_to(depth.width, depth.height);
         let g = self.camera(frame);
@@ -268,10 +353,22 @@ impl SceneData {
                 if !d.is_finite() || d <= 0.0 {
                     continue;
                 }
-                let p = g.transform_point(k.unproject(glam::DVec2::new(f64::from(x), f64::from(y)), f64::from(d)));
-                let c = if rgb.width == depth.width && rgb.height == depth.height { rgb.data.get(i).copied().unwrap_or([200; 3]) } else { [200; 3] };
-                let human = masks.as_ref().and_then(|m| m.0.data.get(i)).is_some_and(|&v| v > 0);
-                out.push(PointVertex { position: p.as_vec3().to_array(), color: pack_point_color(c, human, 0.0) });
+                let p = g.transform_point(
+                    k.unproject(glam::DVec2::new(f64::from(x), f64::from(y)), f64::from(d)),
+                );
+                let c = if rgb.width == depth.width && rgb.height == depth.height {
+                    rgb.data.get(i).copied().unwrap_or([200; 3])
+                } else {
+                    [200; 3]
+                };
+                let human = masks
+                    .as_ref()
+                    .and_then(|m| m.0.data.get(i))
+                    .is_some_and(|&v| v > 0);
+                out.push(PointVertex {
+                    position: p.as_vec3().to_array(),
+                    color: pack_point_color(c, human, 0.0),
+                });
             }
         }
         crate::render::shuffle_points(&mut out);
@@ -313,11 +410,21 @@ fn floor_along(model: &BodyModel, tracks: &[BodyTrack], up: DVec3) -> Option<f32
 fn foot_sliding(model: &BodyModel, tracks: &[BodyTrack], up: DVec3) -> Vec<Flag> {
     let mut flags = Vec::new();
     for t in tracks {
-        let feet: Vec<[DVec3; 2]> = t.params.iter().map(|p| {
-            let j = model.joints(p);
-            [j.get(10).copied().unwrap_or_default(), j.get(11).copied().unwrap_or_default()]
-        }).collect();
-        let low = feet.iter().flat_map(|f| f.iter().map(|p| p.dot(up))).fold(f64::INFINITY, f64::min);
+        let feet: Vec<[DVec3; 2]> = t
+            .params
+            .iter()
+            .map(|p| {
+                let j = model.joints(p);
+                [
+                    j.get(10).copied().unwrap_or_default(),
+                    j.get(11).copied().unwrap_or_default(),
+                ]
+            })
+            .collect();
+        let low = feet
+            .iter()
+            .flat_map(|f| f.iter().map(|p| p.dot(up)))
+            .fold(f64::INFINITY, f64::min);
         for i in 1..feet.len() {
             if t.frame_ids[i] != t.frame_ids[i - 1] + 1 {
                 continue;
@@ -329,7 +436,11 @@ fn foot_sliding(model: &BodyModel, tracks: &[BodyTrack], up: DVec3) -> Vec<Flag>
                 on_floor && (d - up * d.dot(up)).length() > FOOT_SLIDE_M_PER_FRAME
             });
             if slides {
-                flags.push(Flag { frame: t.frame_ids[i], kind: FlagKind::FootSliding, track: Some(t.id) });
+                flags.push(Flag {
+                    frame: t.frame_ids[i],
+                    kind: FlagKind::FootSliding,
+                    track: Some(t.id),
+                });
             }
         }
     }
@@ -337,7 +448,11 @@ fn foot_sliding(model: &BodyModel, tracks: &[BodyTrack], up: DVec3) -> Vec<Flag>
 }
 
 fn bounds(cameras: &Option<Vec<Se3>>, cloud: &[PointVertex]) -> (Vec3, f32) {
-    let mut pts: Vec<Vec3> = cloud.iter().step_by((cloud.len() / 5000).max(1)).map(|p| Vec3::from(p.position)).collect();
+    let mut pts: Vec<Vec3> = cloud
+        .iter()
+        .step_by((cloud.len() / 5000).max(1))
+        .map(|p| Vec3::from(p.position))
+        .collect();
     if let Some(c) = cameras {
         pts.extend(c.iter().map(|g| g.translation.as_vec3()));
     }
@@ -347,7 +462,10 @@ fn bounds(cameras: &Option<Vec<Se3>>, cloud: &[PointVertex]) -> (Vec3, f32) {
     let centre = pts.iter().copied().sum::<Vec3>() / pts.len() as f32;
     let mut d: Vec<f32> = pts.iter().map(|p| p.distance(centre)).collect();
     d.sort_by(f32::total_cmp);
-    (centre, d.get(d.len() * 9 / 10).copied().unwrap_or(3.0).max(0.5))
+    (
+        centre,
+        d.get(d.len() * 9 / 10).copied().unwrap_or(3.0).max(0.5),
+    )
 }
 
 fn ground_truth(seq: &Sequence, cameras: Option<&[Se3]>) -> Option<GroundTruth> {
@@ -362,6 +480,13 @@ fn ground_truth(seq: &Sequence, cameras: Option<&[Se3]>) -> Option<GroundTruth> 
         // Before SLAM, the world is frame 0's camera: bring the truth into it.
         _ => Sim3::from_se3(gt_cams.first()?.inverse()),
     };
-    let cameras = gt_cams.iter().map(|g| to_recon.transform_pose(*g)).collect();
-    Some(GroundTruth { cameras, tracks, to_recon })
+    let cameras = gt_cams
+        .iter()
+        .map(|g| to_recon.transform_pose(*g))
+        .collect();
+    Some(GroundTruth {
+        cameras,
+        tracks,
+        to_recon,
+    })
 }

@@ -7,10 +7,10 @@
 use eframe::egui;
 use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
 
+use super::App;
 use super::data::SceneData;
 use super::viewport::track_rgb;
-use super::App;
-use crate::io::folders::{frame_file, Reconstruction};
+use crate::io::folders::{Reconstruction, frame_file};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 enum Tab {
@@ -48,10 +48,16 @@ impl Inspector {
         if self.rgba.as_ref().is_none_or(|(f, ..)| *f != frame) {
             let recon = Reconstruction::open(&d.root).ok()?;
             let img = recon.frame(frame).ok()?;
-            let px: Vec<u8> = img.data.iter().flat_map(|c| [c[0], c[1], c[2], 255]).collect();
+            let px: Vec<u8> = img
+                .data
+                .iter()
+                .flat_map(|c| [c[0], c[1], c[2], 255])
+                .collect();
             self.rgba = Some((frame, px, img.width, img.height));
         }
-        self.rgba.as_ref().map(|(_, px, w, h)| (px.as_slice(), *w, *h))
+        self.rgba
+            .as_ref()
+            .map(|(_, px, w, h)| (px.as_slice(), *w, *h))
     }
 
     pub fn panel(&mut self, app: &mut App, ui: &mut egui::Ui) {
@@ -63,7 +69,13 @@ impl Inspector {
             self.initialised = true;
         }
         ui.horizontal(|ui| {
-            for (t, name) in [(Tab::Frame, "Frame"), (Tab::Depth, "Depth"), (Tab::Calibration, "Calibration"), (Tab::Metrics, "Metrics"), (Tab::Tracks, "Tracks")] {
+            for (t, name) in [
+                (Tab::Frame, "Frame"),
+                (Tab::Depth, "Depth"),
+                (Tab::Calibration, "Calibration"),
+                (Tab::Metrics, "Metrics"),
+                (Tab::Tracks, "Tracks"),
+            ] {
                 ui.selectable_value(&mut self.tab, t, name);
             }
         });
@@ -91,10 +103,19 @@ impl Inspector {
             }
         });
         let masks = self.show_masks;
-        if self.image.as_ref().is_none_or(|(f, m, _)| *f != frame || *m != masks) {
-            let mask = Reconstruction::open(&d.root).ok().and_then(|r| r.masks(frame).ok().flatten());
+        if self
+            .image
+            .as_ref()
+            .is_none_or(|(f, m, _)| *f != frame || *m != masks)
+        {
+            let mask = Reconstruction::open(&d.root)
+                .ok()
+                .and_then(|r| r.masks(frame).ok().flatten());
             let Some((px, w, h)) = self.frame_rgba(d, frame) else {
-                ui.label(egui::RichText::new(format!("frame {frame}: no decoded image (run decode)")).weak());
+                ui.label(
+                    egui::RichText::new(format!("frame {frame}: no decoded image (run decode)"))
+                        .weak(),
+                );
                 return;
             };
             let mut px = px.to_vec();
@@ -104,22 +125,32 @@ impl Inspector {
                         if v > 0 {
                             let c = track_rgb(u32::from(v) - 1);
                             for k in 0..3 {
-                                px[i * 4 + k] = ((u16::from(px[i * 4 + k]) + u16::from(c[k])) / 2) as u8;
+                                px[i * 4 + k] =
+                                    ((u16::from(px[i * 4 + k]) + u16::from(c[k])) / 2) as u8;
                             }
                         }
                     }
                 }
             }
             let img = egui::ColorImage::from_rgba_unmultiplied([w as usize, h as usize], &px);
-            let tex = ui.ctx().load_texture(format!("frame-{frame}"), img, egui::TextureOptions::LINEAR);
+            let tex =
+                ui.ctx()
+                    .load_texture(format!("frame-{frame}"), img, egui::TextureOptions::LINEAR);
             self.image = Some((frame, masks, tex));
         }
-        let Some((_, _, tex)) = &self.image else { return };
+        let Some((_, _, tex)) = &self.image else {
+            return;
+        };
         let size = tex.size_vec2();
         let w = ui.available_width();
         let scale = w / size.x.max(1.0);
         let (rect, _) = ui.allocate_exact_size(size * scale, egui::Sense::hover());
-        ui.painter().image(tex.id(), rect, egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)), egui::Color32::WHITE);
+        ui.painter().image(
+            tex.id(),
+            rect,
+            egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)),
+            egui::Color32::WHITE,
+        );
         if self.show_bodies {
             draw_projected_bodies(ui.painter(), rect, d, frame, selected, size);
         }
@@ -127,10 +158,29 @@ impl Inspector {
             draw_landmarks(ui.painter(), rect, d, frame, size);
         }
         let bodies = d.bodies_at(frame);
-        ui.label(format!("frame {frame} · {} people · image {}×{}", bodies.len(), size.x, size.y));
-        let flags: Vec<String> = d.flags.iter().filter(|f| f.frame == frame).map(|f| format!("{}{}", f.kind.label(), f.track.map(|t| format!(" (track {t})")).unwrap_or_default())).collect();
+        ui.label(format!(
+            "frame {frame} · {} people · image {}×{}",
+            bodies.len(),
+            size.x,
+            size.y
+        ));
+        let flags: Vec<String> = d
+            .flags
+            .iter()
+            .filter(|f| f.frame == frame)
+            .map(|f| {
+                format!(
+                    "{}{}",
+                    f.kind.label(),
+                    f.track.map(|t| format!(" (track {t})")).unwrap_or_default()
+                )
+            })
+            .collect();
         if !flags.is_empty() {
-            ui.colored_label(egui::Color32::from_rgb(240, 170, 80), format!("flags: {}", flags.join(", ")));
+            ui.colored_label(
+                egui::Color32::from_rgb(240, 170, 80),
+                format!("flags: {}", flags.join(", ")),
+            );
         }
     }
 
@@ -140,17 +190,59 @@ impl Inspector {
             ui.radio_value(&mut self.calibrated_depth, true, "calibrated D_m = s·D + o");
         });
         let calibrated = self.calibrated_depth;
-        if self.depth.as_ref().is_none_or(|(f, c, ..)| *f != frame || *c != calibrated) {
-            let path = if calibrated { d.root.join("stages/calibrate/depth").join(frame_file(frame, "npy")) } else { d.root.join("stages/depth/depth").join(frame_file(frame, "npy")) };
+        if self
+            .depth
+            .as_ref()
+            .is_none_or(|(f, c, ..)| *f != frame || *c != calibrated)
+        {
+            let path = if calibrated {
+                d.root
+                    .join("stages/calibrate/depth")
+                    .join(frame_file(frame, "npy"))
+            } else {
+                d.root
+                    .join("stages/depth/depth")
+                    .join(frame_file(frame, "npy"))
+            };
             let (tex, range) = match crate::io::images::read_depth(&path) {
                 Ok(depth) => {
-                    let mut v: Vec<f32> = depth.data.iter().copied().filter(|x| x.is_finite()).collect();
+                    let mut v: Vec<f32> = depth
+                        .data
+                        .iter()
+                        .copied()
+                        .filter(|x| x.is_finite())
+                        .collect();
                     v.sort_by(f32::total_cmp);
                     let lo = v.get(v.len() / 50).copied().unwrap_or(0.0);
-                    let hi = v.get(v.len() * 49 / 50).copied().unwrap_or(1.0).max(lo + 1e-3);
-                    let px: Vec<egui::Color32> = depth.data.iter().map(|&z| if z.is_finite() { ramp(((z - lo) / (hi - lo)).clamp(0.0, 1.0)) } else { egui::Color32::BLACK }).collect();
-                    let img = egui::ColorImage { size: [depth.width as usize, depth.height as usize], source_size: egui::vec2(depth.width as f32, depth.height as f32), pixels: px };
-                    (Some(ui.ctx().load_texture(format!("depth-{frame}"), img, egui::TextureOptions::NEAREST)), [lo, hi])
+                    let hi = v
+                        .get(v.len() * 49 / 50)
+                        .copied()
+                        .unwrap_or(1.0)
+                        .max(lo + 1e-3);
+                    let px: Vec<egui::Color32> = depth
+                        .data
+                        .iter()
+                        .map(|&z| {
+                            if z.is_finite() {
+                                ramp(((z - lo) / (hi - lo)).clamp(0.0, 1.0))
+                            } else {
+                                egui::Color32::BLACK
+                            }
+                        })
+                        .collect();
+                    let img = egui::ColorImage {
+                        size: [depth.width as usize, depth.height as usize],
+                        source_size: egui::vec2(depth.width as f32, depth.height as f32),
+                        pixels: px,
+                    };
+                    (
+                        Some(ui.ctx().load_texture(
+                            format!("depth-{frame}"),
+                            img,
+                            egui::TextureOptions::NEAREST,
+                        )),
+                        [lo, hi],
+                    )
                 }
                 Err(_) => (None, [0.0, 0.0]),
             };
@@ -161,7 +253,9 @@ impl Inspector {
                 let size = tex.size_vec2();
                 let scale = ui.available_width() / size.x.max(1.0);
                 ui.image((tex.id(), size * scale));
-                ui.label(format!("{lo:.2} m (blue) … {hi:.2} m (red), 2nd–98th percentile"));
+                ui.label(format!(
+                    "{lo:.2} m (blue) … {hi:.2} m (red), 2nd–98th percentile"
+                ));
             }
             _ => {
                 ui.label(egui::RichText::new(if calibrated { "no calibrated depth for this frame (calibrate runs when there is a depth prior)" } else { "no depth prior for this frame (no depth network set: docs/MODELS.md)" }).weak());
@@ -180,10 +274,23 @@ fn ramp(t: f32) -> egui::Color32 {
 
 /// Each body's mesh (filled, translucent), every 40th vertex and its skeleton, projected through
 /// the frame's camera.
-fn draw_projected_bodies(painter: &egui::Painter, rect: egui::Rect, d: &SceneData, frame: usize, selected: Option<u32>, image_size: egui::Vec2) {
+fn draw_projected_bodies(
+    painter: &egui::Painter,
+    rect: egui::Rect,
+    d: &SceneData,
+    frame: usize,
+    selected: Option<u32>,
+    image_size: egui::Vec2,
+) {
     let Some(model) = &d.model else { return };
-    let k = d.intrinsics.scaled_to(image_size.x as u32, image_size.y as u32);
-    let cam_from_world = if d.tracks_in_world { d.camera(frame).inverse() } else { crate::core::Se3::IDENTITY };
+    let k = d
+        .intrinsics
+        .scaled_to(image_size.x as u32, image_size.y as u32);
+    let cam_from_world = if d.tracks_in_world {
+        d.camera(frame).inverse()
+    } else {
+        crate::core::Se3::IDENTITY
+    };
     let sx = rect.width() / image_size.x.max(1.0);
     let to_screen = |p: glam::DVec3| -> Option<egui::Pos2> {
         let px = k.project(cam_from_world.transform_point(p))?;
@@ -192,18 +299,25 @@ fn draw_projected_bodies(painter: &egui::Painter, rect: egui::Rect, d: &SceneDat
     };
     for (id, p) in d.bodies_at(frame) {
         let [r, g, b] = track_rgb(id);
-        let alpha = if selected.is_some_and(|s| s != id) { 90 } else { 220 };
+        let alpha = if selected.is_some_and(|s| s != id) {
+            90
+        } else {
+            220
+        };
         let c = egui::Color32::from_rgba_unmultiplied(r, g, b, alpha);
         let posed = model.forward(p, false);
         // The mesh filled, translucent: where it leaves the person's pixels, the body is off.
         let fill = egui::Color32::from_rgba_unmultiplied(r, g, b, alpha / 4);
-        let screen: Vec<Option<egui::Pos2>> = posed.vertices.iter().map(|v| to_screen(*v)).collect();
+        let screen: Vec<Option<egui::Pos2>> =
+            posed.vertices.iter().map(|v| to_screen(*v)).collect();
         let mut mesh = egui::Mesh::default();
         for p in &screen {
             mesh.colored_vertex(p.unwrap_or(rect.min), fill);
         }
         for f in &model.faces {
-            if f.iter().all(|&i| screen.get(i as usize).is_some_and(Option::is_some)) {
+            if f.iter()
+                .all(|&i| screen.get(i as usize).is_some_and(Option::is_some))
+            {
                 mesh.add_triangle(f[0], f[1], f[2]);
             }
         }
@@ -217,18 +331,38 @@ fn draw_projected_bodies(painter: &egui::Painter, rect: egui::Rect, d: &SceneDat
             if parent < 0 {
                 continue;
             }
-            if let (Some(a), Some(b)) = (posed.joints.get(j).and_then(|x| to_screen(*x)), posed.joints.get(parent as usize).and_then(|x| to_screen(*x))) {
-                painter.line_segment([a, b], egui::Stroke::new(2.0, egui::Color32::WHITE.gamma_multiply(alpha as f32 / 255.0)));
+            if let (Some(a), Some(b)) = (
+                posed.joints.get(j).and_then(|x| to_screen(*x)),
+                posed
+                    .joints
+                    .get(parent as usize)
+                    .and_then(|x| to_screen(*x)),
+            ) {
+                painter.line_segment(
+                    [a, b],
+                    egui::Stroke::new(
+                        2.0,
+                        egui::Color32::WHITE.gamma_multiply(alpha as f32 / 255.0),
+                    ),
+                );
             }
         }
     }
 }
 
 /// The people stage's MediaPipe landmarks of this frame (visible ones), as small squares.
-fn draw_landmarks(painter: &egui::Painter, rect: egui::Rect, d: &SceneData, frame: usize, image_size: egui::Vec2) {
+fn draw_landmarks(
+    painter: &egui::Painter,
+    rect: egui::Rect,
+    d: &SceneData,
+    frame: usize,
+    image_size: egui::Vec2,
+) {
     let sx = rect.width() / image_size.x.max(1.0);
     for (id, frames) in &d.landmarks {
-        let Some(lf) = frames.iter().find(|f| f.frame == frame) else { continue };
+        let Some(lf) = frames.iter().find(|f| f.frame == frame) else {
+            continue;
+        };
         let [r, g, b] = track_rgb(*id);
         let stroke = egui::Stroke::new(1.0, egui::Color32::from_rgb(r, g, b));
         for (p, v) in lf.image.iter().zip(&lf.visibility) {
@@ -236,7 +370,12 @@ fn draw_landmarks(painter: &egui::Painter, rect: egui::Rect, d: &SceneData, fram
                 continue;
             }
             let c = rect.min + egui::vec2((p.x as f32 + 0.5) * sx, (p.y as f32 + 0.5) * sx);
-            painter.rect_stroke(egui::Rect::from_center_size(c, egui::vec2(4.0, 4.0)), 0.0, stroke, egui::StrokeKind::Middle);
+            painter.rect_stroke(
+                egui::Rect::from_center_size(c, egui::vec2(4.0, 4.0)),
+                0.0,
+                stroke,
+                egui::StrokeKind::Middle,
+            );
         }
     }
 }
@@ -251,42 +390,90 @@ fn f64_at(v: &serde_json::Value, path: &[&str]) -> Option<f64> {
 
 fn calibration_tab(ui: &mut egui::Ui, d: &SceneData, frame: usize) {
     let Some(c) = &d.calibration else {
-        ui.label(egui::RichText::new("no calibration (it runs when there is a depth prior)").weak());
+        ui.label(
+            egui::RichText::new("no calibration (it runs when there is a depth prior)").weak(),
+        );
         slam_plot(ui, d, frame);
         return;
     };
-    egui::Grid::new("calibration").num_columns(2).striped(true).show(ui, |ui| {
-        for (label, path) in [("mode", &["mode"][..]), ("s (scale)", &["scale"]), ("o (offset, m)", &["offset_m"]), ("E_depth before", &["energies_before", "e_depth"]), ("E_depth after", &["energies_after", "e_depth"]), ("E_size before", &["energies_before", "e_size"]), ("E_size after", &["energies_after", "e_size"]), ("iterations", &["iterations"])] {
-            ui.label(label);
-            let mut x = c;
-            for k in path {
-                x = x.get(*k).unwrap_or(&serde_json::Value::Null);
+    egui::Grid::new("calibration")
+        .num_columns(2)
+        .striped(true)
+        .show(ui, |ui| {
+            for (label, path) in [
+                ("mode", &["mode"][..]),
+                ("s (scale)", &["scale"]),
+                ("o (offset, m)", &["offset_m"]),
+                ("E_depth before", &["energies_before", "e_depth"]),
+                ("E_depth after", &["energies_after", "e_depth"]),
+                ("E_size before", &["energies_before", "e_size"]),
+                ("E_size after", &["energies_after", "e_size"]),
+                ("iterations", &["iterations"]),
+            ] {
+                ui.label(label);
+                let mut x = c;
+                for k in path {
+                    x = x.get(*k).unwrap_or(&serde_json::Value::Null);
+                }
+                ui.label(match x {
+                    serde_json::Value::Number(n) => {
+                        n.as_f64().map_or(n.to_string(), |f| format!("{f:.4}"))
+                    }
+                    serde_json::Value::String(s) => s.clone(),
+                    other => other.to_string(),
+                });
+                ui.end_row();
             }
-            ui.label(match x {
-                serde_json::Value::Number(n) => n.as_f64().map_or(n.to_string(), |f| format!("{f:.4}")),
-                serde_json::Value::String(s) => s.clone(),
-                other => other.to_string(),
-            });
-            ui.end_row();
-        }
-    });
-    if let Some(pf) = c.get("per_frame").and_then(|v| v.as_array()) {
-        let s: PlotPoints = pf.iter().enumerate().filter_map(|(i, v)| Some([i as f64, v.get(0)?.as_f64()?])).collect();
-        let o: PlotPoints = pf.iter().enumerate().filter_map(|(i, v)| Some([i as f64, v.get(1)?.as_f64()?])).collect();
-        ui.label("per-frame s and o");
-        Plot::new("s_o").height(140.0).legend(Legend::default()).show(ui, |p| {
-            p.line(Line::new("s", s));
-            p.line(Line::new("o (m)", o));
-            p.vline(egui_plot::VLine::new("frame", frame as f64));
         });
+    if let Some(pf) = c.get("per_frame").and_then(|v| v.as_array()) {
+        let s: PlotPoints = pf
+            .iter()
+            .enumerate()
+            .filter_map(|(i, v)| Some([i as f64, v.get(0)?.as_f64()?]))
+            .collect();
+        let o: PlotPoints = pf
+            .iter()
+            .enumerate()
+            .filter_map(|(i, v)| Some([i as f64, v.get(1)?.as_f64()?]))
+            .collect();
+        ui.label("per-frame s and o");
+        Plot::new("s_o")
+            .height(140.0)
+            .legend(Legend::default())
+            .show(ui, |p| {
+                p.line(Line::new("s", s));
+                p.line(Line::new("o (m)", o));
+                p.vline(egui_plot::VLine::new("frame", frame as f64));
+            });
     }
     if let Some(obs) = c.get("observations").and_then(|v| v.as_array()) {
-        let pts: PlotPoints = obs.iter().filter_map(|o| Some([o.get("frame")?.as_f64()?, o.get("depth_rms_after_m")?.as_f64()?])).collect();
-        let out: PlotPoints = obs.iter().filter(|o| o.get("outlier").and_then(|v| v.as_bool()).unwrap_or(false)).filter_map(|o| Some([o.get("frame")?.as_f64()?, o.get("depth_rms_after_m")?.as_f64()?])).collect();
+        let pts: PlotPoints = obs
+            .iter()
+            .filter_map(|o| {
+                Some([
+                    o.get("frame")?.as_f64()?,
+                    o.get("depth_rms_after_m")?.as_f64()?,
+                ])
+            })
+            .collect();
+        let out: PlotPoints = obs
+            .iter()
+            .filter(|o| o.get("outlier").and_then(|v| v.as_bool()).unwrap_or(false))
+            .filter_map(|o| {
+                Some([
+                    o.get("frame")?.as_f64()?,
+                    o.get("depth_rms_after_m")?.as_f64()?,
+                ])
+            })
+            .collect();
         ui.label("depth residual after calibration per observation (m); outliers in red");
         Plot::new("residuals").height(140.0).show(ui, |p| {
             p.points(Points::new("residual", pts).radius(2.0));
-            p.points(Points::new("outlier", out).radius(3.0).color(egui::Color32::RED));
+            p.points(
+                Points::new("outlier", out)
+                    .radius(3.0)
+                    .color(egui::Color32::RED),
+            );
             p.vline(egui_plot::VLine::new("frame", frame as f64));
         });
     }
@@ -294,11 +481,35 @@ fn calibration_tab(ui: &mut egui::Ui, d: &SceneData, frame: usize) {
 }
 
 fn slam_plot(ui: &mut egui::Ui, d: &SceneData, frame: usize) {
-    let Some(conf) = d.slam.as_ref().and_then(|s| s.get("confidence")).and_then(|v| v.as_array()) else { return };
-    let pts: PlotPoints = conf.iter().enumerate().filter_map(|(i, v)| Some([i as f64, v.as_f64()?])).collect();
-    let mode = d.slam.as_ref().and_then(|s| s.get("mode")).and_then(|v| v.as_str()).unwrap_or("?");
-    let metric = d.slam.as_ref().and_then(|s| s.get("metric")).and_then(|v| v.as_bool()).unwrap_or(false);
-    ui.label(format!("SLAM confidence per frame ({mode}{})", if metric { ", metric" } else { ", up to scale" }));
+    let Some(conf) = d
+        .slam
+        .as_ref()
+        .and_then(|s| s.get("confidence"))
+        .and_then(|v| v.as_array())
+    else {
+        return;
+    };
+    let pts: PlotPoints = conf
+        .iter()
+        .enumerate()
+        .filter_map(|(i, v)| Some([i as f64, v.as_f64()?]))
+        .collect();
+    let mode = d
+        .slam
+        .as_ref()
+        .and_then(|s| s.get("mode"))
+        .and_then(|v| v.as_str())
+        .unwrap_or("?");
+    let metric = d
+        .slam
+        .as_ref()
+        .and_then(|s| s.get("metric"))
+        .and_then(|v| v.as_bool())
+        .unwrap_or(false);
+    ui.label(format!(
+        "SLAM confidence per frame ({mode}{})",
+        if metric { ", metric" } else { ", up to scale" }
+    ));
     Plot::new("slam_conf").height(120.0).show(ui, |p| {
         p.line(Line::new("confidence", pts));
         p.vline(egui_plot::VLine::new("frame", frame as f64));
@@ -312,13 +523,16 @@ fn metrics_tab(ui: &mut egui::Ui, d: &SceneData) {
     };
     let mut rows = Vec::new();
     flatten("", m, &mut rows);
-    egui::Grid::new("metrics").num_columns(2).striped(true).show(ui, |ui| {
-        for (k, v) in rows {
-            ui.label(k);
-            ui.label(v);
-            ui.end_row();
-        }
-    });
+    egui::Grid::new("metrics")
+        .num_columns(2)
+        .striped(true)
+        .show(ui, |ui| {
+            for (k, v) in rows {
+                ui.label(k);
+                ui.label(v);
+                ui.end_row();
+            }
+        });
     if let Some(ate) = f64_at(m, &["trajectory", "ate_sim3", "rmse_m"]) {
         ui.label(format!("ATE (Sim3) RMSE {ate:.4} m"));
     }
@@ -328,18 +542,38 @@ fn flatten(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, String)>)
     match v {
         serde_json::Value::Object(map) => {
             for (k, x) in map {
-                flatten(&if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") }, x, out);
+                flatten(
+                    &if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    },
+                    x,
+                    out,
+                );
             }
         }
-        serde_json::Value::Number(n) => out.push((prefix.to_owned(), n.as_f64().map_or(n.to_string(), |f| format!("{f:.4}")))),
-        serde_json::Value::Array(a) if a.len() > 8 => out.push((prefix.to_owned(), format!("[{} values]", a.len()))),
+        serde_json::Value::Number(n) => out.push((
+            prefix.to_owned(),
+            n.as_f64().map_or(n.to_string(), |f| format!("{f:.4}")),
+        )),
+        serde_json::Value::Array(a) if a.len() > 8 => {
+            out.push((prefix.to_owned(), format!("[{} values]", a.len())))
+        }
         other => out.push((prefix.to_owned(), other.to_string())),
     }
 }
 
 fn tracks_tab(ui: &mut egui::Ui, d: &SceneData, app: &mut App) {
-    ui.label(if d.tracks_in_world { "world-frame tracks (refined, else placed)" } else { "camera-frame tracks (SLAM has not run)" });
-    if ui.selectable_label(app.selected_track.is_none(), "all tracks").clicked() {
+    ui.label(if d.tracks_in_world {
+        "world-frame tracks (refined, else placed)"
+    } else {
+        "camera-frame tracks (SLAM has not run)"
+    });
+    if ui
+        .selectable_label(app.selected_track.is_none(), "all tracks")
+        .clicked()
+    {
         app.selected_track = None;
     }
     let frame = app.frame;
@@ -349,36 +583,67 @@ fn tracks_tab(ui: &mut egui::Ui, d: &SceneData, app: &mut App) {
         let interp = t.interpolated.iter().filter(|&&x| x).count();
         let first = t.frame_ids.first().copied().unwrap_or(0);
         let last = t.frame_ids.last().copied().unwrap_or(0);
-        let text = egui::RichText::new(format!("track {} · frames {first}–{last} · {} bodies · {interp} interpolated", t.id, t.len())).color(egui::Color32::from_rgb(r, g, b));
-        if ui.selectable_label(app.selected_track == Some(t.id), text).clicked() {
+        let text = egui::RichText::new(format!(
+            "track {} · frames {first}–{last} · {} bodies · {interp} interpolated",
+            t.id,
+            t.len()
+        ))
+        .color(egui::Color32::from_rgb(r, g, b));
+        if ui
+            .selectable_label(app.selected_track == Some(t.id), text)
+            .clicked()
+        {
             app.selected_track = Some(t.id);
             if t.frame_ids.binary_search(&app.frame).is_err() {
                 app.frame = first;
             }
         }
-        let Some(p) = app.project.as_mut() else { continue };
+        let Some(p) = app.project.as_mut() else {
+            continue;
+        };
         ui.horizontal(|ui| {
             ui.add_space(12.0);
             let splittable = first < frame && frame <= last;
-            if ui.add_enabled(splittable, egui::Button::new(format!("Split {} at {frame}", t.id)).small()).on_hover_text("the rows from this frame on become a new track (an identity swap)").clicked() {
+            if ui
+                .add_enabled(
+                    splittable,
+                    egui::Button::new(format!("Split {} at {frame}", t.id)).small(),
+                )
+                .on_hover_text("the rows from this frame on become a new track (an identity swap)")
+                .clicked()
+            {
                 p.edit(|e| e.split.push([t.id, frame as u32]));
             }
-            if ui.add(egui::Button::new(format!("Delete {}", t.id)).small()).clicked() {
+            if ui
+                .add(egui::Button::new(format!("Delete {}", t.id)).small())
+                .clicked()
+            {
                 p.edit(|e| e.delete.push(t.id));
             }
-            egui::ComboBox::from_id_salt(("merge", t.id)).selected_text(format!("Merge {} into…", t.id)).show_ui(ui, |ui| {
-                for &other in ids.iter().filter(|&&o| o != t.id) {
-                    if ui.selectable_label(false, format!("track {other}")).clicked() {
-                        p.edit(|e| e.merge.push([other, t.id]));
+            egui::ComboBox::from_id_salt(("merge", t.id))
+                .selected_text(format!("Merge {} into…", t.id))
+                .show_ui(ui, |ui| {
+                    for &other in ids.iter().filter(|&&o| o != t.id) {
+                        if ui
+                            .selectable_label(false, format!("track {other}"))
+                            .clicked()
+                        {
+                            p.edit(|e| e.merge.push([other, t.id]));
+                        }
                     }
-                }
-            });
+                });
         });
     }
     if let Some(p) = app.project.as_mut() {
         ui.separator();
         let mut bad = p.edits().bad_frames.contains(&frame);
-        if ui.checkbox(&mut bad, format!("frame {frame} is bad (no body used for calibration or refinement)")).changed() {
+        if ui
+            .checkbox(
+                &mut bad,
+                format!("frame {frame} is bad (no body used for calibration or refinement)"),
+            )
+            .changed()
+        {
             p.edit(|e| {
                 if bad {
                     e.bad_frames.push(frame);
@@ -397,7 +662,12 @@ fn tracks_tab(ui: &mut egui::Ui, d: &SceneData, app: &mut App) {
         }
     }
     if d.gt.is_some() {
-        ui.label(egui::RichText::new("ground truth shown in grey-green, aligned by Sim(3) on the camera centres").weak());
+        ui.label(
+            egui::RichText::new(
+                "ground truth shown in grey-green, aligned by Sim(3) on the camera centres",
+            )
+            .weak(),
+        );
     }
     for w in &d.warnings {
         ui.colored_label(egui::Color32::from_rgb(240, 170, 80), w);

@@ -14,13 +14,13 @@ mod timeline;
 pub mod viewport;
 
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{channel, Receiver};
+use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
 use eframe::egui;
 
 pub use data::{Flag, FlagKind, SceneData};
-pub use project::{default_out_for, Project, ProjectState};
+pub use project::{Project, ProjectState, default_out_for};
 pub use stages::StageState;
 
 use crate::pipeline::worker::{Message, Worker};
@@ -111,7 +111,10 @@ struct GeometryKey {
 
 impl App {
     pub fn new(cc: &eframe::CreationContext<'_>, options: AppOptions) -> Self {
-        let renderer = cc.wgpu_render_state.as_ref().map(|rs| Renderer::new(&rs.device, &rs.queue));
+        let renderer = cc
+            .wgpu_render_state
+            .as_ref()
+            .map(|rs| Renderer::new(&rs.device, &rs.queue));
         let mut app = Self {
             worker: Worker::spawn(),
             project: None,
@@ -165,7 +168,11 @@ impl App {
     pub fn open(&mut self, path: &Path, out: Option<&Path>) {
         match Project::open(path, out) {
             Ok((p, state)) => {
-                self.log(format!("opened {} → {}", p.input.display(), p.out.display()));
+                self.log(format!(
+                    "opened {} → {}",
+                    p.input.display(),
+                    p.out.display()
+                ));
                 self.error = None;
                 self.data = None;
                 self.geometry_key = None;
@@ -193,9 +200,11 @@ impl App {
         }
         let (tx, rx) = channel();
         let (out, input) = (p.out.clone(), p.input.clone());
-        let _ = std::thread::Builder::new().name("synchmr-load".into()).spawn(move || {
-            let _ = tx.send(SceneData::load(&out, Some(&input)));
-        });
+        let _ = std::thread::Builder::new()
+            .name("synchmr-load".into())
+            .spawn(move || {
+                let _ = tx.send(SceneData::load(&out, Some(&input)));
+            });
         self.loading = Some(rx);
         if reset_view {
             self.view.camera.distance = -1.0;
@@ -215,8 +224,13 @@ impl App {
                 return;
             }
         };
-        self.worker.run(p.input.clone(), p.out.clone(), config, from);
-        self.run = RunState { running: true, started: Some(Instant::now()), ..Default::default() };
+        self.worker
+            .run(p.input.clone(), p.out.clone(), config, from);
+        self.run = RunState {
+            running: true,
+            started: Some(Instant::now()),
+            ..Default::default()
+        };
         let what = from.map_or("run".to_owned(), |s| format!("run from {}", s.name()));
         self.log(what);
     }
@@ -247,7 +261,11 @@ impl App {
                     self.run.current = None;
                     let secs = self.run.started.map_or(0.0, |t| t.elapsed().as_secs_f64());
                     match &r {
-                        Ok(rep) => self.log(format!("run finished in {secs:.1} s ({} stages ran, peak {:.0} MiB)", self.run.ran.len(), rep.peak_rss_mb.unwrap_or(0.0))),
+                        Ok(rep) => self.log(format!(
+                            "run finished in {secs:.1} s ({} stages ran, peak {:.0} MiB)",
+                            self.run.ran.len(),
+                            rep.peak_rss_mb.unwrap_or(0.0)
+                        )),
                         Err(e) => self.log(format!("run stopped: {e}")),
                     }
                     self.run.last_result = Some(r.map(|_| format!("finished in {secs:.1} s")));
@@ -271,12 +289,20 @@ impl App {
                 self.run.message.clear();
                 self.log(format!("{}: started", stage.name()));
             }
-            Event::Progress { stage, fraction, message } => {
+            Event::Progress {
+                stage,
+                fraction,
+                message,
+            } => {
                 self.run.current = Some(stage);
                 self.run.progress = fraction;
                 self.run.message = message;
             }
-            Event::Finished { stage, seconds, cached } => {
+            Event::Finished {
+                stage,
+                seconds,
+                cached,
+            } => {
                 if !cached {
                     self.run.ran.push(stage);
                     self.log(format!("{}: done in {seconds:.2} s", stage.name()));
@@ -302,7 +328,9 @@ impl App {
                 for w in &d.warnings {
                     self.log.push(format!("warning: {w}"));
                 }
-                if self.view.camera.distance < 0.0 || self.data.is_none() && self.saved_state.is_none() {
+                if self.view.camera.distance < 0.0
+                    || self.data.is_none() && self.saved_state.is_none()
+                {
                     self.view.camera = viewport::home_camera(&d);
                 }
                 self.frame = self.frame.min(d.frame_count.saturating_sub(1));
@@ -334,20 +362,34 @@ impl App {
 
     fn ask(&mut self, what: &'static str) {
         let (tx, rx) = channel();
-        let start = self.project.as_ref().and_then(|p| p.out.parent().map(Path::to_owned));
-        let _ = std::thread::Builder::new().name("synchmr-dialog".into()).spawn(move || {
-            let mut d = rfd::FileDialog::new();
-            if let Some(s) = start {
-                d = d.set_directory(s);
-            }
-            let r = match what {
-                "video" => Dialog::Input(d.add_filter("video", &["mp4", "mov", "mkv", "avi", "webm"]).pick_file()),
-                "folder" => Dialog::Input(d.pick_folder()),
-                "reconstruction" => Dialog::Reconstruction(d.pick_folder()),
-                _ => Dialog::Export(d.add_filter("glTF", &["glb", "gltf"]).add_filter("USD", &["usda"]).add_filter("PLY", &["ply"]).set_file_name("scene.glb").save_file()),
-            };
-            let _ = tx.send(r);
-        });
+        let start = self
+            .project
+            .as_ref()
+            .and_then(|p| p.out.parent().map(Path::to_owned));
+        let _ = std::thread::Builder::new()
+            .name("synchmr-dialog".into())
+            .spawn(move || {
+                let mut d = rfd::FileDialog::new();
+                if let Some(s) = start {
+                    d = d.set_directory(s);
+                }
+                let r = match what {
+                    "video" => Dialog::Input(
+                        d.add_filter("video", &["mp4", "mov", "mkv", "avi", "webm"])
+                            .pick_file(),
+                    ),
+                    "folder" => Dialog::Input(d.pick_folder()),
+                    "reconstruction" => Dialog::Reconstruction(d.pick_folder()),
+                    _ => Dialog::Export(
+                        d.add_filter("glTF", &["glb", "gltf"])
+                            .add_filter("USD", &["usda"])
+                            .add_filter("PLY", &["ply"])
+                            .set_file_name("scene.glb")
+                            .save_file(),
+                    ),
+                };
+                let _ = tx.send(r);
+            });
         self.dialog = Some(rx);
     }
 
@@ -355,11 +397,28 @@ impl App {
     pub fn export(&mut self, path: &Path) {
         let Some(p) = &self.project else { return };
         let result = (|| -> Result<String, String> {
-            let recon = crate::io::folders::Reconstruction::open(&p.out).map_err(|e| e.to_string())?;
-            let format = crate::export::Format::from_path(path).ok_or_else(|| format!("{}: the extension names no export format (glb, gltf, usda, ply, tum, npz)", path.display()))?;
-            let scene = crate::export::Scene::from_reconstruction(&recon, &crate::export::ExportOptions::default()).map_err(|e| e.to_string())?;
+            let recon =
+                crate::io::folders::Reconstruction::open(&p.out).map_err(|e| e.to_string())?;
+            let format = crate::export::Format::from_path(path).ok_or_else(|| {
+                format!(
+                    "{}: the extension names no export format (glb, gltf, usda, ply, tum, npz)",
+                    path.display()
+                )
+            })?;
+            let scene = crate::export::Scene::from_reconstruction(
+                &recon,
+                &crate::export::ExportOptions::default(),
+            )
+            .map_err(|e| e.to_string())?;
             let s = crate::export::export(&scene, format, path).map_err(|e| e.to_string())?;
-            Ok(format!("exported {} ({} frames, {} tracks, {} points, {} bytes)", path.display(), s.frames, s.tracks, s.points, s.bytes))
+            Ok(format!(
+                "exported {} ({} frames, {} tracks, {} points, {} bytes)",
+                path.display(),
+                s.frames,
+                s.tracks,
+                s.points,
+                s.bytes
+            ))
         })();
         match result {
             Ok(m) => self.log(m),
@@ -391,7 +450,12 @@ impl App {
     }
 
     fn project_state(&self) -> Option<ProjectState> {
-        self.project.as_ref().map(|p| ProjectState { frame: self.frame, selected_track: self.selected_track, view: self.view.clone(), parameters: p.parameters_text() })
+        self.project.as_ref().map(|p| ProjectState {
+            frame: self.frame,
+            selected_track: self.selected_track,
+            view: self.view.clone(),
+            parameters: p.parameters_text(),
+        })
     }
 
     fn save_state(&mut self, force: bool) {
@@ -399,7 +463,9 @@ impl App {
         if !force && self.last_save.elapsed() < Duration::from_secs(1) {
             return;
         }
-        let Some(state) = self.project_state() else { return };
+        let Some(state) = self.project_state() else {
+            return;
+        };
         if self.saved_state.as_ref() == Some(&state) {
             return;
         }
@@ -443,10 +509,17 @@ impl App {
     /// Centres the orbit on the selected track's body at this frame (else the whole scene).
     pub fn focus_selection(&mut self) {
         let Some(d) = &self.data else { return };
-        let body = self.selected_track.and_then(|id| d.bodies_at(self.frame).into_iter().find(|(t, _)| *t == id)).and_then(|(_, p)| d.model.as_ref().map(|m| m.joints(p)));
+        let body = self
+            .selected_track
+            .and_then(|id| d.bodies_at(self.frame).into_iter().find(|(t, _)| *t == id))
+            .and_then(|(_, p)| d.model.as_ref().map(|m| m.joints(p)));
         match body {
             Some(j) if !j.is_empty() => {
-                let c = if d.tracks_in_world { j[0] } else { d.camera(self.frame).transform_point(j[0]) };
+                let c = if d.tracks_in_world {
+                    j[0]
+                } else {
+                    d.camera(self.frame).transform_point(j[0])
+                };
                 self.view.camera.focus(c.as_vec3(), 1.2);
             }
             _ => self.view.camera.focus(d.centre, d.radius),
@@ -544,7 +617,11 @@ impl App {
                 self.ask("reconstruction");
             }
             ui.add_space(8.0);
-            if ui.button("Run the demo").on_hover_text("a synthetic room with people and its ground truth").clicked() {
+            if ui
+                .button("Run the demo")
+                .on_hover_text("a synthetic room with people and its ground truth")
+                .clicked()
+            {
                 self.run_demo();
             }
         });
@@ -554,18 +631,35 @@ impl App {
         let rect = ui.available_rect_before_wrap();
         let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
         if self.data.is_none() {
-            let msg = if self.loading.is_some() { "loading…" } else if self.run.running { "running…" } else { "nothing to show yet: run the pipeline" };
-            ui.painter().text(rect.center(), egui::Align2::CENTER_CENTER, msg, egui::FontId::proportional(16.0), ui.visuals().weak_text_color());
+            let msg = if self.loading.is_some() {
+                "loading…"
+            } else if self.run.running {
+                "running…"
+            } else {
+                "nothing to show yet: run the pipeline"
+            };
+            ui.painter().text(
+                rect.center(),
+                egui::Align2::CENTER_CENTER,
+                msg,
+                egui::FontId::proportional(16.0),
+                ui.visuals().weak_text_color(),
+            );
             return;
         }
         // Blender-like: middle or left drag orbits, shift+drag or right drag pans, wheel dollies.
         let shift = ui.input(|i| i.modifiers.shift);
         let delta = response.drag_delta();
-        let pans = response.dragged_by(egui::PointerButton::Secondary) || (shift && (response.dragged_by(egui::PointerButton::Primary) || response.dragged_by(egui::PointerButton::Middle)));
+        let pans = response.dragged_by(egui::PointerButton::Secondary)
+            || (shift
+                && (response.dragged_by(egui::PointerButton::Primary)
+                    || response.dragged_by(egui::PointerButton::Middle)));
         if pans {
             self.view.camera.pan(delta.x, delta.y, rect.height());
             self.view.follow_camera = false;
-        } else if response.dragged_by(egui::PointerButton::Primary) || response.dragged_by(egui::PointerButton::Middle) {
+        } else if response.dragged_by(egui::PointerButton::Primary)
+            || response.dragged_by(egui::PointerButton::Middle)
+        {
             self.view.camera.orbit(delta.x, delta.y);
             self.view.follow_camera = false;
         }
@@ -583,14 +677,35 @@ impl App {
         }
         let Some(d) = &self.data else { return };
         let ppp = ui.ctx().pixels_per_point();
-        let size = [(rect.width() * ppp).round().max(1.0) as u32, (rect.height() * ppp).round().max(1.0) as u32];
+        let size = [
+            (rect.width() * ppp).round().max(1.0) as u32,
+            (rect.height() * ppp).round().max(1.0) as u32,
+        ];
         let (Some(renderer), Some(rs)) = (&mut self.renderer, frame.wgpu_render_state()) else {
-            ui.painter().text(rect.center(), egui::Align2::CENTER_CENTER, "the 3D view needs the wgpu renderer", egui::FontId::proportional(14.0), ui.visuals().weak_text_color());
+            ui.painter().text(
+                rect.center(),
+                egui::Align2::CENTER_CENTER,
+                "the 3D view needs the wgpu renderer",
+                egui::FontId::proportional(14.0),
+                ui.visuals().weak_text_color(),
+            );
             return;
         };
-        let key = GeometryKey { frame: self.frame, selected: self.selected_track, view: ViewSettings { camera: Default::default(), ..self.view.clone() } };
+        let key = GeometryKey {
+            frame: self.frame,
+            selected: self.selected_track,
+            view: ViewSettings {
+                camera: Default::default(),
+                ..self.view.clone()
+            },
+        };
         if self.geometry_key.as_ref() != Some(&key) {
-            let cloud_changed = self.geometry_key.as_ref().is_none_or(|k| k.view.show_cloud != key.view.show_cloud || k.view.show_human_points != key.view.show_human_points || k.view.frame_cloud != key.view.frame_cloud || (key.view.frame_cloud && k.frame != key.frame));
+            let cloud_changed = self.geometry_key.as_ref().is_none_or(|k| {
+                k.view.show_cloud != key.view.show_cloud
+                    || k.view.show_human_points != key.view.show_human_points
+                    || k.view.frame_cloud != key.view.frame_cloud
+                    || (key.view.frame_cloud && k.frame != key.frame)
+            });
             if cloud_changed {
                 if !self.view.show_cloud {
                     renderer.set_points(&[]);
@@ -605,12 +720,20 @@ impl App {
                     if self.view.show_human_points {
                         renderer.set_points(points);
                     } else {
-                        let keep: Vec<_> = points.iter().copied().filter(|p| !crate::render::point_is_human(p.color)).collect();
+                        let keep: Vec<_> = points
+                            .iter()
+                            .copied()
+                            .filter(|p| !crate::render::point_is_human(p.color))
+                            .collect();
                         renderer.set_points(&keep);
                     }
                 }
             }
-            let (v, i) = if self.view.show_bodies { viewport::body_meshes(d, self.frame, self.selected_track, self.view.show_gt) } else { (Vec::new(), Vec::new()) };
+            let (v, i) = if self.view.show_bodies {
+                viewport::body_meshes(d, self.frame, self.selected_track, self.view.show_gt)
+            } else {
+                (Vec::new(), Vec::new())
+            };
             renderer.set_meshes(&v, &i);
             let (lines, quad) = viewport::lines(d, self.frame, &self.view);
             renderer.set_lines(&lines);
@@ -621,7 +744,10 @@ impl App {
             });
             self.geometry_key = Some(key);
         }
-        let shown = self.geometry_key.clone().map(|k| (k, self.view.camera, size, moving));
+        let shown = self
+            .geometry_key
+            .clone()
+            .map(|k| (k, self.view.camera, size, moving));
         let id = match self.viewport_texture {
             Some((id, _)) if shown.is_some() && self.last_render == shown => id,
             texture => {
@@ -636,23 +762,54 @@ impl App {
                 let id = match texture {
                     Some((id, s)) if s == size => id,
                     Some((id, _)) => {
-                        egui_renderer.update_egui_texture_from_wgpu_texture(&rs.device, target, eframe::wgpu::FilterMode::Linear, id);
+                        egui_renderer.update_egui_texture_from_wgpu_texture(
+                            &rs.device,
+                            target,
+                            eframe::wgpu::FilterMode::Linear,
+                            id,
+                        );
                         id
                     }
-                    None => egui_renderer.register_native_texture(&rs.device, target, eframe::wgpu::FilterMode::Linear),
+                    None => egui_renderer.register_native_texture(
+                        &rs.device,
+                        target,
+                        eframe::wgpu::FilterMode::Linear,
+                    ),
                 };
                 self.last_render = shown;
                 id
             }
         };
         self.viewport_texture = Some((id, size));
-        ui.painter().image(id, rect, egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)), egui::Color32::WHITE);
-        let info = format!("{} points · {} tracks{}", renderer.point_count(), d.bodies_at(self.frame).len(), if self.view.follow_camera { " · through the camera" } else { "" });
-        ui.painter().text(rect.left_top() + egui::vec2(8.0, 6.0), egui::Align2::LEFT_TOP, info, egui::FontId::proportional(12.0), egui::Color32::from_gray(200));
+        ui.painter().image(
+            id,
+            rect,
+            egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)),
+            egui::Color32::WHITE,
+        );
+        let info = format!(
+            "{} points · {} tracks{}",
+            renderer.point_count(),
+            d.bodies_at(self.frame).len(),
+            if self.view.follow_camera {
+                " · through the camera"
+            } else {
+                ""
+            }
+        );
+        ui.painter().text(
+            rect.left_top() + egui::vec2(8.0, 6.0),
+            egui::Align2::LEFT_TOP,
+            info,
+            egui::FontId::proportional(12.0),
+            egui::Color32::from_gray(200),
+        );
     }
 
     fn take_screenshot(&mut self, ctx: &egui::Context) {
-        let Some(path) = self.screenshot.clone() else { return };
+        let Some(path) = self.screenshot.clone() else {
+            return;
+        };
         match self.screenshot_state {
             ScreenshotState::Waiting if self.data.is_some() && !self.busy() => {
                 self.screenshot_state = ScreenshotState::Requested(0);
@@ -664,12 +821,16 @@ impl App {
                     let ctx2 = ctx.clone();
                     ctx.request_screenshot(move |image| {
                         let [w, h] = image.size;
-                        let bytes: Vec<u8> = image.pixels.iter().flat_map(|c| c.to_array()).collect();
-                        let result = image::RgbaImage::from_raw(w as u32, h as u32, bytes).ok_or_else(|| "bad screenshot size".to_owned()).and_then(|img| {
-                            let tmp = path.with_extension("png.tmp");
-                            img.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| e.to_string())?;
-                            std::fs::rename(&tmp, &path).map_err(|e| e.to_string())
-                        });
+                        let bytes: Vec<u8> =
+                            image.pixels.iter().flat_map(|c| c.to_array()).collect();
+                        let result = image::RgbaImage::from_raw(w as u32, h as u32, bytes)
+                            .ok_or_else(|| "bad screenshot size".to_owned())
+                            .and_then(|img| {
+                                let tmp = path.with_extension("png.tmp");
+                                img.save_with_format(&tmp, image::ImageFormat::Png)
+                                    .map_err(|e| e.to_string())?;
+                                std::fs::rename(&tmp, &path).map_err(|e| e.to_string())
+                            });
                         match result {
                             Ok(()) => println!("screenshot: {}", path.display()),
                             Err(e) => eprintln!("error: screenshot {}: {e}", path.display()),
@@ -711,23 +872,33 @@ impl eframe::App for App {
             egui::CentralPanel::default().show(ui, |ui| self.welcome(ui));
             return;
         }
-        egui::Panel::left("stages").default_size(290.0).show(ui, |ui| stages::panel(self, ui));
-        egui::Panel::right("inspector").default_size(380.0).show(ui, |ui| {
-            let mut inspector = std::mem::take(&mut self.inspector);
-            inspector.panel(self, ui);
-            self.inspector = inspector;
-        });
+        egui::Panel::left("stages")
+            .default_size(290.0)
+            .show(ui, |ui| stages::panel(self, ui));
+        egui::Panel::right("inspector")
+            .default_size(380.0)
+            .show(ui, |ui| {
+                let mut inspector = std::mem::take(&mut self.inspector);
+                inspector.panel(self, ui);
+                self.inspector = inspector;
+            });
         egui::Panel::bottom("timeline").show(ui, |ui| timeline::panel(self, ui));
         if self.show_log {
-            egui::Panel::bottom("log").default_size(140.0).show(ui, |ui| {
-                egui::ScrollArea::vertical().stick_to_bottom(true).show(ui, |ui| {
-                    for l in &self.log {
-                        ui.label(egui::RichText::new(l).monospace().size(11.0));
-                    }
+            egui::Panel::bottom("log")
+                .default_size(140.0)
+                .show(ui, |ui| {
+                    egui::ScrollArea::vertical()
+                        .stick_to_bottom(true)
+                        .show(ui, |ui| {
+                            for l in &self.log {
+                                ui.label(egui::RichText::new(l).monospace().size(11.0));
+                            }
+                        });
                 });
-            });
         }
-        egui::CentralPanel::default().frame(egui::Frame::NONE).show(ui, |ui| self.viewport(ui, frame));
+        egui::CentralPanel::default()
+            .frame(egui::Frame::NONE)
+            .show(ui, |ui| self.viewport(ui, frame));
         self.save_state(false);
         self.take_screenshot(&ctx);
     }
@@ -748,9 +919,16 @@ impl Drop for App {
 /// Opens the window (`synchmr`, `synchmr view`).
 pub fn run_native(options: AppOptions) -> Result<(), String> {
     let native = eframe::NativeOptions {
-        viewport: egui::ViewportBuilder::default().with_inner_size([1440.0, 900.0]).with_title("synchmr"),
+        viewport: egui::ViewportBuilder::default()
+            .with_inner_size([1440.0, 900.0])
+            .with_title("synchmr"),
         renderer: eframe::Renderer::Wgpu,
         ..Default::default()
     };
-    eframe::run_native("synchmr", native, Box::new(move |cc| Ok(Box::new(App::new(cc, options))))).map_err(|e| format!("cannot open the window: {e}"))
+    eframe::run_native(
+        "synchmr",
+        native,
+        Box::new(move |cc| Ok(Box::new(App::new(cc, options)))),
+    )
+    .map_err(|e| format!("cannot open the window: {e}"))
 }

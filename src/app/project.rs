@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::pipeline::{Config, Pipeline, StageId, StageStatus, CONFIG_FILE};
+use crate::pipeline::{CONFIG_FILE, Config, Pipeline, StageId, StageStatus};
 
 use super::viewport::ViewSettings;
 
@@ -35,8 +35,14 @@ pub struct Project {
 
 /// `NAME.synchmr` beside the input.
 pub fn default_out_for(input: &Path) -> PathBuf {
-    let name = input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "input".into());
-    input.parent().unwrap_or(Path::new(".")).join(format!("{name}.synchmr"))
+    let name = input
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "input".into());
+    input
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join(format!("{name}.synchmr"))
 }
 
 impl Project {
@@ -48,10 +54,13 @@ impl Project {
             let p = Pipeline::open(path).map_err(|e| e.to_string())?;
             (p.input.path().to_owned(), path.to_owned(), p.config)
         } else {
-            let out = out.map(Path::to_owned).unwrap_or_else(|| default_out_for(path));
+            let out = out
+                .map(Path::to_owned)
+                .unwrap_or_else(|| default_out_for(path));
             let cfg_path = out.join(CONFIG_FILE);
             let config = match std::fs::read_to_string(&cfg_path) {
-                Ok(text) => Config::from_sources(&[(cfg_path.display().to_string(), text)], &[]).map_err(|e| e.to_string())?,
+                Ok(text) => Config::from_sources(&[(cfg_path.display().to_string(), text)], &[])
+                    .map_err(|e| e.to_string())?,
                 Err(_) => Config::default(),
             };
             // Checks the input now, so a bad one is reported on opening.
@@ -59,7 +68,14 @@ impl Project {
             (path.to_owned(), out, config)
         };
         let doc: toml::Table = toml::from_str(&config.to_toml()).map_err(|e| e.to_string())?;
-        let mut p = Self { input, out, doc, config: Ok(config), status: Vec::new(), status_error: None };
+        let mut p = Self {
+            input,
+            out,
+            doc,
+            config: Ok(config),
+            status: Vec::new(),
+            status_error: None,
+        };
         let state = p.load_state();
         if let Some(s) = &state {
             if let Ok(doc) = toml::from_str::<toml::Table>(&s.parameters) {
@@ -82,7 +98,8 @@ impl Project {
         }
         let path = self.out.join(STATE_FILE);
         let text = serde_json::to_string_pretty(state).map_err(|e| e.to_string())?;
-        crate::io::atomic::write_bytes(&path, text.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
+        crate::io::atomic::write_bytes(&path, text.as_bytes())
+            .map_err(|e| format!("{}: {e}", path.display()))
     }
 
     pub fn parameters_text(&self) -> String {
@@ -91,7 +108,11 @@ impl Project {
 
     /// Parses the edited document again; call after every edit.
     pub fn reparse(&mut self) {
-        self.config = Config::from_sources(&[("the parameters".to_owned(), self.parameters_text())], &[]).map_err(|e| e.to_string());
+        self.config = Config::from_sources(
+            &[("the parameters".to_owned(), self.parameters_text())],
+            &[],
+        )
+        .map_err(|e| e.to_string());
     }
 
     /// Every stage's state against the edited parameters (nothing runs).
@@ -108,7 +129,10 @@ impl Project {
 
     /// The track edits as edited (none while the parameters do not parse).
     pub fn edits(&self) -> crate::people::edits::TrackEdits {
-        self.config.as_ref().map(|c| c.edits.clone()).unwrap_or_default()
+        self.config
+            .as_ref()
+            .map(|c| c.edits.clone())
+            .unwrap_or_default()
     }
 
     /// Changes the track edits (the `[edits]` table) and re-computes the stages' states: the
@@ -130,6 +154,9 @@ impl Project {
     }
 
     pub fn status_of(&self, stage: StageId) -> StageStatus {
-        self.status.iter().find(|(s, _)| *s == stage).map_or(StageStatus::Missing, |(_, st)| st.clone())
+        self.status
+            .iter()
+            .find(|(s, _)| *s == stage)
+            .map_or(StageStatus::Missing, |(_, st)| st.clone())
     }
 }

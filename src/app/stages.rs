@@ -79,7 +79,11 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
                 if ui.button("Cancel").clicked() {
                     app.cancel();
                 }
-            } else if ui.button("Run").on_hover_text("runs every stage that is not done").clicked() {
+            } else if ui
+                .button("Run")
+                .on_hover_text("runs every stage that is not done")
+                .clicked()
+            {
                 app.start_run(None);
             }
         });
@@ -102,33 +106,45 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
         for s in StageId::ALL {
             let state = state_of(app, s);
             let colour = state_colour(ui, &state);
-            let header = egui::RichText::new(format!("{}  ·  {}", s.name(), state.label())).color(colour);
+            let header =
+                egui::RichText::new(format!("{}  ·  {}", s.name(), state.label())).color(colour);
             let failed = matches!(state, StageState::Failed(_));
             // A failed stage opens, so its error is in view.
-            egui::CollapsingHeader::new(header).id_salt(s.name()).default_open(s == StageId::Calibrate).open(failed.then_some(true)).show(ui, |ui| {
-                if let StageState::Running(f) = state {
-                    ui.add(egui::ProgressBar::new(f as f32).text(app.run.message.clone()));
-                }
-                if let StageState::Failed(e) = &state {
-                    ui.colored_label(ui.visuals().error_fg_color, e);
-                }
-                if let Some(p) = &mut app.project {
-                    let section = section_of(s);
-                    if let Some(toml::Value::Table(t)) = p.doc.get_mut(section) {
-                        egui::Grid::new(("params", s.name())).num_columns(2).striped(true).show(ui, |ui| {
-                            for (key, value) in t.iter_mut() {
-                                edited = edited.or(value_widget(ui, section, key, value));
-                                ui.end_row();
-                            }
-                        });
+            egui::CollapsingHeader::new(header)
+                .id_salt(s.name())
+                .default_open(s == StageId::Calibrate)
+                .open(failed.then_some(true))
+                .show(ui, |ui| {
+                    if let StageState::Running(f) = state {
+                        ui.add(egui::ProgressBar::new(f as f32).text(app.run.message.clone()));
                     }
-                }
-                ui.add_enabled_ui(!app.run.running, |ui| {
-                    if ui.button(format!("Run from {}", s.name())).on_hover_text("runs this stage and every later one again").clicked() {
-                        run_from = Some(s);
+                    if let StageState::Failed(e) = &state {
+                        ui.colored_label(ui.visuals().error_fg_color, e);
                     }
+                    if let Some(p) = &mut app.project {
+                        let section = section_of(s);
+                        if let Some(toml::Value::Table(t)) = p.doc.get_mut(section) {
+                            egui::Grid::new(("params", s.name()))
+                                .num_columns(2)
+                                .striped(true)
+                                .show(ui, |ui| {
+                                    for (key, value) in t.iter_mut() {
+                                        edited = edited.or(value_widget(ui, section, key, value));
+                                        ui.end_row();
+                                    }
+                                });
+                        }
+                    }
+                    ui.add_enabled_ui(!app.run.running, |ui| {
+                        if ui
+                            .button(format!("Run from {}", s.name()))
+                            .on_hover_text("runs this stage and every later one again")
+                            .clicked()
+                        {
+                            run_from = Some(s);
+                        }
+                    });
                 });
-            });
         }
     });
     if edited.changed {
@@ -159,36 +175,59 @@ struct Edit {
 
 impl Edit {
     fn of(r: &egui::Response) -> Self {
-        Self { changed: r.changed(), settled: (r.changed() && !r.dragged()) || r.drag_stopped() }
+        Self {
+            changed: r.changed(),
+            settled: (r.changed() && !r.dragged()) || r.drag_stopped(),
+        }
     }
 
     fn or(self, other: Edit) -> Self {
-        Self { changed: self.changed || other.changed, settled: self.settled || other.settled }
+        Self {
+            changed: self.changed || other.changed,
+            settled: self.settled || other.settled,
+        }
     }
 }
 
 /// One parameter's widget.
 fn value_widget(ui: &mut egui::Ui, section: &str, key: &str, value: &mut toml::Value) -> Edit {
     let slider = SLIDERS.iter().find(|(s, k, ..)| *s == section && *k == key);
-    let label = ui.label(key).on_hover_text(format!("{section}.{key} (docs/CONFIG.md)")).id;
+    let label = ui
+        .label(key)
+        .on_hover_text(format!("{section}.{key} (docs/CONFIG.md)"))
+        .id;
     match value {
         toml::Value::Float(f) => {
             let r = if let Some((_, _, lo, hi, label)) = slider {
-                ui.add(egui::Slider::new(f, *lo..=*hi).text(*label).clamping(egui::SliderClamping::Never))
+                ui.add(
+                    egui::Slider::new(f, *lo..=*hi)
+                        .text(*label)
+                        .clamping(egui::SliderClamping::Never),
+                )
             } else {
                 {
-                let speed = (f.abs() * 0.01).max(1e-3);
-                ui.add(egui::DragValue::new(f).speed(speed)).labelled_by(label)
-            }
+                    let speed = (f.abs() * 0.01).max(1e-3);
+                    ui.add(egui::DragValue::new(f).speed(speed))
+                        .labelled_by(label)
+                }
             };
             Edit::of(&r)
         }
-        toml::Value::Integer(i) => Edit::of(&ui.add(egui::DragValue::new(i).speed(1.0)).labelled_by(label)),
+        toml::Value::Integer(i) => Edit::of(
+            &ui.add(egui::DragValue::new(i).speed(1.0))
+                .labelled_by(label),
+        ),
         toml::Value::Boolean(b) => Edit::of(&ui.checkbox(b, "").labelled_by(label)),
         // Checked when the field is left: a half-typed value is not an error yet.
         toml::Value::String(s) => {
-            let left = ui.add(egui::TextEdit::singleline(s).desired_width(150.0)).labelled_by(label).lost_focus();
-            Edit { changed: left, settled: left }
+            let left = ui
+                .add(egui::TextEdit::singleline(s).desired_width(150.0))
+                .labelled_by(label)
+                .lost_focus();
+            Edit {
+                changed: left,
+                settled: left,
+            }
         }
         other => {
             ui.label(egui::RichText::new(other.to_string()).weak());

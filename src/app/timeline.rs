@@ -4,9 +4,9 @@
 
 use eframe::egui;
 
+use super::App;
 use super::data::FlagKind;
 use super::viewport::track_rgb;
-use super::App;
 
 fn flag_colour(k: FlagKind) -> egui::Color32 {
     match k {
@@ -24,10 +24,18 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
     };
     let last = n.saturating_sub(1);
     ui.horizontal(|ui| {
-        if ui.button(if app.playing { "Pause" } else { "Play" }).on_hover_text("play / pause (space)").clicked() {
+        if ui
+            .button(if app.playing { "Pause" } else { "Play" })
+            .on_hover_text("play / pause (space)")
+            .clicked()
+        {
             app.playing = !app.playing;
         }
-        if ui.button("Prev").on_hover_text("previous frame (←)").clicked() {
+        if ui
+            .button("Prev")
+            .on_hover_text("previous frame (←)")
+            .clicked()
+        {
             app.frame = app.frame.saturating_sub(1);
         }
         if ui.button("Next").on_hover_text("next frame (→)").clicked() {
@@ -35,14 +43,20 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
         }
         let mut f = app.frame;
         ui.spacing_mut().slider_width = (ui.available_width() - 330.0).max(100.0);
-        if ui.add(egui::Slider::new(&mut f, 0..=last).text("frame")).changed() {
+        if ui
+            .add(egui::Slider::new(&mut f, 0..=last).text("frame"))
+            .changed()
+        {
             app.frame = f;
         }
-        egui::ComboBox::from_id_salt("speed").selected_text(format!("{}×", app.speed)).width(60.0).show_ui(ui, |ui| {
-            for s in [0.25f32, 0.5, 1.0, 2.0, 4.0] {
-                ui.selectable_value(&mut app.speed, s, format!("{s}×"));
-            }
-        });
+        egui::ComboBox::from_id_salt("speed")
+            .selected_text(format!("{}×", app.speed))
+            .width(60.0)
+            .show_ui(ui, |ui| {
+                for s in [0.25f32, 0.5, 1.0, 2.0, 4.0] {
+                    ui.selectable_value(&mut app.speed, s, format!("{s}×"));
+                }
+            });
         ui.checkbox(&mut app.looping, "loop");
         if let Some(d) = &app.data {
             ui.label(format!("{:.2} s", app.frame as f64 / d.fps.max(1e-6)));
@@ -50,7 +64,10 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
     });
     let Some(d) = &app.data else { return };
     let rows = d.tracks.len() + 1;
-    let (rect, response) = ui.allocate_exact_size(egui::vec2(ui.available_width(), 10.0 * rows as f32 + 6.0), egui::Sense::click());
+    let (rect, response) = ui.allocate_exact_size(
+        egui::vec2(ui.available_width(), 10.0 * rows as f32 + 6.0),
+        egui::Sense::click(),
+    );
     let painter = ui.painter_at(rect);
     let x_of = |f: usize| rect.left() + (f as f32 + 0.5) / n.max(1) as f32 * rect.width();
     let w = (rect.width() / n.max(1) as f32).max(1.0);
@@ -58,11 +75,19 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
         let y = rect.top() + 10.0 * row as f32 + 1.0;
         let [r, g, b] = track_rgb(t.id);
         let c = egui::Color32::from_rgb(r, g, b);
-        let dim = if app.selected_track.is_some_and(|s| s != t.id) { 0.4 } else { 1.0 };
+        let dim = if app.selected_track.is_some_and(|s| s != t.id) {
+            0.4
+        } else {
+            1.0
+        };
         for (i, &f) in t.frame_ids.iter().enumerate() {
             let interp = t.interpolated.get(i).copied().unwrap_or(false);
             let col = c.gamma_multiply(if interp { 0.35 * dim } else { dim });
-            painter.rect_filled(egui::Rect::from_min_size(egui::pos2(x_of(f) - w * 0.5, y), egui::vec2(w, 7.0)), 0.0, col);
+            painter.rect_filled(
+                egui::Rect::from_min_size(egui::pos2(x_of(f) - w * 0.5, y), egui::vec2(w, 7.0)),
+                0.0,
+                col,
+            );
         }
     }
     let flag_y = rect.top() + 10.0 * d.tracks.len() as f32 + 1.0;
@@ -70,7 +95,8 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
     let pointer = response.hover_pos();
     for fl in &d.flags {
         let x = x_of(fl.frame);
-        let r = egui::Rect::from_center_size(egui::pos2(x, flag_y + 4.0), egui::vec2(w.max(3.0), 8.0));
+        let r =
+            egui::Rect::from_center_size(egui::pos2(x, flag_y + 4.0), egui::vec2(w.max(3.0), 8.0));
         painter.rect_filled(r, 1.0, flag_colour(fl.kind));
         if pointer.is_some_and(|p| r.expand(2.0).contains(p)) {
             hovered_flag = Some(fl.clone());
@@ -80,17 +106,40 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
     if let Some(p) = &app.project {
         for f in p.edits().bad_frames {
             let x = x_of(f);
-            painter.line_segment([egui::pos2(x, rect.top()), egui::pos2(x, rect.bottom())], egui::Stroke::new(w.max(2.0), egui::Color32::from_rgba_unmultiplied(255, 60, 60, 120)));
+            painter.line_segment(
+                [egui::pos2(x, rect.top()), egui::pos2(x, rect.bottom())],
+                egui::Stroke::new(
+                    w.max(2.0),
+                    egui::Color32::from_rgba_unmultiplied(255, 60, 60, 120),
+                ),
+            );
         }
     }
     // The playhead.
-    painter.line_segment([egui::pos2(x_of(app.frame), rect.top()), egui::pos2(x_of(app.frame), rect.bottom())], egui::Stroke::new(1.5, egui::Color32::WHITE));
+    painter.line_segment(
+        [
+            egui::pos2(x_of(app.frame), rect.top()),
+            egui::pos2(x_of(app.frame), rect.bottom()),
+        ],
+        egui::Stroke::new(1.5, egui::Color32::WHITE),
+    );
     if let Some(fl) = &hovered_flag {
-        response.clone().on_hover_text(format!("frame {}: {}{}", fl.frame, fl.kind.label(), fl.track.map(|t| format!(" (track {t})")).unwrap_or_default()));
+        response.clone().on_hover_text(format!(
+            "frame {}: {}{}",
+            fl.frame,
+            fl.kind.label(),
+            fl.track
+                .map(|t| format!(" (track {t})"))
+                .unwrap_or_default()
+        ));
     }
     if response.clicked() {
         if let Some(p) = response.interact_pointer_pos() {
-            let f = hovered_flag.map(|fl| fl.frame).unwrap_or_else(|| (((p.x - rect.left()) / rect.width()) * n as f32).floor().clamp(0.0, last as f32) as usize);
+            let f = hovered_flag.map(|fl| fl.frame).unwrap_or_else(|| {
+                (((p.x - rect.left()) / rect.width()) * n as f32)
+                    .floor()
+                    .clamp(0.0, last as f32) as usize
+            });
             app.frame = f;
         }
     }

@@ -7,7 +7,10 @@ use glam::{DVec3, Mat4, Vec3};
 
 use super::data::SceneData;
 use crate::export::{frustum_corners, track_colour};
-use crate::render::{camera::view_through, grid_lines, pack_color, vertex_normals, LineVertex, MeshVertex, OrbitCamera, PointColor, View};
+use crate::render::{
+    LineVertex, MeshVertex, OrbitCamera, PointColor, View, camera::view_through, grid_lines,
+    pack_color, vertex_normals,
+};
 
 /// What the viewport shows; persisted with the project.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -33,7 +36,20 @@ pub struct ViewSettings {
 
 impl Default for ViewSettings {
     fn default() -> Self {
-        Self { camera: OrbitCamera::default(), point_size_px: 3.0, point_color: PointColor::Rgb, frame_cloud: false, show_cloud: true, show_human_points: false, show_bodies: true, show_cameras: true, show_gt: true, show_grid: true, follow_camera: false, moving_point_budget: 300_000 }
+        Self {
+            camera: OrbitCamera::default(),
+            point_size_px: 3.0,
+            point_color: PointColor::Rgb,
+            frame_cloud: false,
+            show_cloud: true,
+            show_human_points: false,
+            show_bodies: true,
+            show_cameras: true,
+            show_gt: true,
+            show_grid: true,
+            follow_camera: false,
+            moving_point_budget: 300_000,
+        }
     }
 }
 
@@ -48,15 +64,27 @@ pub fn track_rgb(id: u32) -> [u8; 3] {
 }
 
 /// Posed meshes of the bodies at `frame` (and the truth's when asked) as one vertex/index list.
-pub fn body_meshes(data: &SceneData, frame: usize, selected: Option<u32>, with_gt: bool) -> (Vec<MeshVertex>, Vec<u32>) {
+pub fn body_meshes(
+    data: &SceneData,
+    frame: usize,
+    selected: Option<u32>,
+    with_gt: bool,
+) -> (Vec<MeshVertex>, Vec<u32>) {
     let mut vertices = Vec::new();
     let mut indices = Vec::new();
-    let Some(model) = &data.model else { return (vertices, indices) };
+    let Some(model) = &data.model else {
+        return (vertices, indices);
+    };
     let faces = &model.faces;
     let mut push = |positions: Vec<Vec3>, rgb: [u8; 3]| {
         let base = vertices.len() as u32;
         let normals = vertex_normals(&positions, faces);
-        vertices.extend(positions.iter().zip(&normals).map(|(p, n)| MeshVertex { position: p.to_array(), normal: n.to_array(), color: pack_color(rgb, 255), _pad: 0 }));
+        vertices.extend(positions.iter().zip(&normals).map(|(p, n)| MeshVertex {
+            position: p.to_array(),
+            normal: n.to_array(),
+            color: pack_color(rgb, 255),
+            _pad: 0,
+        }));
         indices.extend(faces.iter().flat_map(|f| f.map(|i| base + i)));
     };
     for (id, p) in data.bodies_at(frame) {
@@ -66,14 +94,32 @@ pub fn body_meshes(data: &SceneData, frame: usize, selected: Option<u32>, with_g
             rgb = rgb.map(|c| (f32::from(c) * 0.55) as u8);
         }
         // Camera-frame bodies (before SLAM) are shown in the still camera's world.
-        let g = if data.tracks_in_world { crate::core::Se3::IDENTITY } else { data.camera(frame) };
-        push(posed.vertices.iter().map(|v| g.transform_point(*v).as_vec3()).collect(), rgb);
+        let g = if data.tracks_in_world {
+            crate::core::Se3::IDENTITY
+        } else {
+            data.camera(frame)
+        };
+        push(
+            posed
+                .vertices
+                .iter()
+                .map(|v| g.transform_point(*v).as_vec3())
+                .collect(),
+            rgb,
+        );
     }
     if let (true, Some(gt)) = (with_gt, &data.gt) {
         for t in &gt.tracks {
             if let Some(p) = t.at(frame) {
                 let posed = model.forward(p, model.has_pose_correctives());
-                push(posed.vertices.iter().map(|v| gt.to_recon.transform_point(*v).as_vec3()).collect(), GT_COLOUR);
+                push(
+                    posed
+                        .vertices
+                        .iter()
+                        .map(|v| gt.to_recon.transform_point(*v).as_vec3())
+                        .collect(),
+                    GT_COLOUR,
+                );
             }
         }
     }
@@ -82,17 +128,37 @@ pub fn body_meshes(data: &SceneData, frame: usize, selected: Option<u32>, with_g
 
 /// Grid, axes, the trajectory, frusta (every `every`-th and the current one) and the truth's
 /// trajectory. Returns the lines and the current frame's near-plane corners for its image.
-pub fn lines(data: &SceneData, frame: usize, settings: &ViewSettings) -> (Vec<LineVertex>, Option<[Vec3; 4]>) {
+pub fn lines(
+    data: &SceneData,
+    frame: usize,
+    settings: &ViewSettings,
+) -> (Vec<LineVertex>, Option<[Vec3; 4]>) {
     let mut v = Vec::new();
     let up = data.up;
     if settings.show_grid {
         let floor_centre = data.centre - up * (data.centre.dot(up) - data.floor_height);
         let half = (data.radius * 1.5).clamp(2.0, 50.0).ceil();
-        v.extend(grid_lines(floor_centre, up, half, if half > 10.0 { 1.0 } else { 0.5 }, pack_color([90, 90, 100], 140)));
+        v.extend(grid_lines(
+            floor_centre,
+            up,
+            half,
+            if half > 10.0 { 1.0 } else { 0.5 },
+            pack_color([90, 90, 100], 140),
+        ));
         // Axes at the world origin: x red, y green, z blue.
-        for (axis, c) in [(Vec3::X, [230, 60, 60]), (Vec3::Y, [60, 200, 60]), (Vec3::Z, [70, 110, 240])] {
-            v.push(LineVertex { position: [0.0; 3], color: pack_color(c, 255) });
-            v.push(LineVertex { position: (axis * 0.5).to_array(), color: pack_color(c, 255) });
+        for (axis, c) in [
+            (Vec3::X, [230, 60, 60]),
+            (Vec3::Y, [60, 200, 60]),
+            (Vec3::Z, [70, 110, 240]),
+        ] {
+            v.push(LineVertex {
+                position: [0.0; 3],
+                color: pack_color(c, 255),
+            });
+            v.push(LineVertex {
+                position: (axis * 0.5).to_array(),
+                color: pack_color(c, 255),
+            });
         }
     }
     let mut image_quad = None;
@@ -102,20 +168,46 @@ pub fn lines(data: &SceneData, frame: usize, settings: &ViewSettings) -> (Vec<Li
         }
         let scale = (data.radius * 0.04).clamp(0.08, 0.5) as f64;
         let every = (data.frame_count / 12).max(1);
-        let frusta: Vec<usize> = (0..data.frame_count).step_by(every).filter(|_| data.cameras.is_some()).chain(std::iter::once(frame)).collect();
+        let frusta: Vec<usize> = (0..data.frame_count)
+            .step_by(every)
+            .filter(|_| data.cameras.is_some())
+            .chain(std::iter::once(frame))
+            .collect();
         for f in frusta {
             let current = f == frame;
             let depth = if current { scale * 2.0 } else { scale };
             let corners = frustum_corners(&data.intrinsics, depth);
             let g = data.camera(f);
             let o = g.translation.as_vec3();
-            let w: Vec<Vec3> = corners.iter().map(|c| g.transform_point(*c).as_vec3()).collect();
-            let col = pack_color(if current { [255, 255, 255] } else { [200, 160, 60] }, 255);
+            let w: Vec<Vec3> = corners
+                .iter()
+                .map(|c| g.transform_point(*c).as_vec3())
+                .collect();
+            let col = pack_color(
+                if current {
+                    [255, 255, 255]
+                } else {
+                    [200, 160, 60]
+                },
+                255,
+            );
             for i in 0..4 {
-                v.push(LineVertex { position: o.to_array(), color: col });
-                v.push(LineVertex { position: w[i].to_array(), color: col });
-                v.push(LineVertex { position: w[i].to_array(), color: col });
-                v.push(LineVertex { position: w[(i + 1) % 4].to_array(), color: col });
+                v.push(LineVertex {
+                    position: o.to_array(),
+                    color: col,
+                });
+                v.push(LineVertex {
+                    position: w[i].to_array(),
+                    color: col,
+                });
+                v.push(LineVertex {
+                    position: w[i].to_array(),
+                    color: col,
+                });
+                v.push(LineVertex {
+                    position: w[(i + 1) % 4].to_array(),
+                    color: col,
+                });
             }
             if current && w.len() == 4 {
                 image_quad = Some([w[0], w[1], w[2], w[3]]);
@@ -131,8 +223,14 @@ pub fn lines(data: &SceneData, frame: usize, settings: &ViewSettings) -> (Vec<Li
 /// The camera centres as a polyline (line-list pairs).
 fn trajectory(v: &mut Vec<LineVertex>, cameras: &[crate::core::Se3], color: u32) {
     for w in cameras.windows(2) {
-        v.push(LineVertex { position: w[0].translation.as_vec3().to_array(), color });
-        v.push(LineVertex { position: w[1].translation.as_vec3().to_array(), color });
+        v.push(LineVertex {
+            position: w[0].translation.as_vec3().to_array(),
+            color,
+        });
+        v.push(LineVertex {
+            position: w[1].translation.as_vec3().to_array(),
+            color,
+        });
     }
 }
 
@@ -143,9 +241,15 @@ pub fn view(data: &SceneData, frame: usize, settings: &ViewSettings, size: [u32;
         let g = data.camera(frame);
         let m = Mat4::from_cols_array(&g.to_mat4().to_cols_array().map(|x| x as f32));
         let fov = data.intrinsics.fov_y() as f32;
-        (view_through(m), crate::render::camera::perspective(fov, aspect, 0.02, 500.0))
+        (
+            view_through(m),
+            crate::render::camera::perspective(fov, aspect, 0.02, 500.0),
+        )
     } else {
-        (settings.camera.view_from_world(), settings.camera.clip_from_view(aspect))
+        (
+            settings.camera.view_from_world(),
+            settings.camera.clip_from_view(aspect),
+        )
     };
     let eye = view_from_world.inverse().transform_point3(Vec3::ZERO);
     let d = eye.distance(data.centre);
@@ -165,12 +269,19 @@ pub fn view(data: &SceneData, frame: usize, settings: &ViewSettings, size: [u32;
 
 /// A camera looking at the whole reconstruction from above and behind the first camera.
 pub fn home_camera(data: &SceneData) -> OrbitCamera {
-    let mut c = OrbitCamera { up: data.up.to_array(), ..OrbitCamera::default() };
+    let mut c = OrbitCamera {
+        up: data.up.to_array(),
+        ..OrbitCamera::default()
+    };
     // Face the direction the first camera looks, from behind it.
     let forward = data.camera(0).transform_vector(DVec3::Z).as_vec3();
     let up = data.up;
     let flat = (forward - up * forward.dot(up)).normalize_or_zero();
-    let reference = if up.dot(Vec3::Z).abs() < 0.9 { Vec3::Z } else { Vec3::X };
+    let reference = if up.dot(Vec3::Z).abs() < 0.9 {
+        Vec3::Z
+    } else {
+        Vec3::X
+    };
     let a = (reference - up * reference.dot(up)).normalize_or_zero();
     let b = up.cross(a);
     if flat != Vec3::ZERO {

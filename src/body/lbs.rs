@@ -44,14 +44,21 @@ impl BodyModel {
     /// Standing height of the shaped rest mesh (its extent along y), metres.
     pub fn stature(&self, betas: &[f64]) -> f64 {
         let v = self.shaped_vertices(betas);
-        let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p.y), hi.max(p.y)));
+        let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+            (lo.min(p.y), hi.max(p.y))
+        });
         hi - lo
     }
 
     /// c(β): the pelvis of the shaped rest mesh, the centre Φ rotates about.
     pub fn pelvis(&self, betas: &[f64]) -> DVec3 {
         let nb = self.num_betas.min(betas.len());
-        self.joint_template[0] + self.joint_shapedirs[..nb].iter().zip(betas).map(|(d, b)| *d * *b).sum::<DVec3>()
+        self.joint_template[0]
+            + self.joint_shapedirs[..nb]
+                .iter()
+                .zip(betas)
+                .map(|(d, b)| *d * *b)
+                .sum::<DVec3>()
     }
 
     /// Local rotation of every joint: Φ for the pelvis, θ for the 23 below, identity beyond.
@@ -75,7 +82,11 @@ impl BodyModel {
             } else {
                 DAffine3::from_mat3_translation(r, jr - rest[parent as usize])
             };
-            g.push(if parent < 0 { local } else { g[parent as usize] * local });
+            g.push(if parent < 0 {
+                local
+            } else {
+                g[parent as usize] * local
+            });
         }
         g
     }
@@ -105,12 +116,23 @@ impl BodyModel {
             let np = feature.len();
             shaped.par_iter_mut().enumerate().for_each(|(v, p)| {
                 let dirs = &posedirs[v * np..(v + 1) * np];
-                *p += dirs.iter().zip(&feature).map(|(d, f)| *d * *f).sum::<DVec3>();
+                *p += dirs
+                    .iter()
+                    .zip(&feature)
+                    .map(|(d, f)| *d * *f)
+                    .sum::<DVec3>();
             });
         }
         let g = self.chain(&rotations, &rest);
         // A_k = G_k with the rest joint removed: x ↦ G_k (x − J_k).
-        let a: Vec<DAffine3> = g.iter().zip(&rest).map(|(t, j)| DAffine3 { matrix3: t.matrix3, translation: t.translation - t.matrix3 * *j }).collect();
+        let a: Vec<DAffine3> = g
+            .iter()
+            .zip(&rest)
+            .map(|(t, j)| DAffine3 {
+                matrix3: t.matrix3,
+                translation: t.translation - t.matrix3 * *j,
+            })
+            .collect();
         let transl = params.transl;
         let vertices = shaped
             .par_iter()
@@ -132,6 +154,9 @@ impl BodyModel {
 
     /// `forward` over many frames, in parallel over frames.
     pub fn forward_batch(&self, params: &[BodyParams], pose_correctives: bool) -> Vec<Posed> {
-        params.par_iter().map(|p| self.forward(p, pose_correctives)).collect()
+        params
+            .par_iter()
+            .map(|p| self.forward(p, pose_correctives))
+            .collect()
     }
 }

@@ -17,14 +17,36 @@ pub const POSED_JOINTS: usize = BODY_JOINTS + 1;
 
 /// SMPL's 24 joint names, in kinematic-tree order.
 pub const JOINT_NAMES: [&str; POSED_JOINTS] = [
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
-    "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",
-    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
-    "left_hand", "right_hand",
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hand",
+    "right_hand",
 ];
 
 /// SMPL's kinematic tree (parent of each joint; the pelvis has none).
-pub const SMPL_PARENTS: [i32; POSED_JOINTS] = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21];
+pub const SMPL_PARENTS: [i32; POSED_JOINTS] = [
+    -1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21,
+];
 
 const BUNDLED: &[u8] = include_bytes!("../../assets/body/anny_smpl24.npz");
 
@@ -68,7 +90,11 @@ impl BodyModel {
 
     /// The model a folder's manifest names: `bundled` or a path relative to `root`.
     pub fn named(name: &str, root: &Path) -> Result<Self, BodyModelError> {
-        if name == "bundled" { Self::bundled() } else { Self::load(&root.join(name)) }
+        if name == "bundled" {
+            Self::bundled()
+        } else {
+            Self::load(&root.join(name))
+        }
     }
 
     /// Loads an SMPL-family `.npz`.
@@ -80,7 +106,10 @@ impl BodyModel {
     fn from_npz(npz: &mut Npz) -> Result<Self, BodyModelError> {
         const HINT: &str = " (expected an SMPL-family .npz: v_template, shapedirs, J_regressor, weights, kintree_table, f)";
         let path = npz.path().to_owned();
-        let invalid = |what: String| BodyModelError::Invalid { path: path.clone(), what };
+        let invalid = |what: String| BodyModelError::Invalid {
+            path: path.clone(),
+            what,
+        };
 
         let v_template = npz.floats("v_template", HINT)?;
         npz::check_floats(&path, "v_template", &v_template, &[None, Some(3)])?;
@@ -95,17 +124,29 @@ impl BodyModel {
         npz::check_floats(&path, "J_regressor", &j_regressor, &[None, Some(nv)])?;
         let nj = j_regressor.shape()[0];
         if nj < POSED_JOINTS {
-            return Err(invalid(format!("`J_regressor` has {nj} joints; the SMPL family has at least {POSED_JOINTS}")));
+            return Err(invalid(format!(
+                "`J_regressor` has {nj} joints; the SMPL family has at least {POSED_JOINTS}"
+            )));
         }
         let weights = npz.floats("weights", HINT)?;
         npz::check_floats(&path, "weights", &weights, &[Some(nv), Some(nj)])?;
         let kintree = npz.ints("kintree_table", HINT)?;
-        npz::check_shape(&path, "kintree_table", kintree.shape(), &[Some(2), Some(nj)])?;
+        npz::check_shape(
+            &path,
+            "kintree_table",
+            kintree.shape(),
+            &[Some(2), Some(nj)],
+        )?;
         let faces = npz.ints("f", HINT)?;
         npz::check_shape(&path, "f", faces.shape(), &[None, Some(3)])?;
         let posedirs = if npz.has("posedirs") {
             let p = npz.floats("posedirs", HINT)?;
-            npz::check_floats(&path, "posedirs", &p, &[Some(nv), Some(3), Some(9 * (nj - 1))])?;
+            npz::check_floats(
+                &path,
+                "posedirs",
+                &p,
+                &[Some(nv), Some(3), Some(9 * (nj - 1))],
+            )?;
             Some(p)
         } else {
             None
@@ -115,30 +156,48 @@ impl BodyModel {
         let mut parents = Vec::with_capacity(nj);
         for j in 0..nj {
             let p = kintree[[0, j]];
-            let p = if j == 0 || p < 0 || p >= u32::MAX as i64 { -1 } else { p as i32 };
+            let p = if j == 0 || p < 0 || p >= u32::MAX as i64 {
+                -1
+            } else {
+                p as i32
+            };
             if j > 0 && (p < 0 || p as usize >= j) {
-                return Err(invalid(format!("`kintree_table` gives joint {j} the parent {p}; parents must come before their children")));
+                return Err(invalid(format!(
+                    "`kintree_table` gives joint {j} the parent {p}; parents must come before their children"
+                )));
             }
             parents.push(p);
         }
         if parents[..POSED_JOINTS] != SMPL_PARENTS {
-            return Err(invalid(format!("`kintree_table`'s first 24 parents {:?} are not SMPL's tree {:?}", &parents[..POSED_JOINTS], SMPL_PARENTS)));
+            return Err(invalid(format!(
+                "`kintree_table`'s first 24 parents {:?} are not SMPL's tree {:?}",
+                &parents[..POSED_JOINTS],
+                SMPL_PARENTS
+            )));
         }
 
         let mut face_list = Vec::with_capacity(faces.shape()[0]);
         for (i, row) in faces.outer_iter().enumerate() {
             let tri = [row[0], row[1], row[2]];
             if tri.iter().any(|&v| v < 0 || v as usize >= nv) {
-                return Err(invalid(format!("face {i} = {tri:?} indexes outside the {nv} vertices")));
+                return Err(invalid(format!(
+                    "face {i} = {tri:?} indexes outside the {nv} vertices"
+                )));
             }
             face_list.push(tri.map(|v| v as u32));
         }
 
-        let v_template: Vec<DVec3> = (0..nv).map(|v| DVec3::new(v_template[[v, 0]], v_template[[v, 1]], v_template[[v, 2]])).collect();
+        let v_template: Vec<DVec3> = (0..nv)
+            .map(|v| DVec3::new(v_template[[v, 0]], v_template[[v, 1]], v_template[[v, 2]]))
+            .collect();
         let mut sd = Vec::with_capacity(nv * num_betas);
         for v in 0..nv {
             for b in 0..num_betas {
-                sd.push(DVec3::new(shapedirs[[v, 0, b]], shapedirs[[v, 1, b]], shapedirs[[v, 2, b]]));
+                sd.push(DVec3::new(
+                    shapedirs[[v, 0, b]],
+                    shapedirs[[v, 1, b]],
+                    shapedirs[[v, 2, b]],
+                ));
             }
         }
         let posedirs = posedirs.map(|p| {
@@ -153,14 +212,28 @@ impl BodyModel {
         });
 
         let regressor: Vec<Vec<(u32, f64)>> = (0..nj)
-            .map(|j| (0..nv).filter_map(|v| { let w = j_regressor[[j, v]]; (w != 0.0).then_some((v as u32, w)) }).collect())
+            .map(|j| {
+                (0..nv)
+                    .filter_map(|v| {
+                        let w = j_regressor[[j, v]];
+                        (w != 0.0).then_some((v as u32, w))
+                    })
+                    .collect()
+            })
             .collect();
         let mut skin = Vec::with_capacity(nv);
         for v in 0..nv {
-            let mut row: Vec<(u16, f64)> = (0..nj).filter_map(|j| { let w = weights[[v, j]]; (w != 0.0).then_some((j as u16, w)) }).collect();
+            let mut row: Vec<(u16, f64)> = (0..nj)
+                .filter_map(|j| {
+                    let w = weights[[v, j]];
+                    (w != 0.0).then_some((j as u16, w))
+                })
+                .collect();
             let sum: f64 = row.iter().map(|(_, w)| w).sum();
             if (sum - 1.0).abs() > 1e-3 {
-                return Err(invalid(format!("`weights` row {v} sums to {sum:.6}, expected 1")));
+                return Err(invalid(format!(
+                    "`weights` row {v} sums to {sum:.6}, expected 1"
+                )));
             }
             // Renormalise so that θ = 0 reproduces the template exactly despite f32 storage.
             row.iter_mut().for_each(|(_, w)| *w /= sum);
@@ -180,13 +253,25 @@ impl BodyModel {
             joint_template: Vec::new(),
             joint_shapedirs: Vec::new(),
         };
-        model.joint_template = model.regressor.iter().map(|row| row.iter().map(|&(v, w)| model.v_template[v as usize] * w).sum()).collect();
+        model.joint_template = model
+            .regressor
+            .iter()
+            .map(|row| {
+                row.iter()
+                    .map(|&(v, w)| model.v_template[v as usize] * w)
+                    .sum()
+            })
+            .collect();
         model.joint_shapedirs = model
             .regressor
             .iter()
             .flat_map(|row| {
                 let m = &model;
-                (0..m.num_betas).map(move |b| row.iter().map(|&(v, w)| m.shapedirs[v as usize * m.num_betas + b] * w).sum::<DVec3>())
+                (0..m.num_betas).map(move |b| {
+                    row.iter()
+                        .map(|&(v, w)| m.shapedirs[v as usize * m.num_betas + b] * w)
+                        .sum::<DVec3>()
+                })
             })
             .collect();
         Ok(model)

@@ -28,21 +28,61 @@ const ARMS_DOWN: f64 = 1.35;
 pub fn walk_pose(phase: f64, amplitude: f64) -> [DVec3; BODY_JOINTS] {
     let mut pose = [DVec3::ZERO; BODY_JOINTS];
     let (s, a) = (phase.sin(), amplitude);
-    let set = |pose: &mut [DVec3; BODY_JOINTS], joint: usize, q: DQuat| pose[joint - 1] = axis_angle_from_quat(q);
+    let set = |pose: &mut [DVec3; BODY_JOINTS], joint: usize, q: DQuat| {
+        pose[joint - 1] = axis_angle_from_quat(q)
+    };
     // Hip flexion is a negative rotation about x (the thigh swings to +z, the walking direction).
     set(&mut pose, L_HIP, DQuat::from_rotation_x(-0.42 * a * s));
     set(&mut pose, R_HIP, DQuat::from_rotation_x(0.42 * a * s));
     // Knees bend most in the swing phase of each leg.
     let swing = |x: f64| (0.5 + 0.5 * x).powi(2);
-    set(&mut pose, L_KNEE, DQuat::from_rotation_x(a * (0.1 + 0.75 * swing((phase + 1.2).sin()))));
-    set(&mut pose, R_KNEE, DQuat::from_rotation_x(a * (0.1 + 0.75 * swing((phase + 1.2 + std::f64::consts::PI).sin()))));
-    set(&mut pose, L_ANKLE, DQuat::from_rotation_x(-0.15 * a * (phase + 0.6).cos()));
-    set(&mut pose, R_ANKLE, DQuat::from_rotation_x(0.15 * a * (phase + 0.6).cos()));
-    set(&mut pose, SPINE1, DQuat::from_rotation_x(0.05 * a) * DQuat::from_rotation_y(0.08 * a * s));
+    set(
+        &mut pose,
+        L_KNEE,
+        DQuat::from_rotation_x(a * (0.1 + 0.75 * swing((phase + 1.2).sin()))),
+    );
+    set(
+        &mut pose,
+        R_KNEE,
+        DQuat::from_rotation_x(
+            a * (0.1 + 0.75 * swing((phase + 1.2 + std::f64::consts::PI).sin())),
+        ),
+    );
+    set(
+        &mut pose,
+        L_ANKLE,
+        DQuat::from_rotation_x(-0.15 * a * (phase + 0.6).cos()),
+    );
+    set(
+        &mut pose,
+        R_ANKLE,
+        DQuat::from_rotation_x(0.15 * a * (phase + 0.6).cos()),
+    );
+    set(
+        &mut pose,
+        SPINE1,
+        DQuat::from_rotation_x(0.05 * a) * DQuat::from_rotation_y(0.08 * a * s),
+    );
     // Arms hang down from the T-pose and swing opposite to the legs.
-    set(&mut pose, L_SHOULDER, DQuat::from_rotation_x(0.35 * a * s) * DQuat::from_rotation_z(-ARMS_DOWN));
-    set(&mut pose, R_SHOULDER, DQuat::from_rotation_x(-0.35 * a * s) * DQuat::from_rotation_z(ARMS_DOWN));
-    set(&mut pose, L_ELBOW, DQuat::from_rotation_y(-0.25 - 0.15 * a * (1.0 + s)));
-    set(&mut pose, R_ELBOW, DQuat::from_rotation_y(0.25 + 0.15 * a * (1.0 - s)));
+    set(
+        &mut pose,
+        L_SHOULDER,
+        DQuat::from_rotation_x(0.35 * a * s) * DQuat::from_rotation_z(-ARMS_DOWN),
+    );
+    set(
+        &mut pose,
+        R_SHOULDER,
+        DQuat::from_rotation_x(-0.35 * a * s) * DQuat::from_rotation_z(ARMS_DOWN),
+    );
+    set(
+        &mut pose,
+        L_ELBOW,
+        DQuat::from_rotation_y(-0.25 - 0.15 * a * (1.0 + s)),
+    );
+    set(
+        &mut pose,
+        R_ELBOW,
+        DQuat::from_rotation_y(0.25 + 0.15 * a * (1.0 - s)),
+    );
     pose
 }

@@ -20,7 +20,7 @@ use argmin::solver::linesearch::MoreThuenteLineSearch;
 use argmin::solver::quasinewton::LBFGS;
 use serde::{Deserialize, Serialize};
 
-pub use observe::{observe, Observation, ObserveError};
+pub use observe::{Observation, ObserveError, observe};
 
 use crate::core::{DepthMap, Progress};
 
@@ -84,26 +84,54 @@ pub struct CalibrateParams {
 
 impl Default for CalibrateParams {
     fn default() -> Self {
-        Self { lambda: 1.0, depth_weight: 1.0, size_weight: 1.0, iterations: 30, mode: CalibrationMode::Global, smoothness: 1.0, robust: RobustLoss::None, size_extent: SizeExtent::Trimmed, huber_delta_m: 0.3, edge_reject: 0.25, outlier_mads: 3.0 }
+        Self {
+            lambda: 1.0,
+            depth_weight: 1.0,
+            size_weight: 1.0,
+            iterations: 30,
+            mode: CalibrationMode::Global,
+            smoothness: 1.0,
+            robust: RobustLoss::None,
+            size_extent: SizeExtent::Trimmed,
+            huber_delta_m: 0.3,
+            edge_reject: 0.25,
+            outlier_mads: 3.0,
+        }
     }
 }
 
 impl CalibrateParams {
     /// The first value out of range, named by its key.
     pub fn validate(&self) -> Result<(), String> {
-        for (k, v) in [("lambda", self.lambda), ("depth_weight", self.depth_weight), ("size_weight", self.size_weight), ("smoothness", self.smoothness), ("outlier_mads", self.outlier_mads), ("edge_reject", self.edge_reject)] {
+        for (k, v) in [
+            ("lambda", self.lambda),
+            ("depth_weight", self.depth_weight),
+            ("size_weight", self.size_weight),
+            ("smoothness", self.smoothness),
+            ("outlier_mads", self.outlier_mads),
+            ("edge_reject", self.edge_reject),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("calibrate.{k} = {v}: must be a finite number ≥ 0"));
             }
         }
         if !(self.huber_delta_m.is_finite() && self.huber_delta_m > 0.0) {
-            return Err(format!("calibrate.huber_delta_m = {}: must be > 0", self.huber_delta_m));
+            return Err(format!(
+                "calibrate.huber_delta_m = {}: must be > 0",
+                self.huber_delta_m
+            ));
         }
         if self.iterations == 0 || self.iterations > 10_000 {
-            return Err(format!("calibrate.iterations = {}: must be in 1..=10000", self.iterations));
+            return Err(format!(
+                "calibrate.iterations = {}: must be in 1..=10000",
+                self.iterations
+            ));
         }
         if self.depth_weight == 0.0 && self.lambda * self.size_weight == 0.0 {
-            return Err("calibrate: depth_weight and lambda · size_weight are both 0: nothing to minimise".into());
+            return Err(
+                "calibrate: depth_weight and lambda · size_weight are both 0: nothing to minimise"
+                    .into(),
+            );
         }
         Ok(())
     }
@@ -148,7 +176,9 @@ pub struct Calibration {
 
 #[derive(Debug, thiserror::Error)]
 pub enum CalibrateError {
-    #[error("no frame has a person whose rendered body overlaps its mask: nothing to calibrate the depth against")]
+    #[error(
+        "no frame has a person whose rendered body overlaps its mask: nothing to calibrate the depth against"
+    )]
     NoPeople,
     #[error(transparent)]
     Observe(#[from] ObserveError),
@@ -171,7 +201,9 @@ impl Problem<'_> {
     fn so(&self, x: &[f64], frame: usize) -> (f64, f64, usize, usize) {
         match self.p.mode {
             CalibrationMode::Global => (x[0], x[1], 0, 1),
-            CalibrationMode::PerFrame => (x[frame], x[self.frames + frame], frame, self.frames + frame),
+            CalibrationMode::PerFrame => {
+                (x[frame], x[self.frames + frame], frame, self.frames + frame)
+            }
         }
     }
 
@@ -187,7 +219,10 @@ impl Problem<'_> {
             match self.p.robust {
                 RobustLoss::None => {
                     let [n, sd, sdd, sz, szd, szz] = o.sums;
-                    e_depth += szz - 2.0 * s * szd - 2.0 * off * sz + s * s * sdd + 2.0 * s * off * sd + off * off * n;
+                    e_depth += szz - 2.0 * s * szd - 2.0 * off * sz
+                        + s * s * sdd
+                        + 2.0 * s * off * sd
+                        + off * off * n;
                     g[is] += wd * (-2.0 * szd + 2.0 * s * sdd + 2.0 * off * sd);
                     g[io] += wd * (-2.0 * sz + 2.0 * s * sd + 2.0 * off * n);
                 }
@@ -195,7 +230,14 @@ impl Problem<'_> {
                     let delta = self.p.huber_delta_m;
                     for (z, d) in o.z_mesh.iter().zip(&o.d) {
                         let r = z - (s * d + off);
-                        let (rho, drho) = if r.abs() <= delta { (r * r, 2.0 * r) } else { (2.0 * delta * r.abs() - delta * delta, 2.0 * delta * r.signum()) };
+                        let (rho, drho) = if r.abs() <= delta {
+                            (r * r, 2.0 * r)
+                        } else {
+                            (
+                                2.0 * delta * r.abs() - delta * delta,
+                                2.0 * delta * r.signum(),
+                            )
+                        };
                         e_depth += rho;
                         g[is] += wd * drho * -d;
                         g[io] += wd * -drho;
@@ -233,7 +275,14 @@ impl Problem<'_> {
                 }
             }
         }
-        (Energies { e_depth, e_size, total }, g)
+        (
+            Energies {
+                e_depth,
+                e_size,
+                total,
+            },
+            g,
+        )
     }
 }
 
@@ -286,24 +335,50 @@ impl Gradient for ProblemRef<'_, '_> {
 
 /// Mean |z(V) − (s D + o)| / z(V) over an observation's pixels.
 fn relative_residual(o: &Observation, s: f64, off: f64) -> f64 {
-    o.z_mesh.iter().zip(&o.d).map(|(z, d)| (z - (s * d + off)).abs() / z.max(1e-6)).sum::<f64>() / o.pixels().max(1) as f64
+    o.z_mesh
+        .iter()
+        .zip(&o.d)
+        .map(|(z, d)| (z - (s * d + off)).abs() / z.max(1e-6))
+        .sum::<f64>()
+        / o.pixels().max(1) as f64
 }
 
 fn rms(o: &Observation, s: f64, off: f64) -> f64 {
-    (o.z_mesh.iter().zip(&o.d).map(|(z, d)| (z - (s * d + off)).powi(2)).sum::<f64>() / o.pixels().max(1) as f64).sqrt()
+    (o.z_mesh
+        .iter()
+        .zip(&o.d)
+        .map(|(z, d)| (z - (s * d + off)).powi(2))
+        .sum::<f64>()
+        / o.pixels().max(1) as f64)
+        .sqrt()
 }
 
 /// Solves for the calibration of `frames` frames from the gathered observations.
-pub fn calibrate(observations: &[Observation], frames: usize, params: &CalibrateParams, progress: &Progress) -> Result<Calibration, CalibrateError> {
+pub fn calibrate(
+    observations: &[Observation],
+    frames: usize,
+    params: &CalibrateParams,
+    progress: &Progress,
+) -> Result<Calibration, CalibrateError> {
     params.validate().map_err(CalibrateError::Params)?;
     if observations.is_empty() || frames == 0 {
         return Err(CalibrateError::NoPeople);
     }
     let mut active: Vec<bool> = vec![true; observations.len()];
     let make = |active: &[bool]| -> Problem<'_> {
-        let obs: Vec<&Observation> = observations.iter().zip(active).filter(|(_, a)| **a).map(|(o, _)| o).collect();
+        let obs: Vec<&Observation> = observations
+            .iter()
+            .zip(active)
+            .filter(|(_, a)| **a)
+            .map(|(o, _)| o)
+            .collect();
         let total_px = obs.iter().map(|o| o.pixels() as f64).sum();
-        Problem { obs, frames, p: params, total_px }
+        Problem {
+            obs,
+            frames,
+            p: params,
+            total_px,
+        }
     };
     let expand = |s: f64, o: f64| match params.mode {
         CalibrationMode::Global => vec![s, o],
@@ -323,14 +398,23 @@ pub fn calibrate(observations: &[Observation], frames: usize, params: &Calibrate
             break;
         }
         // Drop observations whose body and depth disagree far more than the rest, then re-solve.
-        let res: Vec<f64> = observations.iter().map(|o| { let (s, off, _, _) = problem.so(&x, o.frame); relative_residual(o, s, off) }).collect();
+        let res: Vec<f64> = observations
+            .iter()
+            .map(|o| {
+                let (s, off, _, _) = problem.so(&x, o.frame);
+                relative_residual(o, s, off)
+            })
+            .collect();
         let mut sorted = res.clone();
         sorted.sort_by(f64::total_cmp);
         let median = sorted[sorted.len() / 2];
         let mut dev: Vec<f64> = res.iter().map(|r| (r - median).abs()).collect();
         dev.sort_by(f64::total_cmp);
         let mad = 1.4826 * dev[dev.len() / 2];
-        let next: Vec<bool> = res.iter().map(|r| mad <= 1e-12 || *r <= median + params.outlier_mads * mad).collect();
+        let next: Vec<bool> = res
+            .iter()
+            .map(|r| mad <= 1e-12 || *r <= median + params.outlier_mads * mad)
+            .collect();
         if next == active || next.iter().filter(|a| **a).count() < 2 {
             break;
         }
@@ -339,7 +423,12 @@ pub fn calibrate(observations: &[Observation], frames: usize, params: &Calibrate
     let problem = make(&active);
     let (energies_after, _) = problem.eval(&x);
     let (energies_before, _) = problem.eval(&expand(1.0, 0.0));
-    let per_frame: Vec<[f64; 2]> = (0..frames).map(|t| { let (s, o, _, _) = problem.so(&x, t); [s, o] }).collect();
+    let per_frame: Vec<[f64; 2]> = (0..frames)
+        .map(|t| {
+            let (s, o, _, _) = problem.so(&x, t);
+            [s, o]
+        })
+        .collect();
     let median = |k: usize| {
         let mut v: Vec<f64> = per_frame.iter().map(|p| p[k]).collect();
         v.sort_by(f64::total_cmp);
@@ -353,19 +442,48 @@ pub fn calibrate(observations: &[Observation], frames: usize, params: &Calibrate
             let size = (0..2)
                 .map(|k| match params.size_extent {
                     SizeExtent::Minmax => (o.mesh_extent[k] - o.extent(k, s, off).0).powi(2),
-                    SizeExtent::Trimmed => (o.trimmed_mesh_extent(k) - o.trimmed_extent(k, s, off).0).powi(2),
+                    SizeExtent::Trimmed => {
+                        (o.trimmed_mesh_extent(k) - o.trimmed_extent(k, s, off).0).powi(2)
+                    }
                 })
                 .sum::<f64>()
                 .sqrt();
-            ObservationReport { frame: o.frame, track: o.track, pixels: o.pixels(), depth_rms_before_m: rms(o, 1.0, 0.0), depth_rms_after_m: rms(o, s, off), size_error_after_m: size, outlier: !a }
+            ObservationReport {
+                frame: o.frame,
+                track: o.track,
+                pixels: o.pixels(),
+                depth_rms_before_m: rms(o, 1.0, 0.0),
+                depth_rms_after_m: rms(o, s, off),
+                size_error_after_m: size,
+                outlier: !a,
+            }
         })
         .collect();
     progress.step(1.0, "done");
-    Ok(Calibration { mode: params.mode, scale: median(0), offset_m: median(1), per_frame, energies_before, energies_after, observations, iterations })
+    Ok(Calibration {
+        mode: params.mode,
+        scale: median(0),
+        offset_m: median(1),
+        per_frame,
+        energies_before,
+        energies_after,
+        observations,
+        iterations,
+    })
 }
 
 /// D^m_t = s_t D_t + o_t (NaN stays NaN; calibrated depth is kept positive).
 pub fn apply(cal: &Calibration, frame: usize, depth: &DepthMap) -> DepthMap {
-    let [s, o] = cal.per_frame.get(frame).copied().unwrap_or([cal.scale, cal.offset_m]);
-    depth.map(|d| if d.is_finite() { ((s * *d as f64 + o) as f32).max(1e-3) } else { f32::NAN })
+    let [s, o] = cal
+        .per_frame
+        .get(frame)
+        .copied()
+        .unwrap_or([cal.scale, cal.offset_m]);
+    depth.map(|d| {
+        if d.is_finite() {
+            ((s * *d as f64 + o) as f32).max(1e-3)
+        } else {
+            f32::NAN
+        }
+    })
 }

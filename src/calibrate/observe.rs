@@ -75,9 +75,17 @@ impl Observation {
 #[derive(Debug, thiserror::Error)]
 pub enum ObserveError {
     #[error("frame {frame}: the mask is {found:?} pixels, the depth map {expected:?}")]
-    MaskSize { frame: usize, found: (u32, u32), expected: (u32, u32) },
+    MaskSize {
+        frame: usize,
+        found: (u32, u32),
+        expected: (u32, u32),
+    },
     #[error("frame {frame}: the depth map is {found:?} pixels, the camera {expected:?}")]
-    DepthSize { frame: usize, found: (u32, u32), expected: (u32, u32) },
+    DepthSize {
+        frame: usize,
+        found: (u32, u32),
+        expected: (u32, u32),
+    },
     #[error("frame {frame}: the depth map has no finite value")]
     AllNanDepth { frame: usize },
     #[error("{depth} depth maps but {masks} masks: one of each per frame is needed")]
@@ -93,7 +101,9 @@ fn hull(mut pts: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
     if pts.len() < 3 {
         return pts;
     }
-    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
     let mut lower: Vec<[f64; 2]> = Vec::new();
     for &p in &pts {
         while lower.len() >= 2 && cross(lower[lower.len() - 2], lower[lower.len() - 1], p) <= 0.0 {
@@ -129,14 +139,25 @@ pub fn observe(
     progress: &Progress,
 ) -> Result<Vec<Observation>, ObserveError> {
     if depth.len() != masks.len() {
-        return Err(ObserveError::FrameCount { depth: depth.len(), masks: masks.len() });
+        return Err(ObserveError::FrameCount {
+            depth: depth.len(),
+            masks: masks.len(),
+        });
     }
     for (t, (d, m)) in depth.iter().zip(masks).enumerate() {
         if (d.width, d.height) != (k.width, k.height) {
-            return Err(ObserveError::DepthSize { frame: t, found: (d.width, d.height), expected: (k.width, k.height) });
+            return Err(ObserveError::DepthSize {
+                frame: t,
+                found: (d.width, d.height),
+                expected: (k.width, k.height),
+            });
         }
         if !m.0.same_size(d) {
-            return Err(ObserveError::MaskSize { frame: t, found: (m.0.width, m.0.height), expected: (d.width, d.height) });
+            return Err(ObserveError::MaskSize {
+                frame: t,
+                found: (m.0.width, m.0.height),
+                expected: (d.width, d.height),
+            });
         }
         if !d.data.iter().any(|v| v.is_finite()) {
             return Err(ObserveError::AllNanDepth { frame: t });
@@ -153,7 +174,9 @@ pub fn observe(
             if !excluded.contains(&t) {
                 for track in bodies_cam {
                     let Some(p) = track.at(t) else { continue };
-                    if let Some(o) = observe_one(k, &depth[t], &masks[t], model, t, track.id, p, edge_reject) {
+                    if let Some(o) =
+                        observe_one(k, &depth[t], &masks[t], model, t, track.id, p, edge_reject)
+                    {
                         out.push(o);
                     }
                 }
@@ -167,7 +190,16 @@ pub fn observe(
 }
 
 #[allow(clippy::too_many_arguments)]
-fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &BodyModel, frame: usize, track: u32, p: &crate::core::BodyParams, edge_reject: f64) -> Option<Observation> {
+fn observe_one(
+    k: &Intrinsics,
+    depth: &DepthMap,
+    mask: &InstanceMask,
+    model: &BodyModel,
+    frame: usize,
+    track: u32,
+    p: &crate::core::BodyParams,
+    edge_reject: f64,
+) -> Option<Observation> {
     let id = track as u16 + 1;
     if !mask.0.data.contains(&id) {
         return None;
@@ -191,7 +223,13 @@ fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &Bo
     if bx1 <= bx0 || by1 <= by0 {
         return None;
     }
-    let crop = Intrinsics { width: bx1 - bx0, height: by1 - by0, cx: k.cx - bx0 as f64, cy: k.cy - by0 as f64, ..*k };
+    let crop = Intrinsics {
+        width: bx1 - bx0,
+        height: by1 - by0,
+        cx: k.cx - bx0 as f64,
+        cy: k.cy - by0 as f64,
+        ..*k
+    };
     let mut r = Raster::new(crop);
     r.near_m = 0.01;
     r.cull_positive_area = Some(crate::body::BACK_FACE_POSITIVE);
@@ -201,7 +239,10 @@ fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &Bo
         if f.object != 0 {
             continue;
         }
-        let (u, v) = ((ci % crop.width as usize) as u32 + bx0, (ci / crop.width as usize) as u32 + by0);
+        let (u, v) = (
+            (ci % crop.width as usize) as u32 + bx0,
+            (ci / crop.width as usize) as u32 + by0,
+        );
         let i = (v * k.width + u) as usize;
         if mask.0.data[i] != id || !depth.data[i].is_finite() {
             continue;
@@ -216,12 +257,24 @@ fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &Bo
         let mut sorted = d.clone();
         sorted.sort_by(f64::total_cmp);
         let median = sorted[sorted.len() / 2];
-        let keep: Vec<bool> = d.iter().map(|v| (v - median).abs() <= edge_reject * median).collect();
-        let filter = |v: &mut Vec<f64>| { let mut i = 0; v.retain(|_| { i += 1; keep[i - 1] }); };
+        let keep: Vec<bool> = d
+            .iter()
+            .map(|v| (v - median).abs() <= edge_reject * median)
+            .collect();
+        let filter = |v: &mut Vec<f64>| {
+            let mut i = 0;
+            v.retain(|_| {
+                i += 1;
+                keep[i - 1]
+            });
+        };
         filter(&mut z_mesh);
         filter(&mut d);
         let mut i = 0;
-        a.retain(|_| { i += 1; keep[i - 1] });
+        a.retain(|_| {
+            i += 1;
+            keep[i - 1]
+        });
     }
     if z_mesh.len() < 3 {
         return None;
@@ -230,7 +283,9 @@ fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &Bo
     let mut hulls = [Vec::new(), Vec::new()];
     for kk in 0..2 {
         let coord: Vec<f64> = a.iter().zip(&z_mesh).map(|(a, z)| a[kk] * z).collect();
-        let (lo, hi) = coord.iter().fold((f64::MAX, f64::MIN), |(l, h), c| (l.min(*c), h.max(*c)));
+        let (lo, hi) = coord
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(l, h), c| (l.min(*c), h.max(*c)));
         mesh_extent[kk] = hi - lo;
         hulls[kk] = hull(a.iter().zip(&d).map(|(a, d)| [a[kk] * d, a[kk]]).collect());
     }
@@ -242,7 +297,11 @@ fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &Bo
         let mean = |idx: &[usize]| {
             let n = idx.len() as f64;
             let f = |g: &dyn Fn(usize) -> f64| idx.iter().map(|&i| g(i)).sum::<f64>() / n;
-            [f(&|i| a[i][kk] * z_mesh[i]), f(&|i| a[i][kk] * d[i]), f(&|i| a[i][kk])]
+            [
+                f(&|i| a[i][kk] * z_mesh[i]),
+                f(&|i| a[i][kk] * d[i]),
+                f(&|i| a[i][kk]),
+            ]
         };
         let (lo, hi) = (mean(&order[..m]), mean(&order[order.len() - m..]));
         *t = [hi[0], hi[1], hi[2], lo[0], lo[1], lo[2]];
@@ -256,7 +315,17 @@ fn observe_one(k: &Intrinsics, depth: &DepthMap, mask: &InstanceMask, model: &Bo
         sums[4] += z * dd;
         sums[5] += z * z;
     }
-    Some(Observation { frame, track, a, z_mesh, d, mesh_extent, hulls, sums, tails })
+    Some(Observation {
+        frame,
+        track,
+        a,
+        z_mesh,
+        d,
+        mesh_extent,
+        hulls,
+        sums,
+        tails,
+    })
 }
 
 #[cfg(test)]
@@ -265,13 +334,29 @@ mod tests {
 
     #[test]
     fn hull_support_gives_the_extent_of_any_affine_map() {
-        let pts: Vec<[f64; 2]> = (0..200).map(|i| { let t = i as f64 * 0.37; [t.sin() * (1.0 + 0.3 * t.cos()), (t * 1.3).cos()] }).collect();
+        let pts: Vec<[f64; 2]> = (0..200)
+            .map(|i| {
+                let t = i as f64 * 0.37;
+                [t.sin() * (1.0 + 0.3 * t.cos()), (t * 1.3).cos()]
+            })
+            .collect();
         let h = hull(pts.clone());
         assert!(h.len() < pts.len());
-        let obs = Observation { frame: 0, track: 0, a: vec![], z_mesh: vec![], d: vec![], mesh_extent: [0.0; 2], hulls: [h.clone(), h], sums: [0.0; 6], tails: [[0.0; 6]; 2] };
+        let obs = Observation {
+            frame: 0,
+            track: 0,
+            a: vec![],
+            z_mesh: vec![],
+            d: vec![],
+            mesh_extent: [0.0; 2],
+            hulls: [h.clone(), h],
+            sums: [0.0; 6],
+            tails: [[0.0; 6]; 2],
+        };
         for (s, o) in [(1.0, 0.0), (0.7, -0.4), (1.3, 2.0)] {
             let vals: Vec<f64> = pts.iter().map(|p| s * p[0] + o * p[1]).collect();
-            let brute = vals.iter().cloned().fold(f64::MIN, f64::max) - vals.iter().cloned().fold(f64::MAX, f64::min);
+            let brute = vals.iter().cloned().fold(f64::MIN, f64::max)
+                - vals.iter().cloned().fold(f64::MAX, f64::min);
             assert!((obs.extent(0, s, o).0 - brute).abs() < 1e-12);
         }
     }

@@ -6,17 +6,19 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
-use anyhow::{bail, Context};
-use synchmr::eval::metrics::{compare_trajectories, DepthAccumulator};
-use synchmr::io::folders::{write_json, Reconstruction};
+use anyhow::{Context, bail};
+use synchmr::eval::metrics::{DepthAccumulator, compare_trajectories};
+use synchmr::io::folders::{Reconstruction, write_json};
 use synchmr::pipeline::{Config, Event, Pipeline};
 use synchmr::slam::SlamMode;
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Modes: rgb, rgb-mask, rgb-depth (the raw depth prior), rgb-depth-mask, rgb-calibrated-mask (the default: the paper's human-aware metric SLAM).\nDepth columns compare the keyframes' BA depth (1/8 grid, people left out) with the true depth after the trajectory's Sim(3) scale.\n\nExample:\n  synchmr synth --scenario selfie --out seq && synchmr ablate seq --out ablation/")]
+#[command(
+    after_help = "Modes: rgb, rgb-mask, rgb-depth (the raw depth prior), rgb-depth-mask, rgb-calibrated-mask (the default: the paper's human-aware metric SLAM).\nDepth columns compare the keyframes' BA depth (1/8 grid, people left out) with the true depth after the trajectory's Sim(3) scale.\n\nExample:\n  synchmr synth --scenario selfie --out seq && synchmr ablate seq --out ablation/"
+)]
 pub struct AblateArgs {
     /// A sequence folder with ground truth
     pub sequence: PathBuf,
@@ -54,22 +56,52 @@ pub fn run(a: AblateArgs) -> anyhow::Result<ExitCode> {
         sets.push(format!("slam.mode={}", mode.name()));
         let config = Config::from_sources(&[], &sets)?;
         let pipeline = Pipeline::new(&a.sequence, &a.out, config)?;
-        let Some(seq) = pipeline.input.sequence().filter(|s| s.manifest.ground_truth).cloned() else {
-            bail!("{}: ablate needs a sequence folder with ground truth (`synchmr synth`)", a.sequence.display());
+        let Some(seq) = pipeline
+            .input
+            .sequence()
+            .filter(|s| s.manifest.ground_truth)
+            .cloned()
+        else {
+            bail!(
+                "{}: ablate needs a sequence folder with ground truth (`synchmr synth`)",
+                a.sequence.display()
+            );
         };
         eprintln!("mode {} ...", mode.name());
-        let report = pipeline.run(None, Arc::new(|_: Event| {}), Arc::new(AtomicBool::new(false)))?;
-        let slam_seconds = report.stages.iter().find(|s| s.stage.name() == "slam").map_or(0.0, |s| s.seconds);
+        let report = pipeline.run(
+            None,
+            Arc::new(|_: Event| {}),
+            Arc::new(AtomicBool::new(false)),
+        )?;
+        let slam_seconds = report
+            .stages
+            .iter()
+            .find(|s| s.stage.name() == "slam")
+            .map_or(0.0, |s| s.seconds);
         let recon = Reconstruction::open(&a.out)?;
-        let est = recon.cameras()?.context("the slam stage wrote no cameras")?;
+        let est = recon
+            .cameras()?
+            .context("the slam stage wrote no cameras")?;
         let gt = seq.gt_cameras()?;
-        let r = compare_trajectories(&est, &gt, 0.01).map_err(|e| anyhow::anyhow!("{}: {e}", recon.cameras_path().display()))?;
+        let r = compare_trajectories(&est, &gt, 0.01)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", recon.cameras_path().display()))?;
         path_length = r.gt_path_length_m;
         let modes = a.out.join("modes");
-        std::fs::create_dir_all(&modes).with_context(|| format!("{}: cannot create", modes.display()))?;
-        std::fs::copy(recon.cameras_path(), modes.join(format!("{}.tum", mode.name()))).with_context(|| format!("{}: cannot write", modes.display()))?;
+        std::fs::create_dir_all(&modes)
+            .with_context(|| format!("{}: cannot create", modes.display()))?;
+        std::fs::copy(
+            recon.cameras_path(),
+            modes.join(format!("{}.tum", mode.name())),
+        )
+        .with_context(|| format!("{}: cannot write", modes.display()))?;
         let depth = keyframe_depth(&recon, &seq, r.scale)?;
-        let keyframes = report.stages.iter().find(|s| s.stage.name() == "slam").and_then(|s| s.summary.get("keyframes")).and_then(|v| v.as_u64()).unwrap_or(0);
+        let keyframes = report
+            .stages
+            .iter()
+            .find(|s| s.stage.name() == "slam")
+            .and_then(|s| s.summary.get("keyframes"))
+            .and_then(|v| v.as_u64())
+            .unwrap_or(0);
         rows.push(Row {
             mode: mode.name(),
             ate_sim3_mm: r.ate_sim3.stats.rmse * 1e3,
@@ -90,14 +122,30 @@ pub fn run(a: AblateArgs) -> anyhow::Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(ExitCode::SUCCESS);
     }
-    println!("{} (camera path {:.2} m)", a.sequence.display(), path_length);
-    println!("| mode | ATE-Sim(3) mm | % path | ATE-SE(3) mm | % path | scale err | δ1 | REL | RMSE m | keyframes | SLAM s |");
+    println!(
+        "{} (camera path {:.2} m)",
+        a.sequence.display(),
+        path_length
+    );
+    println!(
+        "| mode | ATE-Sim(3) mm | % path | ATE-SE(3) mm | % path | scale err | δ1 | REL | RMSE m | keyframes | SLAM s |"
+    );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let opt = |v: Option<f64>, p: usize| v.map_or("-".to_owned(), |v| format!("{v:.p$}"));
     for r in &rows {
         println!(
             "| {} | {:.1} | {:.2} | {:.1} | {:.2} | {:.3} | {} | {} | {} | {} | {:.1} |",
-            r.mode, r.ate_sim3_mm, r.ate_sim3_pct_of_path, r.ate_se3_mm, r.ate_se3_pct_of_path, r.scale_error, opt(r.depth_delta1, 3), opt(r.depth_rel, 3), opt(r.depth_rmse_m, 3), r.keyframes, r.slam_seconds
+            r.mode,
+            r.ate_sim3_mm,
+            r.ate_sim3_pct_of_path,
+            r.ate_se3_mm,
+            r.ate_se3_pct_of_path,
+            r.scale_error,
+            opt(r.depth_delta1, 3),
+            opt(r.depth_rel, 3),
+            opt(r.depth_rmse_m, 3),
+            r.keyframes,
+            r.slam_seconds
         );
     }
     println!("written to {}", a.out.join("ablation.json").display());
@@ -106,8 +154,15 @@ pub fn run(a: AblateArgs) -> anyhow::Result<ExitCode> {
 
 /// The keyframes' BA depth (scaled by the trajectory's Sim(3) scale) against the true depth of
 /// each grid cell (its median), static cells only.
-fn keyframe_depth(recon: &Reconstruction, seq: &synchmr::io::folders::Sequence, scale: f64) -> anyhow::Result<Option<synchmr::eval::metrics::DepthStats>> {
-    let kfs = synchmr::slam::read_keyframes(&recon.stage_dir("slam").join(synchmr::slam::KEYFRAMES_FILE), seq.frame_count())?;
+fn keyframe_depth(
+    recon: &Reconstruction,
+    seq: &synchmr::io::folders::Sequence,
+    scale: f64,
+) -> anyhow::Result<Option<synchmr::eval::metrics::DepthStats>> {
+    let kfs = synchmr::slam::read_keyframes(
+        &recon.stage_dir("slam").join(synchmr::slam::KEYFRAMES_FILE),
+        seq.frame_count(),
+    )?;
     let (inv, stride) = (&kfs.inv_depth, kfs.stride);
     let (gh, gw) = (inv.shape()[1], inv.shape()[2]);
     let mut acc = DepthAccumulator::default();
@@ -130,8 +185,16 @@ fn keyframe_depth(recon: &Reconstruction, seq: &synchmr::io::folders::Sequence, 
                 }
                 cell.sort_by(f32::total_cmp);
                 let d = inv[[k, gy, gx]];
-                truth.push(if person || cell.is_empty() { f32::NAN } else { cell[cell.len() / 2] });
-                pred.push(if d > 0.0 { (scale / d) as f32 } else { f32::NAN });
+                truth.push(if person || cell.is_empty() {
+                    f32::NAN
+                } else {
+                    cell[cell.len() / 2]
+                });
+                pred.push(if d > 0.0 {
+                    (scale / d) as f32
+                } else {
+                    f32::NAN
+                });
             }
         }
         let g = |v: Vec<f32>| synchmr::core::Grid::from_vec(gw as u32, gh as u32, v);

@@ -6,12 +6,14 @@ use std::process::ExitCode;
 
 use anyhow::bail;
 use synchmr::eval::metrics::compare_trajectories;
-use synchmr::eval::report::{add_trajectory, evaluate, evaluate_priors, Metrics};
-use synchmr::io::folders::{write_json, Reconstruction, Sequence};
+use synchmr::eval::report::{Metrics, add_trajectory, evaluate, evaluate_priors};
+use synchmr::io::folders::{Reconstruction, Sequence, write_json};
 use synchmr::io::tum::read_tum;
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Examples:\n  synchmr eval out/ --gt seq/            metrics of a reconstruction, written to out/metrics.json\n  synchmr eval --est-traj est.txt --gt-traj gt.txt [--json]\n  synchmr eval --priors seq/             how good a sequence's priors are (simulated or imported)\n\nKeys and definitions: docs/METRICS.md")]
+#[command(
+    after_help = "Examples:\n  synchmr eval out/ --gt seq/            metrics of a reconstruction, written to out/metrics.json\n  synchmr eval --est-traj est.txt --gt-traj gt.txt [--json]\n  synchmr eval --priors seq/             how good a sequence's priors are (simulated or imported)\n\nKeys and definitions: docs/METRICS.md"
+)]
 pub struct EvalArgs {
     /// Reconstruction folder to evaluate (needs --gt)
     pub result: Option<PathBuf>,
@@ -41,22 +43,32 @@ pub struct EvalArgs {
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let (metrics, out) = if let Some(seq) = &a.priors {
         let m = evaluate_priors(&Sequence::open(seq)?)?;
-        (m, Some(a.out.clone().unwrap_or_else(|| seq.join("metrics.json"))))
+        (
+            m,
+            Some(a.out.clone().unwrap_or_else(|| seq.join("metrics.json"))),
+        )
     } else if let (Some(est), Some(gt)) = (&a.est_traj, &a.gt_traj) {
         let e = read_tum(est)?;
         let g = read_tum(gt)?;
-        let r = compare_trajectories(&e, &g, a.max_diff).map_err(|why| anyhow::anyhow!("comparing {} with {}: {why}", est.display(), gt.display()))?;
+        let r = compare_trajectories(&e, &g, a.max_diff).map_err(|why| {
+            anyhow::anyhow!("comparing {} with {}: {why}", est.display(), gt.display())
+        })?;
         let mut m = Metrics::default();
         add_trajectory(&mut m, &r);
         (m, a.out.clone())
     } else {
         let (Some(result), Some(gt)) = (&a.result, &a.gt) else {
-            bail!("give a reconstruction folder and --gt SEQUENCE, or --est-traj EST.txt --gt-traj GT.txt (see `synchmr eval --help`)");
+            bail!(
+                "give a reconstruction folder and --gt SEQUENCE, or --est-traj EST.txt --gt-traj GT.txt (see `synchmr eval --help`)"
+            );
         };
         let recon = Reconstruction::open(result)?;
         let seq = Sequence::open(gt)?;
         let m = evaluate(&recon, &seq)?;
-        (m, Some(a.out.clone().unwrap_or_else(|| result.join("metrics.json"))))
+        (
+            m,
+            Some(a.out.clone().unwrap_or_else(|| result.join("metrics.json"))),
+        )
     };
     if let Some(path) = &out {
         write_json(path, &metrics)?;

@@ -5,12 +5,14 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::{bail, Context};
-use synchmr::export::{export, ExportOptions, Format, Scene, Up};
-use synchmr::io::folders::{Reconstruction, Sequence, RECONSTRUCTION_MANIFEST, SEQUENCE_MANIFEST};
+use anyhow::{Context, bail};
+use synchmr::export::{ExportOptions, Format, Scene, Up, export};
+use synchmr::io::folders::{RECONSTRUCTION_MANIFEST, Reconstruction, SEQUENCE_MANIFEST, Sequence};
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "INPUT is a reconstruction folder (`synchmr run --out`), or a sequence folder with ground truth (`synchmr synth`), whose truth is exported.\nglTF and USD are +Y up (the world is turned by --up); PLY, TUM and NPZ stay in the source's world frame. Details: docs/EXPORT.md.\n\nExamples:\n  synchmr export demo/orbit-out --out orbit.glb\n  synchmr export demo/orbit --format usda --frames 0:60 --tracks 0 --out truth.usda")]
+#[command(
+    after_help = "INPUT is a reconstruction folder (`synchmr run --out`), or a sequence folder with ground truth (`synchmr synth`), whose truth is exported.\nglTF and USD are +Y up (the world is turned by --up); PLY, TUM and NPZ stay in the source's world frame. Details: docs/EXPORT.md.\n\nExamples:\n  synchmr export demo/orbit-out --out orbit.glb\n  synchmr export demo/orbit --format usda --frames 0:60 --tracks 0 --out truth.usda"
+)]
 pub struct ExportArgs {
     /// Reconstruction or sequence folder
     pub input: PathBuf,
@@ -50,19 +52,42 @@ pub struct ExportArgs {
 }
 
 fn parse_frames(s: &str, n: usize) -> anyhow::Result<std::ops::Range<usize>> {
-    let Some((a, b)) = s.split_once(':') else { bail!("--frames {s:?} must look like START:END, e.g. 0:60") };
-    let a = if a.trim().is_empty() { 0 } else { a.trim().parse().with_context(|| format!("--frames {s:?}: bad START"))? };
-    let b = if b.trim().is_empty() { n } else { b.trim().parse().with_context(|| format!("--frames {s:?}: bad END"))? };
+    let Some((a, b)) = s.split_once(':') else {
+        bail!("--frames {s:?} must look like START:END, e.g. 0:60")
+    };
+    let a = if a.trim().is_empty() {
+        0
+    } else {
+        a.trim()
+            .parse()
+            .with_context(|| format!("--frames {s:?}: bad START"))?
+    };
+    let b = if b.trim().is_empty() {
+        n
+    } else {
+        b.trim()
+            .parse()
+            .with_context(|| format!("--frames {s:?}: bad END"))?
+    };
     Ok(a..b)
 }
 
 pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
     let format = match &a.format {
-        Some(f) => Format::parse(f).with_context(|| format!("unknown --format {f:?}: choose glb, gltf, usda, ply, tum or npz"))?,
-        None => Format::from_path(&a.out).with_context(|| format!("cannot tell the format from {}: give --format (glb, gltf, usda, ply, tum, npz)", a.out.display()))?,
+        Some(f) => Format::parse(f).with_context(|| {
+            format!("unknown --format {f:?}: choose glb, gltf, usda, ply, tum or npz")
+        })?,
+        None => Format::from_path(&a.out).with_context(|| {
+            format!(
+                "cannot tell the format from {}: give --format (glb, gltf, usda, ply, tum, npz)",
+                a.out.display()
+            )
+        })?,
     };
     let up = match &a.up {
-        Some(u) => Some(Up::parse(u).with_context(|| format!("unknown --up {u:?}: choose +y, -y or +z"))?),
+        Some(u) => {
+            Some(Up::parse(u).with_context(|| format!("unknown --up {u:?}: choose +y, -y or +z"))?)
+        }
         None => None,
     };
     if let Some(fps) = a.fps
@@ -71,9 +96,20 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
         bail!("--fps {fps} must be a positive number");
     }
     if !(a.voxel.is_finite() && a.voxel >= 0.0) {
-        bail!("--voxel {} must be 0 or a positive number of metres", a.voxel);
+        bail!(
+            "--voxel {} must be 0 or a positive number of metres",
+            a.voxel
+        );
     }
-    let mut opts = ExportOptions { tracks: a.tracks.clone(), max_points: a.max_points, cloud_frames: a.cloud_frames, fps: a.fps, frusta_every: a.frusta, up, ..Default::default() };
+    let mut opts = ExportOptions {
+        tracks: a.tracks.clone(),
+        max_points: a.max_points,
+        cloud_frames: a.cloud_frames,
+        fps: a.fps,
+        frusta_every: a.frusta,
+        up,
+        ..Default::default()
+    };
     opts.fuse.voxel_m = a.voxel;
     opts.fuse.pixel_stride = a.pixel_stride.max(1);
 
@@ -91,7 +127,10 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
         }
         Scene::from_reconstruction(&recon, &opts)?
     } else {
-        bail!("{}: neither a reconstruction folder ({RECONSTRUCTION_MANIFEST}) nor a sequence folder ({SEQUENCE_MANIFEST})", a.input.display());
+        bail!(
+            "{}: neither a reconstruction folder ({RECONSTRUCTION_MANIFEST}) nor a sequence folder ({SEQUENCE_MANIFEST})",
+            a.input.display()
+        );
     };
     let gathered = started.elapsed().as_secs_f64();
     eprintln!("exporting {}", scene.description);
@@ -112,7 +151,10 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
         total - gathered
     );
     if summary.max_shape_deviation_m > 1e-3 {
-        eprintln!("note: a track's shape varies over its frames; the export uses each track's mean shape (vertices differ by up to {:.1} mm)", summary.max_shape_deviation_m * 1e3);
+        eprintln!(
+            "note: a track's shape varies over its frames; the export uses each track's mean shape (vertices differ by up to {:.1} mm)",
+            summary.max_shape_deviation_m * 1e3
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

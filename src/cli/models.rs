@@ -6,11 +6,13 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use synchmr::onnx;
-use synchmr::pipeline::models::backends;
 use synchmr::pipeline::Config;
+use synchmr::pipeline::models::backends;
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Exit status 1 when a selected model or the runtime it needs does not load.\nContracts in full: docs/MODELS.md.\n\nExample:\n  synchmr models --set refine.backend=onnx --set refine.onnx_model=denoiser.onnx")]
+#[command(
+    after_help = "Exit status 1 when a selected model or the runtime it needs does not load.\nContracts in full: docs/MODELS.md.\n\nExample:\n  synchmr models --set refine.backend=onnx --set refine.onnx_model=denoiser.onnx"
+)]
 pub struct ModelsArgs {
     /// TOML file with parameters (docs/CONFIG.md), as for `synchmr run`
     #[arg(long, value_name = "FILE")]
@@ -26,7 +28,10 @@ pub struct ModelsArgs {
 pub fn run(a: ModelsArgs) -> anyhow::Result<ExitCode> {
     let mut docs = Vec::new();
     if let Some(p) = &a.config {
-        docs.push((p.display().to_string(), std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?));
+        docs.push((
+            p.display().to_string(),
+            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
+        ));
     }
     let sets = synchmr::pipeline::config::sets_with_models(a.models.as_deref(), &a.sets)?;
     let config = Config::from_sources(&docs, &sets)?;
@@ -69,6 +74,12 @@ pub fn run(a: ModelsArgs) -> anyhow::Result<ExitCode> {
         }
         println!();
     }
-    println!("Without any file: the people stage runs the shipped models above, the bodies are the body model fitted to their landmarks (bodies.backend = \"landmark-fit\"), and without depth.model the SLAM is monocular, scaled by the people (docs/MODELS.md).");
-    Ok(if ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+    println!(
+        "Without any file: the people stage runs the shipped models above, the bodies are the body model fitted to their landmarks (bodies.backend = \"landmark-fit\"), and without depth.model the SLAM is monocular, scaled by the people (docs/MODELS.md)."
+    );
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }

@@ -10,11 +10,13 @@ use std::sync::{Arc, Mutex};
 use anyhow::Context;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use synchmr::eval::report::evaluate;
-use synchmr::io::folders::{write_json, Reconstruction};
+use synchmr::io::folders::{Reconstruction, write_json};
 use synchmr::pipeline::{Config, Event, Pipeline, StageId};
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Stages of this build: decode, depth, people, bodies (priors from the input, or computed from the frames: --priors models, the default for a video or images), calibrate, slam, scene, place, refine.\nParameters and their defaults: docs/CONFIG.md.\n\nExamples:\n  synchmr run video.mp4 --out out/                         # people, bodies and a monocular SLAM from the pixels\n  synchmr run video.mp4 --out out/ --models models.toml    # with a depth network: calibrated depth (docs/MODELS.md)\n  synchmr run seq/ --out out/\n  synchmr run seq/ --out out/ --set calibrate.lambda=3      # re-runs calibrate and the stages after it\n  synchmr run seq/ --out out/ --set slam.mode=rgb-mask      # monocular SLAM, scale from the people\n  synchmr run seq/ --out out/ --from calibrate               # force calibrate and what follows")]
+#[command(
+    after_help = "Stages of this build: decode, depth, people, bodies (priors from the input, or computed from the frames: --priors models, the default for a video or images), calibrate, slam, scene, place, refine.\nParameters and their defaults: docs/CONFIG.md.\n\nExamples:\n  synchmr run video.mp4 --out out/                         # people, bodies and a monocular SLAM from the pixels\n  synchmr run video.mp4 --out out/ --models models.toml    # with a depth network: calibrated depth (docs/MODELS.md)\n  synchmr run seq/ --out out/\n  synchmr run seq/ --out out/ --set calibrate.lambda=3      # re-runs calibrate and the stages after it\n  synchmr run seq/ --out out/ --set slam.mode=rgb-mask      # monocular SLAM, scale from the people\n  synchmr run seq/ --out out/ --from calibrate               # force calibrate and what follows"
+)]
 pub struct RunArgs {
     /// A video, a folder of images, or a sequence folder
     pub input: PathBuf,
@@ -44,7 +46,10 @@ pub struct RunArgs {
 pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     let mut docs = Vec::new();
     if let Some(p) = &a.config {
-        docs.push((p.display().to_string(), std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?));
+        docs.push((
+            p.display().to_string(),
+            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
+        ));
     }
     let mut sets = synchmr::pipeline::config::sets_with_models(a.models.as_deref(), &a.sets)?;
     if let Some(p) = &a.priors {
@@ -52,13 +57,20 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     }
     let config = Config::from_sources(&docs, &sets)?;
     let from = match &a.from {
-        Some(f) => Some(StageId::parse(f).with_context(|| format!("--from {f:?}: no such stage in this build (stages: {})", StageId::ALL.map(|s| s.name()).join(", ")))?),
+        Some(f) => Some(StageId::parse(f).with_context(|| {
+            format!(
+                "--from {f:?}: no such stage in this build (stages: {})",
+                StageId::ALL.map(|s| s.name()).join(", ")
+            )
+        })?),
         None => None,
     };
     let pipeline = Pipeline::new(&a.input, &a.out, config)?;
 
     let multi = MultiProgress::new();
-    let style = ProgressStyle::with_template("{prefix:>10} [{bar:30}] {percent:>3}% {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> ");
+    let style = ProgressStyle::with_template("{prefix:>10} [{bar:30}] {percent:>3}% {msg}")
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> ");
     let bars: Arc<Mutex<Vec<(StageId, ProgressBar)>>> = Arc::default();
     let (m2, b2) = (multi.clone(), bars.clone());
     let events = Arc::new(move |e: Event| {
@@ -75,25 +87,45 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         };
         match e {
             Event::Started { stage } => bar_of(&mut bars, stage).set_message("running"),
-            Event::Progress { stage, fraction, message } => {
+            Event::Progress {
+                stage,
+                fraction,
+                message,
+            } => {
                 let b = bar_of(&mut bars, stage);
                 b.set_position((fraction * 1000.0) as u64);
                 b.set_message(message);
             }
-            Event::Finished { stage, seconds, cached } => {
+            Event::Finished {
+                stage,
+                seconds,
+                cached,
+            } => {
                 let b = bar_of(&mut bars, stage);
                 b.set_position(1000);
-                b.finish_with_message(if cached { "cached".to_owned() } else { format!("{seconds:.2} s") });
+                b.finish_with_message(if cached {
+                    "cached".to_owned()
+                } else {
+                    format!("{seconds:.2} s")
+                });
             }
-            Event::Failed { stage, error } => bar_of(&mut bars, stage).abandon_with_message(format!("failed: {error}")),
-            Event::Cancelled { stage } => bar_of(&mut bars, stage).abandon_with_message("cancelled"),
+            Event::Failed { stage, error } => {
+                bar_of(&mut bars, stage).abandon_with_message(format!("failed: {error}"))
+            }
+            Event::Cancelled { stage } => {
+                bar_of(&mut bars, stage).abandon_with_message("cancelled")
+            }
         }
     });
     let report = pipeline.run(from, events, Arc::new(AtomicBool::new(false)))?;
     drop(multi);
 
     let mut metrics = None;
-    if let Some(seq) = pipeline.input.sequence().filter(|s| s.manifest.ground_truth) {
+    if let Some(seq) = pipeline
+        .input
+        .sequence()
+        .filter(|s| s.manifest.ground_truth)
+    {
         let recon = Reconstruction::open(&a.out)?;
         // The reconstruction stands without its metrics: an undefined one (a camera that never
         // moves has no Sim(3) alignment) is reported, not a failed run.
@@ -107,21 +139,48 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam) {
         if slam.summary["metric"] == false && slam.summary["scale_from_people"].is_null() {
-            eprintln!("note: the camera path and the scene are up to scale: no depth measurement, and the people's motion gave no scale (docs/SLAM.md)");
+            eprintln!(
+                "note: the camera path and the scene are up to scale: no depth measurement, and the people's motion gave no scale (docs/SLAM.md)"
+            );
         }
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "report": report, "metrics": metrics }))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "report": report, "metrics": metrics })
+            )?
+        );
         return Ok(ExitCode::SUCCESS);
     }
-    println!("{:<10} {:>7} {:>9} {:>10}  summary", "stage", "ran", "seconds", "frames/s");
+    println!(
+        "{:<10} {:>7} {:>9} {:>10}  summary",
+        "stage", "ran", "seconds", "frames/s"
+    );
     for s in &report.stages {
         let fps = s.frames_per_s.map_or("-".to_owned(), |f| format!("{f:.1}"));
-        println!("{:<10} {:>7} {:>9.2} {:>10}  {}", s.stage.name(), if s.ran { "yes" } else { "cached" }, s.seconds, fps, s.summary);
+        println!(
+            "{:<10} {:>7} {:>9.2} {:>10}  {}",
+            s.stage.name(),
+            if s.ran { "yes" } else { "cached" },
+            s.seconds,
+            fps,
+            s.summary
+        );
     }
-    println!("total {:.2} s, peak memory {}, priors: {}", report.seconds, report.peak_rss_mb.map_or("n/a".into(), |m| format!("{m:.0} MiB")), report.priors);
+    println!(
+        "total {:.2} s, peak memory {}, priors: {}",
+        report.seconds,
+        report
+            .peak_rss_mb
+            .map_or("n/a".into(), |m| format!("{m:.0} MiB")),
+        report.priors
+    );
     if let Some(m) = metrics {
-        println!("\nagainst the ground truth (written to {}):", a.out.join("metrics.json").display());
+        println!(
+            "\nagainst the ground truth (written to {}):",
+            a.out.join("metrics.json").display()
+        );
         print!("{}", m.table());
     }
     Ok(ExitCode::SUCCESS)

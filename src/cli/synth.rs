@@ -3,12 +3,14 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{bail, Context};
+use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use synchmr::synth::{generate, Scenario, SimPriorsConfig, SynthOptions};
+use synchmr::synth::{Scenario, SimPriorsConfig, SynthOptions, generate};
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Scenarios: orbit (handheld motion), pan (rotation-dominant: depth ambiguity), selfie (a person filling the frame, moving with the camera: dynamic ambiguity), crowd (3+ people crossing), long (600 frames).\nThe simulated priors' knobs and defaults: docs/SYNTH.md.\n\nExample:\n  synchmr synth --scenario orbit --seed 1 --out demo/orbit")]
+#[command(
+    after_help = "Scenarios: orbit (handheld motion), pan (rotation-dominant: depth ambiguity), selfie (a person filling the frame, moving with the camera: dynamic ambiguity), crowd (3+ people crossing), long (600 frames).\nThe simulated priors' knobs and defaults: docs/SYNTH.md.\n\nExample:\n  synchmr synth --scenario orbit --seed 1 --out demo/orbit"
+)]
 pub struct SynthArgs {
     /// orbit, pan, selfie, crowd or long
     #[arg(long, default_value = "orbit")]
@@ -40,13 +42,25 @@ pub struct SynthArgs {
 }
 
 fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
-    let Some((w, h)) = s.split_once(['x', 'X']) else { bail!("--size {s:?} must look like 512x384") };
-    Ok((w.trim().parse().with_context(|| format!("--size {s:?}: bad width"))?, h.trim().parse().with_context(|| format!("--size {s:?}: bad height"))?))
+    let Some((w, h)) = s.split_once(['x', 'X']) else {
+        bail!("--size {s:?} must look like 512x384")
+    };
+    Ok((
+        w.trim()
+            .parse()
+            .with_context(|| format!("--size {s:?}: bad width"))?,
+        h.trim()
+            .parse()
+            .with_context(|| format!("--size {s:?}: bad height"))?,
+    ))
 }
 
 pub fn run(a: SynthArgs) -> anyhow::Result<ExitCode> {
     let Some(scenario) = Scenario::parse(&a.scenario) else {
-        bail!("unknown scenario {:?}: choose one of orbit, pan, selfie, crowd, long", a.scenario);
+        bail!(
+            "unknown scenario {:?}: choose one of orbit, pan, selfie, crowd, long",
+            a.scenario
+        );
     };
     let mut o = SynthOptions::new(scenario, a.seed);
     (o.width, o.height) = parse_size(&a.size)?;
@@ -56,11 +70,17 @@ pub fn run(a: SynthArgs) -> anyhow::Result<ExitCode> {
     if a.exact_priors {
         o.priors = SimPriorsConfig::exact();
     } else if let Some(p) = &a.priors_config {
-        let text = std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?;
-        o.priors = serde_json::from_str(&text).with_context(|| format!("{}: not a valid priors config", p.display()))?;
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?;
+        o.priors = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a valid priors config", p.display()))?;
     }
     let bar = ProgressBar::new(o.frames as u64);
-    bar.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} frames {per_sec} eta {eta}").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} frames {per_sec} eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
     bar.set_prefix(format!("synth {}", scenario.name()));
     let summary = generate(o, &a.out, &|done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();

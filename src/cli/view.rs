@@ -8,7 +8,9 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 #[derive(clap::Args, Debug, Default)]
-#[command(after_help = "Examples:\n  synchmr                                   # the start screen: open a video, a folder, a reconstruction, or run the demo\n  synchmr view seq/ --out out/ --run        # open a sequence and run the pipeline\n  synchmr view out/                         # open a reconstruction folder (its input and parameters come with it)\n  xvfb-run -s '-screen 0 1600x1000x24' synchmr view out/ --screenshot shot.png\n\nViewport: drag (left or middle) orbits, shift+drag or right drag pans, wheel zooms, F or double-click focuses the selected track.\nTimeline: space plays/pauses, ← → step, Home/End jump.")]
+#[command(
+    after_help = "Examples:\n  synchmr                                   # the start screen: open a video, a folder, a reconstruction, or run the demo\n  synchmr view seq/ --out out/ --run        # open a sequence and run the pipeline\n  synchmr view out/                         # open a reconstruction folder (its input and parameters come with it)\n  xvfb-run -s '-screen 0 1600x1000x24' synchmr view out/ --screenshot shot.png\n\nViewport: drag (left or middle) orbits, shift+drag or right drag pans, wheel zooms, F or double-click focuses the selected track.\nTimeline: space plays/pauses, ← → step, Home/End jump."
+)]
 pub struct ViewArgs {
     /// A video, an image folder, a sequence folder, or a reconstruction folder
     pub input: Option<PathBuf>,
@@ -30,7 +32,15 @@ pub fn run(a: ViewArgs) -> anyhow::Result<ExitCode> {
     if let Some(i) = &a.input {
         anyhow::ensure!(i.exists(), "{}: no such file or folder", i.display());
     }
-    let options = synchmr::app::AppOptions { input: a.input, out: a.out, run: a.run, screenshot: a.screenshot, frame: a.frame };
-    synchmr::app::run_native(options).map_err(anyhow::Error::msg).context("the desktop app")?;
+    let options = synchmr::app::AppOptions {
+        input: a.input,
+        out: a.out,
+        run: a.run,
+        screenshot: a.screenshot,
+        frame: a.frame,
+    };
+    synchmr::app::run_native(options)
+        .map_err(anyhow::Error::msg)
+        .context("the desktop app")?;
     Ok(ExitCode::SUCCESS)
 }

@@ -21,7 +21,14 @@ impl Intrinsics {
     /// The paper's default camera for an image of `width` × `height`: f = (W + H) / 2.
     pub fn default_for(width: u32, height: u32) -> Self {
         let f = (width as f64 + height as f64) / 2.0;
-        Self { width, height, fx: f, fy: f, cx: width as f64 / 2.0, cy: height as f64 / 2.0 }
+        Self {
+            width,
+            height,
+            fx: f,
+            fy: f,
+            cx: width as f64 / 2.0,
+            cy: height as f64 / 2.0,
+        }
     }
 
     /// Π: camera-frame point to pixel. `None` behind (or on) the image plane.
@@ -37,14 +44,25 @@ impl Intrinsics {
 
     /// Π⁻¹: pixel and depth (z, metres) to a camera-frame point.
     pub fn unproject(&self, pixel: DVec2, depth_m: f64) -> DVec3 {
-        DVec3::new((pixel.x - self.cx) / self.fx * depth_m, (pixel.y - self.cy) / self.fy * depth_m, depth_m)
+        DVec3::new(
+            (pixel.x - self.cx) / self.fx * depth_m,
+            (pixel.y - self.cy) / self.fy * depth_m,
+            depth_m,
+        )
     }
 
     /// Intrinsics of the same camera at another resolution (both axes scaled independently).
     pub fn scaled_to(&self, width: u32, height: u32) -> Self {
         let sx = width as f64 / self.width as f64;
         let sy = height as f64 / self.height as f64;
-        Self { width, height, fx: self.fx * sx, fy: self.fy * sy, cx: self.cx * sx, cy: self.cy * sy }
+        Self {
+            width,
+            height,
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: self.cx * sx,
+            cy: self.cy * sy,
+        }
     }
 
     /// Vertical field of view in radians (glTF and USD cameras want it).
@@ -55,13 +73,19 @@ impl Intrinsics {
     /// The centre of the image in pixel coordinates: ((W − 1)/2, (H − 1)/2), since (0, 0) is the
     /// centre of the top-left pixel. The default (cx, cy) = (W/2, H/2) is half a pixel off it.
     pub fn image_centre(&self) -> (f64, f64) {
-        ((self.width as f64 - 1.0) / 2.0, (self.height as f64 - 1.0) / 2.0)
+        (
+            (self.width as f64 - 1.0) / 2.0,
+            (self.height as f64 - 1.0) / 2.0,
+        )
     }
 
     /// Checks the values a file could get wrong; returns what is wrong.
     pub fn validate(&self) -> Result<(), String> {
         if self.width == 0 || self.height == 0 {
-            return Err(format!("image size {}x{} is empty", self.width, self.height));
+            return Err(format!(
+                "image size {}x{} is empty",
+                self.width, self.height
+            ));
         }
         for (name, v) in [("fx", self.fx), ("fy", self.fy)] {
             if !v.is_finite() || v <= 0.0 {
@@ -89,7 +113,14 @@ mod tests {
 
     #[test]
     fn project_inverts_unproject() {
-        let k = Intrinsics { width: 640, height: 480, fx: 500.0, fy: 510.0, cx: 321.5, cy: 239.0 };
+        let k = Intrinsics {
+            width: 640,
+            height: 480,
+            fx: 500.0,
+            fy: 510.0,
+            cx: 321.5,
+            cy: 239.0,
+        };
         let p = k.unproject(DVec2::new(100.25, 400.5), 3.7);
         let back = k.project(p).unwrap();
         assert!((back - DVec2::new(100.25, 400.5)).length() < 1e-12);

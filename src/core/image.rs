@@ -12,12 +12,20 @@ pub struct Grid<T> {
 
 impl<T: Clone> Grid<T> {
     pub fn new(width: u32, height: u32, fill: T) -> Self {
-        Self { width, height, data: vec![fill; width as usize * height as usize] }
+        Self {
+            width,
+            height,
+            data: vec![fill; width as usize * height as usize],
+        }
     }
 
     /// Wraps existing data; `None` when the length does not match the size.
     pub fn from_vec(width: u32, height: u32, data: Vec<T>) -> Option<Self> {
-        (data.len() == width as usize * height as usize).then_some(Self { width, height, data })
+        (data.len() == width as usize * height as usize).then_some(Self {
+            width,
+            height,
+            data,
+        })
     }
 
     #[inline]
@@ -49,17 +57,27 @@ impl<T: Clone> Grid<T> {
         }
         let mut data = Vec::with_capacity(w as usize * h as usize);
         for y in 0..h {
-            let sy = (((y as f64 + 0.5) * self.height as f64 / h as f64) as u32).min(self.height - 1);
+            let sy =
+                (((y as f64 + 0.5) * self.height as f64 / h as f64) as u32).min(self.height - 1);
             for x in 0..w {
-                let sx = (((x as f64 + 0.5) * self.width as f64 / w as f64) as u32).min(self.width - 1);
+                let sx =
+                    (((x as f64 + 0.5) * self.width as f64 / w as f64) as u32).min(self.width - 1);
                 data.push(self.data[self.index(sx, sy)].clone());
             }
         }
-        Grid { width: w, height: h, data }
+        Grid {
+            width: w,
+            height: h,
+            data,
+        }
     }
 
     pub fn map<U>(&self, f: impl Fn(&T) -> U) -> Grid<U> {
-        Grid { width: self.width, height: self.height, data: self.data.iter().map(f).collect() }
+        Grid {
+            width: self.width,
+            height: self.height,
+            data: self.data.iter().map(f).collect(),
+        }
     }
 }
 
@@ -89,7 +107,11 @@ impl Grid<f32> {
                 data.push(top * (1.0 - fy) + bottom * fy);
             }
         }
-        Grid { width: w, height: h, data }
+        Grid {
+            width: w,
+            height: h,
+            data,
+        }
     }
 }
 /// A binary mask.
@@ -136,7 +158,11 @@ pub fn mask_iou(a: &Mask, b: &Mask) -> f64 {
         inter += (x && y) as usize;
         union += (x || y) as usize;
     }
-    if union == 0 { 1.0 } else { inter as f64 / union as f64 }
+    if union == 0 {
+        1.0
+    } else {
+        inter as f64 / union as f64
+    }
 }
 
 #[cfg(test)]

@@ -20,5 +20,9 @@ pub use transform::{Se3, Sim3};
 /// synchmr's cache folder: `$SYNCHMR_CACHE`, else `~/.cache/synchmr` (the ONNX Runtime that
 /// `tools/setup.sh` installs, the app's demo).
 pub fn cache_dir() -> Option<std::path::PathBuf> {
-    std::env::var_os("SYNCHMR_CACHE").map(std::path::PathBuf::from).or_else(|| std::env::var_os("HOME").map(|h| std::path::PathBuf::from(h).join(".cache/synchmr")))
+    std::env::var_os("SYNCHMR_CACHE")
+        .map(std::path::PathBuf::from)
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| std::path::PathBuf::from(h).join(".cache/synchmr"))
+        })
 }

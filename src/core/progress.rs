@@ -3,8 +3,8 @@
 //! and the GUI, and sets the cancel flag, which makes `check` return `Cancelled` so the stage
 //! stops within one unit of work (a frame, an iteration) and nothing half-done is kept.
 
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The stage was cancelled by the user.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -23,12 +23,18 @@ pub struct Progress {
 impl Progress {
     /// Reports nowhere and is never cancelled.
     pub fn none() -> Self {
-        Self { sink: None, cancel: Arc::new(AtomicBool::new(false)) }
+        Self {
+            sink: None,
+            cancel: Arc::new(AtomicBool::new(false)),
+        }
     }
 
     /// Reports `(fraction in [0, 1], message)` to `sink`; cancelled when `cancel` is set.
     pub fn new(sink: impl Fn(f64, &str) + Send + Sync + 'static, cancel: Arc<AtomicBool>) -> Self {
-        Self { sink: Some(Arc::new(sink)), cancel }
+        Self {
+            sink: Some(Arc::new(sink)),
+            cancel,
+        }
     }
 
     pub fn step(&self, fraction: f64, message: &str) {
@@ -43,6 +49,10 @@ impl Progress {
 
     /// `Err(Cancelled)` once cancellation was requested.
     pub fn check(&self) -> Result<(), Cancelled> {
-        if self.is_cancelled() { Err(Cancelled) } else { Ok(()) }
+        if self.is_cancelled() {
+            Err(Cancelled)
+        } else {
+            Ok(())
+        }
     }
 }

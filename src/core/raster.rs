@@ -36,7 +36,12 @@ pub struct Fragment {
 }
 
 impl Fragment {
-    pub const EMPTY: Self = Self { depth: f32::INFINITY, object: NO_OBJECT, triangle: u32::MAX, bary: [0.0; 2] };
+    pub const EMPTY: Self = Self {
+        depth: f32::INFINITY,
+        object: NO_OBJECT,
+        triangle: u32::MAX,
+        bary: [0.0; 2],
+    };
 }
 
 /// A depth/id buffer that several meshes can be drawn into.
@@ -74,7 +79,12 @@ const MAX_PIXELS: f32 = 1.0e6;
 
 impl Raster {
     pub fn new(intrinsics: Intrinsics) -> Self {
-        Self { intrinsics, near_m: 0.05, cull_positive_area: None, fragments: Grid::new(intrinsics.width, intrinsics.height, Fragment::EMPTY) }
+        Self {
+            intrinsics,
+            near_m: 0.05,
+            cull_positive_area: None,
+            fragments: Grid::new(intrinsics.width, intrinsics.height, Fragment::EMPTY),
+        }
     }
 
     pub fn clear(&mut self) {
@@ -119,24 +129,38 @@ impl Raster {
         let bands = (self.fragments.height as usize).div_ceil(BAND_ROWS);
         let mut bins: Vec<Vec<u32>> = vec![Vec::new(); bands];
         for (i, s) in setups.iter().enumerate() {
-            let (b0, b1) = (s.min_y.max(0) as usize / BAND_ROWS, (s.max_y.max(0) as usize / BAND_ROWS).min(bands - 1));
+            let (b0, b1) = (
+                s.min_y.max(0) as usize / BAND_ROWS,
+                (s.max_y.max(0) as usize / BAND_ROWS).min(bands - 1),
+            );
             for bin in &mut bins[b0..=b1] {
                 bin.push(i as u32);
             }
         }
-        self.fragments.data.par_chunks_mut(BAND_ROWS * width).zip(bins.par_iter()).enumerate().for_each(|(band, (rows, bin))| {
-            let y0 = (band * BAND_ROWS) as i32;
-            let y1 = y0 + (rows.len() / width) as i32 - 1;
-            for &i in bin {
-                let s = &setups[i as usize];
-                scan(s, rows, width, y0.max(s.min_y), y1.min(s.max_y), object);
-            }
-        });
+        self.fragments
+            .data
+            .par_chunks_mut(BAND_ROWS * width)
+            .zip(bins.par_iter())
+            .enumerate()
+            .for_each(|(band, (rows, bin))| {
+                let y0 = (band * BAND_ROWS) as i32;
+                let y1 = y0 + (rows.len() / width) as i32 - 1;
+                for &i in bin {
+                    let s = &setups[i as usize];
+                    scan(s, rows, width, y0.max(s.min_y), y1.min(s.max_y), object);
+                }
+            });
     }
 
     /// z(V): the rendered depth of `object` (NaN elsewhere).
     pub fn depth_of(&self, object: u32) -> DepthMap {
-        self.fragments.map(|f| if f.object == object { f.depth } else { f32::NAN })
+        self.fragments.map(|f| {
+            if f.object == object {
+                f.depth
+            } else {
+                f32::NAN
+            }
+        })
     }
 
     /// ρ(V): the pixels where `object` is the nearest surface.
@@ -146,7 +170,13 @@ impl Raster {
 
     /// The nearest depth of any object (NaN where empty).
     pub fn depth(&self) -> DepthMap {
-        self.fragments.map(|f| if f.object == NO_OBJECT { f32::NAN } else { f.depth })
+        self.fragments.map(|f| {
+            if f.object == NO_OBJECT {
+                f32::NAN
+            } else {
+                f.depth
+            }
+        })
     }
 }
 
@@ -178,11 +208,23 @@ fn clip_and_setup(k: &Intrinsics, near: f32, v: [Vec3; 3], triangle: u32, out: &
         }
     }
     for i in 1..n.saturating_sub(1) {
-        push_setup(k, [poly[0].0, poly[i].0, poly[i + 1].0], [poly[0].1, poly[i].1, poly[i + 1].1], triangle, out);
+        push_setup(
+            k,
+            [poly[0].0, poly[i].0, poly[i + 1].0],
+            [poly[0].1, poly[i].1, poly[i + 1].1],
+            triangle,
+            out,
+        );
     }
 }
 
-fn push_setup(k: &Intrinsics, v: [Vec3; 3], orig_bary: [Vec3; 3], triangle: u32, out: &mut Vec<Setup>) {
+fn push_setup(
+    k: &Intrinsics,
+    v: [Vec3; 3],
+    orig_bary: [Vec3; 3],
+    triangle: u32,
+    out: &mut Vec<Setup>,
+) {
     let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
     let pf = v.map(|q| Vec2::new(fx * q.x / q.z + cx, fy * q.y / q.z + cy));
     if pf.iter().any(|p| !p.is_finite()) {
@@ -224,16 +266,30 @@ fn edge(a: [i64; 2], b: [i64; 2], p: [i64; 2]) -> i64 {
 /// edge or a left edge of the triangle as seen with positive area.
 #[inline]
 fn owns_edge(a: [i64; 2], b: [i64; 2], positive: bool) -> bool {
-    let (dx, dy) = if positive { (b[0] - a[0], b[1] - a[1]) } else { (a[0] - b[0], a[1] - b[1]) };
+    let (dx, dy) = if positive {
+        (b[0] - a[0], b[1] - a[1])
+    } else {
+        (a[0] - b[0], a[1] - b[1])
+    };
     (dy == 0 && dx < 0) || dy > 0
 }
 
 fn scan(s: &Setup, rows: &mut [Fragment], width: usize, y_start: i32, y_end: i32, object: u32) {
     let positive = s.area > 0;
     let inv_area = 1.0 / s.area as f64;
-    let owns = [owns_edge(s.p[1], s.p[2], positive), owns_edge(s.p[2], s.p[0], positive), owns_edge(s.p[0], s.p[1], positive)];
+    let owns = [
+        owns_edge(s.p[1], s.p[2], positive),
+        owns_edge(s.p[2], s.p[0], positive),
+        owns_edge(s.p[0], s.p[1], positive),
+    ];
     // Inside when every edge function has the triangle's sign, or is zero on an owned edge.
-    let inside = |e: i64, own: bool| if positive { e > 0 || (e == 0 && own) } else { e < 0 || (e == 0 && own) };
+    let inside = |e: i64, own: bool| {
+        if positive {
+            e > 0 || (e == 0 && own)
+        } else {
+            e < 0 || (e == 0 && own)
+        }
+    };
     let band_y0 = (y_start - (y_start % BAND_ROWS as i32)) as usize;
     let step = SUBPIXEL as i64;
     // Edge functions are linear in x along a row: e_k(x) = a_k x + b_k(y). Their common positive
@@ -247,7 +303,8 @@ fn scan(s: &Setup, rows: &mut [Fragment], width: usize, y_start: i32, y_end: i32
         for (a, b) in edges {
             // e(x) = (b.x − a.x)(qy − a.y) − (b.y − a.y)(x·step − a.x), times the triangle's sign.
             let slope = -sign * (b[1] - a[1]) as f64 * step as f64;
-            let at0 = sign * ((b[0] - a[0]) as f64 * (qy - a[1] as f64) + (b[1] - a[1]) as f64 * a[0] as f64);
+            let at0 = sign
+                * ((b[0] - a[0]) as f64 * (qy - a[1] as f64) + (b[1] - a[1]) as f64 * a[0] as f64);
             if slope.abs() < 1e-9 {
                 if at0 < 0.0 {
                     hi = lo - 1.0;
@@ -272,7 +329,11 @@ fn scan(s: &Setup, rows: &mut [Fragment], width: usize, y_start: i32, y_end: i32
             if !(inside(e0, owns[0]) && inside(e1, owns[1]) && inside(e2, owns[2])) {
                 continue;
             }
-            let (w0, w1, w2) = ((e0 as f64 * inv_area) as f32, (e1 as f64 * inv_area) as f32, (e2 as f64 * inv_area) as f32);
+            let (w0, w1, w2) = (
+                (e0 as f64 * inv_area) as f32,
+                (e1 as f64 * inv_area) as f32,
+                (e2 as f64 * inv_area) as f32,
+            );
             let inv_z = w0 * s.inv_z[0] + w1 * s.inv_z[1] + w2 * s.inv_z[2];
             let z = 1.0 / inv_z;
             let f = &mut rows[row + x as usize];
@@ -282,7 +343,12 @@ fn scan(s: &Setup, rows: &mut [Fragment], width: usize, y_start: i32, y_end: i32
                 let c1 = w1 * s.inv_z[1] * z;
                 let c2 = w2 * s.inv_z[2] * z;
                 let b = s.orig_bary[0] * c0 + s.orig_bary[1] * c1 + s.orig_bary[2] * c2;
-                *f = Fragment { depth: z, object, triangle: s.triangle, bary: [b.y, b.z] };
+                *f = Fragment {
+                    depth: z,
+                    object,
+                    triangle: s.triangle,
+                    bary: [b.y, b.z],
+                };
             }
         }
     }
@@ -323,7 +389,12 @@ mod tests {
     fn slanted_plane_depth_is_perspective_correct() {
         // Plane z = 2 + 0.5 x: the depth at each pixel is exact, not linear in screen space.
         let k = camera();
-        let v = vec![DVec3::new(-1.0, -1.0, 1.5), DVec3::new(1.0, -1.0, 2.5), DVec3::new(1.0, 1.0, 2.5), DVec3::new(-1.0, 1.0, 1.5)];
+        let v = vec![
+            DVec3::new(-1.0, -1.0, 1.5),
+            DVec3::new(1.0, -1.0, 2.5),
+            DVec3::new(1.0, 1.0, 2.5),
+            DVec3::new(-1.0, 1.0, 1.5),
+        ];
         let mut r = Raster::new(k);
         r.draw(&v, &[[0, 1, 2], [0, 2, 3]], 0);
         let mut checked = 0;
@@ -334,7 +405,11 @@ mod tests {
                     // Ray (a, b, 1) meets z = 2 + 0.5 a z at z = 2 / (1 − 0.5 a).
                     let a = (x as f64 - k.cx) / k.fx;
                     let expected = 2.0 / (1.0 - 0.5 * a);
-                    assert!((f.depth as f64 - expected).abs() < 1e-4, "{x},{y}: {} vs {expected}", f.depth);
+                    assert!(
+                        (f.depth as f64 - expected).abs() < 1e-4,
+                        "{x},{y}: {} vs {expected}",
+                        f.depth
+                    );
                     checked += 1;
                 }
             }
@@ -353,7 +428,12 @@ mod tests {
         assert_eq!(centre.object, 2);
         assert!(r.mask_of(1).data.iter().any(|m| *m));
         // A floor that starts behind the camera and runs forward still covers the bottom rows.
-        let floor = vec![DVec3::new(-5.0, 1.0, -2.0), DVec3::new(5.0, 1.0, -2.0), DVec3::new(5.0, 1.0, 10.0), DVec3::new(-5.0, 1.0, 10.0)];
+        let floor = vec![
+            DVec3::new(-5.0, 1.0, -2.0),
+            DVec3::new(5.0, 1.0, -2.0),
+            DVec3::new(5.0, 1.0, 10.0),
+            DVec3::new(-5.0, 1.0, 10.0),
+        ];
         let mut r2 = Raster::new(camera());
         r2.draw(&floor, &[[0, 1, 2], [0, 2, 3]], 3);
         let bottom = r2.fragments.get(32, 47).unwrap();
@@ -369,7 +449,11 @@ mod tests {
         r.draw(&v, &f, 0);
         let frag = r.fragments.get(36, 30).unwrap();
         let tri = f[frag.triangle as usize];
-        let b = [1.0 - frag.bary[0] - frag.bary[1], frag.bary[0], frag.bary[1]];
+        let b = [
+            1.0 - frag.bary[0] - frag.bary[1],
+            frag.bary[0],
+            frag.bary[1],
+        ];
         let p: DVec3 = (0..3).map(|i| v[tri[i] as usize] * b[i] as f64).sum();
         // The interpolated point projects back onto the pixel.
         let px = camera().project(p).unwrap();

@@ -11,7 +11,13 @@ pub fn quat_from_axis_angle(axis_angle: DVec3) -> DQuat {
     // glam's from_scaled_axis handles the zero vector; the small-angle branch keeps precision.
     let angle = axis_angle.length();
     if angle < 1e-12 {
-        return DQuat::from_xyzw(0.5 * axis_angle.x, 0.5 * axis_angle.y, 0.5 * axis_angle.z, 1.0).normalize();
+        return DQuat::from_xyzw(
+            0.5 * axis_angle.x,
+            0.5 * axis_angle.y,
+            0.5 * axis_angle.z,
+            1.0,
+        )
+        .normalize();
     }
     DQuat::from_axis_angle(axis_angle / angle, angle)
 }
@@ -41,7 +47,9 @@ pub fn axis_angle_from_matrix(m: DMat3) -> DVec3 {
 
 /// The 6D representation: the first two columns of the matrix, (c0, c1).
 pub fn rot6d_from_matrix(m: DMat3) -> [f64; 6] {
-    [m.x_axis.x, m.x_axis.y, m.x_axis.z, m.y_axis.x, m.y_axis.y, m.y_axis.z]
+    [
+        m.x_axis.x, m.x_axis.y, m.x_axis.z, m.y_axis.x, m.y_axis.y, m.y_axis.z,
+    ]
 }
 
 /// Rotation matrix from a (not necessarily orthonormal) 6D vector by Gram–Schmidt, as the
@@ -74,7 +82,11 @@ pub fn angle_between(a: DQuat, b: DQuat) -> f64 {
 
 /// The skew-symmetric matrix [v]× with [v]× w = v × w.
 pub fn skew(v: DVec3) -> DMat3 {
-    DMat3::from_cols(DVec3::new(0.0, v.z, -v.y), DVec3::new(-v.z, 0.0, v.x), DVec3::new(v.y, -v.x, 0.0))
+    DMat3::from_cols(
+        DVec3::new(0.0, v.z, -v.y),
+        DVec3::new(-v.z, 0.0, v.x),
+        DVec3::new(v.y, -v.x, 0.0),
+    )
 }
 
 #[cfg(test)]
@@ -87,9 +99,20 @@ mod tests {
 
     #[test]
     fn axis_angle_round_trips_through_quaternion_and_matrix() {
-        for v in [DVec3::new(0.3, -1.2, 0.7), DVec3::new(1e-9, 0.0, 2e-9), DVec3::new(0.0, 3.0, 0.0), DVec3::ZERO] {
-            assert!(close(axis_angle_from_quat(quat_from_axis_angle(v)), v, 1e-12), "{v}");
-            assert!(close(axis_angle_from_matrix(matrix_from_axis_angle(v)), v, 1e-9), "{v}");
+        for v in [
+            DVec3::new(0.3, -1.2, 0.7),
+            DVec3::new(1e-9, 0.0, 2e-9),
+            DVec3::new(0.0, 3.0, 0.0),
+            DVec3::ZERO,
+        ] {
+            assert!(
+                close(axis_angle_from_quat(quat_from_axis_angle(v)), v, 1e-12),
+                "{v}"
+            );
+            assert!(
+                close(axis_angle_from_matrix(matrix_from_axis_angle(v)), v, 1e-9),
+                "{v}"
+            );
         }
     }
 
@@ -113,7 +136,13 @@ mod tests {
         // A scaled, skewed 6D vector still gives a proper rotation.
         let r = matrix_from_rot6d([2.0, 0.1, 0.0, 0.5, 1.5, 0.2]).unwrap();
         assert!((r.determinant() - 1.0).abs() < 1e-12);
-        assert!((r.transpose() * r - DMat3::IDENTITY).abs().to_cols_array().iter().all(|x| *x < 1e-12));
+        assert!(
+            (r.transpose() * r - DMat3::IDENTITY)
+                .abs()
+                .to_cols_array()
+                .iter()
+                .all(|x| *x < 1e-12)
+        );
         assert!(matrix_from_rot6d([1.0, 0.0, 0.0, 2.0, 0.0, 0.0]).is_none());
     }
 
@@ -121,7 +150,11 @@ mod tests {
     fn slerp_moves_at_constant_angular_speed_on_the_short_arc() {
         let a = DVec3::new(0.0, 0.0, 0.1);
         let b = DVec3::new(0.0, 0.0, 1.1);
-        assert!(close(slerp_axis_angle(a, b, 0.25), DVec3::new(0.0, 0.0, 0.35), 1e-12));
+        assert!(close(
+            slerp_axis_angle(a, b, 0.25),
+            DVec3::new(0.0, 0.0, 0.35),
+            1e-12
+        ));
         // Across the ±π seam the short way is taken: 170° to −170° passes through 180°.
         let p = DVec3::new(0.0, 0.0, 170f64.to_radians());
         let q = DVec3::new(0.0, 0.0, -170f64.to_radians());

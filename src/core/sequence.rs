@@ -28,7 +28,12 @@ pub struct BodyParams {
 
 impl Default for BodyParams {
     fn default() -> Self {
-        Self { global_orient: DVec3::ZERO, body_pose: [DVec3::ZERO; BODY_JOINTS], betas: [0.0; NUM_BETAS], transl: DVec3::ZERO }
+        Self {
+            global_orient: DVec3::ZERO,
+            body_pose: [DVec3::ZERO; BODY_JOINTS],
+            betas: [0.0; NUM_BETAS],
+            transl: DVec3::ZERO,
+        }
     }
 }
 
@@ -65,20 +70,33 @@ impl BodyTrack {
 
     /// Parameters at `frame`, if the track has that frame.
     pub fn at(&self, frame: FrameIndex) -> Option<&BodyParams> {
-        self.frame_ids.binary_search(&frame).ok().map(|i| &self.params[i])
+        self.frame_ids
+            .binary_search(&frame)
+            .ok()
+            .map(|i| &self.params[i])
     }
 
     /// Keeps the rows whose frame passes `keep` (frame ids, parameters and flags together).
     pub fn retain_frames(&mut self, keep: impl Fn(FrameIndex) -> bool) {
-        let rows: Vec<usize> = (0..self.len()).filter(|&i| keep(self.frame_ids[i])).collect();
+        let rows: Vec<usize> = (0..self.len())
+            .filter(|&i| keep(self.frame_ids[i]))
+            .collect();
         self.frame_ids = rows.iter().map(|&i| self.frame_ids[i]).collect();
-        self.params = rows.iter().filter_map(|&i| self.params.get(i).cloned()).collect();
-        self.interpolated = rows.iter().map(|&i| self.interpolated.get(i).copied().unwrap_or(false)).collect();
+        self.params = rows
+            .iter()
+            .filter_map(|&i| self.params.get(i).cloned())
+            .collect();
+        self.interpolated = rows
+            .iter()
+            .map(|&i| self.interpolated.get(i).copied().unwrap_or(false))
+            .collect();
     }
 
     /// Checks the invariants a file could break; returns what is wrong.
     pub fn validate(&self) -> Result<(), String> {
-        if self.params.len() != self.frame_ids.len() || self.interpolated.len() != self.frame_ids.len() {
+        if self.params.len() != self.frame_ids.len()
+            || self.interpolated.len() != self.frame_ids.len()
+        {
             return Err(format!(
                 "{} frame ids but {} parameter sets and {} interpolation flags",
                 self.frame_ids.len(),
@@ -87,10 +105,16 @@ impl BodyTrack {
             ));
         }
         if let Some(w) = self.frame_ids.windows(2).find(|w| w[0] >= w[1]) {
-            return Err(format!("frame_ids are not strictly increasing ({} then {})", w[0], w[1]));
+            return Err(format!(
+                "frame_ids are not strictly increasing ({} then {})",
+                w[0], w[1]
+            ));
         }
         if let Some(i) = self.params.iter().position(|p| !p.is_finite()) {
-            return Err(format!("non-finite body parameters at frame {}", self.frame_ids[i]));
+            return Err(format!(
+                "non-finite body parameters at frame {}",
+                self.frame_ids[i]
+            ));
         }
         Ok(())
     }
@@ -102,7 +126,12 @@ mod tests {
 
     #[test]
     fn track_lookup_and_validation() {
-        let mut t = BodyTrack { id: 2, frame_ids: vec![3, 5, 9], params: vec![BodyParams::default(); 3], interpolated: vec![false; 3] };
+        let mut t = BodyTrack {
+            id: 2,
+            frame_ids: vec![3, 5, 9],
+            params: vec![BodyParams::default(); 3],
+            interpolated: vec![false; 3],
+        };
         assert!(t.validate().is_ok());
         assert!(t.at(5).is_some() && t.at(4).is_none());
         t.frame_ids[2] = 5;

@@ -24,10 +24,16 @@ impl Default for Se3 {
 }
 
 impl Se3 {
-    pub const IDENTITY: Self = Self { rotation: DQuat::IDENTITY, translation: DVec3::ZERO };
+    pub const IDENTITY: Self = Self {
+        rotation: DQuat::IDENTITY,
+        translation: DVec3::ZERO,
+    };
 
     pub fn new(rotation: DQuat, translation: DVec3) -> Self {
-        Self { rotation: rotation.normalize(), translation }
+        Self {
+            rotation: rotation.normalize(),
+            translation,
+        }
     }
 
     pub fn from_rotation_matrix(rotation: DMat3, translation: DVec3) -> Self {
@@ -40,7 +46,10 @@ impl Se3 {
 
     pub fn inverse(&self) -> Self {
         let r_inv = self.rotation.conjugate();
-        Self { rotation: r_inv, translation: -(r_inv * self.translation) }
+        Self {
+            rotation: r_inv,
+            translation: -(r_inv * self.translation),
+        }
     }
 
     pub fn transform_point(&self, p: DVec3) -> DVec3 {
@@ -65,12 +74,21 @@ impl Se3 {
         let k = skew(omega);
         // V = I + (1 − cos θ)/θ² K + (θ − sin θ)/θ³ K², with Taylor terms near zero.
         let (a, b) = if theta < 1e-6 {
-            (0.5 - theta * theta / 24.0, 1.0 / 6.0 - theta * theta / 120.0)
+            (
+                0.5 - theta * theta / 24.0,
+                1.0 / 6.0 - theta * theta / 120.0,
+            )
         } else {
-            ((1.0 - theta.cos()) / (theta * theta), (theta - theta.sin()) / (theta * theta * theta))
+            (
+                (1.0 - theta.cos()) / (theta * theta),
+                (theta - theta.sin()) / (theta * theta * theta),
+            )
         };
         let v = DMat3::IDENTITY + k * a + k * k * b;
-        Self { rotation: quat_from_axis_angle(omega), translation: v * rho }
+        Self {
+            rotation: quat_from_axis_angle(omega),
+            translation: v * rho,
+        }
     }
 
     /// SE(3) logarithm: the twist (ρ, ω) with `exp(ρ, ω) == self`.
@@ -114,14 +132,26 @@ impl Default for Sim3 {
 }
 
 impl Sim3 {
-    pub const IDENTITY: Self = Self { scale: 1.0, rotation: DQuat::IDENTITY, translation: DVec3::ZERO };
+    pub const IDENTITY: Self = Self {
+        scale: 1.0,
+        rotation: DQuat::IDENTITY,
+        translation: DVec3::ZERO,
+    };
 
     pub fn new(scale: f64, rotation: DQuat, translation: DVec3) -> Self {
-        Self { scale, rotation: rotation.normalize(), translation }
+        Self {
+            scale,
+            rotation: rotation.normalize(),
+            translation,
+        }
     }
 
     pub fn from_se3(t: Se3) -> Self {
-        Self { scale: 1.0, rotation: t.rotation, translation: t.translation }
+        Self {
+            scale: 1.0,
+            rotation: t.rotation,
+            translation: t.translation,
+        }
     }
 
     pub fn transform_point(&self, p: DVec3) -> DVec3 {
@@ -131,7 +161,11 @@ impl Sim3 {
     pub fn inverse(&self) -> Self {
         let r_inv = self.rotation.conjugate();
         let s_inv = 1.0 / self.scale;
-        Self { scale: s_inv, rotation: r_inv, translation: -(s_inv * (r_inv * self.translation)) }
+        Self {
+            scale: s_inv,
+            rotation: r_inv,
+            translation: -(s_inv * (r_inv * self.translation)),
+        }
     }
 
     /// Applies the similarity to a camera pose `world_from_cam`: the rotation composes, the
@@ -160,17 +194,27 @@ mod tests {
     use super::*;
 
     fn pose() -> Se3 {
-        Se3::new(quat_from_axis_angle(DVec3::new(0.3, -0.2, 1.1)), DVec3::new(1.0, -2.0, 0.5))
+        Se3::new(
+            quat_from_axis_angle(DVec3::new(0.3, -0.2, 1.1)),
+            DVec3::new(1.0, -2.0, 0.5),
+        )
     }
 
     #[test]
     fn composition_and_inverse_agree_with_4x4_matrices() {
         let a = pose();
-        let b = Se3::new(quat_from_axis_angle(DVec3::new(-0.7, 0.1, 0.2)), DVec3::new(0.1, 0.4, -3.0));
+        let b = Se3::new(
+            quat_from_axis_angle(DVec3::new(-0.7, 0.1, 0.2)),
+            DVec3::new(0.1, 0.4, -3.0),
+        );
         let ab = (a * b).to_mat4();
         let expected = a.to_mat4() * b.to_mat4();
         assert!(ab.abs_diff_eq(expected, 1e-12));
-        assert!((a * a.inverse()).to_mat4().abs_diff_eq(DMat4::IDENTITY, 1e-12));
+        assert!(
+            (a * a.inverse())
+                .to_mat4()
+                .abs_diff_eq(DMat4::IDENTITY, 1e-12)
+        );
         let p = DVec3::new(0.3, 0.2, 0.1);
         assert!((a.transform_point(p) - a.to_affine().transform_point3(p)).length() < 1e-12);
     }
@@ -184,15 +228,27 @@ mod tests {
         ] {
             let t = Se3::exp(rho, omega);
             let (r, w) = t.log();
-            assert!((r - rho).length() < 1e-9 && (w - omega).length() < 1e-9, "{rho} {omega}");
+            assert!(
+                (r - rho).length() < 1e-9 && (w - omega).length() < 1e-9,
+                "{rho} {omega}"
+            );
         }
         // A pure rotation twist leaves the origin fixed.
-        assert!(Se3::exp(DVec3::ZERO, DVec3::new(0.0, 1.0, 0.0)).translation.length() < 1e-15);
+        assert!(
+            Se3::exp(DVec3::ZERO, DVec3::new(0.0, 1.0, 0.0))
+                .translation
+                .length()
+                < 1e-15
+        );
     }
 
     #[test]
     fn sim3_inverse_and_pose_transform() {
-        let s = Sim3::new(2.5, quat_from_axis_angle(DVec3::new(0.0, 0.5, 0.0)), DVec3::new(1.0, 2.0, 3.0));
+        let s = Sim3::new(
+            2.5,
+            quat_from_axis_angle(DVec3::new(0.0, 0.5, 0.0)),
+            DVec3::new(1.0, 2.0, 3.0),
+        );
         let p = DVec3::new(-0.4, 0.8, 1.5);
         assert!((s.inverse().transform_point(s.transform_point(p)) - p).length() < 1e-12);
         let composed = s * s.inverse();

@@ -72,11 +72,24 @@ struct Recipe {
 
 impl Preprocess {
     fn recipe(self) -> Recipe {
-        let half = Recipe { target: (384, 384), multiple: 32, mean: [0.5; 3], std: [0.5; 3] };
+        let half = Recipe {
+            target: (384, 384),
+            multiple: 32,
+            mean: [0.5; 3],
+            std: [0.5; 3],
+        };
         match self {
-            Preprocess::DepthAnything => Recipe { target: (518, 518), multiple: 14, mean: [0.485, 0.456, 0.406], std: [0.229, 0.224, 0.225] },
+            Preprocess::DepthAnything => Recipe {
+                target: (518, 518),
+                multiple: 14,
+                mean: [0.485, 0.456, 0.406],
+                std: [0.229, 0.224, 0.225],
+            },
             Preprocess::Midas => half,
-            Preprocess::Zoedepth => Recipe { target: (384, 512), ..half },
+            Preprocess::Zoedepth => Recipe {
+                target: (384, 512),
+                ..half
+            },
         }
     }
 
@@ -85,7 +98,11 @@ impl Preprocess {
     pub fn input_size(self, h: usize, w: usize) -> (usize, usize) {
         let r = self.recipe();
         let (sh, sw) = (r.target.0 as f64 / h as f64, r.target.1 as f64 / w as f64);
-        let s = if (1.0 - sw).abs() < (1.0 - sh).abs() { sw } else { sh };
+        let s = if (1.0 - sw).abs() < (1.0 - sh).abs() {
+            sw
+        } else {
+            sh
+        };
         let round = |v: f64| (((v / r.multiple as f64).round() as usize).max(1)) * r.multiple;
         (round(h as f64 * s), round(w as f64 * s))
     }
@@ -110,8 +127,16 @@ pub struct DepthModel {
 }
 
 impl DepthModel {
-    pub fn load(path: &std::path::Path, output: DepthOutput, preprocess: Preprocess) -> Result<Self, OnnxError> {
-        Ok(Self { model: Model::load(path, DEPTH)?, output, preprocess })
+    pub fn load(
+        path: &std::path::Path,
+        output: DepthOutput,
+        preprocess: Preprocess,
+    ) -> Result<Self, OnnxError> {
+        Ok(Self {
+            model: Model::load(path, DEPTH)?,
+            output,
+            preprocess,
+        })
     }
 
     pub fn path(&self) -> &std::path::Path {
@@ -128,9 +153,21 @@ impl DepthModel {
             (Some(h), Some(w)) => (h, w),
             _ => self.preprocess.input_size(h0, w0),
         };
-        let rgb = image::RgbImage::from_raw(frame.width, frame.height, frame.data.iter().flatten().copied().collect())
-            .ok_or_else(|| OnnxError::Run { path: self.path().into(), message: "the frame's pixel buffer does not match its size".into() })?;
-        let resized = image::imageops::resize(&rgb, w as u32, h as u32, image::imageops::FilterType::CatmullRom);
+        let rgb = image::RgbImage::from_raw(
+            frame.width,
+            frame.height,
+            frame.data.iter().flatten().copied().collect(),
+        )
+        .ok_or_else(|| OnnxError::Run {
+            path: self.path().into(),
+            message: "the frame's pixel buffer does not match its size".into(),
+        })?;
+        let resized = image::imageops::resize(
+            &rgb,
+            w as u32,
+            h as u32,
+            image::imageops::FilterType::CatmullRom,
+        );
         let r = self.preprocess.recipe();
         let mut input = vec![0f32; 3 * h * w];
         for (i, p) in resized.pixels().enumerate() {
@@ -140,16 +177,31 @@ impl DepthModel {
         }
         let out = self.model.run(vec![(vec![1, 3, h, w], input)])?;
         let Some((oshape, data)) = out.into_iter().next() else {
-            return Err(OnnxError::Run { path: self.path().into(), message: "no depth output".into() });
+            return Err(OnnxError::Run {
+                path: self.path().into(),
+                message: "no depth output".into(),
+            });
         };
         let (oh, ow) = (oshape[1], oshape[2]);
         if oh == 0 || ow == 0 {
-            return Err(OnnxError::Run { path: self.path().into(), message: format!("predicted_depth has shape {oshape:?}") });
+            return Err(OnnxError::Run {
+                path: self.path().into(),
+                message: format!("predicted_depth has shape {oshape:?}"),
+            });
         }
         if data.len() != oh * ow {
-            return Err(OnnxError::Run { path: self.path().into(), message: format!("predicted_depth has shape {oshape:?}") });
+            return Err(OnnxError::Run {
+                path: self.path().into(),
+                message: format!("predicted_depth has shape {oshape:?}"),
+            });
         }
-        let mut values = Grid { width: ow as u32, height: oh as u32, data }.resize_bilinear(frame.width, frame.height).data;
+        let mut values = Grid {
+            width: ow as u32,
+            height: oh as u32,
+            data,
+        }
+        .resize_bilinear(frame.width, frame.height)
+        .data;
         match self.output {
             DepthOutput::Metric | DepthOutput::Relative => {
                 for v in values.iter_mut().filter(|v| **v <= 0.0) {
@@ -170,7 +222,11 @@ impl DepthModel {
                 }
             }
         }
-        Ok(Grid { width: frame.width, height: frame.height, data: values })
+        Ok(Grid {
+            width: frame.width,
+            height: frame.height,
+            data: values,
+        })
     }
 }
 

@@ -45,7 +45,19 @@ pub fn umeyama(x: &[DVec3], y: &[DVec3], mode: Alignment) -> Option<Sim3> {
     let m = faer::Mat::<f64>::from_fn(3, 3, |r, c| cov[r][c] * inv_n);
     let svd = m.svd().ok()?;
     let (u, v, d) = (svd.U(), svd.V(), svd.S().column_vector());
-    let to_glam = |a: faer::MatRef<'_, f64>| DMat3::from_cols_array(&[a[(0, 0)], a[(1, 0)], a[(2, 0)], a[(0, 1)], a[(1, 1)], a[(2, 1)], a[(0, 2)], a[(1, 2)], a[(2, 2)]]);
+    let to_glam = |a: faer::MatRef<'_, f64>| {
+        DMat3::from_cols_array(&[
+            a[(0, 0)],
+            a[(1, 0)],
+            a[(2, 0)],
+            a[(0, 1)],
+            a[(1, 1)],
+            a[(2, 1)],
+            a[(0, 2)],
+            a[(1, 2)],
+            a[(2, 2)],
+        ])
+    };
     let (u, v) = (to_glam(u), to_glam(v));
     // Reflection guard: force det(R) = +1.
     let mut s = DVec3::ONE;
@@ -74,8 +86,14 @@ mod tests {
 
     #[test]
     fn recovers_a_known_similarity_exactly() {
-        let x: Vec<DVec3> = (0..20).map(|i| DVec3::new((i as f64).sin(), (i as f64 * 0.7).cos(), i as f64 * 0.1)).collect();
-        let t = Sim3::new(1.7, quat_from_axis_angle(DVec3::new(0.3, -0.8, 0.2)), DVec3::new(1.0, 2.0, -3.0));
+        let x: Vec<DVec3> = (0..20)
+            .map(|i| DVec3::new((i as f64).sin(), (i as f64 * 0.7).cos(), i as f64 * 0.1))
+            .collect();
+        let t = Sim3::new(
+            1.7,
+            quat_from_axis_angle(DVec3::new(0.3, -0.8, 0.2)),
+            DVec3::new(1.0, 2.0, -3.0),
+        );
         let y: Vec<DVec3> = x.iter().map(|p| t.transform_point(*p)).collect();
         let est = umeyama(&x, &y, Alignment::Sim3).unwrap();
         assert!((est.scale - 1.7).abs() < 1e-10);

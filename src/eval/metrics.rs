@@ -5,10 +5,10 @@
 
 use glam::DVec3;
 
-use super::align::{umeyama, Alignment};
+use super::align::{Alignment, umeyama};
 use crate::core::rotation::angle_between;
 use crate::core::{DepthMap, Mask, Se3, Sim3};
-use crate::io::tum::{associate, Trajectory};
+use crate::io::tum::{Trajectory, associate};
 
 /// Summary of a list of errors.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
@@ -30,7 +30,11 @@ impl ErrorStats {
         sorted.sort_by(f64::total_cmp);
         let mid = sorted.len() / 2;
         // numpy's median: the mean of the two middle values for an even count.
-        let median = if sorted.len().is_multiple_of(2) { 0.5 * (sorted[mid - 1] + sorted[mid]) } else { sorted[mid] };
+        let median = if sorted.len().is_multiple_of(2) {
+            0.5 * (sorted[mid - 1] + sorted[mid])
+        } else {
+            sorted[mid]
+        };
         Self {
             rmse: (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
             mean: errors.iter().sum::<f64>() / n,
@@ -51,8 +55,15 @@ pub struct Ate {
 
 pub fn ate(est: &[DVec3], gt: &[DVec3], mode: Alignment) -> Option<Ate> {
     let alignment = umeyama(est, gt, mode)?;
-    let errors: Vec<f64> = est.iter().zip(gt).map(|(e, g)| (alignment.transform_point(*e) - *g).length()).collect();
-    Some(Ate { stats: ErrorStats::of(&errors), alignment })
+    let errors: Vec<f64> = est
+        .iter()
+        .zip(gt)
+        .map(|(e, g)| (alignment.transform_point(*e) - *g).length())
+        .collect();
+    Some(Ate {
+        stats: ErrorStats::of(&errors),
+        alignment,
+    })
 }
 
 /// RPE over `delta`-frame steps: translation (m) and rotation (rad) of (Q_i⁻¹Q_{i+δ})⁻¹(P_i⁻¹P_{i+δ}),
@@ -62,7 +73,10 @@ pub fn rpe(est: &[Se3], gt: &[Se3], delta: usize, scale: f64) -> Option<(ErrorSt
     if delta == 0 || n <= delta {
         return None;
     }
-    let scaled = |p: &Se3| Se3 { rotation: p.rotation, translation: p.translation * scale };
+    let scaled = |p: &Se3| Se3 {
+        rotation: p.rotation,
+        translation: p.translation * scale,
+    };
     let (mut trans, mut rot) = (Vec::new(), Vec::new());
     for i in 0..n - delta {
         let rel_est = scaled(&est[i]).inverse() * scaled(&est[i + delta]);
@@ -89,7 +103,11 @@ pub struct TrajectoryReport {
 }
 
 /// Associates by timestamp (evo's rule), then aligns and measures. `Err` says why it cannot.
-pub fn compare_trajectories(est: &Trajectory, gt: &Trajectory, max_diff_s: f64) -> Result<TrajectoryReport, String> {
+pub fn compare_trajectories(
+    est: &Trajectory,
+    gt: &Trajectory,
+    max_diff_s: f64,
+) -> Result<TrajectoryReport, String> {
     let pairs = associate(est, gt, max_diff_s);
     if pairs.len() < 3 {
         return Err(format!(
@@ -101,11 +119,21 @@ pub fn compare_trajectories(est: &Trajectory, gt: &Trajectory, max_diff_s: f64) 
     let e = est.select(&pairs.iter().map(|p| p.0).collect::<Vec<_>>());
     let g = gt.select(&pairs.iter().map(|p| p.1).collect::<Vec<_>>());
     let (ep, gp) = (e.positions(), g.positions());
-    let ate_sim3 = ate(&ep, &gp, Alignment::Sim3).ok_or("the estimated camera never moves: Sim(3) alignment is undefined")?;
+    let ate_sim3 = ate(&ep, &gp, Alignment::Sim3)
+        .ok_or("the estimated camera never moves: Sim(3) alignment is undefined")?;
     let ate_se3 = ate(&ep, &gp, Alignment::Se3).ok_or("no poses to align")?;
     let scale = ate_sim3.alignment.scale;
-    let (rpe_trans, rpe_rot) = rpe(&e.world_from_cam, &g.world_from_cam, 1, scale).ok_or("too few poses for RPE")?;
-    Ok(TrajectoryReport { pairs: pairs.len(), ate_sim3, ate_se3, scale, rpe_trans, rpe_rot, gt_path_length_m: g.path_length_m() })
+    let (rpe_trans, rpe_rot) =
+        rpe(&e.world_from_cam, &g.world_from_cam, 1, scale).ok_or("too few poses for RPE")?;
+    Ok(TrajectoryReport {
+        pairs: pairs.len(),
+        ate_sim3,
+        ate_se3,
+        scale,
+        rpe_trans,
+        rpe_rot,
+        gt_path_length_m: g.path_length_m(),
+    })
 }
 
 // --- bodies ------------------------------------------------------------------------------------
@@ -121,7 +149,11 @@ fn mean_joint_error(pred: &[DVec3], gt: &[DVec3], t: &Sim3) -> f64 {
     if pred.is_empty() {
         return 0.0;
     }
-    pred.iter().zip(gt).map(|(p, g)| (t.transform_point(*p) - *g).length()).sum::<f64>() / pred.len() as f64
+    pred.iter()
+        .zip(gt)
+        .map(|(p, g)| (t.transform_point(*p) - *g).length())
+        .sum::<f64>()
+        / pred.len() as f64
 }
 
 /// PA-MPJPE: each frame Procrustes-aligned (Sim(3)) on its own joints.
@@ -129,7 +161,9 @@ pub fn pa_mpjpe(pred: &JointSeq, gt: &JointSeq) -> f64 {
     let per_frame: Vec<f64> = pred
         .iter()
         .zip(gt)
-        .map(|(p, g)| umeyama(p, g, Alignment::Sim3).map_or(f64::NAN, |t| mean_joint_error(p, g, &t)))
+        .map(|(p, g)| {
+            umeyama(p, g, Alignment::Sim3).map_or(f64::NAN, |t| mean_joint_error(p, g, &t))
+        })
         .collect();
     mean(&per_frame)
 }
@@ -145,8 +179,11 @@ pub fn wa_mpjpe(pred: &JointSeq, gt: &JointSeq, chunk: Option<usize>) -> f64 {
 
 /// FA-MPJPE: the whole sequence aligned (Sim(3)) on the first frame's joints only.
 pub fn fa_mpjpe(pred: &JointSeq, gt: &JointSeq) -> f64 {
-    let (Some(p0), Some(g0)) = (pred.first(), gt.first()) else { return f64::NAN };
-    umeyama(p0, g0, Alignment::Sim3).map_or(f64::NAN, |t| mean_joint_error(&flat(pred), &flat(gt), &t))
+    let (Some(p0), Some(g0)) = (pred.first(), gt.first()) else {
+        return f64::NAN;
+    };
+    umeyama(p0, g0, Alignment::Sim3)
+        .map_or(f64::NAN, |t| mean_joint_error(&flat(pred), &flat(gt), &t))
 }
 
 /// W-MPJPE100 (WHAM/GVHMR): 100-frame windows, each rigidly (SE(3)) aligned on its first two frames.
@@ -160,7 +197,12 @@ pub fn w_mpjpe100(pred: &JointSeq, gt: &JointSeq) -> f64 {
 
 /// Applies `f` to windows of `chunk` frames (the whole sequence for `None`) and averages the
 /// results weighted by window length; a final window shorter than half a chunk joins the previous.
-fn chunked(pred: &JointSeq, gt: &JointSeq, chunk: Option<usize>, f: impl Fn(&JointSeq, &JointSeq) -> Option<f64>) -> f64 {
+fn chunked(
+    pred: &JointSeq,
+    gt: &JointSeq,
+    chunk: Option<usize>,
+    f: impl Fn(&JointSeq, &JointSeq) -> Option<f64>,
+) -> f64 {
     let n = pred.len().min(gt.len());
     let size = chunk.unwrap_or(n).max(1);
     let mut starts: Vec<usize> = (0..n).step_by(size).collect();
@@ -169,7 +211,11 @@ fn chunked(pred: &JointSeq, gt: &JointSeq, chunk: Option<usize>, f: impl Fn(&Joi
     }
     let (mut sum, mut weight) = (0.0, 0.0);
     for (i, &s) in starts.iter().enumerate() {
-        let e = if i + 1 == starts.len() { n } else { starts[i + 1] };
+        let e = if i + 1 == starts.len() {
+            n
+        } else {
+            starts[i + 1]
+        };
         if let Some(v) = f(&pred[s..e], &gt[s..e]) {
             sum += v * (e - s) as f64;
             weight += (e - s) as f64;
@@ -221,7 +267,12 @@ pub fn foot_sliding(pred: &JointSeq, gt: &JointSeq, foot_joints: &[usize], conta
     let mut vals = Vec::new();
     for t in 0..n.saturating_sub(1) {
         for &j in foot_joints {
-            let (Some(g0), Some(g1), Some(p0), Some(p1)) = (gt[t].get(j), gt[t + 1].get(j), pred[t].get(j), pred[t + 1].get(j)) else {
+            let (Some(g0), Some(g1), Some(p0), Some(p1)) = (
+                gt[t].get(j),
+                gt[t + 1].get(j),
+                pred[t].get(j),
+                pred[t + 1].get(j),
+            ) else {
                 continue;
             };
             if (*g1 - *g0).length() < contact_m {
@@ -234,7 +285,11 @@ pub fn foot_sliding(pred: &JointSeq, gt: &JointSeq, foot_joints: &[usize], conta
 
 fn mean(v: &[f64]) -> f64 {
     let finite: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    if finite.is_empty() { f64::NAN } else { finite.iter().sum::<f64>() / finite.len() as f64 }
+    if finite.is_empty() {
+        f64::NAN
+    } else {
+        finite.iter().sum::<f64>() / finite.len() as f64
+    }
 }
 
 // --- depth -------------------------------------------------------------------------------------
@@ -263,7 +318,9 @@ impl DepthAccumulator {
             return;
         }
         for (i, (&p, &g)) in pred.data.iter().zip(&gt.data).enumerate() {
-            if !(p.is_finite() && g.is_finite() && p > 0.0 && g > 0.0) || exclude.is_some_and(|m| m.data.get(i) == Some(&true)) {
+            if !(p.is_finite() && g.is_finite() && p > 0.0 && g > 0.0)
+                || exclude.is_some_and(|m| m.data.get(i) == Some(&true))
+            {
                 continue;
             }
             let (p, g) = (p as f64, g as f64);
@@ -277,7 +334,12 @@ impl DepthAccumulator {
     pub fn finish(&self) -> Option<DepthStats> {
         (self.count > 0).then(|| {
             let n = self.count as f64;
-            DepthStats { delta1: self.within_125 as f64 / n, rel: self.abs_rel / n, rmse_m: (self.sq / n).sqrt(), pixels: self.count }
+            DepthStats {
+                delta1: self.within_125 as f64 / n,
+                rel: self.abs_rel / n,
+                rmse_m: (self.sq / n).sqrt(),
+                pixels: self.count,
+            }
         })
     }
 }
@@ -288,14 +350,33 @@ mod tests {
     use crate::core::rotation::quat_from_axis_angle;
 
     fn walk(n: usize) -> Vec<Vec<DVec3>> {
-        (0..n).map(|t| (0..4).map(|j| DVec3::new(t as f64 * 0.02 + j as f64 * 0.1, (j as f64).sin(), (t as f64 * 0.1).cos())).collect()).collect()
+        (0..n)
+            .map(|t| {
+                (0..4)
+                    .map(|j| {
+                        DVec3::new(
+                            t as f64 * 0.02 + j as f64 * 0.1,
+                            (j as f64).sin(),
+                            (t as f64 * 0.1).cos(),
+                        )
+                    })
+                    .collect()
+            })
+            .collect()
     }
 
     #[test]
     fn body_metrics_are_zero_on_a_similar_copy_and_see_noise() {
         let gt = walk(250);
-        let s = Sim3::new(1.3, quat_from_axis_angle(DVec3::new(0.1, 0.5, 0.0)), DVec3::new(1.0, 0.0, 2.0));
-        let moved: Vec<Vec<DVec3>> = gt.iter().map(|f| f.iter().map(|p| s.transform_point(*p)).collect()).collect();
+        let s = Sim3::new(
+            1.3,
+            quat_from_axis_angle(DVec3::new(0.1, 0.5, 0.0)),
+            DVec3::new(1.0, 0.0, 2.0),
+        );
+        let moved: Vec<Vec<DVec3>> = gt
+            .iter()
+            .map(|f| f.iter().map(|p| s.transform_point(*p)).collect())
+            .collect();
         assert!(pa_mpjpe(&moved, &gt) < 1e-9);
         assert!(wa_mpjpe(&moved, &gt, None) < 1e-9);
         assert!(wa_mpjpe(&moved, &gt, Some(100)) < 1e-9);
@@ -316,7 +397,9 @@ mod tests {
     #[test]
     fn accel_and_jitter_of_a_known_curve() {
         // x = t² / 2 (frames): Δ² = 1 m/frame², Δ³ = 0.
-        let pred: Vec<Vec<DVec3>> = (0..10).map(|t| vec![DVec3::new(0.5 * (t * t) as f64, 0.0, 0.0)]).collect();
+        let pred: Vec<Vec<DVec3>> = (0..10)
+            .map(|t| vec![DVec3::new(0.5 * (t * t) as f64, 0.0, 0.0)])
+            .collect();
         let still: Vec<Vec<DVec3>> = (0..10).map(|_| vec![DVec3::ZERO]).collect();
         assert!((accel_error(&pred, &still) - 1.0).abs() < 1e-12);
         assert!(jitter(&pred, 30.0) < 1e-9);

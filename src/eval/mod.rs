@@ -7,4 +7,4 @@ pub mod align;
 pub mod metrics;
 pub mod report;
 
-pub use align::{umeyama, Alignment};
+pub use align::{Alignment, umeyama};

@@ -23,7 +23,11 @@ impl Metrics {
 
     /// A float, written as `null` when it is not finite (JSON has no NaN).
     pub fn set_f64(&mut self, path: &str, value: f64) {
-        let v = if value.is_finite() { serde_json::json!(value) } else { serde_json::Value::Null };
+        let v = if value.is_finite() {
+            serde_json::json!(value)
+        } else {
+            serde_json::Value::Null
+        };
         self.set(path, v);
     }
 
@@ -41,11 +45,15 @@ impl Metrics {
                 if parts.peek().is_none() {
                     node.insert(part.to_owned(), v.clone());
                 } else {
-                    let entry = node.entry(part.to_owned()).or_insert_with(|| serde_json::Value::Object(Default::default()));
+                    let entry = node
+                        .entry(part.to_owned())
+                        .or_insert_with(|| serde_json::Value::Object(Default::default()));
                     if !entry.is_object() {
                         *entry = serde_json::Value::Object(Default::default());
                     }
-                    let serde_json::Value::Object(next) = entry else { unreachable!("made an object above") };
+                    let serde_json::Value::Object(next) = entry else {
+                        unreachable!("made an object above")
+                    };
                     node = next;
                 }
             }
@@ -59,7 +67,13 @@ impl Metrics {
         let mut s = String::new();
         for (k, v) in &self.0 {
             let text = match v {
-                serde_json::Value::Number(n) => n.as_f64().map_or(n.to_string(), |x| if x.fract() == 0.0 && x.abs() < 1e15 { format!("{x:.0}") } else { format!("{x:.6}") }),
+                serde_json::Value::Number(n) => n.as_f64().map_or(n.to_string(), |x| {
+                    if x.fract() == 0.0 && x.abs() < 1e15 {
+                        format!("{x:.0}")
+                    } else {
+                        format!("{x:.6}")
+                    }
+                }),
                 serde_json::Value::Null => "n/a".to_owned(),
                 serde_json::Value::String(t) => t.clone(),
                 other => other.to_string(),
@@ -89,8 +103,14 @@ pub fn add_trajectory(m: &mut Metrics, r: &TrajectoryReport) {
     m.set_f64("camera.rpe_rot_deg", r.rpe_rot.rmse.to_degrees());
     m.set_f64("camera.gt_path_length_m", r.gt_path_length_m);
     if r.gt_path_length_m > 0.0 {
-        m.set_f64("camera.ate_sim3_pct_of_path", 100.0 * r.ate_sim3.stats.rmse / r.gt_path_length_m);
-        m.set_f64("camera.ate_se3_pct_of_path", 100.0 * r.ate_se3.stats.rmse / r.gt_path_length_m);
+        m.set_f64(
+            "camera.ate_sim3_pct_of_path",
+            100.0 * r.ate_sim3.stats.rmse / r.gt_path_length_m,
+        );
+        m.set_f64(
+            "camera.ate_se3_pct_of_path",
+            100.0 * r.ate_se3.stats.rmse / r.gt_path_length_m,
+        );
     }
 }
 
@@ -117,7 +137,8 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
     let mut world_alignment = None;
     if let Some(est) = recon.cameras()? {
         let gt = seq.gt_cameras()?;
-        let r = metrics::compare_trajectories(&est, &gt, 0.01).map_err(|e| EvalError::Mismatch(format!("{}: {e}", recon.cameras_path().display())))?;
+        let r = metrics::compare_trajectories(&est, &gt, 0.01)
+            .map_err(|e| EvalError::Mismatch(format!("{}: {e}", recon.cameras_path().display())))?;
         add_trajectory(&mut m, &r);
         world_alignment = Some(r.ate_sim3.alignment);
     }
@@ -128,7 +149,11 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
         let frames = recon.manifest.frame_count.min(seq.frame_count());
         for i in 0..frames {
             let gt = seq.gt_depth(i)?;
-            acc.add(&recon.depth(i)?.resize_nearest(gt.width, gt.height), &gt, None);
+            acc.add(
+                &recon.depth(i)?.resize_nearest(gt.width, gt.height),
+                &gt,
+                None,
+            );
             if let Ok(prior) = seq.prior_depth(i) {
                 raw.add(&prior, &gt, None);
             }
@@ -161,7 +186,10 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
         let gt_tracks = seq.gt_bodies_world()?;
         add_bodies(&mut m, &model, &est_tracks, &gt_tracks, seq.manifest.fps);
         if let (Some(floor), Some(alignment)) = (seq.manifest.floor, world_alignment) {
-            m.set_f64("bodies.penetration_mm", 1000.0 * floor_penetration(&model, &est_tracks, floor, &alignment));
+            m.set_f64(
+                "bodies.penetration_mm",
+                1000.0 * floor_penetration(&model, &est_tracks, floor, &alignment),
+            );
         }
     }
     Ok(m)
@@ -170,11 +198,23 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
 /// Each estimated track's true person: pairs by increasing mean pelvis distance over the frames
 /// both have (at least 3, closer than 1 m), each true person taken once. Tracks without a match
 /// are left out of the map.
-pub fn match_to_truth(model: &BodyModel, est: &[crate::core::BodyTrack], gt: &[crate::core::BodyTrack]) -> BTreeMap<u32, u32> {
+pub fn match_to_truth(
+    model: &BodyModel,
+    est: &[crate::core::BodyTrack],
+    gt: &[crate::core::BodyTrack],
+) -> BTreeMap<u32, u32> {
     let mut pairs = Vec::new();
     for e in est {
         for g in gt {
-            let d: Vec<f64> = e.frame_ids.iter().zip(&e.params).filter_map(|(f, p)| g.at(*f).map(|q| (model.joints(p)[0] - model.joints(q)[0]).length())).collect();
+            let d: Vec<f64> = e
+                .frame_ids
+                .iter()
+                .zip(&e.params)
+                .filter_map(|(f, p)| {
+                    g.at(*f)
+                        .map(|q| (model.joints(p)[0] - model.joints(q)[0]).length())
+                })
+                .collect();
             if d.len() >= 3 {
                 let mean = d.iter().sum::<f64>() / d.len() as f64;
                 if mean < 1.0 {
@@ -196,17 +236,33 @@ pub fn match_to_truth(model: &BodyModel, est: &[crate::core::BodyTrack], gt: &[c
 /// The camera-frame bodies against the true camera-frame bodies (`bodies_cam.*`): PA-MPJPE,
 /// pelvis-aligned MPJPE, the pelvis's error (3D and along z as a percentage of its true depth)
 /// and the error of the track's standing height, averaged over matched (track, frame) pairs.
-pub fn add_camera_bodies(m: &mut Metrics, model: &BodyModel, est: &[crate::core::BodyTrack], gt: &[crate::core::BodyTrack]) {
+pub fn add_camera_bodies(
+    m: &mut Metrics,
+    model: &BodyModel,
+    est: &[crate::core::BodyTrack],
+    gt: &[crate::core::BodyTrack],
+) {
     m.set("bodies_cam.tracks", est.len());
-    let (mut pa, mut mpjpe, mut root, mut depth, mut stature, mut n, mut matched) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize, 0usize);
+    let (mut pa, mut mpjpe, mut root, mut depth, mut stature, mut n, mut matched) =
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0usize, 0usize);
     for e in est {
-        let Some(g) = gt.iter().find(|g| g.id == e.id) else { continue };
+        let Some(g) = gt.iter().find(|g| g.id == e.id) else {
+            continue;
+        };
         matched += 1;
         for (f, p) in e.frame_ids.iter().zip(&e.params) {
             let Some(q) = g.at(*f) else { continue };
-            let (pj, gj) = (model.joints(p)[..24].to_vec(), model.joints(q)[..24].to_vec());
+            let (pj, gj) = (
+                model.joints(p)[..24].to_vec(),
+                model.joints(q)[..24].to_vec(),
+            );
             pa += metrics::pa_mpjpe(&[pj.clone()], &[gj.clone()]);
-            mpjpe += pj.iter().zip(&gj).map(|(a, b)| ((*a - pj[0]) - (*b - gj[0])).length()).sum::<f64>() / 24.0;
+            mpjpe += pj
+                .iter()
+                .zip(&gj)
+                .map(|(a, b)| ((*a - pj[0]) - (*b - gj[0])).length())
+                .sum::<f64>()
+                / 24.0;
             root += (pj[0] - gj[0]).length();
             depth += (pj[0].z - gj[0].z).abs() / gj[0].z.abs().max(1e-6);
             stature += (model.stature(&p.betas) - model.stature(&q.betas)).abs();
@@ -228,12 +284,21 @@ pub fn add_camera_bodies(m: &mut Metrics, model: &BodyModel, est: &[crate::core:
 /// Penetration into the true floor: per (track, frame) the depth of the body's deepest vertex
 /// below the plane `floor` (0 when none is below), averaged, with the bodies mapped into the
 /// truth's world by the cameras' Sim(3) alignment (`world_from_est`), metres.
-pub fn floor_penetration(model: &BodyModel, tracks: &[crate::core::BodyTrack], floor: [f64; 4], world_from_est: &crate::core::Sim3) -> f64 {
+pub fn floor_penetration(
+    model: &BodyModel,
+    tracks: &[crate::core::BodyTrack],
+    floor: [f64; 4],
+    world_from_est: &crate::core::Sim3,
+) -> f64 {
     let normal = glam::DVec3::new(floor[0], floor[1], floor[2]);
     let (mut sum, mut count) = (0.0, 0usize);
     for t in tracks {
         for posed in model.forward_batch(&t.params, false) {
-            let lowest = posed.vertices.iter().map(|v| normal.dot(world_from_est.transform_point(*v)) + floor[3]).fold(f64::INFINITY, f64::min);
+            let lowest = posed
+                .vertices
+                .iter()
+                .map(|v| normal.dot(world_from_est.transform_point(*v)) + floor[3])
+                .fold(f64::INFINITY, f64::min);
             if lowest.is_finite() {
                 sum += (-lowest).max(0.0);
                 count += 1;
@@ -245,7 +310,13 @@ pub fn floor_penetration(model: &BodyModel, tracks: &[crate::core::BodyTrack], f
 
 /// Body metrics over every estimated track that has a ground-truth track of the same id,
 /// averaged over tracks weighted by their common frames.
-pub fn add_bodies(m: &mut Metrics, model: &BodyModel, est: &[crate::core::BodyTrack], gt: &[crate::core::BodyTrack], fps: f64) {
+pub fn add_bodies(
+    m: &mut Metrics,
+    model: &BodyModel,
+    est: &[crate::core::BodyTrack],
+    gt: &[crate::core::BodyTrack],
+    fps: f64,
+) {
     type Acc = BTreeMap<&'static str, (f64, f64)>;
     let mut acc: Acc = BTreeMap::new();
     let mut add = |k: &'static str, v: f64, w: f64| {
@@ -257,25 +328,46 @@ pub fn add_bodies(m: &mut Metrics, model: &BodyModel, est: &[crate::core::BodyTr
     };
     let mut matched = 0;
     for e in est {
-        let Some(g) = gt.iter().find(|g| g.id == e.id) else { continue };
-        let frames: Vec<usize> = e.frame_ids.iter().copied().filter(|f| g.at(*f).is_some()).collect();
+        let Some(g) = gt.iter().find(|g| g.id == e.id) else {
+            continue;
+        };
+        let frames: Vec<usize> = e
+            .frame_ids
+            .iter()
+            .copied()
+            .filter(|f| g.at(*f).is_some())
+            .collect();
         if frames.len() < 2 {
             continue;
         }
         matched += 1;
-        let joints = |t: &crate::core::BodyTrack| -> Vec<Vec<DVec3>> { frames.iter().filter_map(|f| t.at(*f)).map(|p| model.joints(p)[..24].to_vec()).collect() };
+        let joints = |t: &crate::core::BodyTrack| -> Vec<Vec<DVec3>> {
+            frames
+                .iter()
+                .filter_map(|f| t.at(*f))
+                .map(|p| model.joints(p)[..24].to_vec())
+                .collect()
+        };
         let (pj, gj) = (joints(e), joints(g));
         let w = frames.len() as f64;
         add("pa_mpjpe_mm", 1000.0 * metrics::pa_mpjpe(&pj, &gj), w);
         add("wa_mpjpe_mm", 1000.0 * metrics::wa_mpjpe(&pj, &gj, None), w);
-        add("wa_mpjpe100_mm", 1000.0 * metrics::wa_mpjpe(&pj, &gj, Some(100)), w);
+        add(
+            "wa_mpjpe100_mm",
+            1000.0 * metrics::wa_mpjpe(&pj, &gj, Some(100)),
+            w,
+        );
         add("fa_mpjpe_mm", 1000.0 * metrics::fa_mpjpe(&pj, &gj), w);
         add("w_mpjpe100_mm", 1000.0 * metrics::w_mpjpe100(&pj, &gj), w);
         let roots = |j: &[Vec<DVec3>]| j.iter().map(|f| f[0]).collect::<Vec<_>>();
         add("rte_pct", metrics::rte_percent(&roots(&pj), &roots(&gj)), w);
         add("accel_error_mm", 1000.0 * metrics::accel_error(&pj, &gj), w);
         add("jitter_m_s3", metrics::jitter(&pj, fps), w);
-        add("foot_sliding_mm", 1000.0 * metrics::foot_sliding(&pj, &gj, &FOOT_JOINTS, CONTACT_M_PER_FRAME), w);
+        add(
+            "foot_sliding_mm",
+            1000.0 * metrics::foot_sliding(&pj, &gj, &FOOT_JOINTS, CONTACT_M_PER_FRAME),
+            w,
+        );
     }
     m.set("bodies.tracks_matched", matched);
     for (k, (sum, w)) in acc {
@@ -290,7 +382,11 @@ pub fn add_bodies(m: &mut Metrics, model: &BodyModel, est: &[crate::core::BodyTr
 /// (`priors.masks.iou`, mean over every (frame, person) with a visible true mask).
 pub fn evaluate_priors(seq: &Sequence) -> Result<Metrics, EvalError> {
     let mut m = Metrics::default();
-    let source = seq.manifest.priors.as_ref().map_or("none".to_owned(), |p| p.source.clone());
+    let source = seq
+        .manifest
+        .priors
+        .as_ref()
+        .map_or("none".to_owned(), |p| p.source.clone());
     m.set("priors.source", source);
     let mut depth = DepthAccumulator::default();
     let (mut iou_sum, mut iou_n) = (0.0, 0usize);
@@ -314,7 +410,9 @@ pub fn evaluate_priors(seq: &Sequence) -> Result<Metrics, EvalError> {
     let (gt_tracks, prior_tracks) = (seq.gt_bodies_cam()?, seq.prior_bodies_cam()?);
     let (mut pa, mut depth_err, mut n) = (0.0, 0.0, 0usize);
     for p in &prior_tracks {
-        let Some(g) = gt_tracks.iter().find(|g| g.id == p.id) else { continue };
+        let Some(g) = gt_tracks.iter().find(|g| g.id == p.id) else {
+            continue;
+        };
         for (f, pp) in p.frame_ids.iter().zip(&p.params) {
             let Some(gp) = g.at(*f) else { continue };
             let (pj, gj) = (model.joints(pp), model.joints(gp));
@@ -326,7 +424,10 @@ pub fn evaluate_priors(seq: &Sequence) -> Result<Metrics, EvalError> {
     m.set("priors.bodies.frames", n);
     if n > 0 {
         m.set_f64("priors.bodies.pa_mpjpe_mm", 1000.0 * pa / n as f64);
-        m.set_f64("priors.bodies.root_depth_error_pct", 100.0 * depth_err / n as f64);
+        m.set_f64(
+            "priors.bodies.root_depth_error_pct",
+            100.0 * depth_err / n as f64,
+        );
     }
     Ok(m)
 }

@@ -13,10 +13,10 @@ use std::path::{Path, PathBuf};
 use glam::{DQuat, Vec3};
 use gltf_json as json;
 use json::validation::{Checked::Valid, USize64};
-use json::{accessor, animation, buffer, mesh, Index};
+use json::{Index, accessor, animation, buffer, mesh};
 
 use super::rig::Rig;
-use super::{frustum_corners, opencv_to_gl_camera, track_colour, write_error, ExportError, Scene};
+use super::{ExportError, Scene, frustum_corners, opencv_to_gl_camera, track_colour, write_error};
 use crate::io::atomic;
 
 /// One binary buffer and the views and accessors into it.
@@ -56,7 +56,16 @@ impl Builder {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn accessor(&mut self, bytes: &[u8], count: usize, component: accessor::ComponentType, type_: accessor::Type, kind: Kind, normalized: bool, bounds: Option<(Vec<f32>, Vec<f32>)>) -> Index<accessor::Accessor> {
+    fn accessor(
+        &mut self,
+        bytes: &[u8],
+        count: usize,
+        component: accessor::ComponentType,
+        type_: accessor::Type,
+        kind: Kind,
+        normalized: bool,
+        bounds: Option<(Vec<f32>, Vec<f32>)>,
+    ) -> Index<accessor::Accessor> {
         // Vertex attributes of 1- and 2-byte components need a stride that is a multiple of 4.
         let stride = match kind {
             Kind::Vertex => Some(bytes.len() / count.max(1)).filter(|s| s % 4 == 0),
@@ -85,34 +94,78 @@ impl Builder {
 
     fn vec3s(&mut self, v: &[Vec3], kind: Kind, bounds: bool) -> Index<accessor::Accessor> {
         let b = bounds.then(|| {
-            let lo = v.iter().copied().fold(Vec3::splat(f32::INFINITY), Vec3::min);
-            let hi = v.iter().copied().fold(Vec3::splat(f32::NEG_INFINITY), Vec3::max);
+            let lo = v
+                .iter()
+                .copied()
+                .fold(Vec3::splat(f32::INFINITY), Vec3::min);
+            let hi = v
+                .iter()
+                .copied()
+                .fold(Vec3::splat(f32::NEG_INFINITY), Vec3::max);
             (lo.to_array().to_vec(), hi.to_array().to_vec())
         });
-        self.accessor(bytemuck::cast_slice(v), v.len(), accessor::ComponentType::F32, accessor::Type::Vec3, kind, false, b)
+        self.accessor(
+            bytemuck::cast_slice(v),
+            v.len(),
+            accessor::ComponentType::F32,
+            accessor::Type::Vec3,
+            kind,
+            false,
+            b,
+        )
     }
 
     fn vec4s(&mut self, v: &[[f32; 4]], kind: Kind) -> Index<accessor::Accessor> {
-        self.accessor(bytemuck::cast_slice(v), v.len(), accessor::ComponentType::F32, accessor::Type::Vec4, kind, false, None)
+        self.accessor(
+            bytemuck::cast_slice(v),
+            v.len(),
+            accessor::ComponentType::F32,
+            accessor::Type::Vec4,
+            kind,
+            false,
+            None,
+        )
     }
 
     fn times(&mut self, t: &[f32]) -> Index<accessor::Accessor> {
         let lo = t.iter().copied().fold(f32::INFINITY, f32::min);
         let hi = t.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        self.accessor(bytemuck::cast_slice(t), t.len(), accessor::ComponentType::F32, accessor::Type::Scalar, Kind::Other, false, Some((vec![lo], vec![hi])))
+        self.accessor(
+            bytemuck::cast_slice(t),
+            t.len(),
+            accessor::ComponentType::F32,
+            accessor::Type::Scalar,
+            Kind::Other,
+            false,
+            Some((vec![lo], vec![hi])),
+        )
     }
 
     fn material(&mut self, name: &str, rgb: [f32; 3], roughness: f32) -> Index<json::Material> {
-        let mut m = json::Material { name: Some(name.into()), ..Default::default() };
-        m.pbr_metallic_roughness.base_color_factor = json::material::PbrBaseColorFactor([rgb[0], rgb[1], rgb[2], 1.0]);
+        let mut m = json::Material {
+            name: Some(name.into()),
+            ..Default::default()
+        };
+        m.pbr_metallic_roughness.base_color_factor =
+            json::material::PbrBaseColorFactor([rgb[0], rgb[1], rgb[2], 1.0]);
         m.pbr_metallic_roughness.metallic_factor = json::material::StrengthFactor(0.0);
         m.pbr_metallic_roughness.roughness_factor = json::material::StrengthFactor(roughness);
         self.root.push(m)
     }
 
-    fn mesh(&mut self, name: &str, attributes: Vec<(mesh::Semantic, Index<accessor::Accessor>)>, indices: Option<Index<accessor::Accessor>>, mode: mesh::Mode, material: Option<Index<json::Material>>) -> Index<json::Mesh> {
+    fn mesh(
+        &mut self,
+        name: &str,
+        attributes: Vec<(mesh::Semantic, Index<accessor::Accessor>)>,
+        indices: Option<Index<accessor::Accessor>>,
+        mode: mesh::Mode,
+        material: Option<Index<json::Material>>,
+    ) -> Index<json::Mesh> {
         let primitive = mesh::Primitive {
-            attributes: attributes.into_iter().map(|(s, a)| (Valid(s), a)).collect::<BTreeMap<_, _>>(),
+            attributes: attributes
+                .into_iter()
+                .map(|(s, a)| (Valid(s), a))
+                .collect::<BTreeMap<_, _>>(),
             extensions: None,
             extras: Default::default(),
             indices,
@@ -120,7 +173,13 @@ impl Builder {
             mode: Valid(mode),
             targets: None,
         };
-        self.root.push(json::Mesh { extensions: None, extras: Default::default(), name: Some(name.into()), primitives: vec![primitive], weights: None })
+        self.root.push(json::Mesh {
+            extensions: None,
+            extras: Default::default(),
+            name: Some(name.into()),
+            primitives: vec![primitive],
+            weights: None,
+        })
     }
 
     fn node(&mut self, node: json::Node) -> Index<json::Node> {
@@ -128,11 +187,39 @@ impl Builder {
     }
 }
 
-fn push_channel(channels: &mut Vec<animation::Channel>, samplers: &mut Vec<animation::Sampler>, node: Index<json::Node>, path: animation::Property, input: Index<accessor::Accessor>, output: Index<accessor::Accessor>, step: bool) {
+fn push_channel(
+    channels: &mut Vec<animation::Channel>,
+    samplers: &mut Vec<animation::Sampler>,
+    node: Index<json::Node>,
+    path: animation::Property,
+    input: Index<accessor::Accessor>,
+    output: Index<accessor::Accessor>,
+    step: bool,
+) {
     let sampler = Index::new(samplers.len() as u32);
-    let interpolation = if step { animation::Interpolation::Step } else { animation::Interpolation::Linear };
-    samplers.push(animation::Sampler { extensions: None, extras: Default::default(), input, interpolation: Valid(interpolation), output });
-    channels.push(animation::Channel { sampler, target: animation::Target { extensions: None, extras: Default::default(), node, path: Valid(path) }, extensions: None, extras: Default::default() });
+    let interpolation = if step {
+        animation::Interpolation::Step
+    } else {
+        animation::Interpolation::Linear
+    };
+    samplers.push(animation::Sampler {
+        extensions: None,
+        extras: Default::default(),
+        input,
+        interpolation: Valid(interpolation),
+        output,
+    });
+    channels.push(animation::Channel {
+        sampler,
+        target: animation::Target {
+            extensions: None,
+            extras: Default::default(),
+            node,
+            path: Valid(path),
+        },
+        extensions: None,
+        extras: Default::default(),
+    });
 }
 
 fn f32q(q: DQuat) -> [f32; 4] {
@@ -140,7 +227,13 @@ fn f32q(q: DQuat) -> [f32; 4] {
 }
 
 /// Adds the rig's skeleton, skinned mesh and animation channels; returns the scene's root nodes.
-fn add_track(b: &mut Builder, scene: &Scene, rig: &Rig, channels: &mut Vec<animation::Channel>, samplers: &mut Vec<animation::Sampler>) -> Vec<Index<json::Node>> {
+fn add_track(
+    b: &mut Builder,
+    scene: &Scene,
+    rig: &Rig,
+    channels: &mut Vec<animation::Channel>,
+    samplers: &mut Vec<animation::Sampler>,
+) -> Vec<Index<json::Node>> {
     let name = format!("person_{:02}", rig.id);
     let nj = rig.parents.len();
     // Joint nodes in index order: children always come after their parents.
@@ -148,8 +241,15 @@ fn add_track(b: &mut Builder, scene: &Scene, rig: &Rig, channels: &mut Vec<anima
     let joint_node = |j: usize| Index::<json::Node>::new(first + j as u32);
     let rest_key = rig.keys.first();
     for j in 0..nj {
-        let children: Vec<_> = (0..nj).filter(|&c| rig.parents[c] == j as i32).map(joint_node).collect();
-        let translation = if j == 0 { rest_key.map_or(rig.rest_joints[0], |k| k.root_translation) } else { rig.rest_local_translation(j) };
+        let children: Vec<_> = (0..nj)
+            .filter(|&c| rig.parents[c] == j as i32)
+            .map(joint_node)
+            .collect();
+        let translation = if j == 0 {
+            rest_key.map_or(rig.rest_joints[0], |k| k.root_translation)
+        } else {
+            rig.rest_local_translation(j)
+        };
         let rotation = rest_key.map_or(DQuat::IDENTITY, |k| k.rotations[j]);
         b.node(json::Node {
             name: Some(format!("{name}_{}", rig.joint_names[j])),
@@ -159,73 +259,183 @@ fn add_track(b: &mut Builder, scene: &Scene, rig: &Rig, channels: &mut Vec<anima
             ..Default::default()
         });
     }
-    let ibm: Vec<[f32; 16]> = rig.rest_joints.iter().map(|j| glam::Mat4::from_translation(-j.as_vec3()).to_cols_array()).collect();
-    let ibm = b.accessor(bytemuck::cast_slice(&ibm), nj, accessor::ComponentType::F32, accessor::Type::Mat4, Kind::Other, false, None);
-    let skin = b.root.push(json::Skin { extensions: None, extras: Default::default(), inverse_bind_matrices: Some(ibm), joints: (0..nj).map(joint_node).collect(), name: Some(format!("{name}_skin")), skeleton: Some(joint_node(0)) });
+    let ibm: Vec<[f32; 16]> = rig
+        .rest_joints
+        .iter()
+        .map(|j| glam::Mat4::from_translation(-j.as_vec3()).to_cols_array())
+        .collect();
+    let ibm = b.accessor(
+        bytemuck::cast_slice(&ibm),
+        nj,
+        accessor::ComponentType::F32,
+        accessor::Type::Mat4,
+        Kind::Other,
+        false,
+        None,
+    );
+    let skin = b.root.push(json::Skin {
+        extensions: None,
+        extras: Default::default(),
+        inverse_bind_matrices: Some(ibm),
+        joints: (0..nj).map(joint_node).collect(),
+        name: Some(format!("{name}_skin")),
+        skeleton: Some(joint_node(0)),
+    });
 
     let positions = b.vec3s(&rig.rest_vertices, Kind::Vertex, true);
     let normals = b.vec3s(&rig.normals, Kind::Vertex, false);
     let joints: Vec<[u16; 4]> = rig.influences.iter().map(|s| s.map(|(j, _)| j)).collect();
-    let joints = b.accessor(bytemuck::cast_slice(&joints), joints.len(), accessor::ComponentType::U16, accessor::Type::Vec4, Kind::Vertex, false, None);
+    let joints = b.accessor(
+        bytemuck::cast_slice(&joints),
+        joints.len(),
+        accessor::ComponentType::U16,
+        accessor::Type::Vec4,
+        Kind::Vertex,
+        false,
+        None,
+    );
     let weights: Vec<[f32; 4]> = rig.influences.iter().map(|s| s.map(|(_, w)| w)).collect();
     let weights = b.vec4s(&weights, Kind::Vertex);
     let indices: Vec<u32> = rig.faces.iter().flatten().copied().collect();
-    let indices = b.accessor(bytemuck::cast_slice(&indices), indices.len(), accessor::ComponentType::U32, accessor::Type::Scalar, Kind::Index, false, None);
+    let indices = b.accessor(
+        bytemuck::cast_slice(&indices),
+        indices.len(),
+        accessor::ComponentType::U32,
+        accessor::Type::Scalar,
+        Kind::Index,
+        false,
+        None,
+    );
     let material = b.material(&name, track_colour(rig.id), 0.7);
     let mesh = b.mesh(
         &name,
-        vec![(mesh::Semantic::Positions, positions), (mesh::Semantic::Normals, normals), (mesh::Semantic::Joints(0), joints), (mesh::Semantic::Weights(0), weights)],
+        vec![
+            (mesh::Semantic::Positions, positions),
+            (mesh::Semantic::Normals, normals),
+            (mesh::Semantic::Joints(0), joints),
+            (mesh::Semantic::Weights(0), weights),
+        ],
         Some(indices),
         mesh::Mode::Triangles,
         Some(material),
     );
-    let mesh_node = b.node(json::Node { name: Some(name.clone()), mesh: Some(mesh), skin: Some(skin), ..Default::default() });
+    let mesh_node = b.node(json::Node {
+        name: Some(name.clone()),
+        mesh: Some(mesh),
+        skin: Some(skin),
+        ..Default::default()
+    });
 
     if !rig.keys.is_empty() {
-        let times: Vec<f32> = rig.keys.iter().map(|k| scene.time_of(k.frame) as f32).collect();
+        let times: Vec<f32> = rig
+            .keys
+            .iter()
+            .map(|k| scene.time_of(k.frame) as f32)
+            .collect();
         let input = b.times(&times);
-        let root_t: Vec<Vec3> = rig.keys.iter().map(|k| k.root_translation.as_vec3()).collect();
+        let root_t: Vec<Vec3> = rig
+            .keys
+            .iter()
+            .map(|k| k.root_translation.as_vec3())
+            .collect();
         let out = b.vec3s(&root_t, Kind::Other, false);
-        push_channel(channels, samplers, joint_node(0), animation::Property::Translation, input, out, false);
+        push_channel(
+            channels,
+            samplers,
+            joint_node(0),
+            animation::Property::Translation,
+            input,
+            out,
+            false,
+        );
         for j in 0..nj {
             let q: Vec<[f32; 4]> = rig.keys.iter().map(|k| f32q(k.rotations[j])).collect();
             if q.iter().all(|x| *x == q[0]) && j > 0 {
                 continue; // A joint that never moves (hands of a 21-joint source, extra joints).
             }
             let out = b.vec4s(&q, Kind::Other);
-            push_channel(channels, samplers, joint_node(j), animation::Property::Rotation, input, out, false);
+            push_channel(
+                channels,
+                samplers,
+                joint_node(j),
+                animation::Property::Rotation,
+                input,
+                out,
+                false,
+            );
         }
         // Visibility: scale 1 on frames the track has, 0 on the others (STEP keys at changes).
         let changes = rig.presence_changes(scene.frames.clone());
-        let vis_t: Vec<f32> = changes.iter().map(|(f, _)| scene.time_of(*f) as f32).collect();
-        let vis: Vec<Vec3> = changes.iter().map(|(_, p)| Vec3::splat(if *p { 1.0 } else { 0.0 })).collect();
+        let vis_t: Vec<f32> = changes
+            .iter()
+            .map(|(f, _)| scene.time_of(*f) as f32)
+            .collect();
+        let vis: Vec<Vec3> = changes
+            .iter()
+            .map(|(_, p)| Vec3::splat(if *p { 1.0 } else { 0.0 }))
+            .collect();
         if vis.len() > 1 || vis.first().is_some_and(|v| v.x == 0.0) {
             let input = b.times(&vis_t);
             let out = b.vec3s(&vis, Kind::Other, false);
-            push_channel(channels, samplers, joint_node(0), animation::Property::Scale, input, out, true);
+            push_channel(
+                channels,
+                samplers,
+                joint_node(0),
+                animation::Property::Scale,
+                input,
+                out,
+                true,
+            );
         }
     }
     vec![joint_node(0), mesh_node]
 }
 
-fn add_camera(b: &mut Builder, scene: &Scene, channels: &mut Vec<animation::Channel>, samplers: &mut Vec<animation::Sampler>) -> Index<json::Node> {
+fn add_camera(
+    b: &mut Builder,
+    scene: &Scene,
+    channels: &mut Vec<animation::Channel>,
+    samplers: &mut Vec<animation::Sampler>,
+) -> Index<json::Node> {
     let k = &scene.intrinsics;
     let yfov = 2.0 * (k.height as f64 / (2.0 * k.fy)).atan();
     let aspect = (k.width as f64 / k.fx) / (k.height as f64 / k.fy);
     let camera = b.root.push(json::Camera {
         name: Some("camera".into()),
         orthographic: None,
-        perspective: Some(json::camera::Perspective { aspect_ratio: Some(aspect as f32), yfov: yfov as f32, zfar: Some(1000.0), znear: 0.01, extensions: None, extras: Default::default() }),
+        perspective: Some(json::camera::Perspective {
+            aspect_ratio: Some(aspect as f32),
+            yfov: yfov as f32,
+            zfar: Some(1000.0),
+            znear: 0.01,
+            extensions: None,
+            extras: Default::default(),
+        }),
         type_: Valid(json::camera::Type::Perspective),
         extensions: None,
         extras: Default::default(),
     });
     let flip = opencv_to_gl_camera();
-    let poses: Vec<(Vec3, [f32; 4])> = scene.frames.clone().map(|f| scene.camera_y_up(f)).map(|g| (g.translation.as_vec3(), f32q(g.rotation * flip))).collect();
+    let poses: Vec<(Vec3, [f32; 4])> = scene
+        .frames
+        .clone()
+        .map(|f| scene.camera_y_up(f))
+        .map(|g| (g.translation.as_vec3(), f32q(g.rotation * flip)))
+        .collect();
     let (t0, r0) = poses[0];
-    let node = b.node(json::Node { name: Some("camera".into()), camera: Some(camera), translation: Some(t0.to_array()), rotation: Some(json::scene::UnitQuaternion(r0)), ..Default::default() });
+    let node = b.node(json::Node {
+        name: Some("camera".into()),
+        camera: Some(camera),
+        translation: Some(t0.to_array()),
+        rotation: Some(json::scene::UnitQuaternion(r0)),
+        ..Default::default()
+    });
     if poses.len() > 1 {
-        let times: Vec<f32> = scene.frames.clone().map(|f| scene.time_of(f) as f32).collect();
+        let times: Vec<f32> = scene
+            .frames
+            .clone()
+            .map(|f| scene.time_of(f) as f32)
+            .collect();
         let input = b.times(&times);
         let t: Vec<Vec3> = poses.iter().map(|p| p.0).collect();
         let mut r: Vec<[f32; 4]> = poses.iter().map(|p| p.1).collect();
@@ -235,9 +445,25 @@ fn add_camera(b: &mut Builder, scene: &Scene, channels: &mut Vec<animation::Chan
             }
         }
         let t = b.vec3s(&t, Kind::Other, false);
-        push_channel(channels, samplers, node, animation::Property::Translation, input, t, false);
+        push_channel(
+            channels,
+            samplers,
+            node,
+            animation::Property::Translation,
+            input,
+            t,
+            false,
+        );
         let r = b.vec4s(&r, Kind::Other);
-        push_channel(channels, samplers, node, animation::Property::Rotation, input, r, false);
+        push_channel(
+            channels,
+            samplers,
+            node,
+            animation::Property::Rotation,
+            input,
+            r,
+            false,
+        );
     }
     node
 }
@@ -245,12 +471,26 @@ fn add_camera(b: &mut Builder, scene: &Scene, channels: &mut Vec<animation::Chan
 /// The trajectory as a line strip and, every `frusta_every` frames, a frustum as lines.
 fn add_lines(b: &mut Builder, scene: &Scene) -> Vec<Index<json::Node>> {
     let mut nodes = Vec::new();
-    let centres: Vec<Vec3> = scene.frames.clone().map(|f| scene.camera_y_up(f).translation.as_vec3()).collect();
+    let centres: Vec<Vec3> = scene
+        .frames
+        .clone()
+        .map(|f| scene.camera_y_up(f).translation.as_vec3())
+        .collect();
     if centres.len() > 1 {
         let pos = b.vec3s(&centres, Kind::Vertex, true);
         let material = b.material("trajectory", [0.95, 0.85, 0.1], 1.0);
-        let mesh = b.mesh("trajectory", vec![(mesh::Semantic::Positions, pos)], None, mesh::Mode::LineStrip, Some(material));
-        nodes.push(b.node(json::Node { name: Some("trajectory".into()), mesh: Some(mesh), ..Default::default() }));
+        let mesh = b.mesh(
+            "trajectory",
+            vec![(mesh::Semantic::Positions, pos)],
+            None,
+            mesh::Mode::LineStrip,
+            Some(material),
+        );
+        nodes.push(b.node(json::Node {
+            name: Some("trajectory".into()),
+            mesh: Some(mesh),
+            ..Default::default()
+        }));
     }
     if scene.frusta_every > 0 {
         let corners = frustum_corners(&scene.intrinsics, 0.15);
@@ -265,15 +505,33 @@ fn add_lines(b: &mut Builder, scene: &Scene) -> Vec<Index<json::Node>> {
         }
         let pos = b.vec3s(&lines, Kind::Vertex, true);
         let material = b.material("frusta", [0.9, 0.9, 0.9], 1.0);
-        let mesh = b.mesh("frusta", vec![(mesh::Semantic::Positions, pos)], None, mesh::Mode::Lines, Some(material));
-        nodes.push(b.node(json::Node { name: Some("frusta".into()), mesh: Some(mesh), ..Default::default() }));
+        let mesh = b.mesh(
+            "frusta",
+            vec![(mesh::Semantic::Positions, pos)],
+            None,
+            mesh::Mode::Lines,
+            Some(material),
+        );
+        nodes.push(b.node(json::Node {
+            name: Some("frusta".into()),
+            mesh: Some(mesh),
+            ..Default::default()
+        }));
     }
     nodes
 }
 
 fn document(scene: &Scene, rigs: &[Rig]) -> Builder {
-    let mut b = Builder { root: json::Root::default(), bin: Vec::new() };
-    b.root.asset = json::Asset { generator: Some(format!("synchmr {}", env!("CARGO_PKG_VERSION"))), copyright: Some(scene.description.clone()), version: "2.0".into(), ..Default::default() };
+    let mut b = Builder {
+        root: json::Root::default(),
+        bin: Vec::new(),
+    };
+    b.root.asset = json::Asset {
+        generator: Some(format!("synchmr {}", env!("CARGO_PKG_VERSION"))),
+        copyright: Some(scene.description.clone()),
+        version: "2.0".into(),
+        ..Default::default()
+    };
     let mut channels = Vec::new();
     let mut samplers = Vec::new();
     let mut roots = Vec::new();
@@ -283,16 +541,53 @@ fn document(scene: &Scene, rigs: &[Rig]) -> Builder {
     roots.push(add_camera(&mut b, scene, &mut channels, &mut samplers));
     if !scene.cloud.is_empty() {
         let pos = b.vec3s(&scene.cloud_y_up(), Kind::Vertex, true);
-        let rgba: Vec<[u8; 4]> = scene.cloud.rgb.iter().map(|c| [c[0], c[1], c[2], 255]).collect();
-        let col = b.accessor(bytemuck::cast_slice(&rgba), rgba.len(), accessor::ComponentType::U8, accessor::Type::Vec4, Kind::Vertex, true, None);
-        let mesh = b.mesh("scene_cloud", vec![(mesh::Semantic::Positions, pos), (mesh::Semantic::Colors(0), col)], None, mesh::Mode::Points, None);
-        roots.push(b.node(json::Node { name: Some("scene_cloud".into()), mesh: Some(mesh), ..Default::default() }));
+        let rgba: Vec<[u8; 4]> = scene
+            .cloud
+            .rgb
+            .iter()
+            .map(|c| [c[0], c[1], c[2], 255])
+            .collect();
+        let col = b.accessor(
+            bytemuck::cast_slice(&rgba),
+            rgba.len(),
+            accessor::ComponentType::U8,
+            accessor::Type::Vec4,
+            Kind::Vertex,
+            true,
+            None,
+        );
+        let mesh = b.mesh(
+            "scene_cloud",
+            vec![
+                (mesh::Semantic::Positions, pos),
+                (mesh::Semantic::Colors(0), col),
+            ],
+            None,
+            mesh::Mode::Points,
+            None,
+        );
+        roots.push(b.node(json::Node {
+            name: Some("scene_cloud".into()),
+            mesh: Some(mesh),
+            ..Default::default()
+        }));
     }
     roots.extend(add_lines(&mut b, scene));
     if !channels.is_empty() {
-        b.root.push(json::Animation { extensions: None, extras: Default::default(), channels, name: Some("reconstruction".into()), samplers });
+        b.root.push(json::Animation {
+            extensions: None,
+            extras: Default::default(),
+            channels,
+            name: Some("reconstruction".into()),
+            samplers,
+        });
     }
-    let scene_index = b.root.push(json::Scene { extensions: None, extras: Default::default(), name: Some(scene.name.clone()), nodes: roots });
+    let scene_index = b.root.push(json::Scene {
+        extensions: None,
+        extras: Default::default(),
+        name: Some(scene.name.clone()),
+        nodes: roots,
+    });
     b.root.scene = Some(scene_index);
     while !b.bin.len().is_multiple_of(4) {
         b.bin.push(0);
@@ -301,17 +596,29 @@ fn document(scene: &Scene, rigs: &[Rig]) -> Builder {
 }
 
 /// Writes `.glb` (`binary`) or `.gltf` + `.bin`; returns the files written.
-pub fn write(scene: &Scene, rigs: &[Rig], path: &Path, binary: bool) -> Result<Vec<PathBuf>, ExportError> {
+pub fn write(
+    scene: &Scene,
+    rigs: &[Rig],
+    path: &Path,
+    binary: bool,
+) -> Result<Vec<PathBuf>, ExportError> {
     let mut b = document(scene, rigs);
     let bin_path = path.with_extension("bin");
     b.root.push(json::Buffer {
         byte_length: USize64::from(b.bin.len()),
         name: None,
-        uri: if binary { None } else { bin_path.file_name().map(|n| n.to_string_lossy().into_owned()) },
+        uri: if binary {
+            None
+        } else {
+            bin_path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+        },
         extensions: None,
         extras: Default::default(),
     });
-    let text = json::serialize::to_vec(&b.root).map_err(|e| ExportError::Invalid(format!("glTF document: {e}")))?;
+    let text = json::serialize::to_vec(&b.root)
+        .map_err(|e| ExportError::Invalid(format!("glTF document: {e}")))?;
     if binary {
         atomic::write_with(path, |f| write_glb(f, &text, &b.bin)).map_err(write_error(path))?;
         Ok(vec![path.to_owned()])

@@ -34,7 +34,10 @@ pub enum ExportError {
     #[error("{0}")]
     Invalid(String),
     #[error("{path}: cannot write: {source}")]
-    Write { path: PathBuf, source: std::io::Error },
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// The export formats.
@@ -49,10 +52,19 @@ pub enum Format {
 }
 
 impl Format {
-    pub const ALL: [Format; 6] = [Format::Glb, Format::Gltf, Format::Usda, Format::Ply, Format::Tum, Format::Npz];
+    pub const ALL: [Format; 6] = [
+        Format::Glb,
+        Format::Gltf,
+        Format::Usda,
+        Format::Ply,
+        Format::Tum,
+        Format::Npz,
+    ];
 
     pub fn parse(s: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|f| f.extension() == s.to_ascii_lowercase())
+        Self::ALL
+            .into_iter()
+            .find(|f| f.extension() == s.to_ascii_lowercase())
     }
 
     pub fn extension(self) -> &'static str {
@@ -68,7 +80,9 @@ impl Format {
 
     /// The format a file name asks for.
     pub fn from_path(path: &Path) -> Option<Self> {
-        path.extension().and_then(|e| e.to_str()).and_then(Self::parse)
+        path.extension()
+            .and_then(|e| e.to_str())
+            .and_then(Self::parse)
     }
 }
 
@@ -129,7 +143,16 @@ pub struct ExportOptions {
 
 impl Default for ExportOptions {
     fn default() -> Self {
-        Self { frames: None, tracks: None, max_points: 2_000_000, fuse: FuseParams::default(), cloud_frames: 30, fps: None, frusta_every: 0, up: None }
+        Self {
+            frames: None,
+            tracks: None,
+            max_points: 2_000_000,
+            fuse: FuseParams::default(),
+            cloud_frames: 30,
+            fps: None,
+            frusta_every: 0,
+            up: None,
+        }
     }
 }
 
@@ -171,13 +194,20 @@ impl Scene {
     /// and a cloud fused from the true depth with the people masked out.
     pub fn from_ground_truth(seq: &Sequence, opts: &ExportOptions) -> Result<Self, ExportError> {
         if !seq.manifest.ground_truth {
-            return Err(ExportError::Invalid(format!("{}: the sequence has no ground truth (`ground_truth` is false in sequence.json); export a reconstruction of it instead", seq.root.display())));
+            return Err(ExportError::Invalid(format!(
+                "{}: the sequence has no ground truth (`ground_truth` is false in sequence.json); export a reconstruction of it instead",
+                seq.root.display()
+            )));
         }
         let n = seq.frame_count();
         let frames = frame_range(opts, n)?;
         let traj = seq.gt_cameras()?;
         if traj.len() != n {
-            return Err(ExportError::Invalid(format!("{}: {} poses for {n} frames", seq.root.join("gt/cameras.tum").display(), traj.len())));
+            return Err(ExportError::Invalid(format!(
+                "{}: {} poses for {n} frames",
+                seq.root.join("gt/cameras.tum").display(),
+                traj.len()
+            )));
         }
         let cameras = traj.world_from_cam[frames.clone()].to_vec();
         let model = BodyModel::named(&seq.manifest.body_model, &seq.root)?;
@@ -187,9 +217,24 @@ impl Scene {
         } else {
             let mut views = Vec::new();
             for f in cloud_frame_ids(&frames, opts.cloud_frames) {
-                views.push((seq.gt_depth(f)?, seq.frame(f)?, seq.gt_masks(f)?, traj.world_from_cam[f]));
+                views.push((
+                    seq.gt_depth(f)?,
+                    seq.frame(f)?,
+                    seq.gt_masks(f)?,
+                    traj.world_from_cam[f],
+                ));
             }
-            scene::fuse(&k, views.iter().map(|(d, c, m, g)| FrameView { depth: d, rgb: c, people: Some(m), world_from_cam: *g }), &opts.fuse).thinned(opts.max_points)
+            scene::fuse(
+                &k,
+                views.iter().map(|(d, c, m, g)| FrameView {
+                    depth: d,
+                    rgb: c,
+                    people: Some(m),
+                    world_from_cam: *g,
+                }),
+                &opts.fuse,
+            )
+            .thinned(opts.max_points)
         };
         let tracks = select_tracks(seq.gt_bodies_world()?, opts, &frames)?;
         Ok(Self {
@@ -210,7 +255,10 @@ impl Scene {
     /// A reconstruction folder. With SLAM's cameras and placed bodies it is the world-frame
     /// scene; before SLAM has run it is the camera frame of frame `start` held still: the
     /// camera-frame bodies and that frame's calibrated depth, said so in `description`.
-    pub fn from_reconstruction(recon: &Reconstruction, opts: &ExportOptions) -> Result<Self, ExportError> {
+    pub fn from_reconstruction(
+        recon: &Reconstruction,
+        opts: &ExportOptions,
+    ) -> Result<Self, ExportError> {
         let n = recon.manifest.frame_count;
         let frames = frame_range(opts, n)?;
         let model = BodyModel::named(&recon.manifest.body_model, &recon.root)?;
@@ -219,27 +267,59 @@ impl Scene {
         let (cameras, bodies, cloud_frames, has_slam, description) = match recon.cameras()? {
             Some(traj) => {
                 if traj.len() != n {
-                    return Err(ExportError::Invalid(format!("{}: {} poses for {n} frames", recon.cameras_path().display(), traj.len())));
+                    return Err(ExportError::Invalid(format!(
+                        "{}: {} poses for {n} frames",
+                        recon.cameras_path().display(),
+                        traj.len()
+                    )));
                 }
                 let ids = cloud_frame_ids(&frames, opts.cloud_frames);
-                (traj.world_from_cam[frames.clone()].to_vec(), recon.bodies()?, ids, true, format!("reconstruction {} (world frame of its SLAM)", recon.root.display()))
+                (
+                    traj.world_from_cam[frames.clone()].to_vec(),
+                    recon.bodies()?,
+                    ids,
+                    true,
+                    format!(
+                        "reconstruction {} (world frame of its SLAM)",
+                        recon.root.display()
+                    ),
+                )
             }
             None => (
                 vec![Se3::IDENTITY; frames.len()],
                 recon.bodies_cam()?,
                 vec![frames.start],
                 false,
-                format!("reconstruction {} before SLAM: camera frame of a static camera (bodies camera-frame, cloud from frame {})", recon.root.display(), frames.start),
+                format!(
+                    "reconstruction {} before SLAM: camera frame of a static camera (bodies camera-frame, cloud from frame {})",
+                    recon.root.display(),
+                    frames.start
+                ),
             ),
         };
-        let scene_cloud = if has_slam && opts.frames.is_none() { recon.scene_cloud()? } else { None };
+        let scene_cloud = if has_slam && opts.frames.is_none() {
+            recon.scene_cloud()?
+        } else {
+            None
+        };
         let cloud = if opts.max_points == 0 {
             PointCloud::default()
         } else if let Some(c) = scene_cloud {
             // The scene stage's multi-view consistent cloud, its static points only.
-            let keep: Vec<usize> = (0..c.points.len()).filter(|&i| c.human.as_ref().is_none_or(|h| h[i] == 0)).collect();
-            let confidence = c.confidence.as_ref().map(|w| keep.iter().map(|&i| w[i]).collect()).unwrap_or_default();
-            PointCloud { points_in_world: keep.iter().map(|&i| c.points[i]).collect(), rgb: keep.iter().map(|&i| c.rgb[i]).collect(), confidence }.thinned(opts.max_points)
+            let keep: Vec<usize> = (0..c.points.len())
+                .filter(|&i| c.human.as_ref().is_none_or(|h| h[i] == 0))
+                .collect();
+            let confidence = c
+                .confidence
+                .as_ref()
+                .map(|w| keep.iter().map(|&i| w[i]).collect())
+                .unwrap_or_default();
+            PointCloud {
+                points_in_world: keep.iter().map(|&i| c.points[i]).collect(),
+                rgb: keep.iter().map(|&i| c.rgb[i]).collect(),
+                confidence,
+            }
+            .thinned(opts.max_points)
         } else if !recon.has_depth() {
             PointCloud::default()
         } else {
@@ -248,10 +328,32 @@ impl Scene {
                 let g = cameras[f - frames.start];
                 views.push((recon.depth(f)?, recon.frame(f)?, recon.masks(f)?, g));
             }
-            scene::fuse(&k, views.iter().map(|(d, c, m, g)| FrameView { depth: d, rgb: c, people: m.as_ref(), world_from_cam: *g }), &opts.fuse).thinned(opts.max_points)
+            scene::fuse(
+                &k,
+                views.iter().map(|(d, c, m, g)| FrameView {
+                    depth: d,
+                    rgb: c,
+                    people: m.as_ref(),
+                    world_from_cam: *g,
+                }),
+                &opts.fuse,
+            )
+            .thinned(opts.max_points)
         };
         let tracks = select_tracks(bodies, opts, &frames)?;
-        Ok(Self { name: recon.manifest.input.clone(), fps: opts.fps.unwrap_or(recon.manifest.fps), intrinsics: k, frames, cameras, tracks, model, cloud, up: opts.up.unwrap_or(Up::NegY), frusta_every: opts.frusta_every, description })
+        Ok(Self {
+            name: recon.manifest.input.clone(),
+            fps: opts.fps.unwrap_or(recon.manifest.fps),
+            intrinsics: k,
+            frames,
+            cameras,
+            tracks,
+            model,
+            cloud,
+            up: opts.up.unwrap_or(Up::NegY),
+            frusta_every: opts.frusta_every,
+            description,
+        })
     }
 
     /// C as a matrix.
@@ -279,7 +381,10 @@ impl Scene {
 
     /// The rig of every track (shape, skin, per-frame joint rotations), in the exported frame.
     pub fn rigs(&self) -> Vec<Rig> {
-        self.tracks.iter().map(|t| Rig::new(&self.model, t, self.up.to_y_up())).collect()
+        self.tracks
+            .iter()
+            .map(|t| Rig::new(&self.model, t, self.up.to_y_up()))
+            .collect()
     }
 }
 
@@ -292,7 +397,10 @@ pub fn opencv_to_gl_camera() -> DQuat {
 fn frame_range(opts: &ExportOptions, n: usize) -> Result<Range<usize>, ExportError> {
     let r = opts.frames.clone().unwrap_or(0..n);
     if r.start >= r.end || r.end > n {
-        return Err(ExportError::Invalid(format!("frame range {}..{} is empty or outside the {n} frames (0..{n})", r.start, r.end)));
+        return Err(ExportError::Invalid(format!(
+            "frame range {}..{} is empty or outside the {n} frames (0..{n})",
+            r.start, r.end
+        )));
     }
     Ok(r)
 }
@@ -306,11 +414,17 @@ fn cloud_frame_ids(frames: &Range<usize>, count: usize) -> Vec<usize> {
 }
 
 /// Keeps the asked-for tracks and their entries inside `frames`; unknown ids are an error.
-fn select_tracks(tracks: Vec<BodyTrack>, opts: &ExportOptions, frames: &Range<usize>) -> Result<Vec<BodyTrack>, ExportError> {
+fn select_tracks(
+    tracks: Vec<BodyTrack>,
+    opts: &ExportOptions,
+    frames: &Range<usize>,
+) -> Result<Vec<BodyTrack>, ExportError> {
     if let Some(want) = &opts.tracks {
         let have: Vec<u32> = tracks.iter().map(|t| t.id).collect();
         if let Some(missing) = want.iter().find(|id| !have.contains(id)) {
-            return Err(ExportError::Invalid(format!("track {missing} is not in the reconstruction (tracks: {have:?})")));
+            return Err(ExportError::Invalid(format!(
+                "track {missing} is not in the reconstruction (tracks: {have:?})"
+            )));
         }
     }
     Ok(tracks
@@ -327,7 +441,11 @@ fn select_tracks(tracks: Vec<BodyTrack>, opts: &ExportOptions, frames: &Range<us
 /// Writes `scene` as `format` to `path` (atomically; `.gltf` also writes its `.bin` beside it,
 /// `.npz` one file per track when there are several).
 pub fn export(scene: &Scene, format: Format, path: &Path) -> Result<ExportSummary, ExportError> {
-    let rigs = if matches!(format, Format::Glb | Format::Gltf | Format::Usda) { scene.rigs() } else { Vec::new() };
+    let rigs = if matches!(format, Format::Glb | Format::Gltf | Format::Usda) {
+        scene.rigs()
+    } else {
+        Vec::new()
+    };
     let files = match format {
         Format::Glb => gltf::write(scene, &rigs, path, true)?,
         Format::Gltf => gltf::write(scene, &rigs, path, false)?,
@@ -336,24 +454,56 @@ pub fn export(scene: &Scene, format: Format, path: &Path) -> Result<ExportSummar
         Format::Tum => plain::write_tum(scene, path)?,
         Format::Npz => plain::write_npz(scene, path)?,
     };
-    let bytes = files.iter().filter_map(|f| std::fs::metadata(f).ok()).map(|m| m.len()).sum();
-    let points = if matches!(format, Format::Tum | Format::Npz) { 0 } else { scene.cloud.len() };
-    let tracks = if matches!(format, Format::Tum | Format::Ply) { 0 } else { scene.tracks.len() };
-    Ok(ExportSummary { files, bytes, frames: scene.frames.len(), tracks, points, max_shape_deviation_m: rigs.iter().map(|r| r.shape_deviation_m).fold(0.0, f64::max) })
+    let bytes = files
+        .iter()
+        .filter_map(|f| std::fs::metadata(f).ok())
+        .map(|m| m.len())
+        .sum();
+    let points = if matches!(format, Format::Tum | Format::Npz) {
+        0
+    } else {
+        scene.cloud.len()
+    };
+    let tracks = if matches!(format, Format::Tum | Format::Ply) {
+        0
+    } else {
+        scene.tracks.len()
+    };
+    Ok(ExportSummary {
+        files,
+        bytes,
+        frames: scene.frames.len(),
+        tracks,
+        points,
+        max_shape_deviation_m: rigs.iter().map(|r| r.shape_deviation_m).fold(0.0, f64::max),
+    })
 }
 
 pub(crate) fn write_error(path: &Path) -> impl FnOnce(std::io::Error) -> ExportError + '_ {
-    move |source| ExportError::Write { path: path.to_owned(), source }
+    move |source| ExportError::Write {
+        path: path.to_owned(),
+        source,
+    }
 }
 
 /// A distinct colour per track (linear RGB), the same in every format and in the app.
 pub fn track_colour(id: u32) -> [f32; 3] {
-    const PALETTE: [[f32; 3]; 8] = [[0.90, 0.35, 0.20], [0.20, 0.55, 0.90], [0.35, 0.80, 0.30], [0.85, 0.70, 0.15], [0.65, 0.35, 0.85], [0.15, 0.75, 0.75], [0.90, 0.45, 0.65], [0.55, 0.55, 0.55]];
+    const PALETTE: [[f32; 3]; 8] = [
+        [0.90, 0.35, 0.20],
+        [0.20, 0.55, 0.90],
+        [0.35, 0.80, 0.30],
+        [0.85, 0.70, 0.15],
+        [0.65, 0.35, 0.85],
+        [0.15, 0.75, 0.75],
+        [0.90, 0.45, 0.65],
+        [0.55, 0.55, 0.55],
+    ];
     PALETTE[id as usize % PALETTE.len()]
 }
 
 /// The corners of a camera's image at `depth_m` in front of it, in the camera frame (OpenCV).
 pub fn frustum_corners(k: &Intrinsics, depth_m: f64) -> [DVec3; 4] {
     let (w, h) = (k.width as f64 - 0.5, k.height as f64 - 0.5);
-    [(-0.5, -0.5), (w, -0.5), (w, h), (-0.5, h)].map(|(u, v)| k.unproject(glam::DVec2::new(u, v), depth_m))
+    [(-0.5, -0.5), (w, -0.5), (w, h), (-0.5, h)]
+        .map(|(u, v)| k.unproject(glam::DVec2::new(u, v), depth_m))
 }

@@ -5,21 +5,40 @@
 use std::path::{Path, PathBuf};
 
 use super::{ExportError, Scene};
-use crate::io::ply::{self, PlyCloud};
 use crate::io::bodies::write_track;
+use crate::io::ply::{self, PlyCloud};
 use crate::io::tum::{self, Trajectory};
 
 pub fn write_ply(scene: &Scene, path: &Path) -> Result<Vec<PathBuf>, ExportError> {
     if scene.cloud.is_empty() {
-        return Err(ExportError::Invalid("the scene has no point cloud (no depth in the source, or --max-points 0)".into()));
+        return Err(ExportError::Invalid(
+            "the scene has no point cloud (no depth in the source, or --max-points 0)".into(),
+        ));
     }
-    let cloud = PlyCloud { points: scene.cloud.points_in_world.clone(), rgb: scene.cloud.rgb.clone(), human: None, confidence: None };
-    ply::write_ply(path, &cloud, &format!("synchmr {}: {}", env!("CARGO_PKG_VERSION"), scene.description)).map_err(|e| ExportError::Invalid(e.to_string()))?;
+    let cloud = PlyCloud {
+        points: scene.cloud.points_in_world.clone(),
+        rgb: scene.cloud.rgb.clone(),
+        human: None,
+        confidence: None,
+    };
+    ply::write_ply(
+        path,
+        &cloud,
+        &format!(
+            "synchmr {}: {}",
+            env!("CARGO_PKG_VERSION"),
+            scene.description
+        ),
+    )
+    .map_err(|e| ExportError::Invalid(e.to_string()))?;
     Ok(vec![path.to_owned()])
 }
 
 pub fn write_tum(scene: &Scene, path: &Path) -> Result<Vec<PathBuf>, ExportError> {
-    let traj = Trajectory { timestamps: scene.frames.clone().map(|f| f as f64 / scene.fps).collect(), world_from_cam: scene.cameras.clone() };
+    let traj = Trajectory {
+        timestamps: scene.frames.clone().map(|f| f as f64 / scene.fps).collect(),
+        world_from_cam: scene.cameras.clone(),
+    };
     tum::write_tum(path, &traj).map_err(|e| ExportError::Invalid(e.to_string()))?;
     Ok(vec![path.to_owned()])
 }
@@ -27,14 +46,19 @@ pub fn write_tum(scene: &Scene, path: &Path) -> Result<Vec<PathBuf>, ExportError
 /// One track: `path`; several: `<stem>_person_NN.npz` beside it.
 pub fn write_npz(scene: &Scene, path: &Path) -> Result<Vec<PathBuf>, ExportError> {
     if scene.tracks.is_empty() {
-        return Err(ExportError::Invalid("the scene has no body tracks to export".into()));
+        return Err(ExportError::Invalid(
+            "the scene has no body tracks to export".into(),
+        ));
     }
     let mut files = Vec::new();
     for t in &scene.tracks {
         let p = if scene.tracks.len() == 1 {
             path.to_owned()
         } else {
-            let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let stem = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
             path.with_file_name(format!("{stem}_person_{:02}.npz", t.id))
         };
         write_track(&p, t).map_err(|e| ExportError::Invalid(e.to_string()))?;

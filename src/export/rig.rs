@@ -7,9 +7,9 @@
 use glam::{DQuat, DVec3, Vec3};
 
 use crate::body::BodyModel;
+use crate::core::BodyTrack;
 use crate::core::rotation::quat_from_axis_angle;
 use crate::core::sequence::NUM_BETAS;
-use crate::core::BodyTrack;
 
 /// The most joints that influence one vertex in the exported skins (glTF's JOINTS_0/WEIGHTS_0).
 pub const MAX_INFLUENCES: usize = 4;
@@ -56,7 +56,11 @@ impl Rig {
             }
         }
         let shaped = model.shaped_vertices(&betas);
-        let rest_joints: Vec<DVec3> = model.rest_joints(&betas).into_iter().map(|j| c * j).collect();
+        let rest_joints: Vec<DVec3> = model
+            .rest_joints(&betas)
+            .into_iter()
+            .map(|j| c * j)
+            .collect();
         let rest_vertices: Vec<Vec3> = shaped.iter().map(|v| (c * *v).as_vec3()).collect();
         let (faces, normals) = outward_faces_and_normals(&rest_vertices, &model.faces);
         let (influences, dropped_weight) = limit_influences(&model.skin);
@@ -81,12 +85,35 @@ impl Rig {
                     }
                 }
             }
-            keys.push(RigKey { frame, rotations, root_translation: rest_joints[0] + c * p.transl });
+            keys.push(RigKey {
+                frame,
+                rotations,
+                root_translation: rest_joints[0] + c * p.transl,
+            });
         }
 
         let shape_deviation_m = shape_deviation(model, track, &betas);
-        let joint_names = (0..nj).map(|j| crate::body::model::JOINT_NAMES.get(j).map_or_else(|| format!("joint_{j:02}"), |s| (*s).to_owned())).collect();
-        Self { id: track.id, betas, rest_vertices, normals, faces, rest_joints, parents: model.parents.clone(), joint_names, influences, keys, shape_deviation_m, dropped_weight }
+        let joint_names = (0..nj)
+            .map(|j| {
+                crate::body::model::JOINT_NAMES
+                    .get(j)
+                    .map_or_else(|| format!("joint_{j:02}"), |s| (*s).to_owned())
+            })
+            .collect();
+        Self {
+            id: track.id,
+            betas,
+            rest_vertices,
+            normals,
+            faces,
+            rest_joints,
+            parents: model.parents.clone(),
+            joint_names,
+            influences,
+            keys,
+            shape_deviation_m,
+            dropped_weight,
+        }
     }
 
     /// Local rest translation of joint `j` (relative to its parent; the pelvis: its rest position).
@@ -159,10 +186,21 @@ fn outward_faces_and_normals(vertices: &[Vec3], faces: &[[u32; 3]]) -> (Vec<[u32
         }
     }
     let centre = vertices.iter().copied().sum::<Vec3>() / vertices.len().max(1) as f32;
-    let outward: f32 = normals.iter().zip(vertices).map(|(n, v)| n.dot(*v - centre)).sum();
+    let outward: f32 = normals
+        .iter()
+        .zip(vertices)
+        .map(|(n, v)| n.dot(*v - centre))
+        .sum();
     let flip = outward < 0.0;
-    let faces = if flip { faces.iter().map(|&[a, b, c]| [a, c, b]).collect() } else { faces.to_vec() };
-    let normals = normals.into_iter().map(|n| if flip { -n } else { n }.try_normalize().unwrap_or(Vec3::Y)).collect();
+    let faces = if flip {
+        faces.iter().map(|&[a, b, c]| [a, c, b]).collect()
+    } else {
+        faces.to_vec()
+    };
+    let normals = normals
+        .into_iter()
+        .map(|n| if flip { -n } else { n }.try_normalize().unwrap_or(Vec3::Y))
+        .collect();
     (faces, normals)
 }
 
@@ -178,6 +216,17 @@ fn shape_deviation(model: &BodyModel, track: &BodyTrack, mean: &[f64; NUM_BETAS]
     let nb = model.num_betas;
     distinct
         .iter()
-        .map(|d| (0..model.num_vertices()).map(|v| model.shapedirs[v * nb..(v + 1) * nb].iter().zip(d).map(|(s, x)| *s * *x).sum::<DVec3>().length()).fold(0.0, f64::max))
+        .map(|d| {
+            (0..model.num_vertices())
+                .map(|v| {
+                    model.shapedirs[v * nb..(v + 1) * nb]
+                        .iter()
+                        .zip(d)
+                        .map(|(s, x)| *s * *x)
+                        .sum::<DVec3>()
+                        .length()
+                })
+                .fold(0.0, f64::max)
+        })
         .fold(0.0, f64::max)
 }

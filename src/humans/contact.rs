@@ -43,7 +43,13 @@ pub struct SupportQuery {
 
 impl Default for SupportQuery {
     fn default() -> Self {
-        Self { radius_m: 0.1, below_m: 0.5, above_m: 0.3, max_spread_m: 0.04, min_points: 6 }
+        Self {
+            radius_m: 0.1,
+            below_m: 0.5,
+            above_m: 0.3,
+            max_spread_m: 0.04,
+            min_points: 6,
+        }
     }
 }
 
@@ -56,16 +62,32 @@ impl Support {
         let up = up.try_normalize().unwrap_or(DVec3::NEG_Y);
         let e1 = up.any_orthonormal_vector();
         let e2 = up.cross(e1);
-        let pts: Vec<(f64, f64, f64)> = static_points.into_iter().filter(|p| p.is_finite()).map(|p| (e1.dot(p), e2.dot(p), up.dot(p))).collect();
-        let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+        let pts: Vec<(f64, f64, f64)> = static_points
+            .into_iter()
+            .filter(|p| p.is_finite())
+            .map(|p| (e1.dot(p), e2.dot(p), up.dot(p)))
+            .collect();
+        let (mut lo, mut hi) = (
+            (f64::INFINITY, f64::INFINITY),
+            (f64::NEG_INFINITY, f64::NEG_INFINITY),
+        );
         for &(a, b, _) in &pts {
             lo = (lo.0.min(a), lo.1.min(b));
             hi = (hi.0.max(a), hi.1.max(b));
         }
         let extent = (hi.0 - lo.0).max(hi.1 - lo.1).max(0.0);
         let cell_m = cell_m.max(extent / MAX_CELLS_PER_SIDE).max(1e-3);
-        let dims = if pts.is_empty() { (0, 0) } else { ((((hi.0 - lo.0) / cell_m) as usize) + 1, (((hi.1 - lo.1) / cell_m) as usize) + 1) };
-        let cell_of = |a: f64, b: f64| (((b - lo.1) / cell_m) as usize) * dims.0 + ((a - lo.0) / cell_m) as usize;
+        let dims = if pts.is_empty() {
+            (0, 0)
+        } else {
+            (
+                (((hi.0 - lo.0) / cell_m) as usize) + 1,
+                (((hi.1 - lo.1) / cell_m) as usize) + 1,
+            )
+        };
+        let cell_of = |a: f64, b: f64| {
+            (((b - lo.1) / cell_m) as usize) * dims.0 + ((a - lo.0) / cell_m) as usize
+        };
         let mut counts = vec![0u32; dims.0 * dims.1 + 1];
         for &(a, b, _) in &pts {
             counts[cell_of(a, b) + 1] += 1;
@@ -84,7 +106,16 @@ impl Support {
         for c in 0..dims.0 * dims.1 {
             heights[offsets[c] as usize..offsets[c + 1] as usize].sort_by(f64::total_cmp);
         }
-        Self { up, e1, e2, cell_m, origin: lo, dims, offsets, heights }
+        Self {
+            up,
+            e1,
+            e2,
+            cell_m,
+            origin: lo,
+            dims,
+            offsets,
+            heights,
+        }
     }
 
     pub fn up(&self) -> DVec3 {
@@ -101,9 +132,17 @@ impl Support {
             return None;
         }
         let h = self.up.dot(p);
-        let (a, b) = ((self.e1.dot(p) - self.origin.0) / self.cell_m, (self.e2.dot(p) - self.origin.1) / self.cell_m);
+        let (a, b) = (
+            (self.e1.dot(p) - self.origin.0) / self.cell_m,
+            (self.e2.dot(p) - self.origin.1) / self.cell_m,
+        );
         let r = q.radius_m / self.cell_m;
-        let span = |centre: f64, n: usize| ((centre - r).floor().max(0.0) as usize, ((centre + r).floor() as i64 + 1).clamp(0, n as i64) as usize);
+        let span = |centre: f64, n: usize| {
+            (
+                (centre - r).floor().max(0.0) as usize,
+                ((centre + r).floor() as i64 + 1).clamp(0, n as i64) as usize,
+            )
+        };
         let ((x0, x1), (y0, y1)) = (span(a, self.dims.0), span(b, self.dims.1));
         let mut found = Vec::new();
         for y in y0..y1 {
@@ -151,7 +190,9 @@ pub fn up_from_bodies(model: &BodyModel, tracks: &[BodyTrack]) -> Option<DVec3> 
 pub fn foot_vertices(model: &BodyModel) -> [Vec<usize>; 2] {
     let mut out = [Vec::new(), Vec::new()];
     for (v, w) in model.skin.iter().enumerate() {
-        let Some(&(j, _)) = w.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else { continue };
+        let Some(&(j, _)) = w.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else {
+            continue;
+        };
         for (side, chain) in FEET.iter().enumerate() {
             if chain.contains(&usize::from(j)) {
                 out[side].push(v);
@@ -169,7 +210,10 @@ pub const LOW_BAND_M: f64 = 0.25;
 /// lies below the surface under it, metres (0 when none does).
 pub fn penetration(support: &Support, vertices: &[DVec3], stride: usize, q: &SupportQuery) -> f64 {
     let up = support.up();
-    let lowest = vertices.iter().map(|v| up.dot(*v)).fold(f64::INFINITY, f64::min);
+    let lowest = vertices
+        .iter()
+        .map(|v| up.dot(*v))
+        .fold(f64::INFINITY, f64::min);
     vertices
         .iter()
         .step_by(stride.max(1))
@@ -206,15 +250,36 @@ mod tests {
         // Floating 0.3 m above the floor, sunk 0.1 m into the step.
         assert!(s.height_at(DVec3::new(0.0, 0.3, 0.0), &q).unwrap().abs() < 0.011);
         assert!((s.height_at(DVec3::new(1.5, 0.3, 0.5), &q).unwrap() - 0.4).abs() < 0.011);
-        assert!(s.height_at(DVec3::new(1.98, 1.2, 0.0), &q).is_none(), "a wall is no support");
-        assert!(s.height_at(DVec3::new(5.0, 0.0, 0.0), &q).is_none(), "no points, no support");
-        let pen = penetration(&s, &[DVec3::new(0.0, -0.07, 0.0), DVec3::new(0.0, 0.2, 0.0)], 1, &q);
+        assert!(
+            s.height_at(DVec3::new(1.98, 1.2, 0.0), &q).is_none(),
+            "a wall is no support"
+        );
+        assert!(
+            s.height_at(DVec3::new(5.0, 0.0, 0.0), &q).is_none(),
+            "no points, no support"
+        );
+        let pen = penetration(
+            &s,
+            &[DVec3::new(0.0, -0.07, 0.0), DVec3::new(0.0, 0.2, 0.0)],
+            1,
+            &q,
+        );
         assert!((pen - 0.07).abs() < 0.011, "{pen}");
         // A point sunk 0.1 m into the step but 0.37 m above the body's lowest point does not count;
         // one in the low band does.
-        let high = penetration(&s, &[DVec3::new(0.0, -0.07, 0.0), DVec3::new(1.5, 0.3, 0.0)], 1, &q);
+        let high = penetration(
+            &s,
+            &[DVec3::new(0.0, -0.07, 0.0), DVec3::new(1.5, 0.3, 0.0)],
+            1,
+            &q,
+        );
         assert!((high - 0.07).abs() < 0.011, "{high}");
-        let low = penetration(&s, &[DVec3::new(0.0, -0.07, 0.0), DVec3::new(1.5, 0.15, 0.0)], 1, &q);
+        let low = penetration(
+            &s,
+            &[DVec3::new(0.0, -0.07, 0.0), DVec3::new(1.5, 0.15, 0.0)],
+            1,
+            &q,
+        );
         assert!((low - 0.25).abs() < 0.011, "{low}");
     }
 }

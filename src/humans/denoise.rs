@@ -15,9 +15,9 @@
 
 use glam::{DQuat, DVec3};
 
+use crate::core::BodyTrack;
 use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
 use crate::core::sequence::BODY_JOINTS;
-use crate::core::BodyTrack;
 use crate::onnx::{Contract, Dim, Model, OnnxError, TensorSpec};
 
 /// Frames per window.
@@ -38,22 +38,48 @@ pub const DENOISER: Contract = Contract {
             dims: &[Dim::Fixed(1), W, Dim::Fixed(SMPL_FEATURES as i64)],
             meaning: "noisy world-frame bodies per frame: q(Φ) wxyz, 23 × q(θ) wxyz, β (10), Γ − Γ of the window's first frame (m)",
         },
-        TensorSpec { name: "valid", dims: &[Dim::Fixed(1), W], meaning: "1 for a frame of the track, 0 for padding" },
+        TensorSpec {
+            name: "valid",
+            dims: &[Dim::Fixed(1), W],
+            meaning: "1 for a frame of the track, 0 for padding",
+        },
         TensorSpec {
             name: "scene",
-            dims: &[Dim::Fixed(1), W, Dim::Any("L"), Dim::Fixed(SCENE_CHANNELS as i64)],
+            dims: &[
+                Dim::Fixed(1),
+                W,
+                Dim::Any("L"),
+                Dim::Fixed(SCENE_CHANNELS as i64),
+            ],
             meaning: "L points of each frame's cloud: x, y, z relative to the window's first Γ (m), r, g, b in 0–1, human 0/1",
         },
     ],
     outputs: &[
-        TensorSpec { name: "d_global_orient", dims: &[Dim::Fixed(1), W, Dim::Fixed(4)], meaning: "P_Φ, quaternion wxyz: Φ₁ = P_Φ ⊗ Φ₀" },
+        TensorSpec {
+            name: "d_global_orient",
+            dims: &[Dim::Fixed(1), W, Dim::Fixed(4)],
+            meaning: "P_Φ, quaternion wxyz: Φ₁ = P_Φ ⊗ Φ₀",
+        },
         TensorSpec {
             name: "d_body_pose",
-            dims: &[Dim::Fixed(1), W, Dim::Fixed(BODY_JOINTS as i64), Dim::Fixed(4)],
+            dims: &[
+                Dim::Fixed(1),
+                W,
+                Dim::Fixed(BODY_JOINTS as i64),
+                Dim::Fixed(4),
+            ],
             meaning: "P_θ per joint, quaternion wxyz: θ₁ = P_θ ⊗ θ₀",
         },
-        TensorSpec { name: "d_betas", dims: &[Dim::Fixed(1), W, Dim::Fixed(10)], meaning: "P_β: β₁ = P_β + β₀" },
-        TensorSpec { name: "d_transl", dims: &[Dim::Fixed(1), W, Dim::Fixed(3)], meaning: "P_Γ (m): Γ₁ = P_Γ + Γ₀" },
+        TensorSpec {
+            name: "d_betas",
+            dims: &[Dim::Fixed(1), W, Dim::Fixed(10)],
+            meaning: "P_β: β₁ = P_β + β₀",
+        },
+        TensorSpec {
+            name: "d_transl",
+            dims: &[Dim::Fixed(1), W, Dim::Fixed(3)],
+            meaning: "P_Γ (m): Γ₁ = P_Γ + Γ₀",
+        },
     ],
 };
 
@@ -62,7 +88,12 @@ fn wxyz(q: DQuat) -> [f32; 4] {
 }
 
 fn quat(v: &[f32]) -> Option<DQuat> {
-    let q = DQuat::from_xyzw(f64::from(v[1]), f64::from(v[2]), f64::from(v[3]), f64::from(v[0]));
+    let q = DQuat::from_xyzw(
+        f64::from(v[1]),
+        f64::from(v[2]),
+        f64::from(v[3]),
+        f64::from(v[0]),
+    );
     (q.length_squared() > 1e-12).then(|| q.normalize())
 }
 
@@ -79,7 +110,11 @@ fn windows(n: usize) -> Vec<(usize, usize)> {
     if n <= WINDOW {
         return vec![(0, n)];
     }
-    let mut out: Vec<(usize, usize)> = (0..).map(|k| k * WINDOW / 2).take_while(|s| s + WINDOW <= n).map(|s| (s, WINDOW)).collect();
+    let mut out: Vec<(usize, usize)> = (0..)
+        .map(|k| k * WINDOW / 2)
+        .take_while(|s| s + WINDOW <= n)
+        .map(|s| (s, WINDOW))
+        .collect();
     if out.last().is_some_and(|(s, _)| s + WINDOW < n) {
         out.push((n - WINDOW, WINDOW));
     }
@@ -98,7 +133,14 @@ pub fn denoise_track(
     let mut start = 0;
     for i in 1..=track.len() {
         if i == track.len() || track.frame_ids[i] != track.frame_ids[i - 1] + 1 {
-            denoise_run(model, track, &mut out, start..i, points_per_frame, frame_points)?;
+            denoise_run(
+                model,
+                track,
+                &mut out,
+                start..i,
+                points_per_frame,
+                frame_points,
+            )?;
             start = i;
         }
     }
@@ -148,7 +190,10 @@ fn denoise_run(
             (vec![1, WINDOW, points_per_frame, SCENE_CHANNELS], scene),
         ])?;
         let [(_, d_orient), (_, d_pose), (_, d_betas), (_, d_transl)] = outputs.as_slice() else {
-            return Err(OnnxError::Run { path: model.path().to_path_buf(), message: "wrong number of outputs".into() });
+            return Err(OnnxError::Run {
+                path: model.path().to_path_buf(),
+                message: "wrong number of outputs".into(),
+            });
         };
         let centre = ws_start + len / 2;
         for t in 0..len {
@@ -158,23 +203,38 @@ fn denoise_run(
                 continue;
             }
             let p = &track.params[run.start + k];
-            let bad = || OnnxError::Run { path: model.path().to_path_buf(), message: format!("frame {}: a residual quaternion is zero", track.frame_ids[run.start + k]) };
+            let bad = || OnnxError::Run {
+                path: model.path().to_path_buf(),
+                message: format!(
+                    "frame {}: a residual quaternion is zero",
+                    track.frame_ids[run.start + k]
+                ),
+            };
             let mut rots = [DQuat::IDENTITY; 1 + BODY_JOINTS];
-            rots[0] = (quat(&d_orient[t * 4..t * 4 + 4]).ok_or_else(bad)? * quat_from_axis_angle(p.global_orient)).normalize();
+            rots[0] = (quat(&d_orient[t * 4..t * 4 + 4]).ok_or_else(bad)?
+                * quat_from_axis_angle(p.global_orient))
+            .normalize();
             for (j, r) in p.body_pose.iter().enumerate() {
                 let o = (t * BODY_JOINTS + j) * 4;
-                rots[j + 1] = (quat(&d_pose[o..o + 4]).ok_or_else(bad)? * quat_from_axis_angle(*r)).normalize();
+                rots[j + 1] = (quat(&d_pose[o..o + 4]).ok_or_else(bad)? * quat_from_axis_angle(*r))
+                    .normalize();
             }
             let mut betas = [0.0; 10];
             for (b, v) in betas.iter_mut().enumerate() {
                 *v = p.betas.get(b).copied().unwrap_or(0.0) + f64::from(d_betas[t * 10 + b]);
             }
-            let dt = DVec3::new(f64::from(d_transl[t * 3]), f64::from(d_transl[t * 3 + 1]), f64::from(d_transl[t * 3 + 2]));
+            let dt = DVec3::new(
+                f64::from(d_transl[t * 3]),
+                f64::from(d_transl[t * 3 + 1]),
+                f64::from(d_transl[t * 3 + 2]),
+            );
             best[k] = Some((distance, rots, betas, p.transl + dt));
         }
     }
     for (k, b) in best.into_iter().enumerate() {
-        let Some((_, rots, betas, transl)) = b else { continue };
+        let Some((_, rots, betas, transl)) = b else {
+            continue;
+        };
         let p = &mut out.params[run.start + k];
         p.global_orient = axis_angle_from_quat(rots[0]);
         for j in 0..BODY_JOINTS {
@@ -196,10 +256,16 @@ mod tests {
     fn windows_cover_every_frame_with_overlap() {
         assert_eq!(windows(40), vec![(0, 40)]);
         assert_eq!(windows(100), vec![(0, 100)]);
-        assert_eq!(windows(230), vec![(0, 100), (50, 100), (100, 100), (130, 100)]);
+        assert_eq!(
+            windows(230),
+            vec![(0, 100), (50, 100), (100, 100), (130, 100)]
+        );
         for n in [101, 150, 151, 299, 300] {
             let w = windows(n);
-            assert!((0..n).all(|f| w.iter().any(|(s, l)| (*s..s + l).contains(&f))), "{n}: {w:?}");
+            assert!(
+                (0..n).all(|f| w.iter().any(|(s, l)| (*s..s + l).contains(&f))),
+                "{n}: {w:?}"
+            );
         }
     }
 }

@@ -39,7 +39,10 @@ pub struct PlaceParams {
 
 impl Default for PlaceParams {
     fn default() -> Self {
-        Self { max_gap: 30, shape: ShapeMode::PerFrame }
+        Self {
+            max_gap: 30,
+            shape: ShapeMode::PerFrame,
+        }
     }
 }
 
@@ -65,26 +68,49 @@ pub fn interpolate(a: &BodyParams, b: &BodyParams, u: f64) -> BodyParams {
     for (k, v) in betas.iter_mut().enumerate() {
         *v = a.betas[k] + (b.betas[k] - a.betas[k]) * u;
     }
-    BodyParams { global_orient: slerp_axis_angle(a.global_orient, b.global_orient, u), body_pose, betas, transl: a.transl.lerp(b.transl, u) }
+    BodyParams {
+        global_orient: slerp_axis_angle(a.global_orient, b.global_orient, u),
+        body_pose,
+        betas,
+        transl: a.transl.lerp(b.transl, u),
+    }
 }
 
 /// Places a camera-frame track with per-frame cameras (`world_from_cam[f]` for frame f) and fills
 /// its gaps. Entries at frames without a camera are dropped.
-pub fn place_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3], params: &PlaceParams) -> BodyTrack {
+pub fn place_track(
+    model: &BodyModel,
+    track: &BodyTrack,
+    world_from_cam: &[Se3],
+    params: &PlaceParams,
+) -> BodyTrack {
     let mut frames = Vec::new();
     let mut placed: Vec<BodyParams> = Vec::new();
     let mut flags = Vec::new();
     let median_shape = (params.shape == ShapeMode::TrackMedian).then(|| {
         let mut betas = [0.0; NUM_BETAS];
         for (k, b) in betas.iter_mut().enumerate() {
-            let mut v: Vec<f64> = track.params.iter().zip(&track.interpolated).filter(|(_, i)| !**i).map(|(p, _)| p.betas[k]).collect();
+            let mut v: Vec<f64> = track
+                .params
+                .iter()
+                .zip(&track.interpolated)
+                .filter(|(_, i)| !**i)
+                .map(|(p, _)| p.betas[k])
+                .collect();
             v.sort_by(f64::total_cmp);
             *b = v.get(v.len() / 2).copied().unwrap_or(0.0);
         }
         betas
     });
-    for ((&f, p), &interp) in track.frame_ids.iter().zip(&track.params).zip(&track.interpolated) {
-        let Some(g) = world_from_cam.get(f) else { continue };
+    for ((&f, p), &interp) in track
+        .frame_ids
+        .iter()
+        .zip(&track.params)
+        .zip(&track.interpolated)
+    {
+        let Some(g) = world_from_cam.get(f) else {
+            continue;
+        };
         let mut cam = p.clone();
         if let Some(b) = median_shape {
             cam.betas = b;
@@ -105,7 +131,12 @@ pub fn place_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3],
         placed.push(w);
         flags.push(interp);
     }
-    BodyTrack { id: track.id, frame_ids: frames, params: placed, interpolated: flags }
+    BodyTrack {
+        id: track.id,
+        frame_ids: frames,
+        params: placed,
+        interpolated: flags,
+    }
 }
 
 #[cfg(test)]
@@ -116,28 +147,55 @@ mod tests {
     #[test]
     fn placing_keeps_the_mesh_where_the_camera_saw_it() {
         let model = BodyModel::bundled().unwrap();
-        let mut cam = BodyParams { global_orient: DVec3::new(0.3, -1.2, 0.4), transl: DVec3::new(0.2, -0.1, 3.5), ..Default::default() };
+        let mut cam = BodyParams {
+            global_orient: DVec3::new(0.3, -1.2, 0.4),
+            transl: DVec3::new(0.2, -0.1, 3.5),
+            ..Default::default()
+        };
         cam.betas[0] = 1.5;
         cam.body_pose[3] = DVec3::new(0.5, 0.0, 0.1);
-        let g = Se3::new(DQuat::from_euler(glam::EulerRot::YXZ, 0.7, -0.2, 0.1), DVec3::new(1.0, 1.5, -2.0));
+        let g = Se3::new(
+            DQuat::from_euler(glam::EulerRot::YXZ, 0.7, -0.2, 0.1),
+            DVec3::new(1.0, 1.5, -2.0),
+        );
         let w = place_body(&model, &cam, &g);
         let a = model.forward(&cam, false).vertices;
         let b = model.forward(&w, false).vertices;
-        let worst = a.iter().zip(&b).map(|(x, y)| (g.transform_point(*x) - *y).length()).fold(0.0, f64::max);
+        let worst = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (g.transform_point(*x) - *y).length())
+            .fold(0.0, f64::max);
         assert!(worst < 1e-9, "{worst} m");
     }
 
     #[test]
     fn gaps_are_filled_on_the_sphere_and_flagged() {
         let model = BodyModel::bundled().unwrap();
-        let a = BodyParams { global_orient: DVec3::new(0.0, 0.2, 0.0), transl: DVec3::new(0.0, 0.0, 3.0), ..Default::default() };
-        let b = BodyParams { global_orient: DVec3::new(0.0, 1.0, 0.0), transl: DVec3::new(1.0, 0.0, 3.0), ..Default::default() };
-        let track = BodyTrack { id: 3, frame_ids: vec![0, 4, 60], params: vec![a, b.clone(), b], interpolated: vec![false; 3] };
+        let a = BodyParams {
+            global_orient: DVec3::new(0.0, 0.2, 0.0),
+            transl: DVec3::new(0.0, 0.0, 3.0),
+            ..Default::default()
+        };
+        let b = BodyParams {
+            global_orient: DVec3::new(0.0, 1.0, 0.0),
+            transl: DVec3::new(1.0, 0.0, 3.0),
+            ..Default::default()
+        };
+        let track = BodyTrack {
+            id: 3,
+            frame_ids: vec![0, 4, 60],
+            params: vec![a, b.clone(), b],
+            interpolated: vec![false; 3],
+        };
         let cams = vec![Se3::IDENTITY; 61];
         let placed = place_track(&model, &track, &cams, &PlaceParams::default());
         // 1..=3 filled; the 55-frame gap is longer than max_gap and stays empty.
         assert_eq!(placed.frame_ids, vec![0, 1, 2, 3, 4, 60]);
-        assert_eq!(placed.interpolated, vec![false, true, true, true, false, false]);
+        assert_eq!(
+            placed.interpolated,
+            vec![false, true, true, true, false, false]
+        );
         let mid = &placed.params[2];
         assert!((mid.global_orient.y - 0.6).abs() < 1e-9 && (mid.transl.x - 0.5).abs() < 1e-9);
     }

@@ -15,11 +15,11 @@ use glam::{DMat3, DQuat, DVec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::contact::{FEET, Support, SupportQuery, foot_vertices, penetration};
 use crate::body::BodyModel;
 use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
 use crate::core::sequence::BODY_JOINTS;
 use crate::core::{BodyTrack, Se3};
-use super::contact::{foot_vertices, penetration, Support, SupportQuery, FEET};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -98,13 +98,19 @@ impl RefineParams {
             return Err("refine.depth_weight and refine.accel_weight cannot both be 0 (the depth would be free)".into());
         }
         if self.scene_iterations > 10 {
-            return Err(format!("refine.scene_iterations = {} must be at most 10", self.scene_iterations));
+            return Err(format!(
+                "refine.scene_iterations = {} must be at most 10",
+                self.scene_iterations
+            ));
         }
         if self.backend == RefineBackend::Onnx && self.onnx_model.is_empty() {
             return Err("refine.backend = \"onnx\" needs refine.onnx_model, the path of the denoiser's .onnx file".into());
         }
         if !(1..=65536).contains(&self.onnx_scene_points) {
-            return Err(format!("refine.onnx_scene_points = {} must be between 1 and 65536", self.onnx_scene_points));
+            return Err(format!(
+                "refine.onnx_scene_points = {} must be between 1 and 65536",
+                self.onnx_scene_points
+            ));
         }
         Ok(())
     }
@@ -221,7 +227,11 @@ pub struct SceneConstraint {
 
 impl SceneConstraint {
     pub fn new(model: &BodyModel, support: Support) -> Self {
-        Self { support, query: SupportQuery::default(), feet: foot_vertices(model) }
+        Self {
+            support,
+            query: SupportQuery::default(),
+            feet: foot_vertices(model),
+        }
     }
 }
 
@@ -234,7 +244,17 @@ pub struct RefineReport {
 
 /// How many (frame, joint) rotations of a track are beyond `JOINT_RANGE_RAD`.
 pub fn joints_beyond_range(track: &BodyTrack) -> usize {
-    track.params.iter().map(|p| p.body_pose.iter().zip(&JOINT_RANGE_RAD).filter(|(r, l)| r.length() > **l + 1e-9).count()).sum()
+    track
+        .params
+        .iter()
+        .map(|p| {
+            p.body_pose
+                .iter()
+                .zip(&JOINT_RANGE_RAD)
+                .filter(|(r, l)| r.length() > **l + 1e-9)
+                .count()
+        })
+        .sum()
 }
 
 /// Largest rotation angle (radians) of each of the 23 body joints in a human range, SMPL order
@@ -242,7 +262,8 @@ pub fn joints_beyond_range(track: &BodyTrack) -> usize {
 /// wrists, hands); generous bounds after the ranges of motion in clinical tables, since only
 /// the magnitude of the axis-angle is bounded, not each direction.
 pub const JOINT_RANGE_RAD: [f64; BODY_JOINTS] = [
-    2.1, 2.1, 0.8, 2.6, 2.6, 0.8, 0.9, 0.9, 0.8, 0.6, 0.6, 0.9, 0.6, 0.6, 0.8, 2.6, 2.6, 2.6, 2.6, 1.4, 1.4, 0.8, 0.8,
+    2.1, 2.1, 0.8, 2.6, 2.6, 0.8, 0.9, 0.9, 0.8, 0.6, 0.6, 0.9, 0.6, 0.6, 0.8, 2.6, 2.6, 2.6, 2.6,
+    1.4, 1.4, 0.8, 0.8,
 ];
 
 /// One extra row of the pelvis system: `normal · x_k = target`, with a weight.
@@ -257,7 +278,12 @@ struct PelvisRow {
 
 /// Solves a run's pelvis positions: per frame the image-plane data term (weak along `rays[k]`),
 /// the extra rows, and the acceleration penalty, as one banded system.
-fn solve_pelvis(measured: &[DVec3], rays: &[DVec3], rows: &[PelvisRow], params: &RefineParams) -> Option<Vec<DVec3>> {
+fn solve_pelvis(
+    measured: &[DVec3],
+    rays: &[DVec3],
+    rows: &[PelvisRow],
+    params: &RefineParams,
+) -> Option<Vec<DVec3>> {
     let (n, dim) = (measured.len(), 3);
     let mut a = vec![vec![0.0; 2 * dim + 1]; n * dim];
     let mut b = vec![0.0; n * dim];
@@ -270,21 +296,37 @@ fn solve_pelvis(measured: &[DVec3], rays: &[DVec3], rows: &[PelvisRow], params: 
         }
     };
     for (k, (x, ray)) in measured.iter().zip(rays).enumerate() {
-        let m = DMat3::IDENTITY - DMat3::from_cols(*ray * ray.x, *ray * ray.y, *ray * ray.z) * (1.0 - params.depth_weight);
+        let m = DMat3::IDENTITY
+            - DMat3::from_cols(*ray * ray.x, *ray * ray.y, *ray * ray.z)
+                * (1.0 - params.depth_weight);
         add_block(k, m, m * *x);
     }
     for r in rows {
-        let nn = DMat3::from_cols(r.normal * r.normal.x, r.normal * r.normal.y, r.normal * r.normal.z) * r.weight;
+        let nn = DMat3::from_cols(
+            r.normal * r.normal.x,
+            r.normal * r.normal.y,
+            r.normal * r.normal.z,
+        ) * r.weight;
         add_block(r.k, nn, r.normal * (r.weight * r.target));
     }
     add_second_differences(&mut a, n, dim, params.accel_weight);
-    banded_cholesky_solve(&mut a, &mut b).then(|| (0..n).map(|k| DVec3::new(b[k * dim], b[k * dim + 1], b[k * dim + 2])).collect())
+    banded_cholesky_solve(&mut a, &mut b).then(|| {
+        (0..n)
+            .map(|k| DVec3::new(b[k * dim], b[k * dim + 1], b[k * dim + 2]))
+            .collect()
+    })
 }
 
 /// The scene rows of a run at the current pelvis positions: each foot that barely moves rests on
 /// the surface under its sole; a body whose deepest vertex is below the surface is lifted by as
 /// much. `relative[k]` holds frame k's vertices and joints relative to its pelvis.
-fn scene_rows(scene: &SceneConstraint, relative: &[(Vec<DVec3>, Vec<DVec3>)], pelvis: &[DVec3], rays: &[DVec3], params: &RefineParams) -> Vec<PelvisRow> {
+fn scene_rows(
+    scene: &SceneConstraint,
+    relative: &[(Vec<DVec3>, Vec<DVec3>)],
+    pelvis: &[DVec3],
+    rays: &[DVec3],
+    params: &RefineParams,
+) -> Vec<PelvisRow> {
     let up = scene.support.up();
     let n = pelvis.len();
     let foot = |k: usize, j: usize| relative[k].1.get(j).map_or(pelvis[k], |r| *r + pelvis[k]);
@@ -292,22 +334,52 @@ fn scene_rows(scene: &SceneConstraint, relative: &[(Vec<DVec3>, Vec<DVec3>)], pe
         let mut rows = Vec::new();
         let (prev, next) = (k.saturating_sub(1), (k + 1).min(n - 1));
         for (side, chain) in FEET.iter().enumerate() {
-            let speed = (foot(next, chain[1]) - foot(prev, chain[1])).length() / (next - prev).max(1) as f64;
+            let speed = (foot(next, chain[1]) - foot(prev, chain[1])).length()
+                / (next - prev).max(1) as f64;
             if speed > params.contact_m_per_frame || params.contact_weight == 0.0 {
                 continue;
             }
-            let sole = scene.feet[side].iter().filter_map(|&v| relative[k].0.get(v)).map(|r| *r + pelvis[k]).min_by(|a, b| up.dot(*a).total_cmp(&up.dot(*b)));
+            let sole = scene.feet[side]
+                .iter()
+                .filter_map(|&v| relative[k].0.get(v))
+                .map(|r| *r + pelvis[k])
+                .min_by(|a, b| up.dot(*a).total_cmp(&up.dot(*b)));
             let Some(sole) = sole else { continue };
             if let Some(h) = scene.support.height_at(sole, &scene.query) {
                 let gap = up.dot(sole) - h;
-                rows.push(across_ray(PelvisRow { k, normal: up, target: up.dot(pelvis[k]) - gap, weight: params.contact_weight, contact: true }, pelvis[k], rays[k]));
+                rows.push(across_ray(
+                    PelvisRow {
+                        k,
+                        normal: up,
+                        target: up.dot(pelvis[k]) - gap,
+                        weight: params.contact_weight,
+                        contact: true,
+                    },
+                    pelvis[k],
+                    rays[k],
+                ));
             }
         }
         if params.penetration_weight > 0.0 {
-            let vertices: Vec<DVec3> = relative[k].0.iter().step_by(PENETRATION_STRIDE).map(|r| *r + pelvis[k]).collect();
+            let vertices: Vec<DVec3> = relative[k]
+                .0
+                .iter()
+                .step_by(PENETRATION_STRIDE)
+                .map(|r| *r + pelvis[k])
+                .collect();
             let depth = penetration(&scene.support, &vertices, 1, &scene.query);
             if depth > 0.0 {
-                rows.push(across_ray(PelvisRow { k, normal: up, target: up.dot(pelvis[k]) + depth, weight: params.penetration_weight, contact: false }, pelvis[k], rays[k]));
+                rows.push(across_ray(
+                    PelvisRow {
+                        k,
+                        normal: up,
+                        target: up.dot(pelvis[k]) + depth,
+                        weight: params.penetration_weight,
+                        contact: false,
+                    },
+                    pelvis[k],
+                    rays[k],
+                ));
             }
         }
         rows
@@ -326,7 +398,11 @@ fn across_ray(row: PelvisRow, x: DVec3, ray: DVec3) -> PelvisRow {
     }
     let dir = perp / len;
     let rise = row.target - row.normal.dot(x);
-    PelvisRow { normal: dir, target: dir.dot(x) + rise / len, ..row }
+    PelvisRow {
+        normal: dir,
+        target: dir.dot(x) + rise / len,
+        ..row
+    }
 }
 
 /// Every this many vertices are tested for penetration (the bundled mesh is dense; a sole or a
@@ -334,13 +410,34 @@ fn across_ray(row: PelvisRow, x: DVec3, ray: DVec3) -> PelvisRow {
 pub const PENETRATION_STRIDE: usize = 8;
 
 /// The deepest penetration of a track's bodies into the scene, per frame (metres).
-pub fn track_penetration(model: &BodyModel, track: &BodyTrack, scene: &SceneConstraint) -> Vec<f64> {
-    model.forward_batch(&track.params, false).par_iter().map(|p| penetration(&scene.support, &p.vertices, PENETRATION_STRIDE, &scene.query)).collect()
+pub fn track_penetration(
+    model: &BodyModel,
+    track: &BodyTrack,
+    scene: &SceneConstraint,
+) -> Vec<f64> {
+    model
+        .forward_batch(&track.params, false)
+        .par_iter()
+        .map(|p| {
+            penetration(
+                &scene.support,
+                &p.vertices,
+                PENETRATION_STRIDE,
+                &scene.query,
+            )
+        })
+        .collect()
 }
 
 /// Refines one placed (world-frame) track; `world_from_cam[f]` is frame f's camera; `scene`, when
 /// given, adds the feet-contact and no-penetration rows.
-pub fn refine_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3], scene: Option<&SceneConstraint>, params: &RefineParams) -> (BodyTrack, RefineReport) {
+pub fn refine_track(
+    model: &BodyModel,
+    track: &BodyTrack,
+    world_from_cam: &[Se3],
+    scene: Option<&SceneConstraint>,
+    params: &RefineParams,
+) -> (BodyTrack, RefineReport) {
     let mut out = track.clone();
     let mut report = RefineReport::default();
     if params.backend != RefineBackend::Optimize {
@@ -356,7 +453,10 @@ pub fn refine_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3]
         let mut prev: Option<Vec<DQuat>> = None;
         for i in run.clone() {
             let p = &track.params[i];
-            let mut qs: Vec<DQuat> = std::iter::once(p.global_orient).chain(p.body_pose.iter().copied()).map(quat_from_axis_angle).collect();
+            let mut qs: Vec<DQuat> = std::iter::once(p.global_orient)
+                .chain(p.body_pose.iter().copied())
+                .map(quat_from_axis_angle)
+                .collect();
             if let Some(pr) = &prev {
                 for (q, b) in qs.iter_mut().zip(pr) {
                     if q.dot(*b) < 0.0 {
@@ -370,7 +470,12 @@ pub fn refine_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3]
         let quats = smooth(&quats, params.rotation_accel_weight);
         for (k, i) in run.clone().enumerate() {
             let q = &quats[k];
-            let rot = |j: usize| axis_angle_from_quat(DQuat::from_xyzw(q[4 * j], q[4 * j + 1], q[4 * j + 2], q[4 * j + 3]).normalize());
+            let rot = |j: usize| {
+                axis_angle_from_quat(
+                    DQuat::from_xyzw(q[4 * j], q[4 * j + 1], q[4 * j + 2], q[4 * j + 3])
+                        .normalize(),
+                )
+            };
             out.params[i].global_orient = rot(0);
             for j in 0..BODY_JOINTS {
                 out.params[i].body_pose[j] = rot(j + 1);
@@ -409,7 +514,10 @@ pub fn refine_track(model: &BodyModel, track: &BodyTrack, world_from_cam: &[Se3]
                 .into_iter()
                 .map(|posed| {
                     let p0 = posed.joints[0];
-                    (posed.vertices.iter().map(|v| *v - p0).collect(), posed.joints.iter().map(|j| *j - p0).collect())
+                    (
+                        posed.vertices.iter().map(|v| *v - p0).collect(),
+                        posed.joints.iter().map(|j| *j - p0).collect(),
+                    )
                 })
                 .collect();
             let mut current = first;
@@ -450,16 +558,39 @@ mod tests {
         let mut p = BodyParams::default();
         p.body_pose[3] = DVec3::new(3.0, 0.0, 0.0); // left knee, 3.0 rad > 2.6
         p.body_pose[4] = DVec3::new(1.0, 0.0, 0.0); // right knee, in range
-        let track = BodyTrack { id: 0, frame_ids: (0..n).collect(), params: vec![p; n], interpolated: vec![false; n] };
+        let track = BodyTrack {
+            id: 0,
+            frame_ids: (0..n).collect(),
+            params: vec![p; n],
+            interpolated: vec![false; n],
+        };
         let cams = vec![Se3::IDENTITY; n];
-        let params = RefineParams { pose_prior_weight: 4.0, ..Default::default() };
+        let params = RefineParams {
+            pose_prior_weight: 4.0,
+            ..Default::default()
+        };
         let (out, _) = refine_track(&model, &track, &cams, None, &params);
         // argmin (a − 3)² + 4 (a − 2.6)² = 2.6 + 0.4 / 5.
-        assert!((out.params[5].body_pose[3].length() - 2.68).abs() < 1e-6, "{}", out.params[5].body_pose[3]);
+        assert!(
+            (out.params[5].body_pose[3].length() - 2.68).abs() < 1e-6,
+            "{}",
+            out.params[5].body_pose[3]
+        );
         assert!((out.params[5].body_pose[4].length() - 1.0).abs() < 1e-6);
-        assert_eq!((joints_beyond_range(&track), joints_beyond_range(&out)), (n, n));
-        let off = RefineParams { pose_prior_weight: 0.0, ..Default::default() };
-        assert!((refine_track(&model, &track, &cams, None, &off).0.params[5].body_pose[3].length() - 3.0).abs() < 1e-6);
+        assert_eq!(
+            (joints_beyond_range(&track), joints_beyond_range(&out)),
+            (n, n)
+        );
+        let off = RefineParams {
+            pose_prior_weight: 0.0,
+            ..Default::default()
+        };
+        assert!(
+            (refine_track(&model, &track, &cams, None, &off).0.params[5].body_pose[3].length()
+                - 3.0)
+                .abs()
+                < 1e-6
+        );
     }
 
     #[test]
@@ -479,8 +610,16 @@ mod tests {
             }
         }
         let x_true: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7).sin()).collect();
-        let mut b: Vec<f64> = (0..n).map(|i| (0..n).map(|j| dense[i][j] * x_true[j]).sum()).collect();
-        let mut band: Vec<Vec<f64>> = (0..n).map(|i| (0..3).map(|k| if i + k < n { dense[i][i + k] } else { 0.0 }).collect()).collect();
+        let mut b: Vec<f64> = (0..n)
+            .map(|i| (0..n).map(|j| dense[i][j] * x_true[j]).sum())
+            .collect();
+        let mut band: Vec<Vec<f64>> = (0..n)
+            .map(|i| {
+                (0..3)
+                    .map(|k| if i + k < n { dense[i][i + k] } else { 0.0 })
+                    .collect()
+            })
+            .collect();
         assert!(banded_cholesky_solve(&mut band, &mut b));
         for (x, t) in b.iter().zip(&x_true) {
             assert!((x - t).abs() < 1e-12, "{x} vs {t}");
@@ -493,18 +632,45 @@ mod tests {
         let n = 60;
         let cams = vec![Se3::IDENTITY; n];
         let c = model.pelvis(&[0.0; 10]);
-        let truth: Vec<DVec3> = (0..n).map(|f| DVec3::new(-1.0 + 0.03 * f as f64, 0.2, 4.0)).collect();
+        let truth: Vec<DVec3> = (0..n)
+            .map(|f| DVec3::new(-1.0 + 0.03 * f as f64, 0.2, 4.0))
+            .collect();
         // Depth noise of ±8 %, along the ray.
         let params: Vec<BodyParams> = truth
             .iter()
             .enumerate()
-            .map(|(f, x)| BodyParams { transl: *x * (1.0 + 0.08 * if f % 2 == 0 { 1.0 } else { -1.0 }) - c, ..Default::default() })
+            .map(|(f, x)| BodyParams {
+                transl: *x * (1.0 + 0.08 * if f % 2 == 0 { 1.0 } else { -1.0 }) - c,
+                ..Default::default()
+            })
             .collect();
-        let track = BodyTrack { id: 0, frame_ids: (0..n).collect(), params, interpolated: vec![false; n] };
+        let track = BodyTrack {
+            id: 0,
+            frame_ids: (0..n).collect(),
+            params,
+            interpolated: vec![false; n],
+        };
         let (refined, _) = refine_track(&model, &track, &cams, None, &RefineParams::default());
-        let err = |t: &BodyTrack| (5..n - 5).map(|f| (model.joints(&t.params[f])[0] - truth[f]).length()).fold(0.0, f64::max);
+        let err = |t: &BodyTrack| {
+            (5..n - 5)
+                .map(|f| (model.joints(&t.params[f])[0] - truth[f]).length())
+                .fold(0.0, f64::max)
+        };
         let (before, after) = (err(&track), err(&refined));
         assert!(after < 0.25 * before, "pelvis error {before} → {after} m");
-        assert_eq!(refine_track(&model, &track, &cams, None, &RefineParams { backend: RefineBackend::None, ..Default::default() }).0, track);
+        assert_eq!(
+            refine_track(
+                &model,
+                &track,
+                &cams,
+                None,
+                &RefineParams {
+                    backend: RefineBackend::None,
+                    ..Default::default()
+                }
+            )
+            .0,
+            track
+        );
     }
 }

@@ -22,7 +22,10 @@ pub const FORMAT_VERSION: u32 = 1;
 #[derive(Debug, thiserror::Error)]
 pub enum FolderError {
     #[error("{path}: cannot read: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: {what}")]
     Manifest { path: PathBuf, what: String },
     #[error("{path}: missing (expected by {manifest})")]
@@ -34,7 +37,10 @@ pub enum FolderError {
     #[error(transparent)]
     Npz(#[from] NpzError),
     #[error("{path}: cannot write: {source}")]
-    Write { path: PathBuf, source: std::io::Error },
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// Where the priors of a sequence come from. Simulated priors are labelled in every output.
@@ -85,13 +91,27 @@ pub fn frame_file(i: usize, ext: &str) -> String {
 }
 
 fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, FolderError> {
-    let text = std::fs::read_to_string(path).map_err(|source| FolderError::Io { path: path.into(), source })?;
-    serde_json::from_str(&text).map_err(|e| FolderError::Manifest { path: path.into(), what: format!("invalid JSON: {e}") })
+    let text = std::fs::read_to_string(path).map_err(|source| FolderError::Io {
+        path: path.into(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|e| FolderError::Manifest {
+        path: path.into(),
+        what: format!("invalid JSON: {e}"),
+    })
 }
 
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), FolderError> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| FolderError::Write { path: path.into(), source: std::io::Error::other(e) })?;
-    super::atomic::write_bytes(path, format!("{text}\n").as_bytes()).map_err(|source| FolderError::Write { path: path.into(), source })
+    let text = serde_json::to_string_pretty(value).map_err(|e| FolderError::Write {
+        path: path.into(),
+        source: std::io::Error::other(e),
+    })?;
+    super::atomic::write_bytes(path, format!("{text}\n").as_bytes()).map_err(|source| {
+        FolderError::Write {
+            path: path.into(),
+            source,
+        }
+    })
 }
 
 /// Sorted `person_*.npz` files of a folder with the id in their name.
@@ -99,12 +119,22 @@ fn person_files(dir: &Path) -> Result<Vec<(u32, PathBuf)>, FolderError> {
     if !dir.is_dir() {
         return Ok(Vec::new());
     }
-    let entries = std::fs::read_dir(dir).map_err(|source| FolderError::Io { path: dir.into(), source })?;
+    let entries = std::fs::read_dir(dir).map_err(|source| FolderError::Io {
+        path: dir.into(),
+        source,
+    })?;
     let mut out = Vec::new();
     for e in entries {
-        let e = e.map_err(|source| FolderError::Io { path: dir.into(), source })?;
+        let e = e.map_err(|source| FolderError::Io {
+            path: dir.into(),
+            source,
+        })?;
         let name = e.file_name().to_string_lossy().into_owned();
-        if let Some(id) = name.strip_prefix("person_").and_then(|s| s.strip_suffix(".npz")).and_then(|s| s.parse::<u32>().ok()) {
+        if let Some(id) = name
+            .strip_prefix("person_")
+            .and_then(|s| s.strip_suffix(".npz"))
+            .and_then(|s| s.parse::<u32>().ok())
+        {
             out.push((id, e.path()));
         }
     }
@@ -113,24 +143,47 @@ fn person_files(dir: &Path) -> Result<Vec<(u32, PathBuf)>, FolderError> {
 }
 
 /// Reads a folder's manifest and checks its `format` and `version`; `what` names the folder kind.
-fn open_manifest<T: serde::de::DeserializeOwned>(root: &Path, file: &str, format: &str, what: &str, get: impl Fn(&T) -> (&str, u32)) -> Result<(T, PathBuf), FolderError> {
+fn open_manifest<T: serde::de::DeserializeOwned>(
+    root: &Path,
+    file: &str,
+    format: &str,
+    what: &str,
+    get: impl Fn(&T) -> (&str, u32),
+) -> Result<(T, PathBuf), FolderError> {
     let path = root.join(file);
     if !path.is_file() {
-        return Err(FolderError::Manifest { path, what: format!("not found: {} is not a {what} folder (see docs/FORMAT.md)", root.display()) });
+        return Err(FolderError::Manifest {
+            path,
+            what: format!(
+                "not found: {} is not a {what} folder (see docs/FORMAT.md)",
+                root.display()
+            ),
+        });
     }
     let m: T = read_json(&path)?;
     let (found, version) = get(&m);
     if found != format {
-        return Err(FolderError::Manifest { path, what: format!("`format` is {found:?}, expected {format:?}") });
+        return Err(FolderError::Manifest {
+            path,
+            what: format!("`format` is {found:?}, expected {format:?}"),
+        });
     }
     if version != FORMAT_VERSION {
-        return Err(FolderError::Manifest { path, what: format!("`version` {version} is not supported (this build reads version {FORMAT_VERSION})") });
+        return Err(FolderError::Manifest {
+            path,
+            what: format!(
+                "`version` {version} is not supported (this build reads version {FORMAT_VERSION})"
+            ),
+        });
     }
     Ok((m, path))
 }
 
 fn read_tracks(dir: &Path) -> Result<Vec<BodyTrack>, FolderError> {
-    person_files(dir)?.into_iter().map(|(id, p)| read_track(&p, id).map_err(FolderError::from)).collect()
+    person_files(dir)?
+        .into_iter()
+        .map(|(id, p)| read_track(&p, id).map_err(FolderError::from))
+        .collect()
 }
 
 /// An input sequence folder.
@@ -142,20 +195,39 @@ pub struct Sequence {
 
 impl Sequence {
     pub fn open(root: &Path) -> Result<Self, FolderError> {
-        let (m, path) = open_manifest::<SequenceManifest>(root, SEQUENCE_MANIFEST, SEQUENCE_FORMAT, "sequence", |m| (&m.format, m.version))?;
-        let bad = |what: String| FolderError::Manifest { path: path.clone(), what };
+        let (m, path) = open_manifest::<SequenceManifest>(
+            root,
+            SEQUENCE_MANIFEST,
+            SEQUENCE_FORMAT,
+            "sequence",
+            |m| (&m.format, m.version),
+        )?;
+        let bad = |what: String| FolderError::Manifest {
+            path: path.clone(),
+            what,
+        };
         if !(m.fps.is_finite() && m.fps > 0.0) {
             return Err(bad(format!("`fps` = {} must be a positive number", m.fps)));
         }
         if m.frame_count == 0 {
-            return Err(bad("`frame_count` is 0: a sequence needs at least one frame".into()));
+            return Err(bad(
+                "`frame_count` is 0: a sequence needs at least one frame".into(),
+            ));
         }
-        m.intrinsics.validate().map_err(|e| bad(format!("`intrinsics`: {e}")))?;
-        let seq = Self { root: root.to_owned(), manifest: m };
+        m.intrinsics
+            .validate()
+            .map_err(|e| bad(format!("`intrinsics`: {e}")))?;
+        let seq = Self {
+            root: root.to_owned(),
+            manifest: m,
+        };
         for i in [0, seq.manifest.frame_count - 1] {
             let f = seq.frame_path(i);
             if !f.is_file() {
-                return Err(FolderError::Missing { path: f, manifest: path });
+                return Err(FolderError::Missing {
+                    path: f,
+                    manifest: path,
+                });
             }
         }
         Ok(seq)
@@ -187,7 +259,10 @@ impl Sequence {
     fn check_size(&self, path: &Path, w: u32, h: u32) -> Result<(), FolderError> {
         let k = self.intrinsics();
         if (w, h) != (k.width, k.height) {
-            return Err(FolderError::Manifest { path: path.into(), what: format!("is {w}x{h}, but the sequence is {}x{}", k.width, k.height) });
+            return Err(FolderError::Manifest {
+                path: path.into(),
+                what: format!("is {w}x{h}, but the sequence is {}x{}", k.width, k.height),
+            });
         }
         Ok(())
     }
@@ -235,7 +310,10 @@ impl Sequence {
         read_tracks(&self.root.join("priors/bodies_cam"))
     }
     pub fn has_gt_depth(&self) -> bool {
-        self.root.join("gt/depth").join(frame_file(0, "npy")).is_file()
+        self.root
+            .join("gt/depth")
+            .join(frame_file(0, "npy"))
+            .is_file()
     }
 }
 
@@ -265,15 +343,32 @@ pub struct Reconstruction {
 
 impl Reconstruction {
     pub fn open(root: &Path) -> Result<Self, FolderError> {
-        let (m, path) = open_manifest::<ReconstructionManifest>(root, RECONSTRUCTION_MANIFEST, RECONSTRUCTION_FORMAT, "reconstruction", |m| (&m.format, m.version))?;
-        let bad = |what: String| FolderError::Manifest { path: path.clone(), what };
-        m.intrinsics.validate().map_err(|e| bad(format!("`intrinsics`: {e}")))?;
-        Ok(Self { root: root.to_owned(), manifest: m })
+        let (m, path) = open_manifest::<ReconstructionManifest>(
+            root,
+            RECONSTRUCTION_MANIFEST,
+            RECONSTRUCTION_FORMAT,
+            "reconstruction",
+            |m| (&m.format, m.version),
+        )?;
+        let bad = |what: String| FolderError::Manifest {
+            path: path.clone(),
+            what,
+        };
+        m.intrinsics
+            .validate()
+            .map_err(|e| bad(format!("`intrinsics`: {e}")))?;
+        Ok(Self {
+            root: root.to_owned(),
+            manifest: m,
+        })
     }
 
     pub fn create(root: &Path, manifest: ReconstructionManifest) -> Result<Self, FolderError> {
         write_json(&root.join(RECONSTRUCTION_MANIFEST), &manifest)?;
-        Ok(Self { root: root.to_owned(), manifest })
+        Ok(Self {
+            root: root.to_owned(),
+            manifest,
+        })
     }
 
     /// Where stage `name` keeps its outputs (docs/FORMAT.md).
@@ -292,7 +387,9 @@ impl Reconstruction {
         Ok(Some(tum::read_tum(&p)?))
     }
     pub fn depth_path(&self, i: usize) -> PathBuf {
-        self.stage_dir("calibrate").join("depth").join(frame_file(i, "npy"))
+        self.stage_dir("calibrate")
+            .join("depth")
+            .join(frame_file(i, "npy"))
     }
     pub fn has_depth(&self) -> bool {
         self.depth_path(0).is_file()
@@ -307,15 +404,28 @@ impl Reconstruction {
         if !p.is_file() {
             return Ok(None);
         }
-        super::ply::read_ply(&p).map(Some).map_err(|e| FolderError::Manifest { path: p, what: e.to_string() })
+        super::ply::read_ply(&p)
+            .map(Some)
+            .map_err(|e| FolderError::Manifest {
+                path: p,
+                what: e.to_string(),
+            })
     }
     /// A decoded frame at the working resolution.
     pub fn frame(&self, i: usize) -> Result<RgbImage, FolderError> {
-        Ok(images::read_rgb(&self.stage_dir("decode").join("frames").join(frame_file(i, "png")))?)
+        Ok(images::read_rgb(
+            &self
+                .stage_dir("decode")
+                .join("frames")
+                .join(frame_file(i, "png")),
+        )?)
     }
     /// The instance masks of frame `i`, if the people stage has run.
     pub fn masks(&self, i: usize) -> Result<Option<InstanceMask>, FolderError> {
-        let p = self.stage_dir("people").join("masks").join(frame_file(i, "png"));
+        let p = self
+            .stage_dir("people")
+            .join("masks")
+            .join(frame_file(i, "png"));
         if !p.is_file() {
             return Ok(None);
         }
@@ -329,7 +439,11 @@ impl Reconstruction {
     /// The per-frame camera-frame bodies (`bodies` stage), if it has run.
     pub fn camera_bodies(&self) -> Result<Vec<BodyTrack>, FolderError> {
         let dir = self.stage_dir("bodies").join("bodies");
-        if dir.is_dir() { read_tracks(&dir) } else { Ok(Vec::new()) }
+        if dir.is_dir() {
+            read_tracks(&dir)
+        } else {
+            Ok(Vec::new())
+        }
     }
 
     pub fn bodies(&self) -> Result<Vec<BodyTrack>, FolderError> {
@@ -377,15 +491,45 @@ mod tests {
         }
         let seq = Sequence::open(root).unwrap();
         assert_eq!(seq.frame(1).unwrap().width, 4);
-        write_json(&root.join(SEQUENCE_MANIFEST), &SequenceManifest { fps: 0.0, ..manifest() }).unwrap();
-        assert!(Sequence::open(root).unwrap_err().to_string().contains("`fps` = 0 must be a positive number"));
-        std::fs::write(root.join(SEQUENCE_MANIFEST), r#"{"format": "synchmr-sequence", "version": 1, "nmae": "x"}"#).unwrap();
+        write_json(
+            &root.join(SEQUENCE_MANIFEST),
+            &SequenceManifest {
+                fps: 0.0,
+                ..manifest()
+            },
+        )
+        .unwrap();
+        assert!(
+            Sequence::open(root)
+                .unwrap_err()
+                .to_string()
+                .contains("`fps` = 0 must be a positive number")
+        );
+        std::fs::write(
+            root.join(SEQUENCE_MANIFEST),
+            r#"{"format": "synchmr-sequence", "version": 1, "nmae": "x"}"#,
+        )
+        .unwrap();
         let e = Sequence::open(root).unwrap_err().to_string();
-        assert!(e.contains("sequence.json: invalid JSON: unknown field `nmae`"), "{e}");
+        assert!(
+            e.contains("sequence.json: invalid JSON: unknown field `nmae`"),
+            "{e}"
+        );
         // A frame of the wrong size is named.
         write_json(&root.join(SEQUENCE_MANIFEST), &manifest()).unwrap();
-        images::write_rgb(&root.join("frames").join(frame_file(1, "png")), &crate::core::Grid::new(5, 3, [0u8; 3])).unwrap();
-        let e = Sequence::open(root).unwrap().frame(1).unwrap_err().to_string();
-        assert!(e.contains("000001.png: is 5x3, but the sequence is 4x3"), "{e}");
+        images::write_rgb(
+            &root.join("frames").join(frame_file(1, "png")),
+            &crate::core::Grid::new(5, 3, [0u8; 3]),
+        )
+        .unwrap();
+        let e = Sequence::open(root)
+            .unwrap()
+            .frame(1)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("000001.png: is 5x3, but the sequence is 4x3"),
+            "{e}"
+        );
     }
 }

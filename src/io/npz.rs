@@ -13,21 +13,50 @@ use ndarray_npy::{NpzReader, NpzWriter, ReadNpyError, ReadNpzError, WritableElem
 #[derive(Debug, thiserror::Error)]
 pub enum NpzError {
     #[error("{path}: cannot open: {source}")]
-    Open { path: PathBuf, source: std::io::Error },
+    Open {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: not a readable .npz archive: {reason}")]
     NotNpz { path: PathBuf, reason: String },
     #[error("{path}: key `{key}` is missing{hint}")]
-    MissingKey { path: PathBuf, key: String, hint: String },
+    MissingKey {
+        path: PathBuf,
+        key: String,
+        hint: String,
+    },
     #[error("{path}: `{key}` has dtype {found}, expected {expected}")]
-    Dtype { path: PathBuf, key: String, found: String, expected: &'static str },
+    Dtype {
+        path: PathBuf,
+        key: String,
+        found: String,
+        expected: &'static str,
+    },
     #[error("{path}: `{key}` has shape {found:?}, expected {expected}")]
-    Shape { path: PathBuf, key: String, found: Vec<usize>, expected: String },
+    Shape {
+        path: PathBuf,
+        key: String,
+        found: Vec<usize>,
+        expected: String,
+    },
     #[error("{path}: `{key}`: {what}")]
-    Values { path: PathBuf, key: String, what: String },
+    Values {
+        path: PathBuf,
+        key: String,
+        what: String,
+    },
     #[error("{path}: `{key}` contains a non-finite value (NaN or Inf) at flat index {index}")]
-    NonFinite { path: PathBuf, key: String, index: usize },
+    NonFinite {
+        path: PathBuf,
+        key: String,
+        index: usize,
+    },
     #[error("{path}: `{key}` cannot be read: {reason}")]
-    Read { path: PathBuf, key: String, reason: String },
+    Read {
+        path: PathBuf,
+        key: String,
+        reason: String,
+    },
     #[error("{path}: cannot write: {reason}")]
     Write { path: PathBuf, reason: String },
 }
@@ -44,7 +73,10 @@ pub struct Npz {
 
 impl Npz {
     pub fn open(path: &Path) -> Result<Self, NpzError> {
-        let file = File::open(path).map_err(|source| NpzError::Open { path: path.to_owned(), source })?;
+        let file = File::open(path).map_err(|source| NpzError::Open {
+            path: path.to_owned(),
+            source,
+        })?;
         Self::from_reader(Box::new(BufReader::new(file)), path)
     }
 
@@ -54,7 +86,10 @@ impl Npz {
     }
 
     fn from_reader(reader: Box<dyn ReadSeek>, path: &Path) -> Result<Self, NpzError> {
-        let not_npz = |e: ReadNpzError| NpzError::NotNpz { path: path.to_owned(), reason: e.to_string() };
+        let not_npz = |e: ReadNpzError| NpzError::NotNpz {
+            path: path.to_owned(),
+            reason: e.to_string(),
+        };
         let mut reader = NpzReader::new(reader).map_err(not_npz)?;
         let names = reader
             .names()
@@ -62,7 +97,11 @@ impl Npz {
             .into_iter()
             .map(|n| n.strip_suffix(".npy").map(str::to_owned).unwrap_or(n))
             .collect();
-        Ok(Self { path: path.to_owned(), reader, names })
+        Ok(Self {
+            path: path.to_owned(),
+            reader,
+            names,
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -78,7 +117,11 @@ impl Npz {
     }
 
     fn missing(&self, key: &str, hint: &str) -> NpzError {
-        NpzError::MissingKey { path: self.path.clone(), key: key.to_owned(), hint: hint.to_owned() }
+        NpzError::MissingKey {
+            path: self.path.clone(),
+            key: key.to_owned(),
+            hint: hint.to_owned(),
+        }
     }
 
     /// A float array (f64 or f32 on disk) as f64. `hint` is appended to a missing-key error.
@@ -121,21 +164,35 @@ impl Npz {
         attempt!(i8);
         // Some writers store index arrays as floats; accept them when every value is integral.
         match self.reader.by_name::<ndarray::OwnedRepr<f64>, IxDyn>(key) {
-            Ok(a) if a.iter().all(|v| v.fract() == 0.0 && v.is_finite()) => Ok(a.mapv(|v| v as i64)),
-            Ok(_) => Err(NpzError::Dtype { path: self.path.clone(), key: key.into(), found: "non-integral float".into(), expected: "an integer array" }),
+            Ok(a) if a.iter().all(|v| v.fract() == 0.0 && v.is_finite()) => {
+                Ok(a.mapv(|v| v as i64))
+            }
+            Ok(_) => Err(NpzError::Dtype {
+                path: self.path.clone(),
+                key: key.into(),
+                found: "non-integral float".into(),
+                expected: "an integer array",
+            }),
             Err(e) => Err(self.dtype_error(key, e, "an integer array")),
         }
     }
 
     fn read_error(&self, key: &str, e: ReadNpzError) -> NpzError {
-        NpzError::Read { path: self.path.clone(), key: key.to_owned(), reason: e.to_string() }
+        NpzError::Read {
+            path: self.path.clone(),
+            key: key.to_owned(),
+            reason: e.to_string(),
+        }
     }
 
     fn dtype_error(&self, key: &str, e: ReadNpzError, expected: &'static str) -> NpzError {
         match e {
-            ReadNpzError::Npy(ReadNpyError::WrongDescriptor(d)) => {
-                NpzError::Dtype { path: self.path.clone(), key: key.to_owned(), found: d.to_string(), expected }
-            }
+            ReadNpzError::Npy(ReadNpyError::WrongDescriptor(d)) => NpzError::Dtype {
+                path: self.path.clone(),
+                key: key.to_owned(),
+                found: d.to_string(),
+                expected,
+            },
             other => self.read_error(key, other),
         }
     }
@@ -146,21 +203,48 @@ fn is_wrong_dtype(e: &ReadNpzError) -> bool {
 }
 
 /// Checks `a`'s shape against `expected` (`None` = any size on that axis) and that all values are finite.
-pub fn check_floats(path: &Path, key: &str, a: &ArrayD<f64>, expected: &[Option<usize>]) -> Result<(), NpzError> {
+pub fn check_floats(
+    path: &Path,
+    key: &str,
+    a: &ArrayD<f64>,
+    expected: &[Option<usize>],
+) -> Result<(), NpzError> {
     check_shape(path, key, a.shape(), expected)?;
     if let Some(index) = a.iter().position(|v| !v.is_finite()) {
-        return Err(NpzError::NonFinite { path: path.to_owned(), key: key.to_owned(), index });
+        return Err(NpzError::NonFinite {
+            path: path.to_owned(),
+            key: key.to_owned(),
+            index,
+        });
     }
     Ok(())
 }
 
-pub fn check_shape(path: &Path, key: &str, shape: &[usize], expected: &[Option<usize>]) -> Result<(), NpzError> {
-    let ok = shape.len() == expected.len() && shape.iter().zip(expected).all(|(s, e)| e.is_none_or(|e| *s == e));
+pub fn check_shape(
+    path: &Path,
+    key: &str,
+    shape: &[usize],
+    expected: &[Option<usize>],
+) -> Result<(), NpzError> {
+    let ok = shape.len() == expected.len()
+        && shape
+            .iter()
+            .zip(expected)
+            .all(|(s, e)| e.is_none_or(|e| *s == e));
     if ok {
         return Ok(());
     }
-    let text = expected.iter().map(|e| e.map_or("N".to_owned(), |v| v.to_string())).collect::<Vec<_>>().join(", ");
-    Err(NpzError::Shape { path: path.to_owned(), key: key.to_owned(), found: shape.to_vec(), expected: format!("({text})") })
+    let text = expected
+        .iter()
+        .map(|e| e.map_or("N".to_owned(), |v| v.to_string()))
+        .collect::<Vec<_>>()
+        .join(", ");
+    Err(NpzError::Shape {
+        path: path.to_owned(),
+        key: key.to_owned(),
+        found: shape.to_vec(),
+        expected: format!("({text})"),
+    })
 }
 
 /// Writes one array into an open archive.
@@ -179,21 +263,33 @@ impl Default for NpzOut {
 
 impl NpzOut {
     pub fn new() -> Self {
-        Self { entries: Vec::new() }
+        Self {
+            entries: Vec::new(),
+        }
     }
 
-    pub fn add<T: WritableElement + 'static>(&mut self, key: &str, shape: &[usize], data: Vec<T>) -> &mut Self {
+    pub fn add<T: WritableElement + 'static>(
+        &mut self,
+        key: &str,
+        shape: &[usize],
+        data: Vec<T>,
+    ) -> &mut Self {
         let key = key.to_owned();
         let shape = shape.to_vec();
         self.entries.push(Box::new(move |w| {
-            let a = ArrayD::from_shape_vec(IxDyn(&shape), data).map_err(|e| format!("`{key}`: {e}"))?;
-            w.add_array(key.as_str(), &a).map_err(|e| format!("`{key}`: {e}"))
+            let a =
+                ArrayD::from_shape_vec(IxDyn(&shape), data).map_err(|e| format!("`{key}`: {e}"))?;
+            w.add_array(key.as_str(), &a)
+                .map_err(|e| format!("`{key}`: {e}"))
         }));
         self
     }
 
     pub fn write(self, path: &Path) -> Result<(), NpzError> {
-        let err = |reason: String| NpzError::Write { path: path.to_owned(), reason };
+        let err = |reason: String| NpzError::Write {
+            path: path.to_owned(),
+            reason,
+        };
         super::atomic::write_with(path, |file| {
             let mut w = NpzWriter::new_compressed(file);
             for entry in self.entries {

@@ -13,11 +13,17 @@ use super::atomic;
 #[derive(Debug, thiserror::Error)]
 pub enum PlyError {
     #[error("{path}: cannot read: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: {what}")]
     Invalid { path: PathBuf, what: String },
     #[error("{path}: cannot write: {source}")]
-    Write { path: PathBuf, source: std::io::Error },
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// A cloud as stored: positions, colours, optional human flags.
@@ -31,7 +37,10 @@ pub struct PlyCloud {
 
 pub fn write_ply(path: &Path, cloud: &PlyCloud, comment: &str) -> Result<(), PlyError> {
     let n = cloud.points.len();
-    let mut header = format!("ply\nformat binary_little_endian 1.0\ncomment {}\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n", comment.replace('\n', " "));
+    let mut header = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment {}\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n",
+        comment.replace('\n', " ")
+    );
     if cloud.human.is_some() {
         header.push_str("property uchar human\n");
     }
@@ -39,7 +48,8 @@ pub fn write_ply(path: &Path, cloud: &PlyCloud, comment: &str) -> Result<(), Ply
         header.push_str("property float confidence\n");
     }
     header.push_str("end_header\n");
-    let stride = 15 + usize::from(cloud.human.is_some()) + 4 * usize::from(cloud.confidence.is_some());
+    let stride =
+        15 + usize::from(cloud.human.is_some()) + 4 * usize::from(cloud.confidence.is_some());
     let mut bytes = Vec::with_capacity(header.len() + n * stride);
     bytes.extend_from_slice(header.as_bytes());
     for i in 0..n {
@@ -54,14 +64,28 @@ pub fn write_ply(path: &Path, cloud: &PlyCloud, comment: &str) -> Result<(), Ply
             bytes.extend_from_slice(&w.get(i).copied().unwrap_or(0.0).to_le_bytes());
         }
     }
-    atomic::write_bytes(path, &bytes).map_err(|source| PlyError::Write { path: path.into(), source })
+    atomic::write_bytes(path, &bytes).map_err(|source| PlyError::Write {
+        path: path.into(),
+        source,
+    })
 }
 
 pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
-    let bytes = std::fs::read(path).map_err(|source| PlyError::Io { path: path.into(), source })?;
-    let bad = |what: String| PlyError::Invalid { path: path.into(), what };
-    let end = bytes.windows(11).position(|w| w == b"end_header\n").ok_or_else(|| bad("no `end_header` line: not a PLY file".into()))? + 11;
-    let header = std::str::from_utf8(&bytes[..end]).map_err(|_| bad("the header is not text".into()))?;
+    let bytes = std::fs::read(path).map_err(|source| PlyError::Io {
+        path: path.into(),
+        source,
+    })?;
+    let bad = |what: String| PlyError::Invalid {
+        path: path.into(),
+        what,
+    };
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .ok_or_else(|| bad("no `end_header` line: not a PLY file".into()))?
+        + 11;
+    let header =
+        std::str::from_utf8(&bytes[..end]).map_err(|_| bad("the header is not text".into()))?;
     let mut lines = header.lines();
     if lines.next() != Some("ply") {
         return Err(bad("does not start with `ply`".into()));
@@ -72,12 +96,31 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
         let w: Vec<&str> = line.split_whitespace().collect();
         match w.as_slice() {
             ["format", "binary_little_endian", "1.0"] | ["comment", ..] | ["end_header"] => {}
-            ["format", f, ..] => return Err(bad(format!("format `{f}` is not supported (binary_little_endian 1.0 only)"))),
-            ["element", "vertex", c] => n = Some(c.parse::<usize>().map_err(|_| bad(format!("bad vertex count `{c}`")))?),
-            ["element", e, ..] => return Err(bad(format!("element `{e}` is not supported (a point cloud has vertices only)"))),
-            ["property", "float", name] if ["x", "y", "z", "confidence"].contains(name) => props.push(((*name).into(), 4)),
-            ["property", "uchar", name] if ["red", "green", "blue", "human"].contains(name) => props.push(((*name).into(), 1)),
-            ["property", t, name] => return Err(bad(format!("property `{t} {name}` is not supported"))),
+            ["format", f, ..] => {
+                return Err(bad(format!(
+                    "format `{f}` is not supported (binary_little_endian 1.0 only)"
+                )));
+            }
+            ["element", "vertex", c] => {
+                n = Some(
+                    c.parse::<usize>()
+                        .map_err(|_| bad(format!("bad vertex count `{c}`")))?,
+                )
+            }
+            ["element", e, ..] => {
+                return Err(bad(format!(
+                    "element `{e}` is not supported (a point cloud has vertices only)"
+                )));
+            }
+            ["property", "float", name] if ["x", "y", "z", "confidence"].contains(name) => {
+                props.push(((*name).into(), 4))
+            }
+            ["property", "uchar", name] if ["red", "green", "blue", "human"].contains(name) => {
+                props.push(((*name).into(), 1))
+            }
+            ["property", t, name] => {
+                return Err(bad(format!("property `{t} {name}` is not supported")));
+            }
             _ => return Err(bad(format!("unexpected header line `{line}`"))),
         }
     }
@@ -90,10 +133,18 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
     let stride: usize = props.iter().map(|p| p.1).sum();
     let body = &bytes[end..];
     if body.len() != n * stride {
-        return Err(bad(format!("{} bytes of vertex data for {n} vertices of {stride} bytes: truncated or padded", body.len())));
+        return Err(bad(format!(
+            "{} bytes of vertex data for {n} vertices of {stride} bytes: truncated or padded",
+            body.len()
+        )));
     }
     let has = |name: &str| props.iter().any(|p| p.0 == name);
-    let mut cloud = PlyCloud { points: Vec::with_capacity(n), rgb: Vec::with_capacity(n), human: has("human").then(|| Vec::with_capacity(n)), confidence: has("confidence").then(|| Vec::with_capacity(n)) };
+    let mut cloud = PlyCloud {
+        points: Vec::with_capacity(n),
+        rgb: Vec::with_capacity(n),
+        human: has("human").then(|| Vec::with_capacity(n)),
+        confidence: has("confidence").then(|| Vec::with_capacity(n)),
+    };
     for rec in body.chunks_exact(stride) {
         let (mut p, mut c, mut h, mut w, mut off) = ([0f32; 3], [128u8; 3], 0u8, 0f32, 0);
         for (name, size) in &props {
@@ -121,7 +172,10 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
         }
         if let Some(ws) = cloud.confidence.as_mut() {
             if !w.is_finite() {
-                return Err(bad(format!("vertex {}'s confidence is not finite", cloud.points.len())));
+                return Err(bad(format!(
+                    "vertex {}'s confidence is not finite",
+                    cloud.points.len()
+                )));
             }
             ws.push(w);
         }
@@ -137,19 +191,42 @@ mod tests {
     fn round_trip_and_bad_files() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("c.ply");
-        let cloud = PlyCloud { points: vec![Vec3::new(1.0, -2.0, 3.5), Vec3::ZERO], rgb: vec![[1, 2, 3], [250, 0, 9]], human: Some(vec![0, 1]), confidence: None };
+        let cloud = PlyCloud {
+            points: vec![Vec3::new(1.0, -2.0, 3.5), Vec3::ZERO],
+            rgb: vec![[1, 2, 3], [250, 0, 9]],
+            human: Some(vec![0, 1]),
+            confidence: None,
+        };
         write_ply(&p, &cloud, "test").unwrap();
         assert_eq!(read_ply(&p).unwrap(), cloud);
-        let with_confidence = PlyCloud { confidence: Some(vec![0.25, 1.0]), ..cloud.clone() };
+        let with_confidence = PlyCloud {
+            confidence: Some(vec![0.25, 1.0]),
+            ..cloud.clone()
+        };
         write_ply(&p, &with_confidence, "test").unwrap();
         assert_eq!(read_ply(&p).unwrap(), with_confidence);
         write_ply(&p, &cloud, "test").unwrap();
         let bytes = std::fs::read(&p).unwrap();
         std::fs::write(&p, &bytes[..bytes.len() - 3]).unwrap();
-        assert!(read_ply(&p).unwrap_err().to_string().contains("c.ply: 29 bytes of vertex data for 2 vertices of 16 bytes"));
+        assert!(
+            read_ply(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("c.ply: 29 bytes of vertex data for 2 vertices of 16 bytes")
+        );
         std::fs::write(&p, b"ply\nformat ascii 1.0\nend_header\n").unwrap();
-        assert!(read_ply(&p).unwrap_err().to_string().contains("format `ascii` is not supported"));
+        assert!(
+            read_ply(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("format `ascii` is not supported")
+        );
         std::fs::write(&p, b"hello").unwrap();
-        assert!(read_ply(&p).unwrap_err().to_string().contains("no `end_header`"));
+        assert!(
+            read_ply(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("no `end_header`")
+        );
     }
 }

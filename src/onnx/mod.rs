@@ -33,17 +33,29 @@ pub enum OnnxError {
     #[error("{path}: not a loadable ONNX model: {message}")]
     ModelLoad { path: PathBuf, message: String },
     #[error("{path}: does not fit the {contract} contract: {problem} (see docs/MODELS.md)")]
-    Contract { path: PathBuf, contract: &'static str, problem: String },
+    Contract {
+        path: PathBuf,
+        contract: &'static str,
+        problem: String,
+    },
     #[error("{path}: inference failed: {message}")]
     Run { path: PathBuf, message: String },
 }
 
 fn list_paths(paths: &[PathBuf]) -> String {
-    paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+    paths
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn for_what(what: &str) -> String {
-    if what.is_empty() { String::new() } else { format!(" (the {what} model)") }
+    if what.is_empty() {
+        String::new()
+    } else {
+        format!(" (the {what} model)")
+    }
 }
 
 /// One dimension of a contract's tensor.
@@ -83,18 +95,41 @@ pub struct Contract {
 }
 
 fn spec_shape(dims: &[Dim]) -> String {
-    format!("[{}]", dims.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", "))
+    format!(
+        "[{}]",
+        dims.iter()
+            .map(|d| d.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    )
 }
 
 fn model_shape(shape: &[i64]) -> String {
-    format!("[{}]", shape.iter().map(|d| if *d < 0 { "?".to_string() } else { d.to_string() }).collect::<Vec<_>>().join(", "))
+    format!(
+        "[{}]",
+        shape
+            .iter()
+            .map(|d| if *d < 0 {
+                "?".to_string()
+            } else {
+                d.to_string()
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    )
 }
 
 impl Contract {
     /// A one-line description per tensor: `in  name [1, 3, H, W]: meaning`.
     pub fn describe(&self) -> Vec<String> {
-        let row = |dir: &str, t: &TensorSpec| format!("{dir} {} {}: {}", t.name, spec_shape(t.dims), t.meaning);
-        self.inputs.iter().map(|t| row("in ", t)).chain(self.outputs.iter().map(|t| row("out", t))).collect()
+        let row = |dir: &str, t: &TensorSpec| {
+            format!("{dir} {} {}: {}", t.name, spec_shape(t.dims), t.meaning)
+        };
+        self.inputs
+            .iter()
+            .map(|t| row("in ", t))
+            .chain(self.outputs.iter().map(|t| row("out", t)))
+            .collect()
     }
 }
 
@@ -103,13 +138,22 @@ pub fn runtime_candidates() -> Vec<PathBuf> {
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
         return vec![PathBuf::from(p)];
     }
-    crate::core::cache_dir().map(|c| vec![c.join("onnxruntime").join(format!("libonnxruntime.so.{RUNTIME_VERSION}"))]).unwrap_or_default()
+    crate::core::cache_dir()
+        .map(|c| {
+            vec![
+                c.join("onnxruntime")
+                    .join(format!("libonnxruntime.so.{RUNTIME_VERSION}")),
+            ]
+        })
+        .unwrap_or_default()
 }
 
 /// The process-wide runtime, loaded on first use. A failure is remembered: `ort` can load one
 /// library per process, so a second attempt with another path would not take effect either.
 pub fn runtime() -> Result<(&'static ort::environment::Environment, &'static Path), OnnxError> {
-    static RUNTIME: OnceLock<Result<(ort::environment::Environment, PathBuf), (Option<PathBuf>, String, Vec<PathBuf>)>> = OnceLock::new();
+    static RUNTIME: OnceLock<
+        Result<(ort::environment::Environment, PathBuf), (Option<PathBuf>, String, Vec<PathBuf>)>,
+    > = OnceLock::new();
     let loaded = RUNTIME.get_or_init(|| {
         let searched = runtime_candidates();
         let Some(path) = searched.iter().find(|p| p.is_file()).cloned() else {
@@ -125,8 +169,13 @@ pub fn runtime() -> Result<(&'static ort::environment::Environment, &'static Pat
     });
     match loaded {
         Ok((env, path)) => Ok((env, path.as_path())),
-        Err((None, _, searched)) => Err(OnnxError::RuntimeMissing { searched: searched.clone() }),
-        Err((Some(path), message, _)) => Err(OnnxError::RuntimeLoad { path: path.clone(), message: message.clone() }),
+        Err((None, _, searched)) => Err(OnnxError::RuntimeMissing {
+            searched: searched.clone(),
+        }),
+        Err((Some(path), message, _)) => Err(OnnxError::RuntimeLoad {
+            path: path.clone(),
+            message: message.clone(),
+        }),
     }
 }
 
@@ -142,7 +191,10 @@ pub struct Model {
 
 impl fmt::Debug for Model {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_struct("Model").field("path", &self.path).field("contract", &self.contract.name).finish()
+        f.debug_struct("Model")
+            .field("path", &self.path)
+            .field("contract", &self.contract.name)
+            .finish()
     }
 }
 
@@ -154,18 +206,34 @@ fn tensor_info(t: &ValueType) -> Option<(TensorElementType, Vec<i64>)> {
 }
 
 /// Checks one side (inputs or outputs) of a model against the contract's specs.
-fn check_side(side: &str, have: &[(String, ValueType)], want: &[TensorSpec]) -> Result<Vec<Vec<i64>>, String> {
-    let names = || have.iter().map(|(n, _)| format!("`{n}`")).collect::<Vec<_>>().join(", ");
+fn check_side(
+    side: &str,
+    have: &[(String, ValueType)],
+    want: &[TensorSpec],
+) -> Result<Vec<Vec<i64>>, String> {
+    let names = || {
+        have.iter()
+            .map(|(n, _)| format!("`{n}`"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     let mut shapes = Vec::with_capacity(want.len());
     for spec in want {
         let Some((_, ty)) = have.iter().find(|(n, _)| n == spec.name) else {
-            return Err(format!("it has no {side} named `{}` (its {side}s: {})", spec.name, names()));
+            return Err(format!(
+                "it has no {side} named `{}` (its {side}s: {})",
+                spec.name,
+                names()
+            ));
         };
         let Some((elem, shape)) = tensor_info(ty) else {
             return Err(format!("{side} `{}` is not a tensor", spec.name));
         };
         if elem != TensorElementType::Float32 {
-            return Err(format!("{side} `{}` is {elem:?}, expected float32", spec.name));
+            return Err(format!(
+                "{side} `{}` is {elem:?}, expected float32",
+                spec.name
+            ));
         }
         let fits = shape.len() == spec.dims.len()
             && shape.iter().zip(spec.dims).all(|(m, d)| match d {
@@ -173,7 +241,12 @@ fn check_side(side: &str, have: &[(String, ValueType)], want: &[TensorSpec]) -> 
                 Dim::Any(_) => true,
             });
         if !fits {
-            return Err(format!("{side} `{}` has shape {}, expected {}", spec.name, model_shape(&shape), spec_shape(spec.dims)));
+            return Err(format!(
+                "{side} `{}` has shape {}, expected {}",
+                spec.name,
+                model_shape(&shape),
+                spec_shape(spec.dims)
+            ));
         }
         shapes.push(shape);
     }
@@ -184,7 +257,10 @@ impl Model {
     /// Loads `path` and checks it against `contract`; every failure names the file.
     pub fn load(path: &Path, contract: Contract) -> Result<Model, OnnxError> {
         if !path.is_file() {
-            return Err(OnnxError::ModelMissing { path: path.to_path_buf(), what: contract.name.to_string() });
+            return Err(OnnxError::ModelMissing {
+                path: path.to_path_buf(),
+                what: contract.name.to_string(),
+            });
         }
         Self::build(path, None, contract)
     }
@@ -196,23 +272,48 @@ impl Model {
 
     fn build(path: &Path, bytes: Option<&[u8]>, contract: Contract) -> Result<Model, OnnxError> {
         let (env, _) = runtime()?;
-        let load = |message: String| OnnxError::ModelLoad { path: path.to_path_buf(), message };
+        let load = |message: String| OnnxError::ModelLoad {
+            path: path.to_path_buf(),
+            message,
+        };
         let mut builder = Session::builder(env).map_err(|e| load(e.to_string()))?;
         let session = match bytes {
             Some(b) => builder.commit_from_memory(b),
             None => builder.commit_from_file(path),
         }
         .map_err(|e| load(e.to_string()))?;
-        let io = |outlets: &[ort::value::Outlet]| outlets.iter().map(|o| (o.name().to_string(), o.dtype().clone())).collect::<Vec<_>>();
-        let contract_err = |problem: String| OnnxError::Contract { path: path.to_path_buf(), contract: contract.name, problem };
-        let input_shapes = check_side("input", &io(session.inputs()), contract.inputs).map_err(contract_err)?;
+        let io = |outlets: &[ort::value::Outlet]| {
+            outlets
+                .iter()
+                .map(|o| (o.name().to_string(), o.dtype().clone()))
+                .collect::<Vec<_>>()
+        };
+        let contract_err = |problem: String| OnnxError::Contract {
+            path: path.to_path_buf(),
+            contract: contract.name,
+            problem,
+        };
+        let input_shapes =
+            check_side("input", &io(session.inputs()), contract.inputs).map_err(contract_err)?;
         check_side("output", &io(session.outputs()), contract.outputs).map_err(contract_err)?;
-        let extra: Vec<&str> =
-            session.inputs().iter().map(|o| o.name()).filter(|n| !contract.inputs.iter().any(|s| s.name == *n)).collect();
+        let extra: Vec<&str> = session
+            .inputs()
+            .iter()
+            .map(|o| o.name())
+            .filter(|n| !contract.inputs.iter().any(|s| s.name == *n))
+            .collect();
         if !extra.is_empty() {
-            return Err(contract_err(format!("it needs inputs the contract does not provide: {}", extra.join(", "))));
+            return Err(contract_err(format!(
+                "it needs inputs the contract does not provide: {}",
+                extra.join(", ")
+            )));
         }
-        Ok(Model { path: path.to_path_buf(), contract, session: Mutex::new(session), input_shapes })
+        Ok(Model {
+            path: path.to_path_buf(),
+            contract,
+            session: Mutex::new(session),
+            input_shapes,
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -226,35 +327,65 @@ impl Model {
 
     /// Runs the model: `inputs` in contract order as (shape, data); returns the contract's outputs
     /// in contract order as (shape, data). Shapes that disagree with the contract are errors.
-    pub fn run(&self, inputs: Vec<(Vec<usize>, Vec<f32>)>) -> Result<Vec<(Vec<usize>, Vec<f32>)>, OnnxError> {
-        let fail = |message: String| OnnxError::Run { path: self.path.clone(), message };
+    pub fn run(
+        &self,
+        inputs: Vec<(Vec<usize>, Vec<f32>)>,
+    ) -> Result<Vec<(Vec<usize>, Vec<f32>)>, OnnxError> {
+        let fail = |message: String| OnnxError::Run {
+            path: self.path.clone(),
+            message,
+        };
         if inputs.len() != self.contract.inputs.len() {
-            return Err(fail(format!("{} inputs given, the contract has {}", inputs.len(), self.contract.inputs.len())));
+            return Err(fail(format!(
+                "{} inputs given, the contract has {}",
+                inputs.len(),
+                self.contract.inputs.len()
+            )));
         }
-        let mut values: Vec<(Cow<'_, str>, SessionInputValue<'_>)> = Vec::with_capacity(inputs.len());
+        let mut values: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
+            Vec::with_capacity(inputs.len());
         for (spec, (shape, data)) in self.contract.inputs.iter().zip(inputs) {
             if shape.iter().product::<usize>() != data.len() {
-                return Err(fail(format!("input `{}`: shape {shape:?} does not hold {} values", spec.name, data.len())));
+                return Err(fail(format!(
+                    "input `{}`: shape {shape:?} does not hold {} values",
+                    spec.name,
+                    data.len()
+                )));
             }
             let tensor = Tensor::from_array((shape, data)).map_err(|e| fail(e.to_string()))?;
             values.push((Cow::Borrowed(spec.name), tensor.into()));
         }
-        let mut session = self.session.lock().map_err(|_| fail("an earlier run panicked".into()))?;
+        let mut session = self
+            .session
+            .lock()
+            .map_err(|_| fail("an earlier run panicked".into()))?;
         let outputs = session.run(values).map_err(|e| fail(e.to_string()))?;
         let mut out = Vec::with_capacity(self.contract.outputs.len());
         for spec in self.contract.outputs {
             let Some(value) = outputs.get(spec.name) else {
                 return Err(fail(format!("output `{}` is missing", spec.name)));
             };
-            let (shape, data) = value.try_extract_tensor::<f32>().map_err(|e| fail(format!("output `{}`: {e}", spec.name)))?;
+            let (shape, data) = value
+                .try_extract_tensor::<f32>()
+                .map_err(|e| fail(format!("output `{}`: {e}", spec.name)))?;
             let shape: Vec<usize> = shape.iter().map(|&d| d.max(0) as usize).collect();
             let fits = shape.len() == spec.dims.len()
-                && shape.iter().zip(spec.dims).all(|(s, d)| !matches!(d, Dim::Fixed(n) if *s as i64 != *n));
+                && shape
+                    .iter()
+                    .zip(spec.dims)
+                    .all(|(s, d)| !matches!(d, Dim::Fixed(n) if *s as i64 != *n));
             if !fits {
-                return Err(fail(format!("output `{}` has shape {shape:?}, expected {}", spec.name, spec_shape(spec.dims))));
+                return Err(fail(format!(
+                    "output `{}` has shape {shape:?}, expected {}",
+                    spec.name,
+                    spec_shape(spec.dims)
+                )));
             }
             if let Some(bad) = data.iter().position(|v| !v.is_finite()) {
-                return Err(fail(format!("output `{}` holds a non-finite value at index {bad}", spec.name)));
+                return Err(fail(format!(
+                    "output `{}` holds a non-finite value at index {bad}",
+                    spec.name
+                )));
             }
             out.push((shape, data.to_vec()));
         }

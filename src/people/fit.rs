@@ -16,9 +16,9 @@ use faer::linalg::solvers::Solve;
 use glam::{DMat3, DVec3};
 
 use crate::body::BodyModel;
+use crate::core::landmarks::LandmarkFrame;
 use crate::core::rotation::axis_angle_from_matrix;
 use crate::core::sequence::{BODY_JOINTS, NUM_BETAS};
-use crate::core::landmarks::LandmarkFrame;
 use crate::core::{BodyParams, BodyTrack, Intrinsics};
 
 /// A landmark and the body-model joint(s) it corresponds to. MediaPipe's hips sit a little wider
@@ -31,27 +31,83 @@ struct Pair {
 }
 
 const PAIRS: [Pair; 14] = [
-    Pair { landmark: 11, joint: 16, weight: 1.0 }, // shoulders
-    Pair { landmark: 12, joint: 17, weight: 1.0 },
-    Pair { landmark: 13, joint: 18, weight: 1.0 }, // elbows
-    Pair { landmark: 14, joint: 19, weight: 1.0 },
-    Pair { landmark: 15, joint: 20, weight: 1.0 }, // wrists
-    Pair { landmark: 16, joint: 21, weight: 1.0 },
-    Pair { landmark: 23, joint: 1, weight: 0.7 }, // hips
-    Pair { landmark: 24, joint: 2, weight: 0.7 },
-    Pair { landmark: 25, joint: 4, weight: 1.0 }, // knees
-    Pair { landmark: 26, joint: 5, weight: 1.0 },
-    Pair { landmark: 27, joint: 7, weight: 1.0 }, // ankles
-    Pair { landmark: 28, joint: 8, weight: 1.0 },
-    Pair { landmark: 31, joint: 10, weight: 0.4 }, // foot index / foot
-    Pair { landmark: 32, joint: 11, weight: 0.4 },
+    Pair {
+        landmark: 11,
+        joint: 16,
+        weight: 1.0,
+    }, // shoulders
+    Pair {
+        landmark: 12,
+        joint: 17,
+        weight: 1.0,
+    },
+    Pair {
+        landmark: 13,
+        joint: 18,
+        weight: 1.0,
+    }, // elbows
+    Pair {
+        landmark: 14,
+        joint: 19,
+        weight: 1.0,
+    },
+    Pair {
+        landmark: 15,
+        joint: 20,
+        weight: 1.0,
+    }, // wrists
+    Pair {
+        landmark: 16,
+        joint: 21,
+        weight: 1.0,
+    },
+    Pair {
+        landmark: 23,
+        joint: 1,
+        weight: 0.7,
+    }, // hips
+    Pair {
+        landmark: 24,
+        joint: 2,
+        weight: 0.7,
+    },
+    Pair {
+        landmark: 25,
+        joint: 4,
+        weight: 1.0,
+    }, // knees
+    Pair {
+        landmark: 26,
+        joint: 5,
+        weight: 1.0,
+    },
+    Pair {
+        landmark: 27,
+        joint: 7,
+        weight: 1.0,
+    }, // ankles
+    Pair {
+        landmark: 28,
+        joint: 8,
+        weight: 1.0,
+    },
+    Pair {
+        landmark: 31,
+        joint: 10,
+        weight: 0.4,
+    }, // foot index / foot
+    Pair {
+        landmark: 32,
+        joint: 11,
+        weight: 0.4,
+    },
 ];
 
 /// Bones as (landmark a, landmark b, joint a, joint b).
 const BONES: [(usize, usize, usize, usize); 10] = [
-    (23, 25, 1, 4),   // thighs
+    (23, 25, 1, 4), // thighs
     (24, 26, 2, 5),
-    (25, 27, 4, 7),   // shins
+    (25, 27, 4, 7), // shins
     (26, 28, 5, 8),
     (11, 13, 16, 18), // upper arms
     (12, 14, 17, 19),
@@ -132,12 +188,20 @@ const DIM: usize = 3 + 3 * BODY_JOINTS + 3;
 
 fn params_of(x: &[f64], betas: &[f64; NUM_BETAS]) -> BodyParams {
     let v = |i: usize| DVec3::new(x[i], x[i + 1], x[i + 2]);
-    BodyParams { global_orient: v(0), body_pose: std::array::from_fn(|j| v(3 + 3 * j)), betas: *betas, transl: v(3 + 3 * BODY_JOINTS) }
+    BodyParams {
+        global_orient: v(0),
+        body_pose: std::array::from_fn(|j| v(3 + 3 * j)),
+        betas: *betas,
+        transl: v(3 + 3 * BODY_JOINTS),
+    }
 }
 
 fn vector_of(p: &BodyParams) -> Vec<f64> {
     let mut x = Vec::with_capacity(DIM);
-    for v in std::iter::once(p.global_orient).chain(p.body_pose).chain(std::iter::once(p.transl)) {
+    for v in std::iter::once(p.global_orient)
+        .chain(p.body_pose)
+        .chain(std::iter::once(p.transl))
+    {
         x.extend([v.x, v.y, v.z]);
     }
     x
@@ -153,11 +217,16 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
 
 fn visible(f: &LandmarkFrame, k: usize, p: &FitParams) -> Option<f64> {
     let v = f.visibility[k];
-    (v >= p.min_visibility && f.image[k].is_finite() && f.world[k].is_finite()).then_some(f64::from(v))
+    (v >= p.min_visibility && f.image[k].is_finite() && f.world[k].is_finite())
+        .then_some(f64::from(v))
 }
 
 /// Levenberg–Marquardt on `residual` from `x`, with a forward-difference Jacobian.
-fn levenberg_marquardt(residual: &dyn Fn(&[f64]) -> Vec<f64>, mut x: Vec<f64>, iterations: usize) -> Vec<f64> {
+fn levenberg_marquardt(
+    residual: &dyn Fn(&[f64]) -> Vec<f64>,
+    mut x: Vec<f64>,
+    iterations: usize,
+) -> Vec<f64> {
     let n = x.len();
     let cost = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
     let mut r = residual(&x);
@@ -175,11 +244,22 @@ fn levenberg_marquardt(residual: &dyn Fn(&[f64]) -> Vec<f64>, mut x: Vec<f64>, i
                 jac[row * n + i] = (a - b) / h;
             }
         }
-        let jtj = faer::Mat::<f64>::from_fn(n, n, |a, b| (0..m).map(|row| jac[row * n + a] * jac[row * n + b]).sum());
-        let jtr: Vec<f64> = (0..n).map(|a| (0..m).map(|row| jac[row * n + a] * r[row]).sum()).collect();
+        let jtj = faer::Mat::<f64>::from_fn(n, n, |a, b| {
+            (0..m).map(|row| jac[row * n + a] * jac[row * n + b]).sum()
+        });
+        let jtr: Vec<f64> = (0..n)
+            .map(|a| (0..m).map(|row| jac[row * n + a] * r[row]).sum())
+            .collect();
         let mut improved = false;
         for _ in 0..6 {
-            let h = faer::Mat::<f64>::from_fn(n, n, |a, b| jtj[(a, b)] + if a == b { mu * (1.0 + jtj[(a, a)]) } else { 0.0 });
+            let h = faer::Mat::<f64>::from_fn(n, n, |a, b| {
+                jtj[(a, b)]
+                    + if a == b {
+                        mu * (1.0 + jtj[(a, a)])
+                    } else {
+                        0.0
+                    }
+            });
             let rhs = faer::Mat::<f64>::from_fn(n, 1, |a, _| -jtr[a]);
             let Ok(llt) = h.llt(faer::Side::Lower) else {
                 mu *= 10.0;
@@ -214,7 +294,11 @@ pub fn fit_shape(model: &BodyModel, frames: &[LandmarkFrame], p: &FitParams) -> 
         .iter()
         .filter_map(|&b| {
             let (la, lb, _, _) = BONES[b];
-            let lengths: Vec<f64> = frames.iter().filter(|f| visible(f, la, p).is_some() && visible(f, lb, p).is_some()).map(|f| (f.world[lb] - f.world[la]).length()).collect();
+            let lengths: Vec<f64> = frames
+                .iter()
+                .filter(|f| visible(f, la, p).is_some() && visible(f, lb, p).is_some())
+                .map(|f| (f.world[lb] - f.world[la]).length())
+                .collect();
             median(lengths).map(|l| (b, l))
         })
         .collect();
@@ -248,23 +332,37 @@ fn orient_from_torso(f: &LandmarkFrame) -> DVec3 {
     let mid = |a: usize, b: usize| (f.world[a] + f.world[b]) / 2.0;
     let left = (f.world[23] - f.world[24]) + (f.world[11] - f.world[12]);
     let up = mid(11, 12) - mid(23, 24);
-    let (Some(x), Some(up)) = (left.try_normalize(), up.try_normalize()) else { return DVec3::new(std::f64::consts::PI, 0.0, 0.0) };
-    let Some(y) = (up - x * x.dot(up)).try_normalize() else { return DVec3::new(std::f64::consts::PI, 0.0, 0.0) };
+    let (Some(x), Some(up)) = (left.try_normalize(), up.try_normalize()) else {
+        return DVec3::new(std::f64::consts::PI, 0.0, 0.0);
+    };
+    let Some(y) = (up - x * x.dot(up)).try_normalize() else {
+        return DVec3::new(std::f64::consts::PI, 0.0, 0.0);
+    };
     axis_angle_from_matrix(DMat3::from_cols(x, y, x.cross(y)))
 }
 
 /// Γ placing the joints (posed with Γ = 0) where the landmarks are in the image: linear least
 /// squares on (X + t)_x − a (Z + t_z) = 0, (Y + t)_y − b (Z + t_z) = 0 with (a, b) the normalised
 /// image coordinates.
-fn translation_from_image(k: &Intrinsics, joints: &[DVec3], f: &LandmarkFrame, p: &FitParams) -> Option<DVec3> {
+fn translation_from_image(
+    k: &Intrinsics,
+    joints: &[DVec3],
+    f: &LandmarkFrame,
+    p: &FitParams,
+) -> Option<DVec3> {
     let (mut ata, mut atb) = (DMat3::ZERO, DVec3::ZERO);
     for pair in &PAIRS {
-        let Some(v) = visible(f, pair.landmark, p) else { continue };
+        let Some(v) = visible(f, pair.landmark, p) else {
+            continue;
+        };
         let w = v * pair.weight;
         let j = joints[pair.joint];
         let a = (f.image[pair.landmark].x - k.cx) / k.fx;
         let b = (f.image[pair.landmark].y - k.cy) / k.fy;
-        for (row, rhs) in [(DVec3::new(1.0, 0.0, -a), a * j.z - j.x), (DVec3::new(0.0, 1.0, -b), b * j.z - j.y)] {
+        for (row, rhs) in [
+            (DVec3::new(1.0, 0.0, -a), a * j.z - j.x),
+            (DVec3::new(0.0, 1.0, -b), b * j.z - j.y),
+        ] {
             ata += DMat3::from_cols(row * row.x, row * row.y, row * row.z) * w;
             atb += row * rhs * w;
         }
@@ -277,24 +375,46 @@ fn translation_from_image(k: &Intrinsics, joints: &[DVec3], f: &LandmarkFrame, p
 }
 
 /// Fits one track's landmarks (frames in increasing order) into camera-frame body parameters.
-pub fn fit_track(model: &BodyModel, k: &Intrinsics, id: u32, frames: &[LandmarkFrame], p: &FitParams) -> (BodyTrack, FitReport) {
+pub fn fit_track(
+    model: &BodyModel,
+    k: &Intrinsics,
+    id: u32,
+    frames: &[LandmarkFrame],
+    p: &FitParams,
+) -> (BodyTrack, FitReport) {
     let betas = fit_shape(model, frames, p);
-    let mut track = BodyTrack { id, ..Default::default() };
-    let mut report = FitReport { betas, ..Default::default() };
+    let mut track = BodyTrack {
+        id,
+        ..Default::default()
+    };
+    let mut report = FitReport {
+        betas,
+        ..Default::default()
+    };
     let mut errors = Vec::new();
     let mut prev: Option<(usize, Vec<f64>)> = None;
     for f in frames {
-        let used = PAIRS.iter().filter(|q| visible(f, q.landmark, p).is_some()).count();
+        let used = PAIRS
+            .iter()
+            .filter(|q| visible(f, q.landmark, p).is_some())
+            .count();
         if used < p.min_landmarks {
             report.frames_skipped += 1;
             continue;
         }
         let sigma_px = (p.pixel_sigma * f.size_px).max(1.0);
-        let warm = prev.as_ref().filter(|(pf, _)| f.frame <= pf + 2).map(|(_, x)| x.clone());
+        let warm = prev
+            .as_ref()
+            .filter(|(pf, _)| f.frame <= pf + 2)
+            .map(|(_, x)| x.clone());
         let x0 = match &warm {
             Some(x) => x.clone(),
             None => {
-                let mut init = BodyParams { global_orient: orient_from_torso(f), betas, ..Default::default() };
+                let mut init = BodyParams {
+                    global_orient: orient_from_torso(f),
+                    betas,
+                    ..Default::default()
+                };
                 let joints = model.joints(&init);
                 let Some(t) = translation_from_image(k, &joints, f, p) else {
                     report.frames_skipped += 1;
@@ -309,24 +429,45 @@ pub fn fit_track(model: &BodyModel, k: &Intrinsics, id: u32, frames: &[LandmarkF
             let joints = model.joints(&params);
             let mut r = Vec::with_capacity(2 * PAIRS.len() + 3 * BONES.len() + 2 * DIM);
             for pair in &PAIRS {
-                let Some(v) = visible(f, pair.landmark, p) else { continue };
+                let Some(v) = visible(f, pair.landmark, p) else {
+                    continue;
+                };
                 let w = (v * pair.weight).sqrt() / sigma_px;
                 match k.project(joints[pair.joint]) {
-                    Some(q) => r.extend([(q.x - f.image[pair.landmark].x) * w, (q.y - f.image[pair.landmark].y) * w]),
+                    Some(q) => r.extend([
+                        (q.x - f.image[pair.landmark].x) * w,
+                        (q.y - f.image[pair.landmark].y) * w,
+                    ]),
                     // Behind the camera: a large, smooth penalty that pushes the body forward.
                     None => r.extend([(1.0 - joints[pair.joint].z) * 1e3, 0.0]),
                 }
             }
             for &(la, lb, ja, jb) in &BONES {
-                let (Some(va), Some(vb)) = (visible(f, la, p), visible(f, lb, p)) else { continue };
-                let (Some(dm), Some(dw)) = ((joints[jb] - joints[ja]).try_normalize(), (f.world[lb] - f.world[la]).try_normalize()) else { continue };
+                let (Some(va), Some(vb)) = (visible(f, la, p), visible(f, lb, p)) else {
+                    continue;
+                };
+                let (Some(dm), Some(dw)) = (
+                    (joints[jb] - joints[ja]).try_normalize(),
+                    (f.world[lb] - f.world[la]).try_normalize(),
+                ) else {
+                    continue;
+                };
                 let e = (dm - dw) * (va.min(vb).sqrt() / p.direction_sigma);
                 r.extend([e.x, e.y, e.z]);
             }
-            r.extend(x[3..3 + 3 * BODY_JOINTS].iter().enumerate().map(|(i, a)| a / (p.pose_sigma_rad * POSE_SIGMA_SCALE[i / 3])));
+            r.extend(
+                x[3..3 + 3 * BODY_JOINTS]
+                    .iter()
+                    .enumerate()
+                    .map(|(i, a)| a / (p.pose_sigma_rad * POSE_SIGMA_SCALE[i / 3])),
+            );
             if let Some(xp) = &warm {
                 for i in 0..DIM {
-                    let s = if i >= 3 + 3 * BODY_JOINTS { p.temporal_sigma_m } else { p.temporal_sigma_rad };
+                    let s = if i >= 3 + 3 * BODY_JOINTS {
+                        p.temporal_sigma_m
+                    } else {
+                        p.temporal_sigma_rad
+                    };
                     r.push((x[i] - xp[i]) / s);
                 }
             }
@@ -365,9 +506,20 @@ mod tests {
 
     /// Landmarks made from a known body: the pairs' joints projected, world landmarks the joints
     /// about the hips' midpoint; the other landmarks invisible.
-    fn landmarks_of(model: &BodyModel, k: &Intrinsics, frame: usize, p: &BodyParams) -> LandmarkFrame {
+    fn landmarks_of(
+        model: &BodyModel,
+        k: &Intrinsics,
+        frame: usize,
+        p: &BodyParams,
+    ) -> LandmarkFrame {
         let joints = model.joints(p);
-        let mut f = LandmarkFrame { frame, image: [DVec2::ZERO; LANDMARKS], visibility: [0.0; LANDMARKS], world: [DVec3::ZERO; LANDMARKS], size_px: 200.0 };
+        let mut f = LandmarkFrame {
+            frame,
+            image: [DVec2::ZERO; LANDMARKS],
+            visibility: [0.0; LANDMARKS],
+            world: [DVec3::ZERO; LANDMARKS],
+            size_px: 200.0,
+        };
         let hips = (joints[1] + joints[2]) / 2.0;
         for pair in &PAIRS {
             f.image[pair.landmark] = k.project(joints[pair.joint]).unwrap_or(DVec2::ZERO);
@@ -394,32 +546,66 @@ mod tests {
                 body_pose[3] = DVec3::new(0.5 + 0.2 * s.cos(), 0.0, 0.0); // left knee
                 body_pose[17] = DVec3::new(0.0, -0.8, 0.0); // right elbow
                 body_pose[15] = DVec3::new(0.0, 0.0, -0.6); // left shoulder
-                BodyParams { global_orient: DVec3::new(std::f64::consts::PI * 0.95, 0.3, 0.0), body_pose, betas, transl: DVec3::new(-0.5 + 0.1 * s, 0.2, 4.0) }
+                BodyParams {
+                    global_orient: DVec3::new(std::f64::consts::PI * 0.95, 0.3, 0.0),
+                    body_pose,
+                    betas,
+                    transl: DVec3::new(-0.5 + 0.1 * s, 0.2, 4.0),
+                }
             })
             .collect();
-        let frames: Vec<LandmarkFrame> = truth.iter().enumerate().map(|(i, p)| landmarks_of(&model, &k, i, p)).collect();
+        let frames: Vec<LandmarkFrame> = truth
+            .iter()
+            .enumerate()
+            .map(|(i, p)| landmarks_of(&model, &k, i, p))
+            .collect();
         let (track, report) = fit_track(&model, &k, 0, &frames, &FitParams::default());
         assert_eq!(report.frames_fitted, 10);
         // The shape from the limb lengths: the model's height within 2 cm.
         let (fitted, true_height) = (model.stature(&report.betas), model.stature(&betas));
-        assert!((fitted - true_height).abs() < 0.02, "height {fitted} vs {true_height}");
+        assert!(
+            (fitted - true_height).abs() < 0.02,
+            "height {fitted} vs {true_height}"
+        );
         for (p, t) in track.params.iter().zip(&truth) {
             let (jp, jt) = (model.joints(p), model.joints(t));
             let root = (jp[0] - jt[0]).length();
             assert!(root < 0.05, "root off by {root} m");
-            let mpjpe = PAIRS.iter().map(|q| (jp[q.joint] - jt[q.joint]).length()).sum::<f64>() / PAIRS.len() as f64;
+            let mpjpe = PAIRS
+                .iter()
+                .map(|q| (jp[q.joint] - jt[q.joint]).length())
+                .sum::<f64>()
+                / PAIRS.len() as f64;
             assert!(mpjpe < 0.04, "MPJPE over the landmark joints {mpjpe} m");
-            let r = matrix_from_axis_angle(p.global_orient).transpose() * matrix_from_axis_angle(t.global_orient);
-            assert!(axis_angle_from_matrix(r).length() < 0.1, "orientation off by {} rad", axis_angle_from_matrix(r).length());
+            let r = matrix_from_axis_angle(p.global_orient).transpose()
+                * matrix_from_axis_angle(t.global_orient);
+            assert!(
+                axis_angle_from_matrix(r).length() < 0.1,
+                "orientation off by {} rad",
+                axis_angle_from_matrix(r).length()
+            );
         }
-        assert!(report.median_reprojection_px < 1.0, "{}", report.median_reprojection_px);
+        assert!(
+            report.median_reprojection_px < 1.0,
+            "{}",
+            report.median_reprojection_px
+        );
     }
 
     #[test]
     fn a_frame_with_too_few_landmarks_is_skipped_not_guessed() {
         let model = BodyModel::bundled().unwrap();
         let k = Intrinsics::default_for(320, 240);
-        let mut f = landmarks_of(&model, &k, 0, &BodyParams { global_orient: DVec3::new(std::f64::consts::PI, 0.0, 0.0), transl: DVec3::new(0.0, 0.0, 3.0), ..Default::default() });
+        let mut f = landmarks_of(
+            &model,
+            &k,
+            0,
+            &BodyParams {
+                global_orient: DVec3::new(std::f64::consts::PI, 0.0, 0.0),
+                transl: DVec3::new(0.0, 0.0, 3.0),
+                ..Default::default()
+            },
+        );
         for v in f.visibility.iter_mut().skip(14) {
             *v = 0.1;
         }

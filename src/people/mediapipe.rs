@@ -26,26 +26,76 @@ pub const BUNDLED_LANDMARKER_LABEL: &str = "<bundled>/pose_landmark_full.onnx";
 
 /// The shipped models: label, bytes, contract.
 pub fn bundled_models() -> [(&'static str, &'static [u8], Contract); 2] {
-    [(BUNDLED_DETECTOR_LABEL, BUNDLED_DETECTOR, DETECTOR), (BUNDLED_LANDMARKER_LABEL, BUNDLED_LANDMARKER, LANDMARKER)]
+    [
+        (BUNDLED_DETECTOR_LABEL, BUNDLED_DETECTOR, DETECTOR),
+        (BUNDLED_LANDMARKER_LABEL, BUNDLED_LANDMARKER, LANDMARKER),
+    ]
 }
 
 pub const DETECTOR: Contract = Contract {
     name: "pose detector",
-    inputs: &[TensorSpec { name: "input_1", dims: &[Dim::Fixed(1), Dim::Fixed(224), Dim::Fixed(224), Dim::Fixed(3)], meaning: "letterboxed RGB, −1…1" }],
+    inputs: &[TensorSpec {
+        name: "input_1",
+        dims: &[
+            Dim::Fixed(1),
+            Dim::Fixed(224),
+            Dim::Fixed(224),
+            Dim::Fixed(3),
+        ],
+        meaning: "letterboxed RGB, −1…1",
+    }],
     outputs: &[
-        TensorSpec { name: "Identity", dims: &[Dim::Fixed(1), Dim::Fixed(2254), Dim::Fixed(12)], meaning: "per anchor: box cx, cy, w, h and 4 keypoints, input pixels relative to the anchor" },
-        TensorSpec { name: "Identity_1", dims: &[Dim::Fixed(1), Dim::Fixed(2254), Dim::Fixed(1)], meaning: "score logits" },
+        TensorSpec {
+            name: "Identity",
+            dims: &[Dim::Fixed(1), Dim::Fixed(2254), Dim::Fixed(12)],
+            meaning: "per anchor: box cx, cy, w, h and 4 keypoints, input pixels relative to the anchor",
+        },
+        TensorSpec {
+            name: "Identity_1",
+            dims: &[Dim::Fixed(1), Dim::Fixed(2254), Dim::Fixed(1)],
+            meaning: "score logits",
+        },
     ],
 };
 
 pub const LANDMARKER: Contract = Contract {
     name: "pose landmarks",
-    inputs: &[TensorSpec { name: "input_1", dims: &[Dim::Fixed(1), Dim::Fixed(256), Dim::Fixed(256), Dim::Fixed(3)], meaning: "the rotated ROI crop, RGB 0…1" }],
+    inputs: &[TensorSpec {
+        name: "input_1",
+        dims: &[
+            Dim::Fixed(1),
+            Dim::Fixed(256),
+            Dim::Fixed(256),
+            Dim::Fixed(3),
+        ],
+        meaning: "the rotated ROI crop, RGB 0…1",
+    }],
     outputs: &[
-        TensorSpec { name: "Identity", dims: &[Dim::Fixed(1), Dim::Fixed(195)], meaning: "39 × (x, y, z, visibility logit, presence logit), crop pixels" },
-        TensorSpec { name: "Identity_1", dims: &[Dim::Fixed(1), Dim::Fixed(1)], meaning: "pose presence, 0…1" },
-        TensorSpec { name: "Identity_2", dims: &[Dim::Fixed(1), Dim::Fixed(256), Dim::Fixed(256), Dim::Fixed(1)], meaning: "segmentation logits over the crop" },
-        TensorSpec { name: "Identity_4", dims: &[Dim::Fixed(1), Dim::Fixed(117)], meaning: "39 × 3 world landmarks, metres, hip-centred" },
+        TensorSpec {
+            name: "Identity",
+            dims: &[Dim::Fixed(1), Dim::Fixed(195)],
+            meaning: "39 × (x, y, z, visibility logit, presence logit), crop pixels",
+        },
+        TensorSpec {
+            name: "Identity_1",
+            dims: &[Dim::Fixed(1), Dim::Fixed(1)],
+            meaning: "pose presence, 0…1",
+        },
+        TensorSpec {
+            name: "Identity_2",
+            dims: &[
+                Dim::Fixed(1),
+                Dim::Fixed(256),
+                Dim::Fixed(256),
+                Dim::Fixed(1),
+            ],
+            meaning: "segmentation logits over the crop",
+        },
+        TensorSpec {
+            name: "Identity_4",
+            dims: &[Dim::Fixed(1), Dim::Fixed(117)],
+            meaning: "39 × 3 world landmarks, metres, hip-centred",
+        },
     ],
 };
 
@@ -69,7 +119,10 @@ pub fn anchors() -> Vec<DVec2> {
         for y in 0..cells {
             for x in 0..cells {
                 for _ in 0..2 * same {
-                    out.push(DVec2::new((x as f64 + 0.5) / cells as f64, (y as f64 + 0.5) / cells as f64));
+                    out.push(DVec2::new(
+                        (x as f64 + 0.5) / cells as f64,
+                        (y as f64 + 0.5) / cells as f64,
+                    ));
                 }
             }
         }
@@ -100,7 +153,11 @@ impl Detection {
         let (c, s) = (self.keypoints[0], self.keypoints[1]);
         let side = 2.0 * (s - c).length() * 1.25;
         let angle = std::f64::consts::FRAC_PI_2 - (-(s.y - c.y)).atan2(s.x - c.x);
-        Roi { centre: c, side, rotation: normalize_angle(angle) }
+        Roi {
+            centre: c,
+            side,
+            rotation: normalize_angle(angle),
+        }
     }
 }
 
@@ -142,10 +199,18 @@ pub(crate) fn sample_rgb(img: &RgbImage, p: DVec2) -> [f32; 3] {
         if xi < 0.0 || yi < 0.0 {
             return [0.0; 3];
         }
-        img.get(xi as u32, yi as u32).map_or([0.0; 3], |c| c.map(|v| f32::from(v) / 255.0))
+        img.get(xi as u32, yi as u32)
+            .map_or([0.0; 3], |c| c.map(|v| f32::from(v) / 255.0))
     };
-    let (a, b, c, d) = (px(x0, y0), px(x0 + 1.0, y0), px(x0, y0 + 1.0), px(x0 + 1.0, y0 + 1.0));
-    std::array::from_fn(|k| (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy)
+    let (a, b, c, d) = (
+        px(x0, y0),
+        px(x0 + 1.0, y0),
+        px(x0, y0 + 1.0),
+        px(x0 + 1.0, y0 + 1.0),
+    );
+    std::array::from_fn(|k| {
+        (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy
+    })
 }
 
 /// One person's landmarks in image pixels (x, y; z relative, in the crop's pixel scale mapped to
@@ -172,12 +237,19 @@ impl PersonLandmarks {
             return false;
         }
         let n = LANDMARK_SIZE as f64;
-        let (x, y) = ((uv.x * n - 0.5).clamp(0.0, n - 1.0), (uv.y * n - 0.5).clamp(0.0, n - 1.0));
+        let (x, y) = (
+            (uv.x * n - 0.5).clamp(0.0, n - 1.0),
+            (uv.y * n - 0.5).clamp(0.0, n - 1.0),
+        );
         let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-        let (x1, y1) = ((x0 + 1).min(LANDMARK_SIZE - 1), (y0 + 1).min(LANDMARK_SIZE - 1));
+        let (x1, y1) = (
+            (x0 + 1).min(LANDMARK_SIZE - 1),
+            (y0 + 1).min(LANDMARK_SIZE - 1),
+        );
         let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
         let at = |xx: usize, yy: usize| self.mask_logits[yy * LANDMARK_SIZE + xx];
-        let v = (at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx) * (1.0 - fy) + (at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx) * fy;
+        let v = (at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx) * (1.0 - fy)
+            + (at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx) * fy;
         v > 0.0
     }
 }
@@ -226,20 +298,40 @@ pub struct DetectParams {
 
 impl Default for DetectParams {
     fn default() -> Self {
-        Self { min_score: 0.5, nms_iou: 0.3, min_presence: 0.5, max_people: 8 }
+        Self {
+            min_score: 0.5,
+            nms_iou: 0.3,
+            min_presence: 0.5,
+            max_people: 8,
+        }
     }
 }
 
 impl PoseModels {
-    pub fn load(detector: &std::path::Path, landmarker: &std::path::Path) -> Result<Self, OnnxError> {
-        Ok(Self { detector: Model::load(detector, DETECTOR)?, landmarker: Model::load(landmarker, LANDMARKER)?, anchors: anchors() })
+    pub fn load(
+        detector: &std::path::Path,
+        landmarker: &std::path::Path,
+    ) -> Result<Self, OnnxError> {
+        Ok(Self {
+            detector: Model::load(detector, DETECTOR)?,
+            landmarker: Model::load(landmarker, LANDMARKER)?,
+            anchors: anchors(),
+        })
     }
 
     /// The models shipped in the binary (assets/models/, NOTICE there).
     pub fn bundled() -> Result<Self, OnnxError> {
         Ok(Self {
-            detector: Model::from_memory(BUNDLED_DETECTOR, std::path::Path::new(BUNDLED_DETECTOR_LABEL), DETECTOR)?,
-            landmarker: Model::from_memory(BUNDLED_LANDMARKER, std::path::Path::new(BUNDLED_LANDMARKER_LABEL), LANDMARKER)?,
+            detector: Model::from_memory(
+                BUNDLED_DETECTOR,
+                std::path::Path::new(BUNDLED_DETECTOR_LABEL),
+                DETECTOR,
+            )?,
+            landmarker: Model::from_memory(
+                BUNDLED_LANDMARKER,
+                std::path::Path::new(BUNDLED_LANDMARKER_LABEL),
+                LANDMARKER,
+            )?,
             anchors: anchors(),
         })
     }
@@ -257,7 +349,9 @@ impl PoseModels {
                 input.extend(sample_rgb(img, q).map(|v| v * 2.0 - 1.0));
             }
         }
-        let out = self.detector.run(vec![(vec![1, DETECTOR_SIZE, DETECTOR_SIZE, 3], input)])?;
+        let out = self
+            .detector
+            .run(vec![(vec![1, DETECTOR_SIZE, DETECTOR_SIZE, 3], input)])?;
         let (raw, scores) = (&out[0].1, &out[1].1);
         let to_image = |u: DVec2| u * n * scale - pad;
         let mut cands: Vec<Detection> = Vec::new();
@@ -270,8 +364,14 @@ impl PoseModels {
             let v = |i: usize| f64::from(r[i]) / n;
             let c = DVec2::new(v(0), v(1)) + *anchor;
             let half = DVec2::new(v(2), v(3)) / 2.0;
-            let kp = std::array::from_fn(|k| to_image(DVec2::new(v(4 + 2 * k), v(5 + 2 * k)) + *anchor));
-            cands.push(Detection { min: to_image(c - half), max: to_image(c + half), keypoints: kp, score });
+            let kp =
+                std::array::from_fn(|k| to_image(DVec2::new(v(4 + 2 * k), v(5 + 2 * k)) + *anchor));
+            cands.push(Detection {
+                min: to_image(c - half),
+                max: to_image(c + half),
+                keypoints: kp,
+                score,
+            });
         }
         Ok(weighted_nms(cands, p.nms_iou))
     }
@@ -282,16 +382,25 @@ impl PoseModels {
         let mut input = Vec::with_capacity(LANDMARK_SIZE * LANDMARK_SIZE * 3);
         for y in 0..LANDMARK_SIZE {
             for x in 0..LANDMARK_SIZE {
-                input.extend(sample_rgb(img, roi.to_image(DVec2::new((x as f64 + 0.5) / n, (y as f64 + 0.5) / n))));
+                input.extend(sample_rgb(
+                    img,
+                    roi.to_image(DVec2::new((x as f64 + 0.5) / n, (y as f64 + 0.5) / n)),
+                ));
             }
         }
         self.landmarks_of_crop(input, roi)
     }
 
     /// The landmark model on a prepared crop (NHWC, 0…1) of `roi`.
-    pub fn landmarks_of_crop(&self, crop: Vec<f32>, roi: Roi) -> Result<PersonLandmarks, OnnxError> {
+    pub fn landmarks_of_crop(
+        &self,
+        crop: Vec<f32>,
+        roi: Roi,
+    ) -> Result<PersonLandmarks, OnnxError> {
         let n = LANDMARK_SIZE as f64;
-        let out = self.landmarker.run(vec![(vec![1, LANDMARK_SIZE, LANDMARK_SIZE, 3], crop)])?;
+        let out = self
+            .landmarker
+            .run(vec![(vec![1, LANDMARK_SIZE, LANDMARK_SIZE, 3], crop)])?;
         let (lm, presence, mask, world) = (&out[0].1, out[1].1[0], &out[2].1, &out[3].1);
         let (s, c) = roi.rotation.sin_cos();
         let mut r = PersonLandmarks {
@@ -327,7 +436,8 @@ impl PoseModels {
         for _ in 0..p.max_people {
             let mut new = false;
             for d in self.detect(&work, p)? {
-                if out.len() >= p.max_people || out.iter().any(|o| o.detection.iou(&d) > p.nms_iou) {
+                if out.len() >= p.max_people || out.iter().any(|o| o.detection.iou(&d) > p.nms_iou)
+                {
                     continue;
                 }
                 let l = self.landmarks(img, d.roi())?;
@@ -338,7 +448,11 @@ impl PoseModels {
                             *px = [128; 3];
                         }
                     }
-                    out.push(Person { detection: d, landmarks: l, mask });
+                    out.push(Person {
+                        detection: d,
+                        landmarks: l,
+                        mask,
+                    });
                     new = true;
                 }
             }
@@ -356,10 +470,17 @@ fn weighted_nms(mut cands: Vec<Detection>, iou: f64) -> Vec<Detection> {
     cands.sort_by(|a, b| b.score.total_cmp(&a.score));
     let mut out = Vec::new();
     while let Some(top) = cands.first().cloned() {
-        let (cluster, rest): (Vec<Detection>, Vec<Detection>) = cands.into_iter().partition(|c| c.iou(&top) > iou);
+        let (cluster, rest): (Vec<Detection>, Vec<Detection>) =
+            cands.into_iter().partition(|c| c.iou(&top) > iou);
         cands = rest;
         let total: f64 = cluster.iter().map(|c| f64::from(c.score)).sum();
-        let mean = |f: &dyn Fn(&Detection) -> DVec2| cluster.iter().map(|c| f(c) * f64::from(c.score)).sum::<DVec2>() / total;
+        let mean = |f: &dyn Fn(&Detection) -> DVec2| {
+            cluster
+                .iter()
+                .map(|c| f(c) * f64::from(c.score))
+                .sum::<DVec2>()
+                / total
+        };
         out.push(Detection {
             min: mean(&|c| c.min),
             max: mean(&|c| c.max),
@@ -374,9 +495,18 @@ fn weighted_nms(mut cands: Vec<Detection>, iou: f64) -> Vec<Detection> {
 pub fn person_mask(l: &PersonLandmarks, width: u32, height: u32) -> Grid<bool> {
     let mut m = Grid::new(width, height, false);
     let corners = [DVec2::ZERO, DVec2::X, DVec2::Y, DVec2::ONE].map(|c| l.roi.to_image(c));
-    let lo = corners.iter().fold(DVec2::splat(f64::INFINITY), |a, c| a.min(*c));
-    let hi = corners.iter().fold(DVec2::splat(f64::NEG_INFINITY), |a, c| a.max(*c));
-    let span = |a: f64, b: f64, n: u32| (a.floor().clamp(0.0, f64::from(n)) as u32, (b.ceil().clamp(0.0, f64::from(n))) as u32);
+    let lo = corners
+        .iter()
+        .fold(DVec2::splat(f64::INFINITY), |a, c| a.min(*c));
+    let hi = corners
+        .iter()
+        .fold(DVec2::splat(f64::NEG_INFINITY), |a, c| a.max(*c));
+    let span = |a: f64, b: f64, n: u32| {
+        (
+            a.floor().clamp(0.0, f64::from(n)) as u32,
+            (b.ceil().clamp(0.0, f64::from(n))) as u32,
+        )
+    };
     let ((x0, x1), (y0, y1)) = (span(lo.x, hi.x, width), span(lo.y, hi.y, height));
     for y in y0..y1 {
         for x in x0..x1 {
@@ -405,11 +535,25 @@ mod tests {
 
     #[test]
     fn roi_maps_round_trip_and_an_upright_body_is_not_turned() {
-        let d = Detection { min: DVec2::ZERO, max: DVec2::ONE, keypoints: [DVec2::new(100.0, 200.0), DVec2::new(100.0, 120.0), DVec2::ZERO, DVec2::ZERO], score: 1.0 };
+        let d = Detection {
+            min: DVec2::ZERO,
+            max: DVec2::ONE,
+            keypoints: [
+                DVec2::new(100.0, 200.0),
+                DVec2::new(100.0, 120.0),
+                DVec2::ZERO,
+                DVec2::ZERO,
+            ],
+            score: 1.0,
+        };
         let roi = d.roi();
         assert!(roi.rotation.abs() < 1e-12, "{}", roi.rotation);
         assert!((roi.side - 200.0).abs() < 1e-9);
-        let tilted = Roi { centre: DVec2::new(50.0, 60.0), side: 80.0, rotation: 0.7 };
+        let tilted = Roi {
+            centre: DVec2::new(50.0, 60.0),
+            side: 80.0,
+            rotation: 0.7,
+        };
         let p = DVec2::new(73.0, 41.0);
         assert!((tilted.to_image(tilted.to_crop(p)) - p).length() < 1e-9);
     }

@@ -3,11 +3,11 @@
 //! ids across frames (`track`); camera-frame bodies fitted to the landmarks (`fit`, the default) or
 //! regressed by a user's HMR2.0-style network (`hmr`).
 
+pub mod edits;
 pub mod fit;
 pub mod hmr;
 pub mod mediapipe;
 pub mod track;
-pub mod edits;
 
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
@@ -37,7 +37,9 @@ pub struct BodiesParams {
 
 /// Intersection over union of two axis-aligned boxes given by their corners.
 pub fn box_iou(a: (DVec2, DVec2), b: (DVec2, DVec2)) -> f64 {
-    let inter = (a.1.min(b.1) - a.0.max(b.0)).max(DVec2::ZERO).element_product();
+    let inter = (a.1.min(b.1) - a.0.max(b.0))
+        .max(DVec2::ZERO)
+        .element_product();
     let area = |(lo, hi): (DVec2, DVec2)| (hi - lo).max(DVec2::ZERO).element_product();
     let union = area(a) + area(b) - inter;
     if union > 0.0 { inter / union } else { 0.0 }

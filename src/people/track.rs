@@ -8,7 +8,7 @@
 //! second or two more often than people swap places).
 
 use glam::DVec2;
-use pathfinding::prelude::{kuhn_munkres, Matrix};
+use pathfinding::prelude::{Matrix, kuhn_munkres};
 
 /// What the tracker needs of a person in one frame.
 #[derive(Clone, Debug, PartialEq)]
@@ -22,7 +22,10 @@ pub struct Observation {
 impl Observation {
     /// Mean over the landmarks both see of exp(−d² / 2(κ s)²), s the box diagonal.
     fn keypoint_similarity(&self, o: &Observation) -> f64 {
-        let s = (self.max - self.min).length().max((o.max - o.min).length()).max(1.0);
+        let s = (self.max - self.min)
+            .length()
+            .max((o.max - o.min).length())
+            .max(1.0);
         let kappa = 0.1;
         let (mut sum, mut n) = (0.0, 0.0);
         for ((p, vp), (q, vq)) in self.keypoints.iter().zip(&o.keypoints) {
@@ -35,7 +38,8 @@ impl Observation {
     }
 
     fn similarity(&self, o: &Observation) -> f64 {
-        0.5 * super::box_iou((self.min, self.max), (o.min, o.max)) + 0.5 * self.keypoint_similarity(o)
+        0.5 * super::box_iou((self.min, self.max), (o.min, o.max))
+            + 0.5 * self.keypoint_similarity(o)
     }
 }
 
@@ -49,7 +53,10 @@ pub struct TrackerParams {
 
 impl Default for TrackerParams {
     fn default() -> Self {
-        Self { memory: 15, min_similarity: 0.2 }
+        Self {
+            memory: 15,
+            min_similarity: 0.2,
+        }
     }
 }
 
@@ -65,7 +72,16 @@ impl Live {
     /// The last observation moved on by the velocity to the current frame.
     fn predicted(&self) -> Observation {
         let shift = self.velocity * (self.missed + 1) as f64;
-        Observation { min: self.last.min + shift, max: self.last.max + shift, keypoints: self.last.keypoints.iter().map(|(p, v)| (*p + shift, *v)).collect() }
+        Observation {
+            min: self.last.min + shift,
+            max: self.last.max + shift,
+            keypoints: self
+                .last
+                .keypoints
+                .iter()
+                .map(|(p, v)| (*p + shift, *v))
+                .collect(),
+        }
     }
 }
 
@@ -82,7 +98,11 @@ pub struct Tracker {
 
 impl Tracker {
     pub fn new(params: TrackerParams) -> Self {
-        Self { params, live: Vec::new(), next_id: 0 }
+        Self {
+            params,
+            live: Vec::new(),
+            next_id: 0,
+        }
     }
 
     /// The id of each of this frame's observations.
@@ -106,7 +126,8 @@ impl Tracker {
                     let live = &mut self.live[t];
                     ids[o] = Some(live.id);
                     matched[t] = true;
-                    live.velocity = (centre(&observations[o]) - centre(&live.last)) / (live.missed + 1) as f64;
+                    live.velocity =
+                        (centre(&observations[o]) - centre(&live.last)) / (live.missed + 1) as f64;
                     live.last = observations[o].clone();
                     live.missed = 0;
                 }
@@ -125,7 +146,12 @@ impl Tracker {
                 id.unwrap_or_else(|| {
                     let id = self.next_id;
                     self.next_id += 1;
-                    self.live.push(Live { id, last: obs.clone(), velocity: DVec2::ZERO, missed: 0 });
+                    self.live.push(Live {
+                        id,
+                        last: obs.clone(),
+                        velocity: DVec2::ZERO,
+                        missed: 0,
+                    });
                     id
                 })
             })
@@ -171,7 +197,11 @@ pub fn stitch(ends: &[Ends], max_gap: usize) -> std::collections::BTreeMap<u32, 
             let d = (b.first_at.0 - a.last_at.0).length() / size;
             let look = look_distance(&a.last_look, &b.first_look);
             if (1.0 / 1.5..=1.5).contains(&ratio) && d <= 0.5 + gap / 30.0 && look <= MAX_LOOK {
-                pairs.push((d + gap / max_gap.max(1) as f64 + look / MAX_LOOK, a.id, b.id));
+                pairs.push((
+                    d + gap / max_gap.max(1) as f64 + look / MAX_LOOK,
+                    a.id,
+                    b.id,
+                ));
             }
         }
     }
@@ -201,7 +231,15 @@ mod tests {
 
     #[test]
     fn tracklets_of_one_person_lost_for_a_while_are_joined_and_others_are_not() {
-        let e = |id, first, last, a: (f64, f64), b: (f64, f64)| Ends { id, first, last, first_at: (DVec2::new(a.0, a.1), 300.0), last_at: (DVec2::new(b.0, b.1), 300.0), first_look: [0.5; 6], last_look: [0.5; 6] };
+        let e = |id, first, last, a: (f64, f64), b: (f64, f64)| Ends {
+            id,
+            first,
+            last,
+            first_at: (DVec2::new(a.0, a.1), 300.0),
+            last_at: (DVec2::new(b.0, b.1), 300.0),
+            first_look: [0.5; 6],
+            last_look: [0.5; 6],
+        };
         let ends = [
             e(0, 0, 100, (50.0, 200.0), (340.0, 150.0)),
             e(1, 0, 300, (260.0, 180.0), (330.0, 230.0)),
@@ -216,12 +254,21 @@ mod tests {
         // continued by tracklet 3, whose look at its start is that tracklet's at its end).
         let mut other = ends;
         other[2].first_look = [0.5, 0.5, 0.5, 0.2, 0.2, 0.6];
-        assert_eq!(stitch(&other, 45).into_iter().collect::<Vec<_>>(), vec![(3, 2)]);
+        assert_eq!(
+            stitch(&other, 45).into_iter().collect::<Vec<_>>(),
+            vec![(3, 2)]
+        );
     }
 
     fn person(x: f64, y: f64) -> Observation {
-        let keypoints = (0..10).map(|k| (DVec2::new(x + 3.0 * k as f64, y + 10.0 * k as f64), 0.9)).collect();
-        Observation { min: DVec2::new(x - 20.0, y - 10.0), max: DVec2::new(x + 50.0, y + 110.0), keypoints }
+        let keypoints = (0..10)
+            .map(|k| (DVec2::new(x + 3.0 * k as f64, y + 10.0 * k as f64), 0.9))
+            .collect();
+        Observation {
+            min: DVec2::new(x - 20.0, y - 10.0),
+            max: DVec2::new(x + 50.0, y + 110.0),
+            keypoints,
+        }
     }
 
     #[test]
@@ -229,17 +276,38 @@ mod tests {
         let mut t = Tracker::new(TrackerParams::default());
         let mut seen: Vec<Vec<u32>> = Vec::new();
         for f in 0..40 {
-            let (a, b) = (person(50.0 + 4.0 * f as f64, 100.0), person(300.0 - 4.0 * f as f64, 100.0));
+            let (a, b) = (
+                person(50.0 + 4.0 * f as f64, 100.0),
+                person(300.0 - 4.0 * f as f64, 100.0),
+            );
             // Person b is hidden for frames 18–25 (behind a), and the detector lists them in
             // either order.
-            let obs = if (18..26).contains(&f) { vec![a.clone()] } else if f % 2 == 0 { vec![a.clone(), b.clone()] } else { vec![b.clone(), a.clone()] };
+            let obs = if (18..26).contains(&f) {
+                vec![a.clone()]
+            } else if f % 2 == 0 {
+                vec![a.clone(), b.clone()]
+            } else {
+                vec![b.clone(), a.clone()]
+            };
             let ids = t.update(&obs);
-            let (ia, ib) = if (18..26).contains(&f) { (ids[0], u32::MAX) } else if f % 2 == 0 { (ids[0], ids[1]) } else { (ids[1], ids[0]) };
+            let (ia, ib) = if (18..26).contains(&f) {
+                (ids[0], u32::MAX)
+            } else if f % 2 == 0 {
+                (ids[0], ids[1])
+            } else {
+                (ids[1], ids[0])
+            };
             seen.push(vec![ia, ib]);
         }
         assert!(seen.iter().all(|s| s[0] == 0), "{seen:?}");
-        assert!(seen.iter().filter(|s| s[1] != u32::MAX).all(|s| s[1] == 1), "{seen:?}");
+        assert!(
+            seen.iter().filter(|s| s[1] != u32::MAX).all(|s| s[1] == 1),
+            "{seen:?}"
+        );
         // Someone new far away gets a new id.
-        assert_eq!(t.update(&[person(50.0 + 160.0, 100.0), person(900.0, 400.0)]), vec![0, 2]);
+        assert_eq!(
+            t.update(&[person(50.0 + 160.0, 100.0), person(900.0, 400.0)]),
+            vec![0, 2]
+        );
     }
 }

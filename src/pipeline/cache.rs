@@ -44,7 +44,9 @@ pub enum CacheState {
     /// A record for other inputs or parameters.
     Stale,
     /// A file is missing or does not hash as recorded.
-    Corrupt { file: String },
+    Corrupt {
+        file: String,
+    },
     Valid(Box<StageRecord>),
 }
 
@@ -71,15 +73,25 @@ pub fn key_of(value: &serde_json::Value) -> String {
 }
 
 pub fn check(dir: &Path, key: &str) -> CacheState {
-    let Ok(text) = fs::read_to_string(dir.join(RECORD)) else { return CacheState::Missing };
-    let Ok(record) = serde_json::from_str::<StageRecord>(&text) else { return CacheState::Corrupt { file: RECORD.into() } };
+    let Ok(text) = fs::read_to_string(dir.join(RECORD)) else {
+        return CacheState::Missing;
+    };
+    let Ok(record) = serde_json::from_str::<StageRecord>(&text) else {
+        return CacheState::Corrupt {
+            file: RECORD.into(),
+        };
+    };
     if record.key != key {
         return CacheState::Stale;
     }
     for f in &record.files {
         match hash_file(&dir.join(&f.path)) {
             Ok((bytes, hash)) if bytes == f.bytes && hash == f.blake3 => {}
-            _ => return CacheState::Corrupt { file: f.path.clone() },
+            _ => {
+                return CacheState::Corrupt {
+                    file: f.path.clone(),
+                };
+            }
         }
     }
     CacheState::Valid(Box::new(record))
@@ -104,7 +116,10 @@ fn list(dir: &Path, base: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> 
         let p = e?.path();
         if p.is_dir() {
             list(&p, base, out)?;
-        } else if p.file_name().is_some_and(|n| n != RECORD && !n.to_string_lossy().ends_with(".tmp")) {
+        } else if p
+            .file_name()
+            .is_some_and(|n| n != RECORD && !n.to_string_lossy().ends_with(".tmp"))
+        {
             out.push(p.strip_prefix(base).unwrap_or(&p).to_path_buf());
         }
     }
@@ -120,7 +135,11 @@ pub fn seal(dir: &Path, mut record: StageRecord) -> std::io::Result<StageRecord>
         .iter()
         .map(|rel| {
             let (bytes, blake3) = hash_file(&dir.join(rel))?;
-            Ok(FileRecord { path: rel.to_string_lossy().replace('\\', "/"), bytes, blake3 })
+            Ok(FileRecord {
+                path: rel.to_string_lossy().replace('\\', "/"),
+                bytes,
+                blake3,
+            })
         })
         .collect::<std::io::Result<_>>()?;
     let text = serde_json::to_string_pretty(&record).map_err(std::io::Error::other)?;
@@ -139,13 +158,27 @@ mod tests {
         invalidate(&d).unwrap();
         fs::create_dir_all(d.join("sub")).unwrap();
         fs::write(d.join("sub/a.bin"), b"hello").unwrap();
-        let rec = StageRecord { stage: "x".into(), version: 1, key: "k1".into(), params: serde_json::json!({}), inputs: Default::default(), files: vec![], seconds: 0.0, summary: serde_json::json!(null) };
+        let rec = StageRecord {
+            stage: "x".into(),
+            version: 1,
+            key: "k1".into(),
+            params: serde_json::json!({}),
+            inputs: Default::default(),
+            files: vec![],
+            seconds: 0.0,
+            summary: serde_json::json!(null),
+        };
         let sealed = seal(&d, rec).unwrap();
         assert_eq!(sealed.files.len(), 1);
         assert!(matches!(check(&d, "k1"), CacheState::Valid(_)));
         assert_eq!(check(&d, "k2"), CacheState::Stale);
         fs::write(d.join("sub/a.bin"), b"hellO").unwrap();
-        assert_eq!(check(&d, "k1"), CacheState::Corrupt { file: "sub/a.bin".into() });
+        assert_eq!(
+            check(&d, "k1"),
+            CacheState::Corrupt {
+                file: "sub/a.bin".into()
+            }
+        );
         invalidate(&d).unwrap();
         assert_eq!(check(&d, "k1"), CacheState::Missing);
     }

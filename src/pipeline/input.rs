@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::io::folders::{Sequence, SEQUENCE_MANIFEST};
+use crate::io::folders::{SEQUENCE_MANIFEST, Sequence};
 
 #[derive(Clone, Debug)]
 pub enum Input {
@@ -31,7 +31,9 @@ const VIDEO_EXTENSIONS: [&str; 8] = ["mp4", "mov", "mkv", "avi", "webm", "m4v", 
 const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
 
 fn has_ext(p: &Path, exts: &[&str]) -> bool {
-    p.extension().and_then(|e| e.to_str()).is_some_and(|e| exts.iter().any(|x| e.eq_ignore_ascii_case(x)))
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| exts.iter().any(|x| e.eq_ignore_ascii_case(x)))
 }
 
 impl Input {
@@ -40,18 +42,31 @@ impl Input {
             return Err(InputError::Missing(path.into()));
         }
         if path.is_file() {
-            return if has_ext(path, &VIDEO_EXTENSIONS) { Ok(Input::Video(path.into())) } else { Err(InputError::Unknown(path.into())) };
+            return if has_ext(path, &VIDEO_EXTENSIONS) {
+                Ok(Input::Video(path.into()))
+            } else {
+                Err(InputError::Unknown(path.into()))
+            };
         }
         if path.join(SEQUENCE_MANIFEST).is_file() {
             return Ok(Input::Sequence(Sequence::open(path)?));
         }
-        let entries = std::fs::read_dir(path).map_err(|e| InputError::Read { path: path.into(), reason: e.to_string() })?;
-        let mut files: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_file() && has_ext(p, &IMAGE_EXTENSIONS)).collect();
+        let entries = std::fs::read_dir(path).map_err(|e| InputError::Read {
+            path: path.into(),
+            reason: e.to_string(),
+        })?;
+        let mut files: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_file() && has_ext(p, &IMAGE_EXTENSIONS))
+            .collect();
         files.sort();
         if files.is_empty() {
             return Err(InputError::Empty(path.into()));
         }
-        Ok(Input::Images { dir: path.into(), files })
+        Ok(Input::Images {
+            dir: path.into(),
+            files,
+        })
     }
 
     pub fn path(&self) -> &Path {

@@ -14,8 +14,8 @@ pub mod worker;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -27,7 +27,10 @@ use stages::{Ctx, StageError};
 
 use crate::body::BodyModel;
 use crate::core::Progress;
-use crate::io::folders::{write_json, FolderError, Reconstruction, ReconstructionManifest, FORMAT_VERSION, RECONSTRUCTION_FORMAT};
+use crate::io::folders::{
+    FORMAT_VERSION, FolderError, RECONSTRUCTION_FORMAT, Reconstruction, ReconstructionManifest,
+    write_json,
+};
 
 /// The stages of this build, in run order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -45,7 +48,17 @@ pub enum StageId {
 }
 
 impl StageId {
-    pub const ALL: [StageId; 9] = [StageId::Decode, StageId::Depth, StageId::People, StageId::Bodies, StageId::Calibrate, StageId::Slam, StageId::Scene, StageId::Place, StageId::Refine];
+    pub const ALL: [StageId; 9] = [
+        StageId::Decode,
+        StageId::Depth,
+        StageId::People,
+        StageId::Bodies,
+        StageId::Calibrate,
+        StageId::Slam,
+        StageId::Scene,
+        StageId::Place,
+        StageId::Refine,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -88,28 +101,57 @@ impl StageId {
             StageId::Depth | StageId::People => &[StageId::Decode],
             // Fitted to the people's landmarks when the priors come from the models.
             StageId::Bodies => &[StageId::Decode, StageId::People],
-            StageId::Calibrate => &[StageId::Decode, StageId::Depth, StageId::People, StageId::Bodies],
-            StageId::Slam => &[StageId::Decode, StageId::Depth, StageId::People, StageId::Bodies, StageId::Calibrate],
-            StageId::Scene => &[StageId::Decode, StageId::People, StageId::Calibrate, StageId::Slam],
+            StageId::Calibrate => &[
+                StageId::Decode,
+                StageId::Depth,
+                StageId::People,
+                StageId::Bodies,
+            ],
+            StageId::Slam => &[
+                StageId::Decode,
+                StageId::Depth,
+                StageId::People,
+                StageId::Bodies,
+                StageId::Calibrate,
+            ],
+            StageId::Scene => &[
+                StageId::Decode,
+                StageId::People,
+                StageId::Calibrate,
+                StageId::Slam,
+            ],
             StageId::Place => &[StageId::Decode, StageId::Bodies, StageId::Slam],
-            StageId::Refine => &[StageId::Decode, StageId::Slam, StageId::Scene, StageId::Place],
+            StageId::Refine => &[
+                StageId::Decode,
+                StageId::Slam,
+                StageId::Scene,
+                StageId::Place,
+            ],
         }
     }
 
     /// Whether `self` reads, directly or not, the output of `other`.
     pub fn depends_on(self, other: StageId) -> bool {
-        self.deps().iter().any(|d| *d == other || d.depends_on(other))
+        self.deps()
+            .iter()
+            .any(|d| *d == other || d.depends_on(other))
     }
 
     /// This stage's parameters as they enter its key.
     fn params(self, c: &Config) -> serde_json::Value {
         match self {
             StageId::Decode => serde_json::to_value(&c.decode),
-            StageId::Depth => serde_json::to_value(serde_json::json!({ "priors": c.priors, "depth": c.depth })),
+            StageId::Depth => {
+                serde_json::to_value(serde_json::json!({ "priors": c.priors, "depth": c.depth }))
+            }
             StageId::People => serde_json::to_value(&c.priors),
             // Edits enter the key only when there are some, so unedited reconstructions keep theirs.
-            StageId::Bodies if c.edits.is_empty() => serde_json::to_value(serde_json::json!({ "priors": c.priors, "bodies": c.bodies })),
-            StageId::Bodies => serde_json::to_value(serde_json::json!({ "priors": c.priors, "bodies": c.bodies, "edits": c.edits })),
+            StageId::Bodies if c.edits.is_empty() => {
+                serde_json::to_value(serde_json::json!({ "priors": c.priors, "bodies": c.bodies }))
+            }
+            StageId::Bodies => serde_json::to_value(
+                serde_json::json!({ "priors": c.priors, "bodies": c.bodies, "edits": c.edits }),
+            ),
             StageId::Calibrate => serde_json::to_value(&c.calibrate),
             StageId::Slam => serde_json::to_value(&c.slam),
             StageId::Scene => serde_json::to_value(&c.scene),
@@ -129,21 +171,42 @@ pub enum PipelineError {
     #[error(transparent)]
     Folder(#[from] FolderError),
     #[error("stage {stage}: {source}")]
-    Stage { stage: &'static str, source: StageError },
+    Stage {
+        stage: &'static str,
+        source: StageError,
+    },
     #[error("cancelled during {0}; the stages finished before it are kept")]
     Cancelled(&'static str),
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// What happens in a run, for the CLI's bars and the GUI's stage panel.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Event {
-    Started { stage: StageId },
-    Progress { stage: StageId, fraction: f64, message: String },
-    Finished { stage: StageId, seconds: f64, cached: bool },
-    Failed { stage: StageId, error: String },
-    Cancelled { stage: StageId },
+    Started {
+        stage: StageId,
+    },
+    Progress {
+        stage: StageId,
+        fraction: f64,
+        message: String,
+    },
+    Finished {
+        stage: StageId,
+        seconds: f64,
+        cached: bool,
+    },
+    Failed {
+        stage: StageId,
+        error: String,
+    },
+    Cancelled {
+        stage: StageId,
+    },
 }
 
 /// A stage's state without running anything.
@@ -192,16 +255,27 @@ pub struct Pipeline {
 
 impl Pipeline {
     pub fn new(input: &Path, out: &Path, config: Config) -> Result<Self, PipelineError> {
-        Ok(Self { input: Input::open(input)?, out: out.to_owned(), config })
+        Ok(Self {
+            input: Input::open(input)?,
+            out: out.to_owned(),
+            config,
+        })
     }
 
     /// Opens an existing reconstruction folder with the parameters it was last run with.
     pub fn open(out: &Path) -> Result<Self, PipelineError> {
         let recon = Reconstruction::open(out)?;
         let cfg_path = out.join(CONFIG_FILE);
-        let text = std::fs::read_to_string(&cfg_path).map_err(|source| PipelineError::Io { path: cfg_path.clone(), source })?;
+        let text = std::fs::read_to_string(&cfg_path).map_err(|source| PipelineError::Io {
+            path: cfg_path.clone(),
+            source,
+        })?;
         let config = Config::from_sources(&[(cfg_path.display().to_string(), text)], &[])?;
-        Ok(Self { input: Input::open(Path::new(&recon.manifest.input))?, out: out.to_owned(), config })
+        Ok(Self {
+            input: Input::open(Path::new(&recon.manifest.input))?,
+            out: out.to_owned(),
+            config,
+        })
     }
 
     /// The body model of this run: `bodies.body_model` if set, else the sequence's, else the
@@ -210,7 +284,13 @@ impl Pipeline {
         if !self.config.bodies.body_model.is_empty() {
             return self.config.bodies.body_model.clone();
         }
-        self.input.sequence().map_or("bundled".to_owned(), |s| if s.manifest.body_model == "bundled" { "bundled".to_owned() } else { s.root.join(&s.manifest.body_model).display().to_string() })
+        self.input.sequence().map_or("bundled".to_owned(), |s| {
+            if s.manifest.body_model == "bundled" {
+                "bundled".to_owned()
+            } else {
+                s.root.join(&s.manifest.body_model).display().to_string()
+            }
+        })
     }
 
     fn stage_dir(&self, s: StageId) -> PathBuf {
@@ -222,7 +302,9 @@ impl Pipeline {
         let mut keys = BTreeMap::new();
         let frames = match &self.input {
             Input::Sequence(s) => stages::count(s.frame_count(), self.config.decode.max_frames),
-            Input::Images { files, .. } => stages::count(files.len(), self.config.decode.max_frames),
+            Input::Images { files, .. } => {
+                stages::count(files.len(), self.config.decode.max_frames)
+            }
             Input::Video(_) => 0,
         };
         for s in StageId::ALL {
@@ -244,18 +326,35 @@ impl Pipeline {
                     }
                     v
                 }
-                StageId::Depth | StageId::People => stages::prior_sources(&self.input, s.name(), frames),
+                StageId::Depth | StageId::People => {
+                    stages::prior_sources(&self.input, s.name(), frames)
+                }
                 // A network's weights decide the output as much as its parameters do.
-                StageId::Slam if self.config.slam.flow == crate::slam::FlowBackend::Onnx => vec![PathBuf::from(&self.config.slam.flow_model)],
-                StageId::Refine if self.config.refine.backend == crate::humans::refine::RefineBackend::Onnx => vec![PathBuf::from(&self.config.refine.onnx_model)],
-                StageId::Calibrate | StageId::Slam | StageId::Scene | StageId::Place | StageId::Refine => Vec::new(),
+                StageId::Slam if self.config.slam.flow == crate::slam::FlowBackend::Onnx => {
+                    vec![PathBuf::from(&self.config.slam.flow_model)]
+                }
+                StageId::Refine
+                    if self.config.refine.backend == crate::humans::refine::RefineBackend::Onnx =>
+                {
+                    vec![PathBuf::from(&self.config.refine.onnx_model)]
+                }
+                StageId::Calibrate
+                | StageId::Slam
+                | StageId::Scene
+                | StageId::Place
+                | StageId::Refine => Vec::new(),
             };
             let mut hashes = Vec::with_capacity(sources.len());
             for p in &sources {
                 // A missing source file gets no hash: the stage itself reports it when it runs.
-                hashes.push(cache::hash_file(p).map(|(n, h)| format!("{n}:{h}")).unwrap_or_else(|_| "missing".into()));
+                hashes.push(
+                    cache::hash_file(p)
+                        .map(|(n, h)| format!("{n}:{h}"))
+                        .unwrap_or_else(|_| "missing".into()),
+                );
             }
-            let deps: BTreeMap<&str, &String> = s.deps().iter().map(|d| (d.name(), &keys[d])).collect();
+            let deps: BTreeMap<&str, &String> =
+                s.deps().iter().map(|d| (d.name(), &keys[d])).collect();
             let desc = serde_json::json!({ "stage": s.name(), "version": s.version(), "params": s.params(&self.config), "deps": deps, "sources": hashes });
             keys.insert(s, cache::key_of(&desc));
         }
@@ -279,14 +378,27 @@ impl Pipeline {
     }
 
     /// Runs what is needed. `from` forces that stage and every later one to run again.
-    pub fn run(&self, from: Option<StageId>, events: Arc<dyn Fn(Event) + Send + Sync>, cancel: Arc<AtomicBool>) -> Result<RunReport, PipelineError> {
+    pub fn run(
+        &self,
+        from: Option<StageId>,
+        events: Arc<dyn Fn(Event) + Send + Sync>,
+        cancel: Arc<AtomicBool>,
+    ) -> Result<RunReport, PipelineError> {
         let start = Instant::now();
-        std::fs::create_dir_all(&self.out).map_err(|source| PipelineError::Io { path: self.out.clone(), source })?;
+        std::fs::create_dir_all(&self.out).map_err(|source| PipelineError::Io {
+            path: self.out.clone(),
+            source,
+        })?;
         // Checked again by the prior stages, which fail with the reason; decode runs regardless.
         let label = stages::prior_label(&self.input, self.config.priors.source).unwrap_or("none");
         // The manifest and the parameters first, so the folder can be opened whatever happens next.
         let cfg_path = self.out.join(CONFIG_FILE);
-        crate::io::atomic::write_bytes(&cfg_path, self.config.to_toml().as_bytes()).map_err(|source| PipelineError::Io { path: cfg_path, source })?;
+        crate::io::atomic::write_bytes(&cfg_path, self.config.to_toml().as_bytes()).map_err(
+            |source| PipelineError::Io {
+                path: cfg_path,
+                source,
+            },
+        )?;
         let keys = self.keys()?;
         let mut reports = Vec::new();
         let mut model: Option<BodyModel> = None;
@@ -298,24 +410,62 @@ impl Pipeline {
             let dir = self.stage_dir(s);
             let state = cache::check(&dir, &keys[&s]);
             if let (false, CacheState::Valid(rec)) = (forced, &state) {
-                events(Event::Finished { stage: s, seconds: 0.0, cached: true });
-                reports.push(StageReport { stage: s, ran: false, seconds: rec.seconds, frames_per_s: None, summary: rec.summary.clone() });
+                events(Event::Finished {
+                    stage: s,
+                    seconds: 0.0,
+                    cached: true,
+                });
+                reports.push(StageReport {
+                    stage: s,
+                    ran: false,
+                    seconds: rec.seconds,
+                    frames_per_s: None,
+                    summary: rec.summary.clone(),
+                });
                 continue;
             }
             events(Event::Started { stage: s });
-            cache::invalidate(&dir).map_err(|source| PipelineError::Io { path: dir.clone(), source })?;
+            cache::invalidate(&dir).map_err(|source| PipelineError::Io {
+                path: dir.clone(),
+                source,
+            })?;
             let t0 = Instant::now();
             let sink = events.clone();
-            let progress = Progress::new(move |f, m| sink(Event::Progress { stage: s, fraction: f, message: m.to_owned() }), cancel.clone());
-            let ctx = Ctx { root: &self.out, dir: dir.clone(), input: &self.input, config: &self.config, progress: &progress };
+            let progress = Progress::new(
+                move |f, m| {
+                    sink(Event::Progress {
+                        stage: s,
+                        fraction: f,
+                        message: m.to_owned(),
+                    })
+                },
+                cancel.clone(),
+            );
+            let ctx = Ctx {
+                root: &self.out,
+                dir: dir.clone(),
+                input: &self.input,
+                config: &self.config,
+                progress: &progress,
+            };
             let result = match s {
                 StageId::Decode => stages::decode(&ctx),
                 StageId::Depth => stages::depth(&ctx),
                 StageId::Scene => stages::scene(&ctx),
                 StageId::People => stages::people(&ctx),
-                StageId::Bodies | StageId::Calibrate | StageId::Slam | StageId::Place | StageId::Refine => {
+                StageId::Bodies
+                | StageId::Calibrate
+                | StageId::Slam
+                | StageId::Place
+                | StageId::Refine => {
                     if model.is_none() {
-                        model = Some(crate::body::BodyModel::named(&self.body_model_source(), Path::new("")).map_err(|e| PipelineError::Stage { stage: s.name(), source: e.into() })?);
+                        model = Some(
+                            crate::body::BodyModel::named(&self.body_model_source(), Path::new(""))
+                                .map_err(|e| PipelineError::Stage {
+                                    stage: s.name(),
+                                    source: e.into(),
+                                })?,
+                        );
                     }
                     let m = model.as_ref().expect("loaded above");
                     match s {
@@ -334,31 +484,74 @@ impl Pipeline {
                     return Err(PipelineError::Cancelled(s.name()));
                 }
                 Err(e) => {
-                    events(Event::Failed { stage: s, error: e.to_string() });
-                    return Err(PipelineError::Stage { stage: s.name(), source: e });
+                    events(Event::Failed {
+                        stage: s,
+                        error: e.to_string(),
+                    });
+                    return Err(PipelineError::Stage {
+                        stage: s.name(),
+                        source: e,
+                    });
                 }
             };
             let seconds = t0.elapsed().as_secs_f64();
-            let inputs = s.deps().iter().map(|d| (d.name().to_owned(), keys[d].clone())).collect();
-            let record = StageRecord { stage: s.name().into(), version: s.version(), key: keys[&s].clone(), params: s.params(&self.config), inputs, files: vec![], seconds, summary: summary.clone() };
-            cache::seal(&dir, record).map_err(|source| PipelineError::Io { path: dir.clone(), source })?;
+            let inputs = s
+                .deps()
+                .iter()
+                .map(|d| (d.name().to_owned(), keys[d].clone()))
+                .collect();
+            let record = StageRecord {
+                stage: s.name().into(),
+                version: s.version(),
+                key: keys[&s].clone(),
+                params: s.params(&self.config),
+                inputs,
+                files: vec![],
+                seconds,
+                summary: summary.clone(),
+            };
+            cache::seal(&dir, record).map_err(|source| PipelineError::Io {
+                path: dir.clone(),
+                source,
+            })?;
             if s == StageId::Decode {
                 self.write_manifest(label)?;
             }
             if frames.is_none() {
-                frames = stages::read_decode_info(&self.out).ok().map(|i| i.frames as f64);
+                frames = stages::read_decode_info(&self.out)
+                    .ok()
+                    .map(|i| i.frames as f64);
             }
-            events(Event::Finished { stage: s, seconds, cached: false });
-            reports.push(StageReport { stage: s, ran: true, seconds, frames_per_s: frames.map(|n| n / seconds.max(1e-9)), summary });
+            events(Event::Finished {
+                stage: s,
+                seconds,
+                cached: false,
+            });
+            reports.push(StageReport {
+                stage: s,
+                ran: true,
+                seconds,
+                frames_per_s: frames.map(|n| n / seconds.max(1e-9)),
+                summary,
+            });
         }
-        let report = RunReport { stages: reports, seconds: start.elapsed().as_secs_f64(), peak_rss_mb: peak_rss_mb(), priors: label.into() };
+        let report = RunReport {
+            stages: reports,
+            seconds: start.elapsed().as_secs_f64(),
+            peak_rss_mb: peak_rss_mb(),
+            priors: label.into(),
+        };
         write_json(&self.out.join("report.json"), &report)?;
         Ok(report)
     }
 
     fn write_manifest(&self, priors: &str) -> Result<(), PipelineError> {
-        let info = stages::read_decode_info(&self.out).map_err(|source| PipelineError::Stage { stage: "decode", source })?;
-        let input = std::fs::canonicalize(self.input.path()).unwrap_or_else(|_| self.input.path().to_owned());
+        let info = stages::read_decode_info(&self.out).map_err(|source| PipelineError::Stage {
+            stage: "decode",
+            source,
+        })?;
+        let input = std::fs::canonicalize(self.input.path())
+            .unwrap_or_else(|_| self.input.path().to_owned());
         let body_model = self.body_model_source();
         Reconstruction::create(
             &self.out,

@@ -29,7 +29,14 @@ pub fn backends(config: &Config) -> Vec<Backend> {
     let file = |s: &str| (!s.is_empty()).then(|| PathBuf::from(s));
     let mut list: Vec<Backend> = crate::people::mediapipe::bundled_models()
         .into_iter()
-        .map(|(label, bytes, contract)| Backend { stage: "people", key: "shipped", contract, file: None, unused_because: String::new(), bundled: Some((label, bytes)) })
+        .map(|(label, bytes, contract)| Backend {
+            stage: "people",
+            key: "shipped",
+            contract,
+            file: None,
+            unused_because: String::new(),
+            bundled: Some((label, bytes)),
+        })
         .collect();
     list.extend([
         Backend {
@@ -73,8 +80,12 @@ impl Backend {
     /// is selected.
     pub fn check(&self) -> Option<Result<(), OnnxError>> {
         if let Some((label, bytes)) = self.bundled {
-            return Some(Model::from_memory(bytes, std::path::Path::new(label), self.contract).map(|_| ()));
+            return Some(
+                Model::from_memory(bytes, std::path::Path::new(label), self.contract).map(|_| ()),
+            );
         }
-        self.file.as_ref().map(|f| Model::load(f, self.contract).map(|_| ()))
+        self.file
+            .as_ref()
+            .map(|f| Model::load(f, self.contract).map(|_| ()))
     }
 }

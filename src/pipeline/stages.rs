@@ -19,7 +19,7 @@ use crate::body::BodyModel;
 use crate::calibrate::{self, CalibrateError};
 use crate::core::{Grid, InstanceMask, Intrinsics, Progress};
 use crate::io::bodies::{read_track, write_track};
-use crate::io::folders::{frame_file, FolderError};
+use crate::io::folders::{FolderError, frame_file};
 use crate::io::images::{self, ImageError};
 use crate::io::npz::NpzError;
 
@@ -40,7 +40,10 @@ pub enum StageError {
     #[error("{0}")]
     Input(String),
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("cancelled")]
     Cancelled,
 }
@@ -66,8 +69,14 @@ pub const DECODE_INFO: &str = "decode.json";
 
 pub fn read_decode_info(root: &Path) -> Result<DecodeInfo, StageError> {
     let p = root.join("stages/decode").join(DECODE_INFO);
-    let text = std::fs::read_to_string(&p).map_err(|source| StageError::Io { path: p.clone(), source })?;
-    serde_json::from_str(&text).map_err(|e| StageError::Io { path: p, source: std::io::Error::other(e) })
+    let text = std::fs::read_to_string(&p).map_err(|source| StageError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|e| StageError::Io {
+        path: p,
+        source: std::io::Error::other(e),
+    })
 }
 
 pub struct Ctx<'a> {
@@ -91,16 +100,28 @@ pub fn working_size(w: u32, h: u32, long_side: u32) -> (u32, u32) {
         return (w, h);
     }
     let s = long_side as f64 / w.max(h) as f64;
-    (((w as f64 * s).round() as u32).max(1), ((h as f64 * s).round() as u32).max(1))
+    (
+        ((w as f64 * s).round() as u32).max(1),
+        ((h as f64 * s).round() as u32).max(1),
+    )
 }
 
 fn resize_rgb(img: &crate::core::RgbImage, w: u32, h: u32) -> crate::core::RgbImage {
     if (img.width, img.height) == (w, h) {
         return img.clone();
     }
-    let buf = image::RgbImage::from_raw(img.width, img.height, img.data.iter().flatten().copied().collect()).unwrap_or_default();
+    let buf = image::RgbImage::from_raw(
+        img.width,
+        img.height,
+        img.data.iter().flatten().copied().collect(),
+    )
+    .unwrap_or_default();
     let out = image::imageops::resize(&buf, w, h, image::imageops::FilterType::Triangle);
-    Grid { width: w, height: h, data: out.pixels().map(|p| p.0).collect() }
+    Grid {
+        width: w,
+        height: h,
+        data: out.pixels().map(|p| p.0).collect(),
+    }
 }
 
 /// How many of `frames` frames are used with `decode.max_frames = max` (0 = all).
@@ -112,11 +133,17 @@ pub fn count(frames: usize, max: usize) -> usize {
 pub fn decode_sources(input: &Input, config: &Config) -> Vec<PathBuf> {
     match input {
         Input::Sequence(s) => {
-            let mut v: Vec<PathBuf> = (0..count(s.frame_count(), config.decode.max_frames)).map(|i| s.frame_path(i)).collect();
+            let mut v: Vec<PathBuf> = (0..count(s.frame_count(), config.decode.max_frames))
+                .map(|i| s.frame_path(i))
+                .collect();
             v.push(s.root.join(crate::io::folders::SEQUENCE_MANIFEST));
             v
         }
-        Input::Images { files, .. } => files.iter().take(count(files.len(), config.decode.max_frames)).cloned().collect(),
+        Input::Images { files, .. } => files
+            .iter()
+            .take(count(files.len(), config.decode.max_frames))
+            .cloned()
+            .collect(),
         Input::Video(p) => vec![p.clone()],
     }
 }
@@ -128,8 +155,24 @@ pub fn decode(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     }
     let (paths, fps, k_in, kind): (Vec<PathBuf>, f64, Option<Intrinsics>, &str) = match ctx.input {
         Input::Video(_) => unreachable!("handled above"),
-        Input::Sequence(s) => ((0..count(s.frame_count(), ctx.config.decode.max_frames)).map(|i| s.frame_path(i)).collect(), s.manifest.fps, Some(s.intrinsics()), "sequence"),
-        Input::Images { files, .. } => (files.iter().take(count(files.len(), ctx.config.decode.max_frames)).cloned().collect(), ctx.config.decode.fps, None, "images"),
+        Input::Sequence(s) => (
+            (0..count(s.frame_count(), ctx.config.decode.max_frames))
+                .map(|i| s.frame_path(i))
+                .collect(),
+            s.manifest.fps,
+            Some(s.intrinsics()),
+            "sequence",
+        ),
+        Input::Images { files, .. } => (
+            files
+                .iter()
+                .take(count(files.len(), ctx.config.decode.max_frames))
+                .cloned()
+                .collect(),
+            ctx.config.decode.fps,
+            None,
+            "images",
+        ),
     };
     let first = images::read_rgb(&paths[0])?;
     let (w0, h0) = (first.width, first.height);
@@ -150,7 +193,13 @@ pub fn decode(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         ctx.progress.step(n as f64 / paths.len() as f64, "frames");
         Ok(())
     })?;
-    let info = DecodeInfo { frames: paths.len(), fps, intrinsics: k, input_size: [w0, h0], source_kind: kind.into() };
+    let info = DecodeInfo {
+        frames: paths.len(),
+        fps,
+        intrinsics: k,
+        input_size: [w0, h0],
+        source_kind: kind.into(),
+    };
     crate::io::folders::write_json(&ctx.dir.join(DECODE_INFO), &info)?;
     Ok(serde_json::json!({ "frames": info.frames, "width": w, "height": h }))
 }
@@ -158,19 +207,31 @@ pub fn decode(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
 fn decode_video(ctx: &Ctx<'_>, path: &Path) -> Result<serde_json::Value, StageError> {
     let long = ctx.config.decode.long_side;
     let (mut out_w, mut out_h) = (0, 0);
-    let (info, frames) = crate::io::video::decode(path, ctx.config.decode.max_frames, |w, h| working_size(w, h, long), |i, img| {
-        ctx.progress.check().map_err(|_| "cancelled".to_owned())?;
-        (out_w, out_h) = (img.width, img.height);
-        images::write_rgb(&ctx.dir.join("frames").join(frame_file(i, "png")), &img).map_err(|e| e.to_string())?;
-        ctx.progress.step(0.5, &format!("frame {}", i + 1));
-        Ok(())
-    })
+    let (info, frames) = crate::io::video::decode(
+        path,
+        ctx.config.decode.max_frames,
+        |w, h| working_size(w, h, long),
+        |i, img| {
+            ctx.progress.check().map_err(|_| "cancelled".to_owned())?;
+            (out_w, out_h) = (img.width, img.height);
+            images::write_rgb(&ctx.dir.join("frames").join(frame_file(i, "png")), &img)
+                .map_err(|e| e.to_string())?;
+            ctx.progress.step(0.5, &format!("frame {}", i + 1));
+            Ok(())
+        },
+    )
     .map_err(|e| match e {
         crate::io::video::VideoError::Consumer(m) if m == "cancelled" => StageError::Cancelled,
         e => StageError::Input(e.to_string()),
     })?;
     let k = Intrinsics::default_for(out_w, out_h);
-    let decode_info = DecodeInfo { frames, fps: info.fps, intrinsics: k, input_size: [info.width, info.height], source_kind: "video".into() };
+    let decode_info = DecodeInfo {
+        frames,
+        fps: info.fps,
+        intrinsics: k,
+        input_size: [info.width, info.height],
+        source_kind: "video".into(),
+    };
     crate::io::folders::write_json(&ctx.dir.join(DECODE_INFO), &decode_info)?;
     Ok(serde_json::json!({ "frames": frames, "width": out_w, "height": out_h, "fps": info.fps }))
 }
@@ -183,9 +244,18 @@ pub fn prior_label(input: &Input, source: PriorSource) -> Result<&'static str, S
     let has = input.priors_source();
     match (source, has.as_deref()) {
         (PriorSource::Models, _) | (PriorSource::Auto, None) => Ok(MODELS),
-        (PriorSource::Simulated, Some("simulated")) | (PriorSource::Auto, Some("simulated")) => Ok("simulated"),
-        (PriorSource::Simulated, other) => Err(StageError::Input(format!("{}: --priors simulated needs a synthetic sequence with simulated priors; this input has {}", input.path().display(), other.map_or("no priors".to_owned(), |o| format!("{o} priors"))))),
-        (PriorSource::Import, None) => Err(StageError::Input(format!("{}: --priors import needs a sequence folder with priors/ (docs/FORMAT.md)", input.path().display()))),
+        (PriorSource::Simulated, Some("simulated")) | (PriorSource::Auto, Some("simulated")) => {
+            Ok("simulated")
+        }
+        (PriorSource::Simulated, other) => Err(StageError::Input(format!(
+            "{}: --priors simulated needs a synthetic sequence with simulated priors; this input has {}",
+            input.path().display(),
+            other.map_or("no priors".to_owned(), |o| format!("{o} priors"))
+        ))),
+        (PriorSource::Import, None) => Err(StageError::Input(format!(
+            "{}: --priors import needs a sequence folder with priors/ (docs/FORMAT.md)",
+            input.path().display()
+        ))),
         (PriorSource::Import | PriorSource::Auto, Some(_)) => Ok("imported"),
     }
 }
@@ -199,23 +269,39 @@ fn from_models(ctx: &Ctx<'_>) -> Result<bool, StageError> {
 
 /// Whether the `depth` stage wrote a depth map per frame (it writes none without a depth model).
 pub fn has_depth_prior(root: &Path) -> bool {
-    root.join("stages/depth/depth").join(frame_file(0, "npy")).is_file()
+    root.join("stages/depth/depth")
+        .join(frame_file(0, "npy"))
+        .is_file()
 }
 
 /// Whether the `calibrate` stage wrote calibrated depth.
 pub fn has_calibrated_depth(root: &Path) -> bool {
-    root.join("stages/calibrate/depth").join(frame_file(0, "npy")).is_file()
+    root.join("stages/calibrate/depth")
+        .join(frame_file(0, "npy"))
+        .is_file()
 }
 
 /// The prior files a stage imports, for its key.
 pub fn prior_sources(input: &Input, stage: &str, frames: usize) -> Vec<PathBuf> {
-    let Some(s) = input.sequence() else { return Vec::new() };
+    let Some(s) = input.sequence() else {
+        return Vec::new();
+    };
     match stage {
-        "depth" => (0..frames).map(|i| s.root.join("priors/depth").join(frame_file(i, "npy"))).collect(),
-        "people" => (0..frames).map(|i| s.root.join("priors/masks").join(frame_file(i, "png"))).collect(),
+        "depth" => (0..frames)
+            .map(|i| s.root.join("priors/depth").join(frame_file(i, "npy")))
+            .collect(),
+        "people" => (0..frames)
+            .map(|i| s.root.join("priors/masks").join(frame_file(i, "png")))
+            .collect(),
         _ => {
             let dir = s.root.join("priors/bodies_cam");
-            let mut v: Vec<PathBuf> = std::fs::read_dir(&dir).map(|r| r.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "npz")).collect()).unwrap_or_default();
+            let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
+                .map(|r| {
+                    r.filter_map(|e| e.ok().map(|e| e.path()))
+                        .filter(|p| p.extension().is_some_and(|e| e == "npz"))
+                        .collect()
+                })
+                .unwrap_or_default();
             v.sort();
             v
         }
@@ -223,19 +309,26 @@ pub fn prior_sources(input: &Input, stage: &str, frames: usize) -> Vec<PathBuf> 
 }
 
 fn sequence_of<'a>(ctx: &'a Ctx<'_>) -> Result<&'a crate::io::folders::Sequence, StageError> {
-    ctx.input.sequence().ok_or_else(|| StageError::Input("priors can only be imported from a sequence folder".into()))
+    ctx.input.sequence().ok_or_else(|| {
+        StageError::Input("priors can only be imported from a sequence folder".into())
+    })
 }
 
 /// Imports one prior file per decoded frame with `copy(sequence, frame, (w, h))`, in parallel.
-fn import_frames(ctx: &Ctx<'_>, copy: impl Fn(&crate::io::folders::Sequence, usize, (u32, u32)) -> Result<(), StageError> + Sync) -> Result<&'static str, StageError> {
+fn import_frames(
+    ctx: &Ctx<'_>,
+    copy: impl Fn(&crate::io::folders::Sequence, usize, (u32, u32)) -> Result<(), StageError> + Sync,
+) -> Result<&'static str, StageError> {
     let label = prior_label(ctx.input, ctx.config.priors.source)?;
     let seq = sequence_of(ctx)?;
     let info = read_decode_info(ctx.root)?;
     let size = (info.intrinsics.width, info.intrinsics.height);
-    (0..info.frames).into_par_iter().try_for_each(|i| -> Result<(), StageError> {
-        ctx.progress.check()?;
-        copy(seq, i, size)
-    })?;
+    (0..info.frames)
+        .into_par_iter()
+        .try_for_each(|i| -> Result<(), StageError> {
+            ctx.progress.check()?;
+            copy(seq, i, size)
+        })?;
     Ok(label)
 }
 
@@ -243,8 +336,17 @@ pub fn depth(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     if from_models(ctx)? {
         return depth_from_model(ctx);
     }
-    let label = import_frames(ctx, |seq, i, (w, h)| Ok(images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &seq.prior_depth(i)?.resize_nearest(w, h))?))?;
-    let kind = sequence_of(ctx)?.manifest.priors.as_ref().map_or("metric-with-bias".to_owned(), |p| p.depth_kind.clone());
+    let label = import_frames(ctx, |seq, i, (w, h)| {
+        Ok(images::write_depth(
+            &ctx.dir.join("depth").join(frame_file(i, "npy")),
+            &seq.prior_depth(i)?.resize_nearest(w, h),
+        )?)
+    })?;
+    let kind = sequence_of(ctx)?
+        .manifest
+        .priors
+        .as_ref()
+        .map_or("metric-with-bias".to_owned(), |p| p.depth_kind.clone());
     Ok(serde_json::json!({ "priors": label, "depth_kind": kind }))
 }
 
@@ -255,26 +357,39 @@ fn depth_from_model(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     if p.model.is_empty() {
         return Ok(serde_json::json!({ "priors": MODELS, "depth_kind": "none" }));
     }
-    let model = crate::depth::DepthModel::load(Path::new(&p.model), p.output, p.preprocess).map_err(|e| StageError::Input(e.to_string()))?;
+    let model = crate::depth::DepthModel::load(Path::new(&p.model), p.output, p.preprocess)
+        .map_err(|e| StageError::Input(e.to_string()))?;
     let info = read_decode_info(ctx.root)?;
     let frames_dir = ctx.stage("decode").join("frames");
     let mut valid = 0usize;
     for i in 0..info.frames {
         ctx.progress.check()?;
-        let d = model.predict(&images::read_rgb(&frames_dir.join(frame_file(i, "png")))?).map_err(|e| StageError::Input(e.to_string()))?;
+        let d = model
+            .predict(&images::read_rgb(&frames_dir.join(frame_file(i, "png")))?)
+            .map_err(|e| StageError::Input(e.to_string()))?;
         valid += d.data.iter().filter(|v| v.is_finite()).count();
         images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &d)?;
-        ctx.progress.step((i + 1) as f64 / info.frames as f64, &format!("frame {}", i + 1));
+        ctx.progress.step(
+            (i + 1) as f64 / info.frames as f64,
+            &format!("frame {}", i + 1),
+        );
     }
     let pixels = info.frames * (info.intrinsics.width * info.intrinsics.height) as usize;
-    Ok(serde_json::json!({ "priors": MODELS, "depth_kind": p.output.name(), "model": p.model, "preprocess": p.preprocess, "valid_fraction": valid as f64 / pixels.max(1) as f64 }))
+    Ok(
+        serde_json::json!({ "priors": MODELS, "depth_kind": p.output.name(), "model": p.model, "preprocess": p.preprocess, "valid_fraction": valid as f64 / pixels.max(1) as f64 }),
+    )
 }
 
 pub fn people(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     if from_models(ctx)? {
         return people_from_frames(ctx);
     }
-    let label = import_frames(ctx, |seq, i, (w, h)| Ok(images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(seq.prior_masks(i)?.0.resize_nearest(w, h)))?))?;
+    let label = import_frames(ctx, |seq, i, (w, h)| {
+        Ok(images::write_instance_mask(
+            &ctx.dir.join("masks").join(frame_file(i, "png")),
+            &InstanceMask(seq.prior_masks(i)?.0.resize_nearest(w, h)),
+        )?)
+    })?;
     Ok(serde_json::json!({ "priors": label }))
 }
 
@@ -286,7 +401,10 @@ pub fn bodies(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
     sequence_of(ctx)?;
     let info = read_decode_info(ctx.root)?;
     let mut read = Vec::new();
-    for (n, path) in prior_sources(ctx.input, "bodies", info.frames).iter().enumerate() {
+    for (n, path) in prior_sources(ctx.input, "bodies", info.frames)
+        .iter()
+        .enumerate()
+    {
         ctx.progress.check()?;
         let mut t = read_track(path, n as u32)?;
         // Keep the frames that were decoded.
@@ -295,7 +413,12 @@ pub fn bodies(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
     }
     let (tracks, edits) = apply_edits(ctx, read)?;
     for t in &tracks {
-        write_track(&ctx.dir.join("bodies").join(format!("person_{:02}.npz", t.id)), t)?;
+        write_track(
+            &ctx.dir
+                .join("bodies")
+                .join(format!("person_{:02}.npz", t.id)),
+            t,
+        )?;
     }
     Ok(serde_json::json!({ "priors": label, "tracks": tracks.len(), "edits": edits }))
 }
@@ -317,13 +440,30 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     for i in 0..info.frames {
         ctx.progress.check()?;
         let img = images::read_rgb(&frames_dir.join(frame_file(i, "png")))?;
-        let people = models.people(&img, &DetectParams::default()).map_err(|e| StageError::Input(e.to_string()))?;
-        let obs: Vec<Observation> = people.iter().map(|p| Observation { min: p.detection.min, max: p.detection.max, keypoints: p.landmarks.image.iter().zip(&p.landmarks.visibility).map(|(q, v)| (*q, *v)).collect() }).collect();
+        let people = models
+            .people(&img, &DetectParams::default())
+            .map_err(|e| StageError::Input(e.to_string()))?;
+        let obs: Vec<Observation> = people
+            .iter()
+            .map(|p| Observation {
+                min: p.detection.min,
+                max: p.detection.max,
+                keypoints: p
+                    .landmarks
+                    .image
+                    .iter()
+                    .zip(&p.landmarks.visibility)
+                    .map(|(q, v)| (*q, *v))
+                    .collect(),
+            })
+            .collect();
         let ids = tracker.update(&obs);
         let mut mask = Grid::new(img.width, img.height, 0u16);
         for (person, &id) in people.iter().zip(&ids) {
             let l = &person.landmarks;
-            let Ok(value) = u16::try_from(id + 1) else { continue };
+            let Ok(value) = u16::try_from(id + 1) else {
+                continue;
+            };
             // The person's look (mean colour above and below the hips) for joining tracklets.
             let hips_y = (l.image[23].y + l.image[24].y) / 2.0;
             let (mut sums, mut counts) = ([0.0f64; 6], [0usize; 2]);
@@ -337,19 +477,34 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
                     counts[half] += 1;
                 }
             }
-            looks.entry(id).or_default().push(std::array::from_fn(|k| sums[k] / counts[k / 3].max(1) as f64));
+            looks.entry(id).or_default().push(std::array::from_fn(|k| {
+                sums[k] / counts[k / 3].max(1) as f64
+            }));
             tracks.entry(id).or_default().push(l.to_frame(i));
         }
         found += people.len();
         frames_with_people += usize::from(!people.is_empty());
-        images::write_instance_mask(&ctx.dir.join("masks").join(frame_file(i, "png")), &InstanceMask(mask))?;
-        ctx.progress.step((i + 1) as f64 / info.frames as f64, &format!("frame {}: {} people", i + 1, people.len()));
+        images::write_instance_mask(
+            &ctx.dir.join("masks").join(frame_file(i, "png")),
+            &InstanceMask(mask),
+        )?;
+        ctx.progress.step(
+            (i + 1) as f64 / info.frames as f64,
+            &format!("frame {}: {} people", i + 1, people.len()),
+        );
     }
     let joined = stitch_tracks(ctx, &mut tracks, &looks, info.frames)?;
     let dir = ctx.dir.join("landmarks");
-    std::fs::create_dir_all(&dir).map_err(|source| StageError::Io { path: dir.clone(), source })?;
+    std::fs::create_dir_all(&dir).map_err(|source| StageError::Io {
+        path: dir.clone(),
+        source,
+    })?;
     for (id, frames) in &tracks {
-        crate::io::landmarks::write_landmarks(&dir.join(format!("person_{id:02}.npz")), *id, frames)?;
+        crate::io::landmarks::write_landmarks(
+            &dir.join(format!("person_{id:02}.npz")),
+            *id,
+            frames,
+        )?;
     }
     Ok(serde_json::json!({
         "priors": MODELS, "detections": found, "frames_with_people": frames_with_people, "tracklets_joined": joined,
@@ -363,17 +518,34 @@ const STITCH_GAP: usize = 45;
 /// Joins the tracklets of one person (`people::track::stitch`): their landmarks become one track
 /// and the masks of the frames they cover are rewritten with the joined id. Returns how many
 /// tracklets were joined to an earlier one.
-fn stitch_tracks(ctx: &Ctx<'_>, tracks: &mut std::collections::BTreeMap<u32, Vec<crate::core::landmarks::LandmarkFrame>>, looks: &std::collections::BTreeMap<u32, Vec<[f64; 6]>>, frames: usize) -> Result<usize, StageError> {
-    use crate::people::track::{stitch, Ends};
-    let at = |f: &crate::core::landmarks::LandmarkFrame| crate::people::hmr::crop_box(f, 0.5).unwrap_or((glam::DVec2::ZERO, 0.0));
+fn stitch_tracks(
+    ctx: &Ctx<'_>,
+    tracks: &mut std::collections::BTreeMap<u32, Vec<crate::core::landmarks::LandmarkFrame>>,
+    looks: &std::collections::BTreeMap<u32, Vec<[f64; 6]>>,
+    frames: usize,
+) -> Result<usize, StageError> {
+    use crate::people::track::{Ends, stitch};
+    let at = |f: &crate::core::landmarks::LandmarkFrame| {
+        crate::people::hmr::crop_box(f, 0.5).unwrap_or((glam::DVec2::ZERO, 0.0))
+    };
     // A tracklet's look at an end: the mean over its 5 frames there.
-    let look = |v: &[[f64; 6]]| -> [f64; 6] { std::array::from_fn(|k| v.iter().map(|l| l[k]).sum::<f64>() / v.len().max(1) as f64) };
+    let look = |v: &[[f64; 6]]| -> [f64; 6] {
+        std::array::from_fn(|k| v.iter().map(|l| l[k]).sum::<f64>() / v.len().max(1) as f64)
+    };
     let ends: Vec<Ends> = tracks
         .iter()
         .filter_map(|(id, fs)| {
             let l = looks.get(id)?;
             let n = l.len().min(5);
-            Some(Ends { id: *id, first: fs.first()?.frame, last: fs.last()?.frame, first_at: at(fs.first()?), last_at: at(fs.last()?), first_look: look(&l[..n]), last_look: look(&l[l.len() - n..]) })
+            Some(Ends {
+                id: *id,
+                first: fs.first()?.frame,
+                last: fs.last()?.frame,
+                first_at: at(fs.first()?),
+                last_at: at(fs.last()?),
+                first_look: look(&l[..n]),
+                last_look: look(&l[l.len() - n..]),
+            })
         })
         .filter(|e| e.first_at.1 > 0.0 && e.last_at.1 > 0.0)
         .collect();
@@ -406,37 +578,70 @@ const MIN_TRACK_FRAMES: usize = 5;
 
 /// Camera-frame bodies for the `people` stage's landmark tracks: fitted to the landmarks
 /// (`people::fit`) or regressed from crops around them (`people::hmr`).
-fn bodies_from_landmarks(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
-    use crate::people::fit::{fit_track, FitParams};
+fn bodies_from_landmarks(
+    ctx: &Ctx<'_>,
+    model: &BodyModel,
+) -> Result<serde_json::Value, StageError> {
+    use crate::people::fit::{FitParams, fit_track};
     let info = read_decode_info(ctx.root)?;
     let dir = ctx.stage("people").join("landmarks");
-    let tracks: Vec<(u32, Vec<crate::core::landmarks::LandmarkFrame>)> = npz_files_in(&dir)?.iter().enumerate().map(|(n, p)| crate::io::landmarks::read_landmarks(p, n as u32)).collect::<Result<_, _>>()?;
-    let long: Vec<_> = tracks.iter().filter(|(_, frames)| frames.len() >= MIN_TRACK_FRAMES).collect();
+    let tracks: Vec<(u32, Vec<crate::core::landmarks::LandmarkFrame>)> = npz_files_in(&dir)?
+        .iter()
+        .enumerate()
+        .map(|(n, p)| crate::io::landmarks::read_landmarks(p, n as u32))
+        .collect::<Result<_, _>>()?;
+    let long: Vec<_> = tracks
+        .iter()
+        .filter(|(_, frames)| frames.len() >= MIN_TRACK_FRAMES)
+        .collect();
     let fitted: Vec<_> = match ctx.config.bodies.backend {
         crate::people::BodiesBackend::LandmarkFit => long
             .par_iter()
             .map(|(id, frames)| {
                 ctx.progress.check()?;
-                Ok(fit_track(model, &info.intrinsics, *id, frames, &FitParams::default()))
+                Ok(fit_track(
+                    model,
+                    &info.intrinsics,
+                    *id,
+                    frames,
+                    &FitParams::default(),
+                ))
             })
             .collect::<Result<_, StageError>>()?,
         crate::people::BodiesBackend::Hmr => {
-            let hmr = crate::people::hmr::Regressor::load(Path::new(&ctx.config.bodies.hmr_model)).map_err(|e| StageError::Input(e.to_string()))?;
+            let hmr = crate::people::hmr::Regressor::load(Path::new(&ctx.config.bodies.hmr_model))
+                .map_err(|e| StageError::Input(e.to_string()))?;
             let frames_dir = ctx.stage("decode").join("frames");
-            let image_of = |f: usize| images::read_rgb(&frames_dir.join(frame_file(f, "png"))).map_err(|e| e.to_string());
+            let image_of = |f: usize| {
+                images::read_rgb(&frames_dir.join(frame_file(f, "png"))).map_err(|e| e.to_string())
+            };
             let mut out = Vec::new();
             for (n, (id, frames)) in long.iter().enumerate() {
                 ctx.progress.check()?;
-                let t = hmr.track(*id, frames, &image_of, &info.intrinsics).map_err(StageError::Input)?;
-                let report = crate::people::fit::FitReport { frames_fitted: t.len(), frames_skipped: frames.len() - t.len(), median_reprojection_px: f64::NAN, betas: t.params.first().map_or([0.0; crate::core::sequence::NUM_BETAS], |p| p.betas) };
+                let t = hmr
+                    .track(*id, frames, &image_of, &info.intrinsics)
+                    .map_err(StageError::Input)?;
+                let report = crate::people::fit::FitReport {
+                    frames_fitted: t.len(),
+                    frames_skipped: frames.len() - t.len(),
+                    median_reprojection_px: f64::NAN,
+                    betas: t
+                        .params
+                        .first()
+                        .map_or([0.0; crate::core::sequence::NUM_BETAS], |p| p.betas),
+                };
                 out.push((t, report));
-                ctx.progress.step((n + 1) as f64 / long.len() as f64, "regressing bodies");
+                ctx.progress
+                    .step((n + 1) as f64 / long.len() as f64, "regressing bodies");
             }
             out
         }
     };
     let bodies_dir = ctx.dir.join("bodies");
-    std::fs::create_dir_all(&bodies_dir).map_err(|source| StageError::Io { path: bodies_dir.clone(), source })?;
+    std::fs::create_dir_all(&bodies_dir).map_err(|source| StageError::Io {
+        path: bodies_dir.clone(),
+        source,
+    })?;
     let mut summary = Vec::new();
     for (track, report) in &fitted {
         if track.is_empty() {
@@ -447,11 +652,23 @@ fn bodies_from_landmarks(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json:
             "median_reprojection_px": report.median_reprojection_px, "height_m": model.stature(&report.betas),
         }));
     }
-    let (edited, edits) = apply_edits(ctx, fitted.into_iter().map(|(t, _)| t).filter(|t| !t.is_empty()).collect())?;
+    let (edited, edits) = apply_edits(
+        ctx,
+        fitted
+            .into_iter()
+            .map(|(t, _)| t)
+            .filter(|t| !t.is_empty())
+            .collect(),
+    )?;
     for track in &edited {
-        write_track(&bodies_dir.join(format!("person_{:02}.npz", track.id)), track)?;
+        write_track(
+            &bodies_dir.join(format!("person_{:02}.npz", track.id)),
+            track,
+        )?;
     }
-    Ok(serde_json::json!({ "priors": MODELS, "backend": ctx.config.bodies.backend, "tracks": edited.len(), "fits": summary, "short_tracks_dropped": tracks.len() - summary.len(), "edits": edits }))
+    Ok(
+        serde_json::json!({ "priors": MODELS, "backend": ctx.config.bodies.backend, "tracks": edited.len(), "fits": summary, "short_tracks_dropped": tracks.len() - summary.len(), "edits": edits }),
+    )
 }
 
 pub const EDITS_FILE: &str = "edits.json";
@@ -459,7 +676,10 @@ pub const EDITS_FILE: &str = "edits.json";
 /// The user's track edits (`[edits]`), applied to the bodies stage's tracks; what they did is
 /// written to `edits.json` beside them (absent without edits) for the stages that pair masks
 /// with bodies.
-fn apply_edits(ctx: &Ctx<'_>, tracks: Vec<crate::core::BodyTrack>) -> Result<(Vec<crate::core::BodyTrack>, serde_json::Value), StageError> {
+fn apply_edits(
+    ctx: &Ctx<'_>,
+    tracks: Vec<crate::core::BodyTrack>,
+) -> Result<(Vec<crate::core::BodyTrack>, serde_json::Value), StageError> {
     let edits = &ctx.config.edits;
     if edits.is_empty() {
         return Ok((tracks, serde_json::Value::Null));
@@ -471,10 +691,14 @@ fn apply_edits(ctx: &Ctx<'_>, tracks: Vec<crate::core::BodyTrack>) -> Result<(Ve
 }
 
 /// What the track edits did (`stages/bodies/edits.json`), if there were any.
-pub fn read_edit_report(root: &Path) -> Result<Option<crate::people::edits::EditReport>, StageError> {
+pub fn read_edit_report(
+    root: &Path,
+) -> Result<Option<crate::people::edits::EditReport>, StageError> {
     let path = root.join("stages").join("bodies").join(EDITS_FILE);
     match std::fs::read_to_string(&path) {
-        Ok(text) => serde_json::from_str(&text).map(Some).map_err(|e| StageError::Input(format!("{}: {e}", path.display()))),
+        Ok(text) => serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| StageError::Input(format!("{}: {e}", path.display()))),
         Err(_) => Ok(None),
     }
 }
@@ -486,23 +710,46 @@ pub fn read_bodies(root: &Path) -> Result<Vec<crate::core::BodyTrack>, StageErro
 
 /// The `.npz` files of a folder, sorted by name.
 fn npz_files_in(dir: &Path) -> Result<Vec<PathBuf>, StageError> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir).map_err(|source| StageError::Io { path: dir.into(), source })?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "npz")).collect();
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|source| StageError::Io {
+            path: dir.into(),
+            source,
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "npz"))
+        .collect();
     files.sort();
     Ok(files)
 }
 
 /// The `.npz` tracks of a stage's folder, in file-name order (ids default to that order).
 pub fn read_tracks_in(dir: &Path) -> Result<Vec<crate::core::BodyTrack>, StageError> {
-    npz_files_in(dir)?.iter().enumerate().map(|(n, p)| Ok(read_track(p, n as u32)?)).collect()
+    npz_files_in(dir)?
+        .iter()
+        .enumerate()
+        .map(|(n, p)| Ok(read_track(p, n as u32)?))
+        .collect()
 }
 
 pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
     if !has_depth_prior(ctx.root) {
-        return Ok(serde_json::json!({ "mode": "none", "reason": "no depth prior (no depth model is configured): SLAM runs monocular and takes its scale from the people" }));
+        return Ok(
+            serde_json::json!({ "mode": "none", "reason": "no depth prior (no depth model is configured): SLAM runs monocular and takes its scale from the people" }),
+        );
     }
     let info = read_decode_info(ctx.root)?;
-    let depth: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_depth(&ctx.stage("depth").join("depth").join(frame_file(i, "npy")))).collect::<Result<_, _>>()?;
-    let mut masks: Vec<_> = (0..info.frames).into_par_iter().map(|i| images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(i, "png")))).collect::<Result<_, _>>()?;
+    let depth: Vec<_> = (0..info.frames)
+        .into_par_iter()
+        .map(|i| images::read_depth(&ctx.stage("depth").join("depth").join(frame_file(i, "npy"))))
+        .collect::<Result<_, _>>()?;
+    let mut masks: Vec<_> = (0..info.frames)
+        .into_par_iter()
+        .map(|i| {
+            images::read_instance_mask(
+                &ctx.stage("people").join("masks").join(frame_file(i, "png")),
+            )
+        })
+        .collect::<Result<_, _>>()?;
     // S_nt pairs track n with mask value n + 1: rename the masks as the edits renamed the tracks.
     if let Some(report) = read_edit_report(ctx.root)? {
         masks.par_iter_mut().enumerate().for_each(|(f, m)| {
@@ -512,20 +759,37 @@ pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, 
         });
     }
     let bodies = read_bodies(ctx.root)?;
-    let obs = calibrate::observe(&info.intrinsics, &depth, &masks, &bodies, model, &[], ctx.config.calibrate.edge_reject, ctx.progress).map_err(|e| match e {
+    let obs = calibrate::observe(
+        &info.intrinsics,
+        &depth,
+        &masks,
+        &bodies,
+        model,
+        &[],
+        ctx.config.calibrate.edge_reject,
+        ctx.progress,
+    )
+    .map_err(|e| match e {
         calibrate::ObserveError::Cancelled => StageError::Cancelled,
         e => StageError::Calibrate(e.into()),
     })?;
     ctx.progress.check()?;
-    let cal = calibrate::calibrate(&obs, info.frames, &ctx.config.calibrate, ctx.progress).map_err(|e| match e {
-        CalibrateError::Cancelled => StageError::Cancelled,
-        e => e.into(),
-    })?;
-    depth.par_iter().enumerate().try_for_each(|(i, d)| -> Result<(), StageError> {
-        ctx.progress.check()?;
-        images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &calibrate::apply(&cal, i, d))?;
-        Ok(())
-    })?;
+    let cal = calibrate::calibrate(&obs, info.frames, &ctx.config.calibrate, ctx.progress)
+        .map_err(|e| match e {
+            CalibrateError::Cancelled => StageError::Cancelled,
+            e => e.into(),
+        })?;
+    depth
+        .par_iter()
+        .enumerate()
+        .try_for_each(|(i, d)| -> Result<(), StageError> {
+            ctx.progress.check()?;
+            images::write_depth(
+                &ctx.dir.join("depth").join(frame_file(i, "npy")),
+                &calibrate::apply(&cal, i, d),
+            )?;
+            Ok(())
+        })?;
     crate::io::folders::write_json(&ctx.dir.join("calibration.json"), &cal)?;
     Ok(serde_json::json!({
         "scale": cal.scale, "offset_m": cal.offset_m, "mode": cal.mode, "observations": cal.observations.len(),
@@ -547,8 +811,15 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
         DepthInput::Prior => has_depth_prior(ctx.root),
         DepthInput::Calibrated => has_calibrated_depth(ctx.root),
     };
-    let fallback = if requested.uses_masks() { slam::SlamMode::RgbMask } else { slam::SlamMode::Rgb };
-    let params = &slam::SlamParams { mode: if available { requested } else { fallback }, ..ctx.config.slam.clone() };
+    let fallback = if requested.uses_masks() {
+        slam::SlamMode::RgbMask
+    } else {
+        slam::SlamMode::Rgb
+    };
+    let params = &slam::SlamParams {
+        mode: if available { requested } else { fallback },
+        ..ctx.config.slam.clone()
+    };
     let depth_dir = match params.mode.depth() {
         DepthInput::None => None,
         DepthInput::Prior => Some(ctx.stage("depth").join("depth")),
@@ -557,16 +828,32 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
     let frames_dir = ctx.stage("decode").join("frames");
     let masks_dir = ctx.stage("people").join("masks");
     let load = |i: usize| -> Result<FrameInput, String> {
-        let rgb = images::read_rgb(&frames_dir.join(frame_file(i, "png"))).map_err(|e| e.to_string())?;
-        let people = if params.mode.uses_masks() { Some(images::read_instance_mask(&masks_dir.join(frame_file(i, "png"))).map_err(|e| e.to_string())?.union()) } else { None };
+        let rgb =
+            images::read_rgb(&frames_dir.join(frame_file(i, "png"))).map_err(|e| e.to_string())?;
+        let people = if params.mode.uses_masks() {
+            Some(
+                images::read_instance_mask(&masks_dir.join(frame_file(i, "png")))
+                    .map_err(|e| e.to_string())?
+                    .union(),
+            )
+        } else {
+            None
+        };
         let depth = match &depth_dir {
-            Some(d) => Some(images::read_depth(&d.join(frame_file(i, "npy"))).map_err(|e| e.to_string())?.resize_nearest(rgb.width, rgb.height)),
+            Some(d) => Some(
+                images::read_depth(&d.join(frame_file(i, "npy")))
+                    .map_err(|e| e.to_string())?
+                    .resize_nearest(rgb.width, rgb.height),
+            ),
             None => None,
         };
         Ok(FrameInput { rgb, people, depth })
     };
     let learned = match params.flow {
-        slam::FlowBackend::Onnx => Some(slam::learned_flow::OnnxFlow::load(Path::new(&params.flow_model)).map_err(|e| StageError::Input(e.to_string()))?),
+        slam::FlowBackend::Onnx => Some(
+            slam::learned_flow::OnnxFlow::load(Path::new(&params.flow_model))
+                .map_err(|e| StageError::Input(e.to_string()))?,
+        ),
         slam::FlowBackend::LucasKanade => None,
     };
     let lk = slam::flow::LucasKanade::default();
@@ -574,7 +861,14 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
         Some(f) => f,
         None => &lk,
     };
-    let result = slam::run_with(&info.intrinsics, info.frames, &load, params, flow, ctx.progress);
+    let result = slam::run_with(
+        &info.intrinsics,
+        info.frames,
+        &load,
+        params,
+        flow,
+        ctx.progress,
+    );
     if let Some(e) = learned.as_ref().and_then(|f| f.take_error()) {
         return Err(StageError::Input(e.to_string()));
     }
@@ -596,11 +890,20 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
             scale_from_people = Some(s);
         }
     }
-    let traj = crate::io::tum::Trajectory { timestamps: (0..info.frames).map(|i| i as f64 / info.fps).collect(), world_from_cam: r.world_from_cam.clone() };
+    let traj = crate::io::tum::Trajectory {
+        timestamps: (0..info.frames).map(|i| i as f64 / info.fps).collect(),
+        world_from_cam: r.world_from_cam.clone(),
+    };
     crate::io::tum::write_tum(&ctx.dir.join("cameras.tum"), &traj)?;
     slam::write_keyframes(&ctx.dir.join(slam::KEYFRAMES_FILE), &r, params.grid_stride)?;
     let mean_conf = r.confidence.iter().sum::<f64>() / r.confidence.len().max(1) as f64;
-    let low: Vec<usize> = r.confidence.iter().enumerate().filter(|(_, c)| **c < 0.3).map(|(i, _)| i).collect();
+    let low: Vec<usize> = r
+        .confidence
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| **c < 0.3)
+        .map(|(i, _)| i)
+        .collect();
     crate::io::folders::write_json(
         &ctx.dir.join("slam.json"),
         &serde_json::json!({ "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes, "edges": r.edges, "confidence": r.confidence, "low_confidence_frames": low, "depth_field": r.depth_field, "depth_field_range_pct": r.depth_field_range_pct }),
@@ -619,7 +922,12 @@ pub fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stag
     let info = read_decode_info(ctx.root)?;
     let traj = crate::io::tum::read_tum(&ctx.stage("slam").join("cameras.tum"))?;
     if traj.len() != info.frames {
-        return Err(StageError::Input(format!("{}: {} poses for {} frames", ctx.stage("slam").join("cameras.tum").display(), traj.len(), info.frames)));
+        return Err(StageError::Input(format!(
+            "{}: {} poses for {} frames",
+            ctx.stage("slam").join("cameras.tum").display(),
+            traj.len(),
+            info.frames
+        )));
     }
     let tracks = read_bodies(ctx.root)?;
     create_body_dirs(&ctx.dir)?;
@@ -641,12 +949,15 @@ pub fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stag
 /// `cloud.ply` (x y z, rgb, human flag, confidence; static points first, people's with confidence
 /// 0: they are not checked).
 pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
-    use crate::io::ply::{write_ply, PlyCloud};
-    use crate::scene::{consistent_cloud, FrameView};
+    use crate::io::ply::{PlyCloud, write_ply};
+    use crate::scene::{FrameView, consistent_cloud};
     let info = read_decode_info(ctx.root)?;
     let slam_dir = ctx.stage("slam");
     let traj = crate::io::tum::read_tum(&slam_dir.join("cameras.tum"))?;
-    let kfs = crate::slam::read_keyframes(&slam_dir.join(crate::slam::KEYFRAMES_FILE), info.frames.min(traj.len()))?;
+    let kfs = crate::slam::read_keyframes(
+        &slam_dir.join(crate::slam::KEYFRAMES_FILE),
+        info.frames.min(traj.len()),
+    )?;
     let (frames, inv, stride) = (&kfs.frames, &kfs.inv_depth, kfs.stride);
     let (gh, gw) = (inv.shape()[1], inv.shape()[2]);
     let mut loaded = Vec::new();
@@ -655,9 +966,23 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     for (k, &f) in frames.iter().enumerate() {
         ctx.progress.check()?;
         // Without calibrated depth the cloud is the BA's depths, upsampled (ratio to a depth of 1).
-        let mut depth = if calibrated { images::read_depth(&ctx.stage("calibrate").join("depth").join(frame_file(f, "npy")))? } else { Grid::new(info.intrinsics.width, info.intrinsics.height, 1.0) };
-        let rgb = images::read_rgb(&ctx.stage("decode").join("frames").join(frame_file(f, "png")))?;
-        let masks = images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(f, "png")))?;
+        let mut depth = if calibrated {
+            images::read_depth(
+                &ctx.stage("calibrate")
+                    .join("depth")
+                    .join(frame_file(f, "npy")),
+            )?
+        } else {
+            Grid::new(info.intrinsics.width, info.intrinsics.height, 1.0)
+        };
+        let rgb = images::read_rgb(
+            &ctx.stage("decode")
+                .join("frames")
+                .join(frame_file(f, "png")),
+        )?;
+        let masks = images::read_instance_mask(
+            &ctx.stage("people").join("masks").join(frame_file(f, "png")),
+        )?;
         let a = crate::scene::rescale_to_ba(
             &mut depth,
             stride,
@@ -670,23 +995,50 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         );
         ratios_used.push(a);
         loaded.push((depth, rgb, masks, traj.world_from_cam[f]));
-        ctx.progress.step(0.5 * (k + 1) as f64 / frames.len().max(1) as f64, "reading keyframes");
+        ctx.progress.step(
+            0.5 * (k + 1) as f64 / frames.len().max(1) as f64,
+            "reading keyframes",
+        );
     }
-    let views: Vec<FrameView<'_>> = loaded.iter().map(|(d, c, m, g)| FrameView { depth: d, rgb: c, people: Some(m), world_from_cam: *g }).collect();
+    let views: Vec<FrameView<'_>> = loaded
+        .iter()
+        .map(|(d, c, m, g)| FrameView {
+            depth: d,
+            rgb: c,
+            people: Some(m),
+            world_from_cam: *g,
+        })
+        .collect();
     let cloud = consistent_cloud(&info.intrinsics, &views, &ctx.config.scene);
     ctx.progress.check()?;
     let (ns, nh) = (cloud.static_points.len(), cloud.human_points.len());
     let mut sorted = cloud.static_points.confidence.clone();
     sorted.sort_by(f32::total_cmp);
     let confidence_median = sorted.get(sorted.len() / 2).copied();
-    let confidence: Vec<f32> = cloud.static_points.confidence.iter().copied().chain(std::iter::repeat_n(0.0, nh)).collect();
-    let mut out = PlyCloud { points: cloud.static_points.points_in_world, rgb: cloud.static_points.rgb, human: Some(vec![0; ns]), confidence: Some(confidence) };
+    let confidence: Vec<f32> = cloud
+        .static_points
+        .confidence
+        .iter()
+        .copied()
+        .chain(std::iter::repeat_n(0.0, nh))
+        .collect();
+    let mut out = PlyCloud {
+        points: cloud.static_points.points_in_world,
+        rgb: cloud.static_points.rgb,
+        human: Some(vec![0; ns]),
+        confidence: Some(confidence),
+    };
     out.points.extend(cloud.human_points.points_in_world);
     out.rgb.extend(cloud.human_points.rgb);
     if let Some(h) = out.human.as_mut() {
         h.extend(std::iter::repeat_n(1u8, nh));
     }
-    write_ply(&ctx.dir.join("cloud.ply"), &out, "synchmr scene: static points (human 0) then people (human 1), world frame of the SLAM").map_err(|e| StageError::Input(e.to_string()))?;
+    write_ply(
+        &ctx.dir.join("cloud.ply"),
+        &out,
+        "synchmr scene: static points (human 0) then people (human 1), world frame of the SLAM",
+    )
+    .map_err(|e| StageError::Input(e.to_string()))?;
     ratios_used.sort_by(f64::total_cmp);
     Ok(serde_json::json!({
         "keyframes": frames.len(), "static_points": ns, "human_points": nh,
@@ -702,18 +1054,41 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
 fn create_body_dirs(dir: &Path) -> Result<(), StageError> {
     for sub in ["bodies", "joints"] {
         let d = dir.join(sub);
-        std::fs::create_dir_all(&d).map_err(|source| StageError::Io { path: d.clone(), source })?;
+        std::fs::create_dir_all(&d).map_err(|source| StageError::Io {
+            path: d.clone(),
+            source,
+        })?;
     }
     Ok(())
 }
 
 /// A world-frame track and its joints: `bodies/person_NN.npz`, `joints/person_NN.npz`.
-fn write_world_track(dir: &Path, model: &BodyModel, w: &crate::core::BodyTrack) -> Result<(), StageError> {
-    write_track(&dir.join("bodies").join(format!("person_{:02}.npz", w.id)), w)?;
-    let joints: Vec<f64> = w.params.iter().flat_map(|p| model.joints(p)[..24].iter().flat_map(|j| j.to_array()).collect::<Vec<f64>>()).collect();
+fn write_world_track(
+    dir: &Path,
+    model: &BodyModel,
+    w: &crate::core::BodyTrack,
+) -> Result<(), StageError> {
+    write_track(
+        &dir.join("bodies").join(format!("person_{:02}.npz", w.id)),
+        w,
+    )?;
+    let joints: Vec<f64> = w
+        .params
+        .iter()
+        .flat_map(|p| {
+            model.joints(p)[..24]
+                .iter()
+                .flat_map(|j| j.to_array())
+                .collect::<Vec<f64>>()
+        })
+        .collect();
     let mut npz = crate::io::npz::NpzOut::new();
     npz.add("joints_world", &[w.len(), 24, 3], joints);
-    npz.add("frame_ids", &[w.len()], w.frame_ids.iter().map(|&f| f as i64).collect::<Vec<i64>>());
+    npz.add(
+        "frame_ids",
+        &[w.len()],
+        w.frame_ids.iter().map(|&f| f as i64).collect::<Vec<i64>>(),
+    );
     npz.write(&dir.join("joints").join(format!("person_{:02}.npz", w.id)))?;
     Ok(())
 }
@@ -723,27 +1098,42 @@ fn write_world_track(dir: &Path, model: &BodyModel, w: &crate::core::BodyTrack) 
 /// denoiser, src/humans/denoise.rs) — or kept (`none`). Writes the same files as `place`; the
 /// summary has each track's mean deepest penetration into the static cloud before and after.
 pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
-    use crate::humans::contact::{up_from_bodies, Support};
-    use crate::humans::refine::{joints_beyond_range, refine_track, track_penetration, RefineBackend, SceneConstraint};
+    use crate::humans::contact::{Support, up_from_bodies};
+    use crate::humans::refine::{
+        RefineBackend, SceneConstraint, joints_beyond_range, refine_track, track_penetration,
+    };
     let params = &ctx.config.refine;
     let traj = crate::io::tum::read_tum(&ctx.stage("slam").join("cameras.tum"))?;
     let placed_tracks = read_tracks_in(&ctx.stage("place").join("bodies"))?;
     create_body_dirs(&ctx.dir)?;
     let cloud_path = ctx.stage("scene").join("cloud.ply");
-    let cloud = crate::io::ply::read_ply(&cloud_path).map_err(|e| StageError::Input(e.to_string()))?;
+    let cloud =
+        crate::io::ply::read_ply(&cloud_path).map_err(|e| StageError::Input(e.to_string()))?;
     let is_static = |i: usize| cloud.human.as_ref().is_none_or(|h| h.get(i) == Some(&0));
     let static_count = (0..cloud.points.len()).filter(|i| is_static(*i)).count();
-    let static_points = cloud.points.iter().enumerate().filter(|(i, _)| is_static(*i)).map(|(_, p)| p.as_dvec3());
+    let static_points = cloud
+        .points
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| is_static(*i))
+        .map(|(_, p)| p.as_dvec3());
     let up = up_from_bodies(model, &placed_tracks).unwrap_or(glam::DVec3::NEG_Y);
     let scene = SceneConstraint::new(model, Support::new(static_points, up, 0.05));
     let denoiser = match params.backend {
-        RefineBackend::Onnx => Some(crate::onnx::Model::load(Path::new(&params.onnx_model), crate::humans::denoise::DENOISER).map_err(|e| StageError::Input(e.to_string()))?),
+        RefineBackend::Onnx => Some(
+            crate::onnx::Model::load(
+                Path::new(&params.onnx_model),
+                crate::humans::denoise::DENOISER,
+            )
+            .map_err(|e| StageError::Input(e.to_string()))?,
+        ),
         _ => None,
     };
     let mean = |v: &[f64]| 1000.0 * v.iter().sum::<f64>() / v.len().max(1) as f64;
     let k = read_decode_info(ctx.root)?.intrinsics;
     // Each frame's scene points for the denoiser, lifted once for all the tracks that see it.
-    let mut points: std::collections::HashMap<usize, Vec<[f32; 7]>> = std::collections::HashMap::new();
+    let mut points: std::collections::HashMap<usize, Vec<[f32; 7]>> =
+        std::collections::HashMap::new();
     let mut moved = Vec::new();
     for (n, placed) in placed_tracks.iter().enumerate() {
         ctx.progress.check()?;
@@ -755,15 +1145,29 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
                         points.insert(f, frame_scene_points(ctx, &k, &traj, f, l)?);
                     }
                 }
-                let t = crate::humans::denoise::denoise_track(m, placed, l, &|f| points.get(&f).cloned().unwrap_or_default()).map_err(|e| StageError::Input(e.to_string()))?;
+                let t = crate::humans::denoise::denoise_track(m, placed, l, &|f| {
+                    points.get(&f).cloned().unwrap_or_default()
+                })
+                .map_err(|e| StageError::Input(e.to_string()))?;
                 (t, 0)
             }
             None => {
-                let (t, r) = refine_track(model, placed, &traj.world_from_cam, (!scene.support.is_empty()).then_some(&scene), params);
+                let (t, r) = refine_track(
+                    model,
+                    placed,
+                    &traj.world_from_cam,
+                    (!scene.support.is_empty()).then_some(&scene),
+                    params,
+                );
                 (t, r.contact_rows)
             }
         };
-        let shift = placed.params.iter().zip(&refined.params).map(|(a, b)| (a.transl - b.transl).length()).fold(0.0, f64::max);
+        let shift = placed
+            .params
+            .iter()
+            .zip(&refined.params)
+            .map(|(a, b)| (a.transl - b.transl).length())
+            .fold(0.0, f64::max);
         write_world_track(&ctx.dir, model, &refined)?;
         moved.push(serde_json::json!({
             "id": refined.id, "frames": refined.len(), "max_root_shift_m": shift, "contact_rows": contact_rows,
@@ -772,31 +1176,69 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
             "joints_beyond_range_before": joints_beyond_range(placed),
             "joints_beyond_range_after": joints_beyond_range(&refined),
         }));
-        ctx.progress.step((n + 1) as f64 / placed_tracks.len().max(1) as f64, "refining tracks");
+        ctx.progress.step(
+            (n + 1) as f64 / placed_tracks.len().max(1) as f64,
+            "refining tracks",
+        );
     }
-    Ok(serde_json::json!({ "backend": params.backend, "up_in_world": up.to_array(), "static_points": static_count, "tracks": moved }))
+    Ok(
+        serde_json::json!({ "backend": params.backend, "up_in_world": up.to_array(), "static_points": static_count, "tracks": moved }),
+    )
 }
 
 /// `count` points of frame `f`'s dynamic cloud for the denoiser: a regular grid of pixels with a
 /// valid calibrated depth, lifted with the SLAM camera (x, y, z world), with colour (0–1) and
 /// the human flag; fewer valid pixels than `count` repeat from the first.
-fn frame_scene_points(ctx: &Ctx<'_>, k: &crate::core::Intrinsics, traj: &crate::io::tum::Trajectory, f: usize, count: usize) -> Result<Vec<[f32; 7]>, StageError> {
-    let depth = images::read_depth(&ctx.stage("calibrate").join("depth").join(frame_file(f, "npy")))?;
-    let rgb = images::read_rgb(&ctx.stage("decode").join("frames").join(frame_file(f, "png")))?;
-    let masks = images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(f, "png")))?;
+fn frame_scene_points(
+    ctx: &Ctx<'_>,
+    k: &crate::core::Intrinsics,
+    traj: &crate::io::tum::Trajectory,
+    f: usize,
+    count: usize,
+) -> Result<Vec<[f32; 7]>, StageError> {
+    let depth = images::read_depth(
+        &ctx.stage("calibrate")
+            .join("depth")
+            .join(frame_file(f, "npy")),
+    )?;
+    let rgb = images::read_rgb(
+        &ctx.stage("decode")
+            .join("frames")
+            .join(frame_file(f, "png")),
+    )?;
+    let masks =
+        images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(f, "png")))?;
     let Some(world_from_cam) = traj.world_from_cam.get(f) else {
         return Err(StageError::Input(format!("no SLAM pose for frame {f}")));
     };
-    let step = ((f64::from(depth.width) * f64::from(depth.height) / count.max(1) as f64).sqrt().floor() as u32).max(1);
+    let step = ((f64::from(depth.width) * f64::from(depth.height) / count.max(1) as f64)
+        .sqrt()
+        .floor() as u32)
+        .max(1);
     let mut out = Vec::with_capacity(count);
     'rows: for y in (step / 2..depth.height).step_by(step as usize) {
         for x in (step / 2..depth.width).step_by(step as usize) {
-            let (Some(&d), Some(c), Some(&id)) = (depth.get(x, y), rgb.get(x, y), masks.0.get(x, y)) else { continue };
+            let (Some(&d), Some(c), Some(&id)) =
+                (depth.get(x, y), rgb.get(x, y), masks.0.get(x, y))
+            else {
+                continue;
+            };
             if !(d.is_finite() && d > 0.0) {
                 continue;
             }
-            let p = world_from_cam.transform_point(k.unproject(glam::DVec2::new(f64::from(x) + 0.5, f64::from(y) + 0.5), f64::from(d)));
-            out.push([p.x as f32, p.y as f32, p.z as f32, f32::from(c[0]) / 255.0, f32::from(c[1]) / 255.0, f32::from(c[2]) / 255.0, f32::from(u8::from(id > 0))]);
+            let p = world_from_cam.transform_point(k.unproject(
+                glam::DVec2::new(f64::from(x) + 0.5, f64::from(y) + 0.5),
+                f64::from(d),
+            ));
+            out.push([
+                p.x as f32,
+                p.y as f32,
+                p.z as f32,
+                f32::from(c[0]) / 255.0,
+                f32::from(c[1]) / 255.0,
+                f32::from(c[2]) / 255.0,
+                f32::from(u8::from(id > 0)),
+            ]);
             if out.len() == count {
                 break 'rows;
             }

@@ -5,16 +5,21 @@
 //! stops within about a second and everything finished before it stays valid.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, Sender, channel};
 use std::thread::JoinHandle;
 
 use super::{Config, Event, Pipeline, RunReport, StageId};
 
 pub enum Command {
     /// Run `input` into `out` with `config`, forcing `from` and what follows.
-    Run { input: PathBuf, out: PathBuf, config: Box<Config>, from: Option<StageId> },
+    Run {
+        input: PathBuf,
+        out: PathBuf,
+        config: Box<Config>,
+        from: Option<StageId>,
+    },
     Shutdown,
 }
 
@@ -43,7 +48,12 @@ impl Worker {
                 while let Ok(cmd) = rx.recv() {
                     match cmd {
                         Command::Shutdown => break,
-                        Command::Run { input, out, config, from } => {
+                        Command::Run {
+                            input,
+                            out,
+                            config,
+                            from,
+                        } => {
                             flag.store(false, Ordering::SeqCst);
                             let tx_events = std::sync::Mutex::new(tx.clone());
                             let events = Arc::new(move |e| {
@@ -51,18 +61,29 @@ impl Worker {
                                     let _ = t.send(Message::Event(e));
                                 }
                             });
-                            let result = Pipeline::new(&input, &out, *config).and_then(|p| p.run(from, events, flag.clone()));
+                            let result = Pipeline::new(&input, &out, *config)
+                                .and_then(|p| p.run(from, events, flag.clone()));
                             let _ = tx.send(Message::Done(result.map_err(|e| e.to_string())));
                         }
                     }
                 }
             })
             .ok();
-        Self { commands, messages, cancel, thread }
+        Self {
+            commands,
+            messages,
+            cancel,
+            thread,
+        }
     }
 
     pub fn run(&self, input: PathBuf, out: PathBuf, config: Config, from: Option<StageId>) {
-        let _ = self.commands.send(Command::Run { input, out, config: Box::new(config), from });
+        let _ = self.commands.send(Command::Run {
+            input,
+            out,
+            config: Box::new(config),
+            from,
+        });
     }
 
     /// Asks the running stage to stop; takes effect at its next check.

@@ -17,7 +17,14 @@ pub struct OrbitCamera {
 
 impl Default for OrbitCamera {
     fn default() -> Self {
-        Self { target: [0.0; 3], distance: 6.0, yaw: 0.6, pitch: 0.45, up: [0.0, 1.0, 0.0], fov_y: 50f32.to_radians() }
+        Self {
+            target: [0.0; 3],
+            distance: 6.0,
+            yaw: 0.6,
+            pitch: 0.45,
+            up: [0.0, 1.0, 0.0],
+            fov_y: 50f32.to_radians(),
+        }
     }
 }
 
@@ -26,7 +33,11 @@ impl OrbitCamera {
     fn basis(&self) -> (Vec3, Vec3, Vec3) {
         let up = Vec3::from(self.up).normalize_or(Vec3::Y);
         // A fixed horizontal reference so yaw 0 means the same direction every time.
-        let reference = if up.dot(Vec3::Z).abs() < 0.9 { Vec3::Z } else { Vec3::X };
+        let reference = if up.dot(Vec3::Z).abs() < 0.9 {
+            Vec3::Z
+        } else {
+            Vec3::X
+        };
         let a = (reference - up * reference.dot(up)).normalize();
         let b = up.cross(a);
         (a, b, up)
@@ -34,12 +45,18 @@ impl OrbitCamera {
 
     pub fn eye(&self) -> Vec3 {
         let (a, b, up) = self.basis();
-        let dir = a * (self.pitch.cos() * self.yaw.cos()) + b * (self.pitch.cos() * self.yaw.sin()) + up * self.pitch.sin();
+        let dir = a * (self.pitch.cos() * self.yaw.cos())
+            + b * (self.pitch.cos() * self.yaw.sin())
+            + up * self.pitch.sin();
         Vec3::from(self.target) + dir * self.distance
     }
 
     pub fn view_from_world(&self) -> Mat4 {
-        glam::camera::rh::view::look_at_mat4(self.eye(), Vec3::from(self.target), Vec3::from(self.up).normalize_or(Vec3::Y))
+        glam::camera::rh::view::look_at_mat4(
+            self.eye(),
+            Vec3::from(self.target),
+            Vec3::from(self.up).normalize_or(Vec3::Y),
+        )
     }
 
     pub fn clip_from_view(&self, aspect: f32) -> Mat4 {
@@ -94,7 +111,11 @@ mod tests {
 
     #[test]
     fn orbit_keeps_the_distance_and_looks_at_the_target() {
-        let mut c = OrbitCamera { target: [1.0, 2.0, 3.0], up: [0.0, -1.0, 0.0], ..Default::default() };
+        let mut c = OrbitCamera {
+            target: [1.0, 2.0, 3.0],
+            up: [0.0, -1.0, 0.0],
+            ..Default::default()
+        };
         c.orbit(120.0, -40.0);
         let eye = c.eye();
         assert!((eye.distance(Vec3::from(c.target)) - c.distance).abs() < 1e-4);

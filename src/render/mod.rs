@@ -112,7 +112,13 @@ pub enum PointColor {
 }
 
 impl PointColor {
-    pub const ALL: [PointColor; 5] = [PointColor::Rgb, PointColor::Depth, PointColor::Height, PointColor::Human, PointColor::Confidence];
+    pub const ALL: [PointColor; 5] = [
+        PointColor::Rgb,
+        PointColor::Depth,
+        PointColor::Height,
+        PointColor::Human,
+        PointColor::Confidence,
+    ];
 
     pub fn label(self) -> &'static str {
         match self {
@@ -180,7 +186,13 @@ struct Stream {
 
 impl Stream {
     fn new(label: &'static str, usage: wgpu::BufferUsages) -> Self {
-        Self { buffer: None, capacity: 0, count: 0, usage: usage | wgpu::BufferUsages::COPY_DST, label }
+        Self {
+            buffer: None,
+            capacity: 0,
+            count: 0,
+            usage: usage | wgpu::BufferUsages::COPY_DST,
+            label,
+        }
     }
 
     fn upload<T: Pod>(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, data: &[T]) {
@@ -192,7 +204,13 @@ impl Stream {
         match &self.buffer {
             Some(b) if self.capacity >= bytes.len() as u64 => queue.write_buffer(b, 0, bytes),
             _ => {
-                self.buffer = Some(device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(self.label), contents: bytes, usage: self.usage }));
+                self.buffer = Some(
+                    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                        label: Some(self.label),
+                        contents: bytes,
+                        usage: self.usage,
+                    }),
+                );
                 self.capacity = bytes.len() as u64;
             }
         }
@@ -222,8 +240,21 @@ struct Raster {
 
 const RASTER_WORKGROUP: u32 = 256;
 
-fn storage_entry(binding: u32, visibility: wgpu::ShaderStages, read_only: bool) -> wgpu::BindGroupLayoutEntry {
-    wgpu::BindGroupLayoutEntry { binding, visibility, ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Storage { read_only }, has_dynamic_offset: false, min_binding_size: None }, count: None }
+fn storage_entry(
+    binding: u32,
+    visibility: wgpu::ShaderStages,
+    read_only: bool,
+) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
 }
 
 impl Raster {
@@ -231,26 +262,82 @@ impl Raster {
     /// instanced quads draw the points).
     fn new(device: &wgpu::Device, globals_layout: &wgpu::BindGroupLayout) -> Option<Self> {
         let limits = device.limits();
-        if limits.max_compute_workgroup_size_x < RASTER_WORKGROUP || limits.max_compute_invocations_per_workgroup < RASTER_WORKGROUP || limits.max_storage_buffers_per_shader_stage < 2 || limits.max_compute_workgroups_per_dimension == 0 {
+        if limits.max_compute_workgroup_size_x < RASTER_WORKGROUP
+            || limits.max_compute_invocations_per_workgroup < RASTER_WORKGROUP
+            || limits.max_storage_buffers_per_shader_stage < 2
+            || limits.max_compute_workgroups_per_dimension == 0
+        {
             return None;
         }
         let points_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("raster points"),
-            entries: &[storage_entry(0, wgpu::ShaderStages::COMPUTE, true), storage_entry(1, wgpu::ShaderStages::COMPUTE, false)],
+            entries: &[
+                storage_entry(0, wgpu::ShaderStages::COMPUTE, true),
+                storage_entry(1, wgpu::ShaderStages::COMPUTE, false),
+            ],
         });
-        let resolve_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("raster resolve"), entries: &[storage_entry(0, wgpu::ShaderStages::FRAGMENT, true)] });
-        let compute_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("raster"), bind_group_layouts: &[Some(globals_layout), Some(&points_layout)], immediate_size: 0 });
-        let resolve_pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("raster resolve"), bind_group_layouts: &[Some(globals_layout), Some(&resolve_layout)], immediate_size: 0 });
-        let module = shader(device, "points raster", include_str!("../../shaders/points_raster.wgsl"));
+        let resolve_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("raster resolve"),
+            entries: &[storage_entry(0, wgpu::ShaderStages::FRAGMENT, true)],
+        });
+        let compute_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("raster"),
+            bind_group_layouts: &[Some(globals_layout), Some(&points_layout)],
+            immediate_size: 0,
+        });
+        let resolve_pipeline_layout =
+            device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("raster resolve"),
+                bind_group_layouts: &[Some(globals_layout), Some(&resolve_layout)],
+                immediate_size: 0,
+            });
+        let module = shader(
+            device,
+            "points raster",
+            include_str!("../../shaders/points_raster.wgsl"),
+        );
         let compute = |entry: &str| {
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor { label: Some(entry), layout: Some(&compute_layout), module: &module, entry_point: Some(entry), compilation_options: Default::default(), cache: None })
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&compute_layout),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            })
         };
-        let resolve_module = shader(device, "points resolve", include_str!("../../shaders/points_resolve.wgsl"));
-        let resolve = pipeline(device, PipelineSpec { name: "points resolve", module: &resolve_module, layout: &resolve_pipeline_layout, buffers: &[], topology: wgpu::PrimitiveTopology::TriangleList, blend: None });
+        let resolve_module = shader(
+            device,
+            "points resolve",
+            include_str!("../../shaders/points_resolve.wgsl"),
+        );
+        let resolve = pipeline(
+            device,
+            PipelineSpec {
+                name: "points resolve",
+                module: &resolve_module,
+                layout: &resolve_pipeline_layout,
+                buffers: &[],
+                topology: wgpu::PrimitiveTopology::TriangleList,
+                blend: None,
+            },
+        );
         let align = u64::from(limits.min_storage_buffer_offset_alignment.max(16));
-        let bytes = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let bytes = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
         let chunk = (bytes / align * align / std::mem::size_of::<PointVertex>() as u64).max(1);
-        Some(Self { depth: compute("depth"), colour: compute("colour"), resolve, points_layout, resolve_layout, buffer: None, chunk, max_groups: limits.max_compute_workgroups_per_dimension, max_binding: bytes })
+        Some(Self {
+            depth: compute("depth"),
+            colour: compute("colour"),
+            resolve,
+            points_layout,
+            resolve_layout,
+            buffer: None,
+            chunk,
+            max_groups: limits.max_compute_workgroups_per_dimension,
+            max_binding: bytes,
+        })
     }
 
     /// Whether a target of `size` pixels fits the per-pixel buffer (a key and a colour per pixel).
@@ -261,7 +348,12 @@ impl Raster {
     fn ensure_buffer(&mut self, device: &wgpu::Device, size: [u32; 2]) -> &wgpu::Buffer {
         if self.buffer.as_ref().is_none_or(|(_, s)| *s != size) {
             let bytes = 2 * u64::from(size[0]) * u64::from(size[1]) * 4;
-            let buffer = device.create_buffer(&wgpu::BufferDescriptor { label: Some("point raster"), size: bytes, usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+            let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("point raster"),
+                size: bytes,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
             self.buffer = Some((buffer, size));
         }
         match &self.buffer {
@@ -272,12 +364,24 @@ impl Raster {
 
     /// Records the two compute passes over the first `count` points of `points`, and returns the
     /// bind group the resolve draw reads.
-    fn rasterise(&mut self, device: &wgpu::Device, encoder: &mut wgpu::CommandEncoder, globals: &wgpu::BindGroup, points: &wgpu::Buffer, count: u64, size: [u32; 2]) -> wgpu::BindGroup {
+    fn rasterise(
+        &mut self,
+        device: &wgpu::Device,
+        encoder: &mut wgpu::CommandEncoder,
+        globals: &wgpu::BindGroup,
+        points: &wgpu::Buffer,
+        count: u64,
+        size: [u32; 2],
+    ) -> wgpu::BindGroup {
         let stride = std::mem::size_of::<PointVertex>() as u64;
         let (chunk, max_groups) = (self.chunk, self.max_groups);
         let raster = self.ensure_buffer(device, size).clone();
         // Only the depth keys need clearing: a colour is read where a key was written this frame.
-        encoder.clear_buffer(&raster, 0, Some(u64::from(size[0]) * u64::from(size[1]) * 4));
+        encoder.clear_buffer(
+            &raster,
+            0,
+            Some(u64::from(size[0]) * u64::from(size[1]) * 4),
+        );
         let groups: Vec<(wgpu::BindGroup, [u32; 2])> = (0..count.div_ceil(chunk))
             .map(|c| {
                 let n = chunk.min(count - c * chunk);
@@ -285,8 +389,18 @@ impl Raster {
                     label: Some("raster points"),
                     layout: &self.points_layout,
                     entries: &[
-                        wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: points, offset: c * chunk * stride, size: wgpu::BufferSize::new(n * stride) }) },
-                        wgpu::BindGroupEntry { binding: 1, resource: raster.as_entire_binding() },
+                        wgpu::BindGroupEntry {
+                            binding: 0,
+                            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                                buffer: points,
+                                offset: c * chunk * stride,
+                                size: wgpu::BufferSize::new(n * stride),
+                            }),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 1,
+                            resource: raster.as_entire_binding(),
+                        },
                     ],
                 });
                 let workgroups = n.div_ceil(u64::from(RASTER_WORKGROUP)).max(1) as u32;
@@ -295,7 +409,10 @@ impl Raster {
             })
             .collect();
         for pipeline in [&self.depth, &self.colour] {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("point raster"), timestamp_writes: None });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("point raster"),
+                timestamp_writes: None,
+            });
             pass.set_pipeline(pipeline);
             pass.set_bind_group(0, globals, &[]);
             for (group, [x, y]) in &groups {
@@ -303,7 +420,14 @@ impl Raster {
                 pass.dispatch_workgroups(*x, *y, 1);
             }
         }
-        device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("raster resolve"), layout: &self.resolve_layout, entries: &[wgpu::BindGroupEntry { binding: 0, resource: raster.as_entire_binding() }] })
+        device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("raster resolve"),
+            layout: &self.resolve_layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: raster.as_entire_binding(),
+            }],
+        })
     }
 }
 
@@ -334,7 +458,10 @@ pub struct Renderer {
 
 fn shader(device: &wgpu::Device, name: &str, body: &str) -> wgpu::ShaderModule {
     let source = format!("{}\n{}", include_str!("../../shaders/common.wgsl"), body);
-    device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(name), source: wgpu::ShaderSource::Wgsl(Cow::Owned(source)) })
+    device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(name),
+        source: wgpu::ShaderSource::Wgsl(Cow::Owned(source)),
+    })
 }
 
 struct PipelineSpec<'a> {
@@ -350,8 +477,16 @@ fn pipeline(device: &wgpu::Device, spec: PipelineSpec<'_>) -> wgpu::RenderPipeli
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some(spec.name),
         layout: Some(spec.layout),
-        vertex: wgpu::VertexState { module: spec.module, entry_point: Some("vs_main"), compilation_options: Default::default(), buffers: spec.buffers },
-        primitive: wgpu::PrimitiveState { topology: spec.topology, ..Default::default() },
+        vertex: wgpu::VertexState {
+            module: spec.module,
+            entry_point: Some("vs_main"),
+            compilation_options: Default::default(),
+            buffers: spec.buffers,
+        },
+        primitive: wgpu::PrimitiveState {
+            topology: spec.topology,
+            ..Default::default()
+        },
         depth_stencil: Some(wgpu::DepthStencilState {
             format: DEPTH_FORMAT,
             depth_write_enabled: Some(true),
@@ -364,7 +499,11 @@ fn pipeline(device: &wgpu::Device, spec: PipelineSpec<'_>) -> wgpu::RenderPipeli
             module: spec.module,
             entry_point: Some("fs_main"),
             compilation_options: Default::default(),
-            targets: &[Some(wgpu::ColorTargetState { format: COLOR_FORMAT, blend: spec.blend, write_mask: wgpu::ColorWrites::ALL })],
+            targets: &[Some(wgpu::ColorTargetState {
+                format: COLOR_FORMAT,
+                blend: spec.blend,
+                write_mask: wgpu::ColorWrites::ALL,
+            })],
         }),
         multiview_mask: None,
         cache: None,
@@ -384,14 +523,21 @@ impl Renderer {
             entries: &[wgpu::BindGroupLayoutEntry {
                 binding: 0,
                 visibility: wgpu::ShaderStages::VERTEX_FRAGMENT | wgpu::ShaderStages::COMPUTE,
-                ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
                 count: None,
             }],
         });
         let globals_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("globals"),
             layout: &globals_layout,
-            entries: &[wgpu::BindGroupEntry { binding: 0, resource: globals.as_entire_binding() }],
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: globals.as_entire_binding(),
+            }],
         });
         let image_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("frame image"),
@@ -399,14 +545,32 @@ impl Renderer {
                 wgpu::BindGroupLayoutEntry {
                     binding: 0,
                     visibility: wgpu::ShaderStages::FRAGMENT,
-                    ty: wgpu::BindingType::Texture { sample_type: wgpu::TextureSampleType::Float { filterable: true }, view_dimension: wgpu::TextureViewDimension::D2, multisampled: false },
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Float { filterable: true },
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
                     count: None,
                 },
-                wgpu::BindGroupLayoutEntry { binding: 1, visibility: wgpu::ShaderStages::FRAGMENT, ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering), count: None },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+                    count: None,
+                },
             ],
         });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("scene"), bind_group_layouts: &[Some(&globals_layout)], immediate_size: 0 });
-        let image_pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("image"), bind_group_layouts: &[Some(&globals_layout), Some(&image_layout)], immediate_size: 0 });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("scene"),
+            bind_group_layouts: &[Some(&globals_layout)],
+            immediate_size: 0,
+        });
+        let image_pipeline_layout =
+            device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("image"),
+                bind_group_layouts: &[Some(&globals_layout), Some(&image_layout)],
+                immediate_size: 0,
+            });
 
         let points_module = shader(device, "points", include_str!("../../shaders/points.wgsl"));
         let mesh_module = shader(device, "mesh", include_str!("../../shaders/mesh.wgsl"));
@@ -422,7 +586,11 @@ impl Renderer {
                 name: "points",
                 module: &points_module,
                 layout: &layout,
-                buffers: &[Some(wgpu::VertexBufferLayout { array_stride: 16, step_mode: wgpu::VertexStepMode::Instance, attributes: &point_attrs })],
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: 16,
+                    step_mode: wgpu::VertexStepMode::Instance,
+                    attributes: &point_attrs,
+                })],
                 topology: tri,
                 blend: None,
             },
@@ -433,7 +601,11 @@ impl Renderer {
                 name: "mesh",
                 module: &mesh_module,
                 layout: &layout,
-                buffers: &[Some(wgpu::VertexBufferLayout { array_stride: 32, step_mode: wgpu::VertexStepMode::Vertex, attributes: &mesh_attrs })],
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: 32,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &mesh_attrs,
+                })],
                 topology: tri,
                 blend: None,
             },
@@ -444,7 +616,11 @@ impl Renderer {
                 name: "lines",
                 module: &lines_module,
                 layout: &layout,
-                buffers: &[Some(wgpu::VertexBufferLayout { array_stride: 16, step_mode: wgpu::VertexStepMode::Vertex, attributes: &point_attrs })],
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: 16,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &point_attrs,
+                })],
                 topology: wgpu::PrimitiveTopology::LineList,
                 blend: Some(wgpu::BlendState::ALPHA_BLENDING),
             },
@@ -455,15 +631,28 @@ impl Renderer {
                 name: "image",
                 module: &image_module,
                 layout: &image_pipeline_layout,
-                buffers: &[Some(wgpu::VertexBufferLayout { array_stride: 20, step_mode: wgpu::VertexStepMode::Vertex, attributes: &image_attrs })],
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: 20,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &image_attrs,
+                })],
                 topology: tri,
                 blend: None,
             },
         );
         let raster = Raster::new(device, &globals_layout);
         // Storage only where the compute path reads it (WebGL-class devices refuse the usage).
-        let point_usage = if raster.is_some() { wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::STORAGE } else { wgpu::BufferUsages::VERTEX };
-        let sampler = device.create_sampler(&wgpu::SamplerDescriptor { label: Some("frame"), mag_filter: wgpu::FilterMode::Linear, min_filter: wgpu::FilterMode::Linear, ..Default::default() });
+        let point_usage = if raster.is_some() {
+            wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::STORAGE
+        } else {
+            wgpu::BufferUsages::VERTEX
+        };
+        let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+            label: Some("frame"),
+            mag_filter: wgpu::FilterMode::Linear,
+            min_filter: wgpu::FilterMode::Linear,
+            ..Default::default()
+        });
         Self {
             device: device.clone(),
             queue: queue.clone(),
@@ -491,12 +680,20 @@ impl Renderer {
     /// A renderer on its own device, without a window (benchmarks, screenshots, tests); prefers a
     /// real GPU and falls back to a software one (lavapipe).
     pub fn headless() -> Result<Self, RenderError> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions { power_preference: wgpu::PowerPreference::HighPerformance, ..Default::default() }))
-            .map_err(|e| RenderError::Adapter(e.to_string()))?;
+        let instance =
+            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+            power_preference: wgpu::PowerPreference::HighPerformance,
+            ..Default::default()
+        }))
+        .map_err(|e| RenderError::Adapter(e.to_string()))?;
         // The GL backend only works with the adapter's own limits.
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor { label: Some("synchmr"), required_limits: adapter.limits(), ..Default::default() }))
-            .map_err(|e| RenderError::Device(e.to_string()))?;
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("synchmr"),
+            required_limits: adapter.limits(),
+            ..Default::default()
+        }))
+        .map_err(|e| RenderError::Device(e.to_string()))?;
         let mut r = Self::new(&device, &queue);
         let i = adapter.get_info();
         r.adapter = format!("{} ({:?}, {:?})", i.name, i.backend, i.device_type);
@@ -532,7 +729,8 @@ impl Renderer {
     }
 
     pub fn set_meshes(&mut self, vertices: &[MeshVertex], indices: &[u32]) {
-        self.mesh_vertices.upload(&self.device, &self.queue, vertices);
+        self.mesh_vertices
+            .upload(&self.device, &self.queue, vertices);
         self.mesh_indices.upload(&self.device, &self.queue, indices);
     }
 
@@ -554,7 +752,11 @@ impl Renderer {
         if self.image_group.as_ref().is_none_or(|(_, s, _)| *s != size) {
             let texture = self.device.create_texture(&wgpu::TextureDescriptor {
                 label: Some("frame image"),
-                size: wgpu::Extent3d { width: size[0], height: size[1], depth_or_array_layers: 1 },
+                size: wgpu::Extent3d {
+                    width: size[0],
+                    height: size[1],
+                    depth_or_array_layers: 1,
+                },
                 mip_level_count: 1,
                 sample_count: 1,
                 dimension: wgpu::TextureDimension::D2,
@@ -566,20 +768,52 @@ impl Renderer {
             let group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("frame image"),
                 layout: &self.image_layout,
-                entries: &[wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::TextureView(&view) }, wgpu::BindGroupEntry { binding: 1, resource: wgpu::BindingResource::Sampler(&self.sampler) }],
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: wgpu::BindingResource::TextureView(&view),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: wgpu::BindingResource::Sampler(&self.sampler),
+                    },
+                ],
             });
             self.image_group = Some((group, size, texture));
         }
         if let Some((_, _, texture)) = &self.image_group {
             self.queue.write_texture(
-                wgpu::TexelCopyTextureInfo { texture, mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
+                wgpu::TexelCopyTextureInfo {
+                    texture,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
                 rgba,
-                wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(size[0] * 4), rows_per_image: Some(size[1]) },
-                wgpu::Extent3d { width: size[0], height: size[1], depth_or_array_layers: 1 },
+                wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(size[0] * 4),
+                    rows_per_image: Some(size[1]),
+                },
+                wgpu::Extent3d {
+                    width: size[0],
+                    height: size[1],
+                    depth_or_array_layers: 1,
+                },
             );
         }
-        let v = |p: Vec3, uv: [f32; 2]| ImageVertex { position: p.to_array(), uv };
-        let quad = [v(c[0], [0.0, 0.0]), v(c[1], [1.0, 0.0]), v(c[2], [1.0, 1.0]), v(c[0], [0.0, 0.0]), v(c[2], [1.0, 1.0]), v(c[3], [0.0, 1.0])];
+        let v = |p: Vec3, uv: [f32; 2]| ImageVertex {
+            position: p.to_array(),
+            uv,
+        };
+        let quad = [
+            v(c[0], [0.0, 0.0]),
+            v(c[1], [1.0, 0.0]),
+            v(c[2], [1.0, 1.0]),
+            v(c[0], [0.0, 0.0]),
+            v(c[2], [1.0, 1.0]),
+            v(c[3], [0.0, 1.0]),
+        ];
         self.image_quad.upload(&self.device, &self.queue, &quad);
     }
 
@@ -591,7 +825,11 @@ impl Renderer {
         if self.targets.as_ref().is_some_and(|t| t.size == size) {
             return;
         }
-        let extent = wgpu::Extent3d { width: size[0], height: size[1], depth_or_array_layers: 1 };
+        let extent = wgpu::Extent3d {
+            width: size[0],
+            height: size[1],
+            depth_or_array_layers: 1,
+        };
         let color = self.device.create_texture(&wgpu::TextureDescriptor {
             label: Some("viewport colour"),
             size: extent,
@@ -599,7 +837,9 @@ impl Renderer {
             sample_count: 1,
             dimension: wgpu::TextureDimension::D2,
             format: COLOR_FORMAT,
-            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_SRC,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT
+                | wgpu::TextureUsages::TEXTURE_BINDING
+                | wgpu::TextureUsages::COPY_SRC,
             view_formats: &[],
         });
         let depth = self.device.create_texture(&wgpu::TextureDescriptor {
@@ -614,7 +854,12 @@ impl Renderer {
         });
         let color_view = color.create_view(&Default::default());
         let depth_view = depth.create_view(&Default::default());
-        self.targets = Some(Targets { size, color, color_view, depth_view });
+        self.targets = Some(Targets {
+            size,
+            color,
+            color_view,
+            depth_view,
+        });
     }
 
     /// Draws everything into the colour target of `size` pixels and submits; returns the
@@ -625,16 +870,44 @@ impl Renderer {
         let g = Globals {
             clip_from_world: (view.clip_from_view * view.view_from_world).to_cols_array_2d(),
             view_from_world: view.view_from_world.to_cols_array_2d(),
-            viewport: [size[0] as f32, size[1] as f32, view.point_size_px, view.point_color.code()],
+            viewport: [
+                size[0] as f32,
+                size[1] as f32,
+                view.point_size_px,
+                view.point_color.code(),
+            ],
             up: [view.up.x, view.up.y, view.up.z, view.floor_height],
-            ramp: [view.depth_ramp_m[0], view.depth_ramp_m[1], view.height_ramp_m, 0.0],
+            ramp: [
+                view.depth_ramp_m[0],
+                view.depth_ramp_m[1],
+                view.height_ramp_m,
+                0.0,
+            ],
         };
-        self.queue.write_buffer(&self.globals, 0, bytemuck::bytes_of(&g));
-        let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("viewport") });
-        let n_points = if view.point_budget > 0 { view.point_budget.min(self.points.count) } else { self.points.count };
+        self.queue
+            .write_buffer(&self.globals, 0, bytemuck::bytes_of(&g));
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("viewport"),
+            });
+        let n_points = if view.point_budget > 0 {
+            view.point_budget.min(self.points.count)
+        } else {
+            self.points.count
+        };
         let rasterised = match (&mut self.raster, self.points.live()) {
             // A target too large for one storage binding falls back to the quads.
-            (Some(raster), Some(points)) if self.compute_points && raster.fits(size) => Some(raster.rasterise(&self.device, &mut encoder, &self.globals_group, points, u64::from(n_points), size)),
+            (Some(raster), Some(points)) if self.compute_points && raster.fits(size) => {
+                Some(raster.rasterise(
+                    &self.device,
+                    &mut encoder,
+                    &self.globals_group,
+                    points,
+                    u64::from(n_points),
+                    size,
+                ))
+            }
             _ => None,
         };
         if let Some(t) = &self.targets {
@@ -645,11 +918,22 @@ impl Renderer {
                     view: &t.color_view,
                     depth_slice: None,
                     resolve_target: None,
-                    ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color { r, g: gr, b, a: 1.0 }), store: wgpu::StoreOp::Store },
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color {
+                            r,
+                            g: gr,
+                            b,
+                            a: 1.0,
+                        }),
+                        store: wgpu::StoreOp::Store,
+                    },
                 })],
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                     view: &t.depth_view,
-                    depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }),
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Discard,
+                    }),
                     stencil_ops: None,
                 }),
                 timestamp_writes: None,
@@ -697,21 +981,51 @@ impl Renderer {
 
     /// Blocks until the GPU has finished what was submitted (benchmarks time whole frames).
     pub fn wait(&self) -> Result<(), RenderError> {
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map(|_| ()).map_err(|e| RenderError::Readback(e.to_string()))
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| RenderError::Readback(e.to_string()))
     }
 
     /// The last rendered image, RGBA8 (sRGB), row-major.
     pub fn read_back(&self) -> Result<image::RgbaImage, RenderError> {
-        let Some(t) = &self.targets else { return Err(RenderError::Readback("nothing rendered yet".into())) };
+        let Some(t) = &self.targets else {
+            return Err(RenderError::Readback("nothing rendered yet".into()));
+        };
         let [w, h] = t.size;
         // Rows of a texture copy are aligned to 256 bytes.
         let row = (w * 4).div_ceil(256) * 256;
-        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("readback"), size: u64::from(row * h), usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ, mapped_at_creation: false });
-        let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
+        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size: u64::from(row * h),
+            usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("readback"),
+            });
         encoder.copy_texture_to_buffer(
-            wgpu::TexelCopyTextureInfo { texture: &t.color, mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
-            wgpu::TexelCopyBufferInfo { buffer: &buffer, layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row), rows_per_image: Some(h) } },
-            wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 },
+            wgpu::TexelCopyTextureInfo {
+                texture: &t.color,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::TexelCopyBufferInfo {
+                buffer: &buffer,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(row),
+                    rows_per_image: Some(h),
+                },
+            },
+            wgpu::Extent3d {
+                width: w,
+                height: h,
+                depth_or_array_layers: 1,
+            },
         );
         self.queue.submit([encoder.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
@@ -719,8 +1033,13 @@ impl Renderer {
             let _ = tx.send(r);
         });
         self.wait()?;
-        rx.recv().map_err(|e| RenderError::Readback(e.to_string()))?.map_err(|e| RenderError::Readback(e.to_string()))?;
-        let data = buffer.slice(..).get_mapped_range().map_err(|e| RenderError::Readback(e.to_string()))?;
+        rx.recv()
+            .map_err(|e| RenderError::Readback(e.to_string()))?
+            .map_err(|e| RenderError::Readback(e.to_string()))?;
+        let data = buffer
+            .slice(..)
+            .get_mapped_range()
+            .map_err(|e| RenderError::Readback(e.to_string()))?;
         let mut pixels = Vec::with_capacity((w * h * 4) as usize);
         for y in 0..h as usize {
             let start = y * row as usize;
@@ -728,15 +1047,16 @@ impl Renderer {
         }
         drop(data);
         buffer.unmap();
-        image::RgbaImage::from_raw(w, h, pixels).ok_or_else(|| RenderError::Readback("image size".into()))
+        image::RgbaImage::from_raw(w, h, pixels)
+            .ok_or_else(|| RenderError::Readback("image size".into()))
     }
 }
 
 /// Shuffles a cloud (deterministically) so that any prefix of it is a uniform sample, for
 /// [`View::point_budget`].
 pub fn shuffle_points(points: &mut [PointVertex]) {
-    use rand::seq::SliceRandom;
     use rand::SeedableRng;
+    use rand::seq::SliceRandom;
     points.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed));
 }
 
@@ -757,7 +1077,13 @@ pub fn vertex_normals(positions: &[Vec3], faces: &[[u32; 3]]) -> Vec<Vec3> {
 }
 
 /// Lines of a square grid of `half_extent` around `centre` on the plane ⟂ `up`.
-pub fn grid_lines(centre: Vec3, up: Vec3, half_extent: f32, step: f32, color: u32) -> Vec<LineVertex> {
+pub fn grid_lines(
+    centre: Vec3,
+    up: Vec3,
+    half_extent: f32,
+    step: f32,
+    color: u32,
+) -> Vec<LineVertex> {
     let a = up.any_orthonormal_vector();
     let b = up.cross(a);
     let n = (half_extent / step).floor() as i32;
@@ -765,8 +1091,14 @@ pub fn grid_lines(centre: Vec3, up: Vec3, half_extent: f32, step: f32, color: u3
     for i in -n..=n {
         let o = i as f32 * step;
         for (dir, across) in [(a, b), (b, a)] {
-            v.push(LineVertex { position: (centre + across * o - dir * half_extent).to_array(), color });
-            v.push(LineVertex { position: (centre + across * o + dir * half_extent).to_array(), color });
+            v.push(LineVertex {
+                position: (centre + across * o - dir * half_extent).to_array(),
+                color,
+            });
+            v.push(LineVertex {
+                position: (centre + across * o + dir * half_extent).to_array(),
+                color,
+            });
         }
     }
     v

@@ -41,7 +41,10 @@ impl PointCloud {
         self.points_in_world = keep.iter().map(|&i| self.points_in_world[i]).collect();
         self.rgb = keep.iter().map(|&i| self.rgb[i]).collect();
         if !self.confidence.is_empty() {
-            self.confidence = keep.iter().map(|&i| self.confidence.get(i).copied().unwrap_or(0.0)).collect();
+            self.confidence = keep
+                .iter()
+                .map(|&i| self.confidence.get(i).copied().unwrap_or(0.0))
+                .collect();
         }
         self
     }
@@ -69,27 +72,42 @@ pub struct FuseParams {
 
 impl Default for FuseParams {
     fn default() -> Self {
-        Self { pixel_stride: 2, voxel_m: 0.02, max_depth_m: 30.0 }
+        Self {
+            pixel_stride: 2,
+            voxel_m: 0.02,
+            max_depth_m: 30.0,
+        }
     }
 }
 
 /// Lifts the frames' static pixels into the world and averages them per voxel. Frames whose size
 /// differs from `intrinsics` are the caller's error; their pixels outside the depth map are skipped.
-pub fn fuse<'a>(intrinsics: &Intrinsics, frames: impl IntoIterator<Item = FrameView<'a>>, params: &FuseParams) -> PointCloud {
+pub fn fuse<'a>(
+    intrinsics: &Intrinsics,
+    frames: impl IntoIterator<Item = FrameView<'a>>,
+    params: &FuseParams,
+) -> PointCloud {
     let stride = params.pixel_stride.max(1) as usize;
     let (mut points, mut colours) = (Vec::new(), Vec::new());
     for f in frames {
         for y in (0..f.depth.height).step_by(stride) {
             for x in (0..f.depth.width).step_by(stride) {
-                let Some(&d) = f.depth.get(x, y) else { continue };
+                let Some(&d) = f.depth.get(x, y) else {
+                    continue;
+                };
                 if !(d.is_finite() && d > 0.0 && (d as f64) <= params.max_depth_m) {
                     continue;
                 }
-                if f.people.and_then(|m| m.0.get(x, y)).is_some_and(|&id| id != 0) {
+                if f.people
+                    .and_then(|m| m.0.get(x, y))
+                    .is_some_and(|&id| id != 0)
+                {
                     continue;
                 }
                 colours.push(f.rgb.get(x, y).copied().unwrap_or([128; 3]));
-                points.push(f.world_from_cam.transform_point(intrinsics.unproject(DVec2::new(x as f64, y as f64), d as f64)));
+                points.push(f.world_from_cam.transform_point(
+                    intrinsics.unproject(DVec2::new(x as f64, y as f64), d as f64),
+                ));
             }
         }
     }
@@ -114,16 +132,29 @@ pub struct SceneParams {
 
 impl Default for SceneParams {
     fn default() -> Self {
-        Self { pixel_stride: 2, voxel_m: 0.02, consistency: 0.03, neighbours: 2, max_depth_m: 30.0 }
+        Self {
+            pixel_stride: 2,
+            voxel_m: 0.02,
+            consistency: 0.03,
+            neighbours: 2,
+            max_depth_m: 30.0,
+        }
     }
 }
 
 impl SceneParams {
     pub fn validate(&self) -> Result<(), String> {
         if self.pixel_stride == 0 || self.pixel_stride > 64 {
-            return Err(format!("scene.pixel_stride = {} must be within 1..=64", self.pixel_stride));
+            return Err(format!(
+                "scene.pixel_stride = {} must be within 1..=64",
+                self.pixel_stride
+            ));
         }
-        for (v, k) in [(self.voxel_m, "voxel_m"), (self.consistency, "consistency"), (self.max_depth_m, "max_depth_m")] {
+        for (v, k) in [
+            (self.voxel_m, "voxel_m"),
+            (self.consistency, "consistency"),
+            (self.max_depth_m, "max_depth_m"),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("scene.{k} = {v} must be 0 or a positive number"));
             }
@@ -137,9 +168,18 @@ impl SceneParams {
 
 /// Averages points (their colours and, when given, confidences) per voxel (edge `voxel_m`; 0
 /// keeps them all), in first-seen order.
-pub fn voxel_average(points: &[DVec3], rgb: &[[u8; 3]], confidence: Option<&[f32]>, voxel_m: f64) -> PointCloud {
+pub fn voxel_average(
+    points: &[DVec3],
+    rgb: &[[u8; 3]],
+    confidence: Option<&[f32]>,
+    voxel_m: f64,
+) -> PointCloud {
     if voxel_m <= 0.0 {
-        return PointCloud { points_in_world: points.iter().map(|p| p.as_vec3()).collect(), rgb: rgb.to_vec(), confidence: confidence.map(<[f32]>::to_vec).unwrap_or_default() };
+        return PointCloud {
+            points_in_world: points.iter().map(|p| p.as_vec3()).collect(),
+            rgb: rgb.to_vec(),
+            confidence: confidence.map(<[f32]>::to_vec).unwrap_or_default(),
+        };
     }
     let mut voxels: HashMap<[i64; 3], (DVec3, [u32; 3], f64, u32)> = HashMap::new();
     let mut order: Vec<[i64; 3]> = Vec::new();
@@ -154,10 +194,16 @@ pub fn voxel_average(points: &[DVec3], rgb: &[[u8; 3]], confidence: Option<&[f32
         for (sum, v) in e.1.iter_mut().zip(c) {
             *sum += *v as u32;
         }
-        e.2 += confidence.and_then(|w| w.get(i)).map_or(0.0, |&w| f64::from(w));
+        e.2 += confidence
+            .and_then(|w| w.get(i))
+            .map_or(0.0, |&w| f64::from(w));
         e.3 += 1;
     }
-    let mut cloud = PointCloud { points_in_world: Vec::with_capacity(order.len()), rgb: Vec::with_capacity(order.len()), confidence: Vec::new() };
+    let mut cloud = PointCloud {
+        points_in_world: Vec::with_capacity(order.len()),
+        rgb: Vec::with_capacity(order.len()),
+        confidence: Vec::new(),
+    };
     for key in order {
         if let Some((sum, rgb, w, n)) = voxels.get(&key) {
             cloud.points_in_world.push((*sum / *n as f64).as_vec3());
@@ -183,29 +229,57 @@ pub struct SceneCloud {
 }
 
 /// The multi-view consistent cloud of the keyframes `views` (in time order).
-pub fn consistent_cloud(k: &Intrinsics, views: &[FrameView<'_>], params: &SceneParams) -> SceneCloud {
+pub fn consistent_cloud(
+    k: &Intrinsics,
+    views: &[FrameView<'_>],
+    params: &SceneParams,
+) -> SceneCloud {
     use rayon::prelude::*;
     let stride = params.pixel_stride.max(1) as usize;
     // Per keyframe: kept static points, colours and confidences, people's points and colours,
     // static samples.
-    type Lifted = (Vec<DVec3>, Vec<[u8; 3]>, Vec<f32>, Vec<DVec3>, Vec<[u8; 3]>, usize);
+    type Lifted = (
+        Vec<DVec3>,
+        Vec<[u8; 3]>,
+        Vec<f32>,
+        Vec<DVec3>,
+        Vec<[u8; 3]>,
+        usize,
+    );
     let per_view: Vec<Lifted> = (0..views.len())
         .into_par_iter()
         .map(|i| {
             let v = &views[i];
             let lo = i.saturating_sub(params.neighbours);
             let hi = (i + params.neighbours + 1).min(views.len());
-            let others: Vec<(Se3, &FrameView<'_>)> = (lo..hi).filter(|&j| j != i).map(|j| (views[j].world_from_cam.inverse(), &views[j])).collect();
-            let (mut sp, mut sc, mut sw, mut hp, mut hc, mut lifted) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), 0);
+            let others: Vec<(Se3, &FrameView<'_>)> = (lo..hi)
+                .filter(|&j| j != i)
+                .map(|j| (views[j].world_from_cam.inverse(), &views[j]))
+                .collect();
+            let (mut sp, mut sc, mut sw, mut hp, mut hc, mut lifted) = (
+                Vec::new(),
+                Vec::new(),
+                Vec::new(),
+                Vec::new(),
+                Vec::new(),
+                0,
+            );
             for y in (0..v.depth.height).step_by(stride) {
                 for x in (0..v.depth.width).step_by(stride) {
-                    let Some(&d) = v.depth.get(x, y) else { continue };
+                    let Some(&d) = v.depth.get(x, y) else {
+                        continue;
+                    };
                     if !(d.is_finite() && d > 0.0 && (d as f64) <= params.max_depth_m) {
                         continue;
                     }
                     let c = v.rgb.get(x, y).copied().unwrap_or([128; 3]);
-                    let pw = v.world_from_cam.transform_point(k.unproject(DVec2::new(x as f64, y as f64), d as f64));
-                    if v.people.and_then(|m| m.0.get(x, y)).is_some_and(|&id| id != 0) {
+                    let pw = v
+                        .world_from_cam
+                        .transform_point(k.unproject(DVec2::new(x as f64, y as f64), d as f64));
+                    if v.people
+                        .and_then(|m| m.0.get(x, y))
+                        .is_some_and(|&id| id != 0)
+                    {
                         hp.push(pw);
                         hc.push(c);
                         continue;
@@ -218,10 +292,21 @@ pub fn consistent_cloud(k: &Intrinsics, views: &[FrameView<'_>], params: &SceneP
                         let pc = cam_from_world.transform_point(pw);
                         let Some(q) = k.project(pc) else { continue };
                         let (u, w) = (q.x.round(), q.y.round());
-                        if u < 0.0 || w < 0.0 || o.people.and_then(|m| m.0.get(u as u32, w as u32)).is_some_and(|&id| id != 0) {
+                        if u < 0.0
+                            || w < 0.0
+                            || o.people
+                                .and_then(|m| m.0.get(u as u32, w as u32))
+                                .is_some_and(|&id| id != 0)
+                        {
                             continue;
                         }
-                        let Some(&dj) = o.depth.get(u as u32, w as u32).filter(|d| d.is_finite() && **d > 0.0) else { continue };
+                        let Some(&dj) = o
+                            .depth
+                            .get(u as u32, w as u32)
+                            .filter(|d| d.is_finite() && **d > 0.0)
+                        else {
+                            continue;
+                        };
                         seen += 1;
                         if ((pc.z - f64::from(dj)).abs() / f64::from(dj)) < params.consistency {
                             same += 1;
@@ -237,7 +322,8 @@ pub fn consistent_cloud(k: &Intrinsics, views: &[FrameView<'_>], params: &SceneP
             (sp, sc, sw, hp, hc, lifted)
         })
         .collect();
-    let (mut sp, mut sc, mut sw, mut lifted): (Vec<DVec3>, Vec<[u8; 3]>, Vec<f32>, usize) = (Vec::new(), Vec::new(), Vec::new(), 0);
+    let (mut sp, mut sc, mut sw, mut lifted): (Vec<DVec3>, Vec<[u8; 3]>, Vec<f32>, usize) =
+        (Vec::new(), Vec::new(), Vec::new(), 0);
     let mut humans = PointCloud::default();
     for (a, b, w, c, d, n) in per_view {
         sp.extend(a);
@@ -250,7 +336,12 @@ pub fn consistent_cloud(k: &Intrinsics, views: &[FrameView<'_>], params: &SceneP
         humans.rgb.extend(h.rgb);
     }
     let kept = sp.len();
-    SceneCloud { static_points: voxel_average(&sp, &sc, Some(&sw), params.voxel_m), human_points: humans, lifted, kept }
+    SceneCloud {
+        static_points: voxel_average(&sp, &sc, Some(&sw), params.voxel_m),
+        human_points: humans,
+        lifted,
+        kept,
+    }
 }
 
 /// Brings a keyframe's calibrated depth D^m to the bundle adjustment's depths, "upsampling the BA
@@ -261,12 +352,21 @@ pub fn consistent_cloud(k: &Intrinsics, views: &[FrameView<'_>], params: &SceneP
 /// BA depth (metres, ≤ 0 where unknown); `is_static(x, y)` whether a pixel is background.
 /// Returns the frame's median ratio (for the stage's summary); a frame without any static ratio
 /// is left as it is (ratio 1).
-pub fn rescale_to_ba(depth: &mut DepthMap, stride: u32, grid: (usize, usize), ba_depth: impl Fn(usize, usize) -> f64, is_static: impl Fn(u32, u32) -> bool) -> f64 {
+pub fn rescale_to_ba(
+    depth: &mut DepthMap,
+    stride: u32,
+    grid: (usize, usize),
+    ba_depth: impl Fn(usize, usize) -> f64,
+    is_static: impl Fn(u32, u32) -> bool,
+) -> f64 {
     let (gw, gh) = grid;
     let mut raw = vec![f64::NAN; gw * gh];
     for gy in 0..gh {
         for gx in 0..gw {
-            let (x, y) = (gx as u32 * stride + stride / 2, gy as u32 * stride + stride / 2);
+            let (x, y) = (
+                gx as u32 * stride + stride / 2,
+                gy as u32 * stride + stride / 2,
+            );
             let d = ba_depth(gx, gy);
             if let Some(&dm) = depth.get(x, y)
                 && is_static(x, y)
@@ -310,7 +410,8 @@ pub fn rescale_to_ba(depth: &mut DepthMap, stride: u32, grid: (usize, usize), ba
         for x in 0..depth.width {
             let fx = ((f64::from(x) + 0.5) / f64::from(stride) - 0.5).clamp(0.0, (gw - 1) as f64);
             let (x0, tx) = (fx.floor() as usize, fx.fract());
-            let r = (at(x0, y0) * (1.0 - tx) + at(x0 + 1, y0) * tx) * (1.0 - ty) + (at(x0, y0 + 1) * (1.0 - tx) + at(x0 + 1, y0 + 1) * tx) * ty;
+            let r = (at(x0, y0) * (1.0 - tx) + at(x0 + 1, y0) * tx) * (1.0 - ty)
+                + (at(x0, y0 + 1) * (1.0 - tx) + at(x0 + 1, y0 + 1) * tx) * ty;
             if let Some(v) = depth.data.get_mut((y * depth.width + x) as usize) {
                 *v *= r as f32;
             }
@@ -337,8 +438,17 @@ mod tests {
         }
         let a = Se3::IDENTITY;
         let b = Se3::new(glam::DQuat::IDENTITY, DVec3::new(0.05, 0.0, 0.0));
-        let params = FuseParams { pixel_stride: 1, voxel_m: 0.05, max_depth_m: 10.0 };
-        let views = [a, b].map(|g| FrameView { depth: &depth, rgb: &rgb, people: Some(&people), world_from_cam: g });
+        let params = FuseParams {
+            pixel_stride: 1,
+            voxel_m: 0.05,
+            max_depth_m: 10.0,
+        };
+        let views = [a, b].map(|g| FrameView {
+            depth: &depth,
+            rgb: &rgb,
+            people: Some(&people),
+            world_from_cam: g,
+        });
         let cloud = fuse(&k, views, &params);
         assert!(!cloud.is_empty());
         for (p, c) in cloud.points_in_world.iter().zip(&cloud.rgb) {
@@ -348,8 +458,22 @@ mod tests {
             assert_eq!(*c, [200, 100, 50]);
         }
         // Two views of the same plane do not double the points: the voxel grid bounds them.
-        let one = fuse(&k, [FrameView { depth: &depth, rgb: &rgb, people: Some(&people), world_from_cam: a }], &params);
-        assert!(cloud.len() < one.len() * 3 / 2, "{} vs {}", cloud.len(), one.len());
+        let one = fuse(
+            &k,
+            [FrameView {
+                depth: &depth,
+                rgb: &rgb,
+                people: Some(&people),
+                world_from_cam: a,
+            }],
+            &params,
+        );
+        assert!(
+            cloud.len() < one.len() * 3 / 2,
+            "{} vs {}",
+            cloud.len(),
+            one.len()
+        );
         assert_eq!(cloud.clone().thinned(10).len(), 10);
     }
 
@@ -359,22 +483,52 @@ mod tests {
         let (right, wrong) = (Grid::new(40, 30, 2.0f32), Grid::new(40, 30, 2.4f32));
         let rgb = Grid::new(40, 30, [90u8, 90, 90]);
         let at = |x: f64| Se3::new(glam::DQuat::IDENTITY, DVec3::new(x, 0.0, 0.0));
-        let params = SceneParams { pixel_stride: 1, voxel_m: 0.0, ..Default::default() };
-        let all_right = [0.0, 0.05, 0.1].map(|x| FrameView { depth: &right, rgb: &rgb, people: None, world_from_cam: at(x) });
+        let params = SceneParams {
+            pixel_stride: 1,
+            voxel_m: 0.0,
+            ..Default::default()
+        };
+        let all_right = [0.0, 0.05, 0.1].map(|x| FrameView {
+            depth: &right,
+            rgb: &rgb,
+            people: None,
+            world_from_cam: at(x),
+        });
         let cloud = consistent_cloud(&k, &all_right, &params);
-        assert_eq!(cloud.static_points.confidence.len(), cloud.static_points.len());
+        assert_eq!(
+            cloud.static_points.confidence.len(),
+            cloud.static_points.len()
+        );
         assert!(cloud.static_points.confidence.iter().all(|&w| w == 1.0));
         // The third keyframe's depth is 20 % off: it contradicts the other two, they outvote it.
         let mut views = all_right;
         views[2].depth = &wrong;
         let cloud = consistent_cloud(&k, &views, &params);
         let c = &cloud.static_points;
-        assert!(c.points_in_world.iter().all(|p| (p.z - 2.0).abs() < 1e-3), "a point of the wrong depth was kept");
+        assert!(
+            c.points_in_world.iter().all(|p| (p.z - 2.0).abs() < 1e-3),
+            "a point of the wrong depth was kept"
+        );
         let mut w = c.confidence.clone();
         w.sort_by(f32::total_cmp);
-        assert_eq!(w[w.len() / 2], 0.5, "each kept point has one neighbour for it and one against");
+        assert_eq!(
+            w[w.len() / 2],
+            0.5,
+            "each kept point has one neighbour for it and one against"
+        );
         // Averaged per voxel, confidence stays a fraction.
-        let fused = voxel_average(&c.points_in_world.iter().map(|p| p.as_dvec3()).collect::<Vec<_>>(), &c.rgb, Some(&c.confidence), 0.1);
-        assert!(fused.confidence.iter().all(|w| (0.0..=1.0).contains(w)) && fused.confidence.len() == fused.len());
+        let fused = voxel_average(
+            &c.points_in_world
+                .iter()
+                .map(|p| p.as_dvec3())
+                .collect::<Vec<_>>(),
+            &c.rgb,
+            Some(&c.confidence),
+            0.1,
+        );
+        assert!(
+            fused.confidence.iter().all(|w| (0.0..=1.0).contains(w))
+                && fused.confidence.len() == fused.len()
+        );
     }
 }

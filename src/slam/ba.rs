@@ -42,7 +42,17 @@ pub const FIELD_TERMS: usize = 9;
 /// φ(u, v) for u, v ∈ [−1, 1] across the image; the even squares are centred on their mean over
 /// the image so that the field moves the measurement's scale as little as possible.
 pub fn field_basis(u: f64, v: f64) -> [f64; FIELD_TERMS] {
-    [u, v, u * u - 1.0 / 3.0, u * v, v * v - 1.0 / 3.0, u * u * u, u * u * v, u * v * v, v * v * v]
+    [
+        u,
+        v,
+        u * u - 1.0 / 3.0,
+        u * v,
+        v * v - 1.0 / 3.0,
+        u * u * u,
+        u * u * v,
+        u * v * v,
+        v * v * v,
+    ]
 }
 
 /// The correction of the depth measurement shared by all keyframes, solved in the BA with
@@ -64,12 +74,30 @@ impl SharedCorrection {
 
 impl GridSpec {
     pub fn new(k: &Intrinsics, stride: u32) -> Self {
-        let (w, h) = ((k.width / stride).max(1) as usize, (k.height / stride).max(1) as usize);
+        let (w, h) = (
+            (k.width / stride).max(1) as usize,
+            (k.height / stride).max(1) as usize,
+        );
         let c = (stride as f64 - 1.0) / 2.0;
-        let points: Vec<DVec2> = (0..h).flat_map(|y| (0..w).map(move |x| DVec2::new(x as f64 * stride as f64 + c, y as f64 * stride as f64 + c))).collect();
+        let points: Vec<DVec2> = (0..h)
+            .flat_map(|y| {
+                (0..w).map(move |x| {
+                    DVec2::new(x as f64 * stride as f64 + c, y as f64 * stride as f64 + c)
+                })
+            })
+            .collect();
         let (iw, ih) = (k.width.max(1) as f64, k.height.max(1) as f64);
-        let field_basis = points.iter().map(|p| field_basis(2.0 * (p.x + 0.5) / iw - 1.0, 2.0 * (p.y + 0.5) / ih - 1.0)).collect();
-        Self { width: w, height: h, stride, points, field_basis }
+        let field_basis = points
+            .iter()
+            .map(|p| field_basis(2.0 * (p.x + 0.5) / iw - 1.0, 2.0 * (p.y + 0.5) / ih - 1.0))
+            .collect();
+        Self {
+            width: w,
+            height: h,
+            stride,
+            points,
+            field_basis,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -145,7 +173,13 @@ pub type PoseJacobian = [[f64; 6]; 2];
 /// One reprojection of grid pixel `p` with inverse depth `d` through `t_ji`; returns the projected
 /// pixel and the Jacobians (∂π/∂ξ_i, ∂π/∂ξ_j, ∂π/∂d), or `None` behind the camera.
 #[inline]
-pub fn project(k: &Intrinsics, t_ji: &Se3, adj_ji: &[[f64; 6]; 6], p: DVec2, d: f64) -> Option<(DVec2, PoseJacobian, PoseJacobian, [f64; 2])> {
+pub fn project(
+    k: &Intrinsics,
+    t_ji: &Se3,
+    adj_ji: &[[f64; 6]; 6],
+    p: DVec2,
+    d: f64,
+) -> Option<(DVec2, PoseJacobian, PoseJacobian, [f64; 2])> {
     let bar = DVec3::new((p.x - k.cx) / k.fx, (p.y - k.cy) / k.fy, 1.0);
     let r = t_ji.rotation;
     let pt = r * bar + t_ji.translation * d;
@@ -154,14 +188,18 @@ pub fn project(k: &Intrinsics, t_ji: &Se3, adj_ji: &[[f64; 6]; 6], p: DVec2, d: 
     }
     let iz = 1.0 / pt.z;
     let proj = DVec2::new(k.fx * pt.x * iz + k.cx, k.fy * pt.y * iz + k.cy);
-    let jp = [[k.fx * iz, 0.0, -k.fx * pt.x * iz * iz], [0.0, k.fy * iz, -k.fy * pt.y * iz * iz]];
+    let jp = [
+        [k.fx * iz, 0.0, -k.fx * pt.x * iz * iz],
+        [0.0, k.fy * iz, -k.fy * pt.y * iz * iz],
+    ];
     // ∂P/∂ξ_j = [d I, −[P]×].
     let sp = skew(pt);
     let mut jj = [[0.0; 6]; 2];
     for row in 0..2 {
         for c in 0..3 {
             jj[row][c] = jp[row][c] * d;
-            jj[row][c + 3] = -(jp[row][0] * sp.col(c).x + jp[row][1] * sp.col(c).y + jp[row][2] * sp.col(c).z);
+            jj[row][c + 3] =
+                -(jp[row][0] * sp.col(c).x + jp[row][1] * sp.col(c).y + jp[row][2] * sp.col(c).z);
         }
     }
     // ∂P/∂ξ_i = −∂P/∂ξ_j · Ad(T_ji).
@@ -172,7 +210,10 @@ pub fn project(k: &Intrinsics, t_ji: &Se3, adj_ji: &[[f64; 6]; 6], p: DVec2, d: 
         }
     }
     let t = t_ji.translation;
-    let jd = [jp[0][0] * t.x + jp[0][2] * t.z, jp[1][1] * t.y + jp[1][2] * t.z];
+    let jd = [
+        jp[0][0] * t.x + jp[0][2] * t.z,
+        jp[1][1] * t.y + jp[1][2] * t.z,
+    ];
     Some((proj, ji, jj, jd))
 }
 
@@ -195,7 +236,17 @@ struct HostSystem {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[&Edge], host: usize, depth_free: bool, log_scale: Option<f64>, shared: &SharedCorrection, params: &BaParams) -> HostSystem {
+fn host_system(
+    k: &Intrinsics,
+    grid: &GridSpec,
+    kfs: &[KeyframeState],
+    edges: &[&Edge],
+    host: usize,
+    depth_free: bool,
+    log_scale: Option<f64>,
+    shared: &SharedCorrection,
+    params: &BaParams,
+) -> HostSystem {
     let mut slots = vec![host];
     for e in edges {
         if !slots.contains(&e.j) {
@@ -220,17 +271,34 @@ fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[
         let sj = slots.iter().position(|&s| s == e.j).unwrap_or(0);
         let t_ji = kfs[e.j].cam_from_world * world_from_i;
         let adj = adjoint(&t_ji);
-        for (px, ((&p, &target), &w)) in grid.points.iter().zip(&e.targets).zip(&e.weights).enumerate() {
+        for (px, ((&p, &target), &w)) in grid
+            .points
+            .iter()
+            .zip(&e.targets)
+            .zip(&e.weights)
+            .enumerate()
+        {
             if w <= 0.0 {
                 continue;
             }
             let d = kf.inv_depth[px];
-            let Some((proj, ji, jj, jd)) = project(k, &t_ji, &adj, p, d) else { continue };
+            let Some((proj, ji, jj, jd)) = project(k, &t_ji, &adj, p, d) else {
+                continue;
+            };
             let r = target - proj;
             let n = r.length();
-            let robust = if n <= params.huber_px { 1.0 } else { params.huber_px / n };
+            let robust = if n <= params.huber_px {
+                1.0
+            } else {
+                params.huber_px / n
+            };
             let wr = w as f64 * robust;
-            cost += w as f64 * if n <= params.huber_px { 0.5 * n * n } else { params.huber_px * (n - 0.5 * params.huber_px) };
+            cost += w as f64
+                * if n <= params.huber_px {
+                    0.5 * n * n
+                } else {
+                    params.huber_px * (n - 0.5 * params.huber_px)
+                };
             let rr = [r.x, r.y];
             // Stack the two pose Jacobians into the slot layout: host block 0, target block sj.
             for row in 0..2 {
@@ -322,7 +390,17 @@ fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[
         // A whisper of a prior on σ keeps a keyframe without a measurement solvable.
         h[6 * ns * dim + 6 * ns] += 1e-9;
     }
-    HostSystem { slots, scale, field: field_free, s: h, b, hdd, bd, c, cost }
+    HostSystem {
+        slots,
+        scale,
+        field: field_free,
+        s: h,
+        b,
+        hdd,
+        bd,
+        c,
+        cost,
+    }
 }
 
 /// Runs `params.iterations` Gauss–Newton steps. `pose_free[i]` / `depth_free[i]` say which
@@ -331,7 +409,16 @@ fn host_system(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], edges: &[
 /// `shared` is the measurement's shared correction: used in every depth term, and solved with
 /// `params.depth_field`.
 #[allow(clippy::too_many_arguments)]
-pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState], edges: &[Edge], pose_free: &[bool], depth_free: &[bool], shared: &mut SharedCorrection, params: &BaParams) -> f64 {
+pub fn bundle_adjust(
+    k: &Intrinsics,
+    grid: &GridSpec,
+    kfs: &mut [KeyframeState],
+    edges: &[Edge],
+    pose_free: &[bool],
+    depth_free: &[bool],
+    shared: &mut SharedCorrection,
+    params: &BaParams,
+) -> f64 {
     let n = kfs.len();
     let mut pose_var = vec![None; n];
     let mut np = 0;
@@ -341,7 +428,11 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
             np += 1;
         }
     }
-    let mut hosts: Vec<usize> = edges.iter().filter(|e| pose_free[e.i] || pose_free[e.j] || depth_free[e.i]).map(|e| e.i).collect();
+    let mut hosts: Vec<usize> = edges
+        .iter()
+        .filter(|e| pose_free[e.i] || pose_free[e.j] || depth_free[e.i])
+        .map(|e| e.i)
+        .collect();
     hosts.sort_unstable();
     hosts.dedup();
     // The measurement scales σ: keyframe 0's is the metric gauge; others move with their depths.
@@ -362,8 +453,23 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
         let systems: Vec<HostSystem> = hosts
             .par_iter()
             .map(|&host| {
-                let es: Vec<&Edge> = edges.iter().filter(|e| e.i == host && (pose_free[e.i] || pose_free[e.j] || depth_free[e.i])).collect();
-                host_system(k, grid, kfs, &es, host, depth_free[host], scale_var[host].map(|_| log_scale[host]), shared, params)
+                let es: Vec<&Edge> = edges
+                    .iter()
+                    .filter(|e| {
+                        e.i == host && (pose_free[e.i] || pose_free[e.j] || depth_free[e.i])
+                    })
+                    .collect();
+                host_system(
+                    k,
+                    grid,
+                    kfs,
+                    &es,
+                    host,
+                    depth_free[host],
+                    scale_var[host].map(|_| log_scale[host]),
+                    shared,
+                    params,
+                )
             })
             .collect();
         cost = systems.iter().map(|s| s.cost).sum();
@@ -379,7 +485,9 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
             if sys.scale && local == poses {
                 return scale_var[sys.slots[0]];
             }
-            field_var.filter(|_| sys.field).map(|f| f + local - poses - usize::from(sys.scale))
+            field_var
+                .filter(|_| sys.field)
+                .map(|f| f + local - poses - usize::from(sys.scale))
         };
         if dim > 0 {
             let mut s = faer::Mat::<f64>::zeros(dim, dim);
@@ -413,7 +521,11 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
                 Err(_) => s.partial_piv_lu().solve(&rhs),
             };
             for d in 0..dim {
-                delta[d] = if x[(d, 0)].is_finite() { x[(d, 0)] } else { 0.0 };
+                delta[d] = if x[(d, 0)].is_finite() {
+                    x[(d, 0)]
+                } else {
+                    0.0
+                };
             }
         }
         // Back-substitute the depths with the pose steps, then apply both.
@@ -422,8 +534,20 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
             .filter(|sys| depth_free[sys.slots[0]])
             .map(|sys| {
                 let sd = sys.b.len();
-                let xs: Vec<f64> = (0..sd).map(|l| global_index(sys, l).map_or(0.0, |g| delta[g])).collect();
-                let dd = (0..sys.hdd.len()).map(|px| (sys.bd[px] - sys.c[px * sd..(px + 1) * sd].iter().zip(&xs).map(|(c, x)| c * x).sum::<f64>()) / sys.hdd[px]).collect();
+                let xs: Vec<f64> = (0..sd)
+                    .map(|l| global_index(sys, l).map_or(0.0, |g| delta[g]))
+                    .collect();
+                let dd = (0..sys.hdd.len())
+                    .map(|px| {
+                        (sys.bd[px]
+                            - sys.c[px * sd..(px + 1) * sd]
+                                .iter()
+                                .zip(&xs)
+                                .map(|(c, x)| c * x)
+                                .sum::<f64>())
+                            / sys.hdd[px]
+                    })
+                    .collect();
                 (sys.slots[0], dd)
             })
             .collect();
@@ -467,7 +591,15 @@ pub fn bundle_adjust(k: &Intrinsics, grid: &GridSpec, kfs: &mut [KeyframeState],
 
 /// Motion-only BA: the pose of a frame from its correspondences with keyframes whose poses and
 /// depths are held. `obs` lists (keyframe, edge from it to this frame).
-pub fn motion_only(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], obs: &[(usize, &Edge)], mut cam_from_world: Se3, iterations: usize, huber_px: f64) -> (Se3, f64) {
+pub fn motion_only(
+    k: &Intrinsics,
+    grid: &GridSpec,
+    kfs: &[KeyframeState],
+    obs: &[(usize, &Edge)],
+    mut cam_from_world: Se3,
+    iterations: usize,
+    huber_px: f64,
+) -> (Se3, f64) {
     let mut used = 0.0;
     for _ in 0..iterations {
         let mut h = [[0.0f64; 6]; 6];
@@ -477,11 +609,18 @@ pub fn motion_only(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], obs: 
             let host = &kfs[kf];
             let t_ji = cam_from_world * host.cam_from_world.inverse();
             let adj = adjoint(&t_ji);
-            for ((px, &p), (&target, &w)) in grid.points.iter().enumerate().zip(e.targets.iter().zip(&e.weights)) {
+            for ((px, &p), (&target, &w)) in grid
+                .points
+                .iter()
+                .enumerate()
+                .zip(e.targets.iter().zip(&e.weights))
+            {
                 if w <= 0.0 {
                     continue;
                 }
-                let Some((proj, _, jj, _)) = project(k, &t_ji, &adj, p, host.inv_depth[px]) else { continue };
+                let Some((proj, _, jj, _)) = project(k, &t_ji, &adj, p, host.inv_depth[px]) else {
+                    continue;
+                };
                 let r = target - proj;
                 let n = r.length();
                 let wr = w as f64 * if n <= huber_px { 1.0 } else { huber_px / n };
@@ -496,15 +635,22 @@ pub fn motion_only(k: &Intrinsics, grid: &GridSpec, kfs: &[KeyframeState], obs: 
                 }
             }
         }
-        let m = faer::Mat::<f64>::from_fn(6, 6, |r, c| h[r][c] + if r == c { 1e-6 + 1e-4 * h[r][c] } else { 0.0 });
+        let m = faer::Mat::<f64>::from_fn(6, 6, |r, c| {
+            h[r][c] + if r == c { 1e-6 + 1e-4 * h[r][c] } else { 0.0 }
+        });
         let rhs = faer::Mat::<f64>::from_fn(6, 1, |r, _| b[r]);
-        let Ok(llt) = m.llt(faer::Side::Lower) else { break };
+        let Ok(llt) = m.llt(faer::Side::Lower) else {
+            break;
+        };
         let x = llt.solve(&rhs);
         let xs: Vec<f64> = (0..6).map(|r| x[(r, 0)]).collect();
         if xs.iter().any(|v| !v.is_finite()) {
             break;
         }
-        cam_from_world = Se3::exp(DVec3::new(xs[0], xs[1], xs[2]), DVec3::new(xs[3], xs[4], xs[5])) * cam_from_world;
+        cam_from_world = Se3::exp(
+            DVec3::new(xs[0], xs[1], xs[2]),
+            DVec3::new(xs[3], xs[4], xs[5]),
+        ) * cam_from_world;
         if xs.iter().map(|v| v * v).sum::<f64>() < 1e-14 {
             break;
         }
@@ -521,8 +667,23 @@ mod tests {
         let k = Intrinsics::default_for(160, 120);
         let grid = GridSpec::new(&k, 8);
         // A wavy wall 3-5 m away seen from three cameras moving sideways and turning.
-        let poses: Vec<Se3> = (0..3).map(|i| Se3::new(DQuat::from_rotation_y(0.04 * i as f64), DVec3::new(0.15 * i as f64, 0.02 * i as f64, 0.05 * i as f64)).inverse()).collect();
-        let depth: Vec<Vec<f64>> = (0..3).map(|_| grid.points.iter().map(|p| 1.0 / (4.0 + 0.8 * (p.x * 0.05).sin() * (p.y * 0.07).cos())).collect()).collect();
+        let poses: Vec<Se3> = (0..3)
+            .map(|i| {
+                Se3::new(
+                    DQuat::from_rotation_y(0.04 * i as f64),
+                    DVec3::new(0.15 * i as f64, 0.02 * i as f64, 0.05 * i as f64),
+                )
+                .inverse()
+            })
+            .collect();
+        let depth: Vec<Vec<f64>> = (0..3)
+            .map(|_| {
+                grid.points
+                    .iter()
+                    .map(|p| 1.0 / (4.0 + 0.8 * (p.x * 0.05).sin() * (p.y * 0.07).cos()))
+                    .collect()
+            })
+            .collect();
         (k, grid, poses, depth)
     }
 
@@ -550,7 +711,12 @@ mod tests {
                         }
                     }
                 }
-                out.push(Edge { i, j, targets, weights });
+                out.push(Edge {
+                    i,
+                    j,
+                    targets,
+                    weights,
+                });
             }
         }
         out
@@ -575,8 +741,16 @@ mod tests {
             for row in 0..2 {
                 let fj = ((qj - q0) / h)[row];
                 let fi = ((qi - q0) / h)[row];
-                assert!((fj - jj[row][a]).abs() < 1e-3 * (1.0 + fj.abs()), "∂/∂ξ_j[{a}] {fj} vs {}", jj[row][a]);
-                assert!((fi - ji[row][a]).abs() < 1e-3 * (1.0 + fi.abs()), "∂/∂ξ_i[{a}] {fi} vs {}", ji[row][a]);
+                assert!(
+                    (fj - jj[row][a]).abs() < 1e-3 * (1.0 + fj.abs()),
+                    "∂/∂ξ_j[{a}] {fj} vs {}",
+                    jj[row][a]
+                );
+                assert!(
+                    (fi - ji[row][a]).abs() < 1e-3 * (1.0 + fi.abs()),
+                    "∂/∂ξ_i[{a}] {fi} vs {}",
+                    ji[row][a]
+                );
             }
         }
         let (qd, ..) = project(&k, &t, &adj, p, d + h).unwrap();
@@ -594,17 +768,48 @@ mod tests {
             .map(|i| KeyframeState {
                 cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
                 inv_depth: vec![0.25; grid.len()],
-                prior: depth[i].iter().enumerate().map(|(px, d)| d * (1.0 + 0.02 * ((px % 7) as f64 - 3.0) / 3.0)).collect(),
+                prior: depth[i]
+                    .iter()
+                    .enumerate()
+                    .map(|(px, d)| d * (1.0 + 0.02 * ((px % 7) as f64 - 3.0) / 3.0))
+                    .collect(),
             })
             .collect();
-        let params = BaParams { iterations: 12, huber_px: 2.0, depth_weight: 1.0, keyframe_scale: false, depth_field: false, field_anchor: 0.0 };
-        bundle_adjust(&k, &grid, &mut kfs, &es, &[false, true, true], &[true, true, true], &mut SharedCorrection::default(), &params);
+        let params = BaParams {
+            iterations: 12,
+            huber_px: 2.0,
+            depth_weight: 1.0,
+            keyframe_scale: false,
+            depth_field: false,
+            field_anchor: 0.0,
+        };
+        bundle_adjust(
+            &k,
+            &grid,
+            &mut kfs,
+            &es,
+            &[false, true, true],
+            &[true, true, true],
+            &mut SharedCorrection::default(),
+            &params,
+        );
         for i in 1..3 {
-            let err = (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation).length();
-            let rot = kfs[i].cam_from_world.rotation.angle_between(poses[i].rotation);
+            let err = (kfs[i].cam_from_world.inverse().translation
+                - poses[i].inverse().translation)
+                .length();
+            let rot = kfs[i]
+                .cam_from_world
+                .rotation
+                .angle_between(poses[i].rotation);
             assert!(err < 2e-3 && rot < 1e-3, "keyframe {i}: {err} m, {rot} rad");
         }
-        let rel: f64 = kfs[0].inv_depth.iter().zip(&depth[0]).map(|(a, b)| ((a - b) / b).abs()).sum::<f64>() / grid.len() as f64;
+        let rel: f64 = kfs[0]
+            .inv_depth
+            .iter()
+            .zip(&depth[0])
+            .map(|(a, b)| ((a - b) / b).abs())
+            .sum::<f64>()
+            / grid.len() as f64;
         assert!(rel < 0.01, "mean inverse-depth error {rel}");
         // Motion-only BA recovers a frame's pose from the solved keyframes.
         let obs = [(0usize, &es[1])]; // edge 0 → 2
@@ -619,22 +824,67 @@ mod tests {
         let es = edges(&k, &grid, &poses, &depth);
         // Keyframe 0's measurement is right; 1's says everything is 10 % nearer, 2's 8 % farther.
         let flicker = [1.0, 1.1, 0.92];
-        let start = |i: usize| KeyframeState { cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY }, inv_depth: vec![0.25; grid.len()], prior: depth[i].iter().map(|d| d * flicker[i]).collect() };
-        let error = |kfs: &[KeyframeState]| (1..3).map(|i| (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation).length()).fold(0.0, f64::max);
+        let start = |i: usize| KeyframeState {
+            cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
+            inv_depth: vec![0.25; grid.len()],
+            prior: depth[i].iter().map(|d| d * flicker[i]).collect(),
+        };
+        let error = |kfs: &[KeyframeState]| {
+            (1..3)
+                .map(|i| {
+                    (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation)
+                        .length()
+                })
+                .fold(0.0, f64::max)
+        };
         let solve = |keyframe_scale: bool| {
             let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
-            let params = BaParams { iterations: 15, huber_px: 2.0, depth_weight: 3.0, keyframe_scale, depth_field: false, field_anchor: 0.0 };
-            bundle_adjust(&k, &grid, &mut kfs, &es, &[false, true, true], &[true, true, true], &mut SharedCorrection::default(), &params);
+            let params = BaParams {
+                iterations: 15,
+                huber_px: 2.0,
+                depth_weight: 3.0,
+                keyframe_scale,
+                depth_field: false,
+                field_anchor: 0.0,
+            };
+            bundle_adjust(
+                &k,
+                &grid,
+                &mut kfs,
+                &es,
+                &[false, true, true],
+                &[true, true, true],
+                &mut SharedCorrection::default(),
+                &params,
+            );
             kfs
         };
         let fixed = solve(false);
         let free = solve(true);
-        assert!(error(&free) < 2e-3, "with keyframe scales: {} m", error(&free));
-        assert!(error(&fixed) > 5.0 * error(&free), "the fixed measurement should pull the poses: {} vs {} m", error(&fixed), error(&free));
+        assert!(
+            error(&free) < 2e-3,
+            "with keyframe scales: {} m",
+            error(&free)
+        );
+        assert!(
+            error(&fixed) > 5.0 * error(&free),
+            "the fixed measurement should pull the poses: {} vs {} m",
+            error(&fixed),
+            error(&free)
+        );
         // The solved scales undo the flicker: the folded measurement matches the truth.
         for (i, kf) in free.iter().enumerate() {
-            let ratio = kf.prior.iter().zip(&depth[i]).map(|(m, d)| m / d).sum::<f64>() / grid.len() as f64;
-            assert!((ratio - 1.0).abs() < 0.01, "keyframe {i}: measurement / truth {ratio}");
+            let ratio = kf
+                .prior
+                .iter()
+                .zip(&depth[i])
+                .map(|(m, d)| m / d)
+                .sum::<f64>()
+                / grid.len() as f64;
+            assert!(
+                (ratio - 1.0).abs() < 0.01,
+                "keyframe {i}: measurement / truth {ratio}"
+            );
         }
     }
 
@@ -644,33 +894,87 @@ mod tests {
         let es = edges(&k, &grid, &poses, &depth);
         // Every keyframe's measurement carries the same bias: depth 6 % too small at the left edge
         // and too large at the right, bowed from top to bottom.
-        let truth = SharedCorrection { field: [0.06, 0.0, 0.0, 0.0, -0.04, 0.0, 0.02, 0.0, 0.0] };
-        let warped = SharedCorrection { field: truth.field.map(|c| -c) };
+        let truth = SharedCorrection {
+            field: [0.06, 0.0, 0.0, 0.0, -0.04, 0.0, 0.02, 0.0, 0.0],
+        };
+        let warped = SharedCorrection {
+            field: truth.field.map(|c| -c),
+        };
         let start = |i: usize| KeyframeState {
             cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
             inv_depth: vec![0.25; grid.len()],
-            prior: depth[i].iter().zip(&grid.field_basis).map(|(d, phi)| warped.apply(*d, 0.0, phi)).collect(),
+            prior: depth[i]
+                .iter()
+                .zip(&grid.field_basis)
+                .map(|(d, phi)| warped.apply(*d, 0.0, phi))
+                .collect(),
         };
-        let error = |kfs: &[KeyframeState]| (1..3).map(|i| (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation).length()).fold(0.0, f64::max);
+        let error = |kfs: &[KeyframeState]| {
+            (1..3)
+                .map(|i| {
+                    (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation)
+                        .length()
+                })
+                .fold(0.0, f64::max)
+        };
         let solve = |depth_field: bool| {
             let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
             let mut shared = SharedCorrection::default();
-            let params = BaParams { iterations: 20, huber_px: 2.0, depth_weight: 30.0, keyframe_scale: true, depth_field, field_anchor: 0.0 };
-            bundle_adjust(&k, &grid, &mut kfs, &es, &[false, true, true], &[true, true, true], &mut shared, &params);
+            let params = BaParams {
+                iterations: 20,
+                huber_px: 2.0,
+                depth_weight: 30.0,
+                keyframe_scale: true,
+                depth_field,
+                field_anchor: 0.0,
+            };
+            bundle_adjust(
+                &k,
+                &grid,
+                &mut kfs,
+                &es,
+                &[false, true, true],
+                &[true, true, true],
+                &mut shared,
+                &params,
+            );
             (kfs, shared)
         };
         let (fixed, _) = solve(false);
         let (free, shared) = solve(true);
         assert!(error(&free) < 2e-3, "with the field: {} m", error(&free));
-        assert!(error(&fixed) > 5.0 * error(&free), "the biased measurement should pull the poses: {} vs {} m", error(&fixed), error(&free));
+        assert!(
+            error(&fixed) > 5.0 * error(&free),
+            "the biased measurement should pull the poses: {} vs {} m",
+            error(&fixed),
+            error(&free)
+        );
         // The cubic terms are not orthogonal over the grid (u³ leans on u), so the field is
         // compared where it acts: its change of depth at every grid pixel.
-        let off: Vec<f64> = grid.field_basis.iter().map(|phi| shared.apply(1.0, 0.0, phi).ln() - truth.apply(1.0, 0.0, phi).ln()).collect();
+        let off: Vec<f64> = grid
+            .field_basis
+            .iter()
+            .map(|phi| shared.apply(1.0, 0.0, phi).ln() - truth.apply(1.0, 0.0, phi).ln())
+            .collect();
         let worst = off.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let rms = (off.iter().map(|v| v * v).sum::<f64>() / off.len() as f64).sqrt();
-        let bias_rms = (grid.field_basis.iter().map(|phi| truth.apply(1.0, 0.0, phi).ln().powi(2)).sum::<f64>() / off.len() as f64).sqrt();
+        let bias_rms = (grid
+            .field_basis
+            .iter()
+            .map(|phi| truth.apply(1.0, 0.0, phi).ln().powi(2))
+            .sum::<f64>()
+            / off.len() as f64)
+            .sqrt();
         // The bias spans −9.5 … +7.2 %; the weak prior on c and the grid's corners leave a little.
-        assert!(rms < 0.01 && worst < 0.025, "the solved field is off the bias by {:.2} % rms, {:.2} % at worst", 100.0 * rms, 100.0 * worst);
-        assert!(bias_rms > 4.0 * rms, "the field should remove most of the bias: {bias_rms} rms before, {rms} after");
+        assert!(
+            rms < 0.01 && worst < 0.025,
+            "the solved field is off the bias by {:.2} % rms, {:.2} % at worst",
+            100.0 * rms,
+            100.0 * worst
+        );
+        assert!(
+            bias_rms > 4.0 * rms,
+            "the field should remove most of the bias: {bias_rms} rms before, {rms} after"
+        );
     }
 }

@@ -18,14 +18,23 @@ pub struct Match {
 }
 
 impl Match {
-    pub const NONE: Match = Match { target: DVec2::ZERO, confidence: 0.0 };
+    pub const NONE: Match = Match {
+        target: DVec2::ZERO,
+        confidence: 0.0,
+    };
 }
 
 /// A source of correspondences between two frames.
 pub trait Correspondence: Send + Sync {
     /// For each `points[k]` of `src` (level-0 pixels), its match in `dst` searched from
     /// `guesses[k]`; points without a guess are not searched (no match).
-    fn track(&self, src: &Pyramid, dst: &Pyramid, points: &[DVec2], guesses: &[Option<DVec2>]) -> Vec<Match>;
+    fn track(
+        &self,
+        src: &Pyramid,
+        dst: &Pyramid,
+        points: &[DVec2],
+        guesses: &[Option<DVec2>],
+    ) -> Vec<Match>;
 }
 
 /// Pyramidal inverse-compositional Lucas–Kanade with forward–backward checking.
@@ -44,13 +53,26 @@ pub struct LucasKanade {
 
 impl Default for LucasKanade {
     fn default() -> Self {
-        Self { radius: 3, levels: 3, iterations: 8, fb_scale_px: 0.75, min_zncc: 0.6 }
+        Self {
+            radius: 3,
+            levels: 3,
+            iterations: 8,
+            fb_scale_px: 0.75,
+            min_zncc: 0.6,
+        }
     }
 }
 
 impl LucasKanade {
     /// Tracks `p` from `src` into `dst` starting at `guess` (both level-0 pixels).
-    fn track_one(&self, src: &Pyramid, dst: &Pyramid, p: DVec2, guess: DVec2, buf: &mut Buffers) -> Option<DVec2> {
+    fn track_one(
+        &self,
+        src: &Pyramid,
+        dst: &Pyramid,
+        p: DVec2,
+        guess: DVec2,
+        buf: &mut Buffers,
+    ) -> Option<DVec2> {
         let top = self.levels.min(src.levels.len()).min(dst.levels.len());
         let mut q = guess;
         for l in (0..top).rev() {
@@ -63,7 +85,14 @@ impl LucasKanade {
 
     /// Inverse-compositional LK at one level, with the patch's mean removed (brightness offset).
     /// The template and its gradients come from a patch one pixel wider (central differences).
-    fn refine(&self, src: &Level, dst: &Level, p: DVec2, mut q: DVec2, buf: &mut Buffers) -> Option<DVec2> {
+    fn refine(
+        &self,
+        src: &Level,
+        dst: &Level,
+        p: DVec2,
+        mut q: DVec2,
+        buf: &mut Buffers,
+    ) -> Option<DVec2> {
         let r = self.radius;
         let n = (2 * r + 1) as usize;
         let wide = n + 2;
@@ -76,12 +105,18 @@ impl LucasKanade {
             for c in 1..=n {
                 let at = |y: usize, x: usize| buf.wide[y * wide + x] as f64;
                 buf.tmpl.push(at(row, c));
-                buf.grads.push((0.5 * (at(row, c + 1) - at(row, c - 1)), 0.5 * (at(row + 1, c) - at(row - 1, c))));
+                buf.grads.push((
+                    0.5 * (at(row, c + 1) - at(row, c - 1)),
+                    0.5 * (at(row + 1, c) - at(row - 1, c)),
+                ));
             }
         }
         let m = (n * n) as f64;
         let mean_t = buf.tmpl.iter().sum::<f64>() / m;
-        let (mgx, mgy) = buf.grads.iter().fold((0.0, 0.0), |(a, b), g| (a + g.0 / m, b + g.1 / m));
+        let (mgx, mgy) = buf
+            .grads
+            .iter()
+            .fold((0.0, 0.0), |(a, b), g| (a + g.0 / m, b + g.1 / m));
         let (mut a, mut b, mut c) = (0.0, 0.0, 0.0);
         // The gradients of a zero-mean patch are the gradients minus their mean.
         for g in buf.grads.iter_mut() {
@@ -123,7 +158,15 @@ impl LucasKanade {
         self.score(src, dst, p, q, fb, &mut Buffers::default())
     }
 
-    fn score(&self, src: &Level, dst: &Level, p: DVec2, q: DVec2, fb: f64, buf: &mut Buffers) -> Option<f32> {
+    fn score(
+        &self,
+        src: &Level,
+        dst: &Level,
+        p: DVec2,
+        q: DVec2,
+        fb: f64,
+        buf: &mut Buffers,
+    ) -> Option<f32> {
         let z = self.zncc(src, dst, p, q, buf)?;
         let photometric = ((z - self.min_zncc) / (1.0 - self.min_zncc)).clamp(0.0, 1.0);
         let consistency = (-(fb / self.fb_scale_px).powi(2)).exp();
@@ -132,7 +175,9 @@ impl LucasKanade {
 
     /// Zero-mean normalised cross-correlation of the level-0 patches at p and q.
     fn zncc(&self, src: &Level, dst: &Level, p: DVec2, q: DVec2, buf: &mut Buffers) -> Option<f64> {
-        if !src.patch(p.x, p.y, self.radius, &mut buf.wide) || !dst.patch(q.x, q.y, self.radius, &mut buf.vals) {
+        if !src.patch(p.x, p.y, self.radius, &mut buf.wide)
+            || !dst.patch(q.x, q.y, self.radius, &mut buf.vals)
+        {
             return None;
         }
         let n = buf.wide.len() as f64;
@@ -159,17 +204,30 @@ struct Buffers {
 }
 
 impl Correspondence for LucasKanade {
-    fn track(&self, src: &Pyramid, dst: &Pyramid, points: &[DVec2], guesses: &[Option<DVec2>]) -> Vec<Match> {
+    fn track(
+        &self,
+        src: &Pyramid,
+        dst: &Pyramid,
+        points: &[DVec2],
+        guesses: &[Option<DVec2>],
+    ) -> Vec<Match> {
         points
             .par_iter()
             .zip(guesses)
             .map_init(Buffers::default, |buf, (&p, &g)| {
                 let Some(g) = g else { return Match::NONE };
-                let Some(q) = self.track_one(src, dst, p, g, buf) else { return Match::NONE };
-                let Some(back) = self.track_one(dst, src, q, p, buf) else { return Match::NONE };
+                let Some(q) = self.track_one(src, dst, p, g, buf) else {
+                    return Match::NONE;
+                };
+                let Some(back) = self.track_one(dst, src, q, p, buf) else {
+                    return Match::NONE;
+                };
                 let fb = (back - p).length();
                 match self.score(&src.levels[0], &dst.levels[0], p, q, fb, buf) {
-                    Some(confidence) => Match { target: q, confidence },
+                    Some(confidence) => Match {
+                        target: q,
+                        confidence,
+                    },
                     None => Match::NONE,
                 }
             })
@@ -188,7 +246,10 @@ mod tests {
         for y in 0..h {
             for x in 0..w {
                 let (u, v) = (x as f64 - sx, y as f64 - sy);
-                let f = 0.5 + 0.2 * (u * 0.31).sin() * (v * 0.17).cos() + 0.15 * ((u + 2.0 * v) * 0.11).sin() + 0.1 * (u * 0.05 - v * 0.23).cos();
+                let f = 0.5
+                    + 0.2 * (u * 0.31).sin() * (v * 0.17).cos()
+                    + 0.15 * ((u + 2.0 * v) * 0.11).sin()
+                    + 0.1 * (u * 0.05 - v * 0.23).cos();
                 let g = (f.clamp(0.0, 1.0) * 255.0) as u8;
                 img.set(x, y, [g, g, g]);
             }
@@ -201,8 +262,15 @@ mod tests {
         let a = Pyramid::new(&texture(160, 120, 0.0, 0.0), 3);
         let b = Pyramid::new(&texture(160, 120, 6.3, -4.6), 3);
         let lk = LucasKanade::default();
-        let points: Vec<DVec2> = (0..5).flat_map(|i| (0..4).map(move |j| DVec2::new(40.0 + 20.0 * i as f64, 30.0 + 20.0 * j as f64))).collect();
-        let guesses: Vec<Option<DVec2>> = points.iter().map(|p| Some(*p + DVec2::new(3.0, -1.0))).collect();
+        let points: Vec<DVec2> = (0..5)
+            .flat_map(|i| {
+                (0..4).map(move |j| DVec2::new(40.0 + 20.0 * i as f64, 30.0 + 20.0 * j as f64))
+            })
+            .collect();
+        let guesses: Vec<Option<DVec2>> = points
+            .iter()
+            .map(|p| Some(*p + DVec2::new(3.0, -1.0)))
+            .collect();
         let m = lk.track(&a, &b, &points, &guesses);
         let mut sum = 0.0;
         for (p, m) in points.iter().zip(&m) {
@@ -212,14 +280,22 @@ mod tests {
             assert!(m.confidence > 0.8, "confidence {}", m.confidence);
             sum += err;
         }
-        assert!(sum / (points.len() as f64) < 0.06, "mean error {} px", sum / points.len() as f64);
+        assert!(
+            sum / (points.len() as f64) < 0.06,
+            "mean error {} px",
+            sum / points.len() as f64
+        );
         // Against an unrelated image the match is not trusted.
         // (A shifted or inverted copy of a sum of sinusoids is still the same texture elsewhere: the
         // unrelated image is value noise.)
         let mut noise = Grid::new(160, 120, [0u8; 3]);
         for y in 0..120u32 {
             for x in 0..160u32 {
-                let cell = |x: u32, y: u32| ((x / 3).wrapping_mul(73_856_093) ^ (y / 3).wrapping_mul(19_349_663)).wrapping_mul(2_654_435_761) >> 24;
+                let cell = |x: u32, y: u32| {
+                    ((x / 3).wrapping_mul(73_856_093) ^ (y / 3).wrapping_mul(19_349_663))
+                        .wrapping_mul(2_654_435_761)
+                        >> 24
+                };
                 let g = cell(x, y) as u8;
                 noise.set(x, y, [g, g, g]);
             }
@@ -228,6 +304,10 @@ mod tests {
         let seeds: Vec<Option<DVec2>> = points.iter().map(|p| Some(*p)).collect();
         let bad = lk.track(&a, &c, &points, &seeds);
         let trusted = bad.iter().filter(|m| m.confidence > 0.5).count();
-        assert!(trusted <= 2, "{trusted} of {} wrong matches trusted", bad.len());
+        assert!(
+            trusted <= 2,
+            "{trusted} of {} wrong matches trusted",
+            bad.len()
+        );
     }
 }

@@ -24,7 +24,11 @@ pub const FLOW: Contract = Contract {
             dims: &[Dim::Fixed(1), Dim::Fixed(3), Dim::Any("H"), Dim::Any("W")],
             meaning: "the source frame, RGB in 0–1 (the SLAM's grey frame in all three channels)",
         },
-        TensorSpec { name: "image2", dims: &[Dim::Fixed(1), Dim::Fixed(3), Dim::Any("H"), Dim::Any("W")], meaning: "the target frame, same layout" },
+        TensorSpec {
+            name: "image2",
+            dims: &[Dim::Fixed(1), Dim::Fixed(3), Dim::Any("H"), Dim::Any("W")],
+            meaning: "the target frame, same layout",
+        },
     ],
     outputs: &[TensorSpec {
         name: "flow",
@@ -60,7 +64,11 @@ impl Field {
 
 impl OnnxFlow {
     pub fn load(path: &std::path::Path) -> Result<Self, OnnxError> {
-        Ok(Self { model: Model::load(path, FLOW)?, scorer: LucasKanade::default(), error: Mutex::new(None) })
+        Ok(Self {
+            model: Model::load(path, FLOW)?,
+            scorer: LucasKanade::default(),
+            error: Mutex::new(None),
+        })
     }
 
     /// The first inference error, if any run failed (its matches were reported as none).
@@ -71,7 +79,13 @@ impl OnnxFlow {
     /// The model's input size for a frame of `w × h`: its fixed H, W, or the frame's.
     fn input_size(&self, w: usize, h: usize) -> (usize, usize) {
         let shape = self.model.input_shape(0);
-        let fixed = |i: usize, dflt: usize| shape.get(i).copied().filter(|d| *d > 0).map_or(dflt, |d| d as usize);
+        let fixed = |i: usize, dflt: usize| {
+            shape
+                .get(i)
+                .copied()
+                .filter(|d| *d > 0)
+                .map_or(dflt, |d| d as usize)
+        };
         (fixed(3, w), fixed(2, h))
     }
 
@@ -81,7 +95,10 @@ impl OnnxFlow {
         let mut grey = Vec::with_capacity(w * h);
         for y in 0..h {
             for x in 0..w {
-                let (u, v) = (((x as f64 + 0.5) * sx - 0.5).clamp(0.0, (p.width - 1) as f64), ((y as f64 + 0.5) * sy - 0.5).clamp(0.0, (p.height - 1) as f64));
+                let (u, v) = (
+                    ((x as f64 + 0.5) * sx - 0.5).clamp(0.0, (p.width - 1) as f64),
+                    ((y as f64 + 0.5) * sy - 0.5).clamp(0.0, (p.height - 1) as f64),
+                );
                 grey.push(p.sample(u, v).unwrap_or(0.0));
             }
         }
@@ -90,31 +107,64 @@ impl OnnxFlow {
 
     fn field(&self, src: &Level, dst: &Level) -> Result<Field, OnnxError> {
         let (w, h) = self.input_size(src.width, src.height);
-        let out = self.model.run(vec![(vec![1, 3, h, w], Self::tensor(src, w, h)), (vec![1, 3, h, w], Self::tensor(dst, w, h))])?;
+        let out = self.model.run(vec![
+            (vec![1, 3, h, w], Self::tensor(src, w, h)),
+            (vec![1, 3, h, w], Self::tensor(dst, w, h)),
+        ])?;
         let Some((shape, data)) = out.into_iter().next() else {
-            return Err(OnnxError::Run { path: self.model.path().to_path_buf(), message: "no flow output".into() });
+            return Err(OnnxError::Run {
+                path: self.model.path().to_path_buf(),
+                message: "no flow output".into(),
+            });
         };
         let (fh, fw) = (shape[2], shape[3]);
         if fh < 2 || fw < 2 || data.len() != 2 * fh * fw {
-            return Err(OnnxError::Run { path: self.model.path().to_path_buf(), message: format!("flow has shape {shape:?}") });
+            return Err(OnnxError::Run {
+                path: self.model.path().to_path_buf(),
+                message: format!("flow has shape {shape:?}"),
+            });
         }
         let (dx, dy) = data.split_at(fh * fw);
         // Flow is in the model's input pixels; its own size may differ again (a 1/8-resolution head).
         let out_scale = DVec2::new(fw as f64 / w as f64, fh as f64 / h as f64);
-        let dx: Vec<f32> = dx.iter().map(|v| (f64::from(*v) * out_scale.x) as f32).collect();
-        let dy: Vec<f32> = dy.iter().map(|v| (f64::from(*v) * out_scale.y) as f32).collect();
+        let dx: Vec<f32> = dx
+            .iter()
+            .map(|v| (f64::from(*v) * out_scale.x) as f32)
+            .collect();
+        let dy: Vec<f32> = dy
+            .iter()
+            .map(|v| (f64::from(*v) * out_scale.y) as f32)
+            .collect();
         Ok(Field {
             scale: DVec2::new(fw as f64 / src.width as f64, fh as f64 / src.height as f64),
-            dx: Level { width: fw, height: fh, data: dx },
-            dy: Level { width: fw, height: fh, data: dy },
+            dx: Level {
+                width: fw,
+                height: fh,
+                data: dx,
+            },
+            dy: Level {
+                width: fw,
+                height: fh,
+                data: dy,
+            },
         })
     }
 }
 
 impl Correspondence for OnnxFlow {
-    fn track(&self, src: &Pyramid, dst: &Pyramid, points: &[DVec2], guesses: &[Option<DVec2>]) -> Vec<Match> {
-        let (Some(s0), Some(d0)) = (src.levels.first(), dst.levels.first()) else { return vec![Match::NONE; points.len()] };
-        let fields = self.field(s0, d0).and_then(|f| Ok((f, self.field(d0, s0)?)));
+    fn track(
+        &self,
+        src: &Pyramid,
+        dst: &Pyramid,
+        points: &[DVec2],
+        guesses: &[Option<DVec2>],
+    ) -> Vec<Match> {
+        let (Some(s0), Some(d0)) = (src.levels.first(), dst.levels.first()) else {
+            return vec![Match::NONE; points.len()];
+        };
+        let fields = self
+            .field(s0, d0)
+            .and_then(|f| Ok((f, self.field(d0, s0)?)));
         let (forward, backward) = match fields {
             Ok(f) => f,
             Err(e) => {
@@ -132,12 +182,19 @@ impl Correspondence for OnnxFlow {
                 if g.is_none() {
                     return Match::NONE;
                 }
-                let Some(f) = forward.at(p) else { return Match::NONE };
+                let Some(f) = forward.at(p) else {
+                    return Match::NONE;
+                };
                 let q = p + f;
-                let Some(b) = backward.at(q) else { return Match::NONE };
+                let Some(b) = backward.at(q) else {
+                    return Match::NONE;
+                };
                 let fb = (q + b - p).length();
                 match self.scorer.confidence(s0, d0, p, q, fb) {
-                    Some(c) => Match { target: q, confidence: c },
+                    Some(c) => Match {
+                        target: q,
+                        confidence: c,
+                    },
                     None => Match::NONE,
                 }
             })

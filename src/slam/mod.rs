@@ -44,7 +44,13 @@ pub enum SlamMode {
 }
 
 impl SlamMode {
-    pub const ALL: [SlamMode; 5] = [SlamMode::Rgb, SlamMode::RgbMask, SlamMode::RgbDepth, SlamMode::RgbDepthMask, SlamMode::RgbCalibratedMask];
+    pub const ALL: [SlamMode; 5] = [
+        SlamMode::Rgb,
+        SlamMode::RgbMask,
+        SlamMode::RgbDepth,
+        SlamMode::RgbDepthMask,
+        SlamMode::RgbCalibratedMask,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -61,7 +67,10 @@ impl SlamMode {
     }
 
     pub fn uses_masks(self) -> bool {
-        matches!(self, SlamMode::RgbMask | SlamMode::RgbDepthMask | SlamMode::RgbCalibratedMask)
+        matches!(
+            self,
+            SlamMode::RgbMask | SlamMode::RgbDepthMask | SlamMode::RgbCalibratedMask
+        )
     }
 
     /// Which depth feeds the measurement term.
@@ -174,18 +183,30 @@ impl Default for SlamParams {
 
 impl SlamParams {
     pub fn validate(&self) -> Result<(), String> {
-        let pos = |v: f64, k: &str| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(format!("slam.{k} = {v} must be a positive number")) };
+        let pos = |v: f64, k: &str| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("slam.{k} = {v} must be a positive number"))
+            }
+        };
         pos(self.keyframe_flow_px, "keyframe_flow_px")?;
         pos(self.proximity_flow_px, "proximity_flow_px")?;
         pos(self.huber_px, "huber_px")?;
         if !(self.depth_weight.is_finite() && self.depth_weight >= 0.0) {
-            return Err(format!("slam.depth_weight = {} must be 0 or positive", self.depth_weight));
+            return Err(format!(
+                "slam.depth_weight = {} must be 0 or positive",
+                self.depth_weight
+            ));
         }
         if self.window < 2 {
             return Err(format!("slam.window = {} must be at least 2", self.window));
         }
         if self.depth_refit_rounds > 20 {
-            return Err(format!("slam.depth_refit_rounds = {} must be at most 20", self.depth_refit_rounds));
+            return Err(format!(
+                "slam.depth_refit_rounds = {} must be at most 20",
+                self.depth_refit_rounds
+            ));
         }
         if self.flow == FlowBackend::Onnx && self.flow_model.is_empty() {
             return Err("slam.flow = \"onnx\" needs slam.flow_model, the path of the flow network's .onnx file".into());
@@ -194,7 +215,10 @@ impl SlamParams {
             return Err("slam.neighbours must be at least 1".into());
         }
         if !(4..=32).contains(&self.grid_stride) {
-            return Err(format!("slam.grid_stride = {} must be within 4..=32", self.grid_stride));
+            return Err(format!(
+                "slam.grid_stride = {} must be within 4..=32",
+                self.grid_stride
+            ));
         }
         Ok(())
     }
@@ -252,7 +276,9 @@ struct Keyframe {
 
 /// Per grid pixel: near a person (cell or 8-neighbour with a person pixel).
 fn human_grid(grid: &GridSpec, mask: Option<&Mask>) -> Vec<bool> {
-    let Some(m) = mask else { return vec![false; grid.len()] };
+    let Some(m) = mask else {
+        return vec![false; grid.len()];
+    };
     let s = grid.stride;
     let mut cell = vec![false; grid.len()];
     for gy in 0..grid.height {
@@ -290,7 +316,9 @@ fn human_grid(grid: &GridSpec, mask: Option<&Mask>) -> Vec<bool> {
 
 /// Per grid pixel: 1 / (median valid depth of the cell), NaN where the cell has none.
 fn prior_grid(grid: &GridSpec, depth: Option<&DepthMap>) -> Vec<f64> {
-    let Some(d) = depth else { return vec![f64::NAN; grid.len()] };
+    let Some(d) = depth else {
+        return vec![f64::NAN; grid.len()];
+    };
     let s = grid.stride;
     let mut out = Vec::with_capacity(grid.len());
     let mut vals = Vec::with_capacity((s * s) as usize);
@@ -362,19 +390,43 @@ impl Slam<'_> {
             .iter()
             .zip(&st.inv_depth)
             .map(|(p, &d)| {
-                let bar = glam::DVec3::new((p.x - self.k.cx) / self.k.fx, (p.y - self.k.cy) / self.k.fy, 1.0);
+                let bar = glam::DVec3::new(
+                    (p.x - self.k.cx) / self.k.fx,
+                    (p.y - self.k.cy) / self.k.fy,
+                    1.0,
+                );
                 let q = t.rotation * bar + t.translation * d;
-                (q.z > 0.0).then(|| DVec2::new(self.k.fx * q.x / q.z + self.k.cx, self.k.fy * q.y / q.z + self.k.cy)).filter(|q| q.x >= 0.0 && q.y >= 0.0 && q.x < w && q.y < h)
+                (q.z > 0.0)
+                    .then(|| {
+                        DVec2::new(
+                            self.k.fx * q.x / q.z + self.k.cx,
+                            self.k.fy * q.y / q.z + self.k.cy,
+                        )
+                    })
+                    .filter(|q| q.x >= 0.0 && q.y >= 0.0 && q.x < w && q.y < h)
             })
             .collect()
     }
 
     /// Correspondences from keyframe `i` into a frame, masked: Σ' = (1 − [M_i, M_j]) ⊙ w.
-    fn track(&self, i: usize, dst: &Pyramid, dst_human: &[bool], cam_from_world: &Se3) -> (Vec<DVec2>, Vec<f32>) {
+    fn track(
+        &self,
+        i: usize,
+        dst: &Pyramid,
+        dst_human: &[bool],
+        cam_from_world: &Se3,
+    ) -> (Vec<DVec2>, Vec<f32>) {
         let src_human = &self.kfs[i].human;
         // People in the source are not searched: their weight is zero whatever they match.
-        let guesses: Vec<Option<DVec2>> = self.induced(i, cam_from_world).into_iter().zip(src_human).map(|(s, h)| s.filter(|_| !h)).collect();
-        let matches = self.flow.track(&self.kfs[i].pyramid, dst, &self.grid.points, &guesses);
+        let guesses: Vec<Option<DVec2>> = self
+            .induced(i, cam_from_world)
+            .into_iter()
+            .zip(src_human)
+            .map(|(s, h)| s.filter(|_| !h))
+            .collect();
+        let matches = self
+            .flow
+            .track(&self.kfs[i].pyramid, dst, &self.grid.points, &guesses);
         let s = self.grid.stride as f64;
         let mut targets = Vec::with_capacity(matches.len());
         let mut weights = Vec::with_capacity(matches.len());
@@ -382,9 +434,16 @@ impl Slam<'_> {
             let Match { target, confidence } = *m;
             let gx = (target.x / s).floor();
             let gy = (target.y / s).floor();
-            let inside = gx >= 0.0 && gy >= 0.0 && (gx as usize) < self.grid.width && (gy as usize) < self.grid.height;
+            let inside = gx >= 0.0
+                && gy >= 0.0
+                && (gx as usize) < self.grid.width
+                && (gy as usize) < self.grid.height;
             let on_person = inside && dst_human[gy as usize * self.grid.width + gx as usize];
-            let w = if !inside || src_human[px] || on_person { 0.0 } else { confidence };
+            let w = if !inside || src_human[px] || on_person {
+                0.0
+            } else {
+                confidence
+            };
             targets.push(target);
             weights.push(w);
         }
@@ -395,15 +454,32 @@ impl Slam<'_> {
         if self.edges.iter().any(|e| e.i == i && e.j == j) {
             return;
         }
-        let (targets, weights) = self.track(i, &self.kfs[j].pyramid, &self.kfs[j].human, &self.states[j].cam_from_world);
-        self.edges.push(Edge { i, j, targets, weights });
+        let (targets, weights) = self.track(
+            i,
+            &self.kfs[j].pyramid,
+            &self.kfs[j].human,
+            &self.states[j].cam_from_world,
+        );
+        self.edges.push(Edge {
+            i,
+            j,
+            targets,
+            weights,
+        });
     }
 
     fn retrack(&mut self, filter: impl Fn(&Edge) -> bool) {
-        let idx: Vec<usize> = (0..self.edges.len()).filter(|&e| filter(&self.edges[e])).collect();
+        let idx: Vec<usize> = (0..self.edges.len())
+            .filter(|&e| filter(&self.edges[e]))
+            .collect();
         for e in idx {
             let (i, j) = (self.edges[e].i, self.edges[e].j);
-            let (t, w) = self.track(i, &self.kfs[j].pyramid, &self.kfs[j].human, &self.states[j].cam_from_world);
+            let (t, w) = self.track(
+                i,
+                &self.kfs[j].pyramid,
+                &self.kfs[j].human,
+                &self.states[j].cam_from_world,
+            );
             self.edges[e].targets = t;
             self.edges[e].weights = w;
         }
@@ -415,32 +491,71 @@ impl Slam<'_> {
         let pose_free: Vec<bool> = (0..n).map(|i| i >= from && i > 0).collect();
         let depth_free: Vec<bool> = (0..n).map(|i| i >= from).collect();
         let lo = from.saturating_sub(self.params.neighbours);
-        let edges: Vec<Edge> = self.edges.iter().filter(|e| e.i >= lo && e.j >= lo).cloned().collect();
+        let edges: Vec<Edge> = self
+            .edges
+            .iter()
+            .filter(|e| e.i >= lo && e.j >= lo)
+            .cloned()
+            .collect();
         // The field is the same in every keyframe: those before the window keep holding it.
-        let p = BaParams { iterations, field_anchor: FIELD_ANCHOR_PER_KEYFRAME * lo as f64, ..self.ba };
-        ba::bundle_adjust(&self.k, &self.grid, &mut self.states, &edges, &pose_free, &depth_free, &mut self.shared, &p);
+        let p = BaParams {
+            iterations,
+            field_anchor: FIELD_ANCHOR_PER_KEYFRAME * lo as f64,
+            ..self.ba
+        };
+        ba::bundle_adjust(
+            &self.k,
+            &self.grid,
+            &mut self.states,
+            &edges,
+            &pose_free,
+            &depth_free,
+            &mut self.shared,
+            &p,
+        );
     }
 
     /// A new keyframe's starting inverse depths: its measurement with the shared correction solved
     /// so far, else `fallback`.
     fn initial_depths(&self, prior: &[f64], fallback: f64) -> Vec<f64> {
-        prior.iter().zip(&self.grid.field_basis).map(|(p, phi)| Some(self.shared.apply(*p, 0.0, phi)).filter(|d| d.is_finite()).unwrap_or(fallback)).collect()
+        prior
+            .iter()
+            .zip(&self.grid.field_basis)
+            .map(|(p, phi)| {
+                Some(self.shared.apply(*p, 0.0, phi))
+                    .filter(|d| d.is_finite())
+                    .unwrap_or(fallback)
+            })
+            .collect()
     }
 
     /// Mean parallax of trusted correspondences from keyframe `i` into a camera at
     /// `cam_from_world`: the flow left after removing what the rotation alone explains. Rotation
     /// moves pixels without making depth observable, so it should not spawn keyframes.
-    fn mean_parallax(&self, i: usize, cam_from_world: &Se3, targets: &[DVec2], weights: &[f32]) -> Option<f64> {
+    fn mean_parallax(
+        &self,
+        i: usize,
+        cam_from_world: &Se3,
+        targets: &[DVec2],
+        weights: &[f32],
+    ) -> Option<f64> {
         let r = cam_from_world.rotation * self.states[i].cam_from_world.rotation.inverse();
         let (mut s, mut n) = (0.0, 0.0);
         for ((t, w), p) in targets.iter().zip(weights).zip(&self.grid.points) {
             if *w > 0.3 {
-                let bar = glam::DVec3::new((p.x - self.k.cx) / self.k.fx, (p.y - self.k.cy) / self.k.fy, 1.0);
+                let bar = glam::DVec3::new(
+                    (p.x - self.k.cx) / self.k.fx,
+                    (p.y - self.k.cy) / self.k.fy,
+                    1.0,
+                );
                 let q = r * bar;
                 if q.z <= 0.0 {
                     continue;
                 }
-                let rot_only = DVec2::new(self.k.fx * q.x / q.z + self.k.cx, self.k.fy * q.y / q.z + self.k.cy);
+                let rot_only = DVec2::new(
+                    self.k.fx * q.x / q.z + self.k.cx,
+                    self.k.fy * q.y / q.z + self.k.cy,
+                );
                 s += (*t - rot_only).length();
                 n += 1.0;
             }
@@ -456,24 +571,58 @@ impl Slam<'_> {
 /// depth over static pixels, normalised so that the scales' geometric mean and the field's median
 /// are 1: the metric scale stays the calibration's. The ratios are taken against the measurement
 /// with the BA's shared correction applied, so what is re-fitted is what that correction leaves.
-fn refit_depth_measurement(states: &mut [KeyframeState], kfs: &[Keyframe], grid: &GridSpec, shared: &SharedCorrection, refit: DepthRefit) {
+fn refit_depth_measurement(
+    states: &mut [KeyframeState],
+    kfs: &[Keyframe],
+    grid: &GridSpec,
+    shared: &SharedCorrection,
+    refit: DepthRefit,
+) {
     if refit == DepthRefit::None {
         return;
     }
     let (gw, gh) = (grid.width, grid.height);
     let ratio = |st: &KeyframeState, kf: &Keyframe, px: usize| {
-        let (d, m) = (st.inv_depth[px], shared.apply(st.prior[px], 0.0, &grid.field_basis[px]));
+        let (d, m) = (
+            st.inv_depth[px],
+            shared.apply(st.prior[px], 0.0, &grid.field_basis[px]),
+        );
         (!kf.human[px] && m.is_finite() && m > 0.0 && d > 0.0).then(|| d / m)
     };
-    let scales: Vec<f64> = states.iter().zip(kfs).map(|(st, kf)| median((0..st.prior.len()).filter_map(|px| ratio(st, kf, px)).collect()).unwrap_or(1.0)).collect();
+    let scales: Vec<f64> = states
+        .iter()
+        .zip(kfs)
+        .map(|(st, kf)| {
+            median(
+                (0..st.prior.len())
+                    .filter_map(|px| ratio(st, kf, px))
+                    .collect(),
+            )
+            .unwrap_or(1.0)
+        })
+        .collect();
     let log_mean = scales.iter().map(|a| a.ln()).sum::<f64>() / scales.len().max(1) as f64;
     let scales: Vec<f64> = scales.iter().map(|a| a / log_mean.exp()).collect();
     let mut field = vec![1.0; gw * gh];
     if refit == DepthRefit::Field {
-        let raw: Vec<Option<f64>> = (0..gw * gh).map(|px| median(states.iter().zip(kfs).zip(&scales).filter_map(|((st, kf), a)| ratio(st, kf, px).map(|r| r / a)).collect())).collect();
+        let raw: Vec<Option<f64>> = (0..gw * gh)
+            .map(|px| {
+                median(
+                    states
+                        .iter()
+                        .zip(kfs)
+                        .zip(&scales)
+                        .filter_map(|((st, kf), a)| ratio(st, kf, px).map(|r| r / a))
+                        .collect(),
+                )
+            })
+            .collect();
         for gy in 0..gh {
             for gx in 0..gw {
-                let near: Vec<f64> = (gy.saturating_sub(2)..(gy + 3).min(gh)).flat_map(|y| (gx.saturating_sub(2)..(gx + 3).min(gw)).map(move |x| (x, y))).filter_map(|(x, y)| raw[y * gw + x]).collect();
+                let near: Vec<f64> = (gy.saturating_sub(2)..(gy + 3).min(gh))
+                    .flat_map(|y| (gx.saturating_sub(2)..(gx + 3).min(gw)).map(move |x| (x, y)))
+                    .filter_map(|(x, y)| raw[y * gw + x])
+                    .collect();
                 field[gy * gw + gx] = median(near).unwrap_or(1.0);
             }
         }
@@ -515,7 +664,13 @@ fn recentre_scale(states: &mut [KeyframeState], kfs: &[Keyframe]) {
 }
 
 /// Runs SLAM over `frames` frames read by `load`, with the default (Lucas–Kanade) correspondences.
-pub fn run(k: &Intrinsics, frames: usize, load: &(dyn Fn(usize) -> Result<FrameInput, String> + Sync), params: &SlamParams, progress: &Progress) -> Result<SlamResult, SlamError> {
+pub fn run(
+    k: &Intrinsics,
+    frames: usize,
+    load: &(dyn Fn(usize) -> Result<FrameInput, String> + Sync),
+    params: &SlamParams,
+    progress: &Progress,
+) -> Result<SlamResult, SlamError> {
     run_with(k, frames, load, params, &LucasKanade::default(), progress)
 }
 
@@ -546,7 +701,11 @@ pub fn run_with(
         ba: BaParams {
             iterations: params.local_iterations,
             huber_px: params.huber_px,
-            depth_weight: if params.mode.depth() == DepthInput::None { 0.0 } else { params.depth_weight },
+            depth_weight: if params.mode.depth() == DepthInput::None {
+                0.0
+            } else {
+                params.depth_weight
+            },
             keyframe_scale: params.keyframe_scale,
             depth_field: params.depth_field,
             field_anchor: 0.0,
@@ -559,12 +718,22 @@ pub fn run_with(
     let masks = params.mode.uses_masks();
     let prepare = |f: FrameInput| -> (Pyramid, Vec<bool>, Vec<f64>) {
         let human = human_grid(&cells, if masks { f.people.as_ref() } else { None });
-        let prior = prior_grid(&cells, if params.mode.depth() == DepthInput::None { None } else { f.depth.as_ref() });
+        let prior = prior_grid(
+            &cells,
+            if params.mode.depth() == DepthInput::None {
+                None
+            } else {
+                f.depth.as_ref()
+            },
+        );
         (Pyramid::new(&f.rgb, levels), human, prior)
     };
     let check_size = |f: &FrameInput, i: usize| -> Result<(), SlamError> {
         if (f.rgb.width, f.rgb.height) != (k.width, k.height) {
-            return Err(SlamError::Input(format!("frame {i} is {}x{}, the intrinsics are for {}x{}", f.rgb.width, f.rgb.height, k.width, k.height)));
+            return Err(SlamError::Input(format!(
+                "frame {i} is {}x{}, the intrinsics are for {}x{}",
+                f.rgb.width, f.rgb.height, k.width, k.height
+            )));
         }
         Ok(())
     };
@@ -575,8 +744,20 @@ pub fn run_with(
     let (pyr, human, prior) = prepare(f0);
     let init = median(prior.clone()).unwrap_or(1.0);
     let measured = median(prior.clone()).unwrap_or(f64::NAN);
-    slam.states.push(KeyframeState { cam_from_world: Se3::IDENTITY, inv_depth: prior.iter().map(|p| if p.is_finite() { *p } else { init }).collect(), prior });
-    slam.kfs.push(Keyframe { frame: 0, pyramid: pyr, human, measured });
+    slam.states.push(KeyframeState {
+        cam_from_world: Se3::IDENTITY,
+        inv_depth: prior
+            .iter()
+            .map(|p| if p.is_finite() { *p } else { init })
+            .collect(),
+        prior,
+    });
+    slam.kfs.push(Keyframe {
+        frame: 0,
+        pyramid: pyr,
+        human,
+        measured,
+    });
     let mut cam_from_world = vec![Se3::IDENTITY; frames];
     let mut confidence = vec![0.0; frames];
     confidence[0] = 1.0;
@@ -587,20 +768,38 @@ pub fn run_with(
     let mut kf_confidence = 1.0;
     for t in 1..frames {
         progress.check()?;
-        progress.step(0.7 * t as f64 / frames as f64, &format!("tracking frame {t}/{frames}, {} keyframes", slam.kfs.len()));
+        progress.step(
+            0.7 * t as f64 / frames as f64,
+            &format!("tracking frame {t}/{frames}, {} keyframes", slam.kfs.len()),
+        );
         let f = load(t).map_err(SlamError::Input)?;
         check_size(&f, t)?;
         let (pyr, human, prior) = prepare(f);
         let last = slam.kfs.len() - 1;
         let predicted = velocity * cam_from_world[t - 1];
         let (targets, weights) = slam.track(last, &pyr, &human, &predicted);
-        let edge = Edge { i: last, j: usize::MAX, targets, weights };
-        let (pose, _) = ba::motion_only(k, &slam.grid, &slam.states, &[(last, &edge)], predicted, 10, params.huber_px);
+        let edge = Edge {
+            i: last,
+            j: usize::MAX,
+            targets,
+            weights,
+        };
+        let (pose, _) = ba::motion_only(
+            k,
+            &slam.grid,
+            &slam.states,
+            &[(last, &edge)],
+            predicted,
+            10,
+            params.huber_px,
+        );
         let static_px = slam.kfs[last].human.iter().filter(|h| !**h).count().max(1);
         confidence[t] = edge.weights.iter().filter(|w| **w > 0.5).count() as f64 / static_px as f64;
         cam_from_world[t] = pose;
         velocity = pose * cam_from_world[t - 1].inverse();
-        let parallax = slam.mean_parallax(last, &pose, &edge.targets, &edge.weights).unwrap_or(f64::INFINITY);
+        let parallax = slam
+            .mean_parallax(last, &pose, &edge.targets, &edge.weights)
+            .unwrap_or(f64::INFINITY);
         // The view also changes by turning: a keyframe once half of what the last one saw is gone.
         let kept = edge.weights.iter().filter(|w| **w > 0.5).count() as f64 / static_px as f64;
         let lost = confidence[t] < 0.15;
@@ -609,8 +808,17 @@ pub fn run_with(
             let carried = median(slam.states[last].inv_depth.clone()).unwrap_or(1.0);
             let inv_depth = slam.initial_depths(&prior, carried);
             let measured = median(prior.clone()).unwrap_or(f64::NAN);
-            slam.states.push(KeyframeState { cam_from_world: pose, inv_depth, prior });
-            slam.kfs.push(Keyframe { frame: t, pyramid: pyr, human, measured });
+            slam.states.push(KeyframeState {
+                cam_from_world: pose,
+                inv_depth,
+                prior,
+            });
+            slam.kfs.push(Keyframe {
+                frame: t,
+                pyramid: pyr,
+                human,
+                measured,
+            });
             let new = slam.kfs.len() - 1;
             for back in 1..=params.neighbours.min(new) {
                 slam.add_edge(new - back, new);
@@ -629,7 +837,10 @@ pub fn run_with(
 
     // Backend: edges between keyframes close in view, re-tracked from the current estimate, and a
     // global BA.
-    progress.step(0.75, &format!("global BA over {} keyframes", slam.kfs.len()));
+    progress.step(
+        0.75,
+        &format!("global BA over {} keyframes", slam.kfs.len()),
+    );
     let n = slam.kfs.len();
     let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
     for a in 0..n {
@@ -639,7 +850,12 @@ pub fn run_with(
             if inside * 2 < seeds.len() {
                 continue;
             }
-            let mean = seeds.iter().zip(&slam.grid.points).filter_map(|(s, p)| s.map(|s| (s - *p).length())).sum::<f64>() / inside.max(1) as f64;
+            let mean = seeds
+                .iter()
+                .zip(&slam.grid.points)
+                .filter_map(|(s, p)| s.map(|s| (s - *p).length()))
+                .sum::<f64>()
+                / inside.max(1) as f64;
             if mean < slam.proximity_px {
                 candidates.push((mean, a, b));
             }
@@ -664,15 +880,43 @@ pub fn run_with(
     // The keyframes' measurement scales stay as the local BAs left them: each was solved against
     // its neighbours, and freed over the whole graph they let the flow's slow scale drift bend a
     // long path (long: 2.7 mm ATE-Sim(3) held, 10.4 mm freed).
-    let global = BaParams { iterations: params.global_iterations, keyframe_scale: false, ..slam.ba };
-    ba::bundle_adjust(k, &slam.grid, &mut slam.states, &slam.edges, &all_free, &depth_free, &mut slam.shared, &global);
+    let global = BaParams {
+        iterations: params.global_iterations,
+        keyframe_scale: false,
+        ..slam.ba
+    };
+    ba::bundle_adjust(
+        k,
+        &slam.grid,
+        &mut slam.states,
+        &slam.edges,
+        &all_free,
+        &depth_free,
+        &mut slam.shared,
+        &global,
+    );
     progress.check()?;
     for _ in 0..params.depth_refit_rounds {
         if params.mode.depth() == DepthInput::None {
             break;
         }
-        refit_depth_measurement(&mut slam.states, &slam.kfs, &slam.grid, &slam.shared, params.depth_refit);
-        ba::bundle_adjust(k, &slam.grid, &mut slam.states, &slam.edges, &all_free, &depth_free, &mut slam.shared, &global);
+        refit_depth_measurement(
+            &mut slam.states,
+            &slam.kfs,
+            &slam.grid,
+            &slam.shared,
+            params.depth_refit,
+        );
+        ba::bundle_adjust(
+            k,
+            &slam.grid,
+            &mut slam.states,
+            &slam.edges,
+            &all_free,
+            &depth_free,
+            &mut slam.shared,
+            &global,
+        );
         progress.check()?;
     }
     if params.keyframe_scale && params.mode.depth() != DepthInput::None {
@@ -688,10 +932,15 @@ pub fn run_with(
         cam_from_world[f] = slam.states[i].cam_from_world;
     }
     for t in 0..frames {
-        let Some((a, edge_a)) = tracked[t].take() else { continue };
+        let Some((a, edge_a)) = tracked[t].take() else {
+            continue;
+        };
         if t % 16 == 0 {
             progress.check()?;
-            progress.step(0.8 + 0.2 * t as f64 / frames as f64, &format!("placing frame {t}/{frames}"));
+            progress.step(
+                0.8 + 0.2 * t as f64 / frames as f64,
+                &format!("placing frame {t}/{frames}"),
+            );
         }
         let start = front[t] * front[kf_frames[a]].inverse() * slam.states[a].cam_from_world;
         let mut obs: Vec<(usize, Edge)> = vec![(a, edge_a)];
@@ -699,14 +948,31 @@ pub fn run_with(
             let f = load(t).map_err(SlamError::Input)?;
             let (pyr, human, _) = prepare(f);
             let (targets, weights) = slam.track(a + 1, &pyr, &human, &start);
-            obs.push((a + 1, Edge { i: a + 1, j: usize::MAX, targets, weights }));
+            obs.push((
+                a + 1,
+                Edge {
+                    i: a + 1,
+                    j: usize::MAX,
+                    targets,
+                    weights,
+                },
+            ));
         }
         let refs: Vec<(usize, &Edge)> = obs.iter().map(|(i, e)| (*i, e)).collect();
-        let (pose, _) = ba::motion_only(k, &slam.grid, &slam.states, &refs, start, 10, params.huber_px);
+        let (pose, _) = ba::motion_only(
+            k,
+            &slam.grid,
+            &slam.states,
+            &refs,
+            start,
+            10,
+            params.huber_px,
+        );
         cam_from_world[t] = pose;
     }
     progress.step(1.0, "done");
-    let field_solved = params.depth_field && params.mode.depth() != DepthInput::None && params.depth_weight > 0.0;
+    let field_solved =
+        params.depth_field && params.mode.depth() != DepthInput::None && params.depth_weight > 0.0;
     Ok(SlamResult {
         world_from_cam: cam_from_world.iter().map(|t| t.inverse()).collect(),
         keyframes: kf_frames,
@@ -719,8 +985,16 @@ pub fn run_with(
         depth_field: field_solved.then_some(slam.shared.field),
         depth_field_range_pct: field_solved.then(|| {
             // The corrected inverse depth is e^(c·φ) times the measured one: depth × e^(−c·φ).
-            let pct = |phi: &[f64; ba::FIELD_TERMS]| 100.0 * (slam.shared.apply(1.0, 0.0, phi).recip() - 1.0);
-            slam.grid.field_basis.iter().map(pct).fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| [lo.min(v), hi.max(v)])
+            let pct = |phi: &[f64; ba::FIELD_TERMS]| {
+                100.0 * (slam.shared.apply(1.0, 0.0, phi).recip() - 1.0)
+            };
+            slam.grid
+                .field_basis
+                .iter()
+                .map(pct)
+                .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
+                    [lo.min(v), hi.max(v)]
+                })
         }),
     })
 }
@@ -740,8 +1014,20 @@ pub struct KeyframeGrids {
 
 pub fn write_keyframes(path: &Path, r: &SlamResult, stride: u32) -> Result<(), NpzError> {
     let mut out = NpzOut::new();
-    out.add("frame_ids", &[r.keyframes.len()], r.keyframes.iter().map(|&f| f as i64).collect::<Vec<i64>>());
-    out.add("inv_depth", &[r.keyframes.len(), r.grid_height, r.grid_width], r.keyframe_inv_depth.iter().flatten().map(|&d| d as f32).collect::<Vec<f32>>());
+    out.add(
+        "frame_ids",
+        &[r.keyframes.len()],
+        r.keyframes.iter().map(|&f| f as i64).collect::<Vec<i64>>(),
+    );
+    out.add(
+        "inv_depth",
+        &[r.keyframes.len(), r.grid_height, r.grid_width],
+        r.keyframe_inv_depth
+            .iter()
+            .flatten()
+            .map(|&d| d as f32)
+            .collect::<Vec<f32>>(),
+    );
     out.add("grid_stride", &[], vec![stride as i64]);
     out.write(path)
 }
@@ -751,16 +1037,37 @@ pub fn read_keyframes(path: &Path, frame_count: usize) -> Result<KeyframeGrids, 
     let mut f = Npz::open(path)?;
     let ids = f.ints("frame_ids", "")?;
     let inv_depth = f.floats("inv_depth", "")?;
-    npz::check_floats(path, "inv_depth", &inv_depth, &[Some(ids.len()), None, None])?;
-    let stride = f.ints("grid_stride", "")?.iter().next().copied().unwrap_or(8).clamp(1, 64) as u32;
+    npz::check_floats(
+        path,
+        "inv_depth",
+        &inv_depth,
+        &[Some(ids.len()), None, None],
+    )?;
+    let stride = f
+        .ints("grid_stride", "")?
+        .iter()
+        .next()
+        .copied()
+        .unwrap_or(8)
+        .clamp(1, 64) as u32;
     let mut frames = Vec::with_capacity(ids.len());
     for &id in ids.iter() {
         match usize::try_from(id).ok().filter(|&i| i < frame_count) {
             Some(i) => frames.push(i),
-            None => return Err(NpzError::Read { path: path.into(), key: "frame_ids".into(), reason: format!("keyframe {id} is not one of the {frame_count} frames") }),
+            None => {
+                return Err(NpzError::Read {
+                    path: path.into(),
+                    key: "frame_ids".into(),
+                    reason: format!("keyframe {id} is not one of the {frame_count} frames"),
+                });
+            }
         }
     }
-    Ok(KeyframeGrids { frames, inv_depth, stride })
+    Ok(KeyframeGrids {
+        frames,
+        inv_depth,
+        stride,
+    })
 }
 
 #[cfg(test)]
@@ -777,25 +1084,63 @@ mod tests {
         // The BA's inverse depths = measurement × scale_k × field(p): scales with geometric mean
         // 1, a smooth field with median 1 (a sinusoid across the image, odd about the centre).
         let scales = [0.95, 1.0, 1.0 / 0.95];
-        let field = |px: usize| 1.0 + 0.08 * ((px % gw) as f64 / (gw - 1) as f64 * std::f64::consts::PI - std::f64::consts::FRAC_PI_2).sin();
+        let field = |px: usize| {
+            1.0 + 0.08
+                * ((px % gw) as f64 / (gw - 1) as f64 * std::f64::consts::PI
+                    - std::f64::consts::FRAC_PI_2)
+                    .sin()
+        };
         let tiny = Pyramid::new(&Grid::new(8, 8, [0u8; 3]), 1);
         let mut states = Vec::new();
         let mut kfs = Vec::new();
         for (k, a) in scales.iter().enumerate() {
-            let prior: Vec<f64> = (0..gw * gh).map(|px| 0.2 + 0.01 * ((px * 7 + k) % 13) as f64).collect();
-            let inv_depth = prior.iter().enumerate().map(|(px, m)| m * a * field(px)).collect();
-            states.push(KeyframeState { cam_from_world: Se3::IDENTITY, inv_depth, prior });
-            kfs.push(Keyframe { frame: k, pyramid: tiny.clone(), human: (0..gw * gh).map(|px| px == 5).collect(), measured: f64::NAN });
+            let prior: Vec<f64> = (0..gw * gh)
+                .map(|px| 0.2 + 0.01 * ((px * 7 + k) % 13) as f64)
+                .collect();
+            let inv_depth = prior
+                .iter()
+                .enumerate()
+                .map(|(px, m)| m * a * field(px))
+                .collect();
+            states.push(KeyframeState {
+                cam_from_world: Se3::IDENTITY,
+                inv_depth,
+                prior,
+            });
+            kfs.push(Keyframe {
+                frame: k,
+                pyramid: tiny.clone(),
+                human: (0..gw * gh).map(|px| px == 5).collect(),
+                measured: f64::NAN,
+            });
         }
         let mut scale_only = states.clone();
         refit_depth_measurement(&mut states, &kfs, &grid, &no_field, DepthRefit::Field);
-        let worst = states.iter().flat_map(|s| s.prior.iter().zip(&s.inv_depth).map(|(m, d)| (m / d - 1.0).abs())).fold(0.0, f64::max);
+        let worst = states
+            .iter()
+            .flat_map(|s| {
+                s.prior
+                    .iter()
+                    .zip(&s.inv_depth)
+                    .map(|(m, d)| (m / d - 1.0).abs())
+            })
+            .fold(0.0, f64::max);
         // The 5 × 5 median smooths the field's curvature a little.
         assert!(worst < 0.01, "measurement off the BA depth by {worst}");
         refit_depth_measurement(&mut scale_only, &kfs, &grid, &no_field, DepthRefit::Scale);
         for (st, a) in scale_only.iter().zip(scales) {
-            let ratio = median(st.inv_depth.iter().zip(&st.prior).map(|(d, m)| d / m).collect()).unwrap();
-            assert!((ratio - 1.0).abs() < 0.01, "scale {a}: median ratio after the refit {ratio}");
+            let ratio = median(
+                st.inv_depth
+                    .iter()
+                    .zip(&st.prior)
+                    .map(|(d, m)| d / m)
+                    .collect(),
+            )
+            .unwrap();
+            assert!(
+                (ratio - 1.0).abs() < 0.01,
+                "scale {a}: median ratio after the refit {ratio}"
+            );
         }
     }
 }

@@ -21,7 +21,8 @@ impl Level {
     /// of one pixel so that gradients stay inside).
     #[inline]
     pub fn sample(&self, x: f64, y: f64) -> Option<f32> {
-        if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64) {
+        if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64)
+        {
             return None;
         }
         let (x0, y0) = (x.floor() as usize, y.floor() as usize);
@@ -56,10 +57,16 @@ impl Level {
             return false;
         }
         let (fx, fy) = ((x0f - bx as f64) as f32, (y0f - by as f64) as f32);
-        let (w00, w10, w01, w11) = ((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy);
+        let (w00, w10, w01, w11) = (
+            (1.0 - fx) * (1.0 - fy),
+            fx * (1.0 - fy),
+            (1.0 - fx) * fy,
+            fx * fy,
+        );
         for row in 0..n {
             let a = &self.data[(by + row) * self.width + bx..(by + row) * self.width + bx + n + 1];
-            let b = &self.data[(by + row + 1) * self.width + bx..(by + row + 1) * self.width + bx + n + 1];
+            let b = &self.data
+                [(by + row + 1) * self.width + bx..(by + row + 1) * self.width + bx + n + 1];
             for c in 0..n {
                 out.push(w00 * a[c] + w10 * a[c + 1] + w01 * b[c] + w11 * b[c + 1]);
             }
@@ -84,10 +91,16 @@ impl Level {
             let (ya, yb, yc) = ((2 * y).saturating_sub(1), 2 * y, (2 * y + 1).min(h - 1));
             for x in 0..nw {
                 let xx = 2 * x;
-                data.push(0.25 * tmp[ya * w + xx] + 0.5 * tmp[yb * w + xx] + 0.25 * tmp[yc * w + xx]);
+                data.push(
+                    0.25 * tmp[ya * w + xx] + 0.5 * tmp[yb * w + xx] + 0.25 * tmp[yc * w + xx],
+                );
             }
         }
-        Level { width: nw, height: nh, data }
+        Level {
+            width: nw,
+            height: nh,
+            data,
+        }
     }
 }
 
@@ -99,8 +112,16 @@ pub struct Pyramid {
 
 impl Pyramid {
     pub fn new(rgb: &RgbImage, levels: usize) -> Self {
-        let data = rgb.data.iter().map(|p| (0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32) / 255.0).collect();
-        let mut out = vec![Level { width: rgb.width as usize, height: rgb.height as usize, data }];
+        let data = rgb
+            .data
+            .iter()
+            .map(|p| (0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32) / 255.0)
+            .collect();
+        let mut out = vec![Level {
+            width: rgb.width as usize,
+            height: rgb.height as usize,
+            data,
+        }];
         while out.len() < levels.max(1) {
             let Some(last) = out.last() else { break };
             if last.width < 16 || last.height < 16 {
@@ -128,11 +149,17 @@ mod tests {
             }
         }
         let p = Pyramid::new(&img, 3);
-        assert_eq!(p.levels.len(), 2, "a 16x12 level is the last one above the minimum size");
+        assert_eq!(
+            p.levels.len(),
+            2,
+            "a 16x12 level is the last one above the minimum size"
+        );
         let (v, gx, gy) = p.levels[0].sample_grad(10.5, 7.25).unwrap();
         assert!((v - (42.0 + 14.5) / 255.0).abs() < 1e-4, "{v}");
         assert!((gx - 4.0 / 255.0).abs() < 1e-4 && (gy - 2.0 / 255.0).abs() < 1e-4);
-        assert!(p.levels[0].sample(-0.1, 3.0).is_none() && p.levels[0].sample(31.0, 23.0).is_some());
+        assert!(
+            p.levels[0].sample(-0.1, 3.0).is_none() && p.levels[0].sample(31.0, 23.0).is_some()
+        );
         // The half-size level keeps the ramp: twice the slope per (coarser) pixel.
         let (_, gx1, _) = p.levels[1].sample_grad(6.0, 5.0).unwrap();
         assert!((gx1 - 8.0 / 255.0).abs() < 1e-3, "{gx1}");

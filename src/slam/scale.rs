@@ -18,21 +18,41 @@ const LAGS: [usize; 3] = [2, 3, 4];
 
 /// σ such that `σ · translation` of every pose is metric, or `None` when the camera's motion
 /// gives nothing to measure (no people, or a camera without accelerations where they are seen).
-pub fn scale_from_people(world_from_cam: &[Se3], tracks: &[BodyTrack], model: &BodyModel) -> Option<f64> {
+pub fn scale_from_people(
+    world_from_cam: &[Se3],
+    tracks: &[BodyTrack],
+    model: &BodyModel,
+) -> Option<f64> {
     let (mut ab, mut bb) = (0.0, 0.0);
     for t in tracks {
-        let pelvis: Vec<(usize, DVec3)> = t.frame_ids.iter().zip(&t.params).filter(|(f, _)| **f < world_from_cam.len()).map(|(&f, p)| (f, model.joints(p)[0])).collect();
-        let at = |f: usize| pelvis.binary_search_by_key(&f, |x| x.0).ok().map(|i| pelvis[i].1);
+        let pelvis: Vec<(usize, DVec3)> = t
+            .frame_ids
+            .iter()
+            .zip(&t.params)
+            .filter(|(f, _)| **f < world_from_cam.len())
+            .map(|(&f, p)| (f, model.joints(p)[0]))
+            .collect();
+        let at = |f: usize| {
+            pelvis
+                .binary_search_by_key(&f, |x| x.0)
+                .ok()
+                .map(|i| pelvis[i].1)
+        };
         for &k in &LAGS {
             for &(f, p) in &pelvis {
                 if f < k {
                     continue;
                 }
-                let (Some(prev), Some(next)) = (at(f - k), at(f + k)) else { continue };
+                let (Some(prev), Some(next)) = (at(f - k), at(f + k)) else {
+                    continue;
+                };
                 let g = |f: usize| world_from_cam[f];
-                let a = g(f + k).rotation * next - 2.0 * (g(f).rotation * p) + g(f - k).rotation * prev;
+                let a =
+                    g(f + k).rotation * next - 2.0 * (g(f).rotation * p) + g(f - k).rotation * prev;
                 let b = g(f + k).translation - 2.0 * g(f).translation + g(f - k).translation;
-                let Some(ray) = (g(f).rotation * p).try_normalize() else { continue };
+                let Some(ray) = (g(f).rotation * p).try_normalize() else {
+                    continue;
+                };
                 let (a, b) = (a - ray * ray.dot(a), b - ray * ray.dot(b));
                 ab += a.dot(b);
                 bb += b.dot(b);
@@ -54,22 +74,46 @@ mod tests {
         let model = BodyModel::bundled().unwrap();
         let n = 90;
         // The truth: a walker at constant velocity, a camera swaying and turning.
-        let cams: Vec<Se3> = (0..n).map(|f| {
-            let t = f as f64 / 30.0;
-            Se3::new(DQuat::from_rotation_y(0.3 * (1.3 * t).sin()), DVec3::new(0.4 * (2.1 * t).sin(), 0.05 * (5.0 * t).cos(), 0.3 * (1.7 * t).cos()))
-        }).collect();
+        let cams: Vec<Se3> = (0..n)
+            .map(|f| {
+                let t = f as f64 / 30.0;
+                Se3::new(
+                    DQuat::from_rotation_y(0.3 * (1.3 * t).sin()),
+                    DVec3::new(
+                        0.4 * (2.1 * t).sin(),
+                        0.05 * (5.0 * t).cos(),
+                        0.3 * (1.7 * t).cos(),
+                    ),
+                )
+            })
+            .collect();
         let c0 = model.pelvis(&[0.0; 10]);
         let mut params = Vec::new();
         for (f, g) in cams.iter().enumerate() {
             let world_pelvis = DVec3::new(-1.0 + 0.04 * f as f64, 0.9, 4.0);
             let p_cam = g.inverse().transform_point(world_pelvis);
             // Per-frame noise of a body estimate: ±2 cm.
-            let noise = DVec3::new(((f * 7) % 5) as f64 - 2.0, ((f * 3) % 5) as f64 - 2.0, ((f * 11) % 5) as f64 - 2.0) * 0.01;
-            params.push(BodyParams { transl: p_cam - c0 + noise, ..Default::default() });
+            let noise = DVec3::new(
+                ((f * 7) % 5) as f64 - 2.0,
+                ((f * 3) % 5) as f64 - 2.0,
+                ((f * 11) % 5) as f64 - 2.0,
+            ) * 0.01;
+            params.push(BodyParams {
+                transl: p_cam - c0 + noise,
+                ..Default::default()
+            });
         }
-        let track = BodyTrack { id: 0, frame_ids: (0..n).collect(), params, interpolated: vec![false; n] };
+        let track = BodyTrack {
+            id: 0,
+            frame_ids: (0..n).collect(),
+            params,
+            interpolated: vec![false; n],
+        };
         // SLAM's trajectory is the truth at a third of the scale.
-        let est: Vec<Se3> = cams.iter().map(|g| Se3::new(g.rotation, g.translation / 3.0)).collect();
+        let est: Vec<Se3> = cams
+            .iter()
+            .map(|g| Se3::new(g.rotation, g.translation / 3.0))
+            .collect();
         let s = scale_from_people(&est, &[track], &model).unwrap();
         assert!((s - 3.0).abs() < 0.1, "scale {s}");
         assert!(scale_from_people(&est, &[], &model).is_none());

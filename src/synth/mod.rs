@@ -27,10 +27,13 @@ use crate::body::{BodyModel, BodyModelError, Posed};
 use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
 use crate::core::{BodyParams, BodyTrack, Intrinsics, Se3};
 use crate::io::bodies::write_track;
-use crate::io::folders::{frame_file, write_json, FolderError, PriorsInfo, SequenceManifest, SEQUENCE_FORMAT, SEQUENCE_MANIFEST};
+use crate::io::folders::{
+    FolderError, PriorsInfo, SEQUENCE_FORMAT, SEQUENCE_MANIFEST, SequenceManifest, frame_file,
+    write_json,
+};
 use crate::io::images::{self, ImageError};
 use crate::io::npz::{NpzError, NpzOut};
-use crate::io::tum::{write_tum, Trajectory, TumError};
+use crate::io::tum::{Trajectory, TumError, write_tum};
 pub use priors::SimPriorsConfig;
 use render::{BodyInstance, Rendered};
 pub use scenario::Scenario;
@@ -51,7 +54,10 @@ pub enum SynthError {
     #[error(transparent)]
     Folder(#[from] FolderError),
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// What to generate.
@@ -70,7 +76,16 @@ pub struct SynthOptions {
 impl SynthOptions {
     /// The scenario's defaults: 512×384 at 30 fps, its own frame and people counts.
     pub fn new(scenario: Scenario, seed: u64) -> Self {
-        Self { scenario, seed, frames: scenario.default_frames(), width: 512, height: 384, people: scenario.default_people(), fps: 30.0, priors: SimPriorsConfig::default() }
+        Self {
+            scenario,
+            seed,
+            frames: scenario.default_frames(),
+            width: 512,
+            height: 384,
+            people: scenario.default_people(),
+            fps: 30.0,
+            priors: SimPriorsConfig::default(),
+        }
     }
 
     fn validate(&self) -> Result<(), SynthError> {
@@ -79,16 +94,25 @@ impl SynthOptions {
             return bad("--frames must be at least 1".into());
         }
         if self.width < 16 || self.height < 16 || self.width > 8192 || self.height > 8192 {
-            return bad(format!("--size {}x{} is out of range (16..8192 on each side)", self.width, self.height));
+            return bad(format!(
+                "--size {}x{} is out of range (16..8192 on each side)",
+                self.width, self.height
+            ));
         }
         if self.people == 0 && self.scenario == Scenario::Selfie {
             return bad("the selfie scenario needs at least one person".into());
         }
         if self.people > 16 {
-            return bad(format!("--people {} is more than the 16 a room holds", self.people));
+            return bad(format!(
+                "--people {} is more than the 16 a room holds",
+                self.people
+            ));
         }
         if self.scenario == Scenario::Crowd && self.people < 3 {
-            return bad(format!("the crowd scenario needs at least 3 people (got {})", self.people));
+            return bad(format!(
+                "the crowd scenario needs at least 3 people (got {})",
+                self.people
+            ));
         }
         if !(self.fps.is_finite() && self.fps > 0.0) {
             return bad(format!("fps {} must be positive", self.fps));
@@ -132,21 +156,44 @@ impl World {
         options.validate()?;
         let model = BodyModel::bundled()?;
         let scene = StaticScene::room(options.seed, None);
-        let motion = scenario::motion(options.scenario, options.seed, options.frames, options.fps, options.people, &scene);
+        let motion = scenario::motion(
+            options.scenario,
+            options.seed,
+            options.frames,
+            options.fps,
+            options.people,
+            &scene,
+        );
         let dress = render::dress_of_triangles(&model);
         let intrinsics = Intrinsics::default_for(options.width, options.height);
-        Ok(Self { options, intrinsics, model, scene, motion, dress })
+        Ok(Self {
+            options,
+            intrinsics,
+            model,
+            scene,
+            motion,
+            dress,
+        })
     }
 
     /// World-frame body parameters of person `n` at frame `f`, with the lowest vertex on the floor.
     fn body_at(&self, n: usize, f: usize) -> (BodyParams, Posed) {
         let person = &self.motion.people[n];
         let s = person.state(f as f64 / self.options.fps);
-        let mut p = BodyParams { global_orient: axis_angle_from_quat(DQuat::from_rotation_y(s.heading)), body_pose: walk_pose(s.phase, s.amplitude), betas: person.betas, transl: DVec3::ZERO };
+        let mut p = BodyParams {
+            global_orient: axis_angle_from_quat(DQuat::from_rotation_y(s.heading)),
+            body_pose: walk_pose(s.phase, s.amplitude),
+            betas: person.betas,
+            transl: DVec3::ZERO,
+        };
         let c = self.model.pelvis(&p.betas);
         p.transl = DVec3::new(s.position.x - c.x, 0.0, s.position.y - c.z);
         let mut posed = self.model.forward(&p, false);
-        let lowest = posed.vertices.iter().map(|v| v.y).fold(f64::INFINITY, f64::min);
+        let lowest = posed
+            .vertices
+            .iter()
+            .map(|v| v.y)
+            .fold(f64::INFINITY, f64::min);
         p.transl.y -= lowest;
         posed.vertices.iter_mut().for_each(|v| v.y -= lowest);
         posed.joints.iter_mut().for_each(|v| v.y -= lowest);
@@ -154,15 +201,33 @@ impl World {
     }
 
     pub fn render_frame(&self, f: usize) -> FrameTruth {
-        let (bodies_world, posed_world): (Vec<_>, Vec<_>) = (0..self.motion.people.len()).map(|n| self.body_at(n, f)).unzip();
+        let (bodies_world, posed_world): (Vec<_>, Vec<_>) = (0..self.motion.people.len())
+            .map(|n| self.body_at(n, f))
+            .unzip();
         let instances: Vec<BodyInstance<'_>> = posed_world
             .iter()
             .zip(&self.motion.people)
             .enumerate()
-            .map(|(n, (posed, person))| BodyInstance { posed, colours: person.colours, seed: noise::seed_for(self.options.seed, 0xC10, n as u64, 0) })
+            .map(|(n, (posed, person))| BodyInstance {
+                posed,
+                colours: person.colours,
+                seed: noise::seed_for(self.options.seed, 0xC10, n as u64, 0),
+            })
             .collect();
-        let rendered = render::render(&self.scene, &self.model, &self.dress, &instances, self.motion.world_from_cam[f], self.intrinsics, noise::seed_for(self.options.seed, 0xF4A, f as u64, 0));
-        FrameTruth { rendered, bodies_world, posed_world }
+        let rendered = render::render(
+            &self.scene,
+            &self.model,
+            &self.dress,
+            &instances,
+            self.motion.world_from_cam[f],
+            self.intrinsics,
+            noise::seed_for(self.options.seed, 0xF4A, f as u64, 0),
+        );
+        FrameTruth {
+            rendered,
+            bodies_world,
+            posed_world,
+        }
     }
 }
 
@@ -170,8 +235,10 @@ impl World {
 /// Φ^c = R_cw Φ^w, Γ^c = R_cw (Γ^w + c) + t_cw − c.
 pub fn to_camera_frame(world: &BodyParams, cam_from_world: Se3, pelvis: DVec3) -> BodyParams {
     let mut p = world.clone();
-    p.global_orient = axis_angle_from_quat(cam_from_world.rotation * quat_from_axis_angle(world.global_orient));
-    p.transl = cam_from_world.rotation * (world.transl + pelvis) + cam_from_world.translation - pelvis;
+    p.global_orient =
+        axis_angle_from_quat(cam_from_world.rotation * quat_from_axis_angle(world.global_orient));
+    p.transl =
+        cam_from_world.rotation * (world.transl + pelvis) + cam_from_world.translation - pelvis;
     p
 }
 
@@ -183,16 +250,28 @@ struct FrameOut {
 }
 
 /// Generates a sequence folder at `out`; `progress(done, total)` is called as frames finish.
-pub fn generate(options: SynthOptions, out: &Path, progress: &(dyn Fn(usize, usize) + Sync)) -> Result<SynthSummary, SynthError> {
+pub fn generate(
+    options: SynthOptions,
+    out: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SynthSummary, SynthError> {
     let start = std::time::Instant::now();
     let world = World::new(options.clone())?;
     let o = &world.options;
     let n_people = world.motion.people.len();
-    std::fs::create_dir_all(out).map_err(|source| SynthError::Io { path: out.into(), source })?;
+    std::fs::create_dir_all(out).map_err(|source| SynthError::Io {
+        path: out.into(),
+        source,
+    })?;
 
-    let probes: Vec<_> = [0, o.frames / 2, o.frames - 1].iter().map(|&f| world.render_frame(f).rendered.depth).collect();
+    let probes: Vec<_> = [0, o.frames / 2, o.frames - 1]
+        .iter()
+        .map(|&f| world.render_frame(f).rendered.depth)
+        .collect();
     let depth_truth = priors::draw_depth_truth(&o.priors.depth, o.seed, o.frames, &probes);
-    let noises: Vec<priors::BodyNoise> = (0..n_people).map(|n| priors::body_track_noise(&o.priors.bodies, o.seed, n)).collect();
+    let noises: Vec<priors::BodyNoise> = (0..n_people)
+        .map(|n| priors::body_track_noise(&o.priors.bodies, o.seed, n))
+        .collect();
     let done = AtomicUsize::new(0);
     let frames: Vec<FrameOut> = (0..o.frames)
         .into_par_iter()
@@ -203,15 +282,47 @@ pub fn generate(options: SynthOptions, out: &Path, progress: &(dyn Fn(usize, usi
             images::write_rgb(&name("frames", "png"), &r.rgb)?;
             images::write_depth(&name("gt/depth", "npy"), &r.depth)?;
             images::write_instance_mask(&name("gt/masks", "png"), &r.masks)?;
-            images::write_depth(&name("priors/depth", "npy"), &priors::depth_prior(&o.priors.depth, &depth_truth, o.seed, f, &r.depth))?;
-            images::write_instance_mask(&name("priors/masks", "png"), &priors::mask_prior(&o.priors.masks, o.seed, f, &r.masks))?;
+            images::write_depth(
+                &name("priors/depth", "npy"),
+                &priors::depth_prior(&o.priors.depth, &depth_truth, o.seed, f, &r.depth),
+            )?;
+            images::write_instance_mask(
+                &name("priors/masks", "png"),
+                &priors::mask_prior(&o.priors.masks, o.seed, f, &r.masks),
+            )?;
             let cam_from_world = world.motion.world_from_cam[f].inverse();
-            let mut fo = FrameOut { world: Vec::new(), cam: Vec::new(), joints_world: Vec::new(), prior: Vec::new() };
-            for (n, (pw, posed)) in truth.bodies_world.iter().zip(&truth.posed_world).enumerate() {
+            let mut fo = FrameOut {
+                world: Vec::new(),
+                cam: Vec::new(),
+                joints_world: Vec::new(),
+                prior: Vec::new(),
+            };
+            for (n, (pw, posed)) in truth
+                .bodies_world
+                .iter()
+                .zip(&truth.posed_world)
+                .enumerate()
+            {
                 let pc = to_camera_frame(pw, cam_from_world, world.model.pelvis(&pw.betas));
-                let visible = r.masks.0.data.iter().filter(|v| **v == n as u16 + 1).count();
+                let visible = r
+                    .masks
+                    .0
+                    .data
+                    .iter()
+                    .filter(|v| **v == n as u16 + 1)
+                    .count();
                 let prior = (visible >= o.priors.bodies.min_visible_px)
-                    .then(|| priors::body_prior(&o.priors.bodies, &noises[n], &world.model, o.seed, f, n, &pc))
+                    .then(|| {
+                        priors::body_prior(
+                            &o.priors.bodies,
+                            &noises[n],
+                            &world.model,
+                            o.seed,
+                            f,
+                            n,
+                            &pc,
+                        )
+                    })
                     .flatten();
                 fo.world.push(pw.clone());
                 fo.cam.push(pc);
@@ -226,29 +337,78 @@ pub fn generate(options: SynthOptions, out: &Path, progress: &(dyn Fn(usize, usi
     // Per-person tracks: the truth in both frames over every frame, the prior where detected.
     let all: Vec<usize> = (0..o.frames).collect();
     for n in 0..n_people {
-        let track = |params: Vec<BodyParams>, ids: Vec<usize>| BodyTrack { id: n as u32, interpolated: vec![false; ids.len()], frame_ids: ids, params };
+        let track = |params: Vec<BodyParams>, ids: Vec<usize>| BodyTrack {
+            id: n as u32,
+            interpolated: vec![false; ids.len()],
+            frame_ids: ids,
+            params,
+        };
         let file = format!("person_{n:02}.npz");
-        write_track(&out.join("gt/bodies").join(&file), &track(frames.iter().map(|f| f.world[n].clone()).collect(), all.clone()))?;
-        write_track(&out.join("gt/bodies_cam").join(&file), &track(frames.iter().map(|f| f.cam[n].clone()).collect(), all.clone()))?;
-        let (ids, params): (Vec<usize>, Vec<BodyParams>) = frames.iter().enumerate().filter_map(|(i, f)| f.prior[n].clone().map(|p| (i, p))).unzip();
-        write_track(&out.join("priors/bodies_cam").join(&file), &track(params, ids))?;
+        write_track(
+            &out.join("gt/bodies").join(&file),
+            &track(
+                frames.iter().map(|f| f.world[n].clone()).collect(),
+                all.clone(),
+            ),
+        )?;
+        write_track(
+            &out.join("gt/bodies_cam").join(&file),
+            &track(
+                frames.iter().map(|f| f.cam[n].clone()).collect(),
+                all.clone(),
+            ),
+        )?;
+        let (ids, params): (Vec<usize>, Vec<BodyParams>) = frames
+            .iter()
+            .enumerate()
+            .filter_map(|(i, f)| f.prior[n].clone().map(|p| (i, p)))
+            .unzip();
+        write_track(
+            &out.join("priors/bodies_cam").join(&file),
+            &track(params, ids),
+        )?;
         let mut joints = NpzOut::new();
-        joints.add("joints_world", &[o.frames, 24, 3], frames.iter().flat_map(|f| f.joints_world[n].iter().flat_map(|j| j.to_array())).collect::<Vec<f64>>());
-        joints.add("frame_ids", &[o.frames], all.iter().map(|&i| i as i64).collect::<Vec<i64>>());
+        joints.add(
+            "joints_world",
+            &[o.frames, 24, 3],
+            frames
+                .iter()
+                .flat_map(|f| f.joints_world[n].iter().flat_map(|j| j.to_array()))
+                .collect::<Vec<f64>>(),
+        );
+        joints.add(
+            "frame_ids",
+            &[o.frames],
+            all.iter().map(|&i| i as i64).collect::<Vec<i64>>(),
+        );
         joints.write(&out.join("gt/joints").join(&file))?;
     }
     let timestamps: Vec<f64> = (0..o.frames).map(|f| f as f64 / o.fps).collect();
-    let traj = Trajectory { timestamps, world_from_cam: world.motion.world_from_cam.clone() };
+    let traj = Trajectory {
+        timestamps,
+        world_from_cam: world.motion.world_from_cam.clone(),
+    };
     write_tum(&out.join("gt/cameras.tum"), &traj)?;
     write_json(&out.join("priors/config.json"), &o.priors)?;
-    write_json(&out.join("gt/depth_prior_truth.json"), &serde_json::json!({ "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "note": "D* = scale * D + offset_m, before warp, drift and noise" }))?;
+    write_json(
+        &out.join("gt/depth_prior_truth.json"),
+        &serde_json::json!({ "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "note": "D* = scale * D + offset_m, before warp, drift and noise" }),
+    )?;
 
     let mid = o.frames / 2;
-    let (mid_rgb, mid_masks) = (images::read_rgb(&out.join("frames").join(frame_file(mid, "png")))?, images::read_instance_mask(&out.join("gt/masks").join(frame_file(mid, "png")))?);
-    let paths: Vec<Vec<DVec3>> = (0..n_people).map(|n| frames.iter().map(|f| f.joints_world[n][0]).collect()).collect();
+    let (mid_rgb, mid_masks) = (
+        images::read_rgb(&out.join("frames").join(frame_file(mid, "png")))?,
+        images::read_instance_mask(&out.join("gt/masks").join(frame_file(mid, "png")))?,
+    );
+    let paths: Vec<Vec<DVec3>> = (0..n_people)
+        .map(|n| frames.iter().map(|f| f.joints_world[n][0]).collect())
+        .collect();
     let left = preview::overlay_masks(&mid_rgb, &mid_masks);
     let right = preview::top_view(&world.scene, &world.motion.world_from_cam, &paths, o.height);
-    images::write_rgb(&out.join("preview.png"), &preview::side_by_side(&left, &right))?;
+    images::write_rgb(
+        &out.join("preview.png"),
+        &preview::side_by_side(&left, &right),
+    )?;
 
     let manifest = SequenceManifest {
         format: SEQUENCE_FORMAT.into(),
@@ -259,7 +419,10 @@ pub fn generate(options: SynthOptions, out: &Path, progress: &(dyn Fn(usize, usi
         intrinsics: world.intrinsics,
         body_model: "bundled".into(),
         ground_truth: true,
-        priors: Some(PriorsInfo { source: "simulated".into(), depth_kind: "metric-with-bias".into() }),
+        priors: Some(PriorsInfo {
+            source: "simulated".into(),
+            depth_kind: "metric-with-bias".into(),
+        }),
         floor: Some([0.0, 1.0, 0.0, 0.0]),
     };
     // The manifest last: a folder with a manifest is complete.

@@ -17,7 +17,10 @@ pub fn mix(mut z: u64) -> u64 {
 
 /// A seed for one purpose: `stream` names what the draws are for, `a` and `b` index it.
 pub fn seed_for(seed: u64, stream: u64, a: u64, b: u64) -> u64 {
-    mix(mix(mix(seed ^ mix(stream)) ^ a.wrapping_mul(0x2545_F491_4F6C_DD1D)) ^ b.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+    mix(
+        mix(mix(seed ^ mix(stream)) ^ a.wrapping_mul(0x2545_F491_4F6C_DD1D))
+            ^ b.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+    )
 }
 
 pub fn rng_for(seed: u64, stream: u64, a: u64, b: u64) -> ChaCha8Rng {
@@ -26,7 +29,10 @@ pub fn rng_for(seed: u64, stream: u64, a: u64, b: u64) -> ChaCha8Rng {
 
 #[inline]
 fn lattice(seed: u64, x: i64, y: i64, z: i64) -> f32 {
-    let h = mix(seed ^ (x as u64).wrapping_mul(0x8CB9_2BA7_2F3D_8DD7) ^ (y as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93) ^ (z as u64).wrapping_mul(0xA076_1D64_78BD_642F));
+    let h = mix(seed
+        ^ (x as u64).wrapping_mul(0x8CB9_2BA7_2F3D_8DD7)
+        ^ (y as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93)
+        ^ (z as u64).wrapping_mul(0xA076_1D64_78BD_642F));
     (h >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
 }
 
@@ -56,7 +62,13 @@ pub fn value3(seed: u64, x: f32, y: f32, z: f32) -> f32 {
 pub fn fbm3(seed: u64, x: f32, y: f32, z: f32, octaves: u32) -> f32 {
     let (mut sum, mut amp, mut freq, mut norm) = (0.0, 1.0, 1.0, 0.0);
     for o in 0..octaves {
-        sum += amp * value3(seed.wrapping_add(o as u64 * 0x9E37), x * freq, y * freq, z * freq);
+        sum += amp
+            * value3(
+                seed.wrapping_add(o as u64 * 0x9E37),
+                x * freq,
+                y * freq,
+                z * freq,
+            );
         norm += amp;
         amp *= 0.5;
         freq *= 2.03;

@@ -49,7 +49,15 @@ pub struct DepthPriorConfig {
 
 impl Default for DepthPriorConfig {
     fn default() -> Self {
-        Self { scale_range: [0.6, 1.6], offset_range_m: [-0.5, 0.5], target_rel: [0.25, 0.35], target_delta1: [0.45, 0.65], warp_amplitude: 0.1, drift_per_frame: 0.003, noise_rel: 0.02 }
+        Self {
+            scale_range: [0.6, 1.6],
+            offset_range_m: [-0.5, 0.5],
+            target_rel: [0.25, 0.35],
+            target_delta1: [0.45, 0.65],
+            warp_amplitude: 0.1,
+            drift_per_frame: 0.003,
+            noise_rel: 0.02,
+        }
     }
 }
 
@@ -79,7 +87,17 @@ pub struct BodyPriorConfig {
 
 impl Default for BodyPriorConfig {
     fn default() -> Self {
-        Self { depth_bias: [0.0, 0.03], depth_noise_std: 0.12, lateral_noise_m: 0.015, joint_noise_deg: 5.5, orient_noise_deg: 4.0, shape_bias_std: 0.5, shape_noise_std: 0.1, drop_rate: 0.05, min_visible_px: 300 }
+        Self {
+            depth_bias: [0.0, 0.03],
+            depth_noise_std: 0.12,
+            lateral_noise_m: 0.015,
+            joint_noise_deg: 5.5,
+            orient_noise_deg: 4.0,
+            shape_bias_std: 0.5,
+            shape_noise_std: 0.1,
+            drop_rate: 0.05,
+            min_visible_px: 300,
+        }
     }
 }
 
@@ -96,7 +114,10 @@ pub struct MaskPriorConfig {
 
 impl Default for MaskPriorConfig {
     fn default() -> Self {
-        Self { boundary_frac: 0.022, miss_rate: 0.03 }
+        Self {
+            boundary_frac: 0.022,
+            miss_rate: 0.03,
+        }
     }
 }
 
@@ -114,9 +135,27 @@ impl SimPriorsConfig {
     /// the truth. For tests of the stages' exactness.
     pub fn exact() -> Self {
         Self {
-            depth: DepthPriorConfig { warp_amplitude: 0.0, drift_per_frame: 0.0, noise_rel: 0.0, ..Default::default() },
-            bodies: BodyPriorConfig { depth_bias: [0.0, 0.0], depth_noise_std: 0.0, lateral_noise_m: 0.0, joint_noise_deg: 0.0, orient_noise_deg: 0.0, shape_bias_std: 0.0, shape_noise_std: 0.0, drop_rate: 0.0, min_visible_px: 1 },
-            masks: MaskPriorConfig { boundary_frac: 0.0, miss_rate: 0.0 },
+            depth: DepthPriorConfig {
+                warp_amplitude: 0.0,
+                drift_per_frame: 0.0,
+                noise_rel: 0.0,
+                ..Default::default()
+            },
+            bodies: BodyPriorConfig {
+                depth_bias: [0.0, 0.0],
+                depth_noise_std: 0.0,
+                lateral_noise_m: 0.0,
+                joint_noise_deg: 0.0,
+                orient_noise_deg: 0.0,
+                shape_bias_std: 0.0,
+                shape_noise_std: 0.0,
+                drop_rate: 0.0,
+                min_visible_px: 1,
+            },
+            masks: MaskPriorConfig {
+                boundary_frac: 0.0,
+                miss_rate: 0.0,
+            },
         }
     }
 }
@@ -135,7 +174,12 @@ pub struct DepthTruth {
 /// Draws (s*, o*) (and the warp) so that the prior of `gt_depths` (a few frames spread over the
 /// sequence), before drift and noise, has a REL and a
 /// δ1 in the target ranges; when no draw in 10 000 does, the one nearest to both ranges' centres.
-pub fn draw_depth_truth(cfg: &DepthPriorConfig, seed: u64, frames: usize, gt_depths: &[DepthMap]) -> DepthTruth {
+pub fn draw_depth_truth(
+    cfg: &DepthPriorConfig,
+    seed: u64,
+    frames: usize,
+    gt_depths: &[DepthMap],
+) -> DepthTruth {
     let mut rng = rng_for(seed, 0xDE97, 0, 0);
     let samples: Vec<(f64, f64, f64)> = gt_depths
         .iter()
@@ -146,7 +190,13 @@ pub fn draw_depth_truth(cfg: &DepthPriorConfig, seed: u64, frames: usize, gt_dep
                 .enumerate()
                 .step_by(7)
                 .filter(|(_, d)| d.is_finite() && **d > 0.0)
-                .map(move |(i, d)| ((i % w) as f64 / g.width as f64, (i / w) as f64 / g.height as f64, *d as f64))
+                .map(move |(i, d)| {
+                    (
+                        (i % w) as f64 / g.width as f64,
+                        (i / w) as f64 / g.height as f64,
+                        *d as f64,
+                    )
+                })
         })
         .collect();
     let score = |t: &DepthTruth| {
@@ -166,11 +216,19 @@ pub fn draw_depth_truth(cfg: &DepthPriorConfig, seed: u64, frames: usize, gt_dep
             scale: rng.random_range(cfg.scale_range[0]..=cfg.scale_range[1]),
             offset_m: rng.random_range(cfg.offset_range_m[0]..=cfg.offset_range_m[1]),
             drift: Vec::new(),
-            warp: [0, 1].map(|_| [rng.random_range(-0.8..0.8), rng.random_range(-0.8..0.8), rng.random_range(0.0..TAU)]),
+            warp: [0, 1].map(|_| {
+                [
+                    rng.random_range(-0.8..0.8),
+                    rng.random_range(-0.8..0.8),
+                    rng.random_range(0.0..TAU),
+                ]
+            }),
         };
         let (rel, d1) = score(&t);
-        let inside = (cfg.target_rel[0]..=cfg.target_rel[1]).contains(&rel) && (cfg.target_delta1[0]..=cfg.target_delta1[1]).contains(&d1);
-        let miss = (rel - centre(cfg.target_rel)).abs() / 0.05 + (d1 - centre(cfg.target_delta1)).abs() / 0.1;
+        let inside = (cfg.target_rel[0]..=cfg.target_rel[1]).contains(&rel)
+            && (cfg.target_delta1[0]..=cfg.target_delta1[1]).contains(&d1);
+        let miss = (rel - centre(cfg.target_rel)).abs() / 0.05
+            + (d1 - centre(cfg.target_delta1)).abs() / 0.1;
         if inside {
             best = Some((miss, t));
             break;
@@ -179,7 +237,9 @@ pub fn draw_depth_truth(cfg: &DepthPriorConfig, seed: u64, frames: usize, gt_dep
             best = Some((miss, t));
         }
     }
-    let Some((_, mut truth)) = best else { unreachable!("10 000 draws were made") };
+    let Some((_, mut truth)) = best else {
+        unreachable!("10 000 draws were made")
+    };
     let step = normal(cfg.drift_per_frame);
     let mut d = 0.0;
     for _ in 0..frames {
@@ -192,29 +252,46 @@ pub fn draw_depth_truth(cfg: &DepthPriorConfig, seed: u64, frames: usize, gt_dep
 impl DepthTruth {
     /// The prior at normalised image position (u, v) of true depth `d`, before drift and noise.
     fn affine_warped(&self, cfg: &DepthPriorConfig, u: f64, v: f64, d: f64) -> f64 {
-        let warp = 1.0 + cfg.warp_amplitude * 0.5 * self.warp.iter().map(|[a, b, p]| (TAU * (a * u + b * v) + p).sin()).sum::<f64>();
+        let warp = 1.0
+            + cfg.warp_amplitude
+                * 0.5
+                * self
+                    .warp
+                    .iter()
+                    .map(|[a, b, p]| (TAU * (a * u + b * v) + p).sin())
+                    .sum::<f64>();
         ((d - self.offset_m) / self.scale * warp).max(0.01)
     }
 }
 
 /// The depth prior of one frame.
-pub fn depth_prior(cfg: &DepthPriorConfig, truth: &DepthTruth, seed: u64, frame: usize, gt: &DepthMap) -> DepthMap {
+pub fn depth_prior(
+    cfg: &DepthPriorConfig,
+    truth: &DepthTruth,
+    seed: u64,
+    frame: usize,
+    gt: &DepthMap,
+) -> DepthMap {
     let noise = normal(cfg.noise_rel);
     let (w, h) = (gt.width as f64, gt.height as f64);
     let drift = 1.0 + truth.drift.get(frame).copied().unwrap_or(0.0);
     let mut out = gt.clone();
     // One generator per row, so rows are independent and the result does not depend on threads.
-    out.data.par_chunks_mut(gt.width as usize).enumerate().for_each(|(y, row)| {
-        let mut rng = rng_for(seed, 0xDE98, frame as u64, y as u64);
-        let v = y as f64 / h;
-        for (x, d) in row.iter_mut().enumerate() {
-            let eps = noise.sample(&mut rng);
-            if !d.is_finite() {
-                continue;
+    out.data
+        .par_chunks_mut(gt.width as usize)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let mut rng = rng_for(seed, 0xDE98, frame as u64, y as u64);
+            let v = y as f64 / h;
+            for (x, d) in row.iter_mut().enumerate() {
+                let eps = noise.sample(&mut rng);
+                if !d.is_finite() {
+                    continue;
+                }
+                *d = (truth.affine_warped(cfg, x as f64 / w, v, *d as f64) * drift * (1.0 + eps))
+                    .max(0.01) as f32;
             }
-            *d = (truth.affine_warped(cfg, x as f64 / w, v, *d as f64) * drift * (1.0 + eps)).max(0.01) as f32;
-        }
-    });
+        });
     out
 }
 
@@ -231,13 +308,28 @@ pub fn body_track_noise(cfg: &BodyPriorConfig, seed: u64, track: usize) -> BodyN
     for b in shape_bias.iter_mut().take(4) {
         *b = n(cfg.shape_bias_std).sample(&mut rng);
     }
-    let size = if cfg.depth_bias[1] > cfg.depth_bias[0] { rng.random_range(cfg.depth_bias[0]..cfg.depth_bias[1]) } else { cfg.depth_bias[0] };
+    let size = if cfg.depth_bias[1] > cfg.depth_bias[0] {
+        rng.random_range(cfg.depth_bias[0]..cfg.depth_bias[1])
+    } else {
+        cfg.depth_bias[0]
+    };
     let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-    BodyNoise { depth_bias: sign * size, shape_bias }
+    BodyNoise {
+        depth_bias: sign * size,
+        shape_bias,
+    }
 }
 
 /// The noisy camera-frame parameters of a person seen in `frame` (`truth_cam` are exact).
-pub fn body_prior(cfg: &BodyPriorConfig, noise: &BodyNoise, model: &BodyModel, seed: u64, frame: usize, track: usize, truth_cam: &BodyParams) -> Option<BodyParams> {
+pub fn body_prior(
+    cfg: &BodyPriorConfig,
+    noise: &BodyNoise,
+    model: &BodyModel,
+    seed: u64,
+    frame: usize,
+    track: usize,
+    truth_cam: &BodyParams,
+) -> Option<BodyParams> {
     let mut rng = rng_for(seed, 0xB0D8, frame as u64, track as u64);
     if rng.random_bool(cfg.drop_rate.clamp(0.0, 1.0)) {
         return None;
@@ -251,24 +343,41 @@ pub fn body_prior(cfg: &BodyPriorConfig, noise: &BodyNoise, model: &BodyModel, s
         let d = n(deg.to_radians());
         quat_from_axis_angle(DVec3::new(d.sample(rng), d.sample(rng), d.sample(rng)))
     };
-    p.global_orient = axis_angle_from_quat(rot_noise(&mut rng, cfg.orient_noise_deg) * quat_from_axis_angle(p.global_orient));
+    p.global_orient = axis_angle_from_quat(
+        rot_noise(&mut rng, cfg.orient_noise_deg) * quat_from_axis_angle(p.global_orient),
+    );
     for j in p.body_pose.iter_mut() {
-        *j = axis_angle_from_quat(quat_from_axis_angle(*j) * rot_noise(&mut rng, cfg.joint_noise_deg));
+        *j = axis_angle_from_quat(
+            quat_from_axis_angle(*j) * rot_noise(&mut rng, cfg.joint_noise_deg),
+        );
     }
     // The root moves along its viewing ray (HMR's depth is its weakest output) and a little across.
     let pelvis_cam = truth_cam.transl + model.pelvis(&truth_cam.betas);
     let along = 1.0 + noise.depth_bias + n(cfg.depth_noise_std).sample(&mut rng);
-    let lateral = DVec3::new(n(cfg.lateral_noise_m).sample(&mut rng), n(cfg.lateral_noise_m).sample(&mut rng), 0.0);
+    let lateral = DVec3::new(
+        n(cfg.lateral_noise_m).sample(&mut rng),
+        n(cfg.lateral_noise_m).sample(&mut rng),
+        0.0,
+    );
     let noisy_pelvis = pelvis_cam * along.max(0.2) + lateral;
     p.transl = noisy_pelvis - model.pelvis(&p.betas);
     Some(p)
 }
 
 /// The mask prior of one frame: boundaries moved by a smooth random field, some masks missing.
-pub fn mask_prior(cfg: &MaskPriorConfig, seed: u64, frame: usize, gt: &InstanceMask) -> InstanceMask {
+pub fn mask_prior(
+    cfg: &MaskPriorConfig,
+    seed: u64,
+    frame: usize,
+    gt: &InstanceMask,
+) -> InstanceMask {
     let mut rng = rng_for(seed, 0x3A5C, frame as u64, 0);
     let tracks = gt.tracks();
-    let missing: Vec<u16> = tracks.iter().filter(|_| rng.random_bool(cfg.miss_rate.clamp(0.0, 1.0))).map(|t| *t as u16 + 1).collect();
+    let missing: Vec<u16> = tracks
+        .iter()
+        .filter(|_| rng.random_bool(cfg.miss_rate.clamp(0.0, 1.0)))
+        .map(|t| *t as u16 + 1)
+        .collect();
     let g = &gt.0;
     let (w, h) = (g.width as i64, g.height as i64);
     let mut out = g.clone();
@@ -282,53 +391,62 @@ pub fn mask_prior(cfg: &MaskPriorConfig, seed: u64, frame: usize, gt: &InstanceM
             *areas.entry(v).or_insert(0) += 1;
         }
     }
-    let mean_area = if areas.is_empty() { 0.0 } else { areas.values().sum::<usize>() as f64 / areas.len() as f64 };
+    let mean_area = if areas.is_empty() {
+        0.0
+    } else {
+        areas.values().sum::<usize>() as f64 / areas.len() as f64
+    };
     let boundary_px = (cfg.boundary_frac * mean_area.sqrt()).min(8.0);
     let radius = boundary_px.ceil() as i64;
     if radius > 0 && x1 >= 0 {
         let field_seed = super::noise::seed_for(seed, 0x3A5D, frame as u64, 0);
         let (ya, yb) = ((y0 - radius).max(0), (y1 + radius).min(h - 1));
         let (xa, xb) = ((x0 - radius).max(0), (x1 + radius).min(w - 1));
-        out.data.par_chunks_mut(w as usize).enumerate().for_each(|(y, row)| {
-            let y = y as i64;
-            if y < ya || y > yb {
-                return;
-            }
-            for x in xa..=xb {
-                let here = g.data[(y * w + x) as usize];
-                let r = boundary_px * fbm3(field_seed, x as f32 / 18.0, y as f32 / 18.0, 0.0, 2) as f64 * 1.6;
-                let reach = r.abs().round() as i64;
-                if reach == 0 {
-                    continue;
+        out.data
+            .par_chunks_mut(w as usize)
+            .enumerate()
+            .for_each(|(y, row)| {
+                let y = y as i64;
+                if y < ya || y > yb {
+                    return;
                 }
-                // Dilate (r > 0): take a person found within reach; erode (r < 0): drop the pixel
-                // if anything else lies within reach.
-                let mut found = None;
-                'search: for dy in -reach..=reach {
-                    for dx in -reach..=reach {
-                        if dx * dx + dy * dy > reach * reach {
-                            continue;
+                for x in xa..=xb {
+                    let here = g.data[(y * w + x) as usize];
+                    let r = boundary_px
+                        * fbm3(field_seed, x as f32 / 18.0, y as f32 / 18.0, 0.0, 2) as f64
+                        * 1.6;
+                    let reach = r.abs().round() as i64;
+                    if reach == 0 {
+                        continue;
+                    }
+                    // Dilate (r > 0): take a person found within reach; erode (r < 0): drop the pixel
+                    // if anything else lies within reach.
+                    let mut found = None;
+                    'search: for dy in -reach..=reach {
+                        for dx in -reach..=reach {
+                            if dx * dx + dy * dy > reach * reach {
+                                continue;
+                            }
+                            let (xx, yy) = (x + dx, y + dy);
+                            if xx < 0 || yy < 0 || xx >= w || yy >= h {
+                                continue;
+                            }
+                            let v = g.data[(yy * w + xx) as usize];
+                            if v != here && (r < 0.0 || v != 0) {
+                                found = Some(v);
+                                break 'search;
+                            }
                         }
-                        let (xx, yy) = (x + dx, y + dy);
-                        if xx < 0 || yy < 0 || xx >= w || yy >= h {
-                            continue;
-                        }
-                        let v = g.data[(yy * w + xx) as usize];
-                        if v != here && (r < 0.0 || v != 0) {
-                            found = Some(v);
-                            break 'search;
+                    }
+                    if let Some(v) = found {
+                        if r > 0.0 && here == 0 {
+                            row[x as usize] = v;
+                        } else if r < 0.0 && here != 0 {
+                            row[x as usize] = 0;
                         }
                     }
                 }
-                if let Some(v) = found {
-                    if r > 0.0 && here == 0 {
-                        row[x as usize] = v;
-                    } else if r < 0.0 && here != 0 {
-                        row[x as usize] = 0;
-                    }
-                }
-            }
-        });
+            });
     }
     for v in out.data.iter_mut() {
         if missing.contains(v) {

@@ -8,9 +8,9 @@ use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 
 use super::noise::{fbm3, mix};
-use super::scene::{albedo, StaticScene};
+use super::scene::{StaticScene, albedo};
 use crate::body::{BodyModel, Posed};
-use crate::core::raster::{Raster, NO_OBJECT};
+use crate::core::raster::{NO_OBJECT, Raster};
 use crate::core::{DepthMap, Grid, InstanceMask, Intrinsics, RgbImage, Se3};
 
 /// What a body part is dressed in.
@@ -33,9 +33,17 @@ pub fn dress_of_triangles(model: &BodyModel) -> Vec<Dress> {
     let vertex_dress: Vec<Dress> = model
         .skin
         .iter()
-        .map(|w| w.iter().max_by(|a, b| a.1.total_cmp(&b.1)).map_or(Dress::Trousers, |(j, _)| joint_dress(*j)))
+        .map(|w| {
+            w.iter()
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .map_or(Dress::Trousers, |(j, _)| joint_dress(*j))
+        })
         .collect();
-    model.faces.iter().map(|f| vertex_dress[f[0] as usize]).collect()
+    model
+        .faces
+        .iter()
+        .map(|f| vertex_dress[f[0] as usize])
+        .collect()
 }
 
 /// One person as the renderer needs them.
@@ -55,7 +63,15 @@ pub struct Rendered {
 const SKIN: Vec3 = Vec3::new(0.78, 0.56, 0.44);
 const SHOES: Vec3 = Vec3::new(0.12, 0.1, 0.1);
 
-pub fn render(scene: &StaticScene, model: &BodyModel, dress: &[Dress], bodies: &[BodyInstance<'_>], world_from_cam: Se3, k: Intrinsics, frame_seed: u64) -> Rendered {
+pub fn render(
+    scene: &StaticScene,
+    model: &BodyModel,
+    dress: &[Dress],
+    bodies: &[BodyInstance<'_>],
+    world_from_cam: Se3,
+    k: Intrinsics,
+    frame_seed: u64,
+) -> Rendered {
     let cam_from_world = world_from_cam.inverse();
     let to_cam = |v: &DVec3| cam_from_world.transform_point(*v);
     let mut raster = Raster::new(k);
@@ -71,48 +87,68 @@ pub fn render(scene: &StaticScene, model: &BodyModel, dress: &[Dress], bodies: &
     let eye = world_from_cam.translation.as_vec3();
     let width = k.width as usize;
     let mut rgb = Grid::new(k.width, k.height, [0u8; 3]);
-    rgb.data.par_chunks_mut(width).enumerate().for_each(|(y, row)| {
-        for (x, out) in row.iter_mut().enumerate() {
-            let Some(f) = raster.fragments.get(x as u32, y as u32) else { continue };
-            if f.object == NO_OBJECT {
-                continue;
-            }
-            let b = [1.0 - f.bary[0] - f.bary[1], f.bary[0], f.bary[1]];
-            let interp = |tri: [u32; 3], pts: &[DVec3]| -> Vec3 { (0..3).map(|i| pts[tri[i] as usize].as_vec3() * b[i]).sum() };
-            let (colour, p, n) = if f.object == 0 {
-                let t = f.triangle as usize;
-                let tri = scene.triangles[t];
-                let p = interp(tri, &scene.vertices);
-                let n = scene.normal(t).as_vec3();
-                (albedo(&scene.materials[scene.triangle_material[t] as usize], p, n), p, n)
-            } else {
-                let body = &bodies[f.object as usize - 1];
-                let t = f.triangle as usize;
-                let tri = model.faces[t];
-                let p = interp(tri, &body.posed.vertices);
-                let [a, bb, c] = tri.map(|i| body.posed.vertices[i as usize]);
-                let n = (bb - a).cross(c - a).normalize_or_zero().as_vec3();
-                // Body-attached texture: the rest-pose position of this surface point.
-                let rest = interp(tri, &model.v_template);
-                let cloth = 0.85 + 0.15 * fbm3(body.seed, rest.x * 14.0, rest.y * 14.0, rest.z * 14.0, 3);
-                let base = match dress[t] {
-                    Dress::Skin => SKIN,
-                    Dress::Shirt => body.colours[0],
-                    Dress::Trousers => body.colours[1],
-                    Dress::Shoes => SHOES,
+    rgb.data
+        .par_chunks_mut(width)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, out) in row.iter_mut().enumerate() {
+                let Some(f) = raster.fragments.get(x as u32, y as u32) else {
+                    continue;
                 };
-                (base * cloth, p, n)
-            };
-            // Two-sided Lambert: use the side of the surface that faces the camera.
-            let n = if n.dot(eye - p) < 0.0 { -n } else { n };
-            let shade = 0.42 + 0.58 * n.dot(light).max(0.0);
-            let grain = ((mix(frame_seed ^ ((y * width + x) as u64)) >> 56) as f32 / 255.0 - 0.5) * 0.02;
-            let c = (colour * shade + Vec3::splat(grain)).clamp(Vec3::ZERO, Vec3::ONE);
-            // Linear to sRGB-ish gamma so the image looks like a photograph.
-            *out = [c.x, c.y, c.z].map(|v| (v.powf(1.0 / 2.2) * 255.0 + 0.5) as u8);
-        }
-    });
+                if f.object == NO_OBJECT {
+                    continue;
+                }
+                let b = [1.0 - f.bary[0] - f.bary[1], f.bary[0], f.bary[1]];
+                let interp = |tri: [u32; 3], pts: &[DVec3]| -> Vec3 {
+                    (0..3).map(|i| pts[tri[i] as usize].as_vec3() * b[i]).sum()
+                };
+                let (colour, p, n) = if f.object == 0 {
+                    let t = f.triangle as usize;
+                    let tri = scene.triangles[t];
+                    let p = interp(tri, &scene.vertices);
+                    let n = scene.normal(t).as_vec3();
+                    (
+                        albedo(&scene.materials[scene.triangle_material[t] as usize], p, n),
+                        p,
+                        n,
+                    )
+                } else {
+                    let body = &bodies[f.object as usize - 1];
+                    let t = f.triangle as usize;
+                    let tri = model.faces[t];
+                    let p = interp(tri, &body.posed.vertices);
+                    let [a, bb, c] = tri.map(|i| body.posed.vertices[i as usize]);
+                    let n = (bb - a).cross(c - a).normalize_or_zero().as_vec3();
+                    // Body-attached texture: the rest-pose position of this surface point.
+                    let rest = interp(tri, &model.v_template);
+                    let cloth = 0.85
+                        + 0.15 * fbm3(body.seed, rest.x * 14.0, rest.y * 14.0, rest.z * 14.0, 3);
+                    let base = match dress[t] {
+                        Dress::Skin => SKIN,
+                        Dress::Shirt => body.colours[0],
+                        Dress::Trousers => body.colours[1],
+                        Dress::Shoes => SHOES,
+                    };
+                    (base * cloth, p, n)
+                };
+                // Two-sided Lambert: use the side of the surface that faces the camera.
+                let n = if n.dot(eye - p) < 0.0 { -n } else { n };
+                let shade = 0.42 + 0.58 * n.dot(light).max(0.0);
+                let grain = ((mix(frame_seed ^ ((y * width + x) as u64)) >> 56) as f32 / 255.0
+                    - 0.5)
+                    * 0.02;
+                let c = (colour * shade + Vec3::splat(grain)).clamp(Vec3::ZERO, Vec3::ONE);
+                // Linear to sRGB-ish gamma so the image looks like a photograph.
+                *out = [c.x, c.y, c.z].map(|v| (v.powf(1.0 / 2.2) * 255.0 + 0.5) as u8);
+            }
+        });
     let depth = raster.depth();
-    let masks = InstanceMask(raster.fragments.map(|f| if f.object == NO_OBJECT || f.object == 0 { 0 } else { f.object as u16 }));
+    let masks = InstanceMask(raster.fragments.map(|f| {
+        if f.object == NO_OBJECT || f.object == 0 {
+            0
+        } else {
+            f.object as u16
+        }
+    }));
     Rendered { rgb, depth, masks }
 }

@@ -25,7 +25,13 @@ pub enum Scenario {
 }
 
 impl Scenario {
-    pub const ALL: [Scenario; 5] = [Scenario::Orbit, Scenario::Pan, Scenario::Selfie, Scenario::Crowd, Scenario::Long];
+    pub const ALL: [Scenario; 5] = [
+        Scenario::Orbit,
+        Scenario::Pan,
+        Scenario::Selfie,
+        Scenario::Crowd,
+        Scenario::Long,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -105,23 +111,53 @@ impl Person {
         for b in betas.iter_mut().take(4) {
             *b = rng.random_range(-1.2..1.2);
         }
-        let palette = [[0.7, 0.15, 0.12], [0.12, 0.35, 0.7], [0.15, 0.55, 0.25], [0.85, 0.7, 0.15], [0.5, 0.2, 0.6], [0.9, 0.9, 0.88], [0.2, 0.2, 0.22]];
-        let colours = [palette[rng.random_range(0..palette.len())], palette[rng.random_range(0..palette.len())]].map(glam::Vec3::from_array);
+        let palette = [
+            [0.7, 0.15, 0.12],
+            [0.12, 0.35, 0.7],
+            [0.15, 0.55, 0.25],
+            [0.85, 0.7, 0.15],
+            [0.5, 0.2, 0.6],
+            [0.9, 0.9, 0.88],
+            [0.2, 0.2, 0.22],
+        ];
+        let colours = [
+            palette[rng.random_range(0..palette.len())],
+            palette[rng.random_range(0..palette.len())],
+        ]
+        .map(glam::Vec3::from_array);
         let speed = rng.random_range(0.9..1.35);
         let mut segments = Vec::new();
         let mut t = 0.0;
         let mut heading = heading_of(waypoints[1] - waypoints[0]);
         let mut k = 0;
         while t < duration_s + 1.0 {
-            let (a, b) = (waypoints[k % waypoints.len()], waypoints[(k + 1) % waypoints.len()]);
+            let (a, b) = (
+                waypoints[k % waypoints.len()],
+                waypoints[(k + 1) % waypoints.len()],
+            );
             let target = heading_of(b - a);
             if (target - heading).abs() > 1e-6 {
-                segments.push((t, TURN_S, Segment::Turn { at: a, from: heading, to: target }));
+                segments.push((
+                    t,
+                    TURN_S,
+                    Segment::Turn {
+                        at: a,
+                        from: heading,
+                        to: target,
+                    },
+                ));
                 t += TURN_S;
             }
             if rng.random_bool(stand_prob) {
                 let d = rng.random_range(0.8..2.0);
-                segments.push((t, d, Segment::Stand { at: a, heading: target }));
+                segments.push((
+                    t,
+                    d,
+                    Segment::Stand {
+                        at: a,
+                        heading: target,
+                    },
+                ));
                 t += d;
             }
             let d = (b - a).length() / speed;
@@ -130,19 +166,38 @@ impl Person {
             heading = target;
             k += 1;
         }
-        Self { betas, colours, segments, speed_m_s: speed }
+        Self {
+            betas,
+            colours,
+            segments,
+            speed_m_s: speed,
+        }
     }
 
     pub fn state(&self, t: f64) -> PersonState {
-        let i = self.segments.partition_point(|s| s.0 <= t).saturating_sub(1);
+        let i = self
+            .segments
+            .partition_point(|s| s.0 <= t)
+            .saturating_sub(1);
         let (start, dur, seg) = self.segments[i];
         let u = ((t - start) / dur).clamp(0.0, 1.0);
         // Distance-driven gait phase, continuous across segments.
-        let walked: f64 = self.segments[..i].iter().map(|s| match s.2 { Segment::Walk { from, to } => (to - from).length(), _ => 0.0 }).sum();
+        let walked: f64 = self.segments[..i]
+            .iter()
+            .map(|s| match s.2 {
+                Segment::Walk { from, to } => (to - from).length(),
+                _ => 0.0,
+            })
+            .sum();
         match seg {
             Segment::Walk { from, to } => {
                 let d = (to - from).length() * u;
-                PersonState { position: from.lerp(to, u), heading: heading_of(to - from), phase: TAU * (walked + d) / STRIDE_M, amplitude: 1.0 }
+                PersonState {
+                    position: from.lerp(to, u),
+                    heading: heading_of(to - from),
+                    phase: TAU * (walked + d) / STRIDE_M,
+                    amplitude: 1.0,
+                }
             }
             Segment::Turn { at, from, to } => {
                 let mut delta = (to - from) % TAU;
@@ -152,9 +207,19 @@ impl Person {
                     delta += TAU;
                 }
                 let s = u * u * (3.0 - 2.0 * u);
-                PersonState { position: at, heading: from + delta * s, phase: TAU * walked / STRIDE_M + PI * u, amplitude: 0.3 }
+                PersonState {
+                    position: at,
+                    heading: from + delta * s,
+                    phase: TAU * walked / STRIDE_M + PI * u,
+                    amplitude: 0.3,
+                }
             }
-            Segment::Stand { at, heading } => PersonState { position: at, heading, phase: TAU * walked / STRIDE_M + 1.5 * (t - start), amplitude: 0.12 },
+            Segment::Stand { at, heading } => PersonState {
+                position: at,
+                heading,
+                phase: TAU * walked / STRIDE_M + 1.5 * (t - start),
+                amplitude: 0.12,
+            },
         }
     }
 
@@ -181,8 +246,35 @@ pub fn look_at(eye: DVec3, target: DVec3, roll: f64) -> Se3 {
 
 /// Smooth handheld wobble: a sum of a few sinusoids with random phases, unit amplitude.
 fn wobble<R: Rng>(rng: &mut R) -> impl Fn(f64) -> DVec3 + use<R> {
-    let terms: Vec<(DVec3, DVec3)> = (0..3).map(|_| (DVec3::new(rng.random_range(0.3..1.4), rng.random_range(0.3..1.4), rng.random_range(0.3..1.4)), DVec3::new(rng.random_range(0.0..TAU), rng.random_range(0.0..TAU), rng.random_range(0.0..TAU)))).collect();
-    move |t| terms.iter().map(|(f, p)| DVec3::new((f.x * TAU * t + p.x).sin(), (f.y * TAU * t + p.y).sin(), (f.z * TAU * t + p.z).sin())).sum::<DVec3>() / 3.0
+    let terms: Vec<(DVec3, DVec3)> = (0..3)
+        .map(|_| {
+            (
+                DVec3::new(
+                    rng.random_range(0.3..1.4),
+                    rng.random_range(0.3..1.4),
+                    rng.random_range(0.3..1.4),
+                ),
+                DVec3::new(
+                    rng.random_range(0.0..TAU),
+                    rng.random_range(0.0..TAU),
+                    rng.random_range(0.0..TAU),
+                ),
+            )
+        })
+        .collect();
+    move |t| {
+        terms
+            .iter()
+            .map(|(f, p)| {
+                DVec3::new(
+                    (f.x * TAU * t + p.x).sin(),
+                    (f.y * TAU * t + p.y).sin(),
+                    (f.z * TAU * t + p.z).sin(),
+                )
+            })
+            .sum::<DVec3>()
+            / 3.0
+    }
 }
 
 /// The orbit radius, shrunk until the camera's arc keeps 0.6 m from every piece of furniture: a
@@ -194,7 +286,10 @@ fn orbit_radius(mut radius: f64, sweep: f64, scene: &StaticScene) -> f64 {
             let a = sweep * (k as f64 / 64.0 - 0.5) + PI / 2.0;
             let p = DVec2::new(r * a.cos(), r * a.sin());
             scene.obstacles.iter().all(|o| {
-                let d = DVec2::new((o.min.x - p.x).max(p.x - o.max.x).max(0.0), (o.min.z - p.y).max(p.y - o.max.z).max(0.0));
+                let d = DVec2::new(
+                    (o.min.x - p.x).max(p.x - o.max.x).max(0.0),
+                    (o.min.z - p.y).max(p.y - o.max.z).max(0.0),
+                );
                 d.length() >= 0.6
             })
         })
@@ -206,7 +301,14 @@ fn orbit_radius(mut radius: f64, sweep: f64, scene: &StaticScene) -> f64 {
 }
 
 /// Builds the people and the camera path of a scenario.
-pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: usize, scene: &StaticScene) -> Motion {
+pub fn motion(
+    scenario: Scenario,
+    seed: u64,
+    frames: usize,
+    fps: f64,
+    people: usize,
+    scene: &StaticScene,
+) -> Motion {
     let mut rng = rng_for(seed, 0xCA3E4A, scenario as u64, 0);
     let duration = frames as f64 / fps;
     let (hx, hz) = (scene.size.x / 2.0 - 1.3, scene.size.z / 2.0 - 1.3);
@@ -219,7 +321,14 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
                 Scenario::Crowd => (3.4, 0.5 * PI),
                 _ => (2.9, 0.55 * PI),
             };
-            Some((orbit_radius(radius.min(scene.size.x.min(scene.size.z) / 2.0 - 0.4), sweep, scene), sweep))
+            Some((
+                orbit_radius(
+                    radius.min(scene.size.x.min(scene.size.z) / 2.0 - 0.4),
+                    sweep,
+                    scene,
+                ),
+                sweep,
+            ))
         }
         _ => None,
     };
@@ -235,11 +344,22 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
             // 2.5–4 m further and a metre or two to the side, strolling across.
             for i in 1..people {
                 let dir = (b - a).normalize();
-                let side = DVec2::new(-dir.y, dir.x) * rng.random_range(1.0..2.0) * if i % 2 == 1 { 1.0 } else { -1.0 };
+                let side = DVec2::new(-dir.y, dir.x)
+                    * rng.random_range(1.0..2.0)
+                    * if i % 2 == 1 { 1.0 } else { -1.0 };
                 let back = a + dir * rng.random_range(0.5..1.5) + side;
-                let across = back + DVec2::new(-dir.y, dir.x) * -side.dot(DVec2::new(-dir.y, dir.x)).signum() * 1.5;
+                let across = back
+                    + DVec2::new(-dir.y, dir.x)
+                        * -side.dot(DVec2::new(-dir.y, dir.x)).signum()
+                        * 1.5;
                 let clamp = |p: DVec2| DVec2::new(p.x.clamp(-hx, hx), p.y.clamp(-hz, hz));
-                persons.push(Person::new(seed, i as u64, vec![clamp(back), clamp(across)], duration, 0.5));
+                persons.push(Person::new(
+                    seed,
+                    i as u64,
+                    vec![clamp(back), clamp(across)],
+                    duration,
+                    0.5,
+                ));
             }
         }
         Scenario::Crowd => {
@@ -252,7 +372,13 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
                 let (a, b) = (off - dir * reach, off + dir * reach);
                 // Staggered starts along the line, so they cross the centre at different times.
                 let start = a.lerp(b, 0.1 + 0.8 * i as f64 / people as f64);
-                persons.push(Person::new(seed, i as u64, vec![start, b, a], duration, 0.15));
+                persons.push(Person::new(
+                    seed,
+                    i as u64,
+                    vec![start, b, a],
+                    duration,
+                    0.15,
+                ));
             }
         }
         Scenario::Pan => {
@@ -260,7 +386,11 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
             // to −z), so people are seen from about 1.5 m to the far wall.
             for i in 0..people {
                 let x = |rng: &mut rand_chacha::ChaCha8Rng| rng.random_range(-hx * 0.7..hx * 0.7);
-                let waypoints = vec![DVec2::new(x(&mut rng), hz * 0.55), DVec2::new(x(&mut rng), -hz * 0.9), DVec2::new(x(&mut rng), 0.0)];
+                let waypoints = vec![
+                    DVec2::new(x(&mut rng), hz * 0.55),
+                    DVec2::new(x(&mut rng), -hz * 0.9),
+                    DVec2::new(x(&mut rng), 0.0),
+                ];
                 persons.push(Person::new(seed, i as u64, waypoints, duration, 0.2));
             }
         }
@@ -269,7 +399,8 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
             let r = DVec2::new(hx, hz).min_element().min(1.6).min(inside_orbit);
             for i in 0..people {
                 // A loop of 3–4 waypoints spread around the centre, so that walks are long.
-                let (count, start): (usize, f64) = (rng.random_range(3..=4), rng.random_range(0.0..TAU));
+                let (count, start): (usize, f64) =
+                    (rng.random_range(3..=4), rng.random_range(0.0..TAU));
                 let waypoints = (0..count)
                     .map(|k| {
                         let a = start + TAU * k as f64 / count as f64 + rng.random_range(-0.4..0.4);
@@ -293,7 +424,11 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
         let mut sum = DVec2::ZERO;
         for k in 0..samples {
             let tt = t + (k as f64 / (samples - 1) as f64 - 0.5) * 2.0;
-            sum += persons.iter().map(|p| p.state(tt.clamp(0.0, duration)).position).sum::<DVec2>() / persons.len() as f64;
+            sum += persons
+                .iter()
+                .map(|p| p.state(tt.clamp(0.0, duration)).position)
+                .sum::<DVec2>()
+                / persons.len() as f64;
         }
         let c = sum / samples as f64;
         DVec3::new(c.x, 0.0, c.y)
@@ -301,13 +436,26 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
     let world_from_cam: Vec<Se3> = (0..frames)
         .map(|f| {
             let t = f as f64 / fps;
-            let u = if frames > 1 { f as f64 / (frames - 1) as f64 } else { 0.0 };
+            let u = if frames > 1 {
+                f as f64 / (frames - 1) as f64
+            } else {
+                0.0
+            };
             match scenario {
                 Scenario::Orbit | Scenario::Crowd | Scenario::Long => {
                     let (radius, sweep) = orbit.unwrap_or((2.9, 0.55 * PI));
                     let a = sweep * (u - 0.5) + PI / 2.0;
-                    let eye = centre + DVec3::new(radius * a.cos(), 1.55 + 0.08 * (0.7 * TAU * t).sin(), radius * a.sin()) + 0.03 * shake(t);
-                    let target = 0.3 * centre + 0.7 * centroid(t) + DVec3::new(0.0, 1.0, 0.0) + 0.2 * aim(t * 0.5);
+                    let eye = centre
+                        + DVec3::new(
+                            radius * a.cos(),
+                            1.55 + 0.08 * (0.7 * TAU * t).sin(),
+                            radius * a.sin(),
+                        )
+                        + 0.03 * shake(t);
+                    let target = 0.3 * centre
+                        + 0.7 * centroid(t)
+                        + DVec3::new(0.0, 1.0, 0.0)
+                        + 0.2 * aim(t * 0.5);
                     look_at(eye, target, 0.02 * shake(t * 0.7).x)
                 }
                 Scenario::Pan => {
@@ -315,7 +463,11 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
                     let eye = DVec3::new(0.0, 1.6, scene.size.z / 2.0 - 0.8) + 0.02 * shake(t);
                     let yaw = 0.7 * (TAU * t / duration.max(1.0) * 0.9).sin() + PI;
                     let pitch = -0.12 + 0.05 * aim(t).y;
-                    let dir = DVec3::new(yaw.sin() * pitch.cos(), pitch.sin(), yaw.cos() * pitch.cos());
+                    let dir = DVec3::new(
+                        yaw.sin() * pitch.cos(),
+                        pitch.sin(),
+                        yaw.cos() * pitch.cos(),
+                    );
                     look_at(eye, eye + dir, 0.02 * shake(t * 0.5).z)
                 }
                 Scenario::Selfie => {
@@ -330,7 +482,10 @@ pub fn motion(scenario: Scenario, seed: u64, frames: usize, fps: f64, people: us
             }
         })
         .collect();
-    Motion { people: persons, world_from_cam }
+    Motion {
+        people: persons,
+        world_from_cam,
+    }
 }
 
 #[cfg(test)]

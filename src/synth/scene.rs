@@ -52,30 +52,122 @@ impl StaticScene {
     /// A random room of `width × depth` metres (drawn from `seed` when `None`).
     pub fn room(seed: u64, width_depth: Option<DVec2>) -> Self {
         let mut rng = rng_for(seed, 0x5CE4E, 0, 0);
-        let wd = width_depth.unwrap_or_else(|| DVec2::new(rng.random_range(6.0..9.5), rng.random_range(5.0..8.5)));
+        let wd = width_depth
+            .unwrap_or_else(|| DVec2::new(rng.random_range(6.0..9.5), rng.random_range(5.0..8.5)));
         let size = DVec3::new(wd.x, rng.random_range(2.6..3.2), wd.y);
-        let mut s = Self { size, vertices: Vec::new(), triangles: Vec::new(), triangle_material: Vec::new(), materials: Vec::new(), obstacles: Vec::new() };
-        let tint = |rng: &mut rand_chacha::ChaCha8Rng, c: [f32; 3]| Vec3::from_array(c) * rng.random_range(0.85..1.1);
-        let floor = s.material(Material { base: tint(&mut rng, [0.55, 0.45, 0.36]), accent: tint(&mut rng, [0.30, 0.24, 0.20]), pattern: Pattern::Tiles { size: rng.random_range(0.4..0.8) }, seed: rng.random() });
-        let wall_colours = [[0.70, 0.66, 0.58], [0.52, 0.62, 0.66], [0.72, 0.58, 0.50], [0.60, 0.66, 0.52]];
+        let mut s = Self {
+            size,
+            vertices: Vec::new(),
+            triangles: Vec::new(),
+            triangle_material: Vec::new(),
+            materials: Vec::new(),
+            obstacles: Vec::new(),
+        };
+        let tint = |rng: &mut rand_chacha::ChaCha8Rng, c: [f32; 3]| {
+            Vec3::from_array(c) * rng.random_range(0.85..1.1)
+        };
+        let floor = s.material(Material {
+            base: tint(&mut rng, [0.55, 0.45, 0.36]),
+            accent: tint(&mut rng, [0.30, 0.24, 0.20]),
+            pattern: Pattern::Tiles {
+                size: rng.random_range(0.4..0.8),
+            },
+            seed: rng.random(),
+        });
+        let wall_colours = [
+            [0.70, 0.66, 0.58],
+            [0.52, 0.62, 0.66],
+            [0.72, 0.58, 0.50],
+            [0.60, 0.66, 0.52],
+        ];
         let walls: Vec<u16> = wall_colours
             .iter()
-            .map(|c| s.material(Material { base: tint(&mut rng, *c), accent: tint(&mut rng, [0.25, 0.22, 0.2]), pattern: Pattern::Plaster, seed: rng.random() }))
+            .map(|c| {
+                s.material(Material {
+                    base: tint(&mut rng, *c),
+                    accent: tint(&mut rng, [0.25, 0.22, 0.2]),
+                    pattern: Pattern::Plaster,
+                    seed: rng.random(),
+                })
+            })
             .collect();
-        let ceiling = s.material(Material { base: Vec3::splat(0.8), accent: Vec3::splat(0.6), pattern: Pattern::Plaster, seed: rng.random() });
+        let ceiling = s.material(Material {
+            base: Vec3::splat(0.8),
+            accent: Vec3::splat(0.6),
+            pattern: Pattern::Plaster,
+            seed: rng.random(),
+        });
         let (hx, hz, h) = (size.x / 2.0, size.z / 2.0, size.y);
         // Floor and ceiling, wound so that their normals face into the room.
-        s.quad([DVec3::new(-hx, 0.0, -hz), DVec3::new(-hx, 0.0, hz), DVec3::new(hx, 0.0, hz), DVec3::new(hx, 0.0, -hz)], floor);
-        s.quad([DVec3::new(-hx, h, -hz), DVec3::new(hx, h, -hz), DVec3::new(hx, h, hz), DVec3::new(-hx, h, hz)], ceiling);
-        s.quad([DVec3::new(-hx, 0.0, -hz), DVec3::new(hx, 0.0, -hz), DVec3::new(hx, h, -hz), DVec3::new(-hx, h, -hz)], walls[0]);
-        s.quad([DVec3::new(hx, 0.0, hz), DVec3::new(-hx, 0.0, hz), DVec3::new(-hx, h, hz), DVec3::new(hx, h, hz)], walls[1]);
-        s.quad([DVec3::new(-hx, 0.0, hz), DVec3::new(-hx, 0.0, -hz), DVec3::new(-hx, h, -hz), DVec3::new(-hx, h, hz)], walls[2]);
-        s.quad([DVec3::new(hx, 0.0, -hz), DVec3::new(hx, 0.0, hz), DVec3::new(hx, h, hz), DVec3::new(hx, h, -hz)], walls[3]);
+        s.quad(
+            [
+                DVec3::new(-hx, 0.0, -hz),
+                DVec3::new(-hx, 0.0, hz),
+                DVec3::new(hx, 0.0, hz),
+                DVec3::new(hx, 0.0, -hz),
+            ],
+            floor,
+        );
+        s.quad(
+            [
+                DVec3::new(-hx, h, -hz),
+                DVec3::new(hx, h, -hz),
+                DVec3::new(hx, h, hz),
+                DVec3::new(-hx, h, hz),
+            ],
+            ceiling,
+        );
+        s.quad(
+            [
+                DVec3::new(-hx, 0.0, -hz),
+                DVec3::new(hx, 0.0, -hz),
+                DVec3::new(hx, h, -hz),
+                DVec3::new(-hx, h, -hz),
+            ],
+            walls[0],
+        );
+        s.quad(
+            [
+                DVec3::new(hx, 0.0, hz),
+                DVec3::new(-hx, 0.0, hz),
+                DVec3::new(-hx, h, hz),
+                DVec3::new(hx, h, hz),
+            ],
+            walls[1],
+        );
+        s.quad(
+            [
+                DVec3::new(-hx, 0.0, hz),
+                DVec3::new(-hx, 0.0, -hz),
+                DVec3::new(-hx, h, -hz),
+                DVec3::new(-hx, h, hz),
+            ],
+            walls[2],
+        );
+        s.quad(
+            [
+                DVec3::new(hx, 0.0, -hz),
+                DVec3::new(hx, 0.0, hz),
+                DVec3::new(hx, h, hz),
+                DVec3::new(hx, h, -hz),
+            ],
+            walls[3],
+        );
         // Furniture: boxes against the walls (cabinets, tables, shelves), 4 to 7 of them.
         let count = rng.random_range(4..=7);
-        let palette = [[0.45, 0.30, 0.18], [0.25, 0.28, 0.35], [0.60, 0.52, 0.40], [0.35, 0.20, 0.22], [0.30, 0.40, 0.30]];
+        let palette = [
+            [0.45, 0.30, 0.18],
+            [0.25, 0.28, 0.35],
+            [0.60, 0.52, 0.40],
+            [0.35, 0.20, 0.22],
+            [0.30, 0.40, 0.30],
+        ];
         for i in 0..count {
-            let (w, d, bh) = (rng.random_range(0.6..1.8), rng.random_range(0.4..0.8), rng.random_range(0.5..2.0));
+            let (w, d, bh) = (
+                rng.random_range(0.6..1.8),
+                rng.random_range(0.4..0.8),
+                rng.random_range(0.5..2.0),
+            );
             let along: f64 = rng.random_range(-0.8..0.8);
             let wall = i % 4;
             let centre = match wall {
@@ -84,15 +176,33 @@ impl StaticScene {
                 2 => DVec3::new(-hx + d / 2.0 + 0.02, 0.0, along * (hz - w / 2.0)),
                 _ => DVec3::new(hx - d / 2.0 - 0.02, 0.0, along * (hz - w / 2.0)),
             };
-            let half = if wall < 2 { DVec3::new(w / 2.0, 0.0, d / 2.0) } else { DVec3::new(d / 2.0, 0.0, w / 2.0) };
+            let half = if wall < 2 {
+                DVec3::new(w / 2.0, 0.0, d / 2.0)
+            } else {
+                DVec3::new(d / 2.0, 0.0, w / 2.0)
+            };
             let min = DVec3::new(centre.x - half.x, 0.0, centre.z - half.z);
             let max = DVec3::new(centre.x + half.x, bh, centre.z + half.z);
-            if s.obstacles.iter().any(|o| o.min.x < max.x && o.max.x > min.x && o.min.z < max.z && o.max.z > min.z) {
+            if s.obstacles
+                .iter()
+                .any(|o| o.min.x < max.x && o.max.x > min.x && o.min.z < max.z && o.max.z > min.z)
+            {
                 continue;
             }
             let c = palette[rng.random_range(0..palette.len())];
-            let pattern = if rng.random_bool(0.6) { Pattern::Planks { width: rng.random_range(0.08..0.2) } } else { Pattern::Fabric };
-            let m = s.material(Material { base: tint(&mut rng, c), accent: tint(&mut rng, c) * 0.6, pattern, seed: rng.random() });
+            let pattern = if rng.random_bool(0.6) {
+                Pattern::Planks {
+                    width: rng.random_range(0.08..0.2),
+                }
+            } else {
+                Pattern::Fabric
+            };
+            let m = s.material(Material {
+                base: tint(&mut rng, c),
+                accent: tint(&mut rng, c) * 0.6,
+                pattern,
+                seed: rng.random(),
+            });
             s.add_box(min, max, m);
         }
         s
@@ -115,11 +225,51 @@ impl StaticScene {
     fn add_box(&mut self, min: DVec3, max: DVec3, material: u16) {
         let p = |x: f64, y: f64, z: f64| DVec3::new(x, y, z);
         let (a, b) = (min, max);
-        self.quad([p(a.x, b.y, a.z), p(a.x, b.y, b.z), p(b.x, b.y, b.z), p(b.x, b.y, a.z)], material);
-        self.quad([p(a.x, a.y, b.z), p(b.x, a.y, b.z), p(b.x, b.y, b.z), p(a.x, b.y, b.z)], material);
-        self.quad([p(b.x, a.y, a.z), p(a.x, a.y, a.z), p(a.x, b.y, a.z), p(b.x, b.y, a.z)], material);
-        self.quad([p(a.x, a.y, a.z), p(a.x, a.y, b.z), p(a.x, b.y, b.z), p(a.x, b.y, a.z)], material);
-        self.quad([p(b.x, a.y, b.z), p(b.x, a.y, a.z), p(b.x, b.y, a.z), p(b.x, b.y, b.z)], material);
+        self.quad(
+            [
+                p(a.x, b.y, a.z),
+                p(a.x, b.y, b.z),
+                p(b.x, b.y, b.z),
+                p(b.x, b.y, a.z),
+            ],
+            material,
+        );
+        self.quad(
+            [
+                p(a.x, a.y, b.z),
+                p(b.x, a.y, b.z),
+                p(b.x, b.y, b.z),
+                p(a.x, b.y, b.z),
+            ],
+            material,
+        );
+        self.quad(
+            [
+                p(b.x, a.y, a.z),
+                p(a.x, a.y, a.z),
+                p(a.x, b.y, a.z),
+                p(b.x, b.y, a.z),
+            ],
+            material,
+        );
+        self.quad(
+            [
+                p(a.x, a.y, a.z),
+                p(a.x, a.y, b.z),
+                p(a.x, b.y, b.z),
+                p(a.x, b.y, a.z),
+            ],
+            material,
+        );
+        self.quad(
+            [
+                p(b.x, a.y, b.z),
+                p(b.x, a.y, a.z),
+                p(b.x, b.y, a.z),
+                p(b.x, b.y, b.z),
+            ],
+            material,
+        );
         self.obstacles.push(Obstacle { min, max });
     }
 
@@ -134,7 +284,13 @@ impl StaticScene {
 /// pattern is fixed to the surface as the camera moves.
 pub fn albedo(m: &Material, p: Vec3, n: Vec3) -> Vec3 {
     // Planar coordinates on the surface: drop the axis the normal is closest to.
-    let (u, v) = if n.y.abs() > 0.7 { (p.x, p.z) } else if n.x.abs() > n.z.abs() { (p.z, p.y) } else { (p.x, p.y) };
+    let (u, v) = if n.y.abs() > 0.7 {
+        (p.x, p.z)
+    } else if n.x.abs() > n.z.abs() {
+        (p.z, p.y)
+    } else {
+        (p.x, p.y)
+    };
     let grain = || fbm3(m.seed, p.x * 3.0, p.y * 3.0, p.z * 3.0, 3);
     let fine = value3(m.seed ^ 0xF1, p.x * 40.0, p.y * 40.0, p.z * 40.0);
     match m.pattern {
@@ -147,7 +303,8 @@ pub fn albedo(m: &Material, p: Vec3, n: Vec3) -> Vec3 {
             if grout {
                 m.accent * 0.6
             } else {
-                m.base.lerp(m.accent, 0.35 * parity + 0.15 * tile) * (0.8 + 0.25 * grain() + 0.06 * fine)
+                m.base.lerp(m.accent, 0.35 * parity + 0.15 * tile)
+                    * (0.8 + 0.25 * grain() + 0.06 * fine)
             }
         }
         Pattern::Planks { width } => {
@@ -155,16 +312,24 @@ pub fn albedo(m: &Material, p: Vec3, n: Vec3) -> Vec3 {
             let plank = value3(m.seed ^ 0x9A, k.floor(), 0.0, 0.0);
             let rings = (v * 18.0 + grain() * 6.0 + plank * 10.0).sin();
             let seam = k - k.floor() < 0.05;
-            if seam { m.accent * 0.5 } else { m.base.lerp(m.accent, 0.5 + 0.3 * rings) * (0.85 + 0.15 * plank + 0.05 * fine) }
+            if seam {
+                m.accent * 0.5
+            } else {
+                m.base.lerp(m.accent, 0.5 + 0.3 * rings) * (0.85 + 0.15 * plank + 0.05 * fine)
+            }
         }
         Pattern::Plaster => {
             let stains = fbm3(m.seed ^ 0x33, u * 0.8, v * 0.8, 0.0, 2);
             let speckle = fbm3(m.seed ^ 0x55, u * 9.0, v * 9.0, 0.0, 2);
-            m.base.lerp(m.accent, (0.25 + 0.45 * stains).clamp(0.0, 1.0)) * (0.85 + 0.2 * speckle + 0.05 * fine)
+            m.base
+                .lerp(m.accent, (0.25 + 0.45 * stains).clamp(0.0, 1.0))
+                * (0.85 + 0.2 * speckle + 0.05 * fine)
         }
         Pattern::Fabric => {
             let weave = ((u * 120.0).sin() * (v * 120.0).sin()) * 0.5 + 0.5;
-            m.base.lerp(m.accent, 0.3 * weave + 0.3 * (grain() * 0.5 + 0.5)) * (0.9 + 0.1 * fine)
+            m.base
+                .lerp(m.accent, 0.3 * weave + 0.3 * (grain() * 0.5 + 0.5))
+                * (0.9 + 0.1 * fine)
         }
     }
 }

@@ -142,13 +142,24 @@ fn value_info(name: &str, elem_type: i32, dims: &[D]) -> ValueInfoProto {
     let dim = dims
         .iter()
         .map(|d| match d {
-            D::N(n) => Dimension { dim_value: Some(*n), dim_param: None },
-            D::Sym(s) => Dimension { dim_value: None, dim_param: Some(s.to_string()) },
+            D::N(n) => Dimension {
+                dim_value: Some(*n),
+                dim_param: None,
+            },
+            D::Sym(s) => Dimension {
+                dim_value: None,
+                dim_param: Some(s.to_string()),
+            },
         })
         .collect();
     ValueInfoProto {
         name: name.into(),
-        r#type: Some(TypeProto { tensor_type: Some(TypeTensor { elem_type, shape: Some(TensorShapeProto { dim }) }) }),
+        r#type: Some(TypeProto {
+            tensor_type: Some(TypeTensor {
+                elem_type,
+                shape: Some(TensorShapeProto { dim }),
+            }),
+        }),
     }
 }
 
@@ -173,18 +184,36 @@ impl Graph {
 
     pub fn constant(&mut self, dims: &[i64], values: Vec<f32>) -> String {
         let name = self.fresh("const");
-        self.graph.initializer.push(TensorProto { dims: dims.to_vec(), data_type: FLOAT, float_data: values, name: name.clone(), ..Default::default() });
+        self.graph.initializer.push(TensorProto {
+            dims: dims.to_vec(),
+            data_type: FLOAT,
+            float_data: values,
+            name: name.clone(),
+            ..Default::default()
+        });
         name
     }
 
     pub fn constant_i64(&mut self, values: Vec<i64>) -> String {
         let name = self.fresh("const");
-        self.graph.initializer.push(TensorProto { dims: vec![values.len() as i64], data_type: INT64, int64_data: values, name: name.clone(), ..Default::default() });
+        self.graph.initializer.push(TensorProto {
+            dims: vec![values.len() as i64],
+            data_type: INT64,
+            int64_data: values,
+            name: name.clone(),
+            ..Default::default()
+        });
         name
     }
 
     /// Adds a node; `out` names its (single) output, or a fresh name when `None`.
-    pub fn node(&mut self, op: &str, inputs: &[&str], attrs: Vec<AttributeProto>, out: Option<&str>) -> String {
+    pub fn node(
+        &mut self,
+        op: &str,
+        inputs: &[&str],
+        attrs: Vec<AttributeProto>,
+        out: Option<&str>,
+    ) -> String {
         let output = out.map_or_else(|| self.fresh(op), str::to_string);
         let name = self.fresh(&format!("{op}_node"));
         self.graph.node.push(NodeProto {
@@ -201,17 +230,33 @@ impl Graph {
         let model = ModelProto {
             ir_version: 8,
             producer_name: "synchmr-tests".into(),
-            graph: Some(GraphProto { name: "test".into(), ..self.graph }),
-            opset_import: vec![OperatorSetIdProto { domain: String::new(), version: 17 }],
+            graph: Some(GraphProto {
+                name: "test".into(),
+                ..self.graph
+            }),
+            opset_import: vec![OperatorSetIdProto {
+                domain: String::new(),
+                version: 17,
+            }],
         };
         model.encode_to_vec()
     }
 }
 
 pub fn attr_int(name: &str, i: i64) -> AttributeProto {
-    AttributeProto { name: name.into(), i, r#type: 2, ..Default::default() }
+    AttributeProto {
+        name: name.into(),
+        i,
+        r#type: 2,
+        ..Default::default()
+    }
 }
 
 pub fn attr_ints(name: &str, ints: &[i64]) -> AttributeProto {
-    AttributeProto { name: name.into(), ints: ints.to_vec(), r#type: 7, ..Default::default() }
+    AttributeProto {
+        name: name.into(),
+        ints: ints.to_vec(),
+        r#type: 7,
+        ..Default::default()
+    }
 }
