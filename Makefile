@@ -13,7 +13,7 @@ VENV_PY := $(CACHE)/venv/bin/python
 app: demo
 	$(BIN) view demo/orbit-out
 
-.PHONY: setup build demo app peers screenshots test check-fixtures check-exports denoiser-fixture clean-cache
+.PHONY: setup build demo app peers bench-tracking screenshots test check-fixtures check-exports denoiser-fixture clean-cache
 
 setup:
 	@bash tools/setup.sh
@@ -34,6 +34,13 @@ demo: build
 peers: build
 	SYNCHMR_PEERS=1 bash tools/setup.sh
 	for s in orbit pan selfie crowd; do $(BIN) synth --scenario $$s --seed 1 --out /tmp/synchmr-peer-$$s && $(BIN) run /tmp/synchmr-peer-$$s --out /tmp/synchmr-peer-$$s-out >/dev/null && $(VENV_PY) tools/open3d_peer.py $(BIN) /tmp/synchmr-peer-$$s /tmp/synchmr-peer-$$s-out; done
+
+# Who the people stage finds and follows (benches/tracking.rs, in the test build's profile): the
+# real clips of ../shared/data/real/ (tracks and each one's coverage), then synthetic videos of every
+# scenario against their truth (IDF1, identity switches, coverage) with both detectors.
+# SEEDS=N, FRAMES=N, DETECTORS=movenet,blazepose,both and SCENARIOS=orbit,... set the synthetic part.
+bench-tracking: setup
+	cargo bench --profile dev --locked --bench tracking
 
 # Regenerates the pictures in screenshots/ (README, issues).
 screenshots: build

@@ -5,7 +5,7 @@
 mod common;
 
 use common::onnx_builder::{D, Graph};
-use synchmr::onnx::{Contract, Dim, Model, OnnxError, TensorSpec};
+use synchmr::onnx::{Contract, Dim, Elem, Model, OnnxError, TensorSpec};
 
 const CONTRACT: Contract = Contract {
     name: "test",
@@ -13,11 +13,13 @@ const CONTRACT: Contract = Contract {
         name: "x",
         dims: &[Dim::Fixed(1), Dim::Any("N"), Dim::Fixed(3)],
         meaning: "points",
+        elem: Elem::F32,
     }],
     outputs: &[TensorSpec {
         name: "y",
         dims: &[Dim::Fixed(1), Dim::Any("N"), Dim::Fixed(3)],
         meaning: "moved points",
+        elem: Elem::F32,
     }],
 };
 

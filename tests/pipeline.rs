@@ -109,6 +109,49 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
     );
 }
 
+/// `--to STAGE`: only that stage and the ones it reads run; a later full run reuses them and a
+/// `people.*` change re-runs people and what depends on it, not decode or depth.
+#[test]
+fn running_to_a_stage_runs_only_what_it_reads_and_people_keys_follow_people_params() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, out) = (dir.path().join("seq"), dir.path().join("out"));
+    sequence(&seq);
+    let p = Pipeline::new(&seq, &out, config(&[])).unwrap();
+    let report = p
+        .run_until(
+            None,
+            Some(StageId::People),
+            Arc::new(|_| {}),
+            Arc::new(AtomicBool::new(false)),
+        )
+        .unwrap();
+    let stages: Vec<StageId> = report.stages.iter().map(|s| s.stage).collect();
+    assert_eq!(stages, vec![StageId::Decode, StageId::People]);
+    assert!(!out.join("stages").join("bodies").exists());
+    let all = ran(&seq, &out, &[], None);
+    assert!(
+        !all.contains(&StageId::Decode) && !all.contains(&StageId::People),
+        "{all:?}"
+    );
+    assert!(
+        all.contains(&StageId::Depth) && all.contains(&StageId::Refine),
+        "{all:?}"
+    );
+    let again = ran(&seq, &out, &["people.high_score=0.5"], None);
+    assert_eq!(
+        again,
+        vec![
+            StageId::People,
+            StageId::Bodies,
+            StageId::Calibrate,
+            StageId::Slam,
+            StageId::Scene,
+            StageId::Place,
+            StageId::Refine
+        ]
+    );
+}
+
 #[test]
 fn corrupted_outputs_are_recomputed_not_trusted() {
     let dir = tempfile::tempdir().unwrap();

@@ -29,13 +29,9 @@ impl StageState {
     }
 }
 
-/// The config section each stage's parameters live in: the stage's own name, but for people,
-/// whose only parameter is where the priors come from.
+/// The config section each stage's parameters live in: the stage's own name.
 pub fn section_of(stage: StageId) -> &'static str {
-    match stage {
-        StageId::People => "priors",
-        s => s.name(),
-    }
+    stage.name()
 }
 
 /// Keys shown as sliders, with their ranges; every other number is a drag value.

@@ -15,7 +15,7 @@ use synchmr::pipeline::{Config, Event, Pipeline, StageId};
 
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Stages of this build: decode, depth, people, bodies (priors from the input, or computed from the frames: --priors models, the default for a video or images), calibrate, slam, scene, place, refine.\nParameters and their defaults: docs/CONFIG.md.\n\nExamples:\n  synchmr run video.mp4 --out out/                         # people, bodies and a monocular SLAM from the pixels\n  synchmr run video.mp4 --out out/ --models models.toml    # with a depth network: calibrated depth (docs/MODELS.md)\n  synchmr run seq/ --out out/\n  synchmr run seq/ --out out/ --set calibrate.lambda=3      # re-runs calibrate and the stages after it\n  synchmr run seq/ --out out/ --set slam.mode=rgb-mask      # monocular SLAM, scale from the people\n  synchmr run seq/ --out out/ --from calibrate               # force calibrate and what follows"
+    after_help = "Stages of this build: decode, depth, people, bodies (priors from the input, or computed from the frames: --priors models, the default for a video or images), calibrate, slam, scene, place, refine.\nParameters and their defaults: docs/CONFIG.md.\n\nExamples:\n  synchmr run video.mp4 --out out/                         # people, bodies and a monocular SLAM from the pixels\n  synchmr run video.mp4 --out out/ --models models.toml    # with a depth network: calibrated depth (docs/MODELS.md)\n  synchmr run seq/ --out out/\n  synchmr run seq/ --out out/ --set calibrate.lambda=3      # re-runs calibrate and the stages after it\n  synchmr run seq/ --out out/ --set slam.mode=rgb-mask      # monocular SLAM, scale from the people\n  synchmr run seq/ --out out/ --from calibrate               # force calibrate and what follows\n  synchmr run video.mp4 --out out/ --to people             # only decode and people (tracks, masks)"
 )]
 pub struct RunArgs {
     /// A video, a folder of images, or a sequence folder
@@ -26,6 +26,9 @@ pub struct RunArgs {
     /// Run this stage and every later one even if cached
     #[arg(long, value_name = "STAGE")]
     pub from: Option<String>,
+    /// Stop after this stage (run only it and the stages it reads), e.g. --to people
+    #[arg(long, value_name = "STAGE")]
+    pub to: Option<String>,
     /// TOML file with parameters (docs/CONFIG.md)
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
@@ -56,15 +59,19 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         sets.push(format!("priors.source={p}"));
     }
     let config = Config::from_sources(&docs, &sets)?;
-    let from = match &a.from {
-        Some(f) => Some(StageId::parse(f).with_context(|| {
-            format!(
-                "--from {f:?}: no such stage in this build (stages: {})",
-                StageId::ALL.map(|s| s.name()).join(", ")
-            )
-        })?),
-        None => None,
+    let stage = |flag: &str, name: &Option<String>| -> anyhow::Result<Option<StageId>> {
+        name.as_deref()
+            .map(|f| {
+                StageId::parse(f).with_context(|| {
+                    format!(
+                        "{flag} {f:?}: no such stage in this build (stages: {})",
+                        StageId::ALL.map(|s| s.name()).join(", ")
+                    )
+                })
+            })
+            .transpose()
     };
+    let (from, to) = (stage("--from", &a.from)?, stage("--to", &a.to)?);
     let pipeline = Pipeline::new(&a.input, &a.out, config)?;
 
     let multi = MultiProgress::new();
@@ -117,7 +124,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
             }
         }
     });
-    let report = pipeline.run(from, events, Arc::new(AtomicBool::new(false)))?;
+    let report = pipeline.run_until(from, to, events, Arc::new(AtomicBool::new(false)))?;
     drop(multi);
 
     let mut metrics = None;

@@ -10,7 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::core::{DepthMap, Grid, RgbImage};
-use crate::onnx::{Contract, Dim, Model, OnnxError, TensorSpec};
+use crate::onnx::{Contract, Dim, Elem, Model, OnnxError, TensorSpec};
 
 /// The contract of a depth model, in Hugging Face Optimum's export names.
 pub const DEPTH: Contract = Contract {
@@ -19,11 +19,13 @@ pub const DEPTH: Contract = Contract {
         name: "pixel_values",
         dims: &[Dim::Fixed(1), Dim::Fixed(3), Dim::Any("H"), Dim::Any("W")],
         meaning: "the frame, RGB, resized and normalised as `depth.preprocess` says (fixed H, W are used as they are)",
+        elem: Elem::F32,
     }],
     outputs: &[TensorSpec {
         name: "predicted_depth",
         dims: &[Dim::Fixed(1), Dim::Any("H'"), Dim::Any("W'")],
         meaning: "depth over the input image, of the kind `depth.output` says (metric, relative or inverse-relative)",
+        elem: Elem::F32,
     }],
 };
 

@@ -4,6 +4,7 @@
 //! bodies; δ1, REL and RMSE for depth.
 
 pub mod align;
+pub mod identity;
 pub mod metrics;
 pub mod report;
 

@@ -166,6 +166,7 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
             }
         }
     }
+    add_people(&mut m, recon, seq)?;
     let mut est_tracks = recon.bodies()?;
     let est_cam = recon.camera_bodies()?;
     if !est_cam.is_empty() || !est_tracks.is_empty() {
@@ -193,6 +194,39 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
         }
     }
     Ok(m)
+}
+
+/// Identities of the people stage's masks against the true masks (`people.*`, src/eval/identity.rs).
+pub fn add_people(
+    m: &mut Metrics,
+    recon: &Reconstruction,
+    seq: &Sequence,
+) -> Result<(), EvalError> {
+    if !seq.has_gt_masks() {
+        return Ok(());
+    }
+    let frames = recon.manifest.frame_count.min(seq.frame_count());
+    let mut acc = super::identity::IdentityAccumulator::default();
+    let mut any = false;
+    for i in 0..frames {
+        let Some(est) = recon.masks(i)? else {
+            continue;
+        };
+        acc.add(&est, &seq.gt_masks(i)?);
+        any = true;
+    }
+    if any {
+        let r = acc.finish();
+        m.set_f64("people.idf1", r.idf1);
+        m.set_f64("people.idp", r.idp);
+        m.set_f64("people.idr", r.idr);
+        m.set("people.id_switches", r.id_switches);
+        m.set_f64("people.coverage", r.coverage_mean);
+        m.set_f64("people.coverage_worst", r.coverage_worst);
+        m.set("people.tracks", r.tracks);
+        m.set("people.true_people", r.true_people);
+    }
+    Ok(())
 }
 
 /// Each estimated track's true person: pairs by increasing mean pelvis distance over the frames

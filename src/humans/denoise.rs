@@ -18,7 +18,7 @@ use glam::{DQuat, DVec3};
 use crate::core::BodyTrack;
 use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
 use crate::core::sequence::BODY_JOINTS;
-use crate::onnx::{Contract, Dim, Model, OnnxError, TensorSpec};
+use crate::onnx::{Contract, Dim, Elem, Model, OnnxError, TensorSpec};
 
 /// Frames per window.
 pub const WINDOW: usize = 100;
@@ -37,11 +37,13 @@ pub const DENOISER: Contract = Contract {
             name: "smpl",
             dims: &[Dim::Fixed(1), W, Dim::Fixed(SMPL_FEATURES as i64)],
             meaning: "noisy world-frame bodies per frame: q(Φ) wxyz, 23 × q(θ) wxyz, β (10), Γ − Γ of the window's first frame (m)",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "valid",
             dims: &[Dim::Fixed(1), W],
             meaning: "1 for a frame of the track, 0 for padding",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "scene",
@@ -52,6 +54,7 @@ pub const DENOISER: Contract = Contract {
                 Dim::Fixed(SCENE_CHANNELS as i64),
             ],
             meaning: "L points of each frame's cloud: x, y, z relative to the window's first Γ (m), r, g, b in 0–1, human 0/1",
+            elem: Elem::F32,
         },
     ],
     outputs: &[
@@ -59,6 +62,7 @@ pub const DENOISER: Contract = Contract {
             name: "d_global_orient",
             dims: &[Dim::Fixed(1), W, Dim::Fixed(4)],
             meaning: "P_Φ, quaternion wxyz: Φ₁ = P_Φ ⊗ Φ₀",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "d_body_pose",
@@ -69,16 +73,19 @@ pub const DENOISER: Contract = Contract {
                 Dim::Fixed(4),
             ],
             meaning: "P_θ per joint, quaternion wxyz: θ₁ = P_θ ⊗ θ₀",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "d_betas",
             dims: &[Dim::Fixed(1), W, Dim::Fixed(10)],
             meaning: "P_β: β₁ = P_β + β₀",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "d_transl",
             dims: &[Dim::Fixed(1), W, Dim::Fixed(3)],
             meaning: "P_Γ (m): Γ₁ = P_Γ + Γ₀",
+            elem: Elem::F32,
         },
     ],
 };

@@ -315,6 +315,12 @@ impl Sequence {
             .join(frame_file(0, "npy"))
             .is_file()
     }
+    pub fn has_gt_masks(&self) -> bool {
+        self.root
+            .join("gt/masks")
+            .join(frame_file(0, "png"))
+            .is_file()
+    }
 }
 
 /// `reconstruction.json`.

@@ -76,13 +76,33 @@ impl fmt::Display for Dim {
     }
 }
 
-/// A named f32 tensor of a contract.
+/// The element type of a contract's tensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Elem {
+    F32,
+    /// Integer inputs (MoveNet's 0–255 pixels): the stage passes f32 values, rounded on the way
+    /// in (exact for the integers an f32 holds).
+    I32,
+}
+
+impl Elem {
+    fn ort(self) -> TensorElementType {
+        match self {
+            Elem::F32 => TensorElementType::Float32,
+            Elem::I32 => TensorElementType::Int32,
+        }
+    }
+}
+
+/// A named tensor of a contract.
 #[derive(Clone, Copy, Debug)]
 pub struct TensorSpec {
     pub name: &'static str,
     pub dims: &'static [Dim],
     /// What it holds, for `synchmr models` and docs/MODELS.md.
     pub meaning: &'static str,
+    /// Outputs are read as f32 only.
+    pub elem: Elem,
 }
 
 /// What a stage needs of a model: its f32 inputs and the outputs it reads (by name; a model may
@@ -123,7 +143,13 @@ impl Contract {
     /// A one-line description per tensor: `in  name [1, 3, H, W]: meaning`.
     pub fn describe(&self) -> Vec<String> {
         let row = |dir: &str, t: &TensorSpec| {
-            format!("{dir} {} {}: {}", t.name, spec_shape(t.dims), t.meaning)
+            let elem = if t.elem == Elem::I32 { " int32" } else { "" };
+            format!(
+                "{dir} {} {}{elem}: {}",
+                t.name,
+                spec_shape(t.dims),
+                t.meaning
+            )
         };
         self.inputs
             .iter()
@@ -229,10 +255,11 @@ fn check_side(
         let Some((elem, shape)) = tensor_info(ty) else {
             return Err(format!("{side} `{}` is not a tensor", spec.name));
         };
-        if elem != TensorElementType::Float32 {
+        if elem != spec.elem.ort() {
             return Err(format!(
-                "{side} `{}` is {elem:?}, expected float32",
-                spec.name
+                "{side} `{}` is {elem:?}, expected {:?}",
+                spec.name,
+                spec.elem.ort()
             ));
         }
         let fits = shape.len() == spec.dims.len()
@@ -276,7 +303,13 @@ impl Model {
             path: path.to_path_buf(),
             message,
         };
-        let mut builder = Session::builder(env).map_err(|e| load(e.to_string()))?;
+        // Each session has its own thread pool; the stages alternate between models (detector,
+        // landmarks) frame by frame, and a pool left spinning after its run takes the cores from
+        // the next model's pool (measured: 105 instead of 61 ms per frame for the people stage).
+        let mut builder = Session::builder(env)
+            .map_err(|e| load(e.to_string()))?
+            .with_intra_op_spinning(false)
+            .map_err(|e| load(e.to_string()))?;
         let session = match bytes {
             Some(b) => builder.commit_from_memory(b),
             None => builder.commit_from_file(path),
@@ -352,8 +385,18 @@ impl Model {
                     data.len()
                 )));
             }
-            let tensor = Tensor::from_array((shape, data)).map_err(|e| fail(e.to_string()))?;
-            values.push((Cow::Borrowed(spec.name), tensor.into()));
+            let value: SessionInputValue<'_> = match spec.elem {
+                Elem::F32 => Tensor::from_array((shape, data))
+                    .map_err(|e| fail(e.to_string()))?
+                    .into(),
+                Elem::I32 => {
+                    let ints: Vec<i32> = data.iter().map(|v| v.round() as i32).collect();
+                    Tensor::from_array((shape, ints))
+                        .map_err(|e| fail(e.to_string()))?
+                        .into()
+                }
+            };
+            values.push((Cow::Borrowed(spec.name), value));
         }
         let mut session = self
             .session

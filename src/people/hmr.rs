@@ -13,7 +13,7 @@ use crate::core::landmarks::LandmarkFrame;
 use crate::core::rotation::axis_angle_from_matrix;
 use crate::core::sequence::{BODY_JOINTS, NUM_BETAS};
 use crate::core::{BodyParams, BodyTrack, Intrinsics, RgbImage};
-use crate::onnx::{Contract, Dim, Model, OnnxError, TensorSpec};
+use crate::onnx::{Contract, Dim, Elem, Model, OnnxError, TensorSpec};
 
 /// The crop side the regressor takes (HMR2.0's 256 × 256).
 pub const CROP: usize = 256;
@@ -29,12 +29,14 @@ pub const HMR: Contract = Contract {
             Dim::Fixed(CROP as i64),
         ],
         meaning: "a square crop around the person (1.2 × the landmarks' extent), RGB, ImageNet mean and std",
+        elem: Elem::F32,
     }],
     outputs: &[
         TensorSpec {
             name: "global_orient",
             dims: &[Dim::Fixed(1), Dim::Fixed(1), Dim::Fixed(3), Dim::Fixed(3)],
             meaning: "Φ as a rotation matrix, camera frame (OpenCV axes)",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "body_pose",
@@ -45,16 +47,19 @@ pub const HMR: Contract = Contract {
                 Dim::Fixed(3),
             ],
             meaning: "θ: SMPL's 23 joint rotations as matrices",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "betas",
             dims: &[Dim::Fixed(1), Dim::Fixed(NUM_BETAS as i64)],
             meaning: "β: 10 shape coefficients",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "pred_cam",
             dims: &[Dim::Fixed(1), Dim::Fixed(3)],
             meaning: "weak-perspective camera of the crop: (s, t_x, t_y)",
+            elem: Elem::F32,
         },
     ],
 };

@@ -9,7 +9,7 @@
 use glam::DVec2;
 
 use crate::core::{Grid, RgbImage};
-use crate::onnx::{Contract, Dim, Model, OnnxError, TensorSpec};
+use crate::onnx::{Contract, Dim, Elem, Model, OnnxError, TensorSpec};
 
 pub const DETECTOR_SIZE: usize = 224;
 pub const LANDMARK_SIZE: usize = 256;
@@ -43,17 +43,20 @@ pub const DETECTOR: Contract = Contract {
             Dim::Fixed(3),
         ],
         meaning: "letterboxed RGB, −1…1",
+        elem: Elem::F32,
     }],
     outputs: &[
         TensorSpec {
             name: "Identity",
             dims: &[Dim::Fixed(1), Dim::Fixed(2254), Dim::Fixed(12)],
             meaning: "per anchor: box cx, cy, w, h and 4 keypoints, input pixels relative to the anchor",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "Identity_1",
             dims: &[Dim::Fixed(1), Dim::Fixed(2254), Dim::Fixed(1)],
             meaning: "score logits",
+            elem: Elem::F32,
         },
     ],
 };
@@ -69,17 +72,20 @@ pub const LANDMARKER: Contract = Contract {
             Dim::Fixed(3),
         ],
         meaning: "the rotated ROI crop, RGB 0…1",
+        elem: Elem::F32,
     }],
     outputs: &[
         TensorSpec {
             name: "Identity",
             dims: &[Dim::Fixed(1), Dim::Fixed(195)],
             meaning: "39 × (x, y, z, visibility logit, presence logit), crop pixels",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "Identity_1",
             dims: &[Dim::Fixed(1), Dim::Fixed(1)],
             meaning: "pose presence, 0…1",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "Identity_2",
@@ -90,11 +96,13 @@ pub const LANDMARKER: Contract = Contract {
                 Dim::Fixed(1),
             ],
             meaning: "segmentation logits over the crop",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "Identity_4",
             dims: &[Dim::Fixed(1), Dim::Fixed(117)],
             meaning: "39 × 3 world landmarks, metres, hip-centred",
+            elem: Elem::F32,
         },
     ],
 };
@@ -142,7 +150,7 @@ pub struct Detection {
 }
 
 impl Detection {
-    fn iou(&self, o: &Detection) -> f64 {
+    pub fn iou(&self, o: &Detection) -> f64 {
         super::box_iou((self.min, self.max), (o.min, o.max))
     }
 
@@ -266,6 +274,57 @@ impl PersonLandmarks {
             world: std::array::from_fn(|k| self.world[k]),
             size_px: self.roi.side,
         }
+    }
+}
+
+impl PersonLandmarks {
+    /// The region to look for this person in the next frame (MediaPipe's pose tracking: the
+    /// landmark model's two auxiliary alignment points, 33 the hip centre and 34 the full-body
+    /// circle point, turned into a region as a detection's are).
+    pub fn next_roi(&self) -> Roi {
+        Detection {
+            min: self.image[33],
+            max: self.image[33],
+            keypoints: [
+                self.image[33],
+                self.image[34],
+                self.image[33],
+                self.image[34],
+            ],
+            score: self.pose_presence,
+        }
+        .roi()
+    }
+
+    /// The body landmarks' extent (those with visibility ≥ 0.5; all of them where fewer than four
+    /// are), for a person found without a detection box.
+    pub fn extent(&self) -> (DVec2, DVec2) {
+        let seen: Vec<DVec2> = (0..BODY_LANDMARKS)
+            .filter(|k| self.visibility[*k] >= 0.5)
+            .map(|k| self.image[k])
+            .collect();
+        let pts = if seen.len() >= 4 {
+            seen
+        } else {
+            self.image[..BODY_LANDMARKS].to_vec()
+        };
+        let lo = pts
+            .iter()
+            .fold(DVec2::splat(f64::INFINITY), |a, p| a.min(*p));
+        let hi = pts
+            .iter()
+            .fold(DVec2::splat(f64::NEG_INFINITY), |a, p| a.max(*p));
+        (lo, hi)
+    }
+
+    /// Whether `other` is this person found again: their body landmarks coincide (median
+    /// distance under a tenth of the larger region's side).
+    pub fn same_person(&self, other: &PersonLandmarks) -> bool {
+        let mut d: Vec<f64> = (0..BODY_LANDMARKS)
+            .map(|k| (self.image[k] - other.image[k]).length())
+            .collect();
+        d.sort_by(f64::total_cmp);
+        d[BODY_LANDMARKS / 2] < 0.1 * self.roi.side.max(other.roi.side)
     }
 }
 
@@ -424,6 +483,64 @@ impl PoseModels {
             r.world[k] = glam::DVec3::new(c * x - s * y, s * x + c * y, f64::from(w[2]));
         }
         Ok(r)
+    }
+
+    /// Landmarks and masks of the people at `detections` (another detector's, best first): a
+    /// landmark result with a pose presence below `min_presence` is dropped, and so is one that is
+    /// a person already accepted again — their body landmarks coincide (median distance under a
+    /// tenth of the region's side): two detections of people who overlap can lead the landmark
+    /// model to the same one of them, while two people who overlap keep apart landmarks.
+    pub fn people_at(
+        &self,
+        img: &RgbImage,
+        detections: Vec<Detection>,
+        p: &DetectParams,
+    ) -> Result<Vec<Person>, OnnxError> {
+        let mut out: Vec<Person> = Vec::new();
+        for d in detections {
+            if out.len() >= p.max_people {
+                break;
+            }
+            let l = self.landmarks(img, d.roi())?;
+            let again = out.iter().any(|o| o.landmarks.same_person(&l));
+            if l.pose_presence >= p.min_presence && !again {
+                let mask = person_mask(&l, img.width, img.height);
+                out.push(Person {
+                    detection: d,
+                    landmarks: l,
+                    mask,
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    /// The person in `roi` without a detection (MediaPipe's pose tracking: the region their
+    /// landmarks gave in the last frame), if the landmark model finds one there with a pose
+    /// presence of at least `min_presence` who is none of `found`.
+    pub fn person_in(
+        &self,
+        img: &RgbImage,
+        roi: Roi,
+        found: &[Person],
+        p: &DetectParams,
+    ) -> Result<Option<Person>, OnnxError> {
+        let l = self.landmarks(img, roi)?;
+        if l.pose_presence < p.min_presence || found.iter().any(|o| o.landmarks.same_person(&l)) {
+            return Ok(None);
+        }
+        let (min, max) = l.extent();
+        let mask = person_mask(&l, img.width, img.height);
+        Ok(Some(Person {
+            detection: Detection {
+                min,
+                max,
+                keypoints: [roi.centre; 4],
+                score: l.pose_presence,
+            },
+            landmarks: l,
+            mask,
+        }))
     }
 
     /// Everyone in a frame. The detector is trained on one prominent person per image, so people

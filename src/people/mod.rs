@@ -7,6 +7,7 @@ pub mod edits;
 pub mod fit;
 pub mod hmr;
 pub mod mediapipe;
+pub mod movenet;
 pub mod track;
 
 use glam::DVec2;
@@ -33,6 +34,227 @@ pub struct BodiesParams {
     /// An SMPL-family `.npz` (docs/FORMAT.md) to fit and pose with instead of the input's own
     /// ("" = a sequence's `body_model`, else the bundled one).
     pub body_model: String,
+}
+
+/// Which detector finds the people whose landmarks, masks and bodies the later stages use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Detector {
+    /// MoveNet MultiPose Lightning (`movenet`): up to six people, from any side.
+    #[default]
+    Movenet,
+    /// BlazePose's own detector (`mediapipe`), in rounds: driven by the face, one person at a time.
+    Blazepose,
+    /// MoveNet, and one pass of BlazePose's detector for the faces it found no one at: a
+    /// close-up of a head and shoulders is a face to BlazePose and too little body for MoveNet.
+    Both,
+}
+
+/// The `[people]` table: detection, landmarks and tracking of the models' priors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PeopleParams {
+    pub detector: Detector,
+    /// detector = "movenet": a MoveNet MultiPose ONNX file of the same contract ("" = the shipped one).
+    pub detector_model: String,
+    /// MoveNet candidates below this person score are dropped.
+    pub min_score: f32,
+    /// Detections at or above this score start tracks; lower ones only continue a track.
+    pub high_score: f32,
+    /// MoveNet keypoints below this score do not shape the landmark region.
+    pub keypoint_score: f32,
+    /// MoveNet's input along the frame's long side (a multiple of 32).
+    pub long_side: usize,
+    /// A landmark result with a pose presence below this is dropped.
+    pub min_presence: f32,
+    /// People per frame at most.
+    pub max_people: usize,
+    /// Frames in a row a new track must be seen to be confirmed (unconfirmed tracks get no body).
+    pub confirm_frames: usize,
+    /// Seconds a lost track waits for its person to come back.
+    pub lost_seconds: f64,
+}
+
+impl Default for PeopleParams {
+    fn default() -> Self {
+        let m = movenet::MoveNetParams::default();
+        let t = track::TrackerParams::default();
+        Self {
+            detector: Detector::default(),
+            detector_model: String::new(),
+            min_score: m.min_score,
+            high_score: t.high_score,
+            keypoint_score: m.keypoint_score,
+            long_side: m.long_side,
+            min_presence: mediapipe::DetectParams::default().min_presence,
+            max_people: movenet::CANDIDATES,
+            confirm_frames: t.confirm_frames,
+            lost_seconds: 5.0,
+        }
+    }
+}
+
+impl PeopleParams {
+    pub fn validate(&self) -> Result<(), String> {
+        let unit = |name: &str, v: f32| {
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("people.{name} = {v}: must be in 0..=1"))
+            }
+        };
+        unit("min_score", self.min_score)?;
+        unit("high_score", self.high_score)?;
+        unit("keypoint_score", self.keypoint_score)?;
+        unit("min_presence", self.min_presence)?;
+        if self.high_score < self.min_score {
+            return Err(format!(
+                "people.high_score = {} is below people.min_score = {}: no detection would start a track",
+                self.high_score, self.min_score
+            ));
+        }
+        if !(32..=1920).contains(&self.long_side) || !self.long_side.is_multiple_of(32) {
+            return Err(format!(
+                "people.long_side = {}: must be a multiple of 32 in 32..=1920",
+                self.long_side
+            ));
+        }
+        if self.max_people == 0 || self.confirm_frames == 0 {
+            return Err("people.max_people and people.confirm_frames must be ≥ 1".into());
+        }
+        if !(self.lost_seconds.is_finite() && self.lost_seconds >= 0.0) {
+            return Err(format!(
+                "people.lost_seconds = {}: must be ≥ 0",
+                self.lost_seconds
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn movenet(&self) -> movenet::MoveNetParams {
+        movenet::MoveNetParams {
+            min_score: self.min_score,
+            keypoint_score: self.keypoint_score,
+            long_side: self.long_side,
+        }
+    }
+
+    pub fn landmarks(&self) -> mediapipe::DetectParams {
+        mediapipe::DetectParams {
+            min_presence: self.min_presence,
+            max_people: self.max_people,
+            ..Default::default()
+        }
+    }
+
+    pub fn tracker(&self, fps: f64) -> track::TrackerParams {
+        track::TrackerParams {
+            high_score: self.high_score,
+            confirm_frames: self.confirm_frames,
+            max_lost_frames: (self.lost_seconds * fps.max(1.0)).round() as usize,
+            ..Default::default()
+        }
+    }
+}
+
+/// A person's look (mean colour of their mask above and below the hips, 0–1) for the tracker
+/// and the tracklet joining, and the lowest image row their mask reaches (which of two
+/// overlapping people is nearer).
+pub fn person_look(img: &crate::core::RgbImage, person: &mediapipe::Person) -> (track::Look, u32) {
+    let l = &person.landmarks;
+    let hips_y = (l.image[23].y + l.image[24].y) / 2.0;
+    let width = img.width.max(1) as usize;
+    let (mut sums, mut counts, mut bottom) = ([0.0f64; 6], [0usize; 2], 0u32);
+    for (p, (px, on)) in img.data.iter().zip(&person.mask.data).enumerate() {
+        if *on {
+            let row = p / width;
+            bottom = bottom.max(row as u32);
+            let half = usize::from(row as f64 + 0.5 > hips_y);
+            for c in 0..3 {
+                sums[3 * half + c] += f64::from(px[c]) / 255.0;
+            }
+            counts[half] += 1;
+        }
+    }
+    (
+        std::array::from_fn(|k| sums[k] / counts[k / 3].max(1) as f64),
+        bottom,
+    )
+}
+
+/// The shipped (or configured) models behind `[people]`, and everyone they find in a frame.
+pub struct PeopleFinder {
+    pub pose: mediapipe::PoseModels,
+    movenet: Option<movenet::MoveNet>,
+    detector: Detector,
+    movenet_params: movenet::MoveNetParams,
+    landmark_params: mediapipe::DetectParams,
+}
+
+impl PeopleFinder {
+    pub fn new(p: &PeopleParams) -> Result<Self, crate::onnx::OnnxError> {
+        let movenet = match p.detector {
+            Detector::Blazepose => None,
+            _ if p.detector_model.is_empty() => Some(movenet::MoveNet::bundled()?),
+            _ => Some(movenet::MoveNet::load(std::path::Path::new(
+                &p.detector_model,
+            ))?),
+        };
+        Ok(Self {
+            pose: mediapipe::PoseModels::bundled()?,
+            movenet,
+            detector: p.detector,
+            movenet_params: p.movenet(),
+            landmark_params: p.landmarks(),
+        })
+    }
+
+    /// Everyone in `img` with landmarks and a mask, best first (see `Detector`).
+    pub fn find(
+        &self,
+        img: &crate::core::RgbImage,
+    ) -> Result<Vec<mediapipe::Person>, crate::onnx::OnnxError> {
+        let Some(m) = &self.movenet else {
+            return self.pose.people(img, &self.landmark_params);
+        };
+        let mut detections: Vec<mediapipe::Detection> = m
+            .detect(img, &self.movenet_params)?
+            .iter()
+            .map(|d| d.detection(self.movenet_params.keypoint_score))
+            .collect();
+        if self.detector == Detector::Both {
+            for d in self.pose.detect(img, &Default::default())? {
+                if !detections.iter().any(|m| m.iou(&d) > 0.5) {
+                    detections.push(d);
+                }
+            }
+        }
+        self.pose.people_at(img, detections, &self.landmark_params)
+    }
+
+    /// The person in `roi` (the region their landmarks gave in the last frame) who is none of
+    /// `found`, if the landmark model sees one there (`PoseModels::person_in`).
+    pub fn person_in(
+        &self,
+        img: &crate::core::RgbImage,
+        roi: mediapipe::Roi,
+        found: &[mediapipe::Person],
+    ) -> Result<Option<mediapipe::Person>, crate::onnx::OnnxError> {
+        self.pose.person_in(img, roi, found, &self.landmark_params)
+    }
+}
+
+/// What the tracker needs of a person found in a frame.
+pub fn observation(person: &mediapipe::Person, look: track::Look) -> track::Observation {
+    track::Observation {
+        min: person.detection.min,
+        max: person.detection.max,
+        keypoints: (0..mediapipe::BODY_LANDMARKS)
+            .map(|k| (person.landmarks.image[k], person.landmarks.visibility[k]))
+            .collect(),
+        score: person.detection.score,
+        look: Some(look),
+    }
 }
 
 /// Intersection over union of two axis-aligned boxes given by their corners.

@@ -1,14 +1,26 @@
 //! Associating people across frames into tracks with stable ids (the paper's per-person index n
-//! of M_nt and V_nt needs them): each frame's detections are matched to the live tracks by the
-//! Hungarian algorithm (`pathfinding::kuhn_munkres`) on a similarity of box overlap and keypoint
-//! agreement (an OKS-like score on the landmarks both see), against where each track's person is
-//! predicted to be (constant velocity); a track survives `memory` frames without a match
-//! (occlusion) and keeps its id when the person comes back. After the last frame, `stitch` joins
-//! tracklets that are one person lost for longer than that (the detector misses a person for a
-//! second or two more often than people swap places).
+//! of M_nt and V_nt needs them), after ByteTrack (Zhang et al., ECCV 2022) with DeepSORT's motion
+//! model (Wojke et al., ICIP 2017):
+//! - a Kalman filter per track over the box centre and size with constant velocity (four
+//!   independent position/velocity filters: the model's covariances are diagonal per coordinate,
+//!   noise proportional to the box height), whose prediction gates matches by Mahalanobis distance;
+//! - two association rounds per frame, each an exact assignment (Hungarian, `pathfinding`):
+//!   confident detections first, against every live track, on a similarity that combines box IoU
+//!   with the prediction, keypoint agreement (OKS), appearance (mean colour of the person's mask
+//!   above and below the hips) and the Kalman likelihood; then the low-score detections against the
+//!   tracks still unmatched, on box IoU (a person half hidden scores low but is still there; one
+//!   lost for a while must also look like themselves);
+//! - tracks are tentative until seen `confirm_frames` frames in a row (a spurious detection dies
+//!   there), kept `max_lost_frames` after their person is lost, and re-identified by appearance
+//!   and predicted position when the person comes back.
+//!
+//! After the last frame, `stitch` joins tracklets that are one person lost for longer than that.
 
 use glam::DVec2;
 use pathfinding::prelude::{Matrix, kuhn_munkres};
+
+/// Appearance: mean colour (0–1) of the person's mask above and below the hips.
+pub type Look = [f64; 6];
 
 /// What the tracker needs of a person in one frame.
 #[derive(Clone, Debug, PartialEq)]
@@ -17,6 +29,9 @@ pub struct Observation {
     pub max: DVec2,
     /// Landmarks in image pixels and their visibility (0…1).
     pub keypoints: Vec<(DVec2, f32)>,
+    /// The detector's score (0…1): below `TrackerParams::high_score` it only continues a track.
+    pub score: f32,
+    pub look: Option<Look>,
 }
 
 impl Observation {
@@ -37,125 +52,385 @@ impl Observation {
         if n > 0.0 { sum / n } else { 0.0 }
     }
 
-    fn similarity(&self, o: &Observation) -> f64 {
-        0.5 * super::box_iou((self.min, self.max), (o.min, o.max))
-            + 0.5 * self.keypoint_similarity(o)
+    fn iou(&self, o: &Observation) -> f64 {
+        super::box_iou((self.min, self.max), (o.min, o.max))
     }
+
+    /// The Kalman filter's measurement: box centre x, y, width, height.
+    fn measurement(&self) -> [f64; 4] {
+        let (c, e) = (0.5 * (self.min + self.max), self.max - self.min);
+        [c.x, c.y, e.x.max(1.0), e.y.max(1.0)]
+    }
+}
+
+/// RMS difference of two looks over the six colour values.
+pub fn look_distance(a: &Look, b: &Look) -> f64 {
+    (a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / 6.0).sqrt()
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrackerParams {
-    /// Frames a track waits for its person without a match.
-    pub memory: usize,
-    /// Matches below this similarity start a new track instead.
+    /// Detections at or above this score start tracks and take part in the first round.
+    pub high_score: f32,
+    /// Frames in a row a new track must be seen before it is confirmed.
+    pub confirm_frames: usize,
+    /// Frames a confirmed track waits for its person.
+    pub max_lost_frames: usize,
+    /// First-round matches below this similarity are refused.
     pub min_similarity: f64,
+    /// Second-round matches (low-score detections) need at least this box IoU.
+    pub low_iou: f64,
 }
 
 impl Default for TrackerParams {
     fn default() -> Self {
         Self {
-            memory: 15,
-            min_similarity: 0.2,
+            high_score: 0.35,
+            confirm_frames: 3,
+            // 5 s at 30 fps: a person walks behind a pillar or another person and comes back.
+            max_lost_frames: 150,
+            min_similarity: 0.25,
+            low_iou: 0.4,
         }
     }
 }
 
-struct Live {
+/// χ² quantile (2 degrees of freedom, 0.99): a box centre farther than this from the prediction
+/// (squared Mahalanobis distance) is not the track's person. Only the centre is gated: a person
+/// who bends, turns or walks behind a table changes the box's size far more than its centre, and
+/// the size still counts through the IoU.
+const GATE: f64 = 9.21;
+/// Appearance scale of the similarity: looks this far apart (RMS, 0–1 colour) count e^−½.
+const LOOK_SIGMA: f64 = 0.06;
+/// A lost track is re-identified only by a person who looks like it.
+const MAX_REID_LOOK: f64 = 0.1;
+
+/// Position and velocity of one box coordinate with its 2 × 2 covariance.
+#[derive(Clone, Copy, Debug)]
+struct Axis {
+    x: f64,
+    v: f64,
+    p: [[f64; 2]; 2],
+}
+
+impl Axis {
+    fn new(x: f64, pos_std: f64, vel_std: f64) -> Self {
+        Self {
+            x,
+            v: 0.0,
+            p: [[pos_std * pos_std, 0.0], [0.0, vel_std * vel_std]],
+        }
+    }
+
+    /// One frame ahead, with process noise of these standard deviations.
+    fn predict(&mut self, pos_std: f64, vel_std: f64) {
+        self.x += self.v;
+        let [[a, b], [_, d]] = self.p;
+        let a = a + 2.0 * b + d + pos_std * pos_std;
+        let b = b + d;
+        let d = d + vel_std * vel_std;
+        self.p = [[a, b], [b, d]];
+    }
+
+    /// Squared Mahalanobis distance of a measurement of variance `r`.
+    fn distance2(&self, z: f64, r: f64) -> f64 {
+        (z - self.x).powi(2) / (self.p[0][0] + r)
+    }
+
+    fn update(&mut self, z: f64, r: f64) {
+        let s = self.p[0][0] + r;
+        let (k0, k1) = (self.p[0][0] / s, self.p[1][0] / s);
+        let innovation = z - self.x;
+        self.x += k0 * innovation;
+        self.v += k1 * innovation;
+        let [[a, b], [_, d]] = self.p;
+        self.p = [
+            [(1.0 - k0) * a, (1.0 - k0) * b],
+            [(1.0 - k0) * b, d - k1 * b],
+        ];
+    }
+}
+
+/// Per-frame factor on a lost track's velocity.
+const LOST_VELOCITY_DECAY: f64 = 0.9;
+
+// DeepSORT's noise model: standard deviations proportional to the box height.
+const POS_STD: f64 = 1.0 / 20.0;
+const VEL_STD: f64 = 1.0 / 160.0;
+
+#[derive(Clone, Debug)]
+struct Track {
     id: u32,
+    /// Centre x, centre y, width, height.
+    axes: [Axis; 4],
     last: Observation,
-    /// Box-centre motion per frame, for predicting where a hidden person is.
-    velocity: DVec2,
+    look: Option<Look>,
+    hits: usize,
+    confirmed: bool,
+    /// Frames since the person was last matched (0: seen in the last frame).
     missed: usize,
 }
 
-impl Live {
-    /// The last observation moved on by the velocity to the current frame.
+impl Track {
+    fn height(&self) -> f64 {
+        self.axes[3].x.max(1.0)
+    }
+
     fn predicted(&self) -> Observation {
-        let shift = self.velocity * (self.missed + 1) as f64;
+        let c = DVec2::new(self.axes[0].x, self.axes[1].x);
+        let half = 0.5 * DVec2::new(self.axes[2].x.max(1.0), self.axes[3].x.max(1.0));
+        let shift = c - 0.5 * (self.last.min + self.last.max);
         Observation {
-            min: self.last.min + shift,
-            max: self.last.max + shift,
+            min: c - half,
+            max: c + half,
             keypoints: self
                 .last
                 .keypoints
                 .iter()
                 .map(|(p, v)| (*p + shift, *v))
                 .collect(),
+            score: self.last.score,
+            look: self.look,
         }
     }
-}
 
-fn centre(o: &Observation) -> DVec2 {
-    0.5 * (o.min + o.max)
+    fn measurement_variance(&self) -> f64 {
+        (POS_STD * self.height()).powi(2)
+    }
+
+    /// Squared Mahalanobis distance of `o`'s box centre from the prediction.
+    fn distance2(&self, o: &Observation) -> f64 {
+        let r = self.measurement_variance();
+        self.axes[..2]
+            .iter()
+            .zip(o.measurement())
+            .map(|(a, z)| a.distance2(z, r))
+            .sum()
+    }
+
+    /// How much `o` looks like this track's person, 0…1 (high-score round).
+    fn similarity(&self, o: &Observation) -> Option<f64> {
+        let d2 = self.distance2(o);
+        if d2 > GATE {
+            return None;
+        }
+        let look = match (&self.look, &o.look) {
+            (Some(a), Some(b)) => {
+                let d = look_distance(a, b);
+                if self.missed > 0 && d > MAX_REID_LOOK {
+                    return None;
+                }
+                (-0.5 * (d / LOOK_SIGMA).powi(2)).exp()
+            }
+            _ => 0.5,
+        };
+        let p = self.predicted();
+        Some(
+            0.35 * p.iou(o)
+                + 0.25 * p.keypoint_similarity(o)
+                + 0.25 * look
+                + 0.15 * (-0.5 * d2 / 2.0).exp(),
+        )
+    }
+
+    fn predict(&mut self) {
+        let h = self.height();
+        for a in &mut self.axes {
+            // A person no one sees is more likely to have stopped behind whatever hides them than
+            // to walk on at the speed they had: the velocity decays while the uncertainty grows.
+            if self.missed > 0 {
+                a.v *= LOST_VELOCITY_DECAY;
+            }
+            a.predict(POS_STD * h, VEL_STD * h);
+        }
+    }
+
+    fn update(&mut self, o: &Observation, crowded: bool) {
+        let r = self.measurement_variance();
+        for (a, z) in self.axes.iter_mut().zip(o.measurement()) {
+            a.update(z, r);
+        }
+        // A look taken while someone overlaps the person mixes the two: keep the old one.
+        if !crowded && let Some(l) = o.look {
+            self.look = Some(match self.look {
+                Some(old) => std::array::from_fn(|k| 0.9 * old[k] + 0.1 * l[k]),
+                None => l,
+            });
+        }
+        self.last = o.clone();
+        self.hits += 1;
+        self.missed = 0;
+    }
 }
 
 /// Frame-by-frame tracker.
 pub struct Tracker {
     params: TrackerParams,
-    live: Vec<Live>,
+    tracks: Vec<Track>,
     next_id: u32,
+    confirmed: std::collections::BTreeSet<u32>,
+}
+
+/// Best assignment of rows to columns by `weight` (None: not allowed); pairs (row, column).
+fn assign(
+    rows: usize,
+    cols: usize,
+    weight: impl Fn(usize, usize) -> Option<f64>,
+) -> Vec<(usize, usize)> {
+    if rows == 0 || cols == 0 {
+        return Vec::new();
+    }
+    let n = rows.max(cols);
+    // Integer weights for the exact solver; forbidden and padding pairs weigh 0 and are dropped.
+    let mut w = Matrix::new(n, n, 0i64);
+    for r in 0..rows {
+        for c in 0..cols {
+            if let Some(s) = weight(r, c) {
+                w[(r, c)] = 1 + (s * 1e6).round() as i64;
+            }
+        }
+    }
+    let (_, assignment) = kuhn_munkres(&w);
+    assignment
+        .iter()
+        .enumerate()
+        .filter(|&(r, &c)| r < rows && c < cols && w[(r, c)] > 0)
+        .map(|(r, &c)| (r, c))
+        .collect()
 }
 
 impl Tracker {
     pub fn new(params: TrackerParams) -> Self {
         Self {
             params,
-            live: Vec::new(),
+            tracks: Vec::new(),
             next_id: 0,
+            confirmed: Default::default(),
         }
     }
 
-    /// The id of each of this frame's observations.
-    pub fn update(&mut self, observations: &[Observation]) -> Vec<u32> {
-        let (nt, no) = (self.live.len(), observations.len());
-        let mut ids: Vec<Option<u32>> = vec![None; no];
-        let mut matched = vec![false; nt];
-        if nt > 0 && no > 0 {
-            let n = nt.max(no);
-            // Integer weights for the exact Hungarian solver; padding rows/columns weigh 0.
-            let mut w = Matrix::new(n, n, 0i64);
-            for (t, live) in self.live.iter().enumerate() {
-                let predicted = live.predicted();
-                for (o, obs) in observations.iter().enumerate() {
-                    w[(t, o)] = (predicted.similarity(obs) * 1e6).round() as i64;
-                }
-            }
-            let (_, assignment) = kuhn_munkres(&w);
-            for (t, &o) in assignment.iter().enumerate().take(nt) {
-                if o < no && w[(t, o)] as f64 / 1e6 >= self.params.min_similarity {
-                    let live = &mut self.live[t];
-                    ids[o] = Some(live.id);
-                    matched[t] = true;
-                    live.velocity =
-                        (centre(&observations[o]) - centre(&live.last)) / (live.missed + 1) as f64;
-                    live.last = observations[o].clone();
-                    live.missed = 0;
-                }
-            }
+    /// The id of each of this frame's observations; `None` for a low-score one that continues no
+    /// track (it is not a person, or not one we know).
+    pub fn update(&mut self, observations: &[Observation]) -> Vec<Option<u32>> {
+        let p = self.params;
+        for t in &mut self.tracks {
+            t.predict();
         }
-        for (live, m) in self.live.iter_mut().zip(&matched) {
-            if !m {
-                live.missed += 1;
-            }
-        }
-        let memory = self.params.memory;
-        self.live.retain(|l| l.missed <= memory);
-        ids.iter()
-            .zip(observations)
-            .map(|(id, obs)| {
-                id.unwrap_or_else(|| {
-                    let id = self.next_id;
-                    self.next_id += 1;
-                    self.live.push(Live {
-                        id,
-                        last: obs.clone(),
-                        velocity: DVec2::ZERO,
-                        missed: 0,
-                    });
-                    id
-                })
+        let mut ids: Vec<Option<u32>> = vec![None; observations.len()];
+        let mut matched = vec![false; self.tracks.len()];
+        let high: Vec<usize> = (0..observations.len())
+            .filter(|&o| observations[o].score >= p.high_score)
+            .collect();
+        let low: Vec<usize> = (0..observations.len())
+            .filter(|&o| observations[o].score < p.high_score)
+            .collect();
+        // Someone else's box overlaps this one: its look is mixed.
+        let crowded = |o: usize| {
+            observations
+                .iter()
+                .enumerate()
+                .any(|(q, other)| q != o && other.iou(&observations[o]) > 0.1)
+        };
+        let tracks = &self.tracks;
+        let first = assign(tracks.len(), high.len(), |t, c| {
+            tracks[t]
+                .similarity(&observations[high[c]])
+                .filter(|s| *s >= p.min_similarity)
+        });
+        let mut pairs: Vec<(usize, usize)> = first.into_iter().map(|(t, c)| (t, high[c])).collect();
+        let open: Vec<usize> = (0..tracks.len())
+            .filter(|t| {
+                !pairs.iter().any(|(m, _)| m == t)
+                    && (tracks[*t].missed == 0 || tracks[*t].confirmed)
             })
+            .collect();
+        // A lost person seen again only faintly (half hidden) must also look like themselves.
+        let second = assign(open.len(), low.len(), |t, c| {
+            let (track, o) = (&tracks[open[t]], &observations[low[c]]);
+            let iou = track.predicted().iou(o);
+            let looks_alike = track.missed == 0
+                || matches!((&track.look, &o.look), (Some(a), Some(b)) if look_distance(a, b) <= MAX_REID_LOOK);
+            (iou >= p.low_iou && track.distance2(o) <= GATE && looks_alike).then_some(iou)
+        });
+        pairs.extend(second.into_iter().map(|(t, c)| (open[t], low[c])));
+        for (t, o) in pairs {
+            let c = crowded(o);
+            let track = &mut self.tracks[t];
+            track.update(&observations[o], c);
+            track.confirmed |= track.hits >= p.confirm_frames;
+            if track.confirmed {
+                self.confirmed.insert(track.id);
+            }
+            matched[t] = true;
+            ids[o] = Some(track.id);
+        }
+        for (t, m) in self.tracks.iter_mut().zip(&matched) {
+            if !m {
+                t.missed += 1;
+            }
+        }
+        // A tentative track that misses a frame was no one; a confirmed one waits.
+        self.tracks
+            .retain(|t| t.missed == 0 || (t.confirmed && t.missed <= p.max_lost_frames));
+        for &o in &high {
+            if ids[o].is_some() {
+                continue;
+            }
+            let obs = &observations[o];
+            let z = obs.measurement();
+            let h = z[3];
+            let id = self.next_id;
+            self.next_id += 1;
+            self.tracks.push(Track {
+                id,
+                axes: std::array::from_fn(|k| {
+                    Axis::new(z[k], 2.0 * POS_STD * h, 10.0 * VEL_STD * h)
+                }),
+                last: obs.clone(),
+                look: if crowded(o) { None } else { obs.look },
+                hits: 1,
+                confirmed: p.confirm_frames <= 1,
+                missed: 0,
+            });
+            if p.confirm_frames <= 1 {
+                self.confirmed.insert(id);
+            }
+            ids[o] = Some(id);
+        }
+        ids
+    }
+
+    /// Confirmed tracks that this frame's `update` left unmatched although their person was seen
+    /// in the frame before: where to look for them without a detection.
+    pub fn just_missed(&self) -> Vec<u32> {
+        self.tracks
+            .iter()
+            .filter(|t| t.confirmed && t.missed == 1)
+            .map(|t| t.id)
             .collect()
+    }
+
+    /// Records `o` as this frame's observation of track `id` (found after `update`, without a
+    /// detection), if its person looks like the track's; returns whether it was taken.
+    pub fn continue_track(&mut self, id: u32, o: &Observation) -> bool {
+        let Some(t) = self.tracks.iter_mut().find(|t| t.id == id) else {
+            return false;
+        };
+        let alike = match (&t.look, &o.look) {
+            (Some(a), Some(b)) => look_distance(a, b) <= MAX_REID_LOOK,
+            _ => true,
+        };
+        // Its look is not learnt from: a region carried over from the last frame may have slid
+        // onto whoever hides the person.
+        if alike && t.distance2(o) <= GATE {
+            t.update(o, true);
+        }
+        alike && t.missed == 0
+    }
+
+    /// The ids of every track confirmed so far; the others' frames were spurious detections.
+    pub fn confirmed(&self) -> &std::collections::BTreeSet<u32> {
+        &self.confirmed
     }
 }
 
@@ -174,10 +449,6 @@ pub struct Ends {
 
 /// Largest difference of looks (RMS over the six colour values) for two tracklets to be one person.
 const MAX_LOOK: f64 = 0.08;
-
-fn look_distance(a: &[f64; 6], b: &[f64; 6]) -> f64 {
-    (a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / 6.0).sqrt()
-}
 
 /// Joins tracklets across gaps of up to `max_gap` frames: B can continue A when B starts after A
 /// ends, their sizes agree within 1.5×, B's first centre is within (0.5 + gap / 30) person sizes
@@ -260,7 +531,7 @@ mod tests {
         );
     }
 
-    fn person(x: f64, y: f64) -> Observation {
+    fn person(x: f64, y: f64, look: f64) -> Observation {
         let keypoints = (0..10)
             .map(|k| (DVec2::new(x + 3.0 * k as f64, y + 10.0 * k as f64), 0.9))
             .collect();
@@ -268,17 +539,19 @@ mod tests {
             min: DVec2::new(x - 20.0, y - 10.0),
             max: DVec2::new(x + 50.0, y + 110.0),
             keypoints,
+            score: 0.8,
+            look: Some([look; 6]),
         }
     }
 
     #[test]
     fn two_people_crossing_keep_their_ids_through_an_occlusion() {
         let mut t = Tracker::new(TrackerParams::default());
-        let mut seen: Vec<Vec<u32>> = Vec::new();
+        let mut seen: Vec<Vec<Option<u32>>> = Vec::new();
         for f in 0..40 {
             let (a, b) = (
-                person(50.0 + 4.0 * f as f64, 100.0),
-                person(300.0 - 4.0 * f as f64, 100.0),
+                person(50.0 + 4.0 * f as f64, 100.0, 0.3),
+                person(300.0 - 4.0 * f as f64, 100.0, 0.6),
             );
             // Person b is hidden for frames 18–25 (behind a), and the detector lists them in
             // either order.
@@ -291,7 +564,7 @@ mod tests {
             };
             let ids = t.update(&obs);
             let (ia, ib) = if (18..26).contains(&f) {
-                (ids[0], u32::MAX)
+                (ids[0], None)
             } else if f % 2 == 0 {
                 (ids[0], ids[1])
             } else {
@@ -299,15 +572,76 @@ mod tests {
             };
             seen.push(vec![ia, ib]);
         }
-        assert!(seen.iter().all(|s| s[0] == 0), "{seen:?}");
+        assert!(seen.iter().all(|s| s[0] == Some(0)), "{seen:?}");
         assert!(
-            seen.iter().filter(|s| s[1] != u32::MAX).all(|s| s[1] == 1),
+            seen.iter()
+                .filter(|s| s[1].is_some())
+                .all(|s| s[1] == Some(1)),
             "{seen:?}"
         );
         // Someone new far away gets a new id.
         assert_eq!(
-            t.update(&[person(50.0 + 160.0, 100.0), person(900.0, 400.0)]),
-            vec![0, 2]
+            t.update(&[person(50.0 + 160.0, 100.0, 0.3), person(900.0, 400.0, 0.5)]),
+            vec![Some(0), Some(2)]
         );
+        assert_eq!(
+            t.confirmed().iter().copied().collect::<Vec<_>>(),
+            vec![0, 1]
+        );
+    }
+
+    #[test]
+    fn low_scores_only_continue_tracks_and_one_frame_ghosts_are_never_confirmed() {
+        let mut t = Tracker::new(TrackerParams::default());
+        for f in 0..10 {
+            let mut a = person(100.0 + 2.0 * f as f64, 100.0, 0.3);
+            // Half hidden from frame 5 on: the detector is less sure, the person is still there.
+            if f >= 5 {
+                a.score = 0.25;
+            }
+            let mut obs = vec![a];
+            // A low-score detection of nobody we know, and a confident one-frame ghost.
+            let mut stray = person(600.0, 300.0, 0.9);
+            stray.score = 0.2;
+            obs.push(stray);
+            if f == 3 {
+                obs.push(person(400.0, 50.0, 0.1));
+            }
+            let ids = t.update(&obs);
+            assert_eq!(ids[0], Some(0), "frame {f}");
+            assert_eq!(ids[1], None, "frame {f}");
+        }
+        assert_eq!(t.confirmed().iter().copied().collect::<Vec<_>>(), vec![0]);
+    }
+
+    #[test]
+    fn a_person_lost_for_two_seconds_is_recognised_and_a_stranger_is_not() {
+        for (look, expected) in [(0.3, Some(0)), (0.7, Some(1))] {
+            let mut t = Tracker::new(TrackerParams::default());
+            for f in 0..20 {
+                t.update(&[person(100.0 + 2.0 * f as f64, 100.0, 0.3)]);
+            }
+            // 60 frames behind a wall, then back a little farther on than where they were lost.
+            for _ in 0..60 {
+                t.update(&[]);
+            }
+            let ids = t.update(&[person(170.0, 100.0, look)]);
+            assert_eq!(ids, vec![expected], "look {look}");
+        }
+    }
+
+    #[test]
+    fn the_kalman_filter_learns_a_constant_velocity() {
+        let mut a = Axis::new(0.0, 10.0, 5.0);
+        for f in 1..30 {
+            a.predict(1.0, 0.1);
+            a.update(3.0 * f as f64, 1.0);
+        }
+        assert!((a.v - 3.0).abs() < 0.05, "{}", a.v);
+        assert!((a.x - 87.0).abs() < 0.5, "{}", a.x);
+        // Uncertainty grows while nothing is seen.
+        let before = a.p[0][0];
+        a.predict(1.0, 0.1);
+        assert!(a.p[0][0] > before);
     }
 }

@@ -71,6 +71,7 @@ pub struct PriorsParams {
 pub struct Config {
     pub decode: DecodeParams,
     pub priors: PriorsParams,
+    pub people: crate::people::PeopleParams,
     pub depth: DepthParams,
     pub bodies: crate::people::BodiesParams,
     pub calibrate: CalibrateParams,
@@ -283,6 +284,7 @@ impl Config {
         if !(self.decode.fps.is_finite() && self.decode.fps > 0.0) {
             return Err(format!("decode.fps = {}: must be > 0", self.decode.fps));
         }
+        self.people.validate()?;
         self.calibrate.validate()?;
         self.slam.validate()?;
         self.scene.validate()?;
@@ -296,7 +298,11 @@ impl Config {
 
 /// The keys of a `models.toml` and what each sets: which file backs each model stage (paths
 /// relative to the file's folder), as a shorthand for the config keys it stands for.
-pub const MODELS_FILE_KEYS: [(&str, &str); 6] = [
+pub const MODELS_FILE_KEYS: [(&str, &str); 7] = [
+    (
+        "people",
+        "people.detector = \"movenet\", people.detector_model: a MoveNet MultiPose file of the same contract",
+    ),
     (
         "depth",
         "depth.model (used when the priors come from the models: a video, images, or --priors models)",
@@ -356,6 +362,10 @@ pub fn models_file_sets(path: &std::path::Path) -> Result<Vec<String>, ConfigErr
         let file = || quoted(&base.join(text).display().to_string());
         match k.as_str() {
             "depth" => sets.push(format!("depth.model={}", file())),
+            "people" => sets.extend([
+                "people.detector=movenet".to_owned(),
+                format!("people.detector_model={}", file()),
+            ]),
             "depth_output" => sets.push(format!("depth.output={}", quoted(text))),
             "depth_preprocess" => sets.push(format!("depth.preprocess={}", quoted(text))),
             "hmr" => sets.extend([

@@ -90,6 +90,8 @@ impl StageId {
             StageId::Scene => 3,
             // 2: scene terms, pose prior, the onnx backend.
             StageId::Refine => 2,
+            // 2: MoveNet detection, the Kalman/two-round tracker, masks owned by the nearer person.
+            StageId::People => 2,
             _ => 1,
         }
     }
@@ -144,7 +146,9 @@ impl StageId {
             StageId::Depth => {
                 serde_json::to_value(serde_json::json!({ "priors": c.priors, "depth": c.depth }))
             }
-            StageId::People => serde_json::to_value(&c.priors),
+            StageId::People => {
+                serde_json::to_value(serde_json::json!({ "priors": c.priors, "people": c.people }))
+            }
             // Edits enter the key only when there are some, so unedited reconstructions keep theirs.
             StageId::Bodies if c.edits.is_empty() => {
                 serde_json::to_value(serde_json::json!({ "priors": c.priors, "bodies": c.bodies }))
@@ -326,9 +330,14 @@ impl Pipeline {
                     }
                     v
                 }
-                StageId::Depth | StageId::People => {
-                    stages::prior_sources(&self.input, s.name(), frames)
+                StageId::People => {
+                    let mut v = stages::prior_sources(&self.input, s.name(), frames);
+                    if !self.config.people.detector_model.is_empty() {
+                        v.push(PathBuf::from(&self.config.people.detector_model));
+                    }
+                    v
                 }
+                StageId::Depth => stages::prior_sources(&self.input, s.name(), frames),
                 // A network's weights decide the output as much as its parameters do.
                 StageId::Slam if self.config.slam.flow == crate::slam::FlowBackend::Onnx => {
                     vec![PathBuf::from(&self.config.slam.flow_model)]
@@ -384,6 +393,17 @@ impl Pipeline {
         events: Arc<dyn Fn(Event) + Send + Sync>,
         cancel: Arc<AtomicBool>,
     ) -> Result<RunReport, PipelineError> {
+        self.run_until(from, None, events, cancel)
+    }
+
+    /// As `run`, but only `until` and the stages it reads (all of them: None).
+    pub fn run_until(
+        &self,
+        from: Option<StageId>,
+        until: Option<StageId>,
+        events: Arc<dyn Fn(Event) + Send + Sync>,
+        cancel: Arc<AtomicBool>,
+    ) -> Result<RunReport, PipelineError> {
         let start = Instant::now();
         std::fs::create_dir_all(&self.out).map_err(|source| PipelineError::Io {
             path: self.out.clone(),
@@ -405,7 +425,8 @@ impl Pipeline {
         let mut forced = false;
         // The decoded frame count, for frames/s; known once decode is done or cached.
         let mut frames: Option<f64> = None;
-        for s in StageId::ALL {
+        let wanted = |s: StageId| until.is_none_or(|u| u == s || u.depends_on(s));
+        for s in StageId::ALL.into_iter().filter(|s| wanted(*s)) {
             forced |= from == Some(s);
             let dir = self.stage_dir(s);
             let state = cache::check(&dir, &keys[&s]);

@@ -38,6 +38,21 @@ pub fn backends(config: &Config) -> Vec<Backend> {
             bundled: Some((label, bytes)),
         })
         .collect();
+    let movenet = config.people.detector != crate::people::Detector::Blazepose;
+    list.push(Backend {
+        stage: "people",
+        key: "people.detector_model",
+        contract: crate::people::movenet::MOVENET,
+        file: movenet
+            .then(|| file(&config.people.detector_model))
+            .flatten(),
+        unused_because: "people.detector = \"blazepose\" (BlazePose's own detector, shipped)"
+            .into(),
+        bundled: (movenet && config.people.detector_model.is_empty()).then_some((
+            crate::people::movenet::BUNDLED_LABEL,
+            crate::people::movenet::BUNDLED,
+        )),
+    });
     list.extend([
         Backend {
             stage: "depth",

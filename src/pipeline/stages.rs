@@ -423,77 +423,104 @@ pub fn bodies(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
     Ok(serde_json::json!({ "priors": label, "tracks": tracks.len(), "edits": edits }))
 }
 
-/// People from the frames with the shipped MediaPipe models: everyone in each frame (detection in
-/// rounds, landmarks, masks), associated into tracks. Writes `masks/` (instance ids = track id + 1)
-/// and `landmarks/person_NN.npz`.
+/// People from the frames with the shipped models: everyone in each frame (MoveNet MultiPose, or
+/// BlazePose's detector in rounds; BlazePose landmarks and masks in each person's region),
+/// associated into tracks (`people::track`), tracklets of one person joined. Where two people's
+/// masks overlap, the nearer one owns the pixels: the one whose mask reaches lower in the frame
+/// (people stand on a common floor, and the nearer one's feet are lower in the image). Writes
+/// `masks/` (instance ids = track id + 1) and `landmarks/person_NN.npz` for the confirmed tracks.
 fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     use crate::core::landmarks::LandmarkFrame;
-    use crate::people::mediapipe::{DetectParams, PoseModels};
-    use crate::people::track::{Observation, Tracker, TrackerParams};
+    use crate::people::track::{Observation, Tracker};
+    use crate::people::{PeopleFinder, observation, person_look};
     let info = read_decode_info(ctx.root)?;
-    let models = PoseModels::bundled().map_err(|e| StageError::Input(e.to_string()))?;
+    let p = &ctx.config.people;
+    let onnx = |e: crate::onnx::OnnxError| StageError::Input(e.to_string());
+    let finder = PeopleFinder::new(p).map_err(onnx)?;
     let frames_dir = ctx.stage("decode").join("frames");
-    let mut tracker = Tracker::new(TrackerParams::default());
+    let mut tracker = Tracker::new(p.tracker(info.fps));
     let mut tracks: std::collections::BTreeMap<u32, Vec<LandmarkFrame>> = Default::default();
     let mut looks: std::collections::BTreeMap<u32, Vec<[f64; 6]>> = Default::default();
-    let (mut found, mut frames_with_people) = (0usize, 0usize);
+    let (mut found, mut frames_with_people, mut retracked) = (0usize, 0usize, 0usize);
+    // Each track's region for the next frame, from the landmarks of the frame just done.
+    let mut next_roi: std::collections::BTreeMap<u32, crate::people::mediapipe::Roi> =
+        Default::default();
     for i in 0..info.frames {
         ctx.progress.check()?;
         let img = images::read_rgb(&frames_dir.join(frame_file(i, "png")))?;
-        let people = models
-            .people(&img, &DetectParams::default())
-            .map_err(|e| StageError::Input(e.to_string()))?;
+        let mut people = finder.find(&img).map_err(onnx)?;
+        let mut seen: Vec<(crate::people::track::Look, u32)> =
+            people.iter().map(|q| person_look(&img, q)).collect();
         let obs: Vec<Observation> = people
             .iter()
-            .map(|p| Observation {
-                min: p.detection.min,
-                max: p.detection.max,
-                keypoints: p
-                    .landmarks
-                    .image
-                    .iter()
-                    .zip(&p.landmarks.visibility)
-                    .map(|(q, v)| (*q, *v))
-                    .collect(),
-            })
+            .zip(&seen)
+            .map(|(q, (look, _))| observation(q, *look))
             .collect();
-        let ids = tracker.update(&obs);
+        let mut ids = tracker.update(&obs);
+        // People the detector missed in this frame but seen in the last one: looked for where their
+        // landmarks put them (MediaPipe's own pose tracking), and kept if they look like themselves.
+        for id in tracker.just_missed() {
+            let Some(roi) = next_roi.get(&id) else {
+                continue;
+            };
+            let kept: Vec<_> = people
+                .iter()
+                .zip(&ids)
+                .filter(|(_, i)| i.is_some())
+                .map(|(q, _)| q.clone())
+                .collect();
+            let Some(person) = finder.person_in(&img, *roi, &kept).map_err(onnx)? else {
+                continue;
+            };
+            let look = person_look(&img, &person);
+            if tracker.continue_track(id, &observation(&person, look.0)) {
+                people.push(person);
+                seen.push(look);
+                ids.push(Some(id));
+                retracked += 1;
+            }
+        }
+        next_roi = people
+            .iter()
+            .zip(&ids)
+            .filter_map(|(q, i)| i.map(|i| (i, q.landmarks.next_roi())))
+            .collect();
+        // Nearest first (lowest mask bottom in the image): it keeps the pixels it overlaps.
+        let mut order: Vec<usize> = (0..people.len()).filter(|&k| ids[k].is_some()).collect();
+        order.sort_by_key(|&k| std::cmp::Reverse(seen[k].1));
         let mut mask = Grid::new(img.width, img.height, 0u16);
-        for (person, &id) in people.iter().zip(&ids) {
-            let l = &person.landmarks;
+        for &k in &order {
+            let Some(id) = ids[k] else { continue };
             let Ok(value) = u16::try_from(id + 1) else {
                 continue;
             };
-            // The person's look (mean colour above and below the hips) for joining tracklets.
-            let hips_y = (l.image[23].y + l.image[24].y) / 2.0;
-            let (mut sums, mut counts) = ([0.0f64; 6], [0usize; 2]);
-            for (p, (px, on)) in mask.data.iter_mut().zip(&person.mask.data).enumerate() {
+            for (px, on) in mask.data.iter_mut().zip(&people[k].mask.data) {
                 if *on && *px == 0 {
                     *px = value;
-                    let half = usize::from((p / img.width as usize) as f64 + 0.5 > hips_y);
-                    for c in 0..3 {
-                        sums[3 * half + c] += f64::from(img.data[p][c]) / 255.0;
-                    }
-                    counts[half] += 1;
                 }
             }
-            looks.entry(id).or_default().push(std::array::from_fn(|k| {
-                sums[k] / counts[k / 3].max(1) as f64
-            }));
-            tracks.entry(id).or_default().push(l.to_frame(i));
+            looks.entry(id).or_default().push(seen[k].0);
+            tracks
+                .entry(id)
+                .or_default()
+                .push(people[k].landmarks.to_frame(i));
         }
-        found += people.len();
-        frames_with_people += usize::from(!people.is_empty());
+        found += order.len();
+        frames_with_people += usize::from(!order.is_empty());
         images::write_instance_mask(
             &ctx.dir.join("masks").join(frame_file(i, "png")),
             &InstanceMask(mask),
         )?;
         ctx.progress.step(
             (i + 1) as f64 / info.frames as f64,
-            &format!("frame {}: {} people", i + 1, people.len()),
+            &format!("frame {}: {} people", i + 1, order.len()),
         );
     }
-    let joined = stitch_tracks(ctx, &mut tracks, &looks, info.frames)?;
+    // Tracks never confirmed were spurious detections: no landmarks, so no body.
+    let unconfirmed = tracks.len();
+    tracks.retain(|id, _| tracker.confirmed().contains(id));
+    let unconfirmed = unconfirmed - tracks.len();
+    let joined = stitch_tracks(ctx, &mut tracks, &looks, info.frames, info.fps)?;
     let dir = ctx.dir.join("landmarks");
     std::fs::create_dir_all(&dir).map_err(|source| StageError::Io {
         path: dir.clone(),
@@ -507,13 +534,13 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         )?;
     }
     Ok(serde_json::json!({
-        "priors": MODELS, "detections": found, "frames_with_people": frames_with_people, "tracklets_joined": joined,
-        "tracks": tracks.iter().map(|(id, f)| serde_json::json!({ "id": id, "frames": f.len() })).collect::<Vec<_>>(),
+        "priors": MODELS, "detector": p.detector, "detections": found, "frames_with_people": frames_with_people,
+        "unconfirmed_tracks": unconfirmed, "tracklets_joined": joined, "found_by_tracking": retracked,
+        "tracks": tracks.iter().map(|(id, f)| serde_json::json!({
+            "id": id, "frames": f.len(), "coverage": f.len() as f64 / info.frames.max(1) as f64,
+        })).collect::<Vec<_>>(),
     }))
 }
-
-/// Gaps (frames) across which `people::track::stitch` may join two tracklets of one person.
-const STITCH_GAP: usize = 45;
 
 /// Joins the tracklets of one person (`people::track::stitch`): their landmarks become one track
 /// and the masks of the frames they cover are rewritten with the joined id. Returns how many
@@ -523,6 +550,7 @@ fn stitch_tracks(
     tracks: &mut std::collections::BTreeMap<u32, Vec<crate::core::landmarks::LandmarkFrame>>,
     looks: &std::collections::BTreeMap<u32, Vec<[f64; 6]>>,
     frames: usize,
+    fps: f64,
 ) -> Result<usize, StageError> {
     use crate::people::track::{Ends, stitch};
     let at = |f: &crate::core::landmarks::LandmarkFrame| {
@@ -549,7 +577,8 @@ fn stitch_tracks(
         })
         .filter(|e| e.first_at.1 > 0.0 && e.last_at.1 > 0.0)
         .collect();
-    let joined = stitch(&ends, STITCH_GAP);
+    // Across as long a gap as the tracker waits for a lost person (`people.lost_seconds`).
+    let joined = stitch(&ends, ctx.config.people.tracker(fps).max_lost_frames);
     let mut touched = std::collections::BTreeSet::new();
     for (from, to) in &joined {
         if let Some(mut moved) = tracks.remove(from) {

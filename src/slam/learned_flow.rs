@@ -12,7 +12,7 @@ use glam::DVec2;
 
 use super::flow::{Correspondence, LucasKanade, Match};
 use super::pyramid::{Level, Pyramid};
-use crate::onnx::{Contract, Dim, Model, OnnxError, TensorSpec};
+use crate::onnx::{Contract, Dim, Elem, Model, OnnxError, TensorSpec};
 
 /// The contract of a flow model. H and W may be fixed by the model (the frames are resampled to
 /// them and the flow scaled back) or dynamic (the frames go in at working resolution).
@@ -23,17 +23,20 @@ pub const FLOW: Contract = Contract {
             name: "image1",
             dims: &[Dim::Fixed(1), Dim::Fixed(3), Dim::Any("H"), Dim::Any("W")],
             meaning: "the source frame, RGB in 0–1 (the SLAM's grey frame in all three channels)",
+            elem: Elem::F32,
         },
         TensorSpec {
             name: "image2",
             dims: &[Dim::Fixed(1), Dim::Fixed(3), Dim::Any("H"), Dim::Any("W")],
             meaning: "the target frame, same layout",
+            elem: Elem::F32,
         },
     ],
     outputs: &[TensorSpec {
         name: "flow",
         dims: &[Dim::Fixed(1), Dim::Fixed(2), Dim::Any("H"), Dim::Any("W")],
         meaning: "(dx, dy) in pixels of the model's input: where each pixel of image1 is in image2",
+        elem: Elem::F32,
     }],
 };
 
