@@ -1,6 +1,6 @@
 # synchmr — the two commands of the README, and their parts.
 #   make demo   set up, build, and run what the bundled demo can show today
-#   make test   set up, then every test and fixture check (what .ci/run runs)
+#   make test   set up, then formatting, lints, every test and fixture check (what .ci/run runs)
 
 SHELL := /bin/bash
 CACHE ?= $(HOME)/.cache/synchmr
@@ -63,6 +63,8 @@ check-exports: setup
 	$(VENV_PY) tools/check_exports.py $(CARGO_TARGET_DIR)/debug/synchmr $(CACHE)/node/node_modules
 
 test: setup
+	cargo fmt --check
+	cargo clippy --all-targets --locked -- -D warnings
 	cargo test --locked --all-targets
 	$(VENV_PY) -m py_compile tools/denoiser_reference.py
 	$(VENV_PY) tools/check_fixtures.py

@@ -39,17 +39,16 @@ fn rerun(seq: &Path, out: &Path) -> Vec<StageId> {
             cached: false,
             ..
         } = e
+            && let Ok(mut v) = r.lock()
         {
-            if let Ok(mut v) = r.lock() {
-                v.push(stage);
-            }
+            v.push(stage);
         }
     });
     Pipeline::new(seq, out, Config::default())
         .and_then(|p| p.run(None, events, Arc::new(AtomicBool::new(false))))
         .expect("the run after the fault");
-    let v = ran.lock().map(|v| v.clone()).unwrap_or_default();
-    v
+
+    ran.lock().map(|v| v.clone()).unwrap_or_default()
 }
 
 #[test]
@@ -72,7 +71,7 @@ fn a_run_killed_in_each_stage_recomputes_only_what_was_lost() {
         let stage_dir = out.join("stages").join(s.name());
         let start = Instant::now();
         // The stage has started once its folder exists without its record.
-        while !(stage_dir.is_dir() && !stage_dir.join("stage.json").exists()) {
+        while !stage_dir.is_dir() || stage_dir.join("stage.json").exists() {
             if child.try_wait().expect("wait").is_some()
                 || start.elapsed() > Duration::from_secs(120)
             {

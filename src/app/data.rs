@@ -107,10 +107,10 @@ impl SceneData {
             }
         };
         let mut intrinsics = m.intrinsics;
-        if let Ok(f) = recon.frame(0) {
-            if f.width != intrinsics.width || f.height != intrinsics.height {
-                intrinsics = intrinsics.scaled_to(f.width, f.height);
-            }
+        if let Ok(f) = recon.frame(0)
+            && (f.width != intrinsics.width || f.height != intrinsics.height)
+        {
+            intrinsics = intrinsics.scaled_to(f.width, f.height);
         }
         let cameras = match recon.cameras() {
             Ok(Some(t)) if t.world_from_cam.len() == m.frame_count => Some(t.world_from_cam),

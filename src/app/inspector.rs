@@ -119,15 +119,16 @@ impl Inspector {
                 return;
             };
             let mut px = px.to_vec();
-            if let (true, Some(m)) = (masks, mask) {
-                if m.0.width == w && m.0.height == h {
-                    for (i, &v) in m.0.data.iter().enumerate() {
-                        if v > 0 {
-                            let c = track_rgb(u32::from(v) - 1);
-                            for k in 0..3 {
-                                px[i * 4 + k] =
-                                    ((u16::from(px[i * 4 + k]) + u16::from(c[k])) / 2) as u8;
-                            }
+            if let (true, Some(m)) = (masks, mask)
+                && m.0.width == w
+                && m.0.height == h
+            {
+                for (i, &v) in m.0.data.iter().enumerate() {
+                    if v > 0 {
+                        let c = track_rgb(u32::from(v) - 1);
+                        for k in 0..3 {
+                            px[i * 4 + k] =
+                                ((u16::from(px[i * 4 + k]) + u16::from(c[k])) / 2) as u8;
                         }
                     }
                 }

@@ -469,10 +469,10 @@ impl App {
         if self.saved_state.as_ref() == Some(&state) {
             return;
         }
-        if let Some(p) = &self.project {
-            if let Err(e) = p.save_state(&state) {
-                self.log(format!("warning: {e}"));
-            }
+        if let Some(p) = &self.project
+            && let Err(e) = p.save_state(&state)
+        {
+            self.log(format!("warning: {e}"));
         }
         self.last_save = Instant::now();
         self.saved_state = Some(state);

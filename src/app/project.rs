@@ -77,11 +77,11 @@ impl Project {
             status_error: None,
         };
         let state = p.load_state();
-        if let Some(s) = &state {
-            if let Ok(doc) = toml::from_str::<toml::Table>(&s.parameters) {
-                p.doc = doc;
-                p.reparse();
-            }
+        if let Some(s) = &state
+            && let Ok(doc) = toml::from_str::<toml::Table>(&s.parameters)
+        {
+            p.doc = doc;
+            p.reparse();
         }
         p.refresh_status();
         Ok((p, state))

@@ -45,10 +45,10 @@ pub fn state_of(app: &App, s: StageId) -> StageState {
     if app.run.running && app.run.current == Some(s) {
         return StageState::Running(app.run.progress);
     }
-    if let Some((f, e)) = &app.run.failed {
-        if *f == s {
-            return StageState::Failed(e.clone());
-        }
+    if let Some((f, e)) = &app.run.failed
+        && *f == s
+    {
+        return StageState::Failed(e.clone());
     }
     match app.project.as_ref().map(|p| p.status_of(s)) {
         Some(StageStatus::Done) => StageState::Done,
@@ -150,10 +150,10 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
         app.run.failed = None;
     }
     // The stages' keys hash their source files: once a drag settles, not on every frame of it.
-    if edited.settled {
-        if let Some(p) = &mut app.project {
-            p.refresh_status();
-        }
+    if edited.settled
+        && let Some(p) = &mut app.project
+    {
+        p.refresh_status();
     }
     if let Some(s) = run_from {
         app.start_run(Some(s));

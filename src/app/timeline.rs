@@ -133,15 +133,15 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
                 .unwrap_or_default()
         ));
     }
-    if response.clicked() {
-        if let Some(p) = response.interact_pointer_pos() {
-            let f = hovered_flag.map(|fl| fl.frame).unwrap_or_else(|| {
-                (((p.x - rect.left()) / rect.width()) * n as f32)
-                    .floor()
-                    .clamp(0.0, last as f32) as usize
-            });
-            app.frame = f;
-        }
+    if response.clicked()
+        && let Some(p) = response.interact_pointer_pos()
+    {
+        let f = hovered_flag.map(|fl| fl.frame).unwrap_or_else(|| {
+            (((p.x - rect.left()) / rect.width()) * n as f32)
+                .floor()
+                .clamp(0.0, last as f32) as usize
+        });
+        app.frame = f;
     }
     ui.horizontal(|ui| {
         for k in FlagKind::ALL {

@@ -144,12 +144,13 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
             Err(e) => eprintln!("note: no metrics against the ground truth: {e}"),
         }
     }
-    if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam) {
-        if slam.summary["metric"] == false && slam.summary["scale_from_people"].is_null() {
-            eprintln!(
-                "note: the camera path and the scene are up to scale: no depth measurement, and the people's motion gave no scale (docs/SLAM.md)"
-            );
-        }
+    if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam)
+        && slam.summary["metric"] == false
+        && slam.summary["scale_from_people"].is_null()
+    {
+        eprintln!(
+            "note: the camera path and the scene are up to scale: no depth measurement, and the people's motion gave no scale (docs/SLAM.md)"
+        );
     }
     if a.json {
         println!(

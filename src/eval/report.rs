@@ -290,7 +290,7 @@ pub fn add_camera_bodies(
                 model.joints(p)[..24].to_vec(),
                 model.joints(q)[..24].to_vec(),
             );
-            pa += metrics::pa_mpjpe(&[pj.clone()], &[gj.clone()]);
+            pa += metrics::pa_mpjpe(std::slice::from_ref(&pj), std::slice::from_ref(&gj));
             mpjpe += pj
                 .iter()
                 .zip(&gj)

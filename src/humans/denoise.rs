@@ -129,6 +129,10 @@ fn windows(n: usize) -> Vec<(usize, usize)> {
 }
 
 /// Denoises a placed track. `frame_points(f)` gives frame f's scene points (exactly
+/// One frame's result from one window: its distance to the window's centre, the rotations (root
+/// first), the shape and the translation.
+type WindowRow = (usize, [DQuat; 1 + BODY_JOINTS], [f64; 10], DVec3);
+
 /// `points_per_frame` of them, world frame).
 pub fn denoise_track(
     model: &Model,
@@ -165,7 +169,7 @@ fn denoise_run(
     let n = run.len();
     let ws = windows(n);
     // For each frame of the run: (distance to its window's centre, window result row).
-    let mut best: Vec<Option<(usize, [DQuat; 1 + BODY_JOINTS], [f64; 10], DVec3)>> = vec![None; n];
+    let mut best: Vec<Option<WindowRow>> = vec![None; n];
     for &(ws_start, len) in &ws {
         let origin = track.params[run.start + ws_start].transl;
         let mut smpl = Vec::with_capacity(WINDOW * SMPL_FEATURES);

@@ -174,12 +174,18 @@ pub fn runtime_candidates() -> Vec<PathBuf> {
         .unwrap_or_default()
 }
 
+/// The runtime once loaded: the environment and the library's path, or what went wrong (the path
+/// tried, the message, every path searched).
+type Loaded =
+    Result<(ort::environment::Environment, PathBuf), (Option<PathBuf>, String, Vec<PathBuf>)>;
+
+/// Tensors in or out of a model: (shape, values) in contract order.
+pub type Tensors = Vec<(Vec<usize>, Vec<f32>)>;
+
 /// The process-wide runtime, loaded on first use. A failure is remembered: `ort` can load one
 /// library per process, so a second attempt with another path would not take effect either.
 pub fn runtime() -> Result<(&'static ort::environment::Environment, &'static Path), OnnxError> {
-    static RUNTIME: OnceLock<
-        Result<(ort::environment::Environment, PathBuf), (Option<PathBuf>, String, Vec<PathBuf>)>,
-    > = OnceLock::new();
+    static RUNTIME: OnceLock<Loaded> = OnceLock::new();
     let loaded = RUNTIME.get_or_init(|| {
         let searched = runtime_candidates();
         let Some(path) = searched.iter().find(|p| p.is_file()).cloned() else {
@@ -360,10 +366,7 @@ impl Model {
 
     /// Runs the model: `inputs` in contract order as (shape, data); returns the contract's outputs
     /// in contract order as (shape, data). Shapes that disagree with the contract are errors.
-    pub fn run(
-        &self,
-        inputs: Vec<(Vec<usize>, Vec<f32>)>,
-    ) -> Result<Vec<(Vec<usize>, Vec<f32>)>, OnnxError> {
+    pub fn run(&self, inputs: Tensors) -> Result<Tensors, OnnxError> {
         let fail = |message: String| OnnxError::Run {
             path: self.path.clone(),
             message,

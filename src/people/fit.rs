@@ -3,10 +3,12 @@
 //! shape per track comes first: β such that the model's limb lengths match the median metric
 //! lengths of the world landmarks. Then each frame, in order, is a Levenberg–Marquardt fit of
 //! (Φ, θ, Γ) with the shape fixed, minimising
+//! ```text
 //!   Σ_j v_j ‖Π(J_j) − u_j‖² / σ_px²          2D reprojection of the landmarks,
 //! + Σ_b v_b ‖dir(J_b − J_a) − dir(w_b − w_a)‖² / σ_dir²   bone directions of the world landmarks,
 //! + ‖θ‖² / σ_θ²                              a pose prior toward the rest pose,
 //! + ‖x − x_prev‖² / σ_t²                     temporal smoothness against the previous frame,
+//! ```
 //! so that the body's metric size sets its depth: the 2D term fixes where the limbs are in the
 //! image and the known bone lengths fix how far away they must be. The Jacobian is numeric (joints
 //! only, no skinning: 76 forward passes of 24 joints per iteration) and the 75 × 75 normal
@@ -477,10 +479,10 @@ pub fn fit_track(
         let params = params_of(&x, &betas);
         let joints = model.joints(&params);
         for pair in &PAIRS {
-            if visible(f, pair.landmark, p).is_some() {
-                if let Some(q) = k.project(joints[pair.joint]) {
-                    errors.push((q - f.image[pair.landmark]).length());
-                }
+            if visible(f, pair.landmark, p).is_some()
+                && let Some(q) = k.project(joints[pair.joint])
+            {
+                errors.push((q - f.image[pair.landmark]).length());
             }
         }
         if !params.is_finite() {

@@ -1170,8 +1170,8 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
             Some(m) => {
                 let l = crate::humans::denoise::scene_points_per_frame(m, params.onnx_scene_points);
                 for &f in &placed.frame_ids {
-                    if !points.contains_key(&f) {
-                        points.insert(f, frame_scene_points(ctx, &k, &traj, f, l)?);
+                    if let std::collections::hash_map::Entry::Vacant(e) = points.entry(f) {
+                        e.insert(frame_scene_points(ctx, &k, &traj, f, l)?);
                     }
                 }
                 let t = crate::humans::denoise::denoise_track(m, placed, l, &|f| {
