@@ -19,6 +19,14 @@ use super::camera::Intrinsics;
 use super::image::{DepthMap, Grid, Mask};
 
 /// No object covers this pixel.
+/// The axis-aligned box (min, max corners) around `points`; infinite bounds for none.
+pub fn bounds(points: impl IntoIterator<Item = glam::DVec2>) -> (glam::DVec2, glam::DVec2) {
+    points.into_iter().fold(
+        (glam::DVec2::INFINITY, glam::DVec2::NEG_INFINITY),
+        |(lo, hi), p| (lo.min(p), hi.max(p)),
+    )
+}
+
 pub const NO_OBJECT: u32 = u32::MAX;
 
 /// Rows per parallel band: large enough to amortise the per-band triangle walk.

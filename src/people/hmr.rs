@@ -77,12 +77,7 @@ pub fn crop_box(f: &LandmarkFrame, min_visibility: f32) -> Option<(DVec2, f64)> 
     if pts.len() < 4 {
         return None;
     }
-    let lo = pts
-        .iter()
-        .fold(DVec2::splat(f64::INFINITY), |a, p| a.min(*p));
-    let hi = pts
-        .iter()
-        .fold(DVec2::splat(f64::NEG_INFINITY), |a, p| a.max(*p));
+    let (lo, hi) = crate::core::raster::bounds(pts);
     let side = 1.2 * (hi - lo).max_element();
     (side > 1.0).then_some(((lo + hi) / 2.0, side))
 }

@@ -303,18 +303,11 @@ impl PersonLandmarks {
             .filter(|k| self.visibility[*k] >= 0.5)
             .map(|k| self.image[k])
             .collect();
-        let pts = if seen.len() >= 4 {
-            seen
+        if seen.len() >= 4 {
+            crate::core::raster::bounds(seen)
         } else {
-            self.image[..BODY_LANDMARKS].to_vec()
-        };
-        let lo = pts
-            .iter()
-            .fold(DVec2::splat(f64::INFINITY), |a, p| a.min(*p));
-        let hi = pts
-            .iter()
-            .fold(DVec2::splat(f64::NEG_INFINITY), |a, p| a.max(*p));
-        (lo, hi)
+            crate::core::raster::bounds(self.image[..BODY_LANDMARKS].iter().copied())
+        }
     }
 
     /// Whether `other` is this person found again: their body landmarks coincide (median
@@ -612,12 +605,7 @@ fn weighted_nms(mut cands: Vec<Detection>, iou: f64) -> Vec<Detection> {
 pub fn person_mask(l: &PersonLandmarks, width: u32, height: u32) -> Grid<bool> {
     let mut m = Grid::new(width, height, false);
     let corners = [DVec2::ZERO, DVec2::X, DVec2::Y, DVec2::ONE].map(|c| l.roi.to_image(c));
-    let lo = corners
-        .iter()
-        .fold(DVec2::splat(f64::INFINITY), |a, c| a.min(*c));
-    let hi = corners
-        .iter()
-        .fold(DVec2::splat(f64::NEG_INFINITY), |a, c| a.max(*c));
+    let (lo, hi) = crate::core::raster::bounds(corners);
     let span = |a: f64, b: f64, n: u32| {
         (
             a.floor().clamp(0.0, f64::from(n)) as u32,
