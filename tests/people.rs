@@ -374,10 +374,15 @@ fn a_synthetic_video_runs_end_to_end_on_its_pixels() {
             .unwrap_or_else(|| panic!("{a}.{b} missing in {m}"))
     };
     eprintln!("{}", serde_json::to_string_pretty(&m).unwrap());
-    // Both people are found and followed (a person may be split into two tracks where the detector
-    // loses them for a while: at most one extra track each).
+    // Both people are found and followed, one track each, in every frame they are visible in
+    // (measured: IDF1 1.0, coverage 1.0, no switch; BlazePose's detector and the old tracker split
+    // a person here, so this allowed up to four tracks before).
     assert_eq!(get("bodies_cam", "tracks_matched"), 2.0);
-    assert!((2.0..=4.0).contains(&get("bodies_cam", "tracks")), "{m}");
+    assert_eq!(get("bodies_cam", "tracks"), 2.0, "{m}");
+    assert_eq!(get("people", "tracks"), 2.0, "{m}");
+    assert_eq!(get("people", "id_switches"), 0.0, "{m}");
+    assert!(get("people", "idf1") >= 0.95, "{m}");
+    assert!(get("people", "coverage_worst") >= 0.95, "{m}");
     // Bodies in metres: the fitted pose, the height and the depth of the pelvis.
     assert!(get("bodies_cam", "pa_mpjpe_mm") < 90.0, "{m}");
     assert!(get("bodies_cam", "stature_error_mm") < 300.0, "{m}");
