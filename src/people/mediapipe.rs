@@ -515,11 +515,11 @@ impl PoseModels {
         &self,
         img: &RgbImage,
         roi: Roi,
-        found: &[Person],
+        found: &[&PersonLandmarks],
         p: &DetectParams,
     ) -> Result<Option<Person>, OnnxError> {
         let l = self.landmarks(img, roi)?;
-        if l.pose_presence < p.min_presence || found.iter().any(|o| o.landmarks.same_person(&l)) {
+        if l.pose_presence < p.min_presence || found.iter().any(|o| o.same_person(&l)) {
             return Ok(None);
         }
         let (min, max) = l.extent();

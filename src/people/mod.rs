@@ -238,7 +238,7 @@ impl PeopleFinder {
         &self,
         img: &crate::core::RgbImage,
         roi: mediapipe::Roi,
-        found: &[mediapipe::Person],
+        found: &[&mediapipe::PersonLandmarks],
     ) -> Result<Option<mediapipe::Person>, crate::onnx::OnnxError> {
         self.pose.person_in(img, roi, found, &self.landmark_params)
     }

@@ -467,7 +467,7 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
                 .iter()
                 .zip(&ids)
                 .filter(|(_, i)| i.is_some())
-                .map(|(q, _)| q.clone())
+                .map(|(q, _)| &q.landmarks)
                 .collect();
             let Some(person) = finder.person_in(&img, *roi, &kept).map_err(onnx)? else {
                 continue;
