@@ -13,7 +13,7 @@ use synchmr::people::fit::{FitParams, fit_track};
 use synchmr::people::mediapipe::{PoseModels, person_mask};
 use synchmr::people::movenet::MoveNet;
 use synchmr::people::track::{Observation, Tracker};
-use synchmr::people::{PeopleParams, person_look};
+use synchmr::people::{PeopleParams, observation, person_look};
 use synchmr::synth::{Scenario, SynthOptions, generate};
 
 fn ms(t: Instant, n: usize) -> f64 {
@@ -60,19 +60,7 @@ fn main() {
     for (f, ps) in frames.iter().zip(&people) {
         let o: Vec<Observation> = ps
             .iter()
-            .map(|q| Observation {
-                min: q.detection.min,
-                max: q.detection.max,
-                keypoints: q
-                    .landmarks
-                    .image
-                    .iter()
-                    .zip(&q.landmarks.visibility)
-                    .map(|(x, v)| (*x, *v))
-                    .collect(),
-                score: q.detection.score,
-                look: Some(person_look(f, q).0),
-            })
+            .map(|q| observation(q, person_look(f, q).0))
             .collect();
         obs.push(o);
     }
