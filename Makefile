@@ -8,12 +8,13 @@ CACHE ?= $(HOME)/.cache/synchmr
 # simply builds from nothing.
 export CARGO_TARGET_DIR ?= $(CACHE)/target
 VENV_PY := $(CACHE)/venv/bin/python
+BPY_PY := $(CACHE)/bpy-venv/bin/python
 
 # The app on the demo's reconstruction (needs a display; `xvfb-run -a make app` has none to show).
 app: demo
 	$(BIN) view demo/orbit-out
 
-.PHONY: setup build demo app peers bench-tracking screenshots test check-fixtures check-exports denoiser-fixture clean-cache
+.PHONY: setup build demo app peers bench-tracking screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
 
 setup:
 	@bash tools/setup.sh
@@ -62,6 +63,12 @@ check-exports: setup
 	cargo build --locked
 	$(VENV_PY) tools/check_exports.py $(CARGO_TARGET_DIR)/debug/synchmr $(CACHE)/node/node_modules
 
+# The exports opened in Blender (bpy 4.5.17) through their import scripts: armatures, skinned
+# vertices, BVH joints, cameras, fps and range, FBX written and read back; planted defects caught.
+check-dcc: setup
+	cargo build --locked
+	$(BPY_PY) tools/check_dcc.py $(CARGO_TARGET_DIR)/debug/synchmr
+
 test: setup
 	cargo fmt --check
 	cargo clippy --all-targets --locked -- -D warnings
@@ -69,6 +76,7 @@ test: setup
 	$(VENV_PY) -m py_compile tools/denoiser_reference.py
 	$(VENV_PY) tools/check_fixtures.py
 	$(VENV_PY) tools/check_exports.py $(CARGO_TARGET_DIR)/debug/synchmr $(CACHE)/node/node_modules
+	$(BPY_PY) tools/check_dcc.py $(CARGO_TARGET_DIR)/debug/synchmr
 
 clean-cache:
 	rm -rf $(CARGO_TARGET_DIR)

@@ -1,6 +1,7 @@
-//! Export of 1000 frames with 3 people and 1M cloud points (the size): the rigs (shape,
-//! skin, per-frame rotations) and each writer, to a temp folder. Target < 3 s on 2 cores for the
-//! glTF binary; the USD text and PLY are reported beside it.
+//! Export of 1000 frames with 4 people and 1M cloud points: the rigs (shape, skin, per-frame
+//! rotations) and each writer (with its Blender script), to a temp folder. Target < 3 s on 2 cores
+//! for the glTF binary; USD, BVH and PLY are reported beside it, and each format's size in MiB is
+//! printed once before the timings (`cargo bench --profile dev --locked --bench export`).
 
 use std::f64::consts::TAU;
 
@@ -13,7 +14,7 @@ use synchmr::export::{Format, Scene, Up, export};
 use synchmr::scene::PointCloud;
 
 const FRAMES: usize = 1000;
-const PEOPLE: u32 = 3;
+const PEOPLE: u32 = 4;
 const POINTS: usize = 1_000_000;
 
 fn scene() -> Scene {
@@ -28,7 +29,7 @@ fn scene() -> Scene {
                         global_orient: DVec3::new(0.0, 0.3 * t, 0.0),
                         body_pose: walk_pose(TAU * 0.9 * t + id as f64, 1.0),
                         betas,
-                        transl: DVec3::new(id as f64 - 1.0 + 0.8 * t.sin(), 0.0, 0.5 * t),
+                        transl: DVec3::new(id as f64 - 1.5 + 0.8 * t.sin(), 0.0, 0.5 * t),
                     }
                 })
                 .collect();
@@ -78,15 +79,32 @@ fn scene() -> Scene {
         up: Up::PosY,
         frusta_every: 30,
         description: "benchmark scene".into(),
+        blender_script: true,
     }
 }
 
 fn bench(c: &mut Criterion) {
     let dir = tempfile::tempdir().expect("temp dir");
     let scene = scene();
-    let mut g = c.benchmark_group("export_1000_frames_3_people_1M_points");
+    let formats = [Format::Glb, Format::Usda, Format::Bvh, Format::Ply];
+    // Sizes only when benchmarking (`cargo test --all-targets` runs each bench once, quietly).
+    for format in formats
+        .iter()
+        .filter(|_| std::env::args().any(|a| a == "--bench"))
+    {
+        let format = *format;
+        let path = dir.path().join(format!("scene.{}", format.extension()));
+        let s = export(&scene, format, &path).expect("export");
+        println!(
+            "{}: {} files, {:.1} MiB",
+            format.extension(),
+            s.files.len(),
+            s.bytes as f64 / (1024.0 * 1024.0)
+        );
+    }
+    let mut g = c.benchmark_group("export_1000_frames_4_people_1M_points");
     g.sample_size(10);
-    for format in [Format::Glb, Format::Usda, Format::Ply] {
+    for format in formats {
         let path = dir.path().join(format!("scene.{}", format.extension()));
         g.bench_function(format.extension(), |b| {
             b.iter(|| export(&scene, format, &path).expect("export").bytes)

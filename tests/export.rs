@@ -166,6 +166,188 @@ fn ply_tum_and_npz_carry_the_truth_unchanged() {
     }
 }
 
+/// A BVH read back by hand: joint names, parents, OFFSETs, channel names, and the MOTION rows.
+struct Bvh {
+    names: Vec<String>,
+    parents: Vec<i32>,
+    offsets: Vec<glam::DVec3>,
+    channels: Vec<Vec<String>>,
+    frame_time: f64,
+    rows: Vec<Vec<f64>>,
+}
+
+fn read_bvh(path: &Path) -> Bvh {
+    let text = std::fs::read_to_string(path).unwrap();
+    let (hier, motion) = text.split_once("MOTION").unwrap();
+    let mut b = Bvh {
+        names: vec![],
+        parents: vec![],
+        offsets: vec![],
+        channels: vec![],
+        frame_time: 0.0,
+        rows: vec![],
+    };
+    // The innermost open block: Some(joint) or None (an End Site).
+    let mut stack: Vec<Option<usize>> = vec![];
+    let mut pending: Option<Option<usize>> = None;
+    let mut tokens = hier.split_whitespace();
+    while let Some(t) = tokens.next() {
+        match t {
+            "ROOT" | "JOINT" => {
+                let parent = stack.iter().rev().find_map(|s| *s).map_or(-1, |p| p as i32);
+                b.names.push(tokens.next().unwrap().to_owned());
+                b.parents.push(parent);
+                b.offsets.push(glam::DVec3::ZERO);
+                b.channels.push(vec![]);
+                pending = Some(Some(b.names.len() - 1));
+            }
+            "End" => {
+                tokens.next();
+                pending = Some(None);
+            }
+            "{" => stack.push(pending.take().unwrap()),
+            "}" => {
+                stack.pop();
+            }
+            "OFFSET" => {
+                let v: Vec<f64> = (0..3)
+                    .map(|_| tokens.next().unwrap().parse().unwrap())
+                    .collect();
+                if let Some(Some(j)) = stack.last() {
+                    b.offsets[*j] = glam::DVec3::new(v[0], v[1], v[2]);
+                }
+            }
+            "CHANNELS" => {
+                let n: usize = tokens.next().unwrap().parse().unwrap();
+                let j = stack.last().unwrap().unwrap();
+                b.channels[j] = (0..n).map(|_| tokens.next().unwrap().to_owned()).collect();
+            }
+            _ => {}
+        }
+    }
+    let mut lines = motion.lines().filter(|l| !l.trim().is_empty());
+    let frames: usize = lines
+        .next()
+        .unwrap()
+        .trim_start_matches("Frames:")
+        .trim()
+        .parse()
+        .unwrap();
+    b.frame_time = lines
+        .next()
+        .unwrap()
+        .trim_start_matches("Frame Time:")
+        .trim()
+        .parse()
+        .unwrap();
+    b.rows = lines
+        .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(
+        b.rows.len(),
+        frames,
+        "{}: Frames: says {frames}",
+        path.display()
+    );
+    b
+}
+
+/// Forward kinematics of one MOTION row, each joint's channels applied in the order listed.
+fn bvh_joints(b: &Bvh, row: &[f64]) -> Vec<glam::DVec3> {
+    let mut values = row.iter();
+    let mut world: Vec<(glam::DQuat, glam::DVec3)> = Vec::new();
+    for j in 0..b.names.len() {
+        let mut r = glam::DQuat::IDENTITY;
+        let mut t = b.offsets[j];
+        for c in &b.channels[j] {
+            let v = *values.next().unwrap();
+            match c.as_str() {
+                "Xposition" => t.x = v,
+                "Yposition" => t.y = v,
+                "Zposition" => t.z = v,
+                "Xrotation" => r *= glam::DQuat::from_rotation_x(v.to_radians()),
+                "Yrotation" => r *= glam::DQuat::from_rotation_y(v.to_radians()),
+                "Zrotation" => r *= glam::DQuat::from_rotation_z(v.to_radians()),
+                other => panic!("unknown channel {other}"),
+            }
+        }
+        world.push(match b.parents[j] {
+            p if p < 0 => (r, t),
+            p => {
+                let (pr, pt) = world[p as usize];
+                (pr * r, pt + pr * t)
+            }
+        });
+    }
+    assert!(
+        values.next().is_none(),
+        "a row has more values than channels"
+    );
+    world.into_iter().map(|(_, t)| t).collect()
+}
+
+#[test]
+fn bvh_skeletons_pose_as_the_body_model_on_every_exported_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = sequence(&dir.path().join("seq"), Scenario::Crowd, 12);
+    let opts = ExportOptions {
+        frames: Some(2..12),
+        ..Default::default()
+    };
+    let scene = Scene::from_ground_truth(&seq, &opts).unwrap();
+    let path = dir.path().join("crowd.bvh");
+    let summary = export(&scene, Format::Bvh, &path).unwrap();
+    assert_eq!(summary.files.len(), scene.tracks.len() + 1);
+    let script = dir.path().join("crowd.bvh.blender.py");
+    assert_eq!(summary.files.last(), Some(&script));
+    let script = std::fs::read_to_string(&script).unwrap();
+    let model = synchmr::body::BodyModel::bundled().unwrap();
+    let names: Vec<&str> = synchmr::body::model::JOINT_NAMES.to_vec();
+    let mut worst = 0.0f64;
+    for t in &scene.tracks {
+        let file = dir.path().join(format!("crowd_person_{:02}.bvh", t.id));
+        assert!(
+            script.contains(&format!("crowd_person_{:02}.bvh", t.id)),
+            "the script opens every file"
+        );
+        let b = read_bvh(&file);
+        assert_eq!(b.names.len(), 24);
+        assert_eq!(b.rows.len(), 10, "one row per exported frame");
+        assert!((b.frame_time - 1.0 / 30.0).abs() < 1e-8);
+        assert_eq!(b.channels[0].len(), 6);
+        // The file's own order is depth first; map it back to the model's joints by name.
+        let index: Vec<usize> = b
+            .names
+            .iter()
+            .map(|n| names.iter().position(|m| m == n).unwrap())
+            .collect();
+        for (j, &m) in index.iter().enumerate() {
+            let parent = model.parents[m];
+            assert_eq!(
+                b.parents[j],
+                if parent < 0 {
+                    -1
+                } else {
+                    index.iter().position(|&x| x as i32 == parent).unwrap() as i32
+                }
+            );
+        }
+        for (&f, p) in t.frame_ids.iter().zip(&t.params) {
+            let got = bvh_joints(&b, &b.rows[f - 2]);
+            let want = model.joints(p);
+            for (j, &m) in index.iter().enumerate() {
+                worst = worst.max(got[j].distance(want[m]));
+            }
+        }
+    }
+    // Six decimals in the file: metres to 1 µm, degrees to 1e-6.
+    assert!(
+        worst < 2e-5,
+        "BVH joints are {:.4} mm from the body model's",
+        worst * 1e3
+    );
+}
+
 fn scene_with_cloud(seq: &Sequence) -> Scene {
     Scene::from_ground_truth(seq, &ExportOptions::default()).unwrap()
 }

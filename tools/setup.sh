@@ -4,7 +4,8 @@
 #
 #   system packages (apt): compilers, clang (bindgen), ffmpeg dev libraries, Xvfb + lavapipe, zenity
 #   ONNX Runtime 1.31.1: libonnxruntime.so.1.31.1 out of the PyPI wheel into $SYNCHMR_CACHE/onnxruntime
-#   checkers for the tests: evo + usd-core (+ numpy) in a venv, npm gltf-validator
+#   checkers for the tests: evo + usd-core (+ numpy) in a venv, npm gltf-validator, and Blender's
+#   Python module (bpy 4.5.17, 0.9 GB installed) in a venv of its own (it pins numpy 1.26)
 #
 # SYNCHMR_CACHE defaults to ~/.cache/synchmr; the program looks there for the runtime by itself.
 set -euo pipefail
@@ -47,6 +48,26 @@ if ! "$VENV/bin/python" -c 'import evo, pxr, numpy' 2>/dev/null; then
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check "${PY_PACKAGES[@]}"
 else
   log "python: evo, usd-core, numpy present"
+fi
+
+# --- Blender as a Python module, for the DCC checks (tools/check_dcc.py, `make check-dcc`) -------
+# Its own venv: bpy 4.5 needs numpy 1.x, the checkers above numpy 2. bpy 4.5 is built for 3.11.
+BPY_VENV="$CACHE/bpy-venv"
+BPY_VERSION=4.5.17
+if [ ! -x "$BPY_VENV/bin/python" ]; then
+  PY311=$(command -v python3.11 || command -v python3)
+  if ! "$PY311" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
+    echo "setup: bpy==$BPY_VERSION needs Python 3.11 (found $("$PY311" --version)); install python3.11" >&2
+    exit 1
+  fi
+  log "python: creating $BPY_VENV"
+  "$PY311" -m venv "$BPY_VENV"
+fi
+if ! "$BPY_VENV/bin/python" -c "import bpy, sys; sys.exit(bpy.app.version_string.split()[0] != '$BPY_VERSION')" 2>/dev/null; then
+  log "python: installing bpy==$BPY_VERSION (Blender $BPY_VERSION as a module, a 373 MB wheel)"
+  "$BPY_VENV/bin/python" -m pip install -q --disable-pip-version-check "bpy==$BPY_VERSION"
+else
+  log "python: bpy $BPY_VERSION present"
 fi
 
 # The SLAM peer (tools/open3d_peer.py, `make peers`) needs Open3D (312 MB): only when asked.

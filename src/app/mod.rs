@@ -383,7 +383,10 @@ impl App {
                     _ => Dialog::Export(
                         d.add_filter("glTF", &["glb", "gltf"])
                             .add_filter("USD", &["usda"])
+                            .add_filter("BVH", &["bvh"])
                             .add_filter("PLY", &["ply"])
+                            .add_filter("TUM", &["tum"])
+                            .add_filter("NPZ", &["npz"])
                             .set_file_name("scene.glb")
                             .save_file(),
                     ),
@@ -401,8 +404,9 @@ impl App {
                 crate::io::folders::Reconstruction::open(&p.out).map_err(|e| e.to_string())?;
             let format = crate::export::Format::from_path(path).ok_or_else(|| {
                 format!(
-                    "{}: the extension names no export format (glb, gltf, usda, ply, tum, npz)",
-                    path.display()
+                    "{}: the extension names no export format ({})",
+                    path.display(),
+                    crate::export::Format::names()
                 )
             })?;
             let scene = crate::export::Scene::from_reconstruction(
@@ -562,7 +566,7 @@ impl App {
                     self.ask("reconstruction");
                 }
                 ui.separator();
-                if ui.add_enabled(self.data.is_some(), egui::Button::new("Export…")).on_hover_text("glTF, USD or PLY: the same export as `synchmr export`").clicked() {
+                if ui.add_enabled(self.data.is_some(), egui::Button::new("Export…")).on_hover_text("glTF, USD, BVH, PLY, TUM or NPZ: the same export as `synchmr export` (glTF, USD and BVH with a Blender import script beside them)").clicked() {
                     self.ask("export");
                 }
                 ui.separator();

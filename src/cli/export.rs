@@ -1,5 +1,5 @@
 //! `synchmr export`: writes a reconstruction (or a sequence folder's ground truth) as glTF, USD,
-//! PLY, TUM or NPZ through `synchmr::export`, the implementation the app's File ▸ Export uses.
+//! BVH, PLY, TUM or NPZ (glTF, USD and BVH with a Blender import script beside them) through `synchmr::export`, the implementation the app's File ▸ Export uses.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -11,15 +11,15 @@ use synchmr::io::folders::{RECONSTRUCTION_MANIFEST, Reconstruction, SEQUENCE_MAN
 
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "INPUT is a reconstruction folder (`synchmr run --out`), or a sequence folder with ground truth (`synchmr synth`), whose truth is exported.\nglTF and USD are +Y up (the world is turned by --up); PLY, TUM and NPZ stay in the source's world frame. Details: docs/EXPORT.md.\n\nExamples:\n  synchmr export demo/orbit-out --out orbit.glb\n  synchmr export demo/orbit --format usda --frames 0:60 --tracks 0 --out truth.usda"
+    after_help = "INPUT is a reconstruction folder (`synchmr run --out`), or a sequence folder with ground truth (`synchmr synth`), whose truth is exported.\nglTF, USD and BVH are +Y up (the world is turned by --up); PLY, TUM and NPZ stay in the source's world frame. glTF, USD and BVH get a Blender script beside them (NAME.EXT.blender.py: `blender --python` it to open the scene ready to play, `-- --fbx OUT.fbx` to write FBX). Details: docs/EXPORT.md.\n\nExamples:\n  synchmr export demo/orbit-out --out orbit.glb\n  synchmr export demo/orbit-out --out orbit.bvh\n  synchmr export demo/orbit --format usda --frames 0:60 --tracks 0 --out truth.usda"
 )]
 pub struct ExportArgs {
     /// Reconstruction or sequence folder
     pub input: PathBuf,
-    /// glb, gltf, usda, ply, tum or npz (default: from the --out extension)
+    /// glb, gltf, usda, bvh, ply, tum or npz (default: from the --out extension)
     #[arg(long)]
     pub format: Option<String>,
-    /// Output file (.gltf also writes a .bin beside it; npz with several tracks writes NAME_person_NN.npz)
+    /// Output file (.gltf also writes a .bin beside it; bvh and npz with several tracks write NAME_person_NN.EXT)
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
     /// Frames START:END (END exclusive; either may be left out)
@@ -49,6 +49,9 @@ pub struct ExportArgs {
     /// The world's up axis: +y, -y (an OpenCV camera frame) or +z (default: what the source says)
     #[arg(long, allow_hyphen_values = true)]
     pub up: Option<String>,
+    /// Leave out the Blender import script (NAME.EXT.blender.py) beside glTF, USD and BVH files
+    #[arg(long)]
+    pub no_blender_script: bool,
 }
 
 fn parse_frames(s: &str, n: usize) -> anyhow::Result<std::ops::Range<usize>> {
@@ -74,13 +77,13 @@ fn parse_frames(s: &str, n: usize) -> anyhow::Result<std::ops::Range<usize>> {
 
 pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
     let format = match &a.format {
-        Some(f) => Format::parse(f).with_context(|| {
-            format!("unknown --format {f:?}: choose glb, gltf, usda, ply, tum or npz")
-        })?,
+        Some(f) => Format::parse(f)
+            .with_context(|| format!("unknown --format {f:?}: choose {}", Format::names()))?,
         None => Format::from_path(&a.out).with_context(|| {
             format!(
-                "cannot tell the format from {}: give --format (glb, gltf, usda, ply, tum, npz)",
-                a.out.display()
+                "cannot tell the format from {}: give --format ({})",
+                a.out.display(),
+                Format::names()
             )
         })?,
     };
@@ -108,6 +111,7 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
         fps: a.fps,
         frusta_every: a.frusta,
         up,
+        blender_script: !a.no_blender_script,
         ..Default::default()
     };
     opts.fuse.voxel_m = a.voxel;

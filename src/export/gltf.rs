@@ -1,10 +1,10 @@
 //! glTF 2.0 writer (.glb, or .gltf with its .bin beside it), the document built with `gltf-json`.
-//! Per track: a skinned mesh (the shaped rest mesh, one node per joint, inverse bind matrices
-//! translate(−J_k(β̄)), 4 influences per vertex) and animation channels for every joint's rotation
-//! and the pelvis translation, one key per frame; a track absent from a frame is hidden by a STEP
-//! scale of 0 on its pelvis. The camera is an animated glTF camera (looking down −z, +y up: the
-//! OpenCV axes turned half a turn about x), the cloud a POINTS primitive with COLOR_0, and the
-//! trajectory (plus optional frusta) lines.
+//! Per track: a skeleton under one `person_NN_rig` node and a skinned mesh (the shaped rest mesh,
+//! one node per joint, inverse bind matrices translate(−J_k(β̄)), 4 influences per vertex) and
+//! animation channels for every joint's rotation and the pelvis translation, one key per frame; a
+//! track absent from a frame is hidden by a STEP scale of 0 on its pelvis. The camera is an
+//! animated glTF camera (looking down −z, +y up: the OpenCV axes turned half a turn about x), the
+//! cloud a POINTS primitive with COLOR_0, and the trajectory (plus optional frusta) lines.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -226,7 +226,8 @@ fn f32q(q: DQuat) -> [f32; 4] {
     q.as_quat().normalize().to_array()
 }
 
-/// Adds the rig's skeleton, skinned mesh and animation channels; returns the scene's root nodes.
+/// Adds the rig's skeleton (under one `person_NN_rig` node), skinned mesh and animation channels;
+/// returns the scene's root nodes.
 fn add_track(
     b: &mut Builder,
     scene: &Scene,
@@ -388,7 +389,15 @@ fn add_track(
             );
         }
     }
-    vec![joint_node(0), mesh_node]
+    // One root node per track holding its skeleton: importers (Blender's among them) make one
+    // armature per such subtree, where skeletons at the scene root are merged into one. The
+    // skinned mesh stays a root node, as the spec asks (parent transforms do not move a skin).
+    let rig_node = b.node(json::Node {
+        name: Some(format!("{name}_rig")),
+        children: Some(vec![joint_node(0)]),
+        ..Default::default()
+    });
+    vec![rig_node, mesh_node]
 }
 
 fn add_camera(

@@ -1,6 +1,7 @@
 //! Export of a reconstruction (or of a synthetic sequence's ground truth) as an animated scene for
-//! DCC tools: glTF 2.0 (.glb/.gltf), USD (.usda), and the plain formats PLY (cloud), TUM
-//! (trajectory) and .npz (bodies, GVHMR-style keys). All formats are built from one [`Scene`]:
+//! DCC tools: glTF 2.0 (.glb/.gltf), USD (.usda), BVH skeletons, and the plain formats PLY (cloud),
+//! TUM (trajectory) and .npz (bodies, GVHMR-style keys), each scene file with a Blender import
+//! script beside it. All formats are built from one [`Scene`]:
 //! the camera G_t = `world_from_cam`, the fused cloud P^w, and every track's world-frame bodies
 //! Φ^w, θ, β, Γ^w (paper §3.3.1), so the app's File ▸ Export and `synchmr export` share it.
 //!
@@ -8,6 +9,8 @@
 //! by [`Up`]) applied to every position and conjugated into every rotation, so the skeleton poses
 //! exactly as the body model does (LBS commutes with a rigid change of frame).
 
+mod blender;
+mod bvh;
 mod gltf;
 mod plain;
 mod rig;
@@ -46,16 +49,18 @@ pub enum Format {
     Glb,
     Gltf,
     Usda,
+    Bvh,
     Ply,
     Tum,
     Npz,
 }
 
 impl Format {
-    pub const ALL: [Format; 6] = [
+    pub const ALL: [Format; 7] = [
         Format::Glb,
         Format::Gltf,
         Format::Usda,
+        Format::Bvh,
         Format::Ply,
         Format::Tum,
         Format::Npz,
@@ -72,10 +77,29 @@ impl Format {
             Format::Glb => "glb",
             Format::Gltf => "gltf",
             Format::Usda => "usda",
+            Format::Bvh => "bvh",
             Format::Ply => "ply",
             Format::Tum => "tum",
             Format::Npz => "npz",
         }
+    }
+
+    /// The names of every format, for messages: "glb, gltf, usda, bvh, ply, tum or npz".
+    pub fn names() -> String {
+        let names: Vec<&str> = Self::ALL.iter().map(|f| f.extension()).collect();
+        match names.split_last() {
+            Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+            None => String::new(),
+        }
+    }
+
+    /// Whether a Blender import script (`NAME.EXT.blender.py`) is written beside the file: the
+    /// formats Blender opens as a scene, the ones with skeletons.
+    pub fn has_blender_script(self) -> bool {
+        matches!(
+            self,
+            Format::Glb | Format::Gltf | Format::Usda | Format::Bvh
+        )
     }
 
     /// The format a file name asks for.
@@ -139,6 +163,8 @@ pub struct ExportOptions {
     pub frusta_every: usize,
     /// Up axis of the world; `None` = what the source says (docs/EXPORT.md).
     pub up: Option<Up>,
+    /// Write `NAME.EXT.blender.py` beside glTF, USD and BVH exports (docs/EXPORT.md).
+    pub blender_script: bool,
 }
 
 impl Default for ExportOptions {
@@ -152,6 +178,7 @@ impl Default for ExportOptions {
             fps: None,
             frusta_every: 0,
             up: None,
+            blender_script: true,
         }
     }
 }
@@ -174,6 +201,8 @@ pub struct Scene {
     pub frusta_every: usize,
     /// Where the scene came from and what its world frame is, for the user and the file's metadata.
     pub description: String,
+    /// Write a Blender import script beside glTF, USD and BVH files.
+    pub blender_script: bool,
 }
 
 /// What an export wrote.
@@ -249,6 +278,7 @@ impl Scene {
             up: opts.up.unwrap_or(Up::PosY),
             frusta_every: opts.frusta_every,
             description: format!("ground truth of {}", seq.root.display()),
+            blender_script: opts.blender_script,
         })
     }
 
@@ -353,6 +383,7 @@ impl Scene {
             up: opts.up.unwrap_or(Up::NegY),
             frusta_every: opts.frusta_every,
             description,
+            blender_script: opts.blender_script,
         })
     }
 
@@ -439,27 +470,32 @@ fn select_tracks(
 }
 
 /// Writes `scene` as `format` to `path` (atomically; `.gltf` also writes its `.bin` beside it,
-/// `.npz` one file per track when there are several).
+/// `.bvh` and `.npz` one file per track when there are several, glTF/USD/BVH a Blender import
+/// script `NAME.EXT.blender.py` unless `scene.blender_script` is off).
 pub fn export(scene: &Scene, format: Format, path: &Path) -> Result<ExportSummary, ExportError> {
-    let rigs = if matches!(format, Format::Glb | Format::Gltf | Format::Usda) {
+    let rigs = if format.has_blender_script() {
         scene.rigs()
     } else {
         Vec::new()
     };
-    let files = match format {
+    let mut files = match format {
         Format::Glb => gltf::write(scene, &rigs, path, true)?,
         Format::Gltf => gltf::write(scene, &rigs, path, false)?,
         Format::Usda => usd::write(scene, &rigs, path)?,
+        Format::Bvh => bvh::write(scene, &rigs, path)?,
         Format::Ply => plain::write_ply(scene, path)?,
         Format::Tum => plain::write_tum(scene, path)?,
         Format::Npz => plain::write_npz(scene, path)?,
     };
+    if scene.blender_script && format.has_blender_script() {
+        files.push(blender::write_script(scene, format, path, &files, &rigs)?);
+    }
     let bytes = files
         .iter()
         .filter_map(|f| std::fs::metadata(f).ok())
         .map(|m| m.len())
         .sum();
-    let points = if matches!(format, Format::Tum | Format::Npz) {
+    let points = if matches!(format, Format::Tum | Format::Npz | Format::Bvh) {
         0
     } else {
         scene.cloud.len()
@@ -477,6 +513,23 @@ pub fn export(scene: &Scene, format: Format, path: &Path) -> Result<ExportSummar
         points,
         max_shape_deviation_m: rigs.iter().map(|r| r.shape_deviation_m).fold(0.0, f64::max),
     })
+}
+
+/// The file of one track: `path` itself when the scene has one track, else
+/// `<stem>_person_NN.<ext>` beside it.
+pub(crate) fn per_track_path(path: &Path, tracks: usize, id: u32) -> PathBuf {
+    if tracks == 1 {
+        return path.to_owned();
+    }
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}_person_{id:02}.{}", ext.to_string_lossy()),
+        None => format!("{stem}_person_{id:02}"),
+    };
+    path.with_file_name(name)
 }
 
 pub(crate) fn write_error(path: &Path) -> impl FnOnce(std::io::Error) -> ExportError + '_ {

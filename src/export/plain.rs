@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::{ExportError, Scene};
+use super::{ExportError, Scene, per_track_path};
 use crate::io::bodies::write_track;
 use crate::io::ply::{self, PlyCloud};
 use crate::io::tum::{self, Trajectory};
@@ -52,15 +52,7 @@ pub fn write_npz(scene: &Scene, path: &Path) -> Result<Vec<PathBuf>, ExportError
     }
     let mut files = Vec::new();
     for t in &scene.tracks {
-        let p = if scene.tracks.len() == 1 {
-            path.to_owned()
-        } else {
-            let stem = path
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            path.with_file_name(format!("{stem}_person_{:02}.npz", t.id))
-        };
+        let p = per_track_path(path, scene.tracks.len(), t.id);
         write_track(&p, t).map_err(|e| ExportError::Invalid(e.to_string()))?;
         files.push(p);
     }
