@@ -14,7 +14,7 @@ BPY_PY := $(CACHE)/bpy-venv/bin/python
 app: demo
 	$(BIN) view demo/orbit-out
 
-.PHONY: setup build demo app peers bench-tracking screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
+.PHONY: setup build demo app peers bench-tracking bench-disparity screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
 
 setup:
 	@bash tools/setup.sh
@@ -42,6 +42,12 @@ peers: build
 # SEEDS=N, FRAMES=N, DETECTORS=movenet,blazepose,both and SCENARIOS=orbit,... set the synthetic part.
 bench-tracking: setup
 	cargo bench --profile dev --locked --bench tracking
+
+# Depth calibration on disparity priors (depth.kind = "disparity"): disparity space against depth
+# space on the same sequences, and the SLAM against metric priors; 5 seeds × every scenario.
+bench-disparity: setup
+	cargo build --locked
+	$(VENV_PY) tools/bench_disparity.py $(CARGO_TARGET_DIR)/debug/synchmr
 
 # Regenerates the pictures in screenshots/ (README, issues).
 screenshots: build

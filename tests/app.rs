@@ -59,12 +59,15 @@ fn small_sequence(dir: &Path) -> std::path::PathBuf {
 #[test]
 fn start_screen_offers_the_ways_in() {
     let mut h = harness(AppOptions::default());
+    // As on a machine without a depth network, whatever this one has installed.
+    h.state_mut().depth_network_installed = false;
     h.run_steps(3);
     for label in [
         "Open video…",
         "Open folder…",
         "Open reconstruction…",
         "Run the demo",
+        "synchmr models install depth-anything-v2-small",
     ] {
         h.get_by_label(label);
     }

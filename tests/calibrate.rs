@@ -291,3 +291,63 @@ fn bad_inputs_are_clear_errors() {
             .contains("calibrate.lambda")
     );
 }
+
+/// A disparity prior (1/D affine in 1/depth, as Depth Anything and MiDaS give): disparity space
+/// gives its (a, b) back and the truth's depth; depth space's (s, o) fits it only to first order.
+#[test]
+fn disparity_space_calibrates_an_inverse_depth_prior_exactly_where_depth_space_cannot() {
+    use synchmr::calibrate::CalibrationSpace;
+    let dir = tempfile::tempdir().unwrap();
+    let mut d = make(dir.path(), Scenario::Orbit, 16, SimPriorsConfig::exact(), 3);
+    let (a, b) = (0.5, 0.05);
+    // 1/truth = a / D + b: D = a / (1/truth − b), every truth below 1/b = 20 m.
+    d.depth = (0..d.depth.len())
+        .map(|i| {
+            d.seq
+                .gt_depth(i)
+                .unwrap()
+                .map(|z| (a / (1.0 / *z as f64 - b)) as f32)
+        })
+        .collect();
+    let solve_in = |space| {
+        solve(
+            &d,
+            &CalibrateParams {
+                space,
+                ..Default::default()
+            },
+        )
+    };
+    let disp = solve_in(CalibrationSpace::Disparity);
+    assert_eq!(disp.space, CalibrationSpace::Disparity);
+    assert!(
+        (disp.scale - a).abs() / a < 0.005,
+        "a {} vs {a}",
+        disp.scale
+    );
+    assert!(
+        (disp.offset_m - b).abs() < 0.005 * a,
+        "b {} vs {b}",
+        disp.offset_m
+    );
+    let (delta1, rel) = depth_quality(&d, &disp);
+    let depth = solve_in(CalibrationSpace::Depth);
+    let (delta1_depth, rel_depth) = depth_quality(&d, &depth);
+    eprintln!(
+        "disparity space δ1 {delta1:.3} REL {rel:.4}; depth space δ1 {delta1_depth:.3} REL {rel_depth:.4}"
+    );
+    assert!(delta1 > 0.999 && rel < 0.005, "δ1 {delta1}, REL {rel}");
+    assert!(
+        rel_depth > 4.0 * rel,
+        "depth space REL {rel_depth} vs disparity {rel}"
+    );
+    // Auto picks disparity for an inverse-relative prior only.
+    assert_eq!(
+        CalibrationSpace::Auto.for_prior("inverse-relative"),
+        CalibrationSpace::Disparity
+    );
+    assert_eq!(
+        CalibrationSpace::Auto.for_prior("relative"),
+        CalibrationSpace::Depth
+    );
+}

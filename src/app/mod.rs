@@ -83,6 +83,9 @@ pub struct App {
     pub view: ViewSettings,
     inspector: inspector::Inspector,
     pub log: Vec<String>,
+    /// Whether any known depth network is installed (`synchmr models install`): the start screen
+    /// offers the install when none is.
+    pub depth_network_installed: bool,
     show_log: bool,
     pub run: RunState,
     dialog: Option<Receiver<Dialog>>,
@@ -133,6 +136,10 @@ impl App {
             view: ViewSettings::default(),
             inspector: inspector::Inspector::default(),
             log: Vec::new(),
+            depth_network_installed: crate::depth::registry::registry()
+                .unwrap_or_default()
+                .iter()
+                .any(|m| crate::depth::registry::installed(&m.name).is_some()),
             show_log: false,
             run: RunState::default(),
             dialog: None,
@@ -627,6 +634,27 @@ impl App {
                 .clicked()
             {
                 self.run_demo();
+            }
+            if !self.depth_network_installed {
+                ui.add_space(16.0);
+                let cmd = "synchmr models install depth-anything-v2-small";
+                ui.label(
+                    egui::RichText::new(
+                        "No depth network is installed: on a video the scene's scale and depth come from the people alone.",
+                    )
+                    .weak(),
+                );
+                ui.horizontal(|ui| {
+                    ui.add_space((ui.available_width() - 420.0).max(0.0) / 2.0);
+                    ui.code(cmd);
+                    if ui
+                        .small_button("Copy")
+                        .on_hover_text("then use it with depth.model = \"depth-anything-v2-small\" (docs/MODELS.md)")
+                        .clicked()
+                    {
+                        ui.ctx().copy_text(cmd.to_owned());
+                    }
+                });
             }
         });
     }

@@ -12,6 +12,14 @@
 //! drifts or is only relative; frames with nobody take values through the smoothness term.
 //! Observations whose relative depth residual is far off (a body and its depth that disagree) can
 //! be dropped as outliers and the problem solved again.
+//!
+//! Networks that give affine-invariant inverse depth (Depth Anything, MiDaS: `inverse-relative`)
+//! are calibrated in disparity space instead: the depth stage hands over D = 1/q̂ with q̂ the
+//! disparity normalised to a median of 1, and the map is 1/P = a q̂ + b = a / D + b, the same two
+//! energies with P = 1 / (a / D + b) in place of s D + o (a > 0, and a / D + b kept above
+//! 1 / (1 km) so that every used pixel stays in front of the camera). An affine map of depth
+//! matches a disparity network only to first order around one depth; the map of its own output
+//! space matches it at every depth.
 
 pub mod observe;
 
@@ -43,6 +51,79 @@ pub enum CalibrationMode {
     #[default]
     Global,
     PerFrame,
+}
+
+/// Which map of the prior D the calibration fits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum CalibrationSpace {
+    /// Disparity space for inverse-relative depth priors, depth space for the others.
+    #[default]
+    Auto,
+    /// P = s D + o: the paper's (metric-with-bias and relative depth).
+    Depth,
+    /// 1/P = a / D + b: for priors that are affine-invariant inverse depth.
+    Disparity,
+}
+
+impl CalibrationSpace {
+    /// `Auto` decided by the prior's kind (`inverse-relative` is disparity).
+    pub fn for_prior(self, depth_kind: &str) -> Self {
+        match self {
+            CalibrationSpace::Auto if depth_kind == "inverse-relative" => Self::Disparity,
+            CalibrationSpace::Auto => Self::Depth,
+            s => s,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            CalibrationSpace::Auto => "auto",
+            CalibrationSpace::Depth => "depth",
+            CalibrationSpace::Disparity => "disparity",
+        }
+    }
+}
+
+fn depth_space() -> CalibrationSpace {
+    CalibrationSpace::Depth
+}
+
+/// The smallest a / D + b of disparity space: 1 / (1 km), so calibrated depth stays finite.
+const MIN_INVERSE_DEPTH: f64 = 1e-3;
+
+/// One frame's map of the prior: (s, o) in depth space, (a, b) in disparity space.
+#[derive(Clone, Copy, Debug)]
+struct Map {
+    disparity: bool,
+    p: [f64; 2],
+}
+
+impl Map {
+    fn new(space: CalibrationSpace, p0: f64, p1: f64) -> Self {
+        Self {
+            disparity: space == CalibrationSpace::Disparity,
+            p: [p0, p1],
+        }
+    }
+
+    /// P(D) and its derivatives in the two parameters.
+    fn eval(&self, d: f64) -> (f64, f64, f64) {
+        let [p0, p1] = self.p;
+        if !self.disparity {
+            return (p0 * d + p1, d, 1.0);
+        }
+        let u = p0 / d + p1;
+        if u < MIN_INVERSE_DEPTH {
+            return (1.0 / MIN_INVERSE_DEPTH, 0.0, 0.0);
+        }
+        let f = 1.0 / u;
+        (f, -f * f / d, -f * f)
+    }
+
+    fn depth(&self, d: f64) -> f64 {
+        self.eval(d).0
+    }
 }
 
 /// How depth residuals are penalised.
@@ -80,6 +161,8 @@ pub struct CalibrateParams {
     /// Observations whose relative depth residual exceeds the median by this many MADs are
     /// dropped and the problem solved again; 0 keeps every observation.
     pub outlier_mads: f64,
+    /// Depth space (s, o), disparity space (a, b), or auto: disparity for inverse-relative priors.
+    pub space: CalibrationSpace,
 }
 
 impl Default for CalibrateParams {
@@ -96,6 +179,7 @@ impl Default for CalibrateParams {
             huber_delta_m: 0.3,
             edge_reject: 0.25,
             outlier_mads: 3.0,
+            space: CalibrationSpace::Auto,
         }
     }
 }
@@ -153,7 +237,7 @@ pub struct ObservationReport {
     pub pixels: usize,
     /// RMS of z(V) − D before calibration (s = 1, o = 0), metres.
     pub depth_rms_before_m: f64,
-    /// RMS of z(V) − (s D + o) after, metres.
+    /// RMS of z(V) − P(D) after (P = s D + o, or 1 / (a / D + b)), metres.
     pub depth_rms_after_m: f64,
     /// √(ΔE_x² + ΔE_y²) after, metres.
     pub size_error_after_m: f64,
@@ -163,10 +247,14 @@ pub struct ObservationReport {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Calibration {
     pub mode: CalibrationMode,
-    /// s^m and o^m (per-frame mode: their medians).
+    /// The map fitted: depth (P = s D + o) or disparity (1/P = a / D + b). Files without it are
+    /// depth space.
+    #[serde(default = "depth_space")]
+    pub space: CalibrationSpace,
+    /// s^m and o^m (per-frame mode: their medians); disparity space: a and b (1/m).
     pub scale: f64,
     pub offset_m: f64,
-    /// (s_t, o_t) of every frame (constant in global mode).
+    /// (s_t, o_t) of every frame (constant in global mode); disparity space: (a_t, b_t).
     pub per_frame: Vec<[f64; 2]>,
     pub energies_before: Energies,
     pub energies_after: Energies,
@@ -195,6 +283,8 @@ struct Problem<'a> {
     frames: usize,
     p: &'a CalibrateParams,
     total_px: f64,
+    /// Depth or Disparity (never Auto).
+    space: CalibrationSpace,
 }
 
 impl Problem<'_> {
@@ -216,6 +306,13 @@ impl Problem<'_> {
         let ws = self.p.lambda * self.p.size_weight / n_obs;
         for o in &self.obs {
             let (s, off, is, io) = self.so(x, o.frame);
+            if self.space == CalibrationSpace::Disparity {
+                let map = Map::new(self.space, s, off);
+                let (ed, es) = disparity_terms(o, &map, self.p, [wd, ws], &mut g, [is, io]);
+                e_depth += ed;
+                e_size += es;
+                continue;
+            }
             match self.p.robust {
                 RobustLoss::None => {
                     let [n, sd, sdd, sz, szd, szz] = o.sums;
@@ -286,6 +383,116 @@ impl Problem<'_> {
     }
 }
 
+/// Squared residual (or Huber) and its derivative in the residual.
+fn loss(p: &CalibrateParams, r: f64) -> (f64, f64) {
+    let delta = p.huber_delta_m;
+    if p.robust == RobustLoss::None || r.abs() <= delta {
+        (r * r, 2.0 * r)
+    } else {
+        (
+            2.0 * delta * r.abs() - delta * delta,
+            2.0 * delta * r.signum(),
+        )
+    }
+}
+
+/// One observation's unnormalised E_depth and E_size under a map that is not affine (disparity
+/// space), with their weighted gradients added to `g` at `ix`: per pixel for E_depth, and for
+/// the extents over the trimmed tails (or every pixel for `minmax`).
+fn disparity_terms(
+    o: &Observation,
+    map: &Map,
+    p: &CalibrateParams,
+    [wd, ws]: [f64; 2],
+    g: &mut [f64],
+    ix: [usize; 2],
+) -> (f64, f64) {
+    let mut e_depth = 0.0;
+    for (z, d) in o.z_mesh.iter().zip(&o.d) {
+        let (f, f0, f1) = map.eval(*d);
+        let (rho, drho) = loss(p, z - f);
+        e_depth += rho;
+        g[ix[0]] -= wd * drho * f0;
+        g[ix[1]] -= wd * drho * f1;
+    }
+    let mut e_size = 0.0;
+    for k in 0..2 {
+        // a_k P over a set of pixels: its mean (trimmed) or its extreme (minmax), with gradient.
+        let point = |i: usize| {
+            let (f, f0, f1) = map.eval(o.d[i]);
+            let a = o.a[i][k];
+            (a * f, a * f0, a * f1)
+        };
+        let mean = |idx: &[usize]| {
+            let n = idx.len().max(1) as f64;
+            idx.iter()
+                .map(|&i| point(i))
+                .fold((0.0, 0.0, 0.0), |acc, v| {
+                    (acc.0 + v.0 / n, acc.1 + v.1 / n, acc.2 + v.2 / n)
+                })
+        };
+        let (mesh, hi, lo) = match p.size_extent {
+            SizeExtent::Trimmed => (
+                o.trimmed_mesh_extent(k),
+                mean(&o.tail_pixels[k][0]),
+                mean(&o.tail_pixels[k][1]),
+            ),
+            SizeExtent::Minmax => {
+                let pts: Vec<(f64, f64, f64)> = (0..o.pixels()).map(point).collect();
+                let pick = |better: fn(f64, f64) -> bool| {
+                    pts.iter()
+                        .copied()
+                        .reduce(|a, b| if better(b.0, a.0) { b } else { a })
+                };
+                let hi = pick(|a, b| a > b).unwrap_or_default();
+                let lo = pick(|a, b| a < b).unwrap_or_default();
+                (o.mesh_extent[k], hi, lo)
+            }
+        };
+        let diff = mesh - (hi.0 - lo.0);
+        e_size += diff * diff;
+        g[ix[0]] += ws * -2.0 * diff * (hi.1 - lo.1);
+        g[ix[1]] += ws * -2.0 * diff * (hi.2 - lo.2);
+    }
+    (e_depth, e_size)
+}
+
+/// Disparity space's starting point: (a, b) of 1/z(V) ≈ a / D + b by least squares weighted by
+/// z(V)⁴ (a disparity error δ is a depth error z² δ), a > 0 kept.
+fn closed_form_disparity(obs: &[&Observation]) -> (f64, f64) {
+    let (mut sw, mut sx, mut sxx, mut sy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for o in obs {
+        for (z, d) in o.z_mesh.iter().zip(&o.d) {
+            if !(*z > 0.0 && *d > 0.0) {
+                continue;
+            }
+            let (w, x, y) = (z.powi(4), 1.0 / d, 1.0 / z);
+            sw += w;
+            sx += w * x;
+            sxx += w * x * x;
+            sy += w * y;
+            sxy += w * x * y;
+        }
+    }
+    let det = sw * sxx - sx * sx;
+    if det.abs() > 1e-12 * sw * sxx.max(1e-12) {
+        let a = (sw * sxy - sx * sy) / det;
+        let b = (sy - a * sx) / sw;
+        if a > 0.0 {
+            return (a, b);
+        }
+    }
+    // Degenerate (one depth) or inverted: the scale alone.
+    (
+        if sxx > 0.0 {
+            (sxy / sxx).max(1e-6)
+        } else {
+            1.0
+        },
+        0.0,
+    )
+}
+
 /// The least-squares (s, o) of E_depth alone, from the sufficient statistics: the starting point.
 fn closed_form(obs: &[&Observation]) -> (f64, f64) {
     let mut t = [0.0; 6];
@@ -333,27 +540,29 @@ impl Gradient for ProblemRef<'_, '_> {
     }
 }
 
-/// Mean |z(V) − (s D + o)| / z(V) over an observation's pixels.
-fn relative_residual(o: &Observation, s: f64, off: f64) -> f64 {
+/// Mean |z(V) − P(D)| / z(V) over an observation's pixels.
+fn relative_residual(o: &Observation, map: &Map) -> f64 {
     o.z_mesh
         .iter()
         .zip(&o.d)
-        .map(|(z, d)| (z - (s * d + off)).abs() / z.max(1e-6))
+        .map(|(z, d)| (z - map.depth(*d)).abs() / z.max(1e-6))
         .sum::<f64>()
         / o.pixels().max(1) as f64
 }
 
-fn rms(o: &Observation, s: f64, off: f64) -> f64 {
+fn rms(o: &Observation, map: &Map) -> f64 {
     (o.z_mesh
         .iter()
         .zip(&o.d)
-        .map(|(z, d)| (z - (s * d + off)).powi(2))
+        .map(|(z, d)| (z - map.depth(*d)).powi(2))
         .sum::<f64>()
         / o.pixels().max(1) as f64)
         .sqrt()
 }
 
-/// Solves for the calibration of `frames` frames from the gathered observations.
+/// Solves for the calibration of `frames` frames from the gathered observations (`params.space`
+/// `auto` is depth space here: the caller decides it from the prior's kind with
+/// [`CalibrationSpace::for_prior`]).
 pub fn calibrate(
     observations: &[Observation],
     frames: usize,
@@ -364,6 +573,10 @@ pub fn calibrate(
     if observations.is_empty() || frames == 0 {
         return Err(CalibrateError::NoPeople);
     }
+    let space = match params.space {
+        CalibrationSpace::Disparity => CalibrationSpace::Disparity,
+        _ => CalibrationSpace::Depth,
+    };
     let mut active: Vec<bool> = vec![true; observations.len()];
     let make = |active: &[bool]| -> Problem<'_> {
         let obs: Vec<&Observation> = observations
@@ -378,6 +591,7 @@ pub fn calibrate(
             frames,
             p: params,
             total_px,
+            space,
         }
     };
     let expand = |s: f64, o: f64| match params.mode {
@@ -389,7 +603,10 @@ pub fn calibrate(
     for round in 0..2 {
         progress.check().map_err(|_| CalibrateError::Cancelled)?;
         let problem = make(&active);
-        let (s0, o0) = closed_form(&problem.obs);
+        let (s0, o0) = match space {
+            CalibrationSpace::Disparity => closed_form_disparity(&problem.obs),
+            _ => closed_form(&problem.obs),
+        };
         let (sol, it) = solve(&problem, expand(s0, o0))?;
         iterations += it;
         x = sol;
@@ -402,7 +619,7 @@ pub fn calibrate(
             .iter()
             .map(|o| {
                 let (s, off, _, _) = problem.so(&x, o.frame);
-                relative_residual(o, s, off)
+                relative_residual(o, &Map::new(space, s, off))
             })
             .collect();
         let mut sorted = res.clone();
@@ -439,21 +656,21 @@ pub fn calibrate(
         .zip(&active)
         .map(|(o, &a)| {
             let [s, off] = per_frame[o.frame.min(frames - 1)];
-            let size = (0..2)
-                .map(|k| match params.size_extent {
-                    SizeExtent::Minmax => (o.mesh_extent[k] - o.extent(k, s, off).0).powi(2),
-                    SizeExtent::Trimmed => {
-                        (o.trimmed_mesh_extent(k) - o.trimmed_extent(k, s, off).0).powi(2)
-                    }
-                })
-                .sum::<f64>()
-                .sqrt();
+            let map = Map::new(space, s, off);
+            let size = match space {
+                CalibrationSpace::Disparity => {
+                    // Zero weights: only the energies, no gradient.
+                    disparity_terms(o, &map, params, [0.0, 0.0], &mut [0.0; 2], [0, 1]).1
+                }
+                _ => affine_size_error(o, params.size_extent, s, off),
+            }
+            .sqrt();
             ObservationReport {
                 frame: o.frame,
                 track: o.track,
                 pixels: o.pixels(),
-                depth_rms_before_m: rms(o, 1.0, 0.0),
-                depth_rms_after_m: rms(o, s, off),
+                depth_rms_before_m: rms(o, &Map::new(space, 1.0, 0.0)),
+                depth_rms_after_m: rms(o, &map),
                 size_error_after_m: size,
                 outlier: !a,
             }
@@ -462,6 +679,7 @@ pub fn calibrate(
     progress.step(1.0, "done");
     Ok(Calibration {
         mode: params.mode,
+        space,
         scale: median(0),
         offset_m: median(1),
         per_frame,
@@ -472,15 +690,31 @@ pub fn calibrate(
     })
 }
 
-/// D^m_t = s_t D_t + o_t (NaN stays NaN; calibrated depth is kept positive).
+/// Σ_k (Δ_k(V) − Δ_k(P))² of an affine map, as E_size measures it.
+fn affine_size_error(o: &Observation, extent: SizeExtent, s: f64, off: f64) -> f64 {
+    (0..2)
+        .map(|k| match extent {
+            SizeExtent::Minmax => (o.mesh_extent[k] - o.extent(k, s, off).0).powi(2),
+            SizeExtent::Trimmed => {
+                (o.trimmed_mesh_extent(k) - o.trimmed_extent(k, s, off).0).powi(2)
+            }
+        })
+        .sum()
+}
+
+/// D^m_t = s_t D_t + o_t, or 1 / (a_t / D_t + b_t) in disparity space (NaN stays NaN; calibrated
+/// depth is kept positive).
 pub fn apply(cal: &Calibration, frame: usize, depth: &DepthMap) -> DepthMap {
     let [s, o] = cal
         .per_frame
         .get(frame)
         .copied()
         .unwrap_or([cal.scale, cal.offset_m]);
+    let map = Map::new(cal.space, s, o);
     depth.map(|d| {
-        if d.is_finite() {
+        if d.is_finite() && *d > 0.0 {
+            (map.depth(*d as f64) as f32).max(1e-3)
+        } else if d.is_finite() && !map.disparity {
             ((s * *d as f64 + o) as f32).max(1e-3)
         } else {
             f32::NAN

@@ -35,6 +35,9 @@ pub struct Observation {
     /// in the highest and in the lowest `tail` fraction of a_k (the image's outermost columns or
     /// rows of the person): [hi_z, hi_d, hi_a, lo_z, lo_d, lo_a].
     pub tails: [[f64; 6]; 2],
+    /// The pixels of those tails, [k][0] highest and [k][1] lowest: what a map of D that is not
+    /// affine (disparity space) averages over.
+    pub tail_pixels: [[Vec<usize>; 2]; 2],
 }
 
 impl Observation {
@@ -290,6 +293,7 @@ fn observe_one(
         hulls[kk] = hull(a.iter().zip(&d).map(|(a, d)| [a[kk] * d, a[kk]]).collect());
     }
     let mut tails = [[0.0; 6]; 2];
+    let mut tail_pixels: [[Vec<usize>; 2]; 2] = Default::default();
     for (kk, t) in tails.iter_mut().enumerate() {
         let mut order: Vec<usize> = (0..a.len()).collect();
         order.sort_by(|&i, &j| a[i][kk].total_cmp(&a[j][kk]));
@@ -305,6 +309,7 @@ fn observe_one(
         };
         let (lo, hi) = (mean(&order[..m]), mean(&order[order.len() - m..]));
         *t = [hi[0], hi[1], hi[2], lo[0], lo[1], lo[2]];
+        tail_pixels[kk] = [order[order.len() - m..].to_vec(), order[..m].to_vec()];
     }
     let mut sums = [0.0; 6];
     for (z, dd) in z_mesh.iter().zip(&d) {
@@ -325,6 +330,7 @@ fn observe_one(
         hulls,
         sums,
         tails,
+        tail_pixels,
     })
 }
 
@@ -352,6 +358,7 @@ mod tests {
             hulls: [h.clone(), h],
             sums: [0.0; 6],
             tails: [[0.0; 6]; 2],
+            tail_pixels: Default::default(),
         };
         for (s, o) in [(1.0, 0.0), (0.7, -0.4), (1.3, 2.0)] {
             let vals: Vec<f64> = pts.iter().map(|p| s * p[0] + o * p[1]).collect();

@@ -1,19 +1,23 @@
 //! `synchmr models`: the ONNX Runtime library, every model backend with the file the config
-//! selects and whether it loads against its contract, and the contracts themselves.
+//! selects and whether it loads against its contract, the contracts themselves, and the depth
+//! networks that `synchmr models install NAME [--from FILE]` installs (synchmr::depth::registry).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use synchmr::depth::registry;
 use synchmr::onnx;
 use synchmr::pipeline::Config;
 use synchmr::pipeline::models::backends;
 
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Exit status 1 when a selected model or the runtime it needs does not load.\nContracts in full: docs/MODELS.md.\n\nExample:\n  synchmr models --set refine.backend=onnx --set refine.onnx_model=denoiser.onnx"
+    after_help = "Exit status 1 when a selected model or the runtime it needs does not load.\nContracts in full: docs/MODELS.md.\n\nExamples:\n  synchmr models --set refine.backend=onnx --set refine.onnx_model=denoiser.onnx\n  synchmr models install depth-anything-v2-small\n  synchmr run clip.mp4 --out out --set depth.model=depth-anything-v2-small"
 )]
 pub struct ModelsArgs {
+    #[command(subcommand)]
+    pub action: Option<ModelsAction>,
     /// TOML file with parameters (docs/CONFIG.md), as for `synchmr run`
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
@@ -25,7 +29,43 @@ pub struct ModelsArgs {
     pub sets: Vec<String>,
 }
 
+#[derive(clap::Subcommand, Debug)]
+pub enum ModelsAction {
+    /// Download a known depth network into the cache (or install a file fetched elsewhere), checked
+    /// by its SHA-256; then `depth.model = "NAME"` selects it
+    Install {
+        /// A known model (`synchmr models` lists them)
+        name: String,
+        /// Install this file instead of downloading (it must have the model's SHA-256)
+        #[arg(long, value_name = "FILE")]
+        from: Option<PathBuf>,
+    },
+}
+
+fn install(name: &str, from: Option<&std::path::Path>) -> anyhow::Result<ExitCode> {
+    let Some(model) = registry::find(name)? else {
+        let known: Vec<String> = registry::registry()?.into_iter().map(|m| m.name).collect();
+        anyhow::bail!(
+            "no known model named {name:?}; known: {} (any other ONNX file: give its path as depth.model)",
+            known.join(", ")
+        );
+    };
+    let path = registry::install(&model, from, &|line| eprintln!("{line}"))?;
+    println!("{}", path.display());
+    eprintln!(
+        "use it with --set depth.model={} (or depth.model = \"{}\" in a config); its output is {} depth, pre-processed as {:?}",
+        model.name,
+        model.name,
+        model.output.name(),
+        model.preprocess
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 pub fn run(a: ModelsArgs) -> anyhow::Result<ExitCode> {
+    if let Some(ModelsAction::Install { name, from }) = &a.action {
+        return install(name, from.as_deref());
+    }
     let mut docs = Vec::new();
     if let Some(p) = &a.config {
         docs.push((
@@ -74,6 +114,25 @@ pub fn run(a: ModelsArgs) -> anyhow::Result<ExitCode> {
         }
         println!();
     }
+    println!(
+        "Installable depth networks (synchmr models install NAME; then depth.model = \"NAME\"):"
+    );
+    for m in registry::registry()? {
+        let state = match registry::installed(&m.name) {
+            Some(p) => format!("installed at {}", p.display()),
+            None => "not installed".into(),
+        };
+        println!(
+            "  {:<30} {:>6.1} MB  {}  {} depth  {}",
+            m.name,
+            m.size_mb,
+            m.licence,
+            m.output.name(),
+            state
+        );
+        println!("  {:<30} {}", "", m.about);
+    }
+    println!();
     println!(
         "Without any file: the people stage runs the shipped models above, the bodies are the body model fitted to their landmarks (bodies.backend = \"landmark-fit\"), and without depth.model the SLAM is monocular, scaled by the people (docs/MODELS.md)."
     );

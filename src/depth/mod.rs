@@ -7,6 +7,8 @@
 //! inverted after normalising its median to 1, so that the calibration's affine (s, o) fits it to
 //! first order. Contract: [`DEPTH`] (docs/MODELS.md).
 
+pub mod registry;
+
 use serde::{Deserialize, Serialize};
 
 use crate::core::{DepthMap, Grid, RgbImage};
@@ -119,6 +121,30 @@ pub struct DepthParams {
     pub model: String,
     pub output: DepthOutput,
     pub preprocess: Preprocess,
+}
+
+impl DepthParams {
+    /// A registry name in `model` (`depth-anything-v2-small`, docs/MODELS.md) becomes its
+    /// installed file, with the registry's pre-processing and output kind (facts of the file, so
+    /// they replace `output` and `preprocess`); a path stays as it is.
+    pub fn resolve_known_model(&mut self) -> Result<(), String> {
+        let m = &self.model;
+        if m.is_empty() || m.contains('/') || m.contains('\\') || m.ends_with(".onnx") {
+            return Ok(());
+        }
+        let Some(known) = registry::find(m).map_err(|e| e.to_string())? else {
+            return Ok(()); // A file name in the working folder: checked when it is loaded.
+        };
+        let Some(path) = registry::installed(&known.name) else {
+            return Err(format!(
+                "depth.model = {m:?} is a known model that is not installed here: run `synchmr models install {m}` (or give a path to an .onnx file)"
+            ));
+        };
+        self.model = path.display().to_string();
+        self.output = known.output;
+        self.preprocess = known.preprocess;
+        Ok(())
+    }
 }
 
 /// A loaded depth network and how to read it.

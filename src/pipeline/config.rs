@@ -248,7 +248,7 @@ impl Config {
             .last()
             .map(|d| d.0.clone())
             .unwrap_or_else(|| "--set".into());
-        let config: Config =
+        let mut config: Config =
             toml::Value::Table(merged.clone())
                 .try_into()
                 .map_err(|e: toml::de::Error| {
@@ -267,8 +267,13 @@ impl Config {
                         what,
                     }
                 })?;
+        config.validate().map_err(|what| ConfigError::Value {
+            origin: origin.clone(),
+            what,
+        })?;
         config
-            .validate()
+            .depth
+            .resolve_known_model()
             .map_err(|what| ConfigError::Value { origin, what })?;
         Ok(config)
     }

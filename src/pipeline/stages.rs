@@ -760,6 +760,15 @@ pub fn read_tracks_in(dir: &Path) -> Result<Vec<crate::core::BodyTrack>, StageEr
         .collect()
 }
 
+/// The kind of depth prior the depth stage wrote (`depth_kind` of its record), "" if unknown.
+fn prior_depth_kind(ctx: &Ctx<'_>) -> String {
+    std::fs::read(ctx.stage("depth").join(super::cache::RECORD))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .and_then(|v| v["summary"]["depth_kind"].as_str().map(str::to_owned))
+        .unwrap_or_default()
+}
+
 pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
     if !has_depth_prior(ctx.root) {
         return Ok(
@@ -803,8 +812,11 @@ pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, 
         e => StageError::Calibrate(e.into()),
     })?;
     ctx.progress.check()?;
-    let cal = calibrate::calibrate(&obs, info.frames, &ctx.config.calibrate, ctx.progress)
-        .map_err(|e| match e {
+    // Disparity space for an inverse-relative prior (what the depth stage said it wrote).
+    let mut params = ctx.config.calibrate.clone();
+    params.space = params.space.for_prior(&prior_depth_kind(ctx));
+    let cal =
+        calibrate::calibrate(&obs, info.frames, &params, ctx.progress).map_err(|e| match e {
             CalibrateError::Cancelled => StageError::Cancelled,
             e => e.into(),
         })?;
@@ -821,7 +833,7 @@ pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, 
         })?;
     crate::io::folders::write_json(&ctx.dir.join("calibration.json"), &cal)?;
     Ok(serde_json::json!({
-        "scale": cal.scale, "offset_m": cal.offset_m, "mode": cal.mode, "observations": cal.observations.len(),
+        "scale": cal.scale, "offset_m": cal.offset_m, "mode": cal.mode, "space": cal.space, "observations": cal.observations.len(),
         "outliers": cal.observations.iter().filter(|o| o.outlier).count(),
         "e_before": cal.energies_before.total, "e_after": cal.energies_after.total, "iterations": cal.iterations,
     }))

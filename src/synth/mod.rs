@@ -392,7 +392,14 @@ pub fn generate(
     write_json(&out.join("priors/config.json"), &o.priors)?;
     write_json(
         &out.join("gt/depth_prior_truth.json"),
-        &serde_json::json!({ "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "note": "D* = scale * D + offset_m, before warp, drift and noise" }),
+        &match o.priors.depth.kind {
+            priors::DepthPriorKind::MetricWithBias => {
+                serde_json::json!({ "kind": "depth", "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "note": "D* = scale * D + offset_m, before warp, drift and noise" })
+            }
+            priors::DepthPriorKind::Disparity => {
+                serde_json::json!({ "kind": "disparity", "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "note": "1/D* = scale / D + offset_m (1/m), before warp, drift and noise" })
+            }
+        },
     )?;
 
     let mid = o.frames / 2;
@@ -421,7 +428,7 @@ pub fn generate(
         ground_truth: true,
         priors: Some(PriorsInfo {
             source: "simulated".into(),
-            depth_kind: "metric-with-bias".into(),
+            depth_kind: o.priors.depth.kind.label().into(),
         }),
         floor: Some([0.0, 1.0, 0.0, 0.0]),
     };

@@ -6,7 +6,11 @@
 //! Mask2Former-like masks (IoU ≈ 0.9).
 //!
 //! Depth: D = ((D* − o*) / s*) · (1 + warp) · (1 + drift_t) · (1 + ε), so the calibration of
-//! §3.2.2 (D^m = s D + o) recovers (s*, o*) exactly when warp, drift and noise are off.
+//! §3.2.2 (D^m = s D + o) recovers (s*, o*) exactly when warp, drift and noise are off. With
+//! `depth.kind = "disparity"` the prior is affine-invariant inverse depth instead, as Depth
+//! Anything and MiDaS give it: q = (1/D* − b*) / a* · (1 + warp) · (1 + drift_t) · (1 + ε), written
+//! as D = 1/q (what the depth stage makes of a network's disparity) and labelled `inverse-relative`,
+//! so that 1/D^m = a / D + b recovers (a*, b*) exactly when warp, drift and noise are off.
 
 use std::f64::consts::TAU;
 
@@ -27,9 +31,36 @@ fn normal(std: f64) -> Normal<f64> {
     Normal::new(0.0, std).unwrap_or_else(|_| Normal::new(0.0, 0.0).expect("a zero std is valid"))
 }
 
+/// What the simulated depth prior is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum DepthPriorKind {
+    /// Depth up to s*, o* (ZoeDepth-like, the paper's setting).
+    #[default]
+    MetricWithBias,
+    /// Inverse depth up to a*, b* (Depth Anything, MiDaS): `inverse-relative` in the manifest.
+    Disparity,
+}
+
+impl DepthPriorKind {
+    /// The manifest's `depth_kind`.
+    pub fn label(self) -> &'static str {
+        match self {
+            DepthPriorKind::MetricWithBias => "metric-with-bias",
+            DepthPriorKind::Disparity => "inverse-relative",
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DepthPriorConfig {
+    /// Depth with an affine bias, or disparity (inverse depth up to an affine map).
+    pub kind: DepthPriorKind,
+    /// Disparity: range of a* (1/D* = a* q + b*), drawn once per sequence.
+    pub disparity_scale_range: [f64; 2],
+    /// Disparity: range of b*, 1/m (kept below 1 / the farthest true depth).
+    pub disparity_offset_range: [f64; 2],
     /// Range of the true scale s* (D* = s* D + o*), drawn once per sequence.
     pub scale_range: [f64; 2],
     /// Range of the true offset o*, metres.
@@ -50,6 +81,9 @@ pub struct DepthPriorConfig {
 impl Default for DepthPriorConfig {
     fn default() -> Self {
         Self {
+            kind: DepthPriorKind::MetricWithBias,
+            disparity_scale_range: [0.3, 3.0],
+            disparity_offset_range: [-0.15, 0.05],
             scale_range: [0.6, 1.6],
             offset_range_m: [-0.5, 0.5],
             target_rel: [0.25, 0.35],
@@ -212,9 +246,13 @@ pub fn draw_depth_truth(
     let centre = |r: [f64; 2]| 0.5 * (r[0] + r[1]);
     let mut best: Option<(f64, DepthTruth)> = None;
     for _ in 0..10_000 {
+        let (scale, offset) = match cfg.kind {
+            DepthPriorKind::MetricWithBias => (cfg.scale_range, cfg.offset_range_m),
+            DepthPriorKind::Disparity => (cfg.disparity_scale_range, cfg.disparity_offset_range),
+        };
         let t = DepthTruth {
-            scale: rng.random_range(cfg.scale_range[0]..=cfg.scale_range[1]),
-            offset_m: rng.random_range(cfg.offset_range_m[0]..=cfg.offset_range_m[1]),
+            scale: rng.random_range(scale[0]..=scale[1]),
+            offset_m: rng.random_range(offset[0]..=offset[1]),
             drift: Vec::new(),
             warp: [0, 1].map(|_| {
                 [
@@ -260,7 +298,22 @@ impl DepthTruth {
                     .iter()
                     .map(|[a, b, p]| (TAU * (a * u + b * v) + p).sin())
                     .sum::<f64>();
-        ((d - self.offset_m) / self.scale * warp).max(0.01)
+        match cfg.kind {
+            DepthPriorKind::MetricWithBias => ((d - self.offset_m) / self.scale * warp).max(0.01),
+            DepthPriorKind::Disparity => {
+                // A disparity at or below 0 is the infinitely far: the 100 m a network tops out at.
+                let q = (1.0 / d - self.offset_m) / self.scale * warp;
+                1.0 / q.max(0.01)
+            }
+        }
+    }
+
+    /// The prior with drift and noise: depth is multiplied by them, disparity divided.
+    fn with_errors(cfg: &DepthPriorConfig, p: f64, factor: f64) -> f64 {
+        match cfg.kind {
+            DepthPriorKind::MetricWithBias => (p * factor).max(0.01),
+            DepthPriorKind::Disparity => (p / factor).max(0.01),
+        }
     }
 }
 
@@ -288,8 +341,8 @@ pub fn depth_prior(
                 if !d.is_finite() {
                     continue;
                 }
-                *d = (truth.affine_warped(cfg, x as f64 / w, v, *d as f64) * drift * (1.0 + eps))
-                    .max(0.01) as f32;
+                let p = truth.affine_warped(cfg, x as f64 / w, v, *d as f64);
+                *d = DepthTruth::with_errors(cfg, p, drift * (1.0 + eps)) as f32;
             }
         });
     out
