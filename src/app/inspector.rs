@@ -196,15 +196,12 @@ impl Inspector {
             .as_ref()
             .is_none_or(|(f, c, ..)| *f != frame || *c != calibrated)
         {
-            let path = if calibrated {
-                d.root
-                    .join("stages/calibrate/depth")
-                    .join(frame_file(frame, "npy"))
+            let dir = if calibrated {
+                crate::io::folders::calibrated_depth_dir(&d.root)
             } else {
-                d.root
-                    .join("stages/depth/depth")
-                    .join(frame_file(frame, "npy"))
+                crate::io::folders::prior_depth_dir(&d.root)
             };
+            let path = dir.join(frame_file(frame, "npy"));
             let (tex, range) = match crate::io::images::read_depth(&path) {
                 Ok(depth) => {
                     let mut v: Vec<f32> = depth

@@ -323,6 +323,30 @@ impl Sequence {
     }
 }
 
+/// The folder every stage's outputs live under, inside a reconstruction folder.
+pub const STAGES_DIR: &str = "stages";
+
+/// Where stage `stage` of the reconstruction at `root` keeps its outputs (docs/FORMAT.md): with
+/// the accessors below, the one place that spells the layout.
+pub fn stage_dir(root: &Path, stage: &str) -> PathBuf {
+    root.join(STAGES_DIR).join(stage)
+}
+
+/// The depth stage's prior depth maps D (`stages/depth/depth/NNNNNN.npy`).
+pub fn prior_depth_dir(root: &Path) -> PathBuf {
+    stage_dir(root, "depth").join("depth")
+}
+
+/// The calibrate stage's metric depth maps D^m (`stages/calibrate/depth/NNNNNN.npy`).
+pub fn calibrated_depth_dir(root: &Path) -> PathBuf {
+    stage_dir(root, "calibrate").join("depth")
+}
+
+/// The bodies stage's camera-frame tracks (`stages/bodies/bodies/person_NN.npz`).
+pub fn camera_bodies_dir(root: &Path) -> PathBuf {
+    stage_dir(root, "bodies").join("bodies")
+}
+
 /// `reconstruction.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -379,7 +403,7 @@ impl Reconstruction {
 
     /// Where stage `name` keeps its outputs (docs/FORMAT.md).
     pub fn stage_dir(&self, name: &str) -> PathBuf {
-        self.root.join("stages").join(name)
+        stage_dir(&self.root, name)
     }
     pub fn cameras_path(&self) -> PathBuf {
         self.stage_dir("slam").join("cameras.tum")
@@ -393,9 +417,7 @@ impl Reconstruction {
         Ok(Some(tum::read_tum(&p)?))
     }
     pub fn depth_path(&self, i: usize) -> PathBuf {
-        self.stage_dir("calibrate")
-            .join("depth")
-            .join(frame_file(i, "npy"))
+        calibrated_depth_dir(&self.root).join(frame_file(i, "npy"))
     }
     pub fn has_depth(&self) -> bool {
         self.depth_path(0).is_file()
@@ -439,12 +461,12 @@ impl Reconstruction {
     }
     /// Camera-frame body tracks (the bodies stage).
     pub fn bodies_cam(&self) -> Result<Vec<BodyTrack>, FolderError> {
-        read_tracks(&self.stage_dir("bodies").join("bodies"))
+        read_tracks(&camera_bodies_dir(&self.root))
     }
     /// World-frame bodies: the refined ones if refinement ran, else the placed ones.
     /// The per-frame camera-frame bodies (`bodies` stage), if it has run.
     pub fn camera_bodies(&self) -> Result<Vec<BodyTrack>, FolderError> {
-        let dir = self.stage_dir("bodies").join("bodies");
+        let dir = camera_bodies_dir(&self.root);
         if dir.is_dir() {
             read_tracks(&dir)
         } else {

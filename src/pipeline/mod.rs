@@ -298,7 +298,7 @@ impl Pipeline {
     }
 
     fn stage_dir(&self, s: StageId) -> PathBuf {
-        self.out.join("stages").join(s.name())
+        crate::io::folders::stage_dir(&self.out, s.name())
     }
 
     /// Every stage's key, in order (keys of inputs come first).

@@ -19,7 +19,7 @@ use crate::body::BodyModel;
 use crate::calibrate::{self, CalibrateError};
 use crate::core::{Grid, InstanceMask, Intrinsics, Progress};
 use crate::io::bodies::{read_track, write_track};
-use crate::io::folders::{FolderError, frame_file};
+use crate::io::folders::{self, FolderError, frame_file};
 use crate::io::images::{self, ImageError};
 use crate::io::npz::NpzError;
 
@@ -68,7 +68,7 @@ pub struct DecodeInfo {
 pub const DECODE_INFO: &str = "decode.json";
 
 pub fn read_decode_info(root: &Path) -> Result<DecodeInfo, StageError> {
-    let p = root.join("stages/decode").join(DECODE_INFO);
+    let p = folders::stage_dir(root, "decode").join(DECODE_INFO);
     let text = std::fs::read_to_string(&p).map_err(|source| StageError::Io {
         path: p.clone(),
         source,
@@ -89,7 +89,7 @@ pub struct Ctx<'a> {
 
 impl Ctx<'_> {
     fn stage(&self, name: &str) -> PathBuf {
-        self.root.join("stages").join(name)
+        folders::stage_dir(self.root, name)
     }
 }
 
@@ -269,14 +269,14 @@ fn from_models(ctx: &Ctx<'_>) -> Result<bool, StageError> {
 
 /// Whether the `depth` stage wrote a depth map per frame (it writes none without a depth model).
 pub fn has_depth_prior(root: &Path) -> bool {
-    root.join("stages/depth/depth")
+    folders::prior_depth_dir(root)
         .join(frame_file(0, "npy"))
         .is_file()
 }
 
 /// Whether the `calibrate` stage wrote calibrated depth.
 pub fn has_calibrated_depth(root: &Path) -> bool {
-    root.join("stages/calibrate/depth")
+    folders::calibrated_depth_dir(root)
         .join(frame_file(0, "npy"))
         .is_file()
 }
@@ -723,7 +723,7 @@ fn apply_edits(
 pub fn read_edit_report(
     root: &Path,
 ) -> Result<Option<crate::people::edits::EditReport>, StageError> {
-    let path = root.join("stages").join("bodies").join(EDITS_FILE);
+    let path = folders::stage_dir(root, "bodies").join(EDITS_FILE);
     match std::fs::read_to_string(&path) {
         Ok(text) => serde_json::from_str(&text)
             .map(Some)
@@ -734,7 +734,7 @@ pub fn read_edit_report(
 
 /// Reads the camera-frame tracks the `bodies` stage wrote.
 pub fn read_bodies(root: &Path) -> Result<Vec<crate::core::BodyTrack>, StageError> {
-    read_tracks_in(&root.join("stages/bodies/bodies"))
+    read_tracks_in(&folders::camera_bodies_dir(root))
 }
 
 /// The `.npz` files of a folder, sorted by name.
