@@ -79,7 +79,7 @@ pub struct SceneData {
     pub centre: Vec3,
     pub radius: f32,
     pub flags: Vec<Flag>,
-    pub calibration: Option<serde_json::Value>,
+    pub calibration: Option<crate::calibrate::Calibration>,
     pub slam: Option<serde_json::Value>,
     pub metrics: Option<serde_json::Value>,
     /// MediaPipe landmarks per track (priors from the models only): the people stage's tracks.
@@ -208,8 +208,17 @@ impl SceneData {
             .and_then(|p| Sequence::open(p).ok())
             .filter(|s| s.manifest.ground_truth)
             .and_then(|s| ground_truth(&s, cameras.as_deref()));
-        let calibration = read_json(&recon.stage_dir("calibrate").join("calibration.json"));
-        let slam = read_json(&recon.stage_dir("slam").join("slam.json"));
+        let calibration = match std::fs::read_to_string(recon.calibration_path()) {
+            Ok(text) => match serde_json::from_str(&text) {
+                Ok(c) => Some(c),
+                Err(e) => {
+                    warnings.push(format!("{}: {e}", recon.calibration_path().display()));
+                    None
+                }
+            },
+            Err(_) => None,
+        };
+        let slam = read_json(&recon.slam_report_path());
         let metrics = read_json(&root.join("metrics.json"));
         let mut landmarks = Vec::new();
         if let Ok(entries) = std::fs::read_dir(recon.stage_dir("people").join("landmarks")) {
@@ -253,35 +262,22 @@ impl SceneData {
 
     fn compute_flags(&self) -> Vec<Flag> {
         let mut flags = Vec::new();
-        if let Some(obs) = self
-            .calibration
-            .as_ref()
-            .and_then(|c| c.get("observations"))
-            .and_then(|o| o.as_array())
-        {
-            let rms_of = |o: &serde_json::Value| {
-                o.get("depth_rms_after_m")
-                    .and_then(|v| v.as_f64())
-                    .unwrap_or(0.0)
-            };
-            let mut all: Vec<f64> = obs.iter().map(rms_of).collect();
+        if let Some(obs) = self.calibration.as_ref().map(|c| &c.observations) {
+            let mut all: Vec<f64> = obs.iter().map(|o| o.depth_rms_after_m).collect();
             all.sort_by(f64::total_cmp);
             // Relative to this sequence's typical residual, so a noisy prior does not flag every frame.
             let limit = CALIBRATION_RESIDUAL_FLAG_M.max(
                 CALIBRATION_RESIDUAL_FLAG_X_MEDIAN * all.get(all.len() / 2).copied().unwrap_or(0.0),
             );
-            for o in obs {
-                let outlier = o.get("outlier").and_then(|v| v.as_bool()).unwrap_or(false);
-                if let (true, Some(f)) = (
-                    outlier || rms_of(o) > limit,
-                    o.get("frame").and_then(|v| v.as_u64()),
-                ) {
-                    flags.push(Flag {
-                        frame: f as usize,
-                        kind: FlagKind::CalibrationResidual,
-                        track: o.get("track").and_then(|v| v.as_u64()).map(|t| t as u32),
-                    });
-                }
+            for o in obs
+                .iter()
+                .filter(|o| o.outlier || o.depth_rms_after_m > limit)
+            {
+                flags.push(Flag {
+                    frame: o.frame,
+                    kind: FlagKind::CalibrationResidual,
+                    track: Some(o.track),
+                });
             }
         }
         if let Some(low) = self

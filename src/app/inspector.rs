@@ -394,75 +394,72 @@ fn calibration_tab(ui: &mut egui::Ui, d: &SceneData, frame: usize) {
         slam_plot(ui, d, frame);
         return;
     };
+    // The two values are (s, o) in depth space and (a, b) in disparity space (1/P = a / D + b).
+    let disparity = c.space == crate::calibrate::CalibrationSpace::Disparity;
+    let (p0, p1) = if disparity {
+        ("a (disparity scale)", "b (disparity offset, 1/m)")
+    } else {
+        ("s (scale)", "o (offset, m)")
+    };
     egui::Grid::new("calibration")
         .num_columns(2)
         .striped(true)
         .show(ui, |ui| {
-            for (label, path) in [
-                ("mode", &["mode"][..]),
-                ("s (scale)", &["scale"]),
-                ("o (offset, m)", &["offset_m"]),
-                ("E_depth before", &["energies_before", "e_depth"]),
-                ("E_depth after", &["energies_after", "e_depth"]),
-                ("E_size before", &["energies_before", "e_size"]),
-                ("E_size after", &["energies_after", "e_size"]),
-                ("iterations", &["iterations"]),
-            ] {
+            let mode = match c.mode {
+                crate::calibrate::CalibrationMode::Global => "global",
+                crate::calibrate::CalibrationMode::PerFrame => "per-frame",
+            };
+            let rows: [(&str, String); 9] = [
+                ("space", c.space.name().to_owned()),
+                ("mode", mode.to_owned()),
+                (p0, format!("{:.4}", c.scale)),
+                (p1, format!("{:.4}", c.offset_m)),
+                (
+                    "E_depth before",
+                    format!("{:.4}", c.energies_before.e_depth),
+                ),
+                ("E_depth after", format!("{:.4}", c.energies_after.e_depth)),
+                ("E_size before", format!("{:.4}", c.energies_before.e_size)),
+                ("E_size after", format!("{:.4}", c.energies_after.e_size)),
+                ("iterations", c.iterations.to_string()),
+            ];
+            for (label, value) in rows {
                 ui.label(label);
-                let mut x = c;
-                for k in path {
-                    x = x.get(*k).unwrap_or(&serde_json::Value::Null);
-                }
-                ui.label(match x {
-                    serde_json::Value::Number(n) => {
-                        n.as_f64().map_or(n.to_string(), |f| format!("{f:.4}"))
-                    }
-                    serde_json::Value::String(s) => s.clone(),
-                    other => other.to_string(),
-                });
+                ui.label(value);
                 ui.end_row();
             }
         });
-    if let Some(pf) = c.get("per_frame").and_then(|v| v.as_array()) {
-        let s: PlotPoints = pf
-            .iter()
-            .enumerate()
-            .filter_map(|(i, v)| Some([i as f64, v.get(0)?.as_f64()?]))
-            .collect();
-        let o: PlotPoints = pf
-            .iter()
-            .enumerate()
-            .filter_map(|(i, v)| Some([i as f64, v.get(1)?.as_f64()?]))
-            .collect();
-        ui.label("per-frame s and o");
+    if !c.per_frame.is_empty() {
+        let series = |k: usize| -> PlotPoints {
+            c.per_frame
+                .iter()
+                .enumerate()
+                .map(|(i, v)| [i as f64, v[k]])
+                .collect()
+        };
+        let (n0, n1) = if disparity {
+            ("a", "b (1/m)")
+        } else {
+            ("s", "o (m)")
+        };
+        ui.label(format!("per-frame {n0} and {n1}"));
         Plot::new("s_o")
             .height(140.0)
             .legend(Legend::default())
             .show(ui, |p| {
-                p.line(Line::new("s", s));
-                p.line(Line::new("o (m)", o));
+                p.line(Line::new(n0, series(0)));
+                p.line(Line::new(n1, series(1)));
                 p.vline(egui_plot::VLine::new("frame", frame as f64));
             });
     }
-    if let Some(obs) = c.get("observations").and_then(|v| v.as_array()) {
-        let pts: PlotPoints = obs
+    if !c.observations.is_empty() {
+        let point = |o: &crate::calibrate::ObservationReport| [o.frame as f64, o.depth_rms_after_m];
+        let pts: PlotPoints = c.observations.iter().map(point).collect();
+        let out: PlotPoints = c
+            .observations
             .iter()
-            .filter_map(|o| {
-                Some([
-                    o.get("frame")?.as_f64()?,
-                    o.get("depth_rms_after_m")?.as_f64()?,
-                ])
-            })
-            .collect();
-        let out: PlotPoints = obs
-            .iter()
-            .filter(|o| o.get("outlier").and_then(|v| v.as_bool()).unwrap_or(false))
-            .filter_map(|o| {
-                Some([
-                    o.get("frame")?.as_f64()?,
-                    o.get("depth_rms_after_m")?.as_f64()?,
-                ])
-            })
+            .filter(|o| o.outlier)
+            .map(point)
             .collect();
         ui.label("depth residual after calibration per observation (m); outliers in red");
         Plot::new("residuals").height(140.0).show(ui, |p| {

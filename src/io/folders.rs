@@ -408,6 +408,14 @@ impl Reconstruction {
     pub fn cameras_path(&self) -> PathBuf {
         self.stage_dir("slam").join("cameras.tum")
     }
+    /// The calibrate stage's `calibration.json` (read as `calibrate::Calibration`).
+    pub fn calibration_path(&self) -> PathBuf {
+        self.stage_dir("calibrate").join("calibration.json")
+    }
+    /// The SLAM stage's `slam.json`.
+    pub fn slam_report_path(&self) -> PathBuf {
+        self.stage_dir("slam").join("slam.json")
+    }
     /// The estimated cameras, if the SLAM stage has run.
     pub fn cameras(&self) -> Result<Option<Trajectory>, FolderError> {
         let p = self.cameras_path();
