@@ -234,7 +234,7 @@ impl Scene {
         if traj.len() != n {
             return Err(ExportError::Invalid(format!(
                 "{}: {} poses for {n} frames",
-                seq.root.join("gt/cameras.tum").display(),
+                crate::io::folders::gt_cameras_path(&seq.root).display(),
                 traj.len()
             )));
         }

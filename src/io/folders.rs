@@ -283,7 +283,7 @@ impl Sequence {
 
     /// Ground-truth camera poses (`gt/cameras.tum`).
     pub fn gt_cameras(&self) -> Result<Trajectory, FolderError> {
-        Ok(tum::read_tum(&self.root.join("gt/cameras.tum"))?)
+        Ok(tum::read_tum(&gt_cameras_path(&self.root))?)
     }
     pub fn gt_depth(&self, i: usize) -> Result<DepthMap, FolderError> {
         self.depth_in("gt/depth", i)
@@ -330,6 +330,19 @@ pub const STAGES_DIR: &str = "stages";
 /// the accessors below, the one place that spells the layout.
 pub fn stage_dir(root: &Path, stage: &str) -> PathBuf {
     root.join(STAGES_DIR).join(stage)
+}
+
+/// A camera trajectory's file name (TUM: `t tx ty tz qx qy qz qw`, world_from_cam).
+pub const CAMERAS_FILE: &str = "cameras.tum";
+
+/// The SLAM stage's cameras (`stages/slam/cameras.tum`).
+pub fn slam_cameras_path(root: &Path) -> PathBuf {
+    stage_dir(root, "slam").join(CAMERAS_FILE)
+}
+
+/// A sequence folder's true cameras (`gt/cameras.tum`).
+pub fn gt_cameras_path(root: &Path) -> PathBuf {
+    root.join("gt").join(CAMERAS_FILE)
 }
 
 /// The depth stage's prior depth maps D (`stages/depth/depth/NNNNNN.npy`).
@@ -406,7 +419,7 @@ impl Reconstruction {
         stage_dir(&self.root, name)
     }
     pub fn cameras_path(&self) -> PathBuf {
-        self.stage_dir("slam").join("cameras.tum")
+        slam_cameras_path(&self.root)
     }
     /// The calibrate stage's `calibration.json` (read as `calibrate::Calibration`).
     pub fn calibration_path(&self) -> PathBuf {

@@ -935,7 +935,7 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
         timestamps: (0..info.frames).map(|i| i as f64 / info.fps).collect(),
         world_from_cam: r.world_from_cam.clone(),
     };
-    crate::io::tum::write_tum(&ctx.dir.join("cameras.tum"), &traj)?;
+    crate::io::tum::write_tum(&ctx.dir.join(folders::CAMERAS_FILE), &traj)?;
     slam::write_keyframes(&ctx.dir.join(slam::KEYFRAMES_FILE), &r, params.grid_stride)?;
     let mean_conf = r.confidence.iter().sum::<f64>() / r.confidence.len().max(1) as f64;
     let low: Vec<usize> = r
@@ -961,11 +961,11 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
 pub fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
     use crate::humans::place::place_track;
     let info = read_decode_info(ctx.root)?;
-    let traj = crate::io::tum::read_tum(&ctx.stage("slam").join("cameras.tum"))?;
+    let traj = crate::io::tum::read_tum(&folders::slam_cameras_path(ctx.root))?;
     if traj.len() != info.frames {
         return Err(StageError::Input(format!(
             "{}: {} poses for {} frames",
-            ctx.stage("slam").join("cameras.tum").display(),
+            folders::slam_cameras_path(ctx.root).display(),
             traj.len(),
             info.frames
         )));
@@ -994,7 +994,7 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     use crate::scene::{FrameView, consistent_cloud};
     let info = read_decode_info(ctx.root)?;
     let slam_dir = ctx.stage("slam");
-    let traj = crate::io::tum::read_tum(&slam_dir.join("cameras.tum"))?;
+    let traj = crate::io::tum::read_tum(&slam_dir.join(folders::CAMERAS_FILE))?;
     let kfs = crate::slam::read_keyframes(
         &slam_dir.join(crate::slam::KEYFRAMES_FILE),
         info.frames.min(traj.len()),
@@ -1144,7 +1144,7 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
         RefineBackend, SceneConstraint, joints_beyond_range, refine_track, track_penetration,
     };
     let params = &ctx.config.refine;
-    let traj = crate::io::tum::read_tum(&ctx.stage("slam").join("cameras.tum"))?;
+    let traj = crate::io::tum::read_tum(&folders::slam_cameras_path(ctx.root))?;
     let placed_tracks = read_tracks_in(&ctx.stage("place").join("bodies"))?;
     create_body_dirs(&ctx.dir)?;
     let cloud_path = ctx.stage("scene").join("cloud.ply");

@@ -388,7 +388,7 @@ pub fn generate(
         timestamps,
         world_from_cam: world.motion.world_from_cam.clone(),
     };
-    write_tum(&out.join("gt/cameras.tum"), &traj)?;
+    write_tum(&crate::io::folders::gt_cameras_path(out), &traj)?;
     write_json(&out.join("priors/config.json"), &o.priors)?;
     write_json(
         &out.join("gt/depth_prior_truth.json"),
