@@ -98,6 +98,14 @@ fn synchmr(args: &[&str], cache: &Path, registry: &Path) -> Output {
         .unwrap()
 }
 
+fn assert_succeeded(out: &Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 fn entry(name: &str, port: u16, sha256: &str) -> String {
     format!(
         "[[model]]\nname = \"{name}\"\nurl = \"http://127.0.0.1:{port}/models/{name}.onnx\"\nsize_mb = 0.001\nsha256 = \"{sha256}\"\nlicence = \"test\"\npreprocess = \"midas\"\noutput = \"inverse-relative\"\nabout = \"built by tests/install.rs\"\n\n"
@@ -206,11 +214,7 @@ fn a_model_is_installed_resumed_checked_and_used_by_its_name() {
         &cache,
         &registry,
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     assert_eq!(ranges.lock().unwrap().len(), requests);
 
     // A video run with the installed model by name: its disparity is calibrated against the
@@ -235,11 +239,7 @@ fn a_model_is_installed_resumed_checked_and_used_by_its_name() {
         &cache,
         &registry,
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let json = |p: &str| -> serde_json::Value {
         serde_json::from_slice(&std::fs::read(recon.join(p)).unwrap()).unwrap()
     };

@@ -173,16 +173,12 @@ def joint_positions(arm, names):
     return np.array(out)
 
 
-def bone_names(arm, track, kind):
-    """The 24 joints' bone names as each importer names them, in SMPL's order."""
-    names = [b.name for b in arm.data.bones]
-    suffixes = JOINT_NAMES
+def bone_names(track, kind):
+    """The 24 joints' bone names as each importer names them, in SMPL's order: glTF and FBX keep
+    the node names `person_NN_<joint>`, USD (its last path element) and BVH the joint's own."""
     if kind in ("glb", "fbx"):
-        return [f"person_{track:02d}_{j}" for j in suffixes]
-    if kind == "usda":
-        # Blender names USD joints by their last path element.
-        return suffixes
-    return [n for n in suffixes if n in names]
+        return [f"person_{track:02d}_{j}" for j in JOINT_NAMES]
+    return JOINT_NAMES
 
 
 JOINT_NAMES = ["pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
@@ -222,10 +218,12 @@ def check_scene(src, kind, model, worst, expect_camera=True):
                 err = np.linalg.norm(world_vertices(meshes[t]) - verts, axis=1).max()
                 worst[f"{kind} vertices"] = max(worst.get(f"{kind} vertices", 0.0), err)
                 check(err < TOL_M, f"{src.label}.{kind} person_{t:02d} frame {k}: vertices {err * 1e3:.3f} mm from the reference LBS")
-            got = joint_positions(arms[t], bone_names(arms[t], t, kind))
-            err = np.linalg.norm(got - joints, axis=1).max()
+            got = joint_positions(arms[t], bone_names(t, kind))
+            dist = np.linalg.norm(got - joints, axis=1)
+            err, j = dist.max(), int(np.argmax(dist))
             worst[f"{kind} joints"] = max(worst.get(f"{kind} joints", 0.0), err)
-            check(err < TOL_M, f"{src.label}.{kind} person_{t:02d} frame {k}: joints {err * 1e3:.3f} mm from the reference LBS (joint {JOINT_NAMES[int(np.argmax(np.linalg.norm(got - joints, axis=1)))]}: {got[np.argmax(np.linalg.norm(got - joints, axis=1))]} vs {joints[np.argmax(np.linalg.norm(got - joints, axis=1))]})")
+            check(err < TOL_M, f"{src.label}.{kind} person_{t:02d} frame {k}: joints {err * 1e3:.3f} mm from the reference LBS "
+                               f"(joint {JOINT_NAMES[j]}: {got[j]} vs {joints[j]})")
         if expect_camera:
             cam = scene.camera
             check(cam is not None, f"{src.label}.{kind}: no scene camera")
@@ -263,7 +261,7 @@ def bvh_matches_gltf(src, model):
     for k in src.check_frames():
         bpy.context.scene.frame_set(k)
         for t, arm in armatures().items():
-            glb[t, k] = joint_positions(arm, bone_names(arm, t, "glb"))
+            glb[t, k] = joint_positions(arm, bone_names(t, "glb"))
     open_in_blender(f"{src.out}/{src.label}.bvh.blender.py")
     worst = 0.0
     for k in src.check_frames():
@@ -271,7 +269,7 @@ def bvh_matches_gltf(src, model):
         for t, arm in armatures().items():
             if src.posed(model, t, k) is None:
                 continue
-            d = np.linalg.norm(joint_positions(arm, bone_names(arm, t, "bvh")) - glb[t, k], axis=1).max()
+            d = np.linalg.norm(joint_positions(arm, bone_names(t, "bvh")) - glb[t, k], axis=1).max()
             worst = max(worst, d)
             check(d < TOL_M, f"{src.label}: BVH person_{t:02d} frame {k} is {d * 1e3:.3f} mm from the glTF's joints")
     return worst

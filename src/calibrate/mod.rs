@@ -712,10 +712,9 @@ pub fn apply(cal: &Calibration, frame: usize, depth: &DepthMap) -> DepthMap {
         .unwrap_or([cal.scale, cal.offset_m]);
     let map = Map::new(cal.space, s, o);
     depth.map(|d| {
-        if d.is_finite() && *d > 0.0 {
+        // Disparity space has no depth for D ≤ 0 (a / D diverges); depth space maps any D.
+        if d.is_finite() && (*d > 0.0 || !map.disparity) {
             (map.depth(*d as f64) as f32).max(1e-3)
-        } else if d.is_finite() && !map.disparity {
-            ((s * *d as f64 + o) as f32).max(1e-3)
         } else {
             f32::NAN
         }

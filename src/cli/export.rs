@@ -1,5 +1,6 @@
 //! `synchmr export`: writes a reconstruction (or a sequence folder's ground truth) as glTF, USD,
-//! BVH, PLY, TUM or NPZ (glTF, USD and BVH with a Blender import script beside them) through `synchmr::export`, the implementation the app's File ▸ Export uses.
+//! BVH, PLY, TUM or NPZ (glTF, USD and BVH with a Blender import script beside them) through
+//! `synchmr::export`, the implementation the app's File ▸ Export uses.
 
 use std::path::PathBuf;
 use std::process::ExitCode;

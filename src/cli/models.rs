@@ -43,13 +43,7 @@ pub enum ModelsAction {
 }
 
 fn install(name: &str, from: Option<&std::path::Path>) -> anyhow::Result<ExitCode> {
-    let Some(model) = registry::find(name)? else {
-        let known: Vec<String> = registry::registry()?.into_iter().map(|m| m.name).collect();
-        anyhow::bail!(
-            "no known model named {name:?}; known: {} (any other ONNX file: give its path as depth.model)",
-            known.join(", ")
-        );
-    };
+    let model = registry::known(name)?;
     let path = registry::install(&model, from, &|line| eprintln!("{line}"))?;
     println!("{}", path.display());
     eprintln!(

@@ -71,7 +71,9 @@ fn built_in() -> Vec<KnownModel> {
 
 #[derive(Debug, thiserror::Error)]
 pub enum InstallError {
-    #[error("no known model named {name:?} (known: {known})")]
+    #[error(
+        "no known model named {name:?}; known: {known} (any other ONNX file: give its path as depth.model)"
+    )]
     Unknown { name: String, known: String },
     #[error("{path} (named by {REGISTRY_ENV}): {what}")]
     Registry { path: PathBuf, what: String },
@@ -143,6 +145,20 @@ pub fn registry() -> Result<Vec<KnownModel>, InstallError> {
 /// The known model called `name`, if any.
 pub fn find(name: &str) -> Result<Option<KnownModel>, InstallError> {
     Ok(registry()?.into_iter().find(|m| m.name == name))
+}
+
+/// The known model called `name`, or an error listing the known ones.
+pub fn known(name: &str) -> Result<KnownModel, InstallError> {
+    let list = registry()?;
+    let names: Vec<&str> = list.iter().map(|m| m.name.as_str()).collect();
+    let known = names.join(", ");
+    list.iter()
+        .find(|m| m.name == name)
+        .cloned()
+        .ok_or_else(|| InstallError::Unknown {
+            name: name.to_owned(),
+            known,
+        })
 }
 
 /// Where installed models live: `$SYNCHMR_CACHE/models`.

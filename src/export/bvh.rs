@@ -106,9 +106,7 @@ fn hierarchy(out: &mut String, rig: &Rig, j: usize, depth: usize, order: &mut Ve
     } else {
         let _ = writeln!(out, "{pad}  CHANNELS 3 Zrotation Xrotation Yrotation");
     }
-    let children: Vec<usize> = (0..rig.parents.len())
-        .filter(|&c| rig.parents[c] == j as i32)
-        .collect();
+    let children: Vec<usize> = rig.children(j).collect();
     for &c in &children {
         hierarchy(out, rig, c, depth + 1, order);
     }

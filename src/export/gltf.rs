@@ -242,10 +242,7 @@ fn add_track(
     let joint_node = |j: usize| Index::<json::Node>::new(first + j as u32);
     let rest_key = rig.keys.first();
     for j in 0..nj {
-        let children: Vec<_> = (0..nj)
-            .filter(|&c| rig.parents[c] == j as i32)
-            .map(joint_node)
-            .collect();
+        let children: Vec<_> = rig.children(j).map(joint_node).collect();
         let translation = if j == 0 {
             rest_key.map_or(rig.rest_joints[0], |k| k.root_translation)
         } else {

@@ -116,6 +116,11 @@ impl Rig {
         }
     }
 
+    /// The joints whose parent is `j`, in index order.
+    pub fn children(&self, j: usize) -> impl Iterator<Item = usize> + '_ {
+        (0..self.parents.len()).filter(move |&c| self.parents[c] == j as i32)
+    }
+
     /// Local rest translation of joint `j` (relative to its parent; the pelvis: its rest position).
     pub fn rest_local_translation(&self, j: usize) -> DVec3 {
         match self.parents[j] {
