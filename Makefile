@@ -14,7 +14,7 @@ BPY_PY := $(CACHE)/bpy-venv/bin/python
 app: demo
 	$(BIN) view demo/orbit-out
 
-.PHONY: setup build demo app peers bench-tracking bench-disparity screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
+.PHONY: setup build demo app peers bench-tracking bench-disparity bench-long screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
 
 setup:
 	@bash tools/setup.sh
@@ -48,6 +48,12 @@ bench-tracking: setup
 bench-disparity: setup
 	cargo build --locked
 	$(VENV_PY) tools/bench_disparity.py $(CARGO_TARGET_DIR)/debug/synchmr
+
+# Long videos: time, peak memory and disk per stage at 300 … 9,000 frames (docs/PERFORMANCE.md;
+# the 9,000-frame run takes about 40 minutes and 5 GB of scratch space).
+bench-long: setup
+	cargo build --locked
+	$(VENV_PY) tools/bench_long.py scale $(CARGO_TARGET_DIR)/debug/synchmr --frames $(or $(FRAMES),300,1000,3000,9000)
 
 # Regenerates the pictures in screenshots/ (README, issues).
 screenshots: build

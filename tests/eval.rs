@@ -168,13 +168,27 @@ fn folders_with_known_errors(root: &Path) -> (PathBuf, PathBuf) {
             &Grid::from_vec(8, 6, d.clone()).unwrap(),
         )
         .unwrap();
+        // Calibrated depth is the prior through calibration.json's map: here 1.1 D (the prior as
+        // `.npy`, exact, as folders of earlier builds have it).
         write_depth(
-            &rec.join("stages/calibrate/depth")
-                .join(frame_file(i, "npy")),
-            &Grid::from_vec(8, 6, d.iter().map(|v| v * 1.1).collect()).unwrap(),
+            &rec.join("stages/depth/depth").join(frame_file(i, "npy")),
+            &Grid::from_vec(8, 6, d.clone()).unwrap(),
         )
         .unwrap();
     }
+    let calibration = synchmr::calibrate::Calibration {
+        mode: synchmr::calibrate::CalibrationMode::Global,
+        space: synchmr::calibrate::CalibrationSpace::Depth,
+        scale: 1.1,
+        offset_m: 0.0,
+        per_frame: vec![[1.1, 0.0]; n],
+        energies_before: Default::default(),
+        energies_after: Default::default(),
+        observations: vec![],
+        iterations: 0,
+    };
+    synchmr::io::folders::write_json(&rec.join("stages/calibrate/calibration.json"), &calibration)
+        .unwrap();
     let walk = |offset: DVec3| {
         let params = (0..n)
             .map(|i| {

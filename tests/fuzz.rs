@@ -14,6 +14,14 @@ use synchmr::io;
 use synchmr::pipeline::Config;
 use synchmr::synth::{Scenario, SynthOptions, generate};
 
+/// The depth map at `png` (a depth PNG) as `.npy` bytes: the seed of the `.npy` reader.
+fn npy_depth(png: &Path, work: &Path) -> Vec<u8> {
+    let d = io::images::read_depth(png).expect("synthetic depth PNG");
+    let npy = work.join("seed-depth.npy");
+    io::images::write_depth(&npy, &d).expect("write npy");
+    std::fs::read(&npy).expect("read npy")
+}
+
 /// The seed corpus: one valid file of each kind, from a small synthetic sequence and its run.
 struct Seeds {
     work: PathBuf,
@@ -23,6 +31,7 @@ struct Seeds {
     manifest: Vec<u8>,
     seq: PathBuf,
     depth: Vec<u8>,
+    depth_png: Vec<u8>,
     mask: Vec<u8>,
     ply: Vec<u8>,
 }
@@ -55,7 +64,8 @@ fn seeds() -> &'static Seeds {
             config: read(&out.join("config.toml")),
             track: read(&seq.join("priors/bodies_cam/person_00.npz")),
             manifest: read(&seq.join("sequence.json")),
-            depth: read(&seq.join("priors/depth/000000.npy")),
+            depth: npy_depth(&seq.join("priors/depth/000000.png"), &work),
+            depth_png: read(&seq.join("priors/depth/000000.png")),
             mask: read(&seq.join("priors/masks/000000.png")),
             ply: read(&out.join("stages/scene/cloud.ply")),
             seq,
@@ -204,6 +214,7 @@ fn the_seed_corpus_is_valid() {
     .expect("config seed");
     io::bodies::read_track(file("person_00.npz", &s.track).path(), 0).expect("track seed");
     io::images::read_depth(file("000000.npy", &s.depth).path()).expect("depth seed");
+    io::images::read_depth(file("000000.png", &s.depth_png).path()).expect("depth PNG seed");
     io::images::read_instance_mask(file("000000.png", &s.mask).path()).expect("mask seed");
     io::ply::read_ply(file("cloud.ply", &s.ply).path()).expect("PLY seed");
     io::folders::Sequence::open(&s.seq).expect("manifest seed");
@@ -243,6 +254,15 @@ proptest! {
     #[test]
     fn depth_reader_on_mutated_npy(ms in mutations()) {
         let p = file("000000.npy", &mutate(&seeds().depth, &ms));
+        if let Ok(d) = io::images::read_depth(p.path()) {
+            prop_assert_eq!(d.data.len(), (d.width * d.height) as usize);
+            prop_assert!(d.data.iter().all(|z| z.is_nan() || (z.is_finite() && *z >= 0.0)));
+        }
+    }
+
+    #[test]
+    fn depth_reader_on_mutated_depth_png(ms in mutations()) {
+        let p = file("000000.png", &mutate(&seeds().depth_png, &ms));
         if let Ok(d) = io::images::read_depth(p.path()) {
             prop_assert_eq!(d.data.len(), (d.width * d.height) as usize);
             prop_assert!(d.data.iter().all(|z| z.is_nan() || (z.is_finite() && *z >= 0.0)));

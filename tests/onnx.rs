@@ -540,7 +540,7 @@ fn a_depth_network_feeds_calibration_and_the_calibrated_slam() {
     assert_eq!(summary("slam")["mode"], "rgb-calibrated-mask");
     assert!(
         dir.path()
-            .join("out/stages/depth/depth/000015.npy")
+            .join("out/stages/depth/depth/000015.png")
             .is_file()
     );
 }

@@ -84,7 +84,7 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
         vec![People, Bodies, Calibrate, Slam, Scene, Place, Refine]
     );
     // A changed input file changes the keys of the stages that read it, and of those after them.
-    let prior = seq.join("priors/depth/000002.npy");
+    let prior = seq.join("priors/depth/000002.png");
     let mut d = synchmr::io::images::read_depth(&prior).unwrap();
     d.data[100] += 0.5;
     synchmr::io::images::write_depth(&prior, &d).unwrap();
@@ -158,10 +158,10 @@ fn corrupted_outputs_are_recomputed_not_trusted() {
     let (seq, out) = (dir.path().join("seq"), dir.path().join("out"));
     sequence(&seq);
     ran(&seq, &out, &[], None);
-    let f = out.join("stages/calibrate/depth/000003.npy");
+    let f = out.join("stages/calibrate/calibration.json");
     let mut bytes = std::fs::read(&f).unwrap();
     let n = bytes.len();
-    bytes[n - 7] ^= 0x55;
+    bytes[n / 2] ^= 0x01;
     std::fs::write(&f, &bytes).unwrap();
     let p = Pipeline::new(&seq, &out, config(&[])).unwrap();
     let status = p.status().unwrap();
@@ -175,7 +175,7 @@ fn corrupted_outputs_are_recomputed_not_trusted() {
     std::fs::write(out.join("stages/people/stage.json"), b"{\"stage\": \"peo").unwrap();
     assert_eq!(ran(&seq, &out, &[], None), vec![StageId::People]);
     // A missing output file too.
-    std::fs::remove_file(out.join("stages/decode/frames/000004.png")).unwrap();
+    std::fs::remove_file(out.join("stages/decode/frames/000004.jpg")).unwrap();
     assert_eq!(ran(&seq, &out, &[], None), vec![StageId::Decode]);
     std::fs::remove_file(out.join("stages/slam/cameras.tum")).unwrap();
     assert_eq!(ran(&seq, &out, &[], None), vec![StageId::Slam]);
@@ -426,7 +426,7 @@ fn video_input_is_decoded_to_working_frames_and_broken_videos_are_named() {
     assert_eq!(info.intrinsics.fx, (128.0 + 96.0) / 2.0);
     // The decoded frame looks like the source frame (MPEG-4 at high quality, then downscaled).
     let src = synchmr::io::images::read_rgb(&seq.join("frames/000005.png")).unwrap();
-    let dec = synchmr::io::images::read_rgb(&out.join("stages/decode/frames/000005.png")).unwrap();
+    let dec = synchmr::io::images::read_rgb(&out.join("stages/decode/frames/000005.jpg")).unwrap();
     let (mut err_sum, mut n) = (0.0, 0.0);
     for y in 0..96 {
         for x in 0..128 {

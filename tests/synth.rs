@@ -126,12 +126,17 @@ fn truth_is_consistent_with_itself() {
                 .zip(alone.data.iter().zip(&depth.data))
                 .enumerate()
             {
-                let visible = za.is_finite() && (za - zt).abs() < 1e-5;
+                // gt/depth is a depth PNG: within half its step, 2⁻¹² of the depth.
+                let stored = 2.5e-4 * za.abs();
+                let visible = za.is_finite() && (za - zt).abs() < 1e-5 + stored;
                 let in_mask = m == b.id as u16 + 1;
-                total += (visible || in_mask) as usize;
+                // Where another surface is within the stored precision, depth cannot tell whose
+                // pixel it is: only the pixels it can tell are counted.
+                let ambiguous = visible != in_mask && (za - zt).abs() < 1e-3 + stored;
+                total += ((visible || in_mask) && !ambiguous) as usize;
                 same += (visible && in_mask) as usize;
                 assert!(
-                    visible == in_mask || (za - zt).abs() < 1e-3,
+                    visible == in_mask || (za - zt).abs() < 1e-3 + stored,
                     "frame {f} person {} pixel {idx}",
                     b.id
                 );

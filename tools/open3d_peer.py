@@ -36,6 +36,38 @@ def quat_from_matrix(r):
     return q / np.linalg.norm(q)
 
 
+def frame_file(folder, i, exts):
+    """Frame i's file in folder: the first of exts that exists (folders of earlier builds)."""
+    for ext in exts:
+        p = f"{folder}/{i:06d}.{ext}"
+        if os.path.exists(p):
+            return p
+    sys.exit(f"{folder}: no frame {i:06d} ({', '.join(exts)})")
+
+
+def read_depth(path):
+    """A depth map: `.npy`, or the depth PNG of docs/FORMAT.md (16-bit, log-quantised)."""
+    if path.endswith(".npy"):
+        return np.load(path).astype(np.float64)
+    img = Image.open(path)
+    chunk = img.text.get("synchmr-depth", "")
+    fields = dict(kv.split("=") for kv in chunk.split()[1:])
+    v = np.asarray(img).astype(np.float64)
+    return np.where(v > 0, np.exp(float(fields["ln_min"]) + (v - 1.0) * float(fields["step"])), np.nan)
+
+
+def calibrated_depth(recon, i, calibration):
+    """D^m: the depth prior through calibration.json's map (docs/FORMAT.md)."""
+    d = read_depth(frame_file(f"{recon}/stages/depth/depth", i, ["png", "npy"]))
+    p0, p1 = calibration["per_frame"][i]
+    if calibration.get("space", "depth") == "disparity":
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = np.where(d > 0, 1.0 / np.maximum(p0 / d + p1, 1e-3), np.nan)
+    else:
+        d = p0 * d + p1
+    return np.maximum(d, 1e-3)
+
+
 def main():
     binary, seq, recon = sys.argv[1:4]
     manifest = json.load(open(f"{recon}/reconstruction.json"))
@@ -43,9 +75,11 @@ def main():
     n, fps = manifest["frame_count"], manifest["fps"]
     intr = o3d.camera.PinholeCameraIntrinsic(k["width"], k["height"], k["fx"], k["fy"], k["cx"], k["cy"])
 
+    calibration = json.load(open(f"{recon}/stages/calibrate/calibration.json"))
+
     def rgbd(i):
-        rgb = np.asarray(Image.open(f"{recon}/stages/decode/frames/{i:06d}.png").convert("RGB"))
-        depth = np.load(f"{recon}/stages/calibrate/depth/{i:06d}.npy").astype(np.float32)
+        rgb = np.asarray(Image.open(frame_file(f"{recon}/stages/decode/frames", i, ["jpg", "png"])).convert("RGB"))
+        depth = calibrated_depth(recon, i, calibration).astype(np.float32)
         masks = np.asarray(Image.open(f"{recon}/stages/people/masks/{i:06d}.png"))
         depth = np.where((masks > 0) | ~np.isfinite(depth), 0.0, depth).astype(np.float32)
         return o3d.geometry.RGBDImage.create_from_color_and_depth(

@@ -334,7 +334,12 @@ impl SceneData {
             Ok(r) => r,
             Err(_) => return Vec::new(),
         };
-        let (Ok(depth), Ok(rgb)) = (recon.depth(frame), recon.frame(frame)) else {
+        let prior_dir = crate::io::folders::prior_depth_dir(&self.root);
+        let depth = self
+            .calibration
+            .as_ref()
+            .map(|c| crate::calibrate::calibrated_frame(&prior_dir, c, frame));
+        let (Some(Ok(depth)), Ok(rgb)) = (depth, recon.frame(frame)) else {
             return Vec::new();
         };
         let masks = recon.masks(frame).ok().flatten();

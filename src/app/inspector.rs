@@ -10,7 +10,7 @@ use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
 use super::App;
 use super::data::SceneData;
 use super::viewport::track_rgb;
-use crate::io::folders::{Reconstruction, frame_file};
+use crate::io::folders::Reconstruction;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 enum Tab {
@@ -196,13 +196,20 @@ impl Inspector {
             .as_ref()
             .is_none_or(|(f, c, ..)| *f != frame || *c != calibrated)
         {
-            let dir = if calibrated {
-                crate::io::folders::calibrated_depth_dir(&d.root)
+            let prior_dir = crate::io::folders::prior_depth_dir(&d.root);
+            let path = crate::io::folders::depth_frame_path(&prior_dir, frame);
+            let read = if calibrated {
+                d.calibration
+                    .as_ref()
+                    .ok_or_else(|| "the depth is not calibrated".to_owned())
+                    .and_then(|c| {
+                        crate::calibrate::calibrated_frame(&prior_dir, c, frame)
+                            .map_err(|e| e.to_string())
+                    })
             } else {
-                crate::io::folders::prior_depth_dir(&d.root)
+                crate::io::images::read_depth(&path).map_err(|e| e.to_string())
             };
-            let path = dir.join(frame_file(frame, "npy"));
-            let (tex, range) = match crate::io::images::read_depth(&path) {
+            let (tex, range) = match read {
                 Ok(depth) => {
                     let mut v: Vec<f32> = depth
                         .data

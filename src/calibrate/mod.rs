@@ -28,7 +28,7 @@ use argmin::solver::linesearch::MoreThuenteLineSearch;
 use argmin::solver::quasinewton::LBFGS;
 use serde::{Deserialize, Serialize};
 
-pub use observe::{Observation, ObserveError, observe};
+pub use observe::{Frames, Observation, ObserveError, Pixel, observe, observe_frames};
 
 use crate::core::{DepthMap, Progress};
 
@@ -325,7 +325,9 @@ impl Problem<'_> {
                 }
                 RobustLoss::Huber => {
                     let delta = self.p.huber_delta_m;
-                    for (z, d) in o.z_mesh.iter().zip(&o.d) {
+                    let w = o.sample_weight();
+                    for px in &o.samples {
+                        let (z, d) = (px.z(), px.d());
                         let r = z - (s * d + off);
                         let (rho, drho) = if r.abs() <= delta {
                             (r * r, 2.0 * r)
@@ -335,9 +337,9 @@ impl Problem<'_> {
                                 2.0 * delta * r.signum(),
                             )
                         };
-                        e_depth += rho;
-                        g[is] += wd * drho * -d;
-                        g[io] += wd * -drho;
+                        e_depth += w * rho;
+                        g[is] += wd * w * drho * -d;
+                        g[io] += wd * w * -drho;
                     }
                 }
             }
@@ -408,28 +410,27 @@ fn disparity_terms(
     ix: [usize; 2],
 ) -> (f64, f64) {
     let mut e_depth = 0.0;
-    for (z, d) in o.z_mesh.iter().zip(&o.d) {
-        let (f, f0, f1) = map.eval(*d);
-        let (rho, drho) = loss(p, z - f);
-        e_depth += rho;
-        g[ix[0]] -= wd * drho * f0;
-        g[ix[1]] -= wd * drho * f1;
+    let w = o.sample_weight();
+    for px in &o.samples {
+        let (f, f0, f1) = map.eval(px.d());
+        let (rho, drho) = loss(p, px.z() - f);
+        e_depth += w * rho;
+        g[ix[0]] -= wd * w * drho * f0;
+        g[ix[1]] -= wd * w * drho * f1;
     }
     let mut e_size = 0.0;
     for k in 0..2 {
         // a_k P over a set of pixels: its mean (trimmed) or its extreme (minmax), with gradient.
-        let point = |i: usize| {
-            let (f, f0, f1) = map.eval(o.d[i]);
-            let a = o.a[i][k];
+        let point = |px: &Pixel| {
+            let (f, f0, f1) = map.eval(px.d());
+            let a = px.a(k);
             (a * f, a * f0, a * f1)
         };
-        let mean = |idx: &[usize]| {
+        let mean = |idx: &[Pixel]| {
             let n = idx.len().max(1) as f64;
-            idx.iter()
-                .map(|&i| point(i))
-                .fold((0.0, 0.0, 0.0), |acc, v| {
-                    (acc.0 + v.0 / n, acc.1 + v.1 / n, acc.2 + v.2 / n)
-                })
+            idx.iter().map(point).fold((0.0, 0.0, 0.0), |acc, v| {
+                (acc.0 + v.0 / n, acc.1 + v.1 / n, acc.2 + v.2 / n)
+            })
         };
         let (mesh, hi, lo) = match p.size_extent {
             SizeExtent::Trimmed => (
@@ -438,7 +439,14 @@ fn disparity_terms(
                 mean(&o.tail_pixels[k][1]),
             ),
             SizeExtent::Minmax => {
-                let pts: Vec<(f64, f64, f64)> = (0..o.pixels()).map(point).collect();
+                // The extremes of a_k P lie where a_k does (P varies little across one person):
+                // the tails hold them, with the sample for the rare exception.
+                let pts: Vec<(f64, f64, f64)> = o
+                    .samples
+                    .iter()
+                    .chain(o.tail_pixels[k].iter().flatten())
+                    .map(point)
+                    .collect();
                 let pick = |better: fn(f64, f64) -> bool| {
                     pts.iter()
                         .copied()
@@ -462,11 +470,13 @@ fn disparity_terms(
 fn closed_form_disparity(obs: &[&Observation]) -> (f64, f64) {
     let (mut sw, mut sx, mut sxx, mut sy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for o in obs {
-        for (z, d) in o.z_mesh.iter().zip(&o.d) {
-            if !(*z > 0.0 && *d > 0.0) {
+        let ws = o.sample_weight();
+        for px in &o.samples {
+            let (z, d) = (px.z(), px.d());
+            if !(z > 0.0 && d > 0.0) {
                 continue;
             }
-            let (w, x, y) = (z.powi(4), 1.0 / d, 1.0 / z);
+            let (w, x, y) = (ws * z.powi(4), 1.0 / d, 1.0 / z);
             sw += w;
             sx += w * x;
             sxx += w * x * x;
@@ -542,21 +552,19 @@ impl Gradient for ProblemRef<'_, '_> {
 
 /// Mean |z(V) − P(D)| / z(V) over an observation's pixels.
 fn relative_residual(o: &Observation, map: &Map) -> f64 {
-    o.z_mesh
+    o.samples
         .iter()
-        .zip(&o.d)
-        .map(|(z, d)| (z - map.depth(*d)).abs() / z.max(1e-6))
+        .map(|px| (px.z() - map.depth(px.d())).abs() / px.z().max(1e-6))
         .sum::<f64>()
-        / o.pixels().max(1) as f64
+        / o.samples.len().max(1) as f64
 }
 
 fn rms(o: &Observation, map: &Map) -> f64 {
-    (o.z_mesh
+    (o.samples
         .iter()
-        .zip(&o.d)
-        .map(|(z, d)| (z - map.depth(*d)).powi(2))
+        .map(|px| (px.z() - map.depth(px.d())).powi(2))
         .sum::<f64>()
-        / o.pixels().max(1) as f64)
+        / o.samples.len().max(1) as f64)
         .sqrt()
 }
 
@@ -700,6 +708,51 @@ fn affine_size_error(o: &Observation, extent: SizeExtent, s: f64, off: f64) -> f
             }
         })
         .sum()
+}
+
+/// Calibrated metric depth D^m, read back: the depth stage's D through the fitted map. The
+/// calibrate stage stores only the map (`calibration.json`): the maps it gives back are exact, and
+/// storing them would double the reconstruction folder.
+pub struct CalibratedDepth {
+    calibration: Calibration,
+    prior_dir: std::path::PathBuf,
+}
+
+impl CalibratedDepth {
+    /// The calibrated depth of the reconstruction at `root`; `None` where the calibrate stage has
+    /// not calibrated (it has not run, or there was no depth prior).
+    pub fn open(root: &std::path::Path) -> Result<Option<Self>, crate::io::folders::FolderError> {
+        use crate::io::folders;
+        let path = folders::calibration_path(root);
+        if !path.is_file() {
+            return Ok(None);
+        }
+        Ok(Some(Self {
+            calibration: folders::read_json(&path)?,
+            prior_dir: folders::prior_depth_dir(root),
+        }))
+    }
+
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
+    }
+
+    /// D^m of frame `frame`.
+    pub fn frame(&self, frame: usize) -> Result<DepthMap, crate::io::images::ImageError> {
+        calibrated_frame(&self.prior_dir, &self.calibration, frame)
+    }
+}
+
+/// D^m of frame `frame`: the prior in `prior_dir` (`io::folders::prior_depth_dir`) through
+/// `calibration`, for callers that hold the calibration already (the app).
+pub fn calibrated_frame(
+    prior_dir: &std::path::Path,
+    calibration: &Calibration,
+    frame: usize,
+) -> Result<DepthMap, crate::io::images::ImageError> {
+    let prior =
+        crate::io::images::read_depth(&crate::io::folders::depth_frame_path(prior_dir, frame))?;
+    Ok(apply(calibration, frame, &prior))
 }
 
 /// D^m_t = s_t D_t + o_t, or 1 / (a_t / D_t + b_t) in disparity space (NaN stays NaN; calibrated

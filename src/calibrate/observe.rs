@@ -3,6 +3,9 @@
 //! mask agree, with the mesh depth z(V) and the prior depth D there, plus what the energies need
 //! precomputed: sufficient statistics of E_depth (so the quadratic costs O(1) per evaluation) and
 //! the convex hulls that give the extents Δ_x, Δ_y of the unprojected points for any (s, o).
+//! Frames are read one at a time, and an observation keeps a bounded sample of its pixels (the
+//! sums, hulls and tails are over all of them), so memory grows with the people seen, not with
+//! their pixels or the frames' maps.
 
 use rayon::prelude::*;
 
@@ -13,17 +16,47 @@ use crate::core::{BodyTrack, DepthMap, InstanceMask, Intrinsics, Progress};
 /// The fraction of S at each end of an axis that a trimmed extent averages over.
 const TAIL: f64 = 0.02;
 
+/// The most pixels of S an observation keeps for the terms that need them one by one (Huber,
+/// disparity space, residuals): a uniform sample of 512 estimates a person's mean residual to a
+/// few per mille of its spread, and 1,000 people-frames give the fit far more than that.
+pub const MAX_SAMPLES: usize = 512;
+
+/// The most pixels each tail keeps for disparity space's trimmed extents.
+const MAX_TAIL_SAMPLES: usize = 64;
+
+/// One pixel of S.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Pixel {
+    /// Normalised image coordinates a = ((u − cx)/fx, (v − cy)/fy).
+    pub a: [f32; 2],
+    /// z(V): rasterized mesh depth, metres.
+    pub z_mesh: f32,
+    /// D: prior depth.
+    pub d: f32,
+}
+
+impl Pixel {
+    pub fn a(&self, k: usize) -> f64 {
+        f64::from(self.a[k])
+    }
+    pub fn z(&self) -> f64 {
+        f64::from(self.z_mesh)
+    }
+    pub fn d(&self) -> f64 {
+        f64::from(self.d)
+    }
+}
+
 /// One (frame, person) pair with a non-empty S.
 #[derive(Clone, Debug)]
 pub struct Observation {
     pub frame: usize,
     pub track: u32,
-    /// Normalised image coordinates a = ((u − cx)/fx, (v − cy)/fy) of each pixel of S.
-    pub a: Vec<[f64; 2]>,
-    /// z(V): rasterized mesh depth at each pixel, metres.
-    pub z_mesh: Vec<f64>,
-    /// D: prior depth at each pixel.
-    pub d: Vec<f64>,
+    /// |S|: the pixel count the energies normalise by.
+    pub pixels: usize,
+    /// A uniform sample of S (all of it up to `MAX_SAMPLES` pixels), each standing for
+    /// `pixels / samples.len()` pixels in the sums of per-pixel terms.
+    pub samples: Vec<Pixel>,
     /// Δ_x(V, S), Δ_y(V, S): extents of the mesh's own points on S, metres.
     pub mesh_extent: [f64; 2],
     /// Hull vertices of {(a_k d, a_k)} for k = x, y: the extent of a_k (s d + o) over S is the
@@ -35,14 +68,19 @@ pub struct Observation {
     /// in the highest and in the lowest `tail` fraction of a_k (the image's outermost columns or
     /// rows of the person): [hi_z, hi_d, hi_a, lo_z, lo_d, lo_a].
     pub tails: [[f64; 6]; 2],
-    /// The pixels of those tails, [k][0] highest and [k][1] lowest: what a map of D that is not
-    /// affine (disparity space) averages over.
-    pub tail_pixels: [[Vec<usize>; 2]; 2],
+    /// The pixels of those tails (a uniform sample of each, at most 64), [k][0] highest and
+    /// [k][1] lowest: what a map of D that is not affine (disparity space) averages over.
+    pub tail_pixels: [[Vec<Pixel>; 2]; 2],
 }
 
 impl Observation {
     pub fn pixels(&self) -> usize {
-        self.z_mesh.len()
+        self.pixels
+    }
+
+    /// How many pixels of S each sample stands for.
+    pub fn sample_weight(&self) -> f64 {
+        self.pixels as f64 / self.samples.len().max(1) as f64
     }
 
     /// Trimmed extent of a_k (s d + o) over S, and its derivatives in s and o; the mesh's trimmed
@@ -93,6 +131,8 @@ pub enum ObserveError {
     AllNanDepth { frame: usize },
     #[error("{depth} depth maps but {masks} masks: one of each per frame is needed")]
     FrameCount { depth: usize, masks: usize },
+    #[error(transparent)]
+    Read(#[from] crate::io::images::ImageError),
     #[error("cancelled")]
     Cancelled,
 }
@@ -147,49 +187,98 @@ pub fn observe(
             masks: masks.len(),
         });
     }
-    for (t, (d, m)) in depth.iter().zip(masks).enumerate() {
-        if (d.width, d.height) != (k.width, k.height) {
-            return Err(ObserveError::DepthSize {
-                frame: t,
-                found: (d.width, d.height),
-                expected: (k.width, k.height),
-            });
-        }
-        if !m.0.same_size(d) {
-            return Err(ObserveError::MaskSize {
-                frame: t,
-                found: (m.0.width, m.0.height),
-                expected: (d.width, d.height),
-            });
-        }
-        if !d.data.iter().any(|v| v.is_finite()) {
-            return Err(ObserveError::AllNanDepth { frame: t });
-        }
-    }
+    let frames = Frames {
+        count: depth.len(),
+        load: &|t| Ok((depth[t].clone(), masks[t].clone())),
+    };
+    observe_frames(
+        k,
+        &frames,
+        bodies_cam,
+        model,
+        excluded,
+        edge_reject,
+        progress,
+    )
+}
+
+/// The frames `observe_frames` reads: `load(t)` gives frame t's prior depth and instance mask.
+pub struct Frames<'a> {
+    pub count: usize,
+    #[allow(clippy::type_complexity)]
+    pub load: &'a (dyn Fn(usize) -> Result<(DepthMap, InstanceMask), ObserveError> + Sync),
+}
+
+/// `observe` over frames read one at a time (a few at once, one per worker), so that memory does
+/// not grow with the clip's maps.
+pub fn observe_frames(
+    k: &Intrinsics,
+    frames: &Frames<'_>,
+    bodies_cam: &[BodyTrack],
+    model: &BodyModel,
+    excluded: &[usize],
+    edge_reject: f64,
+    progress: &Progress,
+) -> Result<Vec<Observation>, ObserveError> {
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let per_frame: Vec<Vec<Observation>> = (0..depth.len())
+    let per_frame: Vec<Vec<Observation>> = (0..frames.count)
         .into_par_iter()
         .map(|t| {
             if progress.is_cancelled() {
                 return Err(ObserveError::Cancelled);
             }
             let mut out = Vec::new();
-            if !excluded.contains(&t) {
+            let wanted = !excluded.contains(&t) && bodies_cam.iter().any(|b| b.at(t).is_some());
+            if wanted {
+                let (d, m) = (frames.load)(t)?;
+                check_frame(k, t, &d, &m)?;
                 for track in bodies_cam {
                     let Some(p) = track.at(t) else { continue };
-                    if let Some(o) =
-                        observe_one(k, &depth[t], &masks[t], model, t, track.id, p, edge_reject)
-                    {
+                    if let Some(o) = observe_one(k, &d, &m, model, t, track.id, p, edge_reject) {
                         out.push(o);
                     }
                 }
             }
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            progress.step(n as f64 / depth.len() as f64, "rasterizing bodies");
+            progress.step(n as f64 / frames.count.max(1) as f64, "rasterizing bodies");
             Ok(out)
         })
         .collect::<Result<_, _>>()?;
     Ok(per_frame.into_iter().flatten().collect())
+}
+
+fn check_frame(
+    k: &Intrinsics,
+    t: usize,
+    d: &DepthMap,
+    m: &InstanceMask,
+) -> Result<(), ObserveError> {
+    if (d.width, d.height) != (k.width, k.height) {
+        return Err(ObserveError::DepthSize {
+            frame: t,
+            found: (d.width, d.height),
+            expected: (k.width, k.height),
+        });
+    }
+    if !m.0.same_size(d) {
+        return Err(ObserveError::MaskSize {
+            frame: t,
+            found: (m.0.width, m.0.height),
+            expected: (d.width, d.height),
+        });
+    }
+    if !d.data.iter().any(|v| v.is_finite()) {
+        return Err(ObserveError::AllNanDepth { frame: t });
+    }
+    Ok(())
+}
+
+/// At most `max` of `idx`, evenly spaced (all of them when there are fewer).
+fn spread<T: Copy>(idx: &[T], max: usize) -> Vec<T> {
+    if idx.len() <= max {
+        return idx.to_vec();
+    }
+    (0..max).map(|i| idx[i * idx.len() / max]).collect()
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -292,8 +381,13 @@ fn observe_one(
         mesh_extent[kk] = hi - lo;
         hulls[kk] = hull(a.iter().zip(&d).map(|(a, d)| [a[kk] * d, a[kk]]).collect());
     }
+    let pixel = |i: usize| Pixel {
+        a: [a[i][0] as f32, a[i][1] as f32],
+        z_mesh: z_mesh[i] as f32,
+        d: d[i] as f32,
+    };
     let mut tails = [[0.0; 6]; 2];
-    let mut tail_pixels: [[Vec<usize>; 2]; 2] = Default::default();
+    let mut tail_pixels: [[Vec<Pixel>; 2]; 2] = Default::default();
     for (kk, t) in tails.iter_mut().enumerate() {
         let mut order: Vec<usize> = (0..a.len()).collect();
         order.sort_by(|&i, &j| a[i][kk].total_cmp(&a[j][kk]));
@@ -309,7 +403,12 @@ fn observe_one(
         };
         let (lo, hi) = (mean(&order[..m]), mean(&order[order.len() - m..]));
         *t = [hi[0], hi[1], hi[2], lo[0], lo[1], lo[2]];
-        tail_pixels[kk] = [order[order.len() - m..].to_vec(), order[..m].to_vec()];
+        tail_pixels[kk] = [&order[order.len() - m..], &order[..m]].map(|tail| {
+            spread(tail, MAX_TAIL_SAMPLES)
+                .into_iter()
+                .map(pixel)
+                .collect()
+        });
     }
     let mut sums = [0.0; 6];
     for (z, dd) in z_mesh.iter().zip(&d) {
@@ -320,12 +419,12 @@ fn observe_one(
         sums[4] += z * dd;
         sums[5] += z * z;
     }
+    let all: Vec<usize> = (0..z_mesh.len()).collect();
     Some(Observation {
         frame,
         track,
-        a,
-        z_mesh,
-        d,
+        pixels: z_mesh.len(),
+        samples: spread(&all, MAX_SAMPLES).into_iter().map(pixel).collect(),
         mesh_extent,
         hulls,
         sums,
@@ -351,9 +450,8 @@ mod tests {
         let obs = Observation {
             frame: 0,
             track: 0,
-            a: vec![],
-            z_mesh: vec![],
-            d: vec![],
+            pixels: 0,
+            samples: vec![],
             mesh_extent: [0.0; 2],
             hulls: [h.clone(), h],
             sums: [0.0; 6],

@@ -162,17 +162,20 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     println!(
-        "{:<10} {:>7} {:>9} {:>10}  summary",
-        "stage", "ran", "seconds", "frames/s"
+        "{:<10} {:>7} {:>9} {:>10} {:>9} {:>9}  summary",
+        "stage", "ran", "seconds", "frames/s", "peak MiB", "disk MiB"
     );
+    let mib = |v: Option<f64>| v.map_or("-".to_owned(), |m| format!("{m:.0}"));
     for s in &report.stages {
         let fps = s.frames_per_s.map_or("-".to_owned(), |f| format!("{f:.1}"));
         println!(
-            "{:<10} {:>7} {:>9.2} {:>10}  {}",
+            "{:<10} {:>7} {:>9.2} {:>10} {:>9} {:>9}  {}",
             s.stage.name(),
             if s.ran { "yes" } else { "cached" },
             s.seconds,
             fps,
+            mib(s.peak_rss_mb),
+            mib(s.disk_mb),
             s.summary
         );
     }

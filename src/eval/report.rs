@@ -142,7 +142,8 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
         add_trajectory(&mut m, &r);
         world_alignment = Some(r.ate_sim3.alignment);
     }
-    if recon.has_depth() && seq.has_gt_depth() {
+    let calibrated = crate::calibrate::CalibratedDepth::open(&recon.root)?;
+    if let (Some(calibrated), true) = (calibrated, seq.has_gt_depth()) {
         let mut acc = DepthAccumulator::default();
         // The reconstruction may be at a lower working resolution: compare at the truth's.
         let mut raw = DepthAccumulator::default();
@@ -150,7 +151,10 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
         for i in 0..frames {
             let gt = seq.gt_depth(i)?;
             acc.add(
-                &recon.depth(i)?.resize_nearest(gt.width, gt.height),
+                &calibrated
+                    .frame(i)
+                    .map_err(FolderError::from)?
+                    .resize_nearest(gt.width, gt.height),
                 &gt,
                 None,
             );
@@ -325,21 +329,32 @@ pub fn floor_penetration(
     world_from_est: &crate::core::Sim3,
 ) -> f64 {
     let normal = glam::DVec3::new(floor[0], floor[1], floor[2]);
-    let (mut sum, mut count) = (0.0, 0usize);
-    for t in tracks {
-        for posed in model.forward_batch(&t.params, false) {
-            let lowest = posed
+    use rayon::prelude::*;
+    // One body at a time: a whole track's meshes would be 165 kB a frame.
+    let lowest: Vec<f64> = tracks
+        .iter()
+        .flat_map(|t| &t.params)
+        .collect::<Vec<_>>()
+        .par_iter()
+        .map(|p| {
+            model
+                .forward(p, false)
                 .vertices
                 .iter()
                 .map(|v| normal.dot(world_from_est.transform_point(*v)) + floor[3])
-                .fold(f64::INFINITY, f64::min);
-            if lowest.is_finite() {
-                sum += (-lowest).max(0.0);
-                count += 1;
-            }
-        }
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    let depths: Vec<f64> = lowest
+        .into_iter()
+        .filter(|l| l.is_finite())
+        .map(|l| (-l).max(0.0))
+        .collect();
+    if depths.is_empty() {
+        0.0
+    } else {
+        depths.iter().sum::<f64>() / depths.len() as f64
     }
-    if count == 0 { 0.0 } else { sum / count as f64 }
 }
 
 /// Body metrics over every estimated track that has a ground-truth track of the same id,

@@ -350,13 +350,12 @@ impl Scene {
                 confidence,
             }
             .thinned(opts.max_points)
-        } else if !recon.has_depth() {
-            PointCloud::default()
-        } else {
+        } else if let Some(depth) = crate::calibrate::CalibratedDepth::open(&recon.root)? {
             let mut views = Vec::new();
             for &f in &cloud_frames {
                 let g = cameras[f - frames.start];
-                views.push((recon.depth(f)?, recon.frame(f)?, recon.masks(f)?, g));
+                let d = depth.frame(f).map_err(FolderError::from)?;
+                views.push((d, recon.frame(f)?, recon.masks(f)?, g));
             }
             scene::fuse(
                 &k,
@@ -369,6 +368,8 @@ impl Scene {
                 &opts.fuse,
             )
             .thinned(opts.max_points)
+        } else {
+            PointCloud::default()
         };
         let tracks = select_tracks(bodies, opts, &frames)?;
         Ok(Self {

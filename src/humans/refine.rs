@@ -320,16 +320,53 @@ fn solve_pelvis(
 /// The scene rows of a run at the current pelvis positions: each foot that barely moves rests on
 /// the surface under its sole; a body whose deepest vertex is below the surface is lifted by as
 /// much. `relative[k]` holds frame k's vertices and joints relative to its pelvis.
+/// A frame's posed body relative to its pelvis, only what the scene rows read: every
+/// `PENETRATION_STRIDE`-th vertex, the soles' vertices (`SceneConstraint::feet`) and the joints.
+/// A whole mesh per frame would be 165 kB, 1.5 GB for a 9,000-frame track.
+struct RelativeBody {
+    strided: Vec<DVec3>,
+    soles: [Vec<DVec3>; 2],
+    joints: Vec<DVec3>,
+}
+
+impl RelativeBody {
+    fn new(model: &BodyModel, scene: &SceneConstraint, p: &crate::core::BodyParams) -> Self {
+        let posed = model.forward(p, false);
+        let p0 = posed.joints[0];
+        let rel = |v: &DVec3| *v - p0;
+        Self {
+            strided: posed
+                .vertices
+                .iter()
+                .step_by(PENETRATION_STRIDE)
+                .map(rel)
+                .collect(),
+            soles: scene.feet.each_ref().map(|idx| {
+                idx.iter()
+                    .filter_map(|&v| posed.vertices.get(v))
+                    .map(rel)
+                    .collect()
+            }),
+            joints: posed.joints.iter().map(rel).collect(),
+        }
+    }
+}
+
 fn scene_rows(
     scene: &SceneConstraint,
-    relative: &[(Vec<DVec3>, Vec<DVec3>)],
+    relative: &[RelativeBody],
     pelvis: &[DVec3],
     rays: &[DVec3],
     params: &RefineParams,
 ) -> Vec<PelvisRow> {
     let up = scene.support.up();
     let n = pelvis.len();
-    let foot = |k: usize, j: usize| relative[k].1.get(j).map_or(pelvis[k], |r| *r + pelvis[k]);
+    let foot = |k: usize, j: usize| {
+        relative[k]
+            .joints
+            .get(j)
+            .map_or(pelvis[k], |r| *r + pelvis[k])
+    };
     let frame_rows = |k: usize| {
         let mut rows = Vec::new();
         let (prev, next) = (k.saturating_sub(1), (k + 1).min(n - 1));
@@ -339,9 +376,8 @@ fn scene_rows(
             if speed > params.contact_m_per_frame || params.contact_weight == 0.0 {
                 continue;
             }
-            let sole = scene.feet[side]
+            let sole = relative[k].soles[side]
                 .iter()
-                .filter_map(|&v| relative[k].0.get(v))
                 .map(|r| *r + pelvis[k])
                 .min_by(|a, b| up.dot(*a).total_cmp(&up.dot(*b)));
             let Some(sole) = sole else { continue };
@@ -361,12 +397,7 @@ fn scene_rows(
             }
         }
         if params.penetration_weight > 0.0 {
-            let vertices: Vec<DVec3> = relative[k]
-                .0
-                .iter()
-                .step_by(PENETRATION_STRIDE)
-                .map(|r| *r + pelvis[k])
-                .collect();
+            let vertices: Vec<DVec3> = relative[k].strided.iter().map(|r| *r + pelvis[k]).collect();
             let depth = penetration(&scene.support, &vertices, 1, &scene.query);
             if depth > 0.0 {
                 rows.push(across_ray(
@@ -415,13 +446,14 @@ pub fn track_penetration(
     track: &BodyTrack,
     scene: &SceneConstraint,
 ) -> Vec<f64> {
-    model
-        .forward_batch(&track.params, false)
+    // One body at a time: a whole track's meshes would be 165 kB a frame.
+    track
+        .params
         .par_iter()
         .map(|p| {
             penetration(
                 &scene.support,
-                &p.vertices,
+                &model.forward(p, false).vertices,
                 PENETRATION_STRIDE,
                 &scene.query,
             )
@@ -509,16 +541,9 @@ pub fn refine_track(
         let mut pelvis = solve_pelvis(&measured, &rays, &[], params);
         if let (Some(scene), Some(first)) = (scene, pelvis.clone()) {
             // Rotations are final: the posed body relative to its pelvis, once per frame.
-            let relative: Vec<(Vec<DVec3>, Vec<DVec3>)> = model
-                .forward_batch(&out.params[run.clone()], false)
-                .into_iter()
-                .map(|posed| {
-                    let p0 = posed.joints[0];
-                    (
-                        posed.vertices.iter().map(|v| *v - p0).collect(),
-                        posed.joints.iter().map(|j| *j - p0).collect(),
-                    )
-                })
+            let relative: Vec<RelativeBody> = out.params[run.clone()]
+                .par_iter()
+                .map(|p| RelativeBody::new(model, scene, p))
                 .collect();
             let mut current = first;
             let mut last_contacts = 0;

@@ -90,7 +90,7 @@ pub fn frame_file(i: usize, ext: &str) -> String {
     format!("{i:06}.{ext}")
 }
 
-fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, FolderError> {
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, FolderError> {
     let text = std::fs::read_to_string(path).map_err(|source| FolderError::Io {
         path: path.into(),
         source,
@@ -268,7 +268,7 @@ impl Sequence {
     }
 
     fn depth_in(&self, sub: &str, i: usize) -> Result<DepthMap, FolderError> {
-        let p = self.root.join(sub).join(frame_file(i, "npy"));
+        let p = depth_frame_path(&self.root.join(sub), i);
         let d = images::read_depth(&p)?;
         self.check_size(&p, d.width, d.height)?;
         Ok(d)
@@ -310,10 +310,7 @@ impl Sequence {
         read_tracks(&self.root.join("priors/bodies_cam"))
     }
     pub fn has_gt_depth(&self) -> bool {
-        self.root
-            .join("gt/depth")
-            .join(frame_file(0, "npy"))
-            .is_file()
+        depth_frame_path(&self.root.join("gt/depth"), 0).is_file()
     }
     pub fn has_gt_masks(&self) -> bool {
         self.root
@@ -345,14 +342,62 @@ pub fn gt_cameras_path(root: &Path) -> PathBuf {
     root.join("gt").join(CAMERAS_FILE)
 }
 
-/// The depth stage's prior depth maps D (`stages/depth/depth/NNNNNN.npy`).
+/// The extension of the depth maps the pipeline writes: the compact depth PNG of `io::images`.
+pub const DEPTH_EXT: &str = "png";
+
+/// The extension of decoded frames: JPEG (`decode.jpeg_quality`; PNG where it is 0).
+pub const FRAME_EXT: &str = "jpg";
+
+/// Frame `i`'s file in `dir` with extension `ext`, else with the first of `older` that exists
+/// (folders written by earlier builds, and files handed in); `ext`'s path when none does.
+fn frame_path_in(dir: &Path, i: usize, ext: &str, older: &[&str]) -> PathBuf {
+    let p = dir.join(frame_file(i, ext));
+    if p.is_file() {
+        return p;
+    }
+    older
+        .iter()
+        .map(|e| dir.join(frame_file(i, e)))
+        .find(|p| p.is_file())
+        .unwrap_or(p)
+}
+
+/// Frame `i`'s depth map in `dir`: the depth PNG, or the `.npy` of priors handed in and of
+/// reconstructions written before depth PNGs.
+pub fn depth_frame_path(dir: &Path, i: usize) -> PathBuf {
+    frame_path_in(dir, i, DEPTH_EXT, &["npy"])
+}
+
+/// The depth stage's prior depth maps D (`stages/depth/depth/NNNNNN.png`).
 pub fn prior_depth_dir(root: &Path) -> PathBuf {
     stage_dir(root, "depth").join("depth")
 }
 
-/// The calibrate stage's metric depth maps D^m (`stages/calibrate/depth/NNNNNN.npy`).
-pub fn calibrated_depth_dir(root: &Path) -> PathBuf {
-    stage_dir(root, "calibrate").join("depth")
+/// The calibrate stage's fitted map of D (`stages/calibrate/calibration.json`): calibrated depth
+/// is D through it (`calibrate::CalibratedDepth`); no per-frame maps are stored.
+pub fn calibration_path(root: &Path) -> PathBuf {
+    stage_dir(root, "calibrate").join("calibration.json")
+}
+
+/// The decode stage's frames at the working resolution (`stages/decode/frames/NNNNNN.jpg`).
+pub fn decoded_frames_dir(root: &Path) -> PathBuf {
+    stage_dir(root, "decode").join("frames")
+}
+
+/// Decoded frame `i` (the PNG of reconstructions written before JPEG frames, where that is what
+/// the folder has).
+pub fn decoded_frame_path(root: &Path, i: usize) -> PathBuf {
+    frame_path_in(&decoded_frames_dir(root), i, FRAME_EXT, &["png"])
+}
+
+/// The people stage's instance masks (`stages/people/masks/NNNNNN.png`).
+pub fn masks_dir(root: &Path) -> PathBuf {
+    stage_dir(root, "people").join("masks")
+}
+
+/// Frame `i`'s instance mask.
+pub fn mask_path(root: &Path, i: usize) -> PathBuf {
+    masks_dir(root).join(frame_file(i, "png"))
 }
 
 /// The bodies stage's camera-frame tracks (`stages/bodies/bodies/person_NN.npz`).
@@ -423,7 +468,7 @@ impl Reconstruction {
     }
     /// The calibrate stage's `calibration.json` (read as `calibrate::Calibration`).
     pub fn calibration_path(&self) -> PathBuf {
-        self.stage_dir("calibrate").join("calibration.json")
+        calibration_path(&self.root)
     }
     /// The SLAM stage's `slam.json`.
     pub fn slam_report_path(&self) -> PathBuf {
@@ -436,16 +481,6 @@ impl Reconstruction {
             return Ok(None);
         }
         Ok(Some(tum::read_tum(&p)?))
-    }
-    pub fn depth_path(&self, i: usize) -> PathBuf {
-        calibrated_depth_dir(&self.root).join(frame_file(i, "npy"))
-    }
-    pub fn has_depth(&self) -> bool {
-        self.depth_path(0).is_file()
-    }
-    /// Calibrated metric depth of frame `i`.
-    pub fn depth(&self, i: usize) -> Result<DepthMap, FolderError> {
-        Ok(images::read_depth(&self.depth_path(i))?)
     }
     /// The scene stage's cloud (`stages/scene/cloud.ply`), if it has run.
     pub fn scene_cloud(&self) -> Result<Option<super::ply::PlyCloud>, FolderError> {
@@ -462,19 +497,11 @@ impl Reconstruction {
     }
     /// A decoded frame at the working resolution.
     pub fn frame(&self, i: usize) -> Result<RgbImage, FolderError> {
-        Ok(images::read_rgb(
-            &self
-                .stage_dir("decode")
-                .join("frames")
-                .join(frame_file(i, "png")),
-        )?)
+        Ok(images::read_rgb(&decoded_frame_path(&self.root, i))?)
     }
     /// The instance masks of frame `i`, if the people stage has run.
     pub fn masks(&self, i: usize) -> Result<Option<InstanceMask>, FolderError> {
-        let p = self
-            .stage_dir("people")
-            .join("masks")
-            .join(frame_file(i, "png"));
+        let p = mask_path(&self.root, i);
         if !p.is_file() {
             return Ok(None);
         }

@@ -1,6 +1,11 @@
 //! Per-frame raster files: RGB frames (PNG/JPEG), instance masks (8- or 16-bit gray PNG, 0 =
-//! background, k = track k − 1) and depth maps (`.npy`, float32 or float64 (H, W), metres, NaN =
-//! no value). Writes are atomic.
+//! background, k = track k − 1) and depth maps, either `.npy` (float32 or float64 (H, W), metres,
+//! NaN = no value: what users hand in) or the compact depth PNG the pipeline writes (16-bit gray,
+//! log-quantised: D = exp(ln_min + (v − 1) · step) for v ≥ 1, 0 = no value, `ln_min` and `step`
+//! in a `synchmr-depth` text chunk; a relative step of 2⁻¹¹ keeps every depth within 0.025 % of
+//! its float value, as float16 does at best and far below any depth network's error, in a
+//! third of float32's bytes).
+//! Writes are atomic.
 
 use std::path::{Path, PathBuf};
 
@@ -50,7 +55,13 @@ fn decode_error(path: &Path, e: image::ImageError) -> ImageError {
     }
 }
 
+/// Writes an RGB image: JPEG (quality 95) for a `.jpg`/`.jpeg` path, PNG otherwise.
 pub fn write_rgb(path: &Path, img: &RgbImage) -> Result<(), ImageError> {
+    write_rgb_with(path, img, JPEG_QUALITY)
+}
+
+/// `write_rgb` with the JPEG quality (1–100) of a `.jpg` path.
+pub fn write_rgb_with(path: &Path, img: &RgbImage, jpeg_quality: u8) -> Result<(), ImageError> {
     let buf = image::RgbImage::from_raw(
         img.width,
         img.height,
@@ -60,8 +71,26 @@ pub fn write_rgb(path: &Path, img: &RgbImage) -> Result<(), ImageError> {
         path: path.into(),
         reason: "pixel count does not match the size".into(),
     })?;
-    encode_png(path, image::DynamicImage::ImageRgb8(buf))
+    let jpeg = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"));
+    if !jpeg {
+        return encode_png(path, image::DynamicImage::ImageRgb8(buf));
+    }
+    let fail = |reason: String| ImageError::Write {
+        path: path.into(),
+        reason,
+    };
+    let mut bytes = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, jpeg_quality.clamp(1, 100))
+        .encode_image(&buf)
+        .map_err(|e| fail(e.to_string()))?;
+    super::atomic::write_bytes(path, &bytes).map_err(|e| fail(e.to_string()))
 }
+
+/// The quality of `write_rgb`'s JPEGs: a mean error of about one grey level, a quarter of a
+/// PNG's bytes.
+const JPEG_QUALITY: u8 = 95;
 
 fn encode_png(path: &Path, img: image::DynamicImage) -> Result<(), ImageError> {
     let mut bytes = Vec::new();
@@ -129,7 +158,7 @@ fn size_error(path: &Path) -> ImageError {
     }
 }
 
-pub fn read_depth(path: &Path) -> Result<DepthMap, ImageError> {
+fn read_depth_npy(path: &Path) -> Result<DepthMap, ImageError> {
     let open = || {
         std::fs::File::open(path).map_err(|source| ImageError::Io {
             path: path.into(),
@@ -168,7 +197,168 @@ pub fn read_depth(path: &Path) -> Result<DepthMap, ImageError> {
     })
 }
 
+/// The text chunk of a depth PNG that holds its quantisation.
+const DEPTH_PNG_KEY: &str = "synchmr-depth";
+
+/// The finest step of ln D a depth PNG stores (a relative step of 2⁻¹¹); coarser only where the
+/// frame's depth range needs more than the 65,535 levels.
+const DEPTH_LN_STEP: f64 = 1.0 / 2048.0;
+
+/// Whether `path` is a depth PNG (by its extension; anything else is read as `.npy`).
+fn is_png(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+}
+
+/// Reads a depth map: a depth PNG (`.png`) or an `.npy`.
+pub fn read_depth(path: &Path) -> Result<DepthMap, ImageError> {
+    if is_png(path) {
+        read_depth_png(path)
+    } else {
+        read_depth_npy(path)
+    }
+}
+
+/// Writes a depth map: the compact depth PNG for a `.png` path, else float32 `.npy`.
 pub fn write_depth(path: &Path, depth: &DepthMap) -> Result<(), ImageError> {
+    if is_png(path) {
+        write_depth_png(path, depth)
+    } else {
+        write_depth_npy(path, depth)
+    }
+}
+
+fn write_depth_png(path: &Path, depth: &DepthMap) -> Result<(), ImageError> {
+    let fail = |reason: String| ImageError::Write {
+        path: path.into(),
+        reason,
+    };
+    if depth.data.len() != depth.width as usize * depth.height as usize {
+        return Err(size_error(path));
+    }
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in depth.data.iter().filter(|v| v.is_finite() && **v > 0.0) {
+        let l = f64::from(*v).ln();
+        (lo, hi) = (lo.min(l), hi.max(l));
+    }
+    if !lo.is_finite() {
+        (lo, hi) = (0.0, 0.0);
+    }
+    let step = DEPTH_LN_STEP.max((hi - lo) / 65_534.0);
+    let mut bytes = Vec::with_capacity(depth.data.len() * 2);
+    for v in &depth.data {
+        // Zero depth has no logarithm: it is stored as the nearest depth the file can hold.
+        let q: u16 = if v.is_finite() {
+            let l = if *v > 0.0 { f64::from(*v).ln() } else { lo };
+            (((l - lo) / step).round() as u32 + 1).min(65_535) as u16
+        } else {
+            0
+        };
+        bytes.extend_from_slice(&q.to_be_bytes());
+    }
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, depth.width, depth.height);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Sixteen);
+        enc.set_compression(png::Compression::Balanced);
+        enc.set_filter(png::Filter::Paeth);
+        enc.add_text_chunk(
+            DEPTH_PNG_KEY.into(),
+            format!("log ln_min={lo:e} step={step:e}"),
+        )
+        .map_err(|e| fail(e.to_string()))?;
+        let mut w = enc.write_header().map_err(|e| fail(e.to_string()))?;
+        w.write_image_data(&bytes)
+            .map_err(|e| fail(e.to_string()))?;
+        w.finish().map_err(|e| fail(e.to_string()))?;
+    }
+    super::atomic::write_bytes(path, &out).map_err(|e| fail(e.to_string()))
+}
+
+fn read_depth_png(path: &Path) -> Result<DepthMap, ImageError> {
+    let invalid = |what: String| ImageError::Invalid {
+        path: path.into(),
+        what,
+    };
+    let file = std::fs::File::open(path).map_err(|source| ImageError::Io {
+        path: path.into(),
+        source,
+    })?;
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .map_err(|e| ImageError::Decode {
+            path: path.into(),
+            reason: e.to_string(),
+        })?;
+    let info = reader.info();
+    let (w, h) = (info.width, info.height);
+    if (info.color_type, info.bit_depth) != (png::ColorType::Grayscale, png::BitDepth::Sixteen) {
+        return Err(invalid(format!(
+            "a depth PNG must be 16-bit gray, this one is {:?} {:?}",
+            info.color_type, info.bit_depth
+        )));
+    }
+    let text = info
+        .uncompressed_latin1_text
+        .iter()
+        .find(|t| t.keyword == DEPTH_PNG_KEY)
+        .map(|t| t.text.clone())
+        .ok_or_else(|| {
+            invalid(format!(
+                "a depth PNG needs its `{DEPTH_PNG_KEY}` text chunk (ln_min, step); \
+                 this PNG has none, so its values are not depths"
+            ))
+        })?;
+    let field = |name: &str| -> Result<f64, ImageError> {
+        text.split_whitespace()
+            .find_map(|kv| kv.strip_prefix(name)?.strip_prefix('='))
+            .and_then(|v| v.parse::<f64>().ok())
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| invalid(format!("`{DEPTH_PNG_KEY}` chunk `{text}`: no valid {name}")))
+    };
+    let (lo, step) = (field("ln_min")?, field("step")?);
+    if !text.starts_with("log ") || step <= 0.0 {
+        return Err(invalid(format!(
+            "`{DEPTH_PNG_KEY}` chunk `{text}` is not a log quantisation"
+        )));
+    }
+    if !((lo + 65_534.0 * step).exp() as f32).is_finite() {
+        return Err(invalid(format!(
+            "`{DEPTH_PNG_KEY}` chunk `{text}`: depths beyond float32"
+        )));
+    }
+    let mut buf = vec![
+        0u8;
+        reader
+            .output_buffer_size()
+            .ok_or_else(|| size_error(path))?
+    ];
+    reader
+        .next_frame(&mut buf)
+        .map_err(|e| ImageError::Decode {
+            path: path.into(),
+            reason: e.to_string(),
+        })?;
+    let data = buf
+        .chunks_exact(2)
+        .take(w as usize * h as usize)
+        .map(|b| match u16::from_be_bytes([b[0], b[1]]) {
+            0 => f32::NAN,
+            q => (lo + f64::from(q - 1) * step).exp() as f32,
+        })
+        .collect::<Vec<_>>();
+    if data.len() != w as usize * h as usize {
+        return Err(invalid("the image data is shorter than its size".into()));
+    }
+    Ok(Grid {
+        width: w,
+        height: h,
+        data,
+    })
+}
+
+fn write_depth_npy(path: &Path, depth: &DepthMap) -> Result<(), ImageError> {
     let arr = Array2::from_shape_vec(
         (depth.height as usize, depth.width as usize),
         depth.data.clone(),
@@ -206,6 +396,25 @@ mod tests {
         .unwrap();
         write_rgb(&dir.path().join("f.png"), &rgb).unwrap();
         assert_eq!(read_rgb(&dir.path().join("f.png")).unwrap(), rgb);
+        // JPEG frames: a smooth image comes back within a few grey levels.
+        let smooth = Grid::from_vec(
+            64,
+            48,
+            (0..64 * 48)
+                .map(|i| [(i % 64 * 3) as u8, (i / 64 * 4) as u8, 128])
+                .collect(),
+        )
+        .unwrap();
+        write_rgb(&dir.path().join("f.jpg"), &smooth).unwrap();
+        let back = read_rgb(&dir.path().join("f.jpg")).unwrap();
+        let err = smooth
+            .data
+            .iter()
+            .zip(&back.data)
+            .flat_map(|(a, b)| a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).abs()))
+            .sum::<f64>()
+            / (64.0 * 48.0 * 3.0);
+        assert!(err < 2.0, "mean JPEG error {err} grey levels");
         for max_id in [3u16, 300] {
             let m = InstanceMask(Grid::from_vec(2, 2, vec![0, 1, max_id, 0]).unwrap());
             write_instance_mask(&dir.path().join("m.png"), &m).unwrap();
@@ -216,6 +425,41 @@ mod tests {
         let back = read_depth(&dir.path().join("d.npy")).unwrap();
         assert_eq!(back.data[0], 1.5);
         assert!(back.data[1].is_nan());
+        // The depth PNG: every depth within half a step (2⁻¹² relative), NaN kept.
+        let truth: Vec<f32> = (0..600)
+            .map(|i| match i {
+                7 => f32::NAN,
+                _ => 0.3 + 0.07 * i as f32 + 0.013 * (i as f32 * 1.7).sin(),
+            })
+            .collect();
+        let d = Grid::from_vec(30, 20, truth.clone()).unwrap();
+        write_depth(&dir.path().join("d.png"), &d).unwrap();
+        let back = read_depth(&dir.path().join("d.png")).unwrap();
+        assert_eq!((back.width, back.height), (30, 20));
+        for (t, b) in truth.iter().zip(&back.data) {
+            if t.is_nan() {
+                assert!(b.is_nan());
+            } else {
+                assert!(((b - t) / t).abs() < 2.5e-4, "{t} read back as {b}");
+            }
+        }
+        // A range wider than 65,535 steps of 2⁻¹¹ coarsens the step instead of clipping.
+        let wide = Grid::from_vec(3, 1, vec![1e-6f32, 1.0, 1e9]).unwrap();
+        write_depth(&dir.path().join("w.png"), &wide).unwrap();
+        let back = read_depth(&dir.path().join("w.png")).unwrap();
+        for (t, b) in wide.data.iter().zip(&back.data) {
+            assert!(((b - t) / t).abs() < 2.7e-4, "{t} read back as {b}");
+        }
+        // An ordinary 16-bit PNG is not a depth map: it says so rather than invent depths.
+        write_instance_mask(
+            &dir.path().join("m16.png"),
+            &InstanceMask(Grid::from_vec(2, 1, vec![0, 300]).unwrap()),
+        )
+        .unwrap();
+        let e = read_depth(&dir.path().join("m16.png"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("m16.png") && e.contains("synchmr-depth"), "{e}");
         std::fs::write(dir.path().join("bad.npy"), b"garbage").unwrap();
         let e = read_depth(&dir.path().join("bad.npy"))
             .unwrap_err()

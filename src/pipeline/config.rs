@@ -47,6 +47,8 @@ pub struct DecodeParams {
     pub max_frames: usize,
     /// Frame rate for image folders (videos and sequences carry their own).
     pub fps: f64,
+    /// The decoded frames' JPEG quality (1–100); 0 keeps them as PNG (lossless, about 4× the disk).
+    pub jpeg_quality: u8,
 }
 
 impl Default for DecodeParams {
@@ -55,7 +57,15 @@ impl Default for DecodeParams {
             long_side: 512,
             max_frames: 0,
             fps: 30.0,
+            jpeg_quality: 95,
         }
+    }
+}
+
+impl DecodeParams {
+    /// The decoded frames' file extension.
+    pub fn frame_ext(&self) -> &'static str {
+        if self.jpeg_quality == 0 { "png" } else { "jpg" }
     }
 }
 

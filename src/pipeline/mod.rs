@@ -92,6 +92,8 @@ impl StageId {
             StageId::Refine => 2,
             // 2: MoveNet detection, the Kalman/two-round tracker, masks owned by the nearer person.
             StageId::People => 2,
+            // Frames as JPEG, depth maps as depth PNGs, calibrated depth as its map only.
+            StageId::Decode | StageId::Depth | StageId::Calibrate => 2,
             _ => 1,
         }
     }
@@ -229,6 +231,10 @@ pub struct StageReport {
     pub ran: bool,
     pub seconds: f64,
     pub frames_per_s: Option<f64>,
+    /// Peak resident memory while the stage ran (Linux), MiB; `None` when cached.
+    pub peak_rss_mb: Option<f64>,
+    /// What the stage's folder holds on disk, MiB.
+    pub disk_mb: Option<f64>,
     pub summary: serde_json::Value,
 }
 
@@ -238,6 +244,30 @@ pub struct RunReport {
     pub seconds: f64,
     pub peak_rss_mb: Option<f64>,
     pub priors: String,
+}
+
+/// Starts a new peak for `peak_rss_mb` (Linux: `clear_refs` 5 resets `VmHWM` to the current
+/// resident size), so that each stage's peak is its own.
+fn reset_peak_rss() {
+    // Elsewhere, or where /proc is read-only, the peaks are the process's so far.
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+/// Bytes in the files under `dir`, MiB.
+fn disk_mb(dir: &Path) -> Option<f64> {
+    fn walk(d: &Path) -> u64 {
+        std::fs::read_dir(d)
+            .map(|r| {
+                r.filter_map(Result::ok)
+                    .map(|e| match e.file_type() {
+                        Ok(t) if t.is_dir() => walk(&e.path()),
+                        _ => e.metadata().map_or(0, |m| m.len()),
+                    })
+                    .sum()
+            })
+            .unwrap_or(0)
+    }
+    dir.is_dir().then(|| walk(dir) as f64 / (1024.0 * 1024.0))
 }
 
 /// Peak resident memory of this process (Linux `VmHWM`), MiB.
@@ -423,6 +453,7 @@ impl Pipeline {
         let mut reports = Vec::new();
         let mut model: Option<BodyModel> = None;
         let mut forced = false;
+        let mut run_peak = 0.0f64;
         // The decoded frame count, for frames/s; known once decode is done or cached.
         let mut frames: Option<f64> = None;
         let wanted = |s: StageId| until.is_none_or(|u| u == s || u.depends_on(s));
@@ -441,6 +472,8 @@ impl Pipeline {
                     ran: false,
                     seconds: rec.seconds,
                     frames_per_s: None,
+                    peak_rss_mb: None,
+                    disk_mb: disk_mb(&dir),
                     summary: rec.summary.clone(),
                 });
                 continue;
@@ -450,6 +483,9 @@ impl Pipeline {
                 path: dir.clone(),
                 source,
             })?;
+            // The run's peak is kept across the resets.
+            run_peak = run_peak.max(peak_rss_mb().unwrap_or(0.0));
+            reset_peak_rss();
             let t0 = Instant::now();
             let sink = events.clone();
             let progress = Progress::new(
@@ -516,6 +552,7 @@ impl Pipeline {
                 }
             };
             let seconds = t0.elapsed().as_secs_f64();
+            let stage_peak = peak_rss_mb();
             let inputs = s
                 .deps()
                 .iter()
@@ -553,13 +590,15 @@ impl Pipeline {
                 ran: true,
                 seconds,
                 frames_per_s: frames.map(|n| n / seconds.max(1e-9)),
+                peak_rss_mb: stage_peak,
+                disk_mb: disk_mb(&dir),
                 summary,
             });
         }
         let report = RunReport {
             stages: reports,
             seconds: start.elapsed().as_secs_f64(),
-            peak_rss_mb: peak_rss_mb(),
+            peak_rss_mb: peak_rss_mb().map(|p| p.max(run_peak)),
             priors: label.into(),
         };
         write_json(&self.out.join("report.json"), &report)?;

@@ -17,7 +17,7 @@ use super::config::{Config, PriorSource};
 use super::input::Input;
 use crate::body::BodyModel;
 use crate::calibrate::{self, CalibrateError};
-use crate::core::{Grid, InstanceMask, Intrinsics, Progress};
+use crate::core::{DepthMap, Grid, InstanceMask, Intrinsics, Progress};
 use crate::io::bodies::{read_track, write_track};
 use crate::io::folders::{self, FolderError, frame_file};
 use crate::io::images::{self, ImageError};
@@ -188,7 +188,7 @@ pub fn decode(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         if (img.width, img.height) != (w0, h0) {
             return Err(StageError::Input(format!("{}: is {}x{}, but the first frame ({}) is {w0}x{h0}; all frames must have one size", p.display(), img.width, img.height, paths[0].display())));
         }
-        images::write_rgb(&ctx.dir.join("frames").join(frame_file(i, "png")), &resize_rgb(&img, w, h))?;
+        images::write_rgb_with(&ctx.dir.join("frames").join(frame_file(i, ctx.config.decode.frame_ext())), &resize_rgb(&img, w, h), ctx.config.decode.jpeg_quality)?;
         let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         ctx.progress.step(n as f64 / paths.len() as f64, "frames");
         Ok(())
@@ -214,8 +214,14 @@ fn decode_video(ctx: &Ctx<'_>, path: &Path) -> Result<serde_json::Value, StageEr
         |i, img| {
             ctx.progress.check().map_err(|_| "cancelled".to_owned())?;
             (out_w, out_h) = (img.width, img.height);
-            images::write_rgb(&ctx.dir.join("frames").join(frame_file(i, "png")), &img)
-                .map_err(|e| e.to_string())?;
+            images::write_rgb_with(
+                &ctx.dir
+                    .join("frames")
+                    .join(frame_file(i, ctx.config.decode.frame_ext())),
+                &img,
+                ctx.config.decode.jpeg_quality,
+            )
+            .map_err(|e| e.to_string())?;
             ctx.progress.step(0.5, &format!("frame {}", i + 1));
             Ok(())
         },
@@ -269,16 +275,23 @@ fn from_models(ctx: &Ctx<'_>) -> Result<bool, StageError> {
 
 /// Whether the `depth` stage wrote a depth map per frame (it writes none without a depth model).
 pub fn has_depth_prior(root: &Path) -> bool {
-    folders::prior_depth_dir(root)
-        .join(frame_file(0, "npy"))
-        .is_file()
+    folders::depth_frame_path(&folders::prior_depth_dir(root), 0).is_file()
 }
 
-/// Whether the `calibrate` stage wrote calibrated depth.
+/// Whether the `calibrate` stage calibrated the depth (its map read back by
+/// `calibrate::CalibratedDepth`).
 pub fn has_calibrated_depth(root: &Path) -> bool {
-    folders::calibrated_depth_dir(root)
-        .join(frame_file(0, "npy"))
-        .is_file()
+    folders::calibration_path(root).is_file()
+}
+
+/// The calibrated depth, or an error saying the calibrate stage gave none.
+fn calibrated_depth(ctx: &Ctx<'_>) -> Result<calibrate::CalibratedDepth, StageError> {
+    calibrate::CalibratedDepth::open(ctx.root)?.ok_or_else(|| {
+        StageError::Input(format!(
+            "{}: missing: the calibrate stage has not calibrated the depth",
+            folders::calibration_path(ctx.root).display()
+        ))
+    })
 }
 
 /// The prior files a stage imports, for its key.
@@ -288,7 +301,7 @@ pub fn prior_sources(input: &Input, stage: &str, frames: usize) -> Vec<PathBuf> 
     };
     match stage {
         "depth" => (0..frames)
-            .map(|i| s.root.join("priors/depth").join(frame_file(i, "npy")))
+            .map(|i| folders::depth_frame_path(&s.root.join("priors/depth"), i))
             .collect(),
         "people" => (0..frames)
             .map(|i| s.root.join("priors/masks").join(frame_file(i, "png")))
@@ -338,7 +351,9 @@ pub fn depth(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     }
     let label = import_frames(ctx, |seq, i, (w, h)| {
         Ok(images::write_depth(
-            &ctx.dir.join("depth").join(frame_file(i, "npy")),
+            &ctx.dir
+                .join("depth")
+                .join(frame_file(i, folders::DEPTH_EXT)),
             &seq.prior_depth(i)?.resize_nearest(w, h),
         )?)
     })?;
@@ -360,15 +375,21 @@ fn depth_from_model(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     let model = crate::depth::DepthModel::load(Path::new(&p.model), p.output, p.preprocess)
         .map_err(|e| StageError::Input(e.to_string()))?;
     let info = read_decode_info(ctx.root)?;
-    let frames_dir = ctx.stage("decode").join("frames");
     let mut valid = 0usize;
     for i in 0..info.frames {
         ctx.progress.check()?;
         let d = model
-            .predict(&images::read_rgb(&frames_dir.join(frame_file(i, "png")))?)
+            .predict(&images::read_rgb(&folders::decoded_frame_path(
+                ctx.root, i,
+            ))?)
             .map_err(|e| StageError::Input(e.to_string()))?;
         valid += d.data.iter().filter(|v| v.is_finite()).count();
-        images::write_depth(&ctx.dir.join("depth").join(frame_file(i, "npy")), &d)?;
+        images::write_depth(
+            &ctx.dir
+                .join("depth")
+                .join(frame_file(i, folders::DEPTH_EXT)),
+            &d,
+        )?;
         ctx.progress.step(
             (i + 1) as f64 / info.frames as f64,
             &format!("frame {}", i + 1),
@@ -437,7 +458,6 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     let p = &ctx.config.people;
     let onnx = |e: crate::onnx::OnnxError| StageError::Input(e.to_string());
     let finder = PeopleFinder::new(p).map_err(onnx)?;
-    let frames_dir = ctx.stage("decode").join("frames");
     let mut tracker = Tracker::new(p.tracker(info.fps));
     let mut tracks: std::collections::BTreeMap<u32, Vec<LandmarkFrame>> = Default::default();
     let mut looks: std::collections::BTreeMap<u32, Vec<[f64; 6]>> = Default::default();
@@ -447,7 +467,7 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         Default::default();
     for i in 0..info.frames {
         ctx.progress.check()?;
-        let img = images::read_rgb(&frames_dir.join(frame_file(i, "png")))?;
+        let img = images::read_rgb(&folders::decoded_frame_path(ctx.root, i))?;
         let mut people = finder.find(&img).map_err(onnx)?;
         let mut seen: Vec<(crate::people::track::Look, u32)> =
             people.iter().map(|q| person_look(&img, q)).collect();
@@ -640,9 +660,9 @@ fn bodies_from_landmarks(
         crate::people::BodiesBackend::Hmr => {
             let hmr = crate::people::hmr::Regressor::load(Path::new(&ctx.config.bodies.hmr_model))
                 .map_err(|e| StageError::Input(e.to_string()))?;
-            let frames_dir = ctx.stage("decode").join("frames");
             let image_of = |f: usize| {
-                images::read_rgb(&frames_dir.join(frame_file(f, "png"))).map_err(|e| e.to_string())
+                images::read_rgb(&folders::decoded_frame_path(ctx.root, f))
+                    .map_err(|e| e.to_string())
             };
             let mut out = Vec::new();
             for (n, (id, frames)) in long.iter().enumerate() {
@@ -776,31 +796,26 @@ pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, 
         );
     }
     let info = read_decode_info(ctx.root)?;
-    let depth: Vec<_> = (0..info.frames)
-        .into_par_iter()
-        .map(|i| images::read_depth(&ctx.stage("depth").join("depth").join(frame_file(i, "npy"))))
-        .collect::<Result<_, _>>()?;
-    let mut masks: Vec<_> = (0..info.frames)
-        .into_par_iter()
-        .map(|i| {
-            images::read_instance_mask(
-                &ctx.stage("people").join("masks").join(frame_file(i, "png")),
-            )
-        })
-        .collect::<Result<_, _>>()?;
     // S_nt pairs track n with mask value n + 1: rename the masks as the edits renamed the tracks.
-    if let Some(report) = read_edit_report(ctx.root)? {
-        masks.par_iter_mut().enumerate().for_each(|(f, m)| {
-            for v in m.0.data.iter_mut().filter(|v| **v > 0) {
+    let report = read_edit_report(ctx.root)?;
+    let prior_dir = folders::prior_depth_dir(ctx.root);
+    let load = |f: usize| -> Result<(DepthMap, InstanceMask), calibrate::ObserveError> {
+        let depth = images::read_depth(&folders::depth_frame_path(&prior_dir, f))?;
+        let mut mask = images::read_instance_mask(&folders::mask_path(ctx.root, f))?;
+        if let Some(report) = &report {
+            for v in mask.0.data.iter_mut().filter(|v| **v > 0) {
                 *v = (report.rename(u32::from(*v) - 1, f) + 1).min(u32::from(u16::MAX)) as u16;
             }
-        });
-    }
+        }
+        Ok((depth, mask))
+    };
     let bodies = read_bodies(ctx.root)?;
-    let obs = calibrate::observe(
+    let obs = calibrate::observe_frames(
         &info.intrinsics,
-        &depth,
-        &masks,
+        &calibrate::Frames {
+            count: info.frames,
+            load: &load,
+        },
         &bodies,
         model,
         &[],
@@ -820,18 +835,8 @@ pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, 
             CalibrateError::Cancelled => StageError::Cancelled,
             e => e.into(),
         })?;
-    depth
-        .par_iter()
-        .enumerate()
-        .try_for_each(|(i, d)| -> Result<(), StageError> {
-            ctx.progress.check()?;
-            images::write_depth(
-                &ctx.dir.join("depth").join(frame_file(i, "npy")),
-                &calibrate::apply(&cal, i, d),
-            )?;
-            Ok(())
-        })?;
-    crate::io::folders::write_json(&ctx.dir.join("calibration.json"), &cal)?;
+    // The map alone: calibrated depth is read back through it (`calibrate::CalibratedDepth`).
+    folders::write_json(&ctx.dir.join("calibration.json"), &cal)?;
     Ok(serde_json::json!({
         "scale": cal.scale, "offset_m": cal.offset_m, "mode": cal.mode, "space": cal.space, "observations": cal.observations.len(),
         "outliers": cal.observations.iter().filter(|o| o.outlier).count(),
@@ -861,33 +866,32 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
         mode: if available { requested } else { fallback },
         ..ctx.config.slam.clone()
     };
-    let depth_dir = match params.mode.depth() {
-        DepthInput::None => None,
-        DepthInput::Prior => Some(ctx.stage("depth").join("depth")),
-        DepthInput::Calibrated => Some(ctx.stage("calibrate").join("depth")),
+    let prior_dir = folders::prior_depth_dir(ctx.root);
+    let calibrated = match params.mode.depth() {
+        DepthInput::Calibrated => Some(calibrated_depth(ctx)?),
+        _ => None,
     };
-    let frames_dir = ctx.stage("decode").join("frames");
-    let masks_dir = ctx.stage("people").join("masks");
     let load = |i: usize| -> Result<FrameInput, String> {
-        let rgb =
-            images::read_rgb(&frames_dir.join(frame_file(i, "png"))).map_err(|e| e.to_string())?;
+        let rgb = images::read_rgb(&folders::decoded_frame_path(ctx.root, i))
+            .map_err(|e| e.to_string())?;
         let people = if params.mode.uses_masks() {
             Some(
-                images::read_instance_mask(&masks_dir.join(frame_file(i, "png")))
+                images::read_instance_mask(&folders::mask_path(ctx.root, i))
                     .map_err(|e| e.to_string())?
                     .union(),
             )
         } else {
             None
         };
-        let depth = match &depth_dir {
-            Some(d) => Some(
-                images::read_depth(&d.join(frame_file(i, "npy")))
-                    .map_err(|e| e.to_string())?
-                    .resize_nearest(rgb.width, rgb.height),
+        let depth = match (params.mode.depth(), &calibrated) {
+            (DepthInput::None, _) => None,
+            (DepthInput::Calibrated, Some(c)) => Some(c.frame(i).map_err(|e| e.to_string())?),
+            _ => Some(
+                images::read_depth(&folders::depth_frame_path(&prior_dir, i))
+                    .map_err(|e| e.to_string())?,
             ),
-            None => None,
-        };
+        }
+        .map(|d| d.resize_nearest(rgb.width, rgb.height));
         Ok(FrameInput { rgb, people, depth })
     };
     let learned = match params.flow {
@@ -991,7 +995,7 @@ pub fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stag
 /// 0: they are not checked).
 pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     use crate::io::ply::{PlyCloud, write_ply};
-    use crate::scene::{FrameView, consistent_cloud};
+    use crate::scene::{OwnedView, consistent_cloud_with};
     let info = read_decode_info(ctx.root)?;
     let slam_dir = ctx.stage("slam");
     let traj = crate::io::tum::read_tum(&slam_dir.join(folders::CAMERAS_FILE))?;
@@ -1001,29 +1005,19 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     )?;
     let (frames, inv, stride) = (&kfs.frames, &kfs.inv_depth, kfs.stride);
     let (gh, gw) = (inv.shape()[1], inv.shape()[2]);
-    let mut loaded = Vec::new();
-    let mut ratios_used = Vec::new();
-    let calibrated = has_calibrated_depth(ctx.root);
-    for (k, &f) in frames.iter().enumerate() {
+    let ratios_used = std::sync::Mutex::new(Vec::new());
+    let calibrated_depth = calibrate::CalibratedDepth::open(ctx.root)?;
+    let calibrated = calibrated_depth.is_some();
+    let load = |k: usize| -> Result<OwnedView, StageError> {
         ctx.progress.check()?;
+        let f = frames[k];
         // Without calibrated depth the cloud is the BA's depths, upsampled (ratio to a depth of 1).
-        let mut depth = if calibrated {
-            images::read_depth(
-                &ctx.stage("calibrate")
-                    .join("depth")
-                    .join(frame_file(f, "npy")),
-            )?
-        } else {
-            Grid::new(info.intrinsics.width, info.intrinsics.height, 1.0)
+        let mut depth = match &calibrated_depth {
+            Some(c) => c.frame(f)?,
+            None => Grid::new(info.intrinsics.width, info.intrinsics.height, 1.0),
         };
-        let rgb = images::read_rgb(
-            &ctx.stage("decode")
-                .join("frames")
-                .join(frame_file(f, "png")),
-        )?;
-        let masks = images::read_instance_mask(
-            &ctx.stage("people").join("masks").join(frame_file(f, "png")),
-        )?;
+        let rgb = images::read_rgb(&folders::decoded_frame_path(ctx.root, f))?;
+        let masks = images::read_instance_mask(&folders::mask_path(ctx.root, f))?;
         let a = crate::scene::rescale_to_ba(
             &mut depth,
             stride,
@@ -1034,23 +1028,38 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
             },
             |x, y| masks.0.get(x, y) == Some(&0),
         );
-        ratios_used.push(a);
-        loaded.push((depth, rgb, masks, traj.world_from_cam[f]));
-        ctx.progress.step(
-            0.5 * (k + 1) as f64 / frames.len().max(1) as f64,
-            "reading keyframes",
-        );
-    }
-    let views: Vec<FrameView<'_>> = loaded
-        .iter()
-        .map(|(d, c, m, g)| FrameView {
-            depth: d,
-            rgb: c,
-            people: Some(m),
-            world_from_cam: *g,
+        ratios_used
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .push(a);
+        let world_from_cam = *traj
+            .world_from_cam
+            .get(f)
+            .ok_or_else(|| StageError::Input(format!("keyframe {f} has no SLAM pose")))?;
+        Ok(OwnedView {
+            depth,
+            rgb,
+            people: Some(masks),
+            world_from_cam,
         })
-        .collect();
-    let cloud = consistent_cloud(&info.intrinsics, &views, &ctx.config.scene);
+    };
+    let cloud = consistent_cloud_with(
+        &info.intrinsics,
+        frames.len(),
+        &load,
+        &ctx.config.scene,
+        &mut |done| {
+            ctx.progress.check()?;
+            ctx.progress.step(
+                done as f64 / frames.len().max(1) as f64,
+                &format!("keyframe {done}/{}", frames.len()),
+            );
+            Ok(())
+        },
+    )?;
+    let mut ratios_used = ratios_used
+        .into_inner()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     ctx.progress.check()?;
     let (ns, nh) = (cloud.static_points.len(), cloud.human_points.len());
     let mut sorted = cloud.static_points.confidence.clone();
@@ -1181,9 +1190,10 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
         let (refined, contact_rows) = match &denoiser {
             Some(m) => {
                 let l = crate::humans::denoise::scene_points_per_frame(m, params.onnx_scene_points);
+                let calibrated = calibrated_depth(ctx)?;
                 for &f in &placed.frame_ids {
                     if let std::collections::hash_map::Entry::Vacant(e) = points.entry(f) {
-                        e.insert(frame_scene_points(ctx, &k, &traj, f, l)?);
+                        e.insert(frame_scene_points(ctx, &calibrated, &k, &traj, f, l)?);
                     }
                 }
                 let t = crate::humans::denoise::denoise_track(m, placed, l, &|f| {
@@ -1232,23 +1242,15 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
 /// the human flag; fewer valid pixels than `count` repeat from the first.
 fn frame_scene_points(
     ctx: &Ctx<'_>,
+    calibrated: &calibrate::CalibratedDepth,
     k: &crate::core::Intrinsics,
     traj: &crate::io::tum::Trajectory,
     f: usize,
     count: usize,
 ) -> Result<Vec<[f32; 7]>, StageError> {
-    let depth = images::read_depth(
-        &ctx.stage("calibrate")
-            .join("depth")
-            .join(frame_file(f, "npy")),
-    )?;
-    let rgb = images::read_rgb(
-        &ctx.stage("decode")
-            .join("frames")
-            .join(frame_file(f, "png")),
-    )?;
-    let masks =
-        images::read_instance_mask(&ctx.stage("people").join("masks").join(frame_file(f, "png")))?;
+    let depth = calibrated.frame(f)?;
+    let rgb = images::read_rgb(&folders::decoded_frame_path(ctx.root, f))?;
+    let masks = images::read_instance_mask(&folders::mask_path(ctx.root, f))?;
     let Some(world_from_cam) = traj.world_from_cam.get(f) else {
         return Err(StageError::Input(format!("no SLAM pose for frame {f}")));
     };

@@ -166,6 +166,74 @@ impl SceneParams {
     }
 }
 
+/// Points averaged per voxel as they come (their colours and, when kept, confidences), in
+/// first-seen order: memory follows the scene's extent, not the number of frames lifted into it.
+pub struct VoxelGrid {
+    voxel_m: f64,
+    voxels: HashMap<[i64; 3], (DVec3, [u32; 3], f64, u32)>,
+    order: Vec<[i64; 3]>,
+    with_confidence: bool,
+    /// `voxel_m` ≤ 0 keeps every point as it is.
+    raw: PointCloud,
+}
+
+impl VoxelGrid {
+    pub fn new(voxel_m: f64, with_confidence: bool) -> Self {
+        Self {
+            voxel_m,
+            voxels: HashMap::new(),
+            order: Vec::new(),
+            with_confidence,
+            raw: PointCloud::default(),
+        }
+    }
+
+    pub fn add(&mut self, p: DVec3, c: [u8; 3], confidence: f32) {
+        if self.voxel_m <= 0.0 {
+            self.raw.points_in_world.push(p.as_vec3());
+            self.raw.rgb.push(c);
+            if self.with_confidence {
+                self.raw.confidence.push(confidence);
+            }
+            return;
+        }
+        let q = (p / self.voxel_m).floor();
+        let key = [q.x as i64, q.y as i64, q.z as i64];
+        let order = &mut self.order;
+        let e = self.voxels.entry(key).or_insert_with(|| {
+            order.push(key);
+            (DVec3::ZERO, [0; 3], 0.0, 0)
+        });
+        e.0 += p;
+        for (sum, v) in e.1.iter_mut().zip(c) {
+            *sum += v as u32;
+        }
+        e.2 += f64::from(confidence);
+        e.3 += 1;
+    }
+
+    pub fn finish(self) -> PointCloud {
+        if self.voxel_m <= 0.0 {
+            return self.raw;
+        }
+        let mut cloud = PointCloud {
+            points_in_world: Vec::with_capacity(self.order.len()),
+            rgb: Vec::with_capacity(self.order.len()),
+            confidence: Vec::new(),
+        };
+        for key in self.order {
+            if let Some((sum, rgb, w, n)) = self.voxels.get(&key) {
+                cloud.points_in_world.push((*sum / *n as f64).as_vec3());
+                cloud.rgb.push(rgb.map(|c| ((c + n / 2) / n) as u8));
+                if self.with_confidence {
+                    cloud.confidence.push((*w / f64::from(*n)) as f32);
+                }
+            }
+        }
+        cloud
+    }
+}
+
 /// Averages points (their colours and, when given, confidences) per voxel (edge `voxel_m`; 0
 /// keeps them all), in first-seen order.
 pub fn voxel_average(
@@ -174,46 +242,15 @@ pub fn voxel_average(
     confidence: Option<&[f32]>,
     voxel_m: f64,
 ) -> PointCloud {
-    if voxel_m <= 0.0 {
-        return PointCloud {
-            points_in_world: points.iter().map(|p| p.as_vec3()).collect(),
-            rgb: rgb.to_vec(),
-            confidence: confidence.map(<[f32]>::to_vec).unwrap_or_default(),
-        };
-    }
-    let mut voxels: HashMap<[i64; 3], (DVec3, [u32; 3], f64, u32)> = HashMap::new();
-    let mut order: Vec<[i64; 3]> = Vec::new();
+    let mut grid = VoxelGrid::new(voxel_m, confidence.is_some());
     for (i, (p, c)) in points.iter().zip(rgb).enumerate() {
-        let q = (*p / voxel_m).floor();
-        let key = [q.x as i64, q.y as i64, q.z as i64];
-        let e = voxels.entry(key).or_insert_with(|| {
-            order.push(key);
-            (DVec3::ZERO, [0; 3], 0.0, 0)
-        });
-        e.0 += *p;
-        for (sum, v) in e.1.iter_mut().zip(c) {
-            *sum += *v as u32;
-        }
-        e.2 += confidence
-            .and_then(|w| w.get(i))
-            .map_or(0.0, |&w| f64::from(w));
-        e.3 += 1;
+        grid.add(
+            *p,
+            *c,
+            confidence.and_then(|w| w.get(i)).copied().unwrap_or(0.0),
+        );
     }
-    let mut cloud = PointCloud {
-        points_in_world: Vec::with_capacity(order.len()),
-        rgb: Vec::with_capacity(order.len()),
-        confidence: Vec::new(),
-    };
-    for key in order {
-        if let Some((sum, rgb, w, n)) = voxels.get(&key) {
-            cloud.points_in_world.push((*sum / *n as f64).as_vec3());
-            cloud.rgb.push(rgb.map(|c| ((c + n / 2) / n) as u8));
-            if confidence.is_some() {
-                cloud.confidence.push((*w / f64::from(*n)) as f32);
-            }
-        }
-    }
-    cloud
+    grid.finish()
 }
 
 /// What `consistent_cloud` made.
@@ -235,112 +272,203 @@ pub fn consistent_cloud(
     params: &SceneParams,
 ) -> SceneCloud {
     use rayon::prelude::*;
-    let stride = params.pixel_stride.max(1) as usize;
-    // Per keyframe: kept static points, colours and confidences, people's points and colours,
-    // static samples.
-    type Lifted = (
-        Vec<DVec3>,
-        Vec<[u8; 3]>,
-        Vec<f32>,
-        Vec<DVec3>,
-        Vec<[u8; 3]>,
-        usize,
-    );
-    let per_view: Vec<Lifted> = (0..views.len())
+    let mut acc = CloudAccumulator::new(params);
+    let lifted: Vec<Lifted> = (0..views.len())
         .into_par_iter()
-        .map(|i| {
-            let v = &views[i];
-            let lo = i.saturating_sub(params.neighbours);
-            let hi = (i + params.neighbours + 1).min(views.len());
-            let others: Vec<(Se3, &FrameView<'_>)> = (lo..hi)
-                .filter(|&j| j != i)
-                .map(|j| (views[j].world_from_cam.inverse(), &views[j]))
-                .collect();
-            let (mut sp, mut sc, mut sw, mut hp, mut hc, mut lifted) = (
-                Vec::new(),
-                Vec::new(),
-                Vec::new(),
-                Vec::new(),
-                Vec::new(),
-                0,
-            );
-            for y in (0..v.depth.height).step_by(stride) {
-                for x in (0..v.depth.width).step_by(stride) {
-                    let Some(&d) = v.depth.get(x, y) else {
-                        continue;
-                    };
-                    if !(d.is_finite() && d > 0.0 && (d as f64) <= params.max_depth_m) {
-                        continue;
-                    }
-                    let c = v.rgb.get(x, y).copied().unwrap_or([128; 3]);
-                    let pw = v
-                        .world_from_cam
-                        .transform_point(k.unproject(DVec2::new(x as f64, y as f64), d as f64));
-                    if v.people
-                        .and_then(|m| m.0.get(x, y))
+        .map(|i| lift_checked(k, views, i, params))
+        .collect();
+    for l in lifted {
+        acc.add(l);
+    }
+    acc.finish()
+}
+
+/// A keyframe for `consistent_cloud_with`, owned by the window that holds it.
+pub struct OwnedView {
+    pub depth: DepthMap,
+    pub rgb: RgbImage,
+    pub people: Option<InstanceMask>,
+    pub world_from_cam: Se3,
+}
+
+impl OwnedView {
+    pub fn view(&self) -> FrameView<'_> {
+        FrameView {
+            depth: &self.depth,
+            rgb: &self.rgb,
+            people: self.people.as_ref(),
+            world_from_cam: self.world_from_cam,
+        }
+    }
+}
+
+/// Keyframes lifted at once by `consistent_cloud_with` (in parallel; their neighbours are held too).
+const CLOUD_CHUNK: usize = 8;
+
+/// `consistent_cloud` over `count` keyframes read by `load` as they are needed: only a chunk and
+/// its neighbours are held, and the static points go into the voxel grid as they are checked, so
+/// memory does not grow with the clip. The cloud is the same as `consistent_cloud`'s, point for
+/// point. `progress(done)` is told after each chunk.
+pub fn consistent_cloud_with<E: Send>(
+    k: &Intrinsics,
+    count: usize,
+    load: &(dyn Fn(usize) -> Result<OwnedView, E> + Sync),
+    params: &SceneParams,
+    progress: &mut dyn FnMut(usize) -> Result<(), E>,
+) -> Result<SceneCloud, E> {
+    use rayon::prelude::*;
+    let n = params.neighbours;
+    let mut window: std::collections::BTreeMap<usize, OwnedView> = Default::default();
+    let mut acc = CloudAccumulator::new(params);
+    for start in (0..count).step_by(CLOUD_CHUNK) {
+        let end = (start + CLOUD_CHUNK).min(count);
+        let need = start.saturating_sub(n)..(end + n).min(count);
+        window.retain(|j, _| need.contains(j));
+        let missing: Vec<usize> = need.clone().filter(|j| !window.contains_key(j)).collect();
+        let loaded: Vec<(usize, OwnedView)> = missing
+            .into_par_iter()
+            .map(|j| load(j).map(|v| (j, v)))
+            .collect::<Result<_, _>>()?;
+        window.extend(loaded);
+        let views: Vec<FrameView<'_>> = window.values().map(OwnedView::view).collect();
+        let lifted: Vec<Lifted> = (start..end)
+            .into_par_iter()
+            .map(|i| lift_checked(k, &views, i - need.start, params))
+            .collect();
+        for l in lifted {
+            acc.add(l);
+        }
+        progress(end)?;
+    }
+    Ok(acc.finish())
+}
+
+/// One keyframe's lift: kept static points, colours and confidences, people's points and colours,
+/// static samples.
+type Lifted = (
+    Vec<DVec3>,
+    Vec<[u8; 3]>,
+    Vec<f32>,
+    Vec<DVec3>,
+    Vec<[u8; 3]>,
+    usize,
+);
+
+/// Keyframe `i` of `views` lifted and checked against its `params.neighbours` on either side.
+fn lift_checked(k: &Intrinsics, views: &[FrameView<'_>], i: usize, params: &SceneParams) -> Lifted {
+    let stride = params.pixel_stride.max(1) as usize;
+    let v = &views[i];
+    let lo = i.saturating_sub(params.neighbours);
+    let hi = (i + params.neighbours + 1).min(views.len());
+    let others: Vec<(Se3, &FrameView<'_>)> = (lo..hi)
+        .filter(|&j| j != i)
+        .map(|j| (views[j].world_from_cam.inverse(), &views[j]))
+        .collect();
+    let (mut sp, mut sc, mut sw, mut hp, mut hc, mut lifted) = (
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        0,
+    );
+    for y in (0..v.depth.height).step_by(stride) {
+        for x in (0..v.depth.width).step_by(stride) {
+            let Some(&d) = v.depth.get(x, y) else {
+                continue;
+            };
+            if !(d.is_finite() && d > 0.0 && (d as f64) <= params.max_depth_m) {
+                continue;
+            }
+            let c = v.rgb.get(x, y).copied().unwrap_or([128; 3]);
+            let pw = v
+                .world_from_cam
+                .transform_point(k.unproject(DVec2::new(x as f64, y as f64), d as f64));
+            if v.people
+                .and_then(|m| m.0.get(x, y))
+                .is_some_and(|&id| id != 0)
+            {
+                hp.push(pw);
+                hc.push(c);
+                continue;
+            }
+            lifted += 1;
+            // Of the neighbours that see the point on their static background, how many
+            // measure the same depth.
+            let (mut seen, mut same) = (0u32, 0u32);
+            for (cam_from_world, o) in &others {
+                let pc = cam_from_world.transform_point(pw);
+                let Some(q) = k.project(pc) else { continue };
+                let (u, w) = (q.x.round(), q.y.round());
+                if u < 0.0
+                    || w < 0.0
+                    || o.people
+                        .and_then(|m| m.0.get(u as u32, w as u32))
                         .is_some_and(|&id| id != 0)
-                    {
-                        hp.push(pw);
-                        hc.push(c);
-                        continue;
-                    }
-                    lifted += 1;
-                    // Of the neighbours that see the point on their static background, how many
-                    // measure the same depth.
-                    let (mut seen, mut same) = (0u32, 0u32);
-                    for (cam_from_world, o) in &others {
-                        let pc = cam_from_world.transform_point(pw);
-                        let Some(q) = k.project(pc) else { continue };
-                        let (u, w) = (q.x.round(), q.y.round());
-                        if u < 0.0
-                            || w < 0.0
-                            || o.people
-                                .and_then(|m| m.0.get(u as u32, w as u32))
-                                .is_some_and(|&id| id != 0)
-                        {
-                            continue;
-                        }
-                        let Some(&dj) = o
-                            .depth
-                            .get(u as u32, w as u32)
-                            .filter(|d| d.is_finite() && **d > 0.0)
-                        else {
-                            continue;
-                        };
-                        seen += 1;
-                        if ((pc.z - f64::from(dj)).abs() / f64::from(dj)) < params.consistency {
-                            same += 1;
-                        }
-                    }
-                    if same > 0 {
-                        sp.push(pw);
-                        sc.push(c);
-                        sw.push(same as f32 / seen as f32);
-                    }
+                {
+                    continue;
+                }
+                let Some(&dj) = o
+                    .depth
+                    .get(u as u32, w as u32)
+                    .filter(|d| d.is_finite() && **d > 0.0)
+                else {
+                    continue;
+                };
+                seen += 1;
+                if ((pc.z - f64::from(dj)).abs() / f64::from(dj)) < params.consistency {
+                    same += 1;
                 }
             }
-            (sp, sc, sw, hp, hc, lifted)
-        })
-        .collect();
-    let (mut sp, mut sc, mut sw, mut lifted): (Vec<DVec3>, Vec<[u8; 3]>, Vec<f32>, usize) =
-        (Vec::new(), Vec::new(), Vec::new(), 0);
-    let mut humans = PointCloud::default();
-    for (a, b, w, c, d, n) in per_view {
-        sp.extend(a);
-        sc.extend(b);
-        sw.extend(w);
-        lifted += n;
-        // People move: averaging them across keyframes would smear them, so per keyframe.
-        let h = voxel_average(&c, &d, None, params.voxel_m);
-        humans.points_in_world.extend(h.points_in_world);
-        humans.rgb.extend(h.rgb);
+            if same > 0 {
+                sp.push(pw);
+                sc.push(c);
+                sw.push(same as f32 / seen as f32);
+            }
+        }
     }
-    let kept = sp.len();
-    SceneCloud {
-        static_points: voxel_average(&sp, &sc, Some(&sw), params.voxel_m),
-        human_points: humans,
-        lifted,
-        kept,
+    (sp, sc, sw, hp, hc, lifted)
+}
+
+/// The cloud as keyframes are added in time order.
+struct CloudAccumulator {
+    statics: VoxelGrid,
+    humans: PointCloud,
+    voxel_m: f64,
+    lifted: usize,
+    kept: usize,
+}
+
+impl CloudAccumulator {
+    fn new(params: &SceneParams) -> Self {
+        Self {
+            statics: VoxelGrid::new(params.voxel_m, true),
+            humans: PointCloud::default(),
+            voxel_m: params.voxel_m,
+            lifted: 0,
+            kept: 0,
+        }
+    }
+
+    fn add(&mut self, (sp, sc, sw, hp, hc, lifted): Lifted) {
+        self.kept += sp.len();
+        self.lifted += lifted;
+        for ((p, c), w) in sp.into_iter().zip(sc).zip(sw) {
+            self.statics.add(p, c, w);
+        }
+        // People move: averaging them across keyframes would smear them, so per keyframe.
+        let h = voxel_average(&hp, &hc, None, self.voxel_m);
+        self.humans.points_in_world.extend(h.points_in_world);
+        self.humans.rgb.extend(h.rgb);
+    }
+
+    fn finish(self) -> SceneCloud {
+        SceneCloud {
+            static_points: self.statics.finish(),
+            human_points: self.humans,
+            lifted: self.lifted,
+            kept: self.kept,
+        }
     }
 }
 

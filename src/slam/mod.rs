@@ -266,7 +266,6 @@ pub struct SlamResult {
 
 struct Keyframe {
     frame: usize,
-    pyramid: Pyramid,
     /// Grid pixels that belong (or are next) to a person.
     human: Vec<bool>,
     /// Median inverse depth of the measurement as it came (NaN without one): the BA's per-keyframe
@@ -362,8 +361,99 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     Some(v[mid])
 }
 
+/// The keyframes' pyramids, a bounded number resident (the most recently used); the others are
+/// rebuilt from their frames when an edge needs them (the backend's proximity edges and
+/// re-tracking), so that memory follows the local window, not the length of the clip.
+struct Pyramids<'a> {
+    load: &'a (dyn Fn(usize) -> Result<FrameInput, String> + Sync),
+    levels: usize,
+    capacity: usize,
+    /// (keyframe, pyramid), least recently used first.
+    resident: std::sync::Mutex<Vec<(usize, std::sync::Arc<Pyramid>)>>,
+}
+
+impl Pyramids<'_> {
+    fn insert(&self, kf: usize, pyramid: std::sync::Arc<Pyramid>) {
+        let mut r = self
+            .resident
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        r.retain(|(k, _)| *k != kf);
+        r.push((kf, pyramid));
+        if r.len() > self.capacity {
+            r.remove(0);
+        }
+    }
+
+    /// Keyframe `kf`'s pyramid (its frame is `frame`), rebuilt when it is not resident.
+    fn get(&self, kf: usize, frame: usize) -> Result<std::sync::Arc<Pyramid>, SlamError> {
+        let hit = {
+            let r = self
+                .resident
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            r.iter().find(|(k, _)| *k == kf).map(|(_, p)| p.clone())
+        };
+        let p = match hit {
+            Some(p) => p,
+            None => std::sync::Arc::new(Pyramid::new(
+                &(self.load)(frame).map_err(SlamError::Input)?.rgb,
+                self.levels,
+            )),
+        };
+        self.insert(kf, p.clone());
+        Ok(p)
+    }
+}
+
+/// A frame's correspondences, kept from the frontend until the frames are placed after the
+/// global BA: targets at 1/16 px (a tenth of the flow's own accuracy) and weights at 1/255, five
+/// bytes a grid point instead of twenty, so that a long clip's thousands of frames stay small.
+struct PackedEdge {
+    i: usize,
+    /// Target × `scale`, rounded.
+    targets: Vec<[i16; 2]>,
+    weights: Vec<u8>,
+    scale: f64,
+}
+
+impl PackedEdge {
+    /// `scale` keeps the image's width and height (plus a margin) inside an i16.
+    fn scale_for(k: &Intrinsics) -> f64 {
+        (32_000.0 / (f64::from(k.width.max(k.height)) + 64.0)).min(16.0)
+    }
+
+    fn pack(e: &Edge, scale: f64) -> Self {
+        let q = |v: f64| (v * scale).round().clamp(-32_767.0, 32_767.0) as i16;
+        Self {
+            i: e.i,
+            targets: e.targets.iter().map(|t| [q(t.x), q(t.y)]).collect(),
+            weights: e
+                .weights
+                .iter()
+                .map(|w| (w.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect(),
+            scale,
+        }
+    }
+
+    fn unpack(&self) -> Edge {
+        Edge {
+            i: self.i,
+            j: usize::MAX,
+            targets: self
+                .targets
+                .iter()
+                .map(|[x, y]| DVec2::new(f64::from(*x), f64::from(*y)) / self.scale)
+                .collect(),
+            weights: self.weights.iter().map(|w| f32::from(*w) / 255.0).collect(),
+        }
+    }
+}
+
 struct Slam<'a> {
     k: Intrinsics,
+    pyramids: Pyramids<'a>,
     grid: GridSpec,
     params: &'a SlamParams,
     flow: &'a dyn Correspondence,
@@ -415,8 +505,9 @@ impl Slam<'_> {
         dst: &Pyramid,
         dst_human: &[bool],
         cam_from_world: &Se3,
-    ) -> (Vec<DVec2>, Vec<f32>) {
+    ) -> Result<(Vec<DVec2>, Vec<f32>), SlamError> {
         let src_human = &self.kfs[i].human;
+        let src = self.pyramids.get(i, self.kfs[i].frame)?;
         // People in the source are not searched: their weight is zero whatever they match.
         let guesses: Vec<Option<DVec2>> = self
             .induced(i, cam_from_world)
@@ -424,9 +515,7 @@ impl Slam<'_> {
             .zip(src_human)
             .map(|(s, h)| s.filter(|_| !h))
             .collect();
-        let matches = self
-            .flow
-            .track(&self.kfs[i].pyramid, dst, &self.grid.points, &guesses);
+        let matches = self.flow.track(&src, dst, &self.grid.points, &guesses);
         let s = self.grid.stride as f64;
         let mut targets = Vec::with_capacity(matches.len());
         let mut weights = Vec::with_capacity(matches.len());
@@ -447,42 +536,39 @@ impl Slam<'_> {
             targets.push(target);
             weights.push(w);
         }
-        (targets, weights)
+        Ok((targets, weights))
     }
 
-    fn add_edge(&mut self, i: usize, j: usize) {
+    fn add_edge(&mut self, i: usize, j: usize) -> Result<(), SlamError> {
         if self.edges.iter().any(|e| e.i == i && e.j == j) {
-            return;
+            return Ok(());
         }
-        let (targets, weights) = self.track(
-            i,
-            &self.kfs[j].pyramid,
-            &self.kfs[j].human,
-            &self.states[j].cam_from_world,
-        );
+        let dst = self.pyramids.get(j, self.kfs[j].frame)?;
+        let (targets, weights) =
+            self.track(i, &dst, &self.kfs[j].human, &self.states[j].cam_from_world)?;
         self.edges.push(Edge {
             i,
             j,
             targets,
             weights,
         });
+        Ok(())
     }
 
-    fn retrack(&mut self, filter: impl Fn(&Edge) -> bool) {
-        let idx: Vec<usize> = (0..self.edges.len())
+    fn retrack(&mut self, filter: impl Fn(&Edge) -> bool) -> Result<(), SlamError> {
+        // In keyframe order, so that the pyramids rebuilt for one edge serve its neighbours too.
+        let mut idx: Vec<usize> = (0..self.edges.len())
             .filter(|&e| filter(&self.edges[e]))
             .collect();
+        idx.sort_by_key(|&e| (self.edges[e].i.min(self.edges[e].j), e));
         for e in idx {
             let (i, j) = (self.edges[e].i, self.edges[e].j);
-            let (t, w) = self.track(
-                i,
-                &self.kfs[j].pyramid,
-                &self.kfs[j].human,
-                &self.states[j].cam_from_world,
-            );
+            let dst = self.pyramids.get(j, self.kfs[j].frame)?;
+            let (t, w) = self.track(i, &dst, &self.kfs[j].human, &self.states[j].cam_from_world)?;
             self.edges[e].targets = t;
             self.edges[e].weights = w;
         }
+        Ok(())
     }
 
     /// BA over keyframes `from..`: their poses (except keyframe 0's, the gauge) and depths move.
@@ -693,6 +779,13 @@ pub fn run_with(
     let levels = 3;
     let mut slam = Slam {
         k: *k,
+        pyramids: Pyramids {
+            load,
+            levels,
+            // The local window and its neighbours, with room for the frame being placed.
+            capacity: 2 * (params.window + params.neighbours) + 2,
+            resident: Default::default(),
+        },
         grid,
         params,
         flow,
@@ -742,6 +835,7 @@ pub fn run_with(
     let f0 = load(0).map_err(SlamError::Input)?;
     check_size(&f0, 0)?;
     let (pyr, human, prior) = prepare(f0);
+    slam.pyramids.insert(0, std::sync::Arc::new(pyr));
     let init = median(prior.clone()).unwrap_or(1.0);
     let measured = median(prior.clone()).unwrap_or(f64::NAN);
     slam.states.push(KeyframeState {
@@ -754,7 +848,6 @@ pub fn run_with(
     });
     slam.kfs.push(Keyframe {
         frame: 0,
-        pyramid: pyr,
         human,
         measured,
     });
@@ -762,7 +855,8 @@ pub fn run_with(
     let mut confidence = vec![0.0; frames];
     confidence[0] = 1.0;
     // Per non-keyframe: its correspondences from the keyframe it was tracked against.
-    let mut tracked: Vec<Option<(usize, Edge)>> = (0..frames).map(|_| None).collect();
+    let mut tracked: Vec<Option<PackedEdge>> = (0..frames).map(|_| None).collect();
+    let pack_scale = PackedEdge::scale_for(k);
     let mut velocity = Se3::IDENTITY;
     // The share of static grid pixels the last keyframe matched when it was made.
     let mut kf_confidence = 1.0;
@@ -777,7 +871,7 @@ pub fn run_with(
         let (pyr, human, prior) = prepare(f);
         let last = slam.kfs.len() - 1;
         let predicted = velocity * cam_from_world[t - 1];
-        let (targets, weights) = slam.track(last, &pyr, &human, &predicted);
+        let (targets, weights) = slam.track(last, &pyr, &human, &predicted)?;
         let edge = Edge {
             i: last,
             j: usize::MAX,
@@ -815,23 +909,23 @@ pub fn run_with(
             });
             slam.kfs.push(Keyframe {
                 frame: t,
-                pyramid: pyr,
                 human,
                 measured,
             });
             let new = slam.kfs.len() - 1;
+            slam.pyramids.insert(new, std::sync::Arc::new(pyr));
             for back in 1..=params.neighbours.min(new) {
-                slam.add_edge(new - back, new);
-                slam.add_edge(new, new - back);
+                slam.add_edge(new - back, new)?;
+                slam.add_edge(new, new - back)?;
             }
             let from = new.saturating_sub(params.window - 1);
             slam.local_ba(from, params.local_iterations);
-            slam.retrack(|e| e.i == new || e.j == new);
+            slam.retrack(|e| e.i == new || e.j == new)?;
             slam.local_ba(from, params.local_iterations);
             cam_from_world[t] = slam.states[new].cam_from_world;
             kf_confidence = confidence[t].max(0.2);
         } else {
-            tracked[t] = Some((last, edge));
+            tracked[t] = Some(PackedEdge::pack(&edge, pack_scale));
         }
     }
 
@@ -867,14 +961,14 @@ pub fn run_with(
     let mut extra = vec![0usize; n];
     for (_, a, b) in candidates {
         if extra[a] < params.proximity_edges && extra[b] < params.proximity_edges {
-            slam.add_edge(a, b);
-            slam.add_edge(b, a);
+            slam.add_edge(a, b)?;
+            slam.add_edge(b, a)?;
             extra[a] += 1;
             extra[b] += 1;
         }
     }
     progress.check()?;
-    slam.retrack(|_| true);
+    slam.retrack(|_| true)?;
     let all_free: Vec<bool> = (0..n).map(|i| i > 0).collect();
     let depth_free = vec![true; n];
     // The keyframes' measurement scales stay as the local BAs left them: each was solved against
@@ -932,9 +1026,10 @@ pub fn run_with(
         cam_from_world[f] = slam.states[i].cam_from_world;
     }
     for t in 0..frames {
-        let Some((a, edge_a)) = tracked[t].take() else {
+        let Some(packed) = tracked[t].take() else {
             continue;
         };
+        let (a, edge_a) = (packed.i, packed.unpack());
         if t % 16 == 0 {
             progress.check()?;
             progress.step(
@@ -947,7 +1042,7 @@ pub fn run_with(
         if a + 1 < n {
             let f = load(t).map_err(SlamError::Input)?;
             let (pyr, human, _) = prepare(f);
-            let (targets, weights) = slam.track(a + 1, &pyr, &human, &start);
+            let (targets, weights) = slam.track(a + 1, &pyr, &human, &start)?;
             obs.push((
                 a + 1,
                 Edge {
@@ -1073,7 +1168,6 @@ pub fn read_keyframes(path: &Path, frame_count: usize) -> Result<KeyframeGrids, 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::Grid;
 
     #[test]
     fn the_depth_refit_recovers_per_keyframe_scales_and_a_shared_image_field() {
@@ -1090,7 +1184,6 @@ mod tests {
                     - std::f64::consts::FRAC_PI_2)
                     .sin()
         };
-        let tiny = Pyramid::new(&Grid::new(8, 8, [0u8; 3]), 1);
         let mut states = Vec::new();
         let mut kfs = Vec::new();
         for (k, a) in scales.iter().enumerate() {
@@ -1109,7 +1202,6 @@ mod tests {
             });
             kfs.push(Keyframe {
                 frame: k,
-                pyramid: tiny.clone(),
                 human: (0..gw * gh).map(|px| px == 5).collect(),
                 measured: f64::NAN,
             });

@@ -28,8 +28,8 @@ use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
 use crate::core::{BodyParams, BodyTrack, Intrinsics, Se3};
 use crate::io::bodies::write_track;
 use crate::io::folders::{
-    FolderError, PriorsInfo, SEQUENCE_FORMAT, SEQUENCE_MANIFEST, SequenceManifest, frame_file,
-    write_json,
+    DEPTH_EXT, FolderError, PriorsInfo, SEQUENCE_FORMAT, SEQUENCE_MANIFEST, SequenceManifest,
+    frame_file, write_json,
 };
 use crate::io::images::{self, ImageError};
 use crate::io::npz::{NpzError, NpzOut};
@@ -280,10 +280,10 @@ pub fn generate(
             let r = &truth.rendered;
             let name = |dir: &str, ext: &str| out.join(dir).join(frame_file(f, ext));
             images::write_rgb(&name("frames", "png"), &r.rgb)?;
-            images::write_depth(&name("gt/depth", "npy"), &r.depth)?;
+            images::write_depth(&name("gt/depth", DEPTH_EXT), &r.depth)?;
             images::write_instance_mask(&name("gt/masks", "png"), &r.masks)?;
             images::write_depth(
-                &name("priors/depth", "npy"),
+                &name("priors/depth", DEPTH_EXT),
                 &priors::depth_prior(&o.priors.depth, &depth_truth, o.seed, f, &r.depth),
             )?;
             images::write_instance_mask(

@@ -1,0 +1,122 @@
+#!/usr/bin/env python3
+"""Long videos (`make bench-long`): memory, disk and time as the clip grows, and the accuracy the
+compact stage files keep.
+
+  scale     for each length in --frames: `synchmr synth --scenario long --frames N`, then
+            `synchmr run`; prints per stage the seconds, seconds per 100 frames, peak resident
+            memory and disk (from the run's report.json), the whole run's peak, and the
+            reconstruction folder's size per 1,000 frames. The sequences are deleted as they are
+            done (a 9,000-frame one is about 5 GB).
+  accuracy  for every scenario and seed: synth, then `synchmr run` + `synchmr eval` with each
+            binary given (e.g. the build before a change and after it); prints medians and worsts
+            of ATE-SE(3) % of path, calibrated depth δ1, WA-MPJPE and PA-MPJPE per binary.
+
+Usage: python tools/bench_long.py scale SYNCHMR_BINARY [--frames 300,1000,3000,9000] [--workdir DIR]
+       python tools/bench_long.py accuracy BINARY [BINARY ...] [--seeds 5] [--scenarios orbit,...]
+"""
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+
+def run(cmd):
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        sys.exit(f"failed: {' '.join(cmd)}\n{r.stdout}\n{r.stderr}")
+    return r.stdout
+
+
+def folder_mb(path):
+    total = 0
+    for root, _, files in os.walk(path):
+        total += sum(os.path.getsize(os.path.join(root, f)) for f in files)
+    return total / 2**20
+
+
+def scale(a):
+    work = a.workdir or tempfile.mkdtemp(prefix="synchmr-long-")
+    print("| frames | stage | seconds | s / 100 frames | peak MiB | disk MiB |")
+    print("|---:|---|---:|---:|---:|---:|")
+    totals = []
+    for n in [int(x) for x in a.frames.split(",")]:
+        seq, out = f"{work}/long-{n}", f"{work}/long-{n}-out"
+        shutil.rmtree(seq, ignore_errors=True)
+        shutil.rmtree(out, ignore_errors=True)
+        t0 = time.time()
+        run([a.binary, "synth", "--scenario", "long", "--frames", str(n), "--seed", str(a.seed), "--out", seq])
+        synth_s = time.time() - t0
+        run([a.binary, "run", seq, "--out", out])
+        report = json.load(open(f"{out}/report.json"))
+        for s in report["stages"]:
+            print(f"| {n} | {s['stage']} | {s['seconds']:.1f} | {100 * s['seconds'] / n:.2f} | "
+                  f"{s.get('peak_rss_mb') or 0:.0f} | {s.get('disk_mb') or 0:.1f} |")
+        # Without the metrics.json the run writes against the truth (its eval is not the pipeline).
+        disk = folder_mb(out) - os.path.getsize(f"{out}/metrics.json") / 2**20
+        stage_s = sum(s["seconds"] for s in report["stages"])
+        totals.append((n, stage_s, report["peak_rss_mb"], disk, synth_s, folder_mb(seq)))
+        if not a.keep:
+            shutil.rmtree(seq, ignore_errors=True)
+    print()
+    print("| frames | stages s | s / 100 frames | peak MiB | reconstruction MB | MB / 1,000 frames | synth s | sequence MB |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for n, s, peak, disk, synth_s, seq_mb in totals:
+        print(f"| {n} | {s:.0f} | {100 * s / n:.2f} | {peak:.0f} | {disk * 1.048576:.0f} | "
+              f"{disk * 1.048576 * 1000 / n:.0f} | {synth_s:.0f} | {seq_mb * 1.048576:.0f} |")
+
+
+def accuracy(a):
+    keys = [("ATE-SE(3) % path", "camera", "ate_se3_pct_of_path"), ("depth δ1", "depth", "delta1"),
+            ("WA-MPJPE mm", "bodies", "wa_mpjpe_mm"), ("PA-MPJPE mm", "bodies", "pa_mpjpe_mm")]
+    vals = {b: {k[0]: [] for k in keys} for b in a.binaries}
+    with tempfile.TemporaryDirectory() as d:
+        for scen in a.scenarios.split(","):
+            for seed in range(1, a.seeds + 1):
+                seq = f"{d}/{scen}-{seed}"
+                run([a.binaries[0], "synth", "--scenario", scen, "--seed", str(seed), "--out", seq])
+                for i, b in enumerate(a.binaries):
+                    out = f"{seq}-out{i}"
+                    run([b, "run", seq, "--out", out])
+                    m = json.loads(run([b, "eval", out, "--gt", seq, "--json"]))
+                    for label, group, key in keys:
+                        v = m.get(group, {}).get(key)
+                        if v is not None:
+                            vals[b][label].append(v)
+                    shutil.rmtree(out)
+                shutil.rmtree(seq)
+    print(f"{a.seeds} seeds × {a.scenarios}: median (worst)\n")
+    print("| binary | " + " | ".join(k[0] for k in keys) + " |")
+    print("|---|" + "---:|" * len(keys))
+    for b in a.binaries:
+        cells = []
+        for label, _, _ in keys:
+            v = vals[b][label]
+            worst = min(v) if label == "depth δ1" else max(v)
+            cells.append(f"{statistics.median(v):.4g} ({worst:.4g})" if v else "-")
+        print(f"| {b} | " + " | ".join(cells) + " |")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers(dest="mode", required=True)
+    s = sub.add_parser("scale")
+    s.add_argument("binary")
+    s.add_argument("--frames", default="300,1000,3000,9000")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--workdir")
+    s.add_argument("--keep", action="store_true", help="keep the sequences")
+    c = sub.add_parser("accuracy")
+    c.add_argument("binaries", nargs="+")
+    c.add_argument("--seeds", type=int, default=5)
+    c.add_argument("--scenarios", default="orbit,pan,selfie,crowd")
+    a = ap.parse_args()
+    scale(a) if a.mode == "scale" else accuracy(a)
+
+
+if __name__ == "__main__":
+    main()
