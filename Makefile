@@ -14,7 +14,7 @@ BPY_PY := $(CACHE)/bpy-venv/bin/python
 app: demo
 	$(BIN) view demo/orbit-out
 
-.PHONY: setup build demo app peers bench-tracking bench-disparity bench-long screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
+.PHONY: setup build demo app peers bench bench-priors bench-tracking bench-disparity bench-long screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
 
 setup:
 	@bash tools/setup.sh
@@ -43,6 +43,20 @@ peers: build
 bench-tracking: setup
 	cargo bench --profile dev --locked --bench tracking
 
+# Accuracy over many seeds (docs/BENCH.md): synth + run + eval, median and worst per scenario.
+# SEEDS=5, SCENARIOS=orbit,pan,selfie,crowd,long, PRIORS=FILE (the simulated priors' knobs) and
+# SET="key=value …" (run config) choose what runs; bench-priors measures only the priors.
+bench: setup
+	cargo build --locked
+	$(VENV_PY) tools/bench.py $(CARGO_TARGET_DIR)/debug/synchmr --seeds $(or $(SEEDS),5) \
+	  --scenarios $(or $(SCENARIOS),orbit,pan,selfie,crowd,long) \
+	  $(if $(PRIORS),--priors-config $(PRIORS)) $(foreach s,$(SET),--set $(s))
+
+bench-priors: setup
+	cargo build --locked
+	$(VENV_PY) tools/bench.py $(CARGO_TARGET_DIR)/debug/synchmr --priors --seeds $(or $(SEEDS),5) \
+	  --scenarios $(or $(SCENARIOS),orbit,pan,selfie,crowd,long) $(if $(PRIORS),--priors-config $(PRIORS))
+
 # Depth calibration on disparity priors (depth.kind = "disparity"): disparity space against depth
 # space on the same sequences, and the SLAM against metric priors; 5 seeds × every scenario.
 bench-disparity: setup
@@ -53,7 +67,7 @@ bench-disparity: setup
 # the 9,000-frame run takes about 40 minutes and 5 GB of scratch space).
 bench-long: setup
 	cargo build --locked
-	$(VENV_PY) tools/bench_long.py scale $(CARGO_TARGET_DIR)/debug/synchmr --frames $(or $(FRAMES),300,1000,3000,9000)
+	$(VENV_PY) tools/bench_long.py $(CARGO_TARGET_DIR)/debug/synchmr --frames $(or $(FRAMES),300,1000,3000,9000)
 
 # Regenerates the pictures in screenshots/ (README, issues).
 screenshots: build

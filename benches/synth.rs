@@ -12,20 +12,20 @@ fn bench(c: &mut Criterion) {
     for scenario in [Scenario::Orbit, Scenario::Crowd] {
         let opts = SynthOptions::new(scenario, 1);
         let world = World::new(opts.clone()).expect("world");
-        let truth0 = world.render_frame(0);
-        let depth_truth = priors::draw_depth_truth(
-            &opts.priors.depth,
-            1,
-            opts.frames,
-            std::slice::from_ref(&truth0.rendered.depth),
-        );
+        let depth_truth = world.depth_prior_truth();
         let mut f = 0;
         g.bench_function(format!("{}_frame_with_priors", scenario.name()), |b| {
             b.iter(|| {
                 f = (f + 7) % opts.frames;
                 let t = world.render_frame(f);
-                let d =
-                    priors::depth_prior(&opts.priors.depth, &depth_truth, 1, f, &t.rendered.depth);
+                let view = world.view(f, &t.rendered.surfaces);
+                let d = priors::depth_prior(
+                    &opts.priors.depth,
+                    &depth_truth,
+                    1,
+                    &view,
+                    &t.rendered.depth,
+                );
                 let m = priors::mask_prior(&opts.priors.masks, 1, f, &t.rendered.masks);
                 (t.rendered.rgb.data.len(), d.data.len(), m.0.data.len())
             })

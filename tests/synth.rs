@@ -348,3 +348,67 @@ fn cli_synth_and_eval_priors_write_their_files() {
         .unwrap();
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown scenario \"moon\""));
 }
+
+#[test]
+fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time() {
+    use synchmr::eval::report::evaluate_priors;
+    use synchmr::synth::priors::SimPriorsConfig;
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/priors/realistic.json"),
+    )
+    .unwrap();
+    let realistic: SimPriorsConfig = serde_json::from_str(&text).unwrap();
+    for scenario in Scenario::ALL {
+        let name = scenario.name();
+        let measure = |priors: &SimPriorsConfig| {
+            let dir = tempfile::tempdir().unwrap();
+            let mut o = SynthOptions::new(scenario, 4);
+            (o.frames, o.width, o.height) = (60, 384, 288);
+            o.priors = priors.clone();
+            generate(o, dir.path(), &|_, _| {}).unwrap();
+            evaluate_priors(&Sequence::open(dir.path()).unwrap()).unwrap()
+        };
+        let (real, today) = (measure(&realistic), measure(&SimPriorsConfig::default()));
+        let get = |m: &synchmr::eval::report::Metrics, k: &str| {
+            m.get_f64(k)
+                .unwrap_or_else(|| panic!("{name}: {k} missing"))
+        };
+        let (rel, d1) = (
+            get(&real, "priors.depth.rel_affine"),
+            get(&real, "priors.depth.delta1_affine"),
+        );
+        let per_frame = get(&real, "priors.depth.rel_affine_per_frame");
+        eprintln!(
+            "{name}: after the best affine map REL {rel:.3} δ1 {d1:.3} (per frame REL \
+             {per_frame:.3}); today's priors REL {:.3} δ1 {:.3}",
+            get(&today, "priors.depth.rel_affine"),
+            get(&today, "priors.depth.delta1_affine")
+        );
+        // The issue's ranges (REL 0.12–0.20, δ1 0.80–0.90) hold on the medians at full length
+        // (docs/SYNTH.md); one short sequence gets a margin.
+        assert!(
+            (0.09..0.22).contains(&rel),
+            "{name}: REL after the affine map {rel}"
+        );
+        assert!(
+            (0.72..0.93).contains(&d1),
+            "{name}: δ1 after the affine map {d1}"
+        );
+        assert!(
+            per_frame > 0.07,
+            "{name}: REL after per-frame maps {per_frame}"
+        );
+        // Today's priors are the truth's shape under one affine map (and an image warp).
+        assert!(get(&today, "priors.depth.rel_affine") < 0.06);
+        assert!(get(&today, "priors.depth.delta1_affine") > 0.97);
+        // Persistent body errors: AR(1) with ρ = 0.9 against independent ones.
+        let lag =
+            |m: &synchmr::eval::report::Metrics| get(m, "priors.bodies.root_depth_error_lag1");
+        assert!(lag(&real) > 0.5, "{name}: lag-1 {}", lag(&real));
+        assert!(
+            lag(&today).abs() < 0.3,
+            "{name}: lag-1 today {}",
+            lag(&today)
+        );
+    }
+}

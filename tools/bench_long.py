@@ -1,24 +1,19 @@
 #!/usr/bin/env python3
-"""Long videos (`make bench-long`): memory, disk and time as the clip grows, and the accuracy the
-compact stage files keep.
+"""Long videos (`make bench-long`): memory, disk and time as the clip grows. For each length in
+--frames: `synchmr synth --scenario long --frames N`, then `synchmr run`; prints per stage the
+seconds, seconds per 100 frames, peak resident memory and disk (from the run's report.json), the
+whole run's peak, and the reconstruction folder's size per 1,000 frames. The sequences are deleted
+as they are done (a 9,000-frame one is about 5 GB).
 
-  scale     for each length in --frames: `synchmr synth --scenario long --frames N`, then
-            `synchmr run`; prints per stage the seconds, seconds per 100 frames, peak resident
-            memory and disk (from the run's report.json), the whole run's peak, and the
-            reconstruction folder's size per 1,000 frames. The sequences are deleted as they are
-            done (a 9,000-frame one is about 5 GB).
-  accuracy  for every scenario and seed: synth, then `synchmr run` + `synchmr eval` with each
-            binary given (e.g. the build before a change and after it); prints medians and worsts
-            of ATE-SE(3) % of path, calibrated depth δ1, WA-MPJPE and PA-MPJPE per binary.
+The accuracy the compact files keep is measured by tools/bench.py with the builds before and after
+(`python tools/bench.py OLD NEW`: the same sequences through both).
 
-Usage: python tools/bench_long.py scale SYNCHMR_BINARY [--frames 300,1000,3000,9000] [--workdir DIR]
-       python tools/bench_long.py accuracy BINARY [BINARY ...] [--seeds 5] [--scenarios orbit,...]
+Usage: python tools/bench_long.py SYNCHMR_BINARY [--frames 300,1000,3000,9000] [--workdir DIR]
 """
 import argparse
 import json
 import os
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -70,52 +65,14 @@ def scale(a):
               f"{disk * 1.048576 * 1000 / n:.0f} | {synth_s:.0f} | {seq_mb * 1.048576:.0f} |")
 
 
-def accuracy(a):
-    keys = [("ATE-SE(3) % path", "camera", "ate_se3_pct_of_path"), ("depth δ1", "depth", "delta1"),
-            ("WA-MPJPE mm", "bodies", "wa_mpjpe_mm"), ("PA-MPJPE mm", "bodies", "pa_mpjpe_mm")]
-    vals = {b: {k[0]: [] for k in keys} for b in a.binaries}
-    with tempfile.TemporaryDirectory() as d:
-        for scen in a.scenarios.split(","):
-            for seed in range(1, a.seeds + 1):
-                seq = f"{d}/{scen}-{seed}"
-                run([a.binaries[0], "synth", "--scenario", scen, "--seed", str(seed), "--out", seq])
-                for i, b in enumerate(a.binaries):
-                    out = f"{seq}-out{i}"
-                    run([b, "run", seq, "--out", out])
-                    m = json.loads(run([b, "eval", out, "--gt", seq, "--json"]))
-                    for label, group, key in keys:
-                        v = m.get(group, {}).get(key)
-                        if v is not None:
-                            vals[b][label].append(v)
-                    shutil.rmtree(out)
-                shutil.rmtree(seq)
-    print(f"{a.seeds} seeds × {a.scenarios}: median (worst)\n")
-    print("| binary | " + " | ".join(k[0] for k in keys) + " |")
-    print("|---|" + "---:|" * len(keys))
-    for b in a.binaries:
-        cells = []
-        for label, _, _ in keys:
-            v = vals[b][label]
-            worst = min(v) if label == "depth δ1" else max(v)
-            cells.append(f"{statistics.median(v):.4g} ({worst:.4g})" if v else "-")
-        print(f"| {b} | " + " | ".join(cells) + " |")
-
-
 def main():
     ap = argparse.ArgumentParser()
-    sub = ap.add_subparsers(dest="mode", required=True)
-    s = sub.add_parser("scale")
-    s.add_argument("binary")
-    s.add_argument("--frames", default="300,1000,3000,9000")
-    s.add_argument("--seed", type=int, default=1)
-    s.add_argument("--workdir")
-    s.add_argument("--keep", action="store_true", help="keep the sequences")
-    c = sub.add_parser("accuracy")
-    c.add_argument("binaries", nargs="+")
-    c.add_argument("--seeds", type=int, default=5)
-    c.add_argument("--scenarios", default="orbit,pan,selfie,crowd")
-    a = ap.parse_args()
-    scale(a) if a.mode == "scale" else accuracy(a)
+    ap.add_argument("binary")
+    ap.add_argument("--frames", default="300,1000,3000,9000")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--workdir")
+    ap.add_argument("--keep", action="store_true", help="keep the sequences")
+    scale(ap.parse_args())
 
 
 if __name__ == "__main__":

@@ -196,32 +196,39 @@ pub fn w_mpjpe100(pred: &JointSeq, gt: &JointSeq) -> f64 {
 }
 
 /// Applies `f` to windows of `chunk` frames (the whole sequence for `None`) and averages the
-/// results weighted by window length; a final window shorter than half a chunk joins the previous.
+/// results weighted by window length. As WHAM's evaluation cuts them: full windows from frame 0,
+/// and the frames after the last full window join it (so the last window holds `chunk` to
+/// 2 `chunk` − 1 frames); a sequence shorter than one window is one window. (WHAM's loop also drops
+/// the last frame of a merged window and, when the length is a multiple of `chunk`, the whole last
+/// window; those are slips of its indexing, not a rule, and are not copied.)
 fn chunked(
     pred: &JointSeq,
     gt: &JointSeq,
     chunk: Option<usize>,
     f: impl Fn(&JointSeq, &JointSeq) -> Option<f64>,
 ) -> f64 {
-    let n = pred.len().min(gt.len());
-    let size = chunk.unwrap_or(n).max(1);
-    let mut starts: Vec<usize> = (0..n).step_by(size).collect();
-    if starts.len() > 1 && n - starts[starts.len() - 1] < size / 2 {
-        starts.pop();
-    }
     let (mut sum, mut weight) = (0.0, 0.0);
-    for (i, &s) in starts.iter().enumerate() {
-        let e = if i + 1 == starts.len() {
-            n
-        } else {
-            starts[i + 1]
-        };
+    for (s, e) in windows(pred.len().min(gt.len()), chunk) {
         if let Some(v) = f(&pred[s..e], &gt[s..e]) {
             sum += v * (e - s) as f64;
             weight += (e - s) as f64;
         }
     }
     if weight > 0.0 { sum / weight } else { f64::NAN }
+}
+
+/// The `[start, end)` windows of `chunked` over `n` frames.
+fn windows(n: usize, chunk: Option<usize>) -> Vec<(usize, usize)> {
+    let size = chunk.unwrap_or(n).max(1);
+    let full = n / size;
+    if full == 0 {
+        return if n > 0 { vec![(0, n)] } else { Vec::new() };
+    }
+    let mut w: Vec<(usize, usize)> = (0..full).map(|k| (k * size, (k + 1) * size)).collect();
+    if let Some(last) = w.last_mut() {
+        last.1 = n;
+    }
+    w
 }
 
 /// RTE: root trajectory rigidly aligned (SE(3)), mean error as a percentage of the ground truth's
@@ -234,7 +241,8 @@ pub fn rte_percent(pred_root: &[DVec3], gt_root: &[DVec3]) -> f64 {
     }
 }
 
-/// Acceleration error: mean |Δ²pred − Δ²gt| over joints and frames, metres per frame².
+/// Acceleration error: mean |Δ²pred − Δ²gt| over joints and frames, metres per frame², of joints
+/// given in one frame (see `wa_accel_error` for estimates in a world of their own).
 pub fn accel_error(pred: &JointSeq, gt: &JointSeq) -> f64 {
     let n = pred.len().min(gt.len());
     let mut errs = Vec::new();
@@ -246,6 +254,22 @@ pub fn accel_error(pred: &JointSeq, gt: &JointSeq) -> f64 {
         }
     }
     mean(&errs)
+}
+
+/// Acceleration error after the world alignment WA-MPJPE uses (one Sim(3) of all joints of the
+/// sequence): an estimate lives in its SLAM's world, rotated, moved and scaled against the truth's,
+/// and an acceleration compared across two worlds measures the rotation, not the motion.
+pub fn wa_accel_error(pred: &JointSeq, gt: &JointSeq) -> f64 {
+    let n = pred.len().min(gt.len());
+    let (fp, fg) = (flat(&pred[..n]), flat(&gt[..n]));
+    let Some(t) = umeyama(&fp, &fg, Alignment::Sim3) else {
+        return f64::NAN;
+    };
+    let aligned: Vec<Vec<DVec3>> = pred[..n]
+        .iter()
+        .map(|f| f.iter().map(|p| t.transform_point(*p)).collect())
+        .collect();
+    accel_error(&aligned, &gt[..n])
 }
 
 /// Jitter: mean |Δ³pred| × fps³ over joints and frames, metres per second³.
@@ -344,6 +368,134 @@ impl DepthAccumulator {
     }
 }
 
+/// The space a depth prior's affine ambiguity lives in: depth (d ≈ a p + b, a prior with a scale
+/// and a shift, ZoeDepth-like) or inverse depth (1/d ≈ a / p + b, an affine-invariant disparity as
+/// MiDaS and Depth Anything give it, the space their own benchmarks align in).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AffineSpace {
+    Depth,
+    Disparity,
+}
+
+impl AffineSpace {
+    /// From a manifest's `depth_kind`: `inverse-relative` priors are fitted in disparity.
+    pub fn for_kind(depth_kind: &str) -> Self {
+        if depth_kind == "inverse-relative" {
+            AffineSpace::Disparity
+        } else {
+            AffineSpace::Depth
+        }
+    }
+
+    pub fn label(self) -> &'static str {
+        match self {
+            AffineSpace::Depth => "depth",
+            AffineSpace::Disparity => "disparity",
+        }
+    }
+}
+
+/// The best affine map of a prior onto the truth in relative error: (a, b) minimising
+/// Σ ((a x + b) / y − 1)² over the pixels where both are valid, x = p and y = d in depth space,
+/// x = 1/p and y = 1/d in disparity space. Relative, so that near and far pixels weigh as REL and δ1
+/// weigh them. The normal equations are summed frame by frame, so a sequence's fit streams.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct AffineFit {
+    uu: f64,
+    uv: f64,
+    vv: f64,
+    u: f64,
+    v: f64,
+    pub pixels: usize,
+}
+
+impl AffineFit {
+    /// Adds one frame's pixels; with (u, v) = (x / y, 1 / y) each residual is a u + b v − 1.
+    pub fn add(&mut self, prior: &DepthMap, gt: &DepthMap, space: AffineSpace) {
+        if !prior.same_size(gt) {
+            return;
+        }
+        for (&p, &g) in prior.data.iter().zip(&gt.data) {
+            if !(p.is_finite() && g.is_finite() && p > 0.0 && g > 0.0) {
+                continue;
+            }
+            let (p, g) = (p as f64, g as f64);
+            let (u, v) = match space {
+                AffineSpace::Depth => (p / g, 1.0 / g),
+                AffineSpace::Disparity => (g / p, g),
+            };
+            self.uu += u * u;
+            self.uv += u * v;
+            self.vv += v * v;
+            self.u += u;
+            self.v += v;
+            self.pixels += 1;
+        }
+    }
+
+    pub fn merge(&mut self, other: &AffineFit) {
+        self.uu += other.uu;
+        self.uv += other.uv;
+        self.vv += other.vv;
+        self.u += other.u;
+        self.v += other.v;
+        self.pixels += other.pixels;
+    }
+
+    /// (a, b), or `None` when the pixels do not determine two parameters (a constant prior).
+    pub fn solve(&self) -> Option<(f64, f64)> {
+        let det = self.uu * self.vv - self.uv * self.uv;
+        // Relative to the scale of the sums, so that the test does not depend on units.
+        let tiny = 1e-12 * (self.uu * self.vv).max(f64::MIN_POSITIVE);
+        if self.pixels < 2 || det.is_nan() || det.abs() <= tiny {
+            return None;
+        }
+        let a = (self.u * self.vv - self.v * self.uv) / det;
+        let b = (self.uu * self.v - self.uv * self.u) / det;
+        (a.is_finite() && b.is_finite()).then_some((a, b))
+    }
+}
+
+/// `prior` through the affine map (a, b) of `space`; a pixel the map sends to a depth ≤ 0 (or an
+/// inverse depth ≤ 0, beyond infinity) is NaN, so it counts as no measurement.
+pub fn apply_affine(prior: &DepthMap, (a, b): (f64, f64), space: AffineSpace) -> DepthMap {
+    let mut out = prior.clone();
+    for d in out.data.iter_mut() {
+        let p = *d as f64;
+        let mapped = match space {
+            AffineSpace::Depth => a * p + b,
+            AffineSpace::Disparity => 1.0 / (a / p + b),
+        };
+        *d = if p > 0.0 && mapped.is_finite() && mapped > 0.0 {
+            mapped as f32
+        } else {
+            f32::NAN
+        };
+    }
+    out
+}
+
+/// Lag-1 autocorrelation of errors over time (how long an error persists from one frame to the
+/// next): Σ (e_t − ē)(e_{t+1} − ē) / Σ (e_t − ē)², each track about its own mean, the products
+/// over pairs of consecutive frames only (a frame the detector missed breaks the pair), pooled
+/// over tracks. `tracks[k]` holds (frame, error) in frame order. `None` without spread or without
+/// two consecutive frames. Removing each track's mean takes out a constant bias, and biases the
+/// estimate low by about (1 + 3ρ) / (frames per track).
+pub fn lag1_autocorrelation(tracks: &[Vec<(usize, f64)>]) -> Option<f64> {
+    let (mut num, mut den, mut pairs) = (0.0, 0.0, 0usize);
+    for track in tracks.iter().filter(|t| t.len() >= 2) {
+        let m = track.iter().map(|(_, e)| e).sum::<f64>() / track.len() as f64;
+        den += track.iter().map(|(_, e)| (e - m) * (e - m)).sum::<f64>();
+        for w in track.windows(2) {
+            if w[1].0 == w[0].0 + 1 {
+                num += (w[0].1 - m) * (w[1].1 - m);
+                pairs += 1;
+            }
+        }
+    }
+    (den > 0.0 && pairs > 0).then(|| num / den)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -406,6 +558,109 @@ mod tests {
         // The predicted foot moves 1, 2, 3… m/frame while the true foot stands: sliding = mean of them.
         let slide = foot_sliding(&pred, &still, &[0], 0.005);
         assert!((slide - 4.5).abs() < 1e-12, "{slide}");
+    }
+
+    #[test]
+    fn windows_merge_the_remainder_as_wham_does() {
+        assert_eq!(windows(0, Some(100)), vec![]);
+        assert_eq!(windows(60, Some(100)), vec![(0, 60)]);
+        assert_eq!(windows(100, Some(100)), vec![(0, 100)]);
+        assert_eq!(windows(199, Some(100)), vec![(0, 199)]);
+        assert_eq!(windows(200, Some(100)), vec![(0, 100), (100, 200)]);
+        assert_eq!(windows(250, Some(100)), vec![(0, 100), (100, 250)]);
+        assert_eq!(windows(250, None), vec![(0, 250)]);
+    }
+
+    #[test]
+    fn acceleration_error_is_measured_after_the_world_alignment() {
+        // An accelerating walk, and the same walk in a world rotated by 90°, moved and scaled
+        // (as a SLAM's world is): the motion is exact, so only the aligned error is zero.
+        let gt: Vec<Vec<DVec3>> = (0..120)
+            .map(|t| {
+                let x = 0.5 * 0.001 * (t * t) as f64;
+                (0..4)
+                    .map(|j| DVec3::new(x + 0.1 * j as f64, 0.9 + 0.05 * j as f64, 0.3 * j as f64))
+                    .collect()
+            })
+            .collect();
+        let world = Sim3::new(
+            0.7,
+            quat_from_axis_angle(DVec3::new(0.0, std::f64::consts::FRAC_PI_2, 0.0)),
+            DVec3::new(3.0, 1.0, -2.0),
+        );
+        let moved: Vec<Vec<DVec3>> = gt
+            .iter()
+            .map(|f| f.iter().map(|p| world.transform_point(*p)).collect())
+            .collect();
+        assert!(
+            accel_error(&moved, &gt) > 1e-4,
+            "{}",
+            accel_error(&moved, &gt)
+        );
+        assert!(wa_accel_error(&moved, &gt) < 1e-12);
+        // A real error survives the alignment: 1 mm/frame² on one joint of four → 0.25 mm/frame².
+        let mut shaken = moved.clone();
+        for (t, f) in shaken.iter_mut().enumerate() {
+            // ±0.25 mm in the truth's units, 0.7 times that in the estimate's world.
+            f[0].y += 0.7 * 0.000_25 * if t % 2 == 0 { 1.0 } else { -1.0 };
+        }
+        let e = wa_accel_error(&shaken, &gt);
+        assert!((e - 0.000_25).abs() < 2e-5, "{e}");
+    }
+
+    #[test]
+    fn the_affine_fit_undoes_an_affine_map_in_its_own_space() {
+        let gt = DepthMap::from_vec(3, 2, vec![1.0, 2.0, 3.5, 5.0, 8.0, f32::NAN]).unwrap();
+        let (a, b) = (1.4f32, -0.3f32);
+        // Depth space: p = (d − b) / a.
+        let prior =
+            DepthMap::from_vec(3, 2, gt.data.iter().map(|d| (d - b) / a).collect()).unwrap();
+        let mut fit = AffineFit::default();
+        fit.add(&prior, &gt, AffineSpace::Depth);
+        let (fa, fb) = fit.solve().unwrap();
+        assert!(
+            (fa - a as f64).abs() < 1e-5 && (fb - b as f64).abs() < 1e-5,
+            "{fa} {fb}"
+        );
+        let mut acc = DepthAccumulator::default();
+        acc.add(
+            &apply_affine(&prior, (fa, fb), AffineSpace::Depth),
+            &gt,
+            None,
+        );
+        assert!(acc.finish().unwrap().rel < 1e-6);
+        // Disparity space: 1/d = a / p + b, so p = a / (1/d − b).
+        let (a, b) = (0.8f32, 0.05f32);
+        let prior =
+            DepthMap::from_vec(3, 2, gt.data.iter().map(|d| a / (1.0 / d - b)).collect()).unwrap();
+        let mut fit = AffineFit::default();
+        fit.add(&prior, &gt, AffineSpace::Disparity);
+        let (fa, fb) = fit.solve().unwrap();
+        assert!(
+            (fa - a as f64).abs() < 1e-5 && (fb - b as f64).abs() < 1e-5,
+            "{fa} {fb}"
+        );
+        // A constant prior leaves two parameters undetermined.
+        let flat = DepthMap::from_vec(3, 2, vec![2.0; 6]).unwrap();
+        let mut fit = AffineFit::default();
+        fit.add(&flat, &flat, AffineSpace::Depth);
+        assert!(fit.solve().is_none());
+    }
+
+    #[test]
+    fn lag1_autocorrelation_of_known_series() {
+        let series = |f: &dyn Fn(usize) -> f64| (0..1000).map(|t| (t, f(t))).collect::<Vec<_>>();
+        // Alternating errors are perfectly anti-correlated, a slow ramp nearly perfectly correlated.
+        let alt = series(&|t| if t % 2 == 0 { 1.0 } else { -1.0 });
+        assert!((lag1_autocorrelation(std::slice::from_ref(&alt)).unwrap() + 1.0).abs() < 0.01);
+        assert!(lag1_autocorrelation(&[series(&|t| t as f64)]).unwrap() > 0.99);
+        // Every other frame missing: no consecutive pair is left to correlate.
+        let gappy: Vec<(usize, f64)> = alt.iter().step_by(2).copied().collect();
+        assert!(lag1_autocorrelation(&[gappy]).is_none());
+        // A constant bias per track is not persistence.
+        let biased = |b: f64| series(&|t| b + if t % 2 == 0 { 0.1 } else { -0.1 });
+        assert!(lag1_autocorrelation(&[biased(5.0), biased(-5.0)]).unwrap() < -0.99);
+        assert!(lag1_autocorrelation(&[vec![(0, 2.0), (1, 2.0)]]).is_none());
     }
 
     #[test]

@@ -9,6 +9,7 @@
 //! Frames are generated in parallel; every random draw is seeded from (seed, purpose, frame,
 //! track), so the same arguments give byte-identical files.
 
+pub mod depth_errors;
 pub mod noise;
 pub mod preview;
 pub mod priors;
@@ -25,7 +26,8 @@ use rayon::prelude::*;
 use crate::body::motion::walk_pose;
 use crate::body::{BodyModel, BodyModelError, Posed};
 use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
-use crate::core::{BodyParams, BodyTrack, Intrinsics, Se3};
+use crate::core::{BodyParams, BodyTrack, DepthMap, Grid, Intrinsics, Se3};
+use crate::eval::metrics::{AffineFit, AffineSpace, DepthAccumulator, apply_affine};
 use crate::io::bodies::write_track;
 use crate::io::folders::{
     DEPTH_EXT, FolderError, PriorsInfo, SEQUENCE_FORMAT, SEQUENCE_MANIFEST, SequenceManifest,
@@ -34,6 +36,7 @@ use crate::io::folders::{
 use crate::io::images::{self, ImageError};
 use crate::io::npz::{NpzError, NpzOut};
 use crate::io::tum::{Trajectory, TumError, write_tum};
+use depth_errors::{SurfaceId, View};
 pub use priors::SimPriorsConfig;
 use render::{BodyInstance, Rendered};
 pub use scenario::Scenario;
@@ -116,6 +119,12 @@ impl SynthOptions {
         }
         if !(self.fps.is_finite() && self.fps > 0.0) {
             return bad(format!("fps {} must be positive", self.fps));
+        }
+        let focal = self.priors.camera.focal_error;
+        if !(focal.is_finite() && focal > -0.9) {
+            return bad(format!(
+                "priors camera.focal_error {focal} must be a relative error above -0.9"
+            ));
         }
         Ok(())
     }
@@ -200,6 +209,84 @@ impl World {
         (p, posed)
     }
 
+    /// The per-sequence draws of the depth prior, from the first, middle and last frames: the
+    /// structural errors (redrawn until the whole prior's error after the best affine map is in
+    /// its target ranges, the nearest of `STRUCTURE_DRAWS` otherwise), then (s*, o*) and the warp.
+    pub fn depth_prior_truth(&self) -> priors::DepthTruth {
+        const STRUCTURE_DRAWS: u64 = 40;
+        let (o, cfg) = (&self.options, &self.options.priors.depth);
+        let probes: Vec<(usize, Rendered)> = [0, o.frames / 2, o.frames - 1]
+            .into_iter()
+            .map(|f| (f, self.render_frame(f).rendered))
+            .collect();
+        let truths: Vec<DepthMap> = probes.iter().map(|(_, r)| r.depth.clone()).collect();
+        let st = &cfg.structure;
+        let centre = |r: [f64; 2]| 0.5 * (r[0] + r[1]);
+        let (mut best, mut first): (Option<(f64, priors::DepthTruth)>, _) = (None, None);
+        for attempt in 0..STRUCTURE_DRAWS {
+            let structure = depth_errors::draw_structure(st, o.seed, attempt, &truths);
+            let pairs: Vec<(DepthMap, DepthMap)> = probes
+                .iter()
+                .map(|(f, r)| {
+                    let view = self.view(*f, &r.surfaces);
+                    (
+                        r.depth.clone(),
+                        depth_errors::apply(st, &structure, &view, &r.depth),
+                    )
+                })
+                .collect();
+            let truth = priors::draw_depth_truth(cfg, o.seed, o.frames, &pairs, structure);
+            if st.is_none() {
+                return truth;
+            }
+            if first.is_none() {
+                first = Some(truth.clone());
+            }
+            let (mut fit, mut stats) = (AffineFit::default(), DepthAccumulator::default());
+            let space = AffineSpace::for_kind(cfg.kind.label());
+            let maps: Vec<DepthMap> = probes
+                .iter()
+                .map(|(f, r)| {
+                    let view = self.view(*f, &r.surfaces);
+                    let prior = priors::depth_prior(cfg, &truth, o.seed, &view, &r.depth);
+                    fit.add(&prior, &r.depth, space);
+                    prior
+                })
+                .collect();
+            let Some(map) = fit.solve() else { continue };
+            for (prior, gt) in maps.iter().zip(&truths) {
+                stats.add(&apply_affine(prior, map, space), gt, None);
+            }
+            let Some(d) = stats.finish() else { continue };
+            let inside = (st.target_rel_affine[0]..=st.target_rel_affine[1]).contains(&d.rel)
+                && (st.target_delta1_affine[0]..=st.target_delta1_affine[1]).contains(&d.delta1);
+            if inside {
+                return truth;
+            }
+            let miss = (d.rel - centre(st.target_rel_affine)).abs() / 0.04
+                + (d.delta1 - centre(st.target_delta1_affine)).abs() / 0.05;
+            if best.as_ref().is_none_or(|(m, _)| miss < *m) {
+                best = Some((miss, truth));
+            }
+        }
+        match (best, first) {
+            (Some((_, truth)), _) => truth,
+            // No draw left the probes a fit (no valid pixel to fit): the first draw.
+            (None, Some(truth)) => truth,
+            (None, None) => unreachable!("at least one draw was made"),
+        }
+    }
+
+    /// Where frame `f` is seen from, for the depth prior's errors that follow the scene.
+    pub fn view<'a>(&self, f: usize, surfaces: &'a Grid<SurfaceId>) -> View<'a> {
+        View {
+            frame: f,
+            world_from_cam: self.motion.world_from_cam[f],
+            k: self.intrinsics,
+            surfaces,
+        }
+    }
+
     pub fn render_frame(&self, f: usize) -> FrameTruth {
         let (bodies_world, posed_world): (Vec<_>, Vec<_>) = (0..self.motion.people.len())
             .map(|n| self.body_at(n, f))
@@ -264,13 +351,9 @@ pub fn generate(
         source,
     })?;
 
-    let probes: Vec<_> = [0, o.frames / 2, o.frames - 1]
-        .iter()
-        .map(|&f| world.render_frame(f).rendered.depth)
-        .collect();
-    let depth_truth = priors::draw_depth_truth(&o.priors.depth, o.seed, o.frames, &probes);
+    let depth_truth = world.depth_prior_truth();
     let noises: Vec<priors::BodyNoise> = (0..n_people)
-        .map(|n| priors::body_track_noise(&o.priors.bodies, o.seed, n))
+        .map(|n| priors::body_track_noise(&o.priors.bodies, o.seed, n, o.frames))
         .collect();
     let done = AtomicUsize::new(0);
     let frames: Vec<FrameOut> = (0..o.frames)
@@ -284,7 +367,13 @@ pub fn generate(
             images::write_instance_mask(&name("gt/masks", "png"), &r.masks)?;
             images::write_depth(
                 &name("priors/depth", DEPTH_EXT),
-                &priors::depth_prior(&o.priors.depth, &depth_truth, o.seed, f, &r.depth),
+                &priors::depth_prior(
+                    &o.priors.depth,
+                    &depth_truth,
+                    o.seed,
+                    &world.view(f, &r.surfaces),
+                    &r.depth,
+                ),
             )?;
             images::write_instance_mask(
                 &name("priors/masks", "png"),
@@ -312,17 +401,7 @@ pub fn generate(
                     .filter(|v| **v == n as u16 + 1)
                     .count();
                 let prior = (visible >= o.priors.bodies.min_visible_px)
-                    .then(|| {
-                        priors::body_prior(
-                            &o.priors.bodies,
-                            &noises[n],
-                            &world.model,
-                            o.seed,
-                            f,
-                            n,
-                            &pc,
-                        )
-                    })
+                    .then(|| priors::body_prior(&noises[n], &world.model, f, &pc))
                     .flatten();
                 fo.world.push(pw.clone());
                 fo.cam.push(pc);
@@ -394,10 +473,10 @@ pub fn generate(
         &out.join("gt/depth_prior_truth.json"),
         &match o.priors.depth.kind {
             priors::DepthPriorKind::MetricWithBias => {
-                serde_json::json!({ "kind": "depth", "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "note": "D* = scale * D + offset_m, before warp, drift and noise" })
+                serde_json::json!({ "kind": "depth", "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "structure": depth_truth.structure, "note": "D* = scale * D + offset_m, before warp, drift and noise; structure: the structural errors' gamma and reference depth (docs/SYNTH.md)" })
             }
             priors::DepthPriorKind::Disparity => {
-                serde_json::json!({ "kind": "disparity", "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "note": "1/D* = scale / D + offset_m (1/m), before warp, drift and noise" })
+                serde_json::json!({ "kind": "disparity", "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "structure": depth_truth.structure, "note": "1/D* = scale / D + offset_m (1/m), before warp, drift and noise; structure: the structural errors' gamma and reference depth (docs/SYNTH.md)" })
             }
         },
     )?;
@@ -417,13 +496,19 @@ pub fn generate(
         &preview::side_by_side(&left, &right),
     )?;
 
+    // The intrinsics the sequence states (a wrong focal when the priors ask for one); the truth
+    // beside the other ground truth.
+    let mut stated = world.intrinsics;
+    stated.fx *= 1.0 + o.priors.camera.focal_error;
+    stated.fy *= 1.0 + o.priors.camera.focal_error;
+    write_json(&out.join("gt/intrinsics.json"), &world.intrinsics)?;
     let manifest = SequenceManifest {
         format: SEQUENCE_FORMAT.into(),
         version: 1,
         name: format!("{}-seed{}", o.scenario.name(), o.seed),
         fps: o.fps,
         frame_count: o.frames,
-        intrinsics: world.intrinsics,
+        intrinsics: stated,
         body_model: "bundled".into(),
         ground_truth: true,
         priors: Some(PriorsInfo {

@@ -20,13 +20,15 @@ use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::depth_errors::{self, DepthStructureConfig, StructureTruth, View};
 use super::noise::{fbm3, rng_for};
 use crate::body::BodyModel;
 use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
+use crate::core::sequence::BODY_JOINTS;
 use crate::core::{BodyParams, DepthMap, InstanceMask};
 
 /// A zero-mean normal with standard deviation `std` (negative or NaN configured values give 0).
-fn normal(std: f64) -> Normal<f64> {
+pub(super) fn normal(std: f64) -> Normal<f64> {
     let std = if std.is_finite() { std.max(0.0) } else { 0.0 };
     Normal::new(0.0, std).unwrap_or_else(|_| Normal::new(0.0, 0.0).expect("a zero std is valid"))
 }
@@ -76,6 +78,9 @@ pub struct DepthPriorConfig {
     pub drift_per_frame: f64,
     /// Per-pixel relative noise (standard deviation).
     pub noise_rel: f64,
+    /// Errors that no affine map removes (per surface, with the viewpoint, bending, bleeding,
+    /// far compression, flicker): `depth_errors`, applied to the true depth first.
+    pub structure: DepthStructureConfig,
 }
 
 impl Default for DepthPriorConfig {
@@ -91,6 +96,7 @@ impl Default for DepthPriorConfig {
             warp_amplitude: 0.1,
             drift_per_frame: 0.003,
             noise_rel: 0.02,
+            structure: DepthStructureConfig::none(),
         }
     }
 }
@@ -117,6 +123,18 @@ pub struct BodyPriorConfig {
     pub drop_rate: f64,
     /// A person with fewer visible pixels is not detected.
     pub min_visible_px: usize,
+    /// Frame-to-frame correlation of the per-frame errors (root depth and position, orientation,
+    /// pose, shape): each follows an AR(1) process x_t = ρ x_{t−1} + √(1 − ρ²) σ ξ_t, so its
+    /// stationary spread is the std above. 0 = independent from frame to frame; a real per-frame
+    /// HMR's errors persist over many frames (the same crop gives the same mistake), ≈ 0.9 at 30 fps.
+    pub temporal_correlation: f64,
+    /// Fraction of a person's frames in bursts of gross failure (a flipped orientation, or the root
+    /// depth off by `failure_depth`), as a per-frame HMR fails on turned, blurred or occluded people.
+    pub failure_rate: f64,
+    /// Length range of a failure burst, frames.
+    pub failure_frames: [usize; 2],
+    /// Relative root depth error during a depth failure (its sign at random per burst).
+    pub failure_depth: f64,
 }
 
 impl Default for BodyPriorConfig {
@@ -131,6 +149,10 @@ impl Default for BodyPriorConfig {
             shape_noise_std: 0.1,
             drop_rate: 0.05,
             min_visible_px: 300,
+            temporal_correlation: 0.0,
+            failure_rate: 0.0,
+            failure_frames: [3, 10],
+            failure_depth: 0.3,
         }
     }
 }
@@ -155,6 +177,16 @@ impl Default for MaskPriorConfig {
     }
 }
 
+/// What the sequence says about its camera.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraPriorConfig {
+    /// Relative error of the focal length written into `sequence.json` (0.1: f 10 % too long), as
+    /// a user's guess or a phone's metadata gets it wrong; the true intrinsics stay in
+    /// `gt/intrinsics.json`.
+    pub focal_error: f64,
+}
+
 /// Every knob of the simulated priors (`priors/config.json` in the sequence folder).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -162,6 +194,7 @@ pub struct SimPriorsConfig {
     pub depth: DepthPriorConfig,
     pub bodies: BodyPriorConfig,
     pub masks: MaskPriorConfig,
+    pub camera: CameraPriorConfig,
 }
 
 impl SimPriorsConfig {
@@ -185,11 +218,16 @@ impl SimPriorsConfig {
                 shape_noise_std: 0.0,
                 drop_rate: 0.0,
                 min_visible_px: 1,
+                temporal_correlation: 0.0,
+                failure_rate: 0.0,
+                failure_frames: [3, 10],
+                failure_depth: 0.0,
             },
             masks: MaskPriorConfig {
                 boundary_frac: 0.0,
                 miss_rate: 0.0,
             },
+            camera: CameraPriorConfig::default(),
         }
     }
 }
@@ -203,31 +241,38 @@ pub struct DepthTruth {
     /// Relative scale drift of each frame.
     pub drift: Vec<f64>,
     warp: [[f64; 3]; 2],
+    /// The draws of the structural errors (γ, D_ref).
+    pub structure: StructureTruth,
 }
 
-/// Draws (s*, o*) (and the warp) so that the prior of `gt_depths` (a few frames spread over the
-/// sequence), before drift and noise, has a REL and a
-/// δ1 in the target ranges; when no draw in 10 000 does, the one nearest to both ranges' centres.
+/// Draws (s*, o*) (and the warp) so that the prior of `probes` (a few frames spread over the
+/// sequence: the truth, and the depth the network believes with its structural errors), before
+/// drift and noise, has a REL and a δ1 in the target ranges; when no draw in 10 000 does, the one
+/// nearest to both ranges' centres.
 pub fn draw_depth_truth(
     cfg: &DepthPriorConfig,
     seed: u64,
     frames: usize,
-    gt_depths: &[DepthMap],
+    probes: &[(DepthMap, DepthMap)],
+    structure: StructureTruth,
 ) -> DepthTruth {
     let mut rng = rng_for(seed, 0xDE97, 0, 0);
-    let samples: Vec<(f64, f64, f64)> = gt_depths
+    // (u, v, believed depth, true depth).
+    let samples: Vec<(f64, f64, f64, f64)> = probes
         .iter()
-        .flat_map(|g| {
+        .flat_map(|(g, believed)| {
             let w = g.width as usize;
             g.data
                 .iter()
+                .zip(&believed.data)
                 .enumerate()
                 .step_by(7)
-                .filter(|(_, d)| d.is_finite() && **d > 0.0)
-                .map(move |(i, d)| {
+                .filter(|(_, (d, _))| d.is_finite() && **d > 0.0)
+                .map(move |(i, (d, b))| {
                     (
                         (i % w) as f64 / g.width as f64,
                         (i / w) as f64 / g.height as f64,
+                        *b as f64,
                         *d as f64,
                     )
                 })
@@ -235,8 +280,8 @@ pub fn draw_depth_truth(
         .collect();
     let score = |t: &DepthTruth| {
         let (mut rel, mut good) = (0.0, 0usize);
-        for &(u, v, d) in &samples {
-            let p = t.affine_warped(cfg, u, v, d);
+        for &(u, v, b, d) in &samples {
+            let p = t.affine_warped(cfg, u, v, b);
             rel += (p - d).abs() / d;
             good += ((p / d).max(d / p) < 1.25) as usize;
         }
@@ -261,6 +306,7 @@ pub fn draw_depth_truth(
                     rng.random_range(0.0..TAU),
                 ]
             }),
+            structure: structure.clone(),
         };
         let (rel, d1) = score(&t);
         let inside = (cfg.target_rel[0]..=cfg.target_rel[1]).contains(&rel)
@@ -317,18 +363,21 @@ impl DepthTruth {
     }
 }
 
-/// The depth prior of one frame.
+/// The depth prior of one frame seen from `view`: the structural errors on the truth, then the
+/// affine ambiguity, the warp, the drift and the noise.
 pub fn depth_prior(
     cfg: &DepthPriorConfig,
     truth: &DepthTruth,
     seed: u64,
-    frame: usize,
+    view: &View<'_>,
     gt: &DepthMap,
 ) -> DepthMap {
+    let frame = view.frame;
+    let believed = depth_errors::apply(&cfg.structure, &truth.structure, view, gt);
     let noise = normal(cfg.noise_rel);
     let (w, h) = (gt.width as f64, gt.height as f64);
     let drift = 1.0 + truth.drift.get(frame).copied().unwrap_or(0.0);
-    let mut out = gt.clone();
+    let mut out = believed;
     // One generator per row, so rows are independent and the result does not depend on threads.
     out.data
         .par_chunks_mut(gt.width as usize)
@@ -348,13 +397,89 @@ pub fn depth_prior(
     out
 }
 
-/// A per-frame HMR estimate of one person in the camera frame, or `None` when undetected.
+/// One frame's draws of a person's body prior errors, in the order they were drawn when the
+/// errors were independent from frame to frame (so ρ = 0 gives those priors exactly).
+#[derive(Clone, Copy)]
+struct FrameErrors {
+    dropped: bool,
+    shape: [f64; 10],
+    orient: DVec3,
+    joints: [DVec3; BODY_JOINTS],
+    along: f64,
+    lateral: [f64; 2],
+}
+
+impl FrameErrors {
+    fn draw(cfg: &BodyPriorConfig, seed: u64, frame: usize, track: usize) -> Self {
+        let mut rng = rng_for(seed, 0xB0D8, frame as u64, track as u64);
+        let dropped = rng.random_bool(cfg.drop_rate.clamp(0.0, 1.0));
+        let mut shape = [0.0; 10];
+        let sn = normal(cfg.shape_noise_std);
+        shape.iter_mut().for_each(|b| *b = sn.sample(&mut rng));
+        let rot = |rng: &mut rand_chacha::ChaCha8Rng, deg: f64| {
+            let d = normal(deg.to_radians());
+            DVec3::new(d.sample(rng), d.sample(rng), d.sample(rng))
+        };
+        let orient = rot(&mut rng, cfg.orient_noise_deg);
+        let mut joints = [DVec3::ZERO; BODY_JOINTS];
+        joints
+            .iter_mut()
+            .for_each(|j| *j = rot(&mut rng, cfg.joint_noise_deg));
+        let along = normal(cfg.depth_noise_std).sample(&mut rng);
+        let ln = normal(cfg.lateral_noise_m);
+        let lateral = [ln.sample(&mut rng), ln.sample(&mut rng)];
+        Self {
+            dropped,
+            shape,
+            orient,
+            joints,
+            along,
+            lateral,
+        }
+    }
+
+    /// ρ self + √(1 − ρ²) innovation, component by component (the drop decision is the frame's own).
+    fn ar1(&self, rho: f64, innovation: &FrameErrors) -> FrameErrors {
+        let c = (1.0 - rho * rho).max(0.0).sqrt();
+        let f = |a: f64, b: f64| rho * a + c * b;
+        let v = |a: DVec3, b: DVec3| rho * a + c * b;
+        FrameErrors {
+            dropped: innovation.dropped,
+            shape: std::array::from_fn(|i| f(self.shape[i], innovation.shape[i])),
+            orient: v(self.orient, innovation.orient),
+            joints: std::array::from_fn(|i| v(self.joints[i], innovation.joints[i])),
+            along: f(self.along, innovation.along),
+            lateral: [
+                f(self.lateral[0], innovation.lateral[0]),
+                f(self.lateral[1], innovation.lateral[1]),
+            ],
+        }
+    }
+}
+
+/// A gross failure of the per-frame HMR in one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Failure {
+    /// Facing the other way: the root turned by 180° about the body's vertical axis.
+    Flipped,
+    /// The root depth off by this relative amount.
+    Depth(f64),
+}
+
+/// The per-track draws of a person's body prior: biases, and every frame's errors.
 pub struct BodyNoise {
     depth_bias: f64,
     shape_bias: [f64; 10],
+    frames: Vec<FrameErrors>,
+    failures: Vec<Option<Failure>>,
 }
 
-pub fn body_track_noise(cfg: &BodyPriorConfig, seed: u64, track: usize) -> BodyNoise {
+pub fn body_track_noise(
+    cfg: &BodyPriorConfig,
+    seed: u64,
+    track: usize,
+    frames: usize,
+) -> BodyNoise {
     let mut rng = rng_for(seed, 0xB0D7, track as u64, 0);
     let n = normal;
     let mut shape_bias = [0.0; 10];
@@ -367,51 +492,82 @@ pub fn body_track_noise(cfg: &BodyPriorConfig, seed: u64, track: usize) -> BodyN
         cfg.depth_bias[0]
     };
     let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+    let rho = cfg.temporal_correlation.clamp(0.0, 0.999);
+    let mut series: Vec<FrameErrors> = Vec::with_capacity(frames);
+    for f in 0..frames {
+        let innovation = FrameErrors::draw(cfg, seed, f, track);
+        series.push(match series.last() {
+            Some(prev) if rho > 0.0 => prev.ar1(rho, &innovation),
+            _ => innovation,
+        });
+    }
+    // Bursts start at a rate that puts `failure_rate` of the frames inside one.
+    let mut failures = vec![None; frames];
+    let [lo, hi] = cfg.failure_frames;
+    let (lo, hi) = (lo.max(1), hi.max(lo.max(1)));
+    let mean_len = 0.5 * (lo + hi) as f64;
+    let start = (cfg.failure_rate / mean_len).clamp(0.0, 1.0);
+    let mut burst = rng_for(seed, 0xFA11, track as u64, 0);
+    let mut f = 0;
+    while f < frames {
+        if start > 0.0 && burst.random_bool(start) {
+            let len = burst.random_range(lo..=hi);
+            let kind = if burst.random_bool(0.5) {
+                Failure::Flipped
+            } else {
+                let s = if burst.random_bool(0.5) { 1.0 } else { -1.0 };
+                Failure::Depth(s * cfg.failure_depth)
+            };
+            for slot in failures.iter_mut().skip(f).take(len) {
+                *slot = Some(kind);
+            }
+            f += len;
+        } else {
+            f += 1;
+        }
+    }
     BodyNoise {
         depth_bias: sign * size,
         shape_bias,
+        frames: series,
+        failures,
     }
 }
 
-/// The noisy camera-frame parameters of a person seen in `frame` (`truth_cam` are exact).
+/// The noisy camera-frame parameters of a person seen in `frame` (`truth_cam` are exact), or
+/// `None` when the detector missed them.
 pub fn body_prior(
-    cfg: &BodyPriorConfig,
     noise: &BodyNoise,
     model: &BodyModel,
-    seed: u64,
     frame: usize,
-    track: usize,
     truth_cam: &BodyParams,
 ) -> Option<BodyParams> {
-    let mut rng = rng_for(seed, 0xB0D8, frame as u64, track as u64);
-    if rng.random_bool(cfg.drop_rate.clamp(0.0, 1.0)) {
+    let e = noise.frames.get(frame)?;
+    if e.dropped {
         return None;
     }
-    let n = normal;
+    let failure = noise.failures.get(frame).copied().flatten();
     let mut p = truth_cam.clone();
-    for (b, bias) in p.betas.iter_mut().zip(noise.shape_bias) {
-        *b += bias + n(cfg.shape_noise_std).sample(&mut rng);
+    for ((b, bias), ds) in p.betas.iter_mut().zip(noise.shape_bias).zip(e.shape) {
+        *b += bias + ds;
     }
-    let rot_noise = |rng: &mut rand_chacha::ChaCha8Rng, deg: f64| {
-        let d = n(deg.to_radians());
-        quat_from_axis_angle(DVec3::new(d.sample(rng), d.sample(rng), d.sample(rng)))
-    };
-    p.global_orient = axis_angle_from_quat(
-        rot_noise(&mut rng, cfg.orient_noise_deg) * quat_from_axis_angle(p.global_orient),
-    );
-    for j in p.body_pose.iter_mut() {
-        *j = axis_angle_from_quat(
-            quat_from_axis_angle(*j) * rot_noise(&mut rng, cfg.joint_noise_deg),
-        );
+    let mut orient = quat_from_axis_angle(e.orient) * quat_from_axis_angle(p.global_orient);
+    if failure == Some(Failure::Flipped) {
+        // The body's own vertical axis (SMPL's +y), turned half a circle.
+        orient *= quat_from_axis_angle(DVec3::new(0.0, std::f64::consts::PI, 0.0));
+    }
+    p.global_orient = axis_angle_from_quat(orient);
+    for (j, dj) in p.body_pose.iter_mut().zip(e.joints) {
+        *j = axis_angle_from_quat(quat_from_axis_angle(*j) * quat_from_axis_angle(dj));
     }
     // The root moves along its viewing ray (HMR's depth is its weakest output) and a little across.
     let pelvis_cam = truth_cam.transl + model.pelvis(&truth_cam.betas);
-    let along = 1.0 + noise.depth_bias + n(cfg.depth_noise_std).sample(&mut rng);
-    let lateral = DVec3::new(
-        n(cfg.lateral_noise_m).sample(&mut rng),
-        n(cfg.lateral_noise_m).sample(&mut rng),
-        0.0,
-    );
+    let gross = match failure {
+        Some(Failure::Depth(d)) => d,
+        _ => 0.0,
+    };
+    let along = 1.0 + noise.depth_bias + e.along + gross;
+    let lateral = DVec3::new(e.lateral[0], e.lateral[1], 0.0);
     let noisy_pelvis = pelvis_cam * along.max(0.2) + lateral;
     p.transl = noisy_pelvis - model.pelvis(&p.betas);
     Some(p)

@@ -7,6 +7,7 @@
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 
+use super::depth_errors::{NO_SURFACE, PERSON_SURFACE, SCENE_SURFACE, SurfaceId};
 use super::noise::{fbm3, mix};
 use super::scene::{StaticScene, albedo};
 use crate::body::{BodyModel, Posed};
@@ -58,6 +59,8 @@ pub struct Rendered {
     pub rgb: RgbImage,
     pub depth: DepthMap,
     pub masks: InstanceMask,
+    /// Which quad of the room or which person each pixel shows (the depth prior's per-surface errors).
+    pub surfaces: Grid<SurfaceId>,
 }
 
 const SKIN: Vec3 = Vec3::new(0.78, 0.56, 0.44);
@@ -150,5 +153,16 @@ pub fn render(
             f.object as u16
         }
     }));
-    Rendered { rgb, depth, masks }
+    let surfaces = raster.fragments.map(|f| match f.object {
+        NO_OBJECT => NO_SURFACE,
+        // The room is drawn as quads, two triangles each.
+        0 => SCENE_SURFACE + f.triangle / 2,
+        n => PERSON_SURFACE + (n - 1),
+    });
+    Rendered {
+        rgb,
+        depth,
+        masks,
+        surfaces,
+    }
 }
