@@ -351,3 +351,47 @@ fn a_bad_input_is_an_error_banner_not_a_crash() {
     assert!(e.contains("sequence.json"), "the error names the file: {e}");
     h.get_by_label_contains("sequence.json");
 }
+
+#[test]
+fn a_reconstruction_whose_input_moved_still_opens_and_scrubs() {
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let seq = small_sequence(dir.path());
+    let out = dir.path().join("orbit.synchmr");
+    synchmr::pipeline::Pipeline::new(&seq, &out, synchmr::pipeline::Config::default())
+        .expect("pipeline")
+        .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+        .expect("run");
+    // As when the folder is copied to another machine without the sequence.
+    std::fs::rename(&seq, dir.path().join("moved")).expect("move the input away");
+    let mut h = harness(AppOptions {
+        input: Some(out.clone()),
+        ..Default::default()
+    });
+    h.run_steps(2);
+    settle(&mut h);
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
+    let status = h
+        .state()
+        .project
+        .as_ref()
+        .and_then(|p| p.status_error.clone())
+        .expect("the stages say why nothing can re-run");
+    assert!(
+        status.contains("the input is not there") && status.contains("orbit"),
+        "{status}"
+    );
+    h.get_by_label_contains("the input is not there");
+    let data = h
+        .state()
+        .data
+        .as_ref()
+        .expect("the reconstruction is shown");
+    assert_eq!(data.frame_count, 24);
+    assert!(data.cameras.is_some() && data.tracks.len() == 2 && data.gt.is_none());
+    // Scrubbing reads the frame the reconstruction decoded, not the moved input.
+    h.get_by_label("Next").click();
+    h.run_steps(3);
+    assert_eq!(h.state().frame, 1);
+}

@@ -843,7 +843,10 @@ impl App {
             return;
         };
         match self.screenshot_state {
-            ScreenshotState::Waiting if self.data.is_some() && !self.busy() => {
+            // An error is shown too: a screenshot run must end, not wait for data that never comes.
+            ScreenshotState::Waiting
+                if (self.data.is_some() || self.error.is_some()) && !self.busy() =>
+            {
                 self.screenshot_state = ScreenshotState::Requested(0);
             }
             ScreenshotState::Requested(n) if n < 3 => {

@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::pipeline::{CONFIG_FILE, Config, Pipeline, StageId, StageStatus};
+use crate::pipeline::{CONFIG_FILE, Config, Pipeline, PipelineError, StageId, StageStatus};
 
 use super::viewport::ViewSettings;
 
@@ -51,8 +51,17 @@ impl Project {
     /// read if that folder has been run before.
     pub fn open(path: &Path, out: Option<&Path>) -> Result<(Self, Option<ProjectState>), String> {
         let (input, out, config) = if path.join("reconstruction.json").is_file() && out.is_none() {
-            let p = Pipeline::open(path).map_err(|e| e.to_string())?;
-            (p.input.path().to_owned(), path.to_owned(), p.config)
+            match Pipeline::open(path) {
+                Ok(p) => (p.input.path().to_owned(), path.to_owned(), p.config),
+                // The input has moved or is gone (a folder copied to another machine): the
+                // reconstruction still opens with what it holds (its decoded frames are its own);
+                // the stages' states say why nothing can re-run.
+                Err(PipelineError::Input(_)) => {
+                    let (input, config) = Pipeline::recorded(path).map_err(|e| e.to_string())?;
+                    (input, path.to_owned(), config)
+                }
+                Err(e) => return Err(e.to_string()),
+            }
         } else {
             let out = out
                 .map(Path::to_owned)
@@ -118,6 +127,15 @@ impl Project {
     /// Every stage's state against the edited parameters (nothing runs).
     pub fn refresh_status(&mut self) {
         let Ok(config) = &self.config else { return };
+        if !self.input.exists() {
+            self.status.clear();
+            self.status_error = Some(format!(
+                "{}: the input is not there (moved or deleted); the reconstruction is shown as it \
+                 is, re-running needs the input",
+                self.input.display()
+            ));
+            return;
+        }
         match Pipeline::new(&self.input, &self.out, config.clone()).and_then(|p| p.status()) {
             Ok(s) => {
                 self.status = s;

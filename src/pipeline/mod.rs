@@ -298,6 +298,17 @@ impl Pipeline {
 
     /// Opens an existing reconstruction folder with the parameters it was last run with.
     pub fn open(out: &Path) -> Result<Self, PipelineError> {
+        let (input, config) = Self::recorded(out)?;
+        Ok(Self {
+            input: Input::open(&input)?,
+            out: out.to_owned(),
+            config,
+        })
+    }
+
+    /// The input path and the parameters a reconstruction folder was run with, without opening
+    /// the input (which may have moved since: the folder still shows what it holds).
+    pub fn recorded(out: &Path) -> Result<(PathBuf, Config), PipelineError> {
         let recon = Reconstruction::open(out)?;
         let cfg_path = out.join(CONFIG_FILE);
         let text = std::fs::read_to_string(&cfg_path).map_err(|source| PipelineError::Io {
@@ -305,11 +316,7 @@ impl Pipeline {
             source,
         })?;
         let config = Config::from_sources(&[(cfg_path.display().to_string(), text)], &[])?;
-        Ok(Self {
-            input: Input::open(Path::new(&recon.manifest.input))?,
-            out: out.to_owned(),
-            config,
-        })
+        Ok((PathBuf::from(&recon.manifest.input), config))
     }
 
     /// The body model of this run: `bodies.body_model` if set, else the sequence's, else the
