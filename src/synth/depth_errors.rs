@@ -80,7 +80,8 @@ impl DepthStructureConfig {
         }
     }
 
-    /// Whether any error is on (so that sequences without them are bit for bit what they were).
+    /// Whether every error is off (then the truth passes through untouched, so sequences without
+    /// them are bit for bit what they were).
     pub fn is_none(&self) -> bool {
         self.surface_error[1] <= 0.0
             && self.view_error == 0.0
