@@ -20,12 +20,7 @@ import subprocess
 import sys
 import tempfile
 
-
-def run(cmd):
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    if r.returncode != 0:
-        sys.exit(f"failed: {' '.join(cmd)}\n{r.stdout}\n{r.stderr}")
-    return r.stdout
+from bench import run  # the same subprocess wrapper as tools/bench.py
 
 
 def evaluate(binary, out, seq):

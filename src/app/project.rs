@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::pipeline::{CONFIG_FILE, Config, Pipeline, PipelineError, StageId, StageStatus};
+use crate::pipeline::{CONFIG_FILE, Config, Pipeline, StageId, StageStatus};
 
 use super::viewport::ViewSettings;
 
@@ -51,17 +51,11 @@ impl Project {
     /// read if that folder has been run before.
     pub fn open(path: &Path, out: Option<&Path>) -> Result<(Self, Option<ProjectState>), String> {
         let (input, out, config) = if path.join("reconstruction.json").is_file() && out.is_none() {
-            match Pipeline::open(path) {
-                Ok(p) => (p.input.path().to_owned(), path.to_owned(), p.config),
-                // The input has moved or is gone (a folder copied to another machine): the
-                // reconstruction still opens with what it holds (its decoded frames are its own);
-                // the stages' states say why nothing can re-run.
-                Err(PipelineError::Input(_)) => {
-                    let (input, config) = Pipeline::recorded(path).map_err(|e| e.to_string())?;
-                    (input, path.to_owned(), config)
-                }
-                Err(e) => return Err(e.to_string()),
-            }
+            // The input is not opened here: it may have moved or be gone (a folder copied to
+            // another machine), and the reconstruction still opens with what it holds (its
+            // decoded frames are its own); the stages' states say why nothing can re-run.
+            let (input, config) = Pipeline::recorded(path).map_err(|e| e.to_string())?;
+            (input, path.to_owned(), config)
         } else {
             let out = out
                 .map(Path::to_owned)

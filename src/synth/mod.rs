@@ -246,9 +246,9 @@ impl World {
             let space = AffineSpace::for_kind(cfg.kind.label());
             let maps: Vec<DepthMap> = probes
                 .iter()
-                .map(|(f, r)| {
-                    let view = self.view(*f, &r.surfaces);
-                    let prior = priors::depth_prior(cfg, &truth, o.seed, &view, &r.depth);
+                .zip(pairs)
+                .map(|((f, r), (_, believed))| {
+                    let prior = priors::depth_prior_of_believed(cfg, &truth, o.seed, *f, believed);
                     fit.add(&prior, &r.depth, space);
                     prior
                 })

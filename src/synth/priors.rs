@@ -372,15 +372,26 @@ pub fn depth_prior(
     view: &View<'_>,
     gt: &DepthMap,
 ) -> DepthMap {
-    let frame = view.frame;
     let believed = depth_errors::apply(&cfg.structure, &truth.structure, view, gt);
+    depth_prior_of_believed(cfg, truth, seed, view.frame, believed)
+}
+
+/// `depth_prior` from the depth the network believes (`depth_errors::apply` of the truth).
+pub fn depth_prior_of_believed(
+    cfg: &DepthPriorConfig,
+    truth: &DepthTruth,
+    seed: u64,
+    frame: usize,
+    believed: DepthMap,
+) -> DepthMap {
     let noise = normal(cfg.noise_rel);
-    let (w, h) = (gt.width as f64, gt.height as f64);
+    let (w, h) = (believed.width as f64, believed.height as f64);
     let drift = 1.0 + truth.drift.get(frame).copied().unwrap_or(0.0);
     let mut out = believed;
     // One generator per row, so rows are independent and the result does not depend on threads.
+    let width = out.width as usize;
     out.data
-        .par_chunks_mut(gt.width as usize)
+        .par_chunks_mut(width)
         .enumerate()
         .for_each(|(y, row)| {
             let mut rng = rng_for(seed, 0xDE98, frame as u64, y as u64);
