@@ -44,18 +44,18 @@ bench-tracking: setup
 	cargo bench --profile dev --locked --bench tracking
 
 # Accuracy over many seeds (docs/BENCH.md): synth + run + eval, median and worst per scenario.
-# SEEDS=5, SCENARIOS=orbit,pan,selfie,crowd,long, PRIORS=FILE (the simulated priors' knobs) and
+# SEEDS=5, SCENARIOS=orbit,pan,selfie,crowd,long,static, PRIORS=FILE (the simulated priors' knobs) and
 # SET="key=value …" (run config) choose what runs; bench-priors measures only the priors.
 bench: setup
 	cargo build --locked
 	$(VENV_PY) tools/bench.py $(CARGO_TARGET_DIR)/debug/synchmr --seeds $(or $(SEEDS),5) \
-	  --scenarios $(or $(SCENARIOS),orbit,pan,selfie,crowd,long) \
+	  --scenarios $(or $(SCENARIOS),orbit,pan,selfie,crowd,long,static) \
 	  $(if $(PRIORS),--priors-config $(PRIORS)) $(foreach s,$(SET),--set $(s))
 
 bench-priors: setup
 	cargo build --locked
 	$(VENV_PY) tools/bench.py $(CARGO_TARGET_DIR)/debug/synchmr --priors --seeds $(or $(SEEDS),5) \
-	  --scenarios $(or $(SCENARIOS),orbit,pan,selfie,crowd,long) $(if $(PRIORS),--priors-config $(PRIORS))
+	  --scenarios $(or $(SCENARIOS),orbit,pan,selfie,crowd,long,static) $(if $(PRIORS),--priors-config $(PRIORS))
 
 # Depth calibration on disparity priors (depth.kind = "disparity"): disparity space against depth
 # space on the same sequences, and the SLAM against metric priors; 5 seeds × every scenario.

@@ -395,3 +395,40 @@ fn a_reconstruction_whose_input_moved_still_opens_and_scrubs() {
     h.run_steps(3);
     assert_eq!(h.state().frame, 1);
 }
+
+#[test]
+fn a_monocular_camera_that_does_not_move_is_explained_in_a_banner() {
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let seq = dir.path().join("tripod");
+    let mut o = SynthOptions::new(Scenario::Static, 2);
+    (o.frames, o.width, o.height) = (24, 256, 192);
+    generate(o, &seq, &|_, _| {}).expect("synth");
+    let out = dir.path().join("tripod.synchmr");
+    // No depth: the SLAM runs monocular, as on a video without a depth network.
+    let config = synchmr::pipeline::Config::from_sources(&[], &["slam.mode=rgb-mask".into()])
+        .expect("config");
+    synchmr::pipeline::Pipeline::new(&seq, &out, config)
+        .expect("pipeline")
+        .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+        .expect("run");
+    let mut h = harness(AppOptions {
+        input: Some(out),
+        ..Default::default()
+    });
+    h.run_steps(2);
+    settle(&mut h);
+    let note = h
+        .state()
+        .data
+        .as_ref()
+        .and_then(|d| d.motion_note())
+        .expect("a note on the motion");
+    assert!(
+        note.contains("does not move") && note.contains("held in place"),
+        "{note}"
+    );
+    h.get_by_label_contains("MOTION: the camera does not move");
+    h.get_by_label_contains("depth-anything-v2-small");
+}

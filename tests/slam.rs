@@ -69,6 +69,13 @@ fn human_aware_metric_slam_tracks_a_handheld_camera_to_a_percent_and_in_metres()
     )
     .unwrap();
     assert_eq!(info["metric"], false);
+    // An orbit translates: the class says so, and the monocular estimate is kept.
+    assert_eq!(
+        info["motion"]["sequence"], "translating",
+        "{}",
+        info["motion"]
+    );
+    assert_eq!(info["translation_held"], false);
     let s = info["scale_from_people"]
         .as_f64()
         .expect("a scale from the people");
@@ -93,4 +100,80 @@ fn masks_keep_a_person_filling_the_frame_out_of_the_camera_motion() {
         b > 2.0 * a,
         "the person should pull the unmasked camera: {b:.2} % vs {a:.2} %"
     );
+}
+
+/// The motion class of slam.json, and whether the translation was held (`slam.static_motion`).
+fn motion_of(out: &Path) -> (String, bool) {
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("stages/slam/slam.json")).unwrap())
+            .unwrap();
+    (
+        info["motion"]["sequence"].as_str().unwrap().to_owned(),
+        info["translation_held"].as_bool().unwrap(),
+    )
+}
+
+/// Largest angle between the estimated and the true rotation from frame 0, degrees.
+fn rotation_drift_deg(seq: &Sequence, out: &Path) -> f64 {
+    let est = Reconstruction::open(out)
+        .unwrap()
+        .cameras()
+        .unwrap()
+        .unwrap();
+    let gt = seq.gt_cameras().unwrap();
+    let (e0, g0) = (
+        est.world_from_cam[0].rotation,
+        gt.world_from_cam[0].rotation,
+    );
+    est.world_from_cam
+        .iter()
+        .zip(&gt.world_from_cam)
+        .map(|(e, g)| {
+            synchmr::core::rotation::angle_between(
+                e0.inverse() * e.rotation,
+                g0.inverse() * g.rotation,
+            )
+            .to_degrees()
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_camera_that_does_not_translate_is_classified_and_held_in_place_without_depth() {
+    let dir = tempfile::tempdir().unwrap();
+    // A tripod, and a pan with a few centimetres of handheld translation.
+    for (scenario, class) in [(Scenario::Static, "static"), (Scenario::Pan, "rotation")] {
+        let seq = sequence(&dir.path().join(scenario.name()), scenario, 40);
+        let out = dir.path().join(format!("{}-mono", scenario.name()));
+        let mono = slam(&seq, &out, "rgb-mask");
+        let (motion, held) = motion_of(&out);
+        let drift = rotation_drift_deg(&seq, &out);
+        eprintln!(
+            "{}: {motion}, held {held}, ATE-SE(3) {:.3} m, rotation drift {drift:.2}°",
+            scenario.name(),
+            mono.ate_se3.stats.rmse
+        );
+        assert_eq!((motion.as_str(), held), (class, true));
+        let est = Reconstruction::open(&out)
+            .unwrap()
+            .cameras()
+            .unwrap()
+            .unwrap();
+        assert!(
+            est.world_from_cam
+                .iter()
+                .all(|g| g.translation.length() == 0.0)
+        );
+        // Where the camera stood, to its handheld shake; turned as it truly turned.
+        assert!(
+            mono.ate_se3.stats.rmse < 0.03,
+            "{}",
+            mono.ate_se3.stats.rmse
+        );
+        assert!(drift < 1.0, "rotation drift {drift:.2}°");
+        // With the calibrated depth the SLAM is metric and keeps its own estimate.
+        let out = dir.path().join(format!("{}-full", scenario.name()));
+        slam(&seq, &out, "rgb-calibrated-mask");
+        assert_eq!(motion_of(&out), (class.to_owned(), false));
+    }
 }

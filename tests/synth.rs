@@ -290,6 +290,16 @@ fn scenarios_have_their_properties_and_priors_are_as_hard_as_real_networks() {
                 assert!(frac > 0.4, "selfie: person covers {frac}");
             }
             Scenario::Crowd => assert!(seq.gt_bodies_world().unwrap().len() >= 3),
+            // A tripod: not a millimetre of motion, not a hundredth of a degree of turn.
+            Scenario::Static => {
+                let first = cams.world_from_cam[0];
+                for p in &cams.world_from_cam {
+                    assert!((p.translation - first.translation).length() < 1e-9);
+                    assert!(
+                        synchmr::core::rotation::angle_between(p.rotation, first.rotation) < 1e-9
+                    );
+                }
+            }
             _ => assert!(path > 0.5, "{name}: camera path {path} m"),
         }
     }

@@ -13,7 +13,7 @@ here with at least 5 seeds, never from one seed.
             autocorrelation, masks).
 
 Usage: python tools/bench.py BINARY [BINARY ...] [--seeds 5] [--first-seed 1]
-           [--scenarios orbit,pan,selfie,crowd,long] [--long-frames 300]
+           [--scenarios orbit,pan,selfie,crowd,long,static] [--long-frames 300]
            [--priors-config FILE] [--set KEY=VALUE ...] [--priors] [--json OUT]
 The first binary writes the sequences, so that every binary runs on the same ones.
 """
@@ -101,7 +101,7 @@ def main():
     ap.add_argument("binaries", nargs="+")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=1)
-    ap.add_argument("--scenarios", default="orbit,pan,selfie,crowd,long")
+    ap.add_argument("--scenarios", default="orbit,pan,selfie,crowd,long,static")
     ap.add_argument("--long-frames", type=int, default=300)
     ap.add_argument("--priors-config", help="the simulated priors' knobs (docs/SYNTH.md)")
     ap.add_argument("--set", action="append", default=[], help="a run config key, KEY=VALUE")

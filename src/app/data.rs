@@ -319,6 +319,27 @@ impl SceneData {
             .collect()
     }
 
+    /// What the SLAM could not see, for a banner: a monocular run whose camera does not translate
+    /// (slam.json's `motion`) has no depth from motion. `None` when the depth was seen, or measured.
+    pub fn motion_note(&self) -> Option<String> {
+        let slam = self.slam.as_ref()?;
+        let class: crate::slam::motion::MotionClass =
+            serde_json::from_value(slam.get("motion")?.get("sequence")?.clone()).ok()?;
+        if class.translates() || slam.get("metric")?.as_bool() != Some(false) {
+            return None;
+        }
+        let held = slam.get("translation_held").and_then(|v| v.as_bool()) == Some(true);
+        Some(format!(
+            "{}{}",
+            class.meaning(),
+            if held {
+                "; the camera is held in place and the scene has no depth from the frames"
+            } else {
+                ""
+            }
+        ))
+    }
+
     /// world_from_cam of `frame` (identity before SLAM: the camera's own frame is the world).
     pub fn camera(&self, frame: usize) -> Se3 {
         self.cameras

@@ -903,6 +903,19 @@ impl eframe::App for App {
                 });
             });
         }
+        if let Some(note) = self.data.as_ref().and_then(|d| d.motion_note()) {
+            egui::Panel::top("motion").show(ui, |ui| {
+                ui.horizontal_wrapped(|ui| {
+                    ui.colored_label(ui.visuals().warn_fg_color, format!("MOTION: {note}."));
+                    let cmd = "synchmr models install depth-anything-v2-small";
+                    ui.label("A depth network gives it depth:");
+                    ui.code(cmd);
+                    if ui.small_button("Copy").clicked() {
+                        ui.ctx().copy_text(cmd.to_owned());
+                    }
+                });
+            });
+        }
         if self.project.is_none() {
             egui::CentralPanel::default().show(ui, |ui| self.welcome(ui));
             return;

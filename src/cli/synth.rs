@@ -9,7 +9,7 @@ use synchmr::synth::{Scenario, SimPriorsConfig, SynthOptions, generate};
 
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Scenarios: orbit (handheld motion), pan (rotation-dominant: depth ambiguity), selfie (a person filling the frame, moving with the camera: dynamic ambiguity), crowd (3+ people crossing), long (600 frames).\nThe simulated priors' knobs and defaults: docs/SYNTH.md.\n\nExample:\n  synchmr synth --scenario orbit --seed 1 --out demo/orbit"
+    after_help = "Scenarios: orbit (handheld motion), pan (rotation-dominant: depth ambiguity), selfie (a person filling the frame, moving with the camera: dynamic ambiguity), crowd (3+ people crossing), long (600 frames), static (a tripod: depth not observable from motion).\nThe simulated priors' knobs and defaults: docs/SYNTH.md.\n\nExample:\n  synchmr synth --scenario orbit --seed 1 --out demo/orbit"
 )]
 pub struct SynthArgs {
     /// orbit, pan, selfie, crowd or long
@@ -58,8 +58,9 @@ fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
 pub fn run(a: SynthArgs) -> anyhow::Result<ExitCode> {
     let Some(scenario) = Scenario::parse(&a.scenario) else {
         bail!(
-            "unknown scenario {:?}: choose one of orbit, pan, selfie, crowd, long",
-            a.scenario
+            "unknown scenario {:?}: choose one of {}",
+            a.scenario,
+            Scenario::ALL.map(Scenario::name).join(", ")
         );
     };
     let mut o = SynthOptions::new(scenario, a.seed);

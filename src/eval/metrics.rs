@@ -119,9 +119,16 @@ pub fn compare_trajectories(
     let e = est.select(&pairs.iter().map(|p| p.0).collect::<Vec<_>>());
     let g = gt.select(&pairs.iter().map(|p| p.1).collect::<Vec<_>>());
     let (ep, gp) = (e.positions(), g.positions());
-    let ate_sim3 = ate(&ep, &gp, Alignment::Sim3)
-        .ok_or("the estimated camera never moves: Sim(3) alignment is undefined")?;
     let ate_se3 = ate(&ep, &gp, Alignment::Se3).ok_or("no poses to align")?;
+    // A camera held in place (a tripod, a pan: `slam.static_motion = "hold"`) has no Sim(3)
+    // alignment: every scale maps its one position onto the same point, so the rigid alignment
+    // is the similarity one, with scale 1.
+    let stationary = ep.windows(2).all(|w| (w[1] - w[0]).length() < 1e-12);
+    let ate_sim3 = match ate(&ep, &gp, Alignment::Sim3) {
+        Some(a) => a,
+        None if stationary => ate_se3,
+        None => return Err("the estimated camera's positions give no Sim(3) alignment".into()),
+    };
     let scale = ate_sim3.alignment.scale;
     let (rpe_trans, rpe_rot) =
         rpe(&e.world_from_cam, &g.world_from_cam, 1, scale).ok_or("too few poses for RPE")?;

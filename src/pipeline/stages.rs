@@ -844,6 +844,10 @@ pub fn calibrate(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, 
     }))
 }
 
+/// A frame whose trusted share of the static grid is below this is listed as low confidence
+/// (slam.json, the app's timeline): its pose rests on less than a third of the view.
+const LOW_CONFIDENCE: f64 = 0.3;
+
 /// §3.2.3: camera poses (and keyframe depths) from the frames, the people's masks and the depth
 /// the mode asks for; without a depth, the scale is fitted to the people (`slam::scale`). Writes
 /// `cameras.tum`, `slam.json` and `keyframes.npz`.
@@ -923,7 +927,7 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
     })?;
     // Monocular: metric scale from the people's smooth motion, when they give one.
     let mut scale_from_people = None;
-    if !r.metric {
+    if !r.metric && !r.translation_held {
         let tracks = read_bodies(ctx.root)?;
         if let Some(s) = slam::scale::scale_from_people(&r.world_from_cam, &tracks, model) {
             for g in r.world_from_cam.iter_mut() {
@@ -946,16 +950,17 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
         .confidence
         .iter()
         .enumerate()
-        .filter(|(_, c)| **c < 0.3)
+        .filter(|(_, c)| **c < LOW_CONFIDENCE)
         .map(|(i, _)| i)
         .collect();
     crate::io::folders::write_json(
         &ctx.dir.join("slam.json"),
-        &serde_json::json!({ "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes, "edges": r.edges, "confidence": r.confidence, "low_confidence_frames": low, "depth_field": r.depth_field, "depth_field_range_pct": r.depth_field_range_pct }),
+        &serde_json::json!({ "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes, "edges": r.edges, "confidence": r.confidence, "low_confidence_frames": low, "depth_field": r.depth_field, "depth_field_range_pct": r.depth_field_range_pct, "motion": r.motion, "translation_held": r.translation_held }),
     )?;
     Ok(serde_json::json!({
         "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes.len(), "edges": r.edges,
         "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(), "depth_field_range_pct": r.depth_field_range_pct,
+        "motion": r.motion.sequence, "translation_held": r.translation_held,
     }))
 }
 
@@ -1011,10 +1016,16 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     let load = |k: usize| -> Result<OwnedView, StageError> {
         ctx.progress.check()?;
         let f = frames[k];
-        // Without calibrated depth the cloud is the BA's depths, upsampled (ratio to a depth of 1).
+        // Without calibrated depth the cloud is the BA's depths, upsampled (ratio to a depth of 1);
+        // a keyframe with none (a monocular camera held in place: depth was not observable) gives
+        // no points rather than a sheet at the ratio's fallback.
         let mut depth = match &calibrated_depth {
             Some(c) => c.frame(f)?,
-            None => Grid::new(info.intrinsics.width, info.intrinsics.height, 1.0),
+            None => {
+                let seen = inv.index_axis(ndarray::Axis(0), k).iter().any(|d| *d > 0.0);
+                let fill = if seen { 1.0 } else { f32::NAN };
+                Grid::new(info.intrinsics.width, info.intrinsics.height, fill)
+            }
         };
         let rgb = images::read_rgb(&folders::decoded_frame_path(ctx.root, f))?;
         let masks = images::read_instance_mask(&folders::mask_path(ctx.root, f))?;
@@ -1094,7 +1105,7 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         "keyframes": frames.len(), "static_points": ns, "human_points": nh,
         "consistent_fraction": cloud.kept as f64 / cloud.lifted.max(1) as f64,
         "confidence_median": confidence_median,
-        "depth": if calibrated { "calibrated, brought to the BA" } else { "the BA's, upsampled (no calibrated depth)" },
+        "depth": if calibrated { "calibrated, brought to the BA" } else if inv.iter().any(|d| *d > 0.0) { "the BA's, upsampled (no calibrated depth)" } else { "none: the camera does not translate and no depth network measured it (slam.json's motion)" },
         "depth_to_slam_scale_median": if calibrated { ratios_used.get(ratios_used.len() / 2).copied() } else { None },
     }))
 }

@@ -12,6 +12,7 @@
 pub mod ba;
 pub mod flow;
 pub mod learned_flow;
+pub mod motion;
 pub mod pyramid;
 pub mod scale;
 
@@ -134,6 +135,26 @@ pub struct SlamParams {
     pub depth_field: bool,
     /// `flow = "onnx"`: path of the flow network's .onnx file (contract in docs/MODELS.md).
     pub flow_model: String,
+    /// Frames per window of the motion classification (`motion::classify`).
+    pub motion_window: usize,
+    /// A window whose parallax after the best pure rotation stays below this (pixels at 512 px
+    /// width) does not translate: its motion shows no depth.
+    pub motion_parallax_px: f64,
+    /// A window whose median flow stays below this (pixels at 512 px width) does not move.
+    pub motion_static_px: f64,
+    /// What a monocular SLAM does when the sequence does not translate.
+    pub static_motion: StaticMotion,
+}
+
+/// The monocular SLAM on a sequence that only turns or stands still (`SlamParams::static_motion`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StaticMotion {
+    /// The rotations kept, the camera's position held at the origin, and no depths from flow: the
+    /// BA's translation and depths are then fitted to noise.
+    Hold,
+    /// The BA's estimate kept as it is.
+    Estimate,
 }
 
 /// How the depth measurement is re-fitted after the global BA (`refit_depth_measurement`).
@@ -177,6 +198,10 @@ impl Default for SlamParams {
             depth_refit_rounds: 4,
             keyframe_scale: true,
             depth_field: true,
+            motion_window: 30,
+            motion_parallax_px: 2.0,
+            motion_static_px: 1.0,
+            static_motion: StaticMotion::Hold,
         }
     }
 }
@@ -193,6 +218,14 @@ impl SlamParams {
         pos(self.keyframe_flow_px, "keyframe_flow_px")?;
         pos(self.proximity_flow_px, "proximity_flow_px")?;
         pos(self.huber_px, "huber_px")?;
+        pos(self.motion_parallax_px, "motion_parallax_px")?;
+        pos(self.motion_static_px, "motion_static_px")?;
+        if self.motion_window < 2 {
+            return Err(format!(
+                "slam.motion_window = {} must be at least 2",
+                self.motion_window
+            ));
+        }
         if !(self.depth_weight.is_finite() && self.depth_weight >= 0.0) {
             return Err(format!(
                 "slam.depth_weight = {} must be 0 or positive",
@@ -262,6 +295,11 @@ pub struct SlamResult {
     /// The field's effect on depth over the grid, lowest and highest, in percent (−3 = the
     /// measurement's depth made 3 % smaller).
     pub depth_field_range_pct: Option<[f64; 2]>,
+    /// How the camera moved (static, rotation only, translating), per window and overall.
+    pub motion: motion::MotionSummary,
+    /// Whether the translation was held at the origin (`StaticMotion::Hold` on a monocular
+    /// sequence that does not translate); the keyframe depths are then 0 (none).
+    pub translation_held: bool,
 }
 
 struct Keyframe {
@@ -628,7 +666,7 @@ impl Slam<'_> {
         let r = cam_from_world.rotation * self.states[i].cam_from_world.rotation.inverse();
         let (mut s, mut n) = (0.0, 0.0);
         for ((t, w), p) in targets.iter().zip(weights).zip(&self.grid.points) {
-            if *w > 0.3 {
+            if *w > PARALLAX_WEIGHT {
                 let bar = glam::DVec3::new(
                     (p.x - self.k.cx) / self.k.fx,
                     (p.y - self.k.cy) / self.k.fy,
@@ -773,7 +811,7 @@ pub fn run_with(
     if frames == 0 {
         return Err(SlamError::Input("no frames".into()));
     }
-    let res_scale = k.width as f64 / 512.0;
+    let res_scale = f64::from(k.width) / REFERENCE_WIDTH_PX;
     let grid = GridSpec::new(k, params.grid_stride);
     let cells = grid.clone();
     let levels = 3;
@@ -856,6 +894,9 @@ pub fn run_with(
     confidence[0] = 1.0;
     // Per non-keyframe: its correspondences from the keyframe it was tracked against.
     let mut tracked: Vec<Option<PackedEdge>> = (0..frames).map(|_| None).collect();
+    // Flow and parallax of each frame against the keyframe it was tracked against (then of each
+    // edge between keyframes), at the later frame.
+    let mut parallax_samples: Vec<(usize, motion::ParallaxSample)> = Vec::new();
     let pack_scale = PackedEdge::scale_for(k);
     let mut velocity = Se3::IDENTITY;
     // The share of static grid pixels the last keyframe matched when it was made.
@@ -887,17 +928,30 @@ pub fn run_with(
             10,
             params.huber_px,
         );
+        parallax_samples.extend(
+            motion::rotation_parallax(
+                k,
+                &slam.grid.points,
+                &edge.targets,
+                &edge.weights,
+                &slam.kfs[last].human,
+            )
+            .map(|s| (t, s)),
+        );
         let static_px = slam.kfs[last].human.iter().filter(|h| !**h).count().max(1);
-        confidence[t] = edge.weights.iter().filter(|w| **w > 0.5).count() as f64 / static_px as f64;
+        let trusted = edge.weights.iter().filter(|w| **w > TRUSTED_WEIGHT).count() as f64;
+        confidence[t] = trusted / static_px as f64;
         cam_from_world[t] = pose;
         velocity = pose * cam_from_world[t - 1].inverse();
         let parallax = slam
             .mean_parallax(last, &pose, &edge.targets, &edge.weights)
             .unwrap_or(f64::INFINITY);
         // The view also changes by turning: a keyframe once half of what the last one saw is gone.
-        let kept = edge.weights.iter().filter(|w| **w > 0.5).count() as f64 / static_px as f64;
-        let lost = confidence[t] < 0.15;
-        if parallax > slam.keyframe_px || kept < 0.5 * kf_confidence || lost || t == frames - 1 {
+        if parallax > slam.keyframe_px
+            || confidence[t] < VIEW_KEPT_SHARE * kf_confidence
+            || confidence[t] < LOST_CONFIDENCE
+            || t == frames - 1
+        {
             // A new keyframe: depths from the measurement, else carried over from the last one.
             let carried = median(slam.states[last].inv_depth.clone()).unwrap_or(1.0);
             let inv_depth = slam.initial_depths(&prior, carried);
@@ -923,7 +977,7 @@ pub fn run_with(
             slam.retrack(|e| e.i == new || e.j == new)?;
             slam.local_ba(from, params.local_iterations);
             cam_from_world[t] = slam.states[new].cam_from_world;
-            kf_confidence = confidence[t].max(0.2);
+            kf_confidence = confidence[t].max(MIN_KEYFRAME_CONFIDENCE);
         } else {
             tracked[t] = Some(PackedEdge::pack(&edge, pack_scale));
         }
@@ -1068,10 +1122,49 @@ pub fn run_with(
     progress.step(1.0, "done");
     let field_solved =
         params.depth_field && params.mode.depth() != DepthInput::None && params.depth_weight > 0.0;
+    let mut world_from_cam: Vec<Se3> = cam_from_world.iter().map(|t| t.inverse()).collect();
+    for e in &slam.edges {
+        let (Some(a), Some(b)) = (slam.kfs.get(e.i), slam.kfs.get(e.j)) else {
+            continue;
+        };
+        parallax_samples.extend(
+            motion::rotation_parallax(k, &slam.grid.points, &e.targets, &e.weights, &a.human)
+                .map(|s| (a.frame.max(b.frame), s)),
+        );
+    }
+    let motion = motion::classify(
+        frames,
+        &parallax_samples,
+        &motion::MotionParams {
+            window: params.motion_window,
+            parallax_px: params.motion_parallax_px,
+            static_px: params.motion_static_px,
+            translating_share: MOTION_TRANSLATING_SHARE,
+        },
+    );
+    let mut keyframe_inv_depth: Vec<Vec<f64>> =
+        slam.states.iter().map(|s| s.inv_depth.clone()).collect();
+    // Without a depth measurement, a camera that does not translate leaves depth and translation
+    // unobservable: what the BA made of them is noise, and would show as a sheet of a scene and a
+    // camera wandering on a tripod.
+    let translation_held = params.mode.depth() == DepthInput::None
+        && params.static_motion == StaticMotion::Hold
+        && !motion.sequence.translates();
+    if translation_held {
+        for g in &mut world_from_cam {
+            g.translation = glam::DVec3::ZERO;
+        }
+        // 0: no depth (the keyframe file's values must be finite).
+        for d in keyframe_inv_depth.iter_mut().flatten() {
+            *d = 0.0;
+        }
+    }
     Ok(SlamResult {
-        world_from_cam: cam_from_world.iter().map(|t| t.inverse()).collect(),
+        world_from_cam,
         keyframes: kf_frames,
-        keyframe_inv_depth: slam.states.iter().map(|s| s.inv_depth.clone()).collect(),
+        keyframe_inv_depth,
+        motion,
+        translation_held,
         grid_width: slam.grid.width,
         grid_height: slam.grid.height,
         confidence,
@@ -1093,6 +1186,28 @@ pub fn run_with(
         }),
     })
 }
+
+/// The width the pixel thresholds of `SlamParams` are given at (they scale with the image).
+pub const REFERENCE_WIDTH_PX: f64 = 512.0;
+/// A correspondence with a weight above this is trusted: it counts towards a frame's confidence
+/// and the share of the keyframe's view that is kept.
+pub const TRUSTED_WEIGHT: f32 = 0.5;
+/// Correspondences above this weight measure the parallax that makes keyframes: looser than
+/// trusted, so that a view going soft still shows its parallax.
+const PARALLAX_WEIGHT: f32 = 0.3;
+/// A frame with fewer trusted correspondences than this share of its static grid is lost: it
+/// becomes a keyframe, so that tracking restarts from it.
+const LOST_CONFIDENCE: f64 = 0.15;
+/// A keyframe when the trusted share falls below this fraction of what the last keyframe had: half
+/// of its view is gone (turning also changes the view without parallax).
+const VIEW_KEPT_SHARE: f64 = 0.5;
+/// The last keyframe's trusted share is taken as at least this, so that a keyframe made while
+/// nearly lost does not make a keyframe of every frame after it.
+const MIN_KEYFRAME_CONFIDENCE: f64 = 0.2;
+
+/// The sequence translates (`motion::MotionSummary::sequence`) when at least this share of its
+/// windows do: a walk that pauses is still a walk, a tripod bumped once is not.
+const MOTION_TRANSLATING_SHARE: f64 = 0.25;
 
 /// The SLAM stage's keyframe file: `frame_ids (K,)`, `inv_depth (K, H/s, W/s)` in 1/m,
 /// `grid_stride` s.

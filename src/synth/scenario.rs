@@ -22,15 +22,18 @@ pub enum Scenario {
     Selfie,
     Crowd,
     Long,
+    /// A camera on a tripod: it neither turns nor moves while people walk in front of it.
+    Static,
 }
 
 impl Scenario {
-    pub const ALL: [Scenario; 5] = [
+    pub const ALL: [Scenario; 6] = [
         Scenario::Orbit,
         Scenario::Pan,
         Scenario::Selfie,
         Scenario::Crowd,
         Scenario::Long,
+        Scenario::Static,
     ];
 
     pub fn name(self) -> &'static str {
@@ -40,6 +43,7 @@ impl Scenario {
             Scenario::Selfie => "selfie",
             Scenario::Crowd => "crowd",
             Scenario::Long => "long",
+            Scenario::Static => "static",
         }
     }
 
@@ -62,6 +66,7 @@ impl Scenario {
             Scenario::Selfie => 2,
             Scenario::Crowd => 4,
             Scenario::Long => 2,
+            Scenario::Static => 2,
         }
     }
 }
@@ -381,9 +386,9 @@ pub fn motion(
                 ));
             }
         }
-        Scenario::Pan => {
-            // Near-to-far walks across the room in front of the panning camera (at +z, looking
-            // to −z), so people are seen from about 1.5 m to the far wall.
+        Scenario::Pan | Scenario::Static => {
+            // Near-to-far walks across the room in front of the camera (at +z, looking to −z), so
+            // people are seen from about 1.5 m to the far wall.
             for i in 0..people {
                 let x = |rng: &mut rand_chacha::ChaCha8Rng| rng.random_range(-hx * 0.7..hx * 0.7);
                 let waypoints = vec![
@@ -469,6 +474,12 @@ pub fn motion(
                         yaw.cos() * pitch.cos(),
                     );
                     look_at(eye, eye + dir, 0.02 * shake(t * 0.5).z)
+                }
+                Scenario::Static => {
+                    // Where pan's operator stands, on a tripod, looking a little down the room.
+                    let eye = DVec3::new(0.0, 1.5, scene.size.z / 2.0 - 0.8);
+                    let dir = DVec3::new(0.25f64.sin(), -0.12f64.sin(), -0.25f64.cos()).normalize();
+                    look_at(eye, eye + dir, 0.0)
                 }
                 Scenario::Selfie => {
                     // Arm's length in front of the walker, facing them, moving with them.
