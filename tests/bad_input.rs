@@ -301,8 +301,9 @@ fn odd_but_valid_inputs_run_through() {
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success() && err.contains("up to scale"), "{err}");
-    // A sequence so small that its SLAM camera never moves: the reconstruction stands, its
-    // undefined metrics are a note (found while seeding tests/fuzz.rs).
+    // A sequence so small that its SLAM camera never moves (found while seeding tests/fuzz.rs):
+    // the reconstruction stands, and its camera is measured with the rigid alignment, which is
+    // the similarity one for a single position (docs/METRICS.md).
     let tiny = d.join("tiny");
     let mut o = SynthOptions::new(Scenario::Orbit, 5);
     (o.frames, o.width, o.height) = (6, 64, 48);
@@ -316,8 +317,11 @@ fn odd_but_valid_inputs_run_through() {
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    assert!(
-        err.contains("note: no metrics against the ground truth") && err.contains("never moves"),
-        "{err}"
-    );
+    let metrics: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(d.join("tiny-out/metrics.json")).expect("metrics.json"),
+    )
+    .unwrap();
+    let camera = &metrics["camera"];
+    assert_eq!(camera["scale"], 1.0, "{camera}");
+    assert_eq!(camera["ate_sim3_m"], camera["ate_se3_m"], "{camera}");
 }

@@ -386,9 +386,28 @@ pub fn motion(
                 ));
             }
         }
-        Scenario::Pan | Scenario::Static => {
-            // Near-to-far walks across the room in front of the camera (at +z, looking to −z), so
-            // people are seen from about 1.5 m to the far wall.
+        Scenario::Static => {
+            // Walks inside the tripod's view (it stands 0.8 m from the +z wall, looking towards −z,
+            // turned 0.25 rad to +x), from 2 m away to the far wall, so that everyone is seen from
+            // the first frame.
+            let camera_z = scene.size.z / 2.0 - 0.8;
+            let (far, near) = (-hz, (camera_z - 2.0).max(0.5 - hz));
+            for i in 0..people {
+                let at = |rng: &mut rand_chacha::ChaCha8Rng, z: f64| {
+                    let ahead = camera_z - z;
+                    let x = 0.25 * ahead + rng.random_range(-0.3..0.3) * ahead;
+                    DVec2::new(x.clamp(-hx * 0.85, hx * 0.85), z)
+                };
+                // Near to far and back, as in pan: one person's depth range is what the
+                // calibration's shift is seen through.
+                let mid = rng.random_range(far..near);
+                let waypoints = vec![at(&mut rng, near), at(&mut rng, far), at(&mut rng, mid)];
+                persons.push(Person::new(seed, i as u64, waypoints, duration, 0.2));
+            }
+        }
+        Scenario::Pan => {
+            // Near-to-far walks across the room in front of the panning camera (at +z, looking
+            // to −z), so people are seen from about 1.5 m to the far wall.
             for i in 0..people {
                 let x = |rng: &mut rand_chacha::ChaCha8Rng| rng.random_range(-hx * 0.7..hx * 0.7);
                 let waypoints = vec![
