@@ -6,6 +6,26 @@
 
 use glam::{DMat3, DQuat, DVec3};
 
+/// The rotation R that best maps x onto y given their cross-covariance `m` = Σ y xᵀ (row r,
+/// column c: Σ y_r x_c): the orthogonal Procrustes solution R = U diag(1, 1, ±1) Vᵀ of m's SVD, the
+/// sign keeping det R = +1 (a reflection is no rotation). Also returns Σ σᵢ dᵢ, the trace Umeyama's
+/// similarity scale divides by the spread of x. `None` when the SVD fails.
+pub fn procrustes_rotation(m: &[[f64; 3]; 3]) -> Option<(DMat3, f64)> {
+    let svd = faer::Mat::<f64>::from_fn(3, 3, |r, c| m[r][c]).svd().ok()?;
+    let (u, v, sigma) = (svd.U(), svd.V(), svd.S().column_vector());
+    let to_glam = |a: faer::MatRef<'_, f64>| {
+        let col = |c: usize| DVec3::new(a[(0, c)], a[(1, c)], a[(2, c)]);
+        DMat3::from_cols(col(0), col(1), col(2))
+    };
+    let (u, v) = (to_glam(u), to_glam(v));
+    let mut d = DVec3::ONE;
+    if u.determinant() * v.determinant() < 0.0 {
+        d.z = -1.0;
+    }
+    let r = u * DMat3::from_diagonal(d) * v.transpose();
+    Some((r, sigma[0] * d.x + sigma[1] * d.y + sigma[2] * d.z))
+}
+
 /// Unit quaternion of an axis-angle vector (direction = axis, norm = angle in radians).
 pub fn quat_from_axis_angle(axis_angle: DVec3) -> DQuat {
     // glam's from_scaled_axis handles the zero vector; the small-angle branch keeps precision.

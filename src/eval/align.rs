@@ -2,7 +2,7 @@
 //! closed form evo uses (`evo.core.geometry.umeyama_alignment`), solved with faer's SVD. ATE,
 //! WA-/FA-/PA-MPJPE and RTE all align with it before measuring.
 
-use glam::{DMat3, DQuat, DVec3};
+use glam::{DQuat, DVec3};
 
 use crate::core::Sim3;
 
@@ -42,35 +42,16 @@ pub fn umeyama(x: &[DVec3], y: &[DVec3], mode: Alignment) -> Option<Sim3> {
         }
     }
     sigma_x *= inv_n;
-    let m = faer::Mat::<f64>::from_fn(3, 3, |r, c| cov[r][c] * inv_n);
-    let svd = m.svd().ok()?;
-    let (u, v, d) = (svd.U(), svd.V(), svd.S().column_vector());
-    let to_glam = |a: faer::MatRef<'_, f64>| {
-        DMat3::from_cols_array(&[
-            a[(0, 0)],
-            a[(1, 0)],
-            a[(2, 0)],
-            a[(0, 1)],
-            a[(1, 1)],
-            a[(2, 1)],
-            a[(0, 2)],
-            a[(1, 2)],
-            a[(2, 2)],
-        ])
-    };
-    let (u, v) = (to_glam(u), to_glam(v));
-    // Reflection guard: force det(R) = +1.
-    let mut s = DVec3::ONE;
-    if u.determinant() * v.determinant() < 0.0 {
-        s.z = -1.0;
+    for v in cov.iter_mut().flatten() {
+        *v *= inv_n;
     }
-    let r = u * DMat3::from_diagonal(s) * v.transpose();
+    let (r, trace) = crate::core::rotation::procrustes_rotation(&cov)?;
     let scale = match mode {
         Alignment::Sim3 => {
             if sigma_x <= 1e-300 {
                 return None;
             }
-            (d[0] * s.x + d[1] * s.y + d[2] * s.z) / sigma_x
+            trace / sigma_x
         }
         _ => 1.0,
     };

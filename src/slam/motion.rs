@@ -12,7 +12,7 @@
 use glam::{DMat3, DQuat, DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
-use super::{REFERENCE_WIDTH_PX, TRUSTED_WEIGHT};
+use super::{REFERENCE_WIDTH_PX, TRUSTED_WEIGHT, median};
 use crate::core::Intrinsics;
 
 /// Fewer trusted correspondences than this give no sample: a rotation from a handful of points says
@@ -126,37 +126,18 @@ pub struct MotionParams {
     pub translating_share: f64,
 }
 
-/// The best rotation R with `to ≈ R from` for unit bearing pairs, weighted (Kabsch); `None` when
-/// the points do not determine one.
+/// The best rotation R with `to ≈ R from` for unit bearing pairs (Kabsch); `None` when the points
+/// do not determine one.
 fn kabsch(pairs: &[(DVec3, DVec3)]) -> Option<DMat3> {
-    let mut m = faer::Mat::<f64>::zeros(3, 3);
+    let mut m = [[0.0; 3]; 3];
     for (from, to) in pairs {
-        let (a, b) = (from.to_array(), to.to_array());
-        for r in 0..3 {
-            for c in 0..3 {
-                m[(r, c)] += b[r] * a[c];
+        for (r, row) in m.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v += to[r] * from[c];
             }
         }
     }
-    let svd = m.svd().ok()?;
-    let (u, v) = (svd.U(), svd.V());
-    let to_glam = |x: faer::MatRef<'_, f64>| {
-        DMat3::from_cols_array(&[
-            x[(0, 0)],
-            x[(1, 0)],
-            x[(2, 0)],
-            x[(0, 1)],
-            x[(1, 1)],
-            x[(2, 1)],
-            x[(0, 2)],
-            x[(1, 2)],
-            x[(2, 2)],
-        ])
-    };
-    let (u, v) = (to_glam(u), to_glam(v));
-    // A reflection is not a camera motion: flip the weakest axis.
-    let d = (u * v.transpose()).determinant().signum();
-    let r = u * DMat3::from_diagonal(DVec3::new(1.0, 1.0, d)) * v.transpose();
+    let (r, _) = crate::core::rotation::procrustes_rotation(&m)?;
     r.is_finite().then_some(r)
 }
 
@@ -196,7 +177,7 @@ pub fn rotation_parallax(
     };
     let r0 = kabsch(&pairs(&used))?;
     let res0 = residuals(&r0, &used);
-    let cut = (OUTLIER_MEDIANS * median(&res0)?).max(OUTLIER_FLOOR_PX);
+    let cut = (OUTLIER_MEDIANS * median(res0.clone())?).max(OUTLIER_FLOOR_PX);
     let inliers: Vec<(DVec2, DVec2)> = used
         .iter()
         .zip(&res0)
@@ -210,7 +191,7 @@ pub fn rotation_parallax(
     };
     // The parallax over every trusted correspondence, outliers included, with the median doing the
     // rejecting: the refit only keeps them from tilting the rotation.
-    let parallax = median(&residuals(&r, &used))?;
+    let parallax = median(residuals(&r, &used))?;
     let flow: Vec<f64> = used.iter().map(|(p, t)| (*t - *p).length()).collect();
     let angle = DQuat::from_mat3(&r).angle_between(DQuat::IDENTITY);
     // Which way the camera travels only shows where there is parallax to show it.
@@ -224,7 +205,7 @@ pub fn rotation_parallax(
         None
     };
     Some(ParallaxSample {
-        flow_px: median(&flow)? * px,
+        flow_px: median(flow)? * px,
         parallax_px: parallax * px,
         rotation_deg: angle.to_degrees(),
         along_axis,
@@ -249,16 +230,6 @@ fn expansion(rotated_to_target: &[(DVec2, DVec2)], c: DVec2) -> Option<f64> {
         den += r.length();
     }
     (den > 0.0).then(|| num / den)
-}
-
-fn median(v: &[f64]) -> Option<f64> {
-    let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return None;
-    }
-    let mid = v.len() / 2;
-    v.select_nth_unstable_by(mid, f64::total_cmp);
-    Some(v[mid])
 }
 
 /// The class of each window of the `frames` frames and of the sequence, from `samples` (the frame
