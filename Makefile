@@ -72,7 +72,7 @@ bench-long: setup
 # Regenerates the pictures in screenshots/ (README, issues).
 screenshots: build
 	cargo run --release --locked --example render_body -- screenshots/body_walking.png
-	for s in orbit pan selfie crowd long; do $(BIN) synth --scenario $$s --seed 1 --out /tmp/synchmr-shot-$$s && cp /tmp/synchmr-shot-$$s/preview.png screenshots/synth_$$s.png; done
+	for s in orbit pan selfie crowd long static; do $(BIN) synth --scenario $$s --seed 1 --out /tmp/synchmr-shot-$$s && cp /tmp/synchmr-shot-$$s/preview.png screenshots/synth_$$s.png; done
 	$(BIN) run /tmp/synchmr-shot-orbit --out /tmp/synchmr-shot-orbit-out
 	xvfb-run -a -s '-screen 0 1600x1000x24' $(BIN) view /tmp/synchmr-shot-orbit-out --frame 60 --screenshot screenshots/app_orbit.png
 
