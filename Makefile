@@ -14,7 +14,7 @@ BPY_PY := $(CACHE)/bpy-venv/bin/python
 app: demo
 	$(BIN) view demo/orbit-out
 
-.PHONY: setup build demo app peers bench bench-priors bench-tracking bench-disparity bench-long screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
+.PHONY: setup build demo app peers bench bench-priors bench-tracking bench-disparity bench-long floor-real screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
 
 setup:
 	@bash tools/setup.sh
@@ -68,6 +68,17 @@ bench-disparity: setup
 bench-long: setup
 	cargo build --locked
 	$(VENV_PY) tools/bench_long.py $(CARGO_TARGET_DIR)/debug/synchmr --frames $(or $(FRAMES),300,1000,3000,9000)
+
+# The floor from the people on the real clips of ../shared/data/real/ (no truth: what a user sees):
+# each clip run without a depth network, then tools/check_floor_real.py (the lower foot from the
+# floor, the head above the feet, the scene's points on the floor). REAL=DIR picks another folder.
+floor-real: setup
+	cargo build --locked
+	for c in $(or $(REAL),../shared/data/real)/*.mp4; do \
+	  n=$$(basename $$c .mp4); \
+	  $(CARGO_TARGET_DIR)/debug/synchmr run $$c --out /tmp/synchmr-floor-$$n >/dev/null || exit 1; \
+	  $(VENV_PY) tools/check_floor_real.py /tmp/synchmr-floor-$$n || exit 1; \
+	done
 
 # Regenerates the pictures in screenshots/ (README, issues).
 screenshots: build

@@ -173,8 +173,8 @@ fn run_then_edit_lambda_then_rerun_from_calibrate_then_scrub() {
         vec![
             StageId::Calibrate,
             StageId::Slam,
-            StageId::Scene,
             StageId::Place,
+            StageId::Scene,
             StageId::Refine
         ]
     );
@@ -407,8 +407,11 @@ fn a_monocular_camera_that_does_not_move_is_explained_in_a_banner() {
     generate(o, &seq, &|_, _| {}).expect("synth");
     let out = dir.path().join("tripod.synchmr");
     // No depth: the SLAM runs monocular, as on a video without a depth network.
-    let config = synchmr::pipeline::Config::from_sources(&[], &["slam.mode=rgb-mask".into()])
-        .expect("config");
+    let config = synchmr::pipeline::Config::from_sources(
+        &[],
+        &["slam.mode=rgb-mask".into(), "priors.depth=false".into()],
+    )
+    .expect("config");
     synchmr::pipeline::Pipeline::new(&seq, &out, config)
         .expect("pipeline")
         .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
@@ -426,9 +429,16 @@ fn a_monocular_camera_that_does_not_move_is_explained_in_a_banner() {
         .and_then(|d| d.motion_note())
         .expect("a note on the motion");
     assert!(
-        note.contains("does not move") && note.contains("held in place"),
+        note.contains("does not move")
+            && note.contains("held in place")
+            && note.contains("the floor found from the people"),
         "{note}"
     );
+    // The scene is that floor, drawn tinted as assumed geometry, in the gravity-aligned world.
+    let d = h.state().data.as_ref().expect("data");
+    assert!(d.assumed_points > 0 && d.assumed_points == d.cloud.len());
+    assert_eq!(d.up, glam::Vec3::Y);
+    assert_eq!(d.floor_height, 0.0);
     h.get_by_label_contains("MOTION: the camera does not move");
     h.get_by_label_contains("depth-anything-v2-small");
 }

@@ -248,3 +248,120 @@ fn the_onnx_denoiser_backend_packs_windows_and_applies_the_heads_residuals() {
     }
     assert_eq!(out.frame_ids, frame_ids);
 }
+
+/// The floor from the people (src/humans/floor.rs) makes the world gravity-aligned, with a depth
+/// prior on a moving camera and without one on a tripod (where the scene is that floor, assumed):
+/// up and floor height against the truth (eval's `world.*`, aligned at the first camera), the
+/// export +y up with the first camera at its height above the floor, and
+/// every person's lowest vertex on y = 0 where the true person stands.
+#[test]
+fn the_peoples_floor_makes_a_gravity_aligned_world_with_and_without_a_depth_prior() {
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    use synchmr::core::world::WorldFile;
+    use synchmr::eval::report::evaluate;
+    use synchmr::export::{ExportOptions, Scene, Up};
+    use synchmr::io::folders::Reconstruction;
+    use synchmr::pipeline::{Config, Pipeline};
+    let dir = tempfile::tempdir().unwrap();
+    for (scenario, sets) in [
+        (Scenario::Orbit, vec![]),
+        (Scenario::Static, vec!["priors.depth=false".to_owned()]),
+    ] {
+        let root = dir.path().join(scenario.name());
+        let mut o = SynthOptions::new(scenario, 2);
+        o.frames = 60;
+        (o.width, o.height) = (320, 240);
+        generate(o, &root, &|_, _| {}).unwrap();
+        let seq = Sequence::open(&root).unwrap();
+        let out = dir.path().join(format!("{}-out", scenario.name()));
+        let config = Config::from_sources(&[], &sets).unwrap();
+        Pipeline::new(&root, &out, config)
+            .unwrap()
+            .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
+            .unwrap();
+        let recon = Reconstruction::open(&out).unwrap();
+        let world: WorldFile = recon.world().unwrap().expect("world.json");
+        assert_eq!(world.frame, "gravity", "{}", world.note);
+        let floor = world.floor.clone().unwrap();
+        let m = serde_json::to_value(evaluate(&recon, &seq).unwrap()).unwrap();
+        let (up, height) = (
+            m["world"]["up_error_deg"].as_f64().unwrap(),
+            m["world"]["floor_error_m"].as_f64().unwrap(),
+        );
+        eprintln!(
+            "{}: up {up:.2}°, floor {height:.3} m; {}",
+            scenario.name(),
+            world.note
+        );
+        // Measured (seed 2, 60 frames): orbit 2.5°, 2.7 cm; static 2.6°, 9.8 cm. The floor is
+        // where the bodies' feet are, so its height carries the camera-frame bodies' depth bias
+        // (docs/METRICS.md's table over seeds): the bound is the worst seen with a margin.
+        assert!(up < 5.0 && height < 0.25, "{}: {m}", scenario.name());
+
+        // Without depth the tripod's scene is the floor, every point on the plane and flagged.
+        let cloud = recon.scene_cloud().unwrap().unwrap();
+        let assumed = cloud
+            .assumed
+            .as_ref()
+            .map_or(0, |a| a.iter().filter(|&&x| x == 1).count());
+        if scenario == Scenario::Static {
+            assert!(assumed > 1000, "{assumed} assumed points");
+            for (p, a) in cloud.points.iter().zip(cloud.assumed.as_ref().unwrap()) {
+                if *a == 1 {
+                    let d = floor.normal().dot(p.as_dvec3()) - floor.height_in_slam;
+                    assert!(d.abs() < 1e-3, "an assumed point {d} m off the floor");
+                }
+            }
+        } else {
+            assert_eq!(assumed, 0, "a measured scene has no assumed points");
+        }
+
+        let scene = Scene::from_reconstruction(&recon, &ExportOptions::default()).unwrap();
+        assert_eq!(scene.up, Up::PosY);
+        assert!((scene.cameras[0].translation.y - floor.camera_height_m).abs() < 1e-9);
+        let truth = seq.gt_bodies_world().unwrap();
+        let mut on_floor = 0;
+        for t in &scene.tracks {
+            let Some(gt) = truth.iter().find(|g| g.id == t.id) else {
+                continue;
+            };
+            let low = |p| {
+                scene
+                    .model
+                    .forward(p, false)
+                    .vertices
+                    .iter()
+                    .map(|v| v.y)
+                    .fold(f64::INFINITY, f64::min)
+            };
+            // The person's lowest vertex in the frames where the true person stands on the floor:
+            // per frame it jitters with the bodies' depth; its median is on the floor.
+            let mut heights: Vec<f64> = t
+                .frame_ids
+                .iter()
+                .zip(&t.params)
+                .step_by(3)
+                .filter(|(f, _)| gt.at(**f).is_some_and(|g| low(g) < 0.02))
+                .map(|(_, p)| low(p).abs())
+                .collect();
+            heights.sort_by(f64::total_cmp);
+            on_floor += heights.len();
+            let median = heights.get(heights.len() / 2).copied().unwrap_or(f64::NAN);
+            eprintln!(
+                "{} person {}: lowest vertex median {median:.3} m, worst {:.3} m over {} frames",
+                scenario.name(),
+                t.id,
+                heights.last().copied().unwrap_or(f64::NAN),
+                heights.len()
+            );
+            assert!(
+                median < 0.05,
+                "{} person {}: {median:.3} m",
+                scenario.name(),
+                t.id
+            );
+        }
+        assert!(on_floor > 10, "{on_floor} person-frames on the floor");
+    }
+}

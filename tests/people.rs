@@ -394,7 +394,7 @@ fn a_synthetic_video_runs_end_to_end_on_its_pixels() {
 }
 
 /// Videos the models cannot do much with still run to the end and say what they could not do:
-/// nobody in view (no tracks; the path is up to scale, and the run says so) and a camera that
+/// nobody in view (no tracks, no floor; the path is up to scale, and the run says so) and a camera that
 /// does not move (a path of length ~0, the people still found and placed).
 #[test]
 fn a_video_with_nobody_in_it_and_one_from_a_static_camera_run_through() {
@@ -437,6 +437,13 @@ fn a_video_with_nobody_in_it_and_one_from_a_static_camera_run_through() {
     };
     assert_eq!(stage("bodies")["tracks"], 0);
     assert_eq!(stage("refine")["tracks"].as_array().unwrap().len(), 0);
+    // No floor from nobody: the SLAM's world is kept, and the run says why.
+    assert_eq!(stage("place")["world"], "slam");
+    let why = stage("place")["floor"].as_str().unwrap().to_owned();
+    assert!(
+        why.contains("nobody") && why.contains("SLAM world"),
+        "{why}"
+    );
     // A static camera: one frame of a scene with two people, twenty times.
     let mut o = SynthOptions::new(Scenario::Orbit, 1);
     o.frames = 1;

@@ -45,13 +45,13 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
     assert_eq!(
         ran(&seq, &out, &[], None),
         vec![
-            Decode, Depth, People, Bodies, Calibrate, Slam, Scene, Place, Refine
+            Decode, Depth, People, Bodies, Calibrate, Slam, Place, Scene, Refine
         ]
     );
     assert_eq!(ran(&seq, &out, &[], None), vec![]);
     assert_eq!(
         ran(&seq, &out, &["calibrate.lambda=3"], None),
-        vec![Calibrate, Slam, Scene, Place, Refine]
+        vec![Calibrate, Slam, Place, Scene, Refine]
     );
     assert_eq!(ran(&seq, &out, &["calibrate.lambda=3"], None), vec![]);
     assert_eq!(
@@ -61,7 +61,7 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
             &["calibrate.lambda=3", "slam.depth_weight=10"],
             None
         ),
-        vec![Slam, Scene, Place, Refine]
+        vec![Slam, Place, Scene, Refine]
     );
     assert_eq!(
         ran(
@@ -71,7 +71,7 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
             None
         ),
         vec![
-            Decode, Depth, People, Bodies, Calibrate, Slam, Scene, Place, Refine
+            Decode, Depth, People, Bodies, Calibrate, Slam, Place, Scene, Refine
         ]
     );
     assert_eq!(
@@ -81,7 +81,7 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
             &["calibrate.lambda=3", "decode.max_frames=8"],
             Some(People)
         ),
-        vec![People, Bodies, Calibrate, Slam, Scene, Place, Refine]
+        vec![People, Bodies, Calibrate, Slam, Place, Scene, Refine]
     );
     // A changed input file changes the keys of the stages that read it, and of those after them.
     let prior = seq.join("priors/depth/000002.png");
@@ -95,7 +95,7 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
             &["calibrate.lambda=3", "decode.max_frames=8"],
             None
         ),
-        vec![Depth, Calibrate, Slam, Scene, Place, Refine]
+        vec![Depth, Calibrate, Slam, Place, Scene, Refine]
     );
     // The folder reopens with its parameters and says everything is done, running nothing.
     let reopened = Pipeline::open(&out).unwrap();
@@ -145,8 +145,8 @@ fn running_to_a_stage_runs_only_what_it_reads_and_people_keys_follow_people_para
             StageId::Bodies,
             StageId::Calibrate,
             StageId::Slam,
-            StageId::Scene,
             StageId::Place,
+            StageId::Scene,
             StageId::Refine
         ]
     );
@@ -233,8 +233,8 @@ fn cancel_stops_the_running_stage_keeps_the_earlier_ones_and_the_next_run_resume
         vec![
             StageId::Calibrate,
             StageId::Slam,
-            StageId::Scene,
             StageId::Place,
+            StageId::Scene,
             StageId::Refine
         ]
     );
@@ -274,8 +274,8 @@ fn cancel_stops_the_running_stage_keeps_the_earlier_ones_and_the_next_run_resume
         ran(&seq, &out, &["slam.depth_weight=5"], None),
         vec![
             StageId::Slam,
-            StageId::Scene,
             StageId::Place,
+            StageId::Scene,
             StageId::Refine
         ]
     );

@@ -41,6 +41,8 @@ RUN_KEYS = [
     ("foot slide", "bodies", "foot_sliding_mm", True),
     ("penetration", "bodies", "penetration_mm", True),
     ("IDF1", "people", "idf1", False),
+    ("up err °", "world", "up_error_deg", True),
+    ("floor err m", "world", "floor_error_m", True),
     ("low-conf %", "run", "low_confidence_pct", True),
     ("s / 100 fr", "run", "seconds_per_100", True),
 ]

@@ -17,8 +17,9 @@ shows against references that share no code with synchmr's writers:
      NAME.glb.blender.py -- --fbx OUT.fbx` runs it), the FBX imported again: the same vertex and
      joint checks;
   5. the floor: ground truth is +y up with its floor at y = 0, so the cloud's floor must sit at
-     Blender's z = 0; reconstructions are not floor-aligned yet (their world is frame 0's camera),
-     which this says instead of checking;
+     Blender's z = 0; a reconstruction's world is gravity-aligned (stages/place/world.json), so
+     over every third frame where the true person stands on the floor, its skinned mesh has its
+     lowest vertex within 5 cm of Blender's z = 0 (median per person);
   6. planted defects (a joint offset in a BVH, a script that sets the wrong fps, glTF keys read at
      the wrong rate) must fail the checks, so a pass means something.
 
@@ -47,9 +48,10 @@ SCENARIOS = os.environ.get("DCC_SCENARIOS", "orbit,pan,selfie,crowd,long").split
 FRAMES = 40
 # glTF, USD and BVH are +Y up; Blender's importers turn that to +Z up: (x, y, z) -> (x, -z, y).
 Y_UP_TO_BLENDER = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
-# C of docs/EXPORT.md: ground truth is +y up already, a reconstruction's world is an OpenCV frame.
+# C of docs/EXPORT.md: ground truth is +y up already, and so is a reconstruction's gravity-aligned
+# world (without a floor it would be the first camera's OpenCV frame, C = diag(1, -1, -1)).
 C_GROUND_TRUTH = np.eye(3)
-C_RECONSTRUCTION = np.diag([1.0, -1.0, -1.0])
+C_RECONSTRUCTION = np.eye(3)
 
 
 class CheckFailed(Exception):
@@ -312,6 +314,29 @@ def expect_failure(what, fn):
     sys.exit(f"the checks did not catch a planted defect: {what}")
 
 
+def recon_floor(src, truth, model, worst):
+    """The reconstruction opened again (its glb's script) against the truth it was made from: over
+    the checked frames where a true person's lowest vertex is within 2 cm of the floor, that
+    person's skinned mesh in Blender has its lowest vertex within 5 cm of z = 0 (the median: single
+    frames jitter with the bodies' depth)."""
+    open_in_blender(f"{src.out}/{src.label}.glb.blender.py")
+    meshes = skinned_meshes()
+    heights = {}
+    for k in range(0, src.frames, 3):
+        bpy.context.scene.frame_set(k)
+        for t in src.tracks:
+            ref = truth.posed(model, t, k)
+            if ref is None or ref[0][:, 2].min() > 0.02 or t not in meshes:
+                continue
+            heights.setdefault(t, []).append(abs(world_vertices(meshes[t])[:, 2].min()))
+    check(heights, f"{src.label}: no frame with a person on the true floor")
+    for t, h in heights.items():
+        check(np.median(h) < 0.05, f"{src.label}.glb person_{t:02d}: lowest vertex {np.median(h):.3f} m from z = 0 (median of {len(h)} frames)")
+    median = max(np.median(h) for h in heights.values())
+    worst["recon floor m"] = max(worst.get("recon floor m", 0.0), median)
+    return f"floor at z = 0 (each person's lowest vertex within {median * 100:.1f} cm, median over the frames the true person stands)"
+
+
 def main():
     binary = sys.argv[1]
     model = {k: v for k, v in np.load("assets/body/anny_smpl24.npz").items()}
@@ -325,6 +350,8 @@ def main():
             run([binary, "synth", "--scenario", scen, "--frames", str(FRAMES), "--size", "160x120", "--out", seq])
             sources.append(Source(binary, seq, d, scen, C_GROUND_TRUTH))
         run([binary, "run", f"{d}/{SCENARIOS[0]}", "--out", f"{d}/recon"])
+        world = json.load(open(f"{d}/recon/stages/place/world.json"))
+        check(world["frame"] == "gravity", f"recon: no floor found ({world['note']})")
         sources.append(Source(binary, f"{d}/recon", d, "recon", C_RECONSTRUCTION))
 
         bvh_worst = 0.0
@@ -333,7 +360,7 @@ def main():
                 open_in_blender(f"{d}/{src.label}.{kind}.blender.py")
                 check_scene(src, kind, model, worst, expect_camera=kind != "bvh")
             bvh_worst = max(bvh_worst, bvh_matches_gltf(src, model))
-            floor = "floor at z = 0" if src.ground_truth else "floor not checked (the world is not floor-aligned yet)"
+            floor = "floor at z = 0" if src.ground_truth else recon_floor(src, sources[0], model, worst)
             print(f"{src.label}: glb, usda, bvh open in Blender {bpy.app.version_string}: {len(src.tracks)} armatures, "
                   f"{src.fps:g} fps, frames 0-{src.frames - 1}, vertices and joints within 1 mm at {src.check_frames()}, "
                   f"camera within {TOL_PX} px, {floor}")

@@ -12,8 +12,11 @@
      OpenCV gives with the sequence's intrinsics and ground-truth pose (within 0.01 px); through
      the glTF camera (yfov, aspect, node transform) too, up to the principal point's offset from
      the image centre, which a glTF camera cannot express;
-  6. a world turned by --up +z, and a `synchmr run` reconstruction (camera frame, -y up), pass the
-     same checks;
+  6. a world turned by --up +z, and a `synchmr run` reconstruction (its gravity-aligned world,
+     +y up, when the place stage found the floor: stages/place/world.json), pass the same checks,
+     and the reconstruction's floor is at height 0: over the frames where a true person has a foot
+     on the floor (its true lowest vertex within 2 cm of it), the exported person's lowest vertex
+     is within 5 cm of y = 0 (median per person: single frames jitter with the bodies' depth);
   7. the checkers catch a planted defect (so a pass means something).
 
 Usage: python tools/check_exports.py SYNCHMR_BINARY NODE_MODULES_DIR
@@ -248,6 +251,31 @@ def check_round_trip(label, glb, usda, tracks, model, frames, fps, c, worst):
     return doc, bin_
 
 
+def check_floor(truth_glb, glb, usda, frames, fps):
+    """The reconstruction's floor at y = 0: each person's lowest vertex (glTF and USD) in the frames
+    where the true person stands on the true floor (y = 0 in the truth's +y-up world); per frame it
+    jitters with the bodies' depth, so each person's median must be within 5 cm."""
+    tdoc, tbin = read_glb(truth_glb)
+    doc, bin_ = read_glb(glb)
+    heights = {}
+    for k in frames:
+        truth = gltf_skinned(tdoc, tbin, k / fps)
+        got = {"glTF": gltf_skinned(doc, bin_, k / fps), "USD": usd_skinned(usda, float(k))}
+        for name, v in truth.items():
+            if v[:, 1].min() > 0.02:
+                continue
+            for fmt, meshes in got.items():
+                if name in meshes:
+                    heights.setdefault((fmt, name), []).append(abs(meshes[name][:, 1].min()))
+    assert heights, "no frame with a person on the floor"
+    for (fmt, name), h in heights.items():
+        assert np.median(h) < 0.05, f"recon {fmt} {name}: lowest vertex {np.median(h):.3f} m from the floor (median over {len(h)} frames)"
+    medians = [np.median(h) for h in heights.values()]
+    worst = max(max(h) for h in heights.values())
+    return (f"recon floor: {len(heights)} (format, person) pairs, the exported lowest vertex's median within "
+            f"{max(medians) * 100:.1f} cm of y = 0 in the frames the true person stands (single frames within {worst * 100:.1f} cm)")
+
+
 def run(cmd):
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
@@ -295,8 +323,10 @@ def main():
         # are the bodies turned by C.
         seq = f"{d}/orbit"
         run([binary, "run", seq, "--out", f"{d}/recon"])
+        world = json.load(open(f"{d}/recon/stages/place/world.json"))
+        assert world["frame"] == "gravity", f"recon: no floor found ({world['note']})"
         cases = [("zup", seq, ["--up", "+z"], np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float)),
-                 ("recon", f"{d}/recon", [], np.diag([1.0, -1.0, -1.0]))]
+                 ("recon", f"{d}/recon", [], np.eye(3))]
         for label, src, extra, c in cases:
             for fmt in ("glb", "usda"):
                 run([binary, "export", src, "--out", f"{d}/{label}.{fmt}", *extra])
@@ -307,6 +337,7 @@ def main():
             assert not errors, f"{label}.usda: " + "; ".join(e.GetMessage() for e in errors)
             check_round_trip(label, f"{d}/{label}.glb", f"{d}/{label}.usda", tracks, model, (3, 30), 30.0, c, worst)
             print(f"{label}: {len(tracks)} tracks; USD 0 errors; round trip within 1 mm of the reference turned by C")
+        print(check_floor(f"{d}/orbit.glb", f"{d}/recon.glb", f"{d}/recon.usda", range(0, 40, 3), 30.0))
 
         out = subprocess.run(["node", "tools/validate_gltf.mjs", *gltf_files], capture_output=True, text=True, env=env)
         print(out.stdout.strip())

@@ -76,6 +76,10 @@ pub struct SceneData {
     pub gt: Option<GroundTruth>,
     pub up: Vec3,
     pub floor_height: f32,
+    /// The place stage's world: the floor from the people (`world.json`), shown in the banner.
+    pub world: Option<crate::core::world::WorldFile>,
+    /// Cloud points whose geometry is assumed (the people's floor; drawn tinted).
+    pub assumed_points: usize,
     pub centre: Vec3,
     pub radius: f32,
     pub flags: Vec<Flag>,
@@ -148,33 +152,43 @@ impl SceneData {
                 None
             }
         };
+        let mut assumed_points = 0;
         let cloud = match recon.scene_cloud() {
-            Ok(Some(c)) => c
-                .points
-                .iter()
-                .enumerate()
-                .map(|(i, p)| {
-                    let human = c
-                        .human
-                        .as_ref()
-                        .and_then(|h| h.get(i))
-                        .is_some_and(|&h| h > 0);
-                    let confidence = c
-                        .confidence
-                        .as_ref()
-                        .and_then(|w| w.get(i))
-                        .copied()
-                        .unwrap_or(0.0);
-                    PointVertex {
-                        position: p.to_array(),
-                        color: pack_point_color(
-                            c.rgb.get(i).copied().unwrap_or([200; 3]),
-                            human,
-                            confidence,
-                        ),
-                    }
-                })
-                .collect(),
+            Ok(Some(c)) => {
+                assumed_points = c
+                    .assumed
+                    .as_ref()
+                    .map_or(0, |a| a.iter().filter(|&&x| x > 0).count());
+                c.points
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| {
+                        let human = c
+                            .human
+                            .as_ref()
+                            .and_then(|h| h.get(i))
+                            .is_some_and(|&h| h > 0);
+                        let confidence = c
+                            .confidence
+                            .as_ref()
+                            .and_then(|w| w.get(i))
+                            .copied()
+                            .unwrap_or(0.0);
+                        let mut rgb = c.rgb.get(i).copied().unwrap_or([200; 3]);
+                        if c.assumed
+                            .as_ref()
+                            .and_then(|a| a.get(i))
+                            .is_some_and(|&a| a > 0)
+                        {
+                            rgb = tint_assumed(rgb);
+                        }
+                        PointVertex {
+                            position: p.to_array(),
+                            color: pack_point_color(rgb, human, confidence),
+                        }
+                    })
+                    .collect()
+            }
             Ok(None) => Vec::new(),
             Err(e) => {
                 warn(Err(e.to_string()));
@@ -183,17 +197,52 @@ impl SceneData {
         };
         let mut cloud = cloud;
         crate::render::shuffle_points(&mut cloud);
-        // Up: the people's, else −y of frame 0's camera (the SLAM world is that camera's frame).
+        // The gravity-aligned world (+y up, floor at 0) when the place stage found the floor.
+        let world = match recon.world() {
+            Ok(w) => w,
+            Err(e) => {
+                warnings.push(e.to_string());
+                None
+            }
+        };
+        let world_from_slam = world.as_ref().and_then(|w| w.world_from_slam());
+        let (mut cameras, mut tracks) = (cameras, tracks);
+        if let (Some(g), Some(cams)) = (world_from_slam, cameras.as_mut()) {
+            for c in cams.iter_mut() {
+                *c = g * *c;
+            }
+            if let (Some(b), true) = (&model, tracks_in_world) {
+                for t in tracks.iter_mut() {
+                    *t = crate::humans::place::move_track(b, t, &g);
+                }
+            }
+            let m = g.to_affine();
+            for p in cloud.iter_mut() {
+                p.position = m
+                    .transform_point3(Vec3::from(p.position).as_dvec3())
+                    .as_vec3()
+                    .to_array();
+            }
+        }
+        let gravity = world_from_slam.is_some() && cameras.is_some();
+        // Up: the floor's, else the people's, else −y of frame 0's camera (the SLAM world is that
+        // camera's frame).
         let up_d = model
             .as_ref()
-            .filter(|_| tracks_in_world)
+            .filter(|_| tracks_in_world && !gravity)
             .and_then(|b| crate::humans::contact::up_from_bodies(b, &tracks))
-            .unwrap_or(DVec3::NEG_Y);
+            .unwrap_or(if gravity { DVec3::Y } else { DVec3::NEG_Y });
         let up = up_d.as_vec3();
         let floor_height = model
             .as_ref()
             .filter(|_| tracks_in_world)
-            .and_then(|b| floor_along(b, &tracks, up_d))
+            .and_then(|b| {
+                if gravity {
+                    Some(0.0)
+                } else {
+                    floor_along(b, &tracks, up_d)
+                }
+            })
             .unwrap_or_else(|| {
                 // Without people, a point low in the cloud.
                 let mut h: Vec<f32> = cloud
@@ -247,6 +296,8 @@ impl SceneData {
             gt,
             up,
             floor_height,
+            world,
+            assumed_points,
             centre,
             radius,
             flags: Vec::new(),
@@ -332,10 +383,12 @@ impl SceneData {
         Some(format!(
             "{}{}",
             class.meaning(),
-            if held {
-                "; the camera is held in place and the scene has no depth from the frames"
-            } else {
-                ""
+            match (held, self.assumed_points > 0) {
+                (true, true) =>
+                    "; the camera is held in place, and the scene is the floor found from the people (assumed geometry, tinted blue)",
+                (true, false) =>
+                    "; the camera is held in place and the scene has no depth from the frames",
+                _ => "",
             }
         ))
     }
@@ -396,6 +449,13 @@ impl SceneData {
         crate::render::shuffle_points(&mut out);
         out
     }
+}
+
+/// Assumed geometry (the people's floor where depth was not observable) is drawn in its frames'
+/// colours pulled towards a pale blue, so that it never passes for measured points.
+pub fn tint_assumed(rgb: [u8; 3]) -> [u8; 3] {
+    const BLUE: [f32; 3] = [110.0, 150.0, 255.0];
+    [0, 1, 2].map(|i| (0.55 * f32::from(rgb[i]) + 0.45 * BLUE[i]).round() as u8)
 }
 
 /// A calibration observation is flagged when it was rejected as an outlier, or when its depth

@@ -572,6 +572,17 @@ fn tracks_tab(ui: &mut egui::Ui, d: &SceneData, app: &mut App) {
     } else {
         "camera-frame tracks (SLAM has not run)"
     });
+    if let Some(w) = &d.world {
+        ui.label(format!(
+            "world: {} — {}",
+            if w.world_from_slam().is_some() {
+                "gravity-aligned (+y up, floor at 0)"
+            } else {
+                "the SLAM's (first camera's frame)"
+            },
+            w.note
+        ));
+    }
     if ui
         .selectable_label(app.selected_track.is_none(), "all tracks")
         .clicked()

@@ -12,7 +12,7 @@ use synchmr::io::folders::{RECONSTRUCTION_MANIFEST, Reconstruction, SEQUENCE_MAN
 
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "INPUT is a reconstruction folder (`synchmr run --out`), or a sequence folder with ground truth (`synchmr synth`), whose truth is exported.\nglTF, USD and BVH are +Y up (the world is turned by --up); PLY, TUM and NPZ stay in the source's world frame. glTF, USD and BVH get a Blender script beside them (NAME.EXT.blender.py: `blender --python` it to open the scene ready to play, `-- --fbx OUT.fbx` to write FBX). Details: docs/EXPORT.md.\n\nExamples:\n  synchmr export demo/orbit-out --out orbit.glb\n  synchmr export demo/orbit-out --out orbit.bvh\n  synchmr export demo/orbit --format usda --frames 0:60 --tracks 0 --out truth.usda"
+    after_help = "INPUT is a reconstruction folder (`synchmr run --out`), or a sequence folder with ground truth (`synchmr synth`), whose truth is exported.\nA reconstruction is exported in its gravity-aligned world (+Y up, floor at y = 0) when the people gave a floor (stages/place/world.json), else in its SLAM's world. glTF, USD and BVH are +Y up (the world is turned by --up); PLY, TUM and NPZ stay in that world, unturned. glTF, USD and BVH get a Blender script beside them (NAME.EXT.blender.py: `blender --python` it to open the scene ready to play, `-- --fbx OUT.fbx` to write FBX). Details: docs/EXPORT.md.\n\nExamples:\n  synchmr export demo/orbit-out --out orbit.glb\n  synchmr export demo/orbit-out --out orbit.bvh\n  synchmr export demo/orbit --format usda --frames 0:60 --tracks 0 --out truth.usda"
 )]
 pub struct ExportArgs {
     /// Reconstruction or sequence folder

@@ -10,6 +10,7 @@ pub mod raster;
 pub mod rotation;
 pub mod sequence;
 pub mod transform;
+pub mod world;
 
 pub use camera::Intrinsics;
 pub use image::{DepthMap, Grid, InstanceMask, Mask, RgbImage};

@@ -143,6 +143,7 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
             .map_err(|e| EvalError::Mismatch(format!("{}: {e}", recon.cameras_path().display())))?;
         add_trajectory(&mut m, &r);
         world_alignment = Some(r.ate_sim3.alignment);
+        add_world(&mut m, recon, seq, &est, &gt)?;
     }
     let calibrated = crate::calibrate::CalibratedDepth::open(&recon.root)?;
     if let (Some(calibrated), true) = (calibrated, seq.has_gt_depth()) {
@@ -200,6 +201,47 @@ pub fn evaluate(recon: &Reconstruction, seq: &Sequence) -> Result<Metrics, EvalE
         }
     }
     Ok(m)
+}
+
+/// The gravity-aligned world against the true floor (`world.*`, docs/METRICS.md): the angle
+/// between the reconstruction's up and the true floor's normal, and the true floor's height at
+/// the reconstruction's origin (the floor point below its first camera), with the worlds aligned
+/// at the first camera (rigidly: the reconstruction claims metres). Not the trajectory's Sim(3)
+/// of the camera metrics: a straight path (a walker followed, a selfie) leaves its rotation about
+/// the path free and a camera that does not move gives it none, while the gravity world is built
+/// from the first camera, as W-MPJPE's first-frame alignment is.
+fn add_world(
+    m: &mut Metrics,
+    recon: &Reconstruction,
+    seq: &Sequence,
+    est: &crate::io::tum::Trajectory,
+    gt: &crate::io::tum::Trajectory,
+) -> Result<(), EvalError> {
+    let Some(world) = recon.world()? else {
+        return Ok(());
+    };
+    m.set("world.frame", world.frame.clone());
+    let (Some(true_floor), Some(world_from_slam), Some(floor)) = (
+        seq.manifest.floor,
+        world.world_from_slam(),
+        world.floor.as_ref(),
+    ) else {
+        return Ok(());
+    };
+    let (Some(e0), Some(g0)) = (est.world_from_cam.first(), gt.world_from_cam.first()) else {
+        return Ok(());
+    };
+    let true_from_slam = *g0 * e0.inverse();
+    let normal = DVec3::new(true_floor[0], true_floor[1], true_floor[2]);
+    let up = true_from_slam.transform_vector(floor.normal());
+    m.set_f64("world.up_error_deg", up.angle_between(normal).to_degrees());
+    let origin = true_from_slam.transform_point(world_from_slam.inverse().translation);
+    m.set_f64(
+        "world.floor_error_m",
+        (normal.dot(origin) + true_floor[3]).abs(),
+    );
+    m.set_f64("world.camera_height_m", floor.camera_height_m);
+    Ok(())
 }
 
 /// Identities of the people stage's masks against the true masks (`people.*`, src/eval/identity.rs).

@@ -293,7 +293,8 @@ impl Scene {
         let frames = frame_range(opts, n)?;
         let model = BodyModel::named(&recon.manifest.body_model, &recon.root)?;
         let k = recon.manifest.intrinsics;
-        // Both worlds, SLAM's (frame 0's camera) and a still camera's, are OpenCV frames: −Y up.
+        // Both worlds, SLAM's (frame 0's camera) and a still camera's, are OpenCV frames: −Y up;
+        // the gravity-aligned one (below) is +Y up.
         let (cameras, bodies, cloud_frames, has_slam, description) = match recon.cameras()? {
             Some(traj) => {
                 if traj.len() != n {
@@ -371,7 +372,32 @@ impl Scene {
         } else {
             PointCloud::default()
         };
-        let tracks = select_tracks(bodies, opts, &frames)?;
+        let mut tracks = select_tracks(bodies, opts, &frames)?;
+        let mut cloud = cloud;
+        let mut cameras = cameras;
+        let mut description = description;
+        // The gravity-aligned world (floor y = 0) when the place stage found the floor.
+        let world = if has_slam {
+            recon.world_from_slam()?
+        } else {
+            None
+        };
+        if let Some(world_from_slam) = world {
+            for c in cameras.iter_mut() {
+                *c = world_from_slam * *c;
+            }
+            for t in tracks.iter_mut() {
+                *t = crate::humans::place::move_track(&model, t, &world_from_slam);
+            }
+            let m = world_from_slam.to_affine();
+            for p in cloud.points_in_world.iter_mut() {
+                *p = m.transform_point3(p.as_dvec3()).as_vec3();
+            }
+            description = format!(
+                "reconstruction {} (gravity-aligned world: +y up, floor at y = 0; stages/place/world.json)",
+                recon.root.display()
+            );
+        }
         Ok(Self {
             name: recon.manifest.input.clone(),
             fps: opts.fps.unwrap_or(recon.manifest.fps),
@@ -381,7 +407,9 @@ impl Scene {
             tracks,
             model,
             cloud,
-            up: opts.up.unwrap_or(Up::NegY),
+            up: opts
+                .up
+                .unwrap_or(if world.is_some() { Up::PosY } else { Up::NegY }),
             frusta_every: opts.frusta_every,
             description,
             blender_script: opts.blender_script,

@@ -20,6 +20,7 @@ pub fn write_ply(scene: &Scene, path: &Path) -> Result<Vec<PathBuf>, ExportError
         rgb: scene.cloud.rgb.clone(),
         human: None,
         confidence: None,
+        assumed: None,
     };
     ply::write_ply(
         path,

@@ -35,6 +35,14 @@ pub struct PlaceParams {
     /// empty (0 = never fill).
     pub max_gap: usize,
     pub shape: ShapeMode,
+    /// Where the world's floor comes from (src/humans/floor.rs).
+    pub floor: super::floor::FloorSource,
+    /// A foot contact within this of the floor plane is an inlier, metres.
+    pub floor_inlier_m: f64,
+    /// Fewer inlier contacts than this give no floor (the SLAM world is kept).
+    pub floor_min_contacts: usize,
+    /// A lower foot whose height changes faster than this is no contact (a jump, stairs), m/s.
+    pub floor_max_rise_m_s: f64,
 }
 
 impl Default for PlaceParams {
@@ -42,6 +50,40 @@ impl Default for PlaceParams {
         Self {
             max_gap: 30,
             shape: ShapeMode::PerFrame,
+            floor: super::floor::FloorSource::People,
+            floor_inlier_m: 0.05,
+            floor_min_contacts: 10,
+            floor_max_rise_m_s: 0.5,
+        }
+    }
+}
+
+impl PlaceParams {
+    pub fn validate(&self) -> Result<(), String> {
+        for (v, k) in [
+            (self.floor_inlier_m, "floor_inlier_m"),
+            (self.floor_max_rise_m_s, "floor_max_rise_m_s"),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("place.{k} = {v}: must be > 0"));
+            }
+        }
+        if self.floor_min_contacts < 3 {
+            return Err(format!(
+                "place.floor_min_contacts = {}: must be at least 3 (a plane)",
+                self.floor_min_contacts
+            ));
+        }
+        Ok(())
+    }
+
+    /// The contact and plane settings of the floor fit at `fps`.
+    pub fn floor_fit(&self, fps: f64) -> super::floor::FloorFit {
+        super::floor::FloorFit {
+            inlier_m: self.floor_inlier_m,
+            min_contacts: self.floor_min_contacts,
+            max_rise_m_s: self.floor_max_rise_m_s,
+            fps,
         }
     }
 }
@@ -55,6 +97,19 @@ pub fn place_body(model: &BodyModel, cam: &BodyParams, world_from_cam: &Se3) -> 
         body_pose: cam.body_pose,
         betas: cam.betas,
         transl: r * (cam.transl + c) + world_from_cam.translation - c,
+    }
+}
+
+/// A world-frame track carried into another world by `new_from_old` (the gravity-aligned world of
+/// `core::world`): each body as `place_body` moves a camera-frame one.
+pub fn move_track(model: &BodyModel, track: &BodyTrack, new_from_old: &Se3) -> BodyTrack {
+    BodyTrack {
+        params: track
+            .params
+            .iter()
+            .map(|p| place_body(model, p, new_from_old))
+            .collect(),
+        ..track.clone()
     }
 }
 

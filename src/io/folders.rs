@@ -331,6 +331,7 @@ pub fn stage_dir(root: &Path, stage: &str) -> PathBuf {
 
 /// A camera trajectory's file name (TUM: `t tx ty tz qx qy qz qw`, world_from_cam).
 pub const CAMERAS_FILE: &str = "cameras.tum";
+pub const WORLD_FILE: &str = "world.json";
 
 /// The SLAM stage's cameras (`stages/slam/cameras.tum`).
 pub fn slam_cameras_path(root: &Path) -> PathBuf {
@@ -403,6 +404,11 @@ pub fn mask_path(root: &Path, i: usize) -> PathBuf {
 /// The bodies stage's camera-frame tracks (`stages/bodies/bodies/person_NN.npz`).
 pub fn camera_bodies_dir(root: &Path) -> PathBuf {
     stage_dir(root, "bodies").join("bodies")
+}
+
+/// The place stage's `world.json` (`core::world::WorldFile`: the gravity-aligned world).
+pub fn world_path(root: &Path) -> PathBuf {
+    stage_dir(root, "place").join(WORLD_FILE)
 }
 
 /// `reconstruction.json`.
@@ -494,6 +500,18 @@ impl Reconstruction {
                 path: p,
                 what: e.to_string(),
             })
+    }
+    /// The gravity-aligned world (`world.json`), if the place stage has written one.
+    pub fn world(&self) -> Result<Option<crate::core::world::WorldFile>, FolderError> {
+        let p = world_path(&self.root);
+        if !p.is_file() {
+            return Ok(None);
+        }
+        read_json(&p).map(Some)
+    }
+    /// `world_from_slam` when the floor was found, else the SLAM world kept (identity).
+    pub fn world_from_slam(&self) -> Result<Option<crate::core::Se3>, FolderError> {
+        Ok(self.world()?.and_then(|w| w.world_from_slam()))
     }
     /// A decoded frame at the working resolution.
     pub fn frame(&self, i: usize) -> Result<RgbImage, FolderError> {

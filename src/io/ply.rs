@@ -1,6 +1,7 @@
 //! Point clouds as binary little-endian PLY: `x y z` float32, `red green blue` uint8 and, when
 //! given, a `human` uint8 flag (the paper's human-mask channel of P^wm) and a `confidence`
-//! float32 (the scene stage's multi-view agreement, 0–1). The reader takes exactly
+//! float32 (the scene stage's multi-view agreement, 0–1), and an `assumed` uint8 flag (geometry
+//! assumed, not measured: the floor from the people). The reader takes exactly
 //! what the writer writes (any order of those properties, nothing else) and names the file and the
 //! problem otherwise.
 
@@ -33,6 +34,9 @@ pub struct PlyCloud {
     pub rgb: Vec<[u8; 3]>,
     pub human: Option<Vec<u8>>,
     pub confidence: Option<Vec<f32>>,
+    /// 1 where the point's geometry is assumed, not measured (the floor from the people seen by
+    /// a camera that does not translate).
+    pub assumed: Option<Vec<u8>>,
 }
 
 pub fn write_ply(path: &Path, cloud: &PlyCloud, comment: &str) -> Result<(), PlyError> {
@@ -47,9 +51,14 @@ pub fn write_ply(path: &Path, cloud: &PlyCloud, comment: &str) -> Result<(), Ply
     if cloud.confidence.is_some() {
         header.push_str("property float confidence\n");
     }
+    if cloud.assumed.is_some() {
+        header.push_str("property uchar assumed\n");
+    }
     header.push_str("end_header\n");
-    let stride =
-        15 + usize::from(cloud.human.is_some()) + 4 * usize::from(cloud.confidence.is_some());
+    let stride = 15
+        + usize::from(cloud.human.is_some())
+        + 4 * usize::from(cloud.confidence.is_some())
+        + usize::from(cloud.assumed.is_some());
     let mut bytes = Vec::with_capacity(header.len() + n * stride);
     bytes.extend_from_slice(header.as_bytes());
     for i in 0..n {
@@ -62,6 +71,9 @@ pub fn write_ply(path: &Path, cloud: &PlyCloud, comment: &str) -> Result<(), Ply
         }
         if let Some(w) = &cloud.confidence {
             bytes.extend_from_slice(&w.get(i).copied().unwrap_or(0.0).to_le_bytes());
+        }
+        if let Some(a) = &cloud.assumed {
+            bytes.push(a.get(i).copied().unwrap_or(0));
         }
     }
     atomic::write_bytes(path, &bytes).map_err(|source| PlyError::Write {
@@ -115,7 +127,9 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
             ["property", "float", name] if ["x", "y", "z", "confidence"].contains(name) => {
                 props.push(((*name).into(), 4))
             }
-            ["property", "uchar", name] if ["red", "green", "blue", "human"].contains(name) => {
+            ["property", "uchar", name]
+                if ["red", "green", "blue", "human", "assumed"].contains(name) =>
+            {
                 props.push(((*name).into(), 1))
             }
             ["property", t, name] => {
@@ -144,9 +158,11 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
         rgb: Vec::with_capacity(n),
         human: has("human").then(|| Vec::with_capacity(n)),
         confidence: has("confidence").then(|| Vec::with_capacity(n)),
+        assumed: has("assumed").then(|| Vec::with_capacity(n)),
     };
     for rec in body.chunks_exact(stride) {
-        let (mut p, mut c, mut h, mut w, mut off) = ([0f32; 3], [128u8; 3], 0u8, 0f32, 0);
+        let (mut p, mut c, mut h, mut w, mut a, mut off) =
+            ([0f32; 3], [128u8; 3], 0u8, 0f32, 0u8, 0);
         for (name, size) in &props {
             let v = &rec[off..off + size];
             match name.as_str() {
@@ -158,6 +174,7 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
                 "green" => c[1] = v[0],
                 "blue" => c[2] = v[0],
                 "confidence" => w = f32::from_le_bytes([v[0], v[1], v[2], v[3]]),
+                "assumed" => a = v[0],
                 _ => h = v[0],
             }
             off += size;
@@ -169,6 +186,9 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
         cloud.rgb.push(c);
         if let Some(hs) = cloud.human.as_mut() {
             hs.push(h);
+        }
+        if let Some(xs) = cloud.assumed.as_mut() {
+            xs.push(a);
         }
         if let Some(ws) = cloud.confidence.as_mut() {
             if !w.is_finite() {
@@ -196,11 +216,13 @@ mod tests {
             rgb: vec![[1, 2, 3], [250, 0, 9]],
             human: Some(vec![0, 1]),
             confidence: None,
+            assumed: None,
         };
         write_ply(&p, &cloud, "test").unwrap();
         assert_eq!(read_ply(&p).unwrap(), cloud);
         let with_confidence = PlyCloud {
             confidence: Some(vec![0.25, 1.0]),
+            assumed: Some(vec![1, 0]),
             ..cloud.clone()
         };
         write_ply(&p, &with_confidence, "test").unwrap();

@@ -69,10 +69,22 @@ impl DecodeParams {
     }
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PriorsParams {
     pub source: PriorSource,
+    /// Use the input's depth priors; `false` runs a sequence with simulated or imported priors as
+    /// a video without a depth network (no depth: monocular SLAM, scale from the people).
+    pub depth: bool,
+}
+
+impl Default for PriorsParams {
+    fn default() -> Self {
+        Self {
+            source: PriorSource::Auto,
+            depth: true,
+        }
+    }
 }
 
 /// Every stage's parameters.
@@ -303,6 +315,7 @@ impl Config {
         self.calibrate.validate()?;
         self.slam.validate()?;
         self.scene.validate()?;
+        self.place.validate()?;
         self.refine.validate()
     }
 

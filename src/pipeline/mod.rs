@@ -42,8 +42,8 @@ pub enum StageId {
     Bodies,
     Calibrate,
     Slam,
-    Scene,
     Place,
+    Scene,
     Refine,
 }
 
@@ -55,8 +55,8 @@ impl StageId {
         StageId::Bodies,
         StageId::Calibrate,
         StageId::Slam,
-        StageId::Scene,
         StageId::Place,
+        StageId::Scene,
         StageId::Refine,
     ];
 
@@ -87,9 +87,12 @@ impl StageId {
             StageId::Slam => 4,
             // 2: depth brought to the BA by a ratio field instead of one median ratio.
             // 3: a per-point confidence in cloud.ply.
-            StageId::Scene => 3,
+            // 4: the assumed floor (`assumed` points) where depth was not observable.
+            StageId::Scene => 4,
             // 2: scene terms, pose prior, the onnx backend.
             StageId::Refine => 2,
+            // 2: the floor from the people and the gravity-aligned world (world.json).
+            StageId::Place => 2,
             // 2: MoveNet detection, the Kalman/two-round tracker, masks owned by the nearer person.
             StageId::People => 2,
             // Frames as JPEG, depth maps as depth PNGs, calibrated depth as its map only.
@@ -118,11 +121,13 @@ impl StageId {
                 StageId::Bodies,
                 StageId::Calibrate,
             ],
+            // The place stage's floor: the assumed floor of a camera that does not translate.
             StageId::Scene => &[
                 StageId::Decode,
                 StageId::People,
                 StageId::Calibrate,
                 StageId::Slam,
+                StageId::Place,
             ],
             StageId::Place => &[StageId::Decode, StageId::Bodies, StageId::Slam],
             StageId::Refine => &[

@@ -349,6 +349,11 @@ pub fn depth(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     if from_models(ctx)? {
         return depth_from_model(ctx);
     }
+    if !ctx.config.priors.depth {
+        return Ok(
+            serde_json::json!({ "priors": "none", "reason": "priors.depth = false: the input's depth priors are not used (as without a depth network)" }),
+        );
+    }
     let label = import_frames(ctx, |seq, i, (w, h)| {
         Ok(images::write_depth(
             &ctx.dir
@@ -966,7 +971,8 @@ pub fn slam(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stage
 
 /// §3.3.1: the camera-frame tracks into the SLAM world, gaps filled. Writes `bodies/person_NN.npz`
 /// (GVHMR-style keys, world frame) and `joints/person_NN.npz` (`joints_world (N, 24, 3)`,
-/// `frame_ids`).
+/// `frame_ids`), and `world.json`: the floor from the people's foot contacts and the
+/// gravity-aligned world it defines (src/humans/floor.rs, src/core/world.rs).
 pub fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageError> {
     use crate::humans::place::place_track;
     let info = read_decode_info(ctx.root)?;
@@ -983,21 +989,70 @@ pub fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stag
     create_body_dirs(&ctx.dir)?;
     let mut filled = 0;
     let mut summary = Vec::new();
+    let mut placed = Vec::new();
     for t in &tracks {
         ctx.progress.check()?;
         let w = place_track(model, t, &traj.world_from_cam, &ctx.config.place);
         filled += w.interpolated.iter().filter(|i| **i).count();
         write_world_track(&ctx.dir, model, &w)?;
         summary.push(serde_json::json!({ "id": w.id, "frames": w.len(), "interpolated": w.interpolated.iter().filter(|i| **i).count() }));
+        placed.push(w);
     }
-    Ok(serde_json::json!({ "tracks": summary, "interpolated_frames": filled }))
+    ctx.progress.check()?;
+    let world = world_of(model, &placed, &traj, &ctx.config.place, info.fps);
+    crate::io::folders::write_json(&ctx.dir.join(folders::WORLD_FILE), &world)
+        .map_err(|e| StageError::Input(e.to_string()))?;
+    Ok(serde_json::json!({
+        "tracks": summary, "interpolated_frames": filled,
+        "world": world.frame, "floor": world.note,
+        "camera_height_m": world.floor.as_ref().map(|f| f.camera_height_m),
+        "people_stature_m": world.floor.as_ref().and_then(|f| f.people_stature_m),
+    }))
+}
+
+/// The place stage's `world.json`, if it wrote one.
+fn read_world(ctx: &Ctx<'_>) -> Result<Option<crate::core::world::WorldFile>, StageError> {
+    let p = ctx.stage("place").join(folders::WORLD_FILE);
+    p.is_file()
+        .then(|| folders::read_json(&p))
+        .transpose()
+        .map_err(|e| StageError::Input(e.to_string()))
+}
+
+/// The gravity-aligned world of the placed tracks' floor, or the SLAM world with the reason.
+fn world_of(
+    model: &BodyModel,
+    placed: &[crate::core::BodyTrack],
+    traj: &crate::io::tum::Trajectory,
+    params: &crate::humans::place::PlaceParams,
+    fps: f64,
+) -> crate::core::world::WorldFile {
+    use crate::core::world::WorldFile;
+    use crate::humans::floor::{FloorSource, describe, find_floor};
+    if params.floor == FloorSource::None {
+        return WorldFile::slam(
+            "place.floor = \"none\": the SLAM world (the first camera's frame) is kept",
+        );
+    }
+    let cam0 = traj.world_from_cam.first().copied().unwrap_or_default();
+    match find_floor(model, placed, &cam0, &params.floor_fit(fps)) {
+        Ok(floor) => {
+            let note = describe(&floor);
+            WorldFile::gravity(floor, &cam0, note)
+        }
+        Err(why) => WorldFile::slam(format!(
+            "{why}; the SLAM world (the first camera's frame) is kept"
+        )),
+    }
 }
 
 /// The scene's cloud: each keyframe's calibrated depth brought to the BA's depths by a smooth ratio
 /// field (`scene::rescale_to_ba`: the BA gives the scale and the low frequencies, D^m the detail),
 /// lifted with the SLAM poses, kept where a neighbouring keyframe agrees, voxel-averaged. Writes
 /// `cloud.ply` (x y z, rgb, human flag, confidence; static points first, people's with confidence
-/// 0: they are not checked).
+/// 0: they are not checked). Where depth was not observable (a monocular camera that does not
+/// translate) the static points are the people's floor instead, flagged `assumed`
+/// (src/scene/floor.rs); otherwise the measured cloud is checked against that floor.
 pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     use crate::io::ply::{PlyCloud, write_ply};
     use crate::scene::{OwnedView, consistent_cloud_with};
@@ -1088,11 +1143,73 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         rgb: cloud.static_points.rgb,
         human: Some(vec![0; ns]),
         confidence: Some(confidence),
+        assumed: None,
     };
     out.points.extend(cloud.human_points.points_in_world);
     out.rgb.extend(cloud.human_points.rgb);
     if let Some(h) = out.human.as_mut() {
         h.extend(std::iter::repeat_n(1u8, nh));
+    }
+    // The people's floor: the scene where depth was not observable, else checked against the
+    // measured cloud's points near it.
+    let world = read_world(ctx)?;
+    let floor = world.as_ref().and_then(|w| w.floor.as_ref());
+    let observed = calibrated || inv.iter().any(|d| *d > 0.0);
+    let mut assumed_points = 0;
+    let mut floor_check = serde_json::Value::Null;
+    if let (Some(f), false) = (floor, observed) {
+        let mut views = Vec::new();
+        for &f in frames {
+            ctx.progress.check()?;
+            let rgb = images::read_rgb(&folders::decoded_frame_path(ctx.root, f))?;
+            let masks = images::read_instance_mask(&folders::mask_path(ctx.root, f))?;
+            let g = traj.world_from_cam.get(f).copied().unwrap_or_default();
+            views.push((rgb, masks, g));
+        }
+        let empty = Grid::new(0, 0, f32::NAN);
+        let assumed = crate::scene::floor::assumed_floor(
+            &info.intrinsics,
+            views.iter().map(|(rgb, masks, g)| crate::scene::FrameView {
+                depth: &empty,
+                rgb,
+                people: Some(masks),
+                world_from_cam: *g,
+            }),
+            f.normal(),
+            f.height_in_slam,
+            &ctx.config.scene,
+        );
+        assumed_points = assumed.points_in_world.len();
+        // Static points first: the assumed floor joins them before the people's points.
+        let at = ns;
+        out.points.splice(at..at, assumed.points_in_world);
+        out.rgb.splice(at..at, assumed.rgb);
+        if let Some(h) = out.human.as_mut() {
+            h.splice(at..at, std::iter::repeat_n(0u8, assumed_points));
+        }
+        if let Some(c) = out.confidence.as_mut() {
+            c.splice(at..at, assumed.confidence);
+        }
+        let mut flags = vec![0u8; out.points.len()];
+        flags[at..at + assumed_points].fill(1);
+        out.assumed = Some(flags);
+    } else if let Some(f) = floor {
+        let measured = &out.points[..ns];
+        floor_check = match crate::scene::floor::cloud_against_floor(
+            measured,
+            f.normal(),
+            f.height_in_slam,
+            ctx.config.place.floor_inlier_m,
+        ) {
+            Some((share, median)) => serde_json::json!({
+                "kept": "the people's floor: the bodies stand on it and it defines the world (world.json)",
+                "cloud_share_on_floor": share, "cloud_median_height_near_floor_m": median,
+                "agrees": median.abs() <= ctx.config.place.floor_inlier_m,
+            }),
+            None => serde_json::json!({
+                "kept": "the people's floor: the measured cloud has no points within 0.3 m of it",
+            }),
+        };
     }
     write_ply(
         &ctx.dir.join("cloud.ply"),
@@ -1105,7 +1222,8 @@ pub fn scene(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         "keyframes": frames.len(), "static_points": ns, "human_points": nh,
         "consistent_fraction": cloud.kept as f64 / cloud.lifted.max(1) as f64,
         "confidence_median": confidence_median,
-        "depth": if calibrated { "calibrated, brought to the BA" } else if inv.iter().any(|d| *d > 0.0) { "the BA's, upsampled (no calibrated depth)" } else { "none: the camera does not translate and no depth network measured it (slam.json's motion)" },
+        "depth": if calibrated { "calibrated, brought to the BA" } else if observed { "the BA's, upsampled (no calibrated depth)" } else if assumed_points > 0 { "none: the camera does not translate and no depth network measured it (slam.json's motion); the scene is the people's floor, assumed geometry (`assumed` points)" } else { "none: the camera does not translate and no depth network measured it (slam.json's motion)" },
+        "assumed_points": assumed_points, "floor_check": floor_check,
         "depth_to_slam_scale_median": if calibrated { ratios_used.get(ratios_used.len() / 2).copied() } else { None },
     }))
 }
@@ -1178,7 +1296,12 @@ pub fn refine(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Sta
         .enumerate()
         .filter(|(i, _)| is_static(*i))
         .map(|(_, p)| p.as_dvec3());
-    let up = up_from_bodies(model, &placed_tracks).unwrap_or(glam::DVec3::NEG_Y);
+    // The floor's normal where the people gave one (world.json), else their mean upright.
+    let up = read_world(ctx)?
+        .and_then(|w| w.floor)
+        .map(|f| f.normal())
+        .or_else(|| up_from_bodies(model, &placed_tracks))
+        .unwrap_or(glam::DVec3::NEG_Y);
     let scene = SceneConstraint::new(model, Support::new(static_points, up, 0.05));
     let denoiser = match params.backend {
         RefineBackend::Onnx => Some(

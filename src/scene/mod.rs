@@ -6,6 +6,8 @@
 //! points that a neighbouring keyframe sees at the same depth (multi-view consistency), as the
 //! paper filters its clouds; people's points are kept apart with their human flag.
 
+pub mod floor;
+
 use std::collections::HashMap;
 
 use glam::{DVec2, DVec3, Vec3};
