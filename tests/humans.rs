@@ -294,7 +294,7 @@ fn the_peoples_floor_makes_a_gravity_aligned_world_with_and_without_a_depth_prio
             scenario.name(),
             world.note
         );
-        // Measured (seed 2, 60 frames): orbit 2.5°, 2.7 cm; static 2.6°, 9.8 cm. The floor is
+        // Measured (seed 2, 60 frames): orbit 2.2°, 2.6 cm; static 2.1°, 8.0 cm. The floor is
         // where the bodies' feet are, so its height carries the camera-frame bodies' depth bias
         // (docs/METRICS.md's table over seeds): the bound is the worst seen with a margin.
         assert!(up < 5.0 && height < 0.25, "{}: {m}", scenario.name());

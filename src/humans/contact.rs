@@ -171,15 +171,18 @@ impl Support {
     }
 }
 
-/// The people's up direction in the world: the mean direction from the ankles' midpoint to the
-/// neck over every frame of every track (standing and walking people are upright on average).
+/// The people's up direction in the world: the mean direction from the pelvis to the neck over
+/// every frame of every track. The torso is upright in standing, walking and sitting people alike,
+/// and it is what a per-frame body estimate gets best: the legs' rotation errors add up along the
+/// chain to the ankles (measured on pan seeds 1 and 3: the ankles-to-neck mean was 7.6° and 5.2°
+/// from the true up, the pelvis-to-neck one 3.1° and 1.3°).
 pub fn up_from_bodies(model: &BodyModel, tracks: &[BodyTrack]) -> Option<DVec3> {
     let mut sum = DVec3::ZERO;
     for t in tracks {
         for p in &t.params {
             let j = model.joints(p);
             if j.len() > 12 {
-                sum += (j[12] - 0.5 * (j[7] + j[8])).normalize_or_zero();
+                sum += (j[12] - j[0]).normalize_or_zero();
             }
         }
     }
