@@ -18,6 +18,7 @@
 
 use glam::DVec3;
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::body::BodyModel;
@@ -95,19 +96,22 @@ pub fn contacts(
         let observed: Vec<usize> = (0..t.len())
             .filter(|&i| !t.interpolated.get(i).copied().unwrap_or(false))
             .collect();
-        let params: Vec<_> = observed.iter().map(|&i| t.params[i].clone()).collect();
-        let posed = model.forward_batch(&params, false);
-        let lower: Vec<DVec3> = posed
-            .iter()
-            .map(|p| {
-                let [a, b] = [0, 1].map(|side| sole(&p.vertices, &feet[side], up));
+        // One posed mesh at a time: a long track's meshes together would not fit in memory.
+        let lower: Vec<DVec3> = observed
+            .par_iter()
+            .map(|&i| {
+                let v = model.forward(&t.params[i], false).vertices;
+                let [a, b] = [0, 1].map(|side| sole(&v, &feet[side], up));
                 if up.dot(a) <= up.dot(b) { a } else { b }
             })
             .collect();
         let frames: Vec<usize> = observed.iter().map(|&i| t.frame_ids[i]).collect();
         for k in 0..lower.len() {
-            let window: Vec<(f64, DVec3)> = (0..lower.len())
-                .filter(|&j| frames[j].abs_diff(frames[k]) <= half && lower[j].is_finite())
+            // Frame ids increase: the window is a contiguous run around k.
+            let first = frames.partition_point(|&f| f + half < frames[k]);
+            let end = frames.partition_point(|&f| f <= frames[k] + half);
+            let window: Vec<(f64, DVec3)> = (first..end)
+                .filter(|&j| lower[j].is_finite())
                 .map(|j| {
                     (
                         (frames[j] as f64 - frames[k] as f64) / fit.fps.max(1e-6),
