@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::body::BodyModel;
 use crate::core::world::{FloorReport, TrackFloor};
-use crate::core::{BodyTrack, Se3};
+use crate::core::{BodyTrack, Se3, median};
 
 use super::contact::{foot_vertices, up_from_bodies};
 
@@ -296,8 +296,8 @@ pub fn fit_plane(contacts: &[Contact], up: DVec3, fit: &FloorFit) -> Option<(Pla
     (used.iter().filter(|i| **i).count() >= fit.min_contacts.max(3)).then_some((plane, used))
 }
 
-fn tracks_of(contacts: &[Contact]) -> Vec<u32> {
-    let mut t: Vec<u32> = contacts.iter().map(|c| c.track).collect();
+fn tracks_of<'a>(contacts: impl IntoIterator<Item = &'a Contact>) -> Vec<u32> {
+    let mut t: Vec<u32> = contacts.into_iter().map(|c| c.track).collect();
     t.sort_unstable();
     t.dedup();
     t
@@ -322,7 +322,7 @@ fn offset_plane(
     if chosen.len() < 3 {
         return None;
     }
-    let tracks = tracks_of(&chosen.iter().map(|c| **c).collect::<Vec<_>>());
+    let tracks = tracks_of(chosen.iter().copied());
     let index = |t: u32| tracks.binary_search(&t).ok();
     let e1 = up.any_orthonormal_vector();
     let e2 = up.cross(e1);
@@ -364,14 +364,6 @@ fn offset_plane(
         .map(|(i, &t)| (t, x[(3 + i, 0)] * normal.dot(up)))
         .collect();
     plane.normal.is_finite().then_some((plane, offsets))
-}
-
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mid = v.len() / 2;
-    Some(*v.select_nth_unstable_by(mid, f64::total_cmp).1)
 }
 
 /// The floor of world-frame `tracks`, or why there is none. `slam_from_cam0` is the first camera.

@@ -411,6 +411,15 @@ pub fn world_path(root: &Path) -> PathBuf {
     stage_dir(root, "place").join(WORLD_FILE)
 }
 
+/// The place stage's `world.json` under reconstruction `root`, if it has written one.
+pub fn read_world(root: &Path) -> Result<Option<crate::core::world::WorldFile>, FolderError> {
+    let p = world_path(root);
+    if !p.is_file() {
+        return Ok(None);
+    }
+    read_json(&p).map(Some)
+}
+
 /// `reconstruction.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -503,11 +512,7 @@ impl Reconstruction {
     }
     /// The gravity-aligned world (`world.json`), if the place stage has written one.
     pub fn world(&self) -> Result<Option<crate::core::world::WorldFile>, FolderError> {
-        let p = world_path(&self.root);
-        if !p.is_file() {
-            return Ok(None);
-        }
-        read_json(&p).map(Some)
+        read_world(&self.root)
     }
     /// `world_from_slam` when the floor was found, else the SLAM world kept (identity).
     pub fn world_from_slam(&self) -> Result<Option<crate::core::Se3>, FolderError> {

@@ -1012,11 +1012,7 @@ pub fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, Stag
 
 /// The place stage's `world.json`, if it wrote one.
 fn read_world(ctx: &Ctx<'_>) -> Result<Option<crate::core::world::WorldFile>, StageError> {
-    let p = ctx.stage("place").join(folders::WORLD_FILE);
-    p.is_file()
-        .then(|| folders::read_json(&p))
-        .transpose()
-        .map_err(|e| StageError::Input(e.to_string()))
+    folders::read_world(ctx.root).map_err(|e| StageError::Input(e.to_string()))
 }
 
 /// The gravity-aligned world of the placed tracks' floor, or the SLAM world with the reason.

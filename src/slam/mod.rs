@@ -389,15 +389,7 @@ fn prior_grid(grid: &GridSpec, depth: Option<&DepthMap>) -> Vec<f64> {
 /// `crowd` jumped to a wrong solution at one keyframe and the poses followed.
 const FIELD_ANCHOR_PER_KEYFRAME: f64 = 1e4;
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    v.retain(|x| x.is_finite());
-    if v.is_empty() {
-        return None;
-    }
-    let mid = v.len() / 2;
-    v.select_nth_unstable_by(mid, f64::total_cmp);
-    Some(v[mid])
-}
+use crate::core::median;
 
 /// The keyframes' pyramids, a bounded number resident (the most recently used); the others are
 /// rebuilt from their frames when an edge needs them (the backend's proximity edges and
