@@ -14,15 +14,21 @@ BPY_PY := $(CACHE)/bpy-venv/bin/python
 app: demo
 	$(BIN) view demo/orbit-out
 
-.PHONY: setup build demo app peers bench bench-priors bench-tracking bench-disparity bench-long floor-real screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
+.PHONY: setup setup-run build demo app peers bench bench-priors bench-tracking bench-disparity bench-long floor-real screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
 
 setup:
 	@bash tools/setup.sh
 
-build: setup
-	cargo build --release --locked
+# What running needs (system packages, ONNX Runtime), without the tests' checkers.
+setup-run:
+	@bash tools/setup.sh --run
 
-BIN := $(CARGO_TARGET_DIR)/release/synchmr
+# The demo, the benches and the tests share one build (the dev profile, optimised: see Cargo.toml),
+# so a fresh machine compiles the dependency stack once for both README commands.
+build: setup-run
+	cargo build --locked
+
+BIN := $(CARGO_TARGET_DIR)/debug/synchmr
 
 demo: build
 	$(BIN) synth --scenario orbit --seed 1 --out demo/orbit
@@ -82,7 +88,7 @@ floor-real: setup
 
 # Regenerates the pictures in screenshots/ (README, issues).
 screenshots: build
-	cargo run --release --locked --example render_body -- screenshots/body_walking.png
+	cargo run --locked --example render_body -- screenshots/body_walking.png
 	for s in orbit pan selfie crowd long static; do $(BIN) synth --scenario $$s --seed 1 --out /tmp/synchmr-shot-$$s && cp /tmp/synchmr-shot-$$s/preview.png screenshots/synth_$$s.png; done
 	$(BIN) run /tmp/synchmr-shot-orbit --out /tmp/synchmr-shot-orbit-out
 	xvfb-run -a -s '-screen 0 1600x1000x24' $(BIN) view /tmp/synchmr-shot-orbit-out --frame 60 --screenshot screenshots/app_orbit.png

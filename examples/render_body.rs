@@ -2,7 +2,7 @@
 //! face normals, to `screenshots/body_walking.png` (or the path given). A visual check of the
 //! 24-joint reduction: the pose parameters below are plain SMPL θ.
 //!
-//! cargo run --release --example render_body [-- OUT.png]
+//! cargo run --example render_body [-- OUT.png]
 
 use glam::{DQuat, DVec3};
 use synchmr::body::BodyModel;
