@@ -1,124 +1,270 @@
 //! Builds small ONNX models for the tests: the subset of onnx.proto (ModelProto, GraphProto,
 //! NodeProto, TensorProto, ValueInfoProto, AttributeProto) that a graph of standard operators with
-//! constant initialisers needs, encoded by `prost` from the field numbers of onnx.proto
-//! (github.com/onnx/onnx, onnx/onnx.proto, IR version 8). ONNX Runtime is the judge: a model it
-//! loads and runs proves the encoding.
+//! constant initialisers needs, encoded with `prost`'s wire-format functions from the field
+//! numbers of onnx.proto (github.com/onnx/onnx, onnx/onnx.proto, IR version 8), as prost's derive
+//! would encode them (defaults left out, repeated numbers packed). The derive is not used: its
+//! proc-macro turns on syn features that the main build does not have, and with them Cargo
+//! rebuilds the whole dependency stack for the tests. ONNX Runtime is the judge: a model it loads
+//! and runs proves the encoding.
 
 #![allow(dead_code)]
 
-use prost::Message;
+use prost::encoding::{WireType, encode_key, encode_varint};
 
-#[derive(Clone, PartialEq, Message)]
+/// A message of the subset: its fields in protobuf wire format.
+trait Encode {
+    fn encode(&self, b: &mut Vec<u8>);
+}
+
+fn int(tag: u32, v: i64, b: &mut Vec<u8>) {
+    if v != 0 {
+        int_always(tag, v, b);
+    }
+}
+
+fn int_always(tag: u32, v: i64, b: &mut Vec<u8>) {
+    encode_key(tag, WireType::Varint, b);
+    encode_varint(v as u64, b);
+}
+
+fn float(tag: u32, v: f32, b: &mut Vec<u8>) {
+    if v != 0.0 {
+        encode_key(tag, WireType::ThirtyTwoBit, b);
+        b.extend(v.to_le_bytes());
+    }
+}
+
+fn bytes(tag: u32, v: &[u8], b: &mut Vec<u8>) {
+    encode_key(tag, WireType::LengthDelimited, b);
+    encode_varint(v.len() as u64, b);
+    b.extend(v);
+}
+
+fn string(tag: u32, v: &str, b: &mut Vec<u8>) {
+    if !v.is_empty() {
+        bytes(tag, v.as_bytes(), b);
+    }
+}
+
+fn packed_ints(tag: u32, v: &[i64], b: &mut Vec<u8>) {
+    if !v.is_empty() {
+        let mut inner = Vec::new();
+        for x in v {
+            encode_varint(*x as u64, &mut inner);
+        }
+        bytes(tag, &inner, b);
+    }
+}
+
+fn packed_floats(tag: u32, v: &[f32], b: &mut Vec<u8>) {
+    if !v.is_empty() {
+        let inner: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+        bytes(tag, &inner, b);
+    }
+}
+
+fn message<M: Encode>(tag: u32, m: &M, b: &mut Vec<u8>) {
+    let mut inner = Vec::new();
+    m.encode(&mut inner);
+    bytes(tag, &inner, b);
+}
+
+impl Encode for ModelProto {
+    fn encode(&self, b: &mut Vec<u8>) {
+        int(1, self.ir_version, b);
+        string(2, &self.producer_name, b);
+        if let Some(g) = &self.graph {
+            message(7, g, b);
+        }
+        for o in &self.opset_import {
+            message(8, o, b);
+        }
+    }
+}
+
+impl Encode for OperatorSetIdProto {
+    fn encode(&self, b: &mut Vec<u8>) {
+        string(1, &self.domain, b);
+        int(2, self.version, b);
+    }
+}
+
+impl Encode for GraphProto {
+    fn encode(&self, b: &mut Vec<u8>) {
+        for n in &self.node {
+            message(1, n, b);
+        }
+        string(2, &self.name, b);
+        for t in &self.initializer {
+            message(5, t, b);
+        }
+        for v in &self.input {
+            message(11, v, b);
+        }
+        for v in &self.output {
+            message(12, v, b);
+        }
+    }
+}
+
+impl Encode for NodeProto {
+    fn encode(&self, b: &mut Vec<u8>) {
+        for s in &self.input {
+            bytes(1, s.as_bytes(), b);
+        }
+        for s in &self.output {
+            bytes(2, s.as_bytes(), b);
+        }
+        string(3, &self.name, b);
+        string(4, &self.op_type, b);
+        for a in &self.attribute {
+            message(5, a, b);
+        }
+    }
+}
+
+impl Encode for AttributeProto {
+    fn encode(&self, b: &mut Vec<u8>) {
+        string(1, &self.name, b);
+        float(2, self.f, b);
+        int(3, self.i, b);
+        packed_ints(8, &self.ints, b);
+        int(20, i64::from(self.r#type), b);
+    }
+}
+
+impl Encode for TensorProto {
+    fn encode(&self, b: &mut Vec<u8>) {
+        packed_ints(1, &self.dims, b);
+        int(2, i64::from(self.data_type), b);
+        packed_floats(4, &self.float_data, b);
+        packed_ints(7, &self.int64_data, b);
+        string(8, &self.name, b);
+    }
+}
+
+impl Encode for ValueInfoProto {
+    fn encode(&self, b: &mut Vec<u8>) {
+        string(1, &self.name, b);
+        if let Some(t) = &self.r#type {
+            message(2, t, b);
+        }
+    }
+}
+
+impl Encode for TypeProto {
+    fn encode(&self, b: &mut Vec<u8>) {
+        if let Some(t) = &self.tensor_type {
+            message(1, t, b);
+        }
+    }
+}
+
+impl Encode for TypeTensor {
+    fn encode(&self, b: &mut Vec<u8>) {
+        int(1, i64::from(self.elem_type), b);
+        if let Some(s) = &self.shape {
+            message(2, s, b);
+        }
+    }
+}
+
+impl Encode for TensorShapeProto {
+    fn encode(&self, b: &mut Vec<u8>) {
+        for d in &self.dim {
+            message(1, d, b);
+        }
+    }
+}
+
+impl Encode for Dimension {
+    fn encode(&self, b: &mut Vec<u8>) {
+        if let Some(v) = self.dim_value {
+            int_always(1, v, b);
+        }
+        if let Some(s) = &self.dim_param {
+            bytes(2, s.as_bytes(), b);
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct ModelProto {
-    #[prost(int64, tag = "1")]
     pub ir_version: i64,
-    #[prost(string, tag = "2")]
     pub producer_name: String,
-    #[prost(message, optional, tag = "7")]
     pub graph: Option<GraphProto>,
-    #[prost(message, repeated, tag = "8")]
     pub opset_import: Vec<OperatorSetIdProto>,
 }
 
-#[derive(Clone, PartialEq, Message)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct OperatorSetIdProto {
-    #[prost(string, tag = "1")]
     pub domain: String,
-    #[prost(int64, tag = "2")]
     pub version: i64,
 }
 
-#[derive(Clone, PartialEq, Message)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct GraphProto {
-    #[prost(message, repeated, tag = "1")]
     pub node: Vec<NodeProto>,
-    #[prost(string, tag = "2")]
     pub name: String,
-    #[prost(message, repeated, tag = "5")]
     pub initializer: Vec<TensorProto>,
-    #[prost(message, repeated, tag = "11")]
     pub input: Vec<ValueInfoProto>,
-    #[prost(message, repeated, tag = "12")]
     pub output: Vec<ValueInfoProto>,
 }
 
-#[derive(Clone, PartialEq, Message)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct NodeProto {
-    #[prost(string, repeated, tag = "1")]
     pub input: Vec<String>,
-    #[prost(string, repeated, tag = "2")]
     pub output: Vec<String>,
-    #[prost(string, tag = "3")]
     pub name: String,
-    #[prost(string, tag = "4")]
     pub op_type: String,
-    #[prost(message, repeated, tag = "5")]
     pub attribute: Vec<AttributeProto>,
 }
 
-#[derive(Clone, PartialEq, Message)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct AttributeProto {
-    #[prost(string, tag = "1")]
     pub name: String,
-    #[prost(float, tag = "2")]
     pub f: f32,
-    #[prost(int64, tag = "3")]
     pub i: i64,
-    #[prost(int64, repeated, tag = "8")]
     pub ints: Vec<i64>,
     /// AttributeType: FLOAT = 1, INT = 2, INTS = 7.
-    #[prost(int32, tag = "20")]
     pub r#type: i32,
 }
 
-#[derive(Clone, PartialEq, Message)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct TensorProto {
-    #[prost(int64, repeated, tag = "1")]
     pub dims: Vec<i64>,
     /// DataType: FLOAT = 1, INT64 = 7.
-    #[prost(int32, tag = "2")]
     pub data_type: i32,
-    #[prost(float, repeated, tag = "4")]
     pub float_data: Vec<f32>,
-    #[prost(int64, repeated, tag = "7")]
     pub int64_data: Vec<i64>,
-    #[prost(string, tag = "8")]
     pub name: String,
 }
 
-#[derive(Clone, PartialEq, Message)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct ValueInfoProto {
-    #[prost(string, tag = "1")]
     pub name: String,
-    #[prost(message, optional, tag = "2")]
     pub r#type: Option<TypeProto>,
 }
 
-#[derive(Clone, PartialEq, Message)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct TypeProto {
-    #[prost(message, optional, tag = "1")]
     pub tensor_type: Option<TypeTensor>,
 }
 
-#[derive(Clone, PartialEq, Message)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct TypeTensor {
-    #[prost(int32, tag = "1")]
     pub elem_type: i32,
-    #[prost(message, optional, tag = "2")]
     pub shape: Option<TensorShapeProto>,
 }
 
-#[derive(Clone, PartialEq, Message)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct TensorShapeProto {
-    #[prost(message, repeated, tag = "1")]
     pub dim: Vec<Dimension>,
 }
 
-#[derive(Clone, PartialEq, Message)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Dimension {
-    #[prost(int64, optional, tag = "1")]
     pub dim_value: Option<i64>,
-    #[prost(string, optional, tag = "2")]
     pub dim_param: Option<String>,
 }
 
@@ -239,7 +385,9 @@ impl Graph {
                 version: 17,
             }],
         };
-        model.encode_to_vec()
+        let mut b = Vec::new();
+        model.encode(&mut b);
+        b
     }
 }
 
