@@ -36,6 +36,23 @@ fn ran(seq: &Path, out: &Path, sets: &[&str], from: Option<StageId>) -> Vec<Stag
         .collect()
 }
 
+/// Every entry of every stage's folder is one the stage declares it writes (`Stage::writes`), or
+/// the cache's record.
+fn assert_declared_outputs(out: &Path) {
+    for s in StageId::ALL {
+        let dir = synchmr::io::folders::stage_dir(out, s.name());
+        let declared = s.stage().writes();
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let name = e.unwrap().file_name().to_string_lossy().into_owned();
+            assert!(
+                name == synchmr::pipeline::cache::RECORD || declared.contains(&name.as_str()),
+                "stage {}: wrote {name}, which it does not declare ({declared:?})",
+                s.name()
+            );
+        }
+    }
+}
+
 #[test]
 fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
     let dir = tempfile::tempdir().unwrap();
@@ -48,6 +65,7 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_the_ones_after() {
             Decode, Depth, People, Bodies, Calibrate, Slam, Place, Scene, Refine
         ]
     );
+    assert_declared_outputs(&out);
     assert_eq!(ran(&seq, &out, &[], None), vec![]);
     assert_eq!(
         ran(&seq, &out, &["calibrate.lambda=3"], None),
@@ -405,6 +423,7 @@ fn video_input_is_decoded_to_working_frames_and_broken_videos_are_named() {
         .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
         .unwrap();
     assert_eq!(report.priors, "models");
+    assert_declared_outputs(&out);
     // A body model of the user's that is not there fails the first stage that needs one.
     let missing = dir.path().join("no such body.npz");
     let set = format!("bodies.body_model={}", missing.display());

@@ -84,7 +84,7 @@ pub struct SceneData {
     pub radius: f32,
     pub flags: Vec<Flag>,
     pub calibration: Option<crate::calibrate::Calibration>,
-    pub slam: Option<serde_json::Value>,
+    pub slam: Option<crate::slam::SlamReport>,
     pub metrics: Option<serde_json::Value>,
     /// MediaPipe landmarks per track (priors from the models only): the people stage's tracks.
     pub landmarks: Vec<(u32, Vec<crate::core::landmarks::LandmarkFrame>)>,
@@ -92,10 +92,171 @@ pub struct SceneData {
     pub warnings: Vec<String>,
 }
 
+/// A typed JSON file of the reconstruction, if it is there; one that does not parse is a warning.
+fn read_typed<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    warnings: &mut Vec<String>,
+) -> Option<T> {
+    if !path.is_file() {
+        return None;
+    }
+    crate::io::folders::read_json(path)
+        .map_err(|e| warnings.push(e.to_string()))
+        .ok()
+}
+
 fn read_json(path: &Path) -> Option<serde_json::Value> {
     std::fs::read_to_string(path)
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
+}
+
+/// The scene cloud as the renderer's vertices (people's points flagged, assumed points tinted),
+/// and how many points are assumed geometry.
+fn cloud_vertices(c: &crate::io::ply::PlyCloud) -> (Vec<PointVertex>, usize) {
+    let assumed_points = c
+        .assumed
+        .as_ref()
+        .map_or(0, |a| a.iter().filter(|&&x| x > 0).count());
+    let vertices = c
+        .points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let human = c
+                .human
+                .as_ref()
+                .and_then(|h| h.get(i))
+                .is_some_and(|&h| h > 0);
+            let confidence = c
+                .confidence
+                .as_ref()
+                .and_then(|w| w.get(i))
+                .copied()
+                .unwrap_or(0.0);
+            let mut rgb = c.rgb.get(i).copied().unwrap_or([200; 3]);
+            if c.assumed
+                .as_ref()
+                .and_then(|a| a.get(i))
+                .is_some_and(|&a| a > 0)
+            {
+                rgb = tint_assumed(rgb);
+            }
+            PointVertex {
+                position: p.to_array(),
+                color: pack_point_color(rgb, human, confidence),
+            }
+        })
+        .collect();
+    (vertices, assumed_points)
+}
+
+/// The cameras, the world-frame tracks (with their body model) and the cloud moved from the
+/// SLAM world into the gravity-aligned one (`world_from_slam`).
+fn to_gravity_world(
+    world_from_slam: &crate::core::Se3,
+    cameras: &mut [crate::core::Se3],
+    people: Option<(&BodyModel, &mut Vec<crate::core::BodyTrack>)>,
+    cloud: &mut [PointVertex],
+) {
+    let g = *world_from_slam;
+    for c in cameras.iter_mut() {
+        *c = g * *c;
+    }
+    if let Some((b, tracks)) = people {
+        for t in tracks.iter_mut() {
+            *t = crate::humans::place::move_track(b, t, &g);
+        }
+    }
+    let m = g.to_affine();
+    for p in cloud.iter_mut() {
+        p.position = m
+            .transform_point3(Vec3::from(p.position).as_dvec3())
+            .as_vec3()
+            .to_array();
+    }
+}
+
+/// The people stage's landmark tracks, in file order; one that does not read is a warning.
+fn read_landmark_tracks(
+    recon: &Reconstruction,
+    warnings: &mut Vec<String>,
+) -> Vec<(u32, Vec<crate::core::landmarks::LandmarkFrame>)> {
+    let mut landmarks = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(crate::io::folders::landmarks_dir(&recon.root)) {
+        let mut files: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "npz"))
+            .collect();
+        files.sort();
+        for (n, f) in files.iter().enumerate() {
+            match crate::io::landmarks::read_landmarks(f, n as u32) {
+                Ok(l) => landmarks.push(l),
+                Err(e) => warnings.push(e.to_string()),
+            }
+        }
+    }
+    landmarks
+}
+
+/// The SLAM's cameras, if they are there and one per frame (else a warning says why not).
+fn load_cameras(
+    recon: &Reconstruction,
+    warnings: &mut Vec<String>,
+) -> Option<Vec<crate::core::Se3>> {
+    let frames = recon.manifest.frame_count;
+    match recon.cameras() {
+        Ok(Some(t)) if t.world_from_cam.len() == frames => Some(t.world_from_cam),
+        Ok(Some(t)) => {
+            warnings.push(format!(
+                "{}: {} poses for {frames} frames; cameras not shown",
+                recon.cameras_path().display(),
+                t.world_from_cam.len(),
+            ));
+            None
+        }
+        Ok(None) => None,
+        Err(e) => {
+            warnings.push(e.to_string());
+            None
+        }
+    }
+}
+
+/// The view's up and floor height: in the gravity world +y and 0; else the people's upright and
+/// their feet's floor, or −y of frame 0's camera (the SLAM world is that camera's frame) and a
+/// point low in the cloud.
+fn up_and_floor(
+    model: Option<&BodyModel>,
+    tracks: &[crate::core::BodyTrack],
+    tracks_in_world: bool,
+    gravity: bool,
+    cloud: &[PointVertex],
+) -> (Vec3, f32) {
+    let up_d = model
+        .filter(|_| tracks_in_world && !gravity)
+        .and_then(|b| crate::humans::contact::up_from_bodies(b, tracks))
+        .unwrap_or(if gravity { DVec3::Y } else { DVec3::NEG_Y });
+    let up = up_d.as_vec3();
+    let floor_height = model
+        .filter(|_| tracks_in_world)
+        .and_then(|b| {
+            if gravity {
+                Some(0.0)
+            } else {
+                floor_along(b, tracks, up_d)
+            }
+        })
+        .unwrap_or_else(|| {
+            // Without people, a point low in the cloud.
+            let mut h: Vec<f32> = cloud
+                .iter()
+                .map(|p| Vec3::from(p.position).dot(up))
+                .collect();
+            h.sort_by(f32::total_cmp);
+            h.get(h.len() / 50).copied().unwrap_or(0.0)
+        });
+    (up, floor_height)
 }
 
 impl SceneData {
@@ -105,6 +266,7 @@ impl SceneData {
         let recon = Reconstruction::open(root).map_err(|e| e.to_string())?;
         let m = &recon.manifest;
         let mut warnings = Vec::new();
+        let cameras = load_cameras(&recon, &mut warnings);
         let mut warn = |r: Result<(), String>| {
             if let Err(e) = r {
                 warnings.push(e);
@@ -116,23 +278,6 @@ impl SceneData {
         {
             intrinsics = intrinsics.scaled_to(f.width, f.height);
         }
-        let cameras = match recon.cameras() {
-            Ok(Some(t)) if t.world_from_cam.len() == m.frame_count => Some(t.world_from_cam),
-            Ok(Some(t)) => {
-                warn(Err(format!(
-                    "{}: {} poses for {} frames; cameras not shown",
-                    recon.cameras_path().display(),
-                    t.world_from_cam.len(),
-                    m.frame_count
-                )));
-                None
-            }
-            Ok(None) => None,
-            Err(e) => {
-                warn(Err(e.to_string()));
-                None
-            }
-        };
         let (tracks, tracks_in_world) = if cameras.is_some() {
             match recon.bodies() {
                 Ok(t) if !t.is_empty() => (t, true),
@@ -152,47 +297,12 @@ impl SceneData {
                 None
             }
         };
-        let mut assumed_points = 0;
-        let cloud = match recon.scene_cloud() {
-            Ok(Some(c)) => {
-                assumed_points = c
-                    .assumed
-                    .as_ref()
-                    .map_or(0, |a| a.iter().filter(|&&x| x > 0).count());
-                c.points
-                    .iter()
-                    .enumerate()
-                    .map(|(i, p)| {
-                        let human = c
-                            .human
-                            .as_ref()
-                            .and_then(|h| h.get(i))
-                            .is_some_and(|&h| h > 0);
-                        let confidence = c
-                            .confidence
-                            .as_ref()
-                            .and_then(|w| w.get(i))
-                            .copied()
-                            .unwrap_or(0.0);
-                        let mut rgb = c.rgb.get(i).copied().unwrap_or([200; 3]);
-                        if c.assumed
-                            .as_ref()
-                            .and_then(|a| a.get(i))
-                            .is_some_and(|&a| a > 0)
-                        {
-                            rgb = tint_assumed(rgb);
-                        }
-                        PointVertex {
-                            position: p.to_array(),
-                            color: pack_point_color(rgb, human, confidence),
-                        }
-                    })
-                    .collect()
-            }
-            Ok(None) => Vec::new(),
+        let (cloud, assumed_points) = match recon.scene_cloud() {
+            Ok(Some(c)) => cloud_vertices(&c),
+            Ok(None) => (Vec::new(), 0),
             Err(e) => {
                 warn(Err(e.to_string()));
-                Vec::new()
+                (Vec::new(), 0)
             }
         };
         let mut cloud = cloud;
@@ -208,81 +318,21 @@ impl SceneData {
         let world_from_slam = world.as_ref().and_then(|w| w.world_from_slam());
         let (mut cameras, mut tracks) = (cameras, tracks);
         if let (Some(g), Some(cams)) = (world_from_slam, cameras.as_mut()) {
-            for c in cams.iter_mut() {
-                *c = g * *c;
-            }
-            if let (Some(b), true) = (&model, tracks_in_world) {
-                for t in tracks.iter_mut() {
-                    *t = crate::humans::place::move_track(b, t, &g);
-                }
-            }
-            let m = g.to_affine();
-            for p in cloud.iter_mut() {
-                p.position = m
-                    .transform_point3(Vec3::from(p.position).as_dvec3())
-                    .as_vec3()
-                    .to_array();
-            }
+            let people = model.as_ref().filter(|_| tracks_in_world);
+            to_gravity_world(&g, cams, people.map(|b| (b, &mut tracks)), &mut cloud);
         }
         let gravity = world_from_slam.is_some() && cameras.is_some();
-        // Up: the floor's, else the people's, else −y of frame 0's camera (the SLAM world is that
-        // camera's frame).
-        let up_d = model
-            .as_ref()
-            .filter(|_| tracks_in_world && !gravity)
-            .and_then(|b| crate::humans::contact::up_from_bodies(b, &tracks))
-            .unwrap_or(if gravity { DVec3::Y } else { DVec3::NEG_Y });
-        let up = up_d.as_vec3();
-        let floor_height = model
-            .as_ref()
-            .filter(|_| tracks_in_world)
-            .and_then(|b| {
-                if gravity {
-                    Some(0.0)
-                } else {
-                    floor_along(b, &tracks, up_d)
-                }
-            })
-            .unwrap_or_else(|| {
-                // Without people, a point low in the cloud.
-                let mut h: Vec<f32> = cloud
-                    .iter()
-                    .map(|p| Vec3::from(p.position).dot(up))
-                    .collect();
-                h.sort_by(f32::total_cmp);
-                h.get(h.len() / 50).copied().unwrap_or(0.0)
-            });
+        let (up, floor_height) =
+            up_and_floor(model.as_ref(), &tracks, tracks_in_world, gravity, &cloud);
         let (centre, radius) = bounds(&cameras, &cloud);
         let gt = input
             .and_then(|p| Sequence::open(p).ok())
             .filter(|s| s.manifest.ground_truth)
             .and_then(|s| ground_truth(&s, cameras.as_deref()));
-        let calibration = match std::fs::read_to_string(recon.calibration_path()) {
-            Ok(text) => match serde_json::from_str(&text) {
-                Ok(c) => Some(c),
-                Err(e) => {
-                    warnings.push(format!("{}: {e}", recon.calibration_path().display()));
-                    None
-                }
-            },
-            Err(_) => None,
-        };
-        let slam = read_json(&recon.slam_report_path());
-        let metrics = read_json(&root.join("metrics.json"));
-        let mut landmarks = Vec::new();
-        if let Ok(entries) = std::fs::read_dir(recon.stage_dir("people").join("landmarks")) {
-            let mut files: Vec<PathBuf> = entries
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|x| x == "npz"))
-                .collect();
-            files.sort();
-            for (n, f) in files.iter().enumerate() {
-                match crate::io::landmarks::read_landmarks(f, n as u32) {
-                    Ok(l) => landmarks.push(l),
-                    Err(e) => warnings.push(e.to_string()),
-                }
-            }
-        }
+        let calibration = read_typed(&recon.calibration_path(), &mut warnings);
+        let slam = read_typed(&recon.slam_report_path(), &mut warnings);
+        let metrics = read_json(&root.join(crate::io::folders::METRICS_FILE));
+        let landmarks = read_landmark_tracks(&recon, &mut warnings);
         let mut data = Self {
             root: root.to_owned(),
             frame_count: m.frame_count,
@@ -331,14 +381,9 @@ impl SceneData {
                 });
             }
         }
-        if let Some(low) = self
-            .slam
-            .as_ref()
-            .and_then(|s| s.get("low_confidence_frames"))
-            .and_then(|v| v.as_array())
-        {
-            flags.extend(low.iter().filter_map(|f| f.as_u64()).map(|f| Flag {
-                frame: f as usize,
+        if let Some(slam) = &self.slam {
+            flags.extend(slam.low_confidence_frames.iter().map(|&frame| Flag {
+                frame,
                 kind: FlagKind::SlamConfidence,
                 track: None,
             }));
@@ -374,12 +419,11 @@ impl SceneData {
     /// (slam.json's `motion`) has no depth from motion. `None` when the depth was seen, or measured.
     pub fn motion_note(&self) -> Option<String> {
         let slam = self.slam.as_ref()?;
-        let class: crate::slam::motion::MotionClass =
-            serde_json::from_value(slam.get("motion")?.get("sequence")?.clone()).ok()?;
-        if class.translates() || slam.get("metric")?.as_bool() != Some(false) {
+        let class = slam.motion.as_ref()?.sequence;
+        if class.translates() || slam.metric {
             return None;
         }
-        let held = slam.get("translation_held").and_then(|v| v.as_bool()) == Some(true);
+        let held = slam.translation_held;
         Some(format!(
             "{}{}",
             class.meaning(),

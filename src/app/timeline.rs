@@ -23,45 +23,7 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
         return;
     };
     let last = n.saturating_sub(1);
-    ui.horizontal(|ui| {
-        if ui
-            .button(if app.playing { "Pause" } else { "Play" })
-            .on_hover_text("play / pause (space)")
-            .clicked()
-        {
-            app.playing = !app.playing;
-        }
-        if ui
-            .button("Prev")
-            .on_hover_text("previous frame (←)")
-            .clicked()
-        {
-            app.frame = app.frame.saturating_sub(1);
-        }
-        if ui.button("Next").on_hover_text("next frame (→)").clicked() {
-            app.frame = (app.frame + 1).min(last);
-        }
-        let mut f = app.frame;
-        ui.spacing_mut().slider_width = (ui.available_width() - 330.0).max(100.0);
-        if ui
-            .add(egui::Slider::new(&mut f, 0..=last).text("frame"))
-            .changed()
-        {
-            app.frame = f;
-        }
-        egui::ComboBox::from_id_salt("speed")
-            .selected_text(format!("{}×", app.speed))
-            .width(60.0)
-            .show_ui(ui, |ui| {
-                for s in [0.25f32, 0.5, 1.0, 2.0, 4.0] {
-                    ui.selectable_value(&mut app.speed, s, format!("{s}×"));
-                }
-            });
-        ui.checkbox(&mut app.looping, "loop");
-        if let Some(d) = &app.data {
-            ui.label(format!("{:.2} s", app.frame as f64 / d.fps.max(1e-6)));
-        }
-    });
+    controls(app, ui, last);
     let Some(d) = &app.data else { return };
     let rows = d.tracks.len() + 1;
     let (rect, response) = ui.allocate_exact_size(
@@ -147,6 +109,49 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
         for k in FlagKind::ALL {
             let count = d.flags.iter().filter(|f| f.kind == k).count();
             ui.colored_label(flag_colour(k), format!("{} ({count})", k.label()));
+        }
+    });
+}
+
+/// Play/pause, step, the frame slider, speed and loop.
+fn controls(app: &mut App, ui: &mut egui::Ui, last: usize) {
+    ui.horizontal(|ui| {
+        if ui
+            .button(if app.playing { "Pause" } else { "Play" })
+            .on_hover_text("play / pause (space)")
+            .clicked()
+        {
+            app.playing = !app.playing;
+        }
+        if ui
+            .button("Prev")
+            .on_hover_text("previous frame (←)")
+            .clicked()
+        {
+            app.frame = app.frame.saturating_sub(1);
+        }
+        if ui.button("Next").on_hover_text("next frame (→)").clicked() {
+            app.frame = (app.frame + 1).min(last);
+        }
+        let mut f = app.frame;
+        ui.spacing_mut().slider_width = (ui.available_width() - 330.0).max(100.0);
+        if ui
+            .add(egui::Slider::new(&mut f, 0..=last).text("frame"))
+            .changed()
+        {
+            app.frame = f;
+        }
+        egui::ComboBox::from_id_salt("speed")
+            .selected_text(format!("{}×", app.speed))
+            .width(60.0)
+            .show_ui(ui, |ui| {
+                for s in [0.25f32, 0.5, 1.0, 2.0, 4.0] {
+                    ui.selectable_value(&mut app.speed, s, format!("{s}×"));
+                }
+            });
+        ui.checkbox(&mut app.looping, "loop");
+        if let Some(d) = &app.data {
+            ui.label(format!("{:.2} s", app.frame as f64 / d.fps.max(1e-6)));
         }
     });
 }

@@ -3,6 +3,7 @@
 //! grey-green), the trajectory and frusta of G_t with the frame's image on the near plane, grid
 //! and axes — renders into a texture egui shows, and turns mouse input into orbit/pan/dolly.
 
+use eframe::egui;
 use glam::{DVec3, Mat4, Vec3};
 
 use super::data::SceneData;
@@ -290,4 +291,268 @@ pub fn home_camera(data: &SceneData) -> OrbitCamera {
     c.pitch = 0.5;
     c.focus(data.centre, data.radius);
     c
+}
+
+/// The viewport panel of the app: mouse navigation, the renderer's geometry kept in step with the
+/// frame and the view settings, the rendered texture, and the `--screenshot` capture.
+impl super::App {
+    pub(super) fn viewport(&mut self, ui: &mut egui::Ui, frame: &eframe::Frame) {
+        let rect = ui.available_rect_before_wrap();
+        let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
+        if self.data.is_none() {
+            let msg = if self.loading.is_some() {
+                "loading…"
+            } else if self.run.running {
+                "running…"
+            } else {
+                "nothing to show yet: run the pipeline"
+            };
+            centred_note(ui, rect, msg, 16.0);
+            return;
+        }
+        let moving = self.navigate(ui, &response, rect);
+        if response.double_clicked() {
+            self.focus_selection();
+            return;
+        }
+        let ppp = ui.ctx().pixels_per_point();
+        let size = [
+            (rect.width() * ppp).round().max(1.0) as u32,
+            (rect.height() * ppp).round().max(1.0) as u32,
+        ];
+        let Some(rs) = frame.wgpu_render_state() else {
+            centred_note(ui, rect, "the 3D view needs the wgpu renderer", 14.0);
+            return;
+        };
+        if self.renderer.is_none() {
+            centred_note(ui, rect, "the 3D view needs the wgpu renderer", 14.0);
+            return;
+        }
+        self.update_geometry();
+        let Some(id) = self.render_texture(ui, rs, size, moving) else {
+            return;
+        };
+        self.viewport_texture = Some((id, size));
+        ui.painter().image(
+            id,
+            rect,
+            egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)),
+            egui::Color32::WHITE,
+        );
+        let (Some(d), Some(renderer)) = (&self.data, &self.renderer) else {
+            return;
+        };
+        let info = format!(
+            "{} points · {} tracks{}",
+            renderer.point_count(),
+            d.bodies_at(self.frame).len(),
+            if self.view.follow_camera {
+                " · through the camera"
+            } else {
+                ""
+            }
+        );
+        ui.painter().text(
+            rect.left_top() + egui::vec2(8.0, 6.0),
+            egui::Align2::LEFT_TOP,
+            info,
+            egui::FontId::proportional(12.0),
+            egui::Color32::from_gray(200),
+        );
+    }
+
+    /// Blender-like navigation: middle or left drag orbits, shift+drag or right drag pans, the
+    /// wheel dollies. Returns whether the camera is moving (the point budget applies then).
+    fn navigate(&mut self, ui: &egui::Ui, response: &egui::Response, rect: egui::Rect) -> bool {
+        let shift = ui.input(|i| i.modifiers.shift);
+        let delta = response.drag_delta();
+        let pans = response.dragged_by(egui::PointerButton::Secondary)
+            || (shift
+                && (response.dragged_by(egui::PointerButton::Primary)
+                    || response.dragged_by(egui::PointerButton::Middle)));
+        if pans {
+            self.view.camera.pan(delta.x, delta.y, rect.height());
+            self.view.follow_camera = false;
+        } else if response.dragged_by(egui::PointerButton::Primary)
+            || response.dragged_by(egui::PointerButton::Middle)
+        {
+            self.view.camera.orbit(delta.x, delta.y);
+            self.view.follow_camera = false;
+        }
+        let mut moving = response.dragged();
+        if response.hovered() {
+            let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+            if scroll != 0.0 {
+                self.view.camera.dolly(scroll);
+                moving = true;
+            }
+        }
+        moving
+    }
+
+    /// Re-uploads what changed since the last frame: the cloud (shown or not, with or without the
+    /// people's points, the whole scene or one frame's depth), the bodies, lines and the image.
+    fn update_geometry(&mut self) {
+        let (Some(d), Some(renderer)) = (&self.data, &mut self.renderer) else {
+            return;
+        };
+        let key = super::GeometryKey {
+            frame: self.frame,
+            selected: self.selected_track,
+            view: ViewSettings {
+                camera: Default::default(),
+                ..self.view.clone()
+            },
+        };
+        if self.geometry_key.as_ref() == Some(&key) {
+            return;
+        }
+        let cloud_changed = self.geometry_key.as_ref().is_none_or(|k| {
+            k.view.show_cloud != key.view.show_cloud
+                || k.view.show_human_points != key.view.show_human_points
+                || k.view.frame_cloud != key.view.frame_cloud
+                || (key.view.frame_cloud && k.frame != key.frame)
+        });
+        if cloud_changed {
+            if !self.view.show_cloud {
+                renderer.set_points(&[]);
+            } else {
+                let frame_points;
+                let points = if self.view.frame_cloud {
+                    frame_points = d.frame_cloud(self.frame, 1);
+                    &frame_points
+                } else {
+                    &d.cloud
+                };
+                if self.view.show_human_points {
+                    renderer.set_points(points);
+                } else {
+                    let keep: Vec<_> = points
+                        .iter()
+                        .copied()
+                        .filter(|p| !crate::render::point_is_human(p.color))
+                        .collect();
+                    renderer.set_points(&keep);
+                }
+            }
+        }
+        let (v, i) = if self.view.show_bodies {
+            body_meshes(d, self.frame, self.selected_track, self.view.show_gt)
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        renderer.set_meshes(&v, &i);
+        let (line_vertices, quad) = lines(d, self.frame, &self.view);
+        renderer.set_lines(&line_vertices);
+        let img = self.inspector.frame_rgba(d, self.frame);
+        renderer.set_image(match (quad, img) {
+            (Some(q), Some((px, w, h))) => Some((px, [w, h], q)),
+            _ => None,
+        });
+        self.geometry_key = Some(key);
+    }
+
+    /// The viewport's egui texture: rendered again when the geometry, the camera or the size
+    /// changed, else the last one.
+    fn render_texture(
+        &mut self,
+        ui: &egui::Ui,
+        rs: &eframe::egui_wgpu::RenderState,
+        size: [u32; 2],
+        moving: bool,
+    ) -> Option<egui::TextureId> {
+        let (Some(d), Some(renderer)) = (&self.data, &mut self.renderer) else {
+            return None;
+        };
+        let shown = self
+            .geometry_key
+            .clone()
+            .map(|k| (k, self.view.camera, size, moving));
+        let id = match self.viewport_texture {
+            Some((id, _)) if shown.is_some() && self.last_render == shown => id,
+            texture => {
+                let mut v = view(d, self.frame, &self.view, size);
+                if moving {
+                    v.point_budget = self.view.moving_point_budget;
+                    // The full cloud follows once the camera stops.
+                    ui.ctx().request_repaint();
+                }
+                let target = renderer.render(size, &v);
+                let mut egui_renderer = rs.renderer.write();
+                let id = match texture {
+                    Some((id, s)) if s == size => id,
+                    Some((id, _)) => {
+                        egui_renderer.update_egui_texture_from_wgpu_texture(
+                            &rs.device,
+                            target,
+                            eframe::wgpu::FilterMode::Linear,
+                            id,
+                        );
+                        id
+                    }
+                    None => egui_renderer.register_native_texture(
+                        &rs.device,
+                        target,
+                        eframe::wgpu::FilterMode::Linear,
+                    ),
+                };
+                self.last_render = shown;
+                id
+            }
+        };
+        Some(id)
+    }
+
+    pub(super) fn take_screenshot(&mut self, ctx: &egui::Context) {
+        let Some(path) = self.screenshot.clone() else {
+            return;
+        };
+        match self.screenshot_state {
+            // An error is shown too: a screenshot run must end, not wait for data that never comes.
+            super::ScreenshotState::Waiting
+                if (self.data.is_some() || self.error.is_some()) && !self.busy() =>
+            {
+                self.screenshot_state = super::ScreenshotState::Requested(0);
+            }
+            super::ScreenshotState::Requested(n) if n < 3 => {
+                // A few frames for the textures and the layout to settle.
+                self.screenshot_state = super::ScreenshotState::Requested(n + 1);
+                if n == 2 {
+                    let ctx2 = ctx.clone();
+                    ctx.request_screenshot(move |image| {
+                        let [w, h] = image.size;
+                        let bytes: Vec<u8> =
+                            image.pixels.iter().flat_map(|c| c.to_array()).collect();
+                        let result = image::RgbaImage::from_raw(w as u32, h as u32, bytes)
+                            .ok_or_else(|| "bad screenshot size".to_owned())
+                            .and_then(|img| {
+                                let tmp = path.with_extension("png.tmp");
+                                img.save_with_format(&tmp, image::ImageFormat::Png)
+                                    .map_err(|e| e.to_string())?;
+                                std::fs::rename(&tmp, &path).map_err(|e| e.to_string())
+                            });
+                        match result {
+                            Ok(()) => println!("screenshot: {}", path.display()),
+                            Err(e) => eprintln!("error: screenshot {}: {e}", path.display()),
+                        }
+                        ctx2.send_viewport_cmd(egui::ViewportCommand::Close);
+                    });
+                    self.screenshot_state = super::ScreenshotState::Done;
+                }
+            }
+            _ => {}
+        }
+        ctx.request_repaint();
+    }
+}
+
+/// A line of text in the middle of the viewport (nothing to show, or no renderer).
+fn centred_note(ui: &egui::Ui, rect: egui::Rect, text: &str, size: f32) {
+    ui.painter().text(
+        rect.center(),
+        egui::Align2::CENTER_CENTER,
+        text,
+        egui::FontId::proportional(size),
+        ui.visuals().weak_text_color(),
+    );
 }

@@ -81,6 +81,86 @@ pub struct BodyModel {
     pub(crate) joint_shapedirs: Vec<DVec3>,
 }
 
+/// The parents from row 0 of `kintree_table` (the root's entry is −1 or the uint32 wrap-around),
+/// checked to come before their children and to be SMPL's tree over the first 24 joints.
+fn parents_of(
+    kintree: &ndarray::ArrayD<i64>,
+    nj: usize,
+    invalid: &dyn Fn(String) -> BodyModelError,
+) -> Result<Vec<i32>, BodyModelError> {
+    let mut parents = Vec::with_capacity(nj);
+    for j in 0..nj {
+        let p = kintree[[0, j]];
+        let p = if j == 0 || p < 0 || p >= u32::MAX as i64 {
+            -1
+        } else {
+            p as i32
+        };
+        if j > 0 && (p < 0 || p as usize >= j) {
+            return Err(invalid(format!(
+                "`kintree_table` gives joint {j} the parent {p}; parents must come before their children"
+            )));
+        }
+        parents.push(p);
+    }
+    if parents[..POSED_JOINTS] != SMPL_PARENTS {
+        return Err(invalid(format!(
+            "`kintree_table`'s first 24 parents {:?} are not SMPL's tree {:?}",
+            &parents[..POSED_JOINTS],
+            SMPL_PARENTS
+        )));
+    }
+    Ok(parents)
+}
+
+/// The triangles of `f`, checked to index the `nv` vertices.
+fn faces_of(
+    faces: &ndarray::ArrayD<i64>,
+    nv: usize,
+    invalid: &dyn Fn(String) -> BodyModelError,
+) -> Result<Vec<[u32; 3]>, BodyModelError> {
+    let mut face_list = Vec::with_capacity(faces.shape()[0]);
+    for (i, row) in faces.outer_iter().enumerate() {
+        let tri = [row[0], row[1], row[2]];
+        if tri.iter().any(|&v| v < 0 || v as usize >= nv) {
+            return Err(invalid(format!(
+                "face {i} = {tri:?} indexes outside the {nv} vertices"
+            )));
+        }
+        face_list.push(tri.map(|v| v as u32));
+    }
+    Ok(face_list)
+}
+
+/// The skinning weights per vertex (non-zero ones), each row checked to sum to 1 and renormalised
+/// so that θ = 0 reproduces the template exactly despite f32 storage.
+fn skin_of(
+    weights: &ndarray::ArrayD<f64>,
+    nv: usize,
+    nj: usize,
+    invalid: &dyn Fn(String) -> BodyModelError,
+) -> Result<Vec<Vec<(u16, f64)>>, BodyModelError> {
+    let mut skin = Vec::with_capacity(nv);
+    for v in 0..nv {
+        let mut row: Vec<(u16, f64)> = (0..nj)
+            .filter_map(|j| {
+                let w = weights[[v, j]];
+                (w != 0.0).then_some((j as u16, w))
+            })
+            .collect();
+        let sum: f64 = row.iter().map(|(_, w)| w).sum();
+        if (sum - 1.0).abs() > 1e-3 {
+            return Err(invalid(format!(
+                "`weights` row {v} sums to {sum:.6}, expected 1"
+            )));
+        }
+        // Renormalise so that θ = 0 reproduces the template exactly despite f32 storage.
+        row.iter_mut().for_each(|(_, w)| *w /= sum);
+        skin.push(row);
+    }
+    Ok(skin)
+}
+
 impl BodyModel {
     /// The bundled Anny-derived model (24 joints, 10 betas, no pose correctives).
     pub fn bundled() -> Result<Self, BodyModelError> {
@@ -152,40 +232,8 @@ impl BodyModel {
             None
         };
 
-        // Parents: row 0 of kintree_table; the root's entry is −1 or the uint32 wrap-around.
-        let mut parents = Vec::with_capacity(nj);
-        for j in 0..nj {
-            let p = kintree[[0, j]];
-            let p = if j == 0 || p < 0 || p >= u32::MAX as i64 {
-                -1
-            } else {
-                p as i32
-            };
-            if j > 0 && (p < 0 || p as usize >= j) {
-                return Err(invalid(format!(
-                    "`kintree_table` gives joint {j} the parent {p}; parents must come before their children"
-                )));
-            }
-            parents.push(p);
-        }
-        if parents[..POSED_JOINTS] != SMPL_PARENTS {
-            return Err(invalid(format!(
-                "`kintree_table`'s first 24 parents {:?} are not SMPL's tree {:?}",
-                &parents[..POSED_JOINTS],
-                SMPL_PARENTS
-            )));
-        }
-
-        let mut face_list = Vec::with_capacity(faces.shape()[0]);
-        for (i, row) in faces.outer_iter().enumerate() {
-            let tri = [row[0], row[1], row[2]];
-            if tri.iter().any(|&v| v < 0 || v as usize >= nv) {
-                return Err(invalid(format!(
-                    "face {i} = {tri:?} indexes outside the {nv} vertices"
-                )));
-            }
-            face_list.push(tri.map(|v| v as u32));
-        }
+        let parents = parents_of(&kintree, nj, &invalid)?;
+        let face_list = faces_of(&faces, nv, &invalid)?;
 
         let v_template: Vec<DVec3> = (0..nv)
             .map(|v| DVec3::new(v_template[[v, 0]], v_template[[v, 1]], v_template[[v, 2]]))
@@ -221,24 +269,7 @@ impl BodyModel {
                     .collect()
             })
             .collect();
-        let mut skin = Vec::with_capacity(nv);
-        for v in 0..nv {
-            let mut row: Vec<(u16, f64)> = (0..nj)
-                .filter_map(|j| {
-                    let w = weights[[v, j]];
-                    (w != 0.0).then_some((j as u16, w))
-                })
-                .collect();
-            let sum: f64 = row.iter().map(|(_, w)| w).sum();
-            if (sum - 1.0).abs() > 1e-3 {
-                return Err(invalid(format!(
-                    "`weights` row {v} sums to {sum:.6}, expected 1"
-                )));
-            }
-            // Renormalise so that θ = 0 reproduces the template exactly despite f32 storage.
-            row.iter_mut().for_each(|(_, w)| *w /= sum);
-            skin.push(row);
-        }
+        let skin = skin_of(&weights, nv, nj, &invalid)?;
 
         let mut model = Self {
             source: path.clone(),
@@ -253,20 +284,27 @@ impl BodyModel {
             joint_template: Vec::new(),
             joint_shapedirs: Vec::new(),
         };
-        model.joint_template = model
+        model.regress_joint_templates();
+        Ok(model)
+    }
+
+    /// J(β) = J_regressor (T + S β): the template's joints and their shape directions, regressed
+    /// once.
+    fn regress_joint_templates(&mut self) {
+        self.joint_template = self
             .regressor
             .iter()
             .map(|row| {
                 row.iter()
-                    .map(|&(v, w)| model.v_template[v as usize] * w)
+                    .map(|&(v, w)| self.v_template[v as usize] * w)
                     .sum()
             })
             .collect();
-        model.joint_shapedirs = model
+        self.joint_shapedirs = self
             .regressor
             .iter()
             .flat_map(|row| {
-                let m = &model;
+                let m = &*self;
                 (0..m.num_betas).map(move |b| {
                     row.iter()
                         .map(|&(v, w)| m.shapedirs[v as usize * m.num_betas + b] * w)
@@ -274,7 +312,6 @@ impl BodyModel {
                 })
             })
             .collect();
-        Ok(model)
     }
 
     pub fn num_vertices(&self) -> usize {

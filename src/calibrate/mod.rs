@@ -21,205 +21,21 @@
 //! matches a disparity network only to first order around one depth; the map of its own output
 //! space matches it at every depth.
 
+mod energy;
 pub mod observe;
+mod params;
 
-use argmin::core::{CostFunction, Executor, Gradient, State};
-use argmin::solver::linesearch::MoreThuenteLineSearch;
-use argmin::solver::quasinewton::LBFGS;
 use serde::{Deserialize, Serialize};
 
+use energy::{
+    Map, Problem, closed_form, closed_form_disparity, disparity_terms, relative_residual, rms,
+    solve,
+};
 pub use observe::{Frames, Observation, ObserveError, Pixel, observe, observe_frames};
+use params::depth_space;
+pub use params::{CalibrateParams, CalibrationMode, CalibrationSpace, RobustLoss, SizeExtent};
 
 use crate::core::{DepthMap, Progress};
-
-/// How the extents Δ_x, Δ_y of E_size are measured.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum SizeExtent {
-    /// max − min over S, literally as in the paper: decided by the two outermost pixels.
-    Minmax,
-    /// The mean over the outermost 2 % of S at each end, minus the other end's: the same extent,
-    /// without letting one mislabelled boundary pixel decide it.
-    #[default]
-    Trimmed,
-}
-
-/// One (s, o) for the video, or one per frame.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum CalibrationMode {
-    #[default]
-    Global,
-    PerFrame,
-}
-
-/// Which map of the prior D the calibration fits.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum CalibrationSpace {
-    /// Disparity space for inverse-relative depth priors, depth space for the others.
-    #[default]
-    Auto,
-    /// P = s D + o: the paper's (metric-with-bias and relative depth).
-    Depth,
-    /// 1/P = a / D + b: for priors that are affine-invariant inverse depth.
-    Disparity,
-}
-
-impl CalibrationSpace {
-    /// `Auto` decided by the prior's kind (`inverse-relative` is disparity).
-    pub fn for_prior(self, depth_kind: &str) -> Self {
-        match self {
-            CalibrationSpace::Auto if depth_kind == "inverse-relative" => Self::Disparity,
-            CalibrationSpace::Auto => Self::Depth,
-            s => s,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            CalibrationSpace::Auto => "auto",
-            CalibrationSpace::Depth => "depth",
-            CalibrationSpace::Disparity => "disparity",
-        }
-    }
-}
-
-fn depth_space() -> CalibrationSpace {
-    CalibrationSpace::Depth
-}
-
-/// The smallest a / D + b of disparity space: 1 / (1 km), so calibrated depth stays finite.
-const MIN_INVERSE_DEPTH: f64 = 1e-3;
-
-/// One frame's map of the prior: (s, o) in depth space, (a, b) in disparity space.
-#[derive(Clone, Copy, Debug)]
-struct Map {
-    disparity: bool,
-    p: [f64; 2],
-}
-
-impl Map {
-    fn new(space: CalibrationSpace, p0: f64, p1: f64) -> Self {
-        Self {
-            disparity: space == CalibrationSpace::Disparity,
-            p: [p0, p1],
-        }
-    }
-
-    /// P(D) and its derivatives in the two parameters.
-    fn eval(&self, d: f64) -> (f64, f64, f64) {
-        let [p0, p1] = self.p;
-        if !self.disparity {
-            return (p0 * d + p1, d, 1.0);
-        }
-        let u = p0 / d + p1;
-        if u < MIN_INVERSE_DEPTH {
-            return (1.0 / MIN_INVERSE_DEPTH, 0.0, 0.0);
-        }
-        let f = 1.0 / u;
-        (f, -f * f / d, -f * f)
-    }
-
-    fn depth(&self, d: f64) -> f64 {
-        self.eval(d).0
-    }
-}
-
-/// How depth residuals are penalised.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum RobustLoss {
-    /// Squared residuals, as in the paper.
-    #[default]
-    None,
-    /// Huber loss with `huber_delta_m`.
-    Huber,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct CalibrateParams {
-    /// λ: weight of E_size against E_depth (paper default 1).
-    pub lambda: f64,
-    /// Weight of E_depth.
-    pub depth_weight: f64,
-    /// Weight of E_size (multiplies λ).
-    pub size_weight: f64,
-    /// L-BFGS iterations (paper: 30).
-    pub iterations: u32,
-    pub mode: CalibrationMode,
-    /// μ: temporal smoothness of (s_t, o_t) in per-frame mode.
-    pub smoothness: f64,
-    pub robust: RobustLoss,
-    pub size_extent: SizeExtent,
-    /// Huber threshold on depth residuals, metres.
-    pub huber_delta_m: f64,
-    /// Pixels of S whose prior depth differs from the person's median by more than this fraction
-    /// are dropped before solving (depth edges: mask or mesh spilling onto the background); 0 keeps all.
-    pub edge_reject: f64,
-    /// Observations whose relative depth residual exceeds the median by this many MADs are
-    /// dropped and the problem solved again; 0 keeps every observation.
-    pub outlier_mads: f64,
-    /// Depth space (s, o), disparity space (a, b), or auto: disparity for inverse-relative priors.
-    pub space: CalibrationSpace,
-}
-
-impl Default for CalibrateParams {
-    fn default() -> Self {
-        Self {
-            lambda: 1.0,
-            depth_weight: 1.0,
-            size_weight: 1.0,
-            iterations: 30,
-            mode: CalibrationMode::Global,
-            smoothness: 1.0,
-            robust: RobustLoss::None,
-            size_extent: SizeExtent::Trimmed,
-            huber_delta_m: 0.3,
-            edge_reject: 0.25,
-            outlier_mads: 3.0,
-            space: CalibrationSpace::Auto,
-        }
-    }
-}
-
-impl CalibrateParams {
-    /// The first value out of range, named by its key.
-    pub fn validate(&self) -> Result<(), String> {
-        for (k, v) in [
-            ("lambda", self.lambda),
-            ("depth_weight", self.depth_weight),
-            ("size_weight", self.size_weight),
-            ("smoothness", self.smoothness),
-            ("outlier_mads", self.outlier_mads),
-            ("edge_reject", self.edge_reject),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("calibrate.{k} = {v}: must be a finite number ≥ 0"));
-            }
-        }
-        if !(self.huber_delta_m.is_finite() && self.huber_delta_m > 0.0) {
-            return Err(format!(
-                "calibrate.huber_delta_m = {}: must be > 0",
-                self.huber_delta_m
-            ));
-        }
-        if self.iterations == 0 || self.iterations > 10_000 {
-            return Err(format!(
-                "calibrate.iterations = {}: must be in 1..=10000",
-                self.iterations
-            ));
-        }
-        if self.depth_weight == 0.0 && self.lambda * self.size_weight == 0.0 {
-            return Err(
-                "calibrate: depth_weight and lambda · size_weight are both 0: nothing to minimise"
-                    .into(),
-            );
-        }
-        Ok(())
-    }
-}
 
 /// E_depth, E_size (both m²) and the weighted total.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -276,296 +92,6 @@ pub enum CalibrateError {
     Solver(String),
     #[error("cancelled")]
     Cancelled,
-}
-
-struct Problem<'a> {
-    obs: Vec<&'a Observation>,
-    frames: usize,
-    p: &'a CalibrateParams,
-    total_px: f64,
-    /// Depth or Disparity (never Auto).
-    space: CalibrationSpace,
-}
-
-impl Problem<'_> {
-    fn so(&self, x: &[f64], frame: usize) -> (f64, f64, usize, usize) {
-        match self.p.mode {
-            CalibrationMode::Global => (x[0], x[1], 0, 1),
-            CalibrationMode::PerFrame => {
-                (x[frame], x[self.frames + frame], frame, self.frames + frame)
-            }
-        }
-    }
-
-    /// Energies at `x` and the gradient of the total.
-    fn eval(&self, x: &[f64]) -> (Energies, Vec<f64>) {
-        let mut g = vec![0.0; x.len()];
-        let (mut e_depth, mut e_size) = (0.0, 0.0);
-        let n_obs = self.obs.len().max(1) as f64;
-        let wd = self.p.depth_weight / self.total_px.max(1.0);
-        let ws = self.p.lambda * self.p.size_weight / n_obs;
-        for o in &self.obs {
-            let (s, off, is, io) = self.so(x, o.frame);
-            if self.space == CalibrationSpace::Disparity {
-                let map = Map::new(self.space, s, off);
-                let (ed, es) = disparity_terms(o, &map, self.p, [wd, ws], &mut g, [is, io]);
-                e_depth += ed;
-                e_size += es;
-                continue;
-            }
-            match self.p.robust {
-                RobustLoss::None => {
-                    let [n, sd, sdd, sz, szd, szz] = o.sums;
-                    e_depth += szz - 2.0 * s * szd - 2.0 * off * sz
-                        + s * s * sdd
-                        + 2.0 * s * off * sd
-                        + off * off * n;
-                    g[is] += wd * (-2.0 * szd + 2.0 * s * sdd + 2.0 * off * sd);
-                    g[io] += wd * (-2.0 * sz + 2.0 * s * sd + 2.0 * off * n);
-                }
-                RobustLoss::Huber => {
-                    let delta = self.p.huber_delta_m;
-                    let w = o.sample_weight();
-                    for px in &o.samples {
-                        let (z, d) = (px.z(), px.d());
-                        let r = z - (s * d + off);
-                        let (rho, drho) = if r.abs() <= delta {
-                            (r * r, 2.0 * r)
-                        } else {
-                            (
-                                2.0 * delta * r.abs() - delta * delta,
-                                2.0 * delta * r.signum(),
-                            )
-                        };
-                        e_depth += w * rho;
-                        g[is] += wd * w * drho * -d;
-                        g[io] += wd * w * -drho;
-                    }
-                }
-            }
-            for k in 0..2 {
-                let (mesh, ext, ds, d_o) = match self.p.size_extent {
-                    SizeExtent::Minmax => {
-                        let (ext, hi, lo) = o.extent(k, s, off);
-                        (o.mesh_extent[k], ext, hi[0] - lo[0], hi[1] - lo[1])
-                    }
-                    SizeExtent::Trimmed => {
-                        let (ext, ds, d_o) = o.trimmed_extent(k, s, off);
-                        (o.trimmed_mesh_extent(k), ext, ds, d_o)
-                    }
-                };
-                let diff = mesh - ext;
-                e_size += diff * diff;
-                g[is] += ws * -2.0 * diff * ds;
-                g[io] += ws * -2.0 * diff * d_o;
-            }
-        }
-        let e_depth = e_depth / self.total_px.max(1.0);
-        let e_size = e_size / n_obs;
-        let mut total = self.p.depth_weight * e_depth + self.p.lambda * self.p.size_weight * e_size;
-        if self.p.mode == CalibrationMode::PerFrame && self.frames > 1 {
-            let mu = self.p.smoothness / (self.frames - 1) as f64;
-            for t in 1..self.frames {
-                for base in [0, self.frames] {
-                    let d = x[base + t] - x[base + t - 1];
-                    total += mu * d * d;
-                    g[base + t] += 2.0 * mu * d;
-                    g[base + t - 1] -= 2.0 * mu * d;
-                }
-            }
-        }
-        (
-            Energies {
-                e_depth,
-                e_size,
-                total,
-            },
-            g,
-        )
-    }
-}
-
-/// Squared residual (or Huber) and its derivative in the residual.
-fn loss(p: &CalibrateParams, r: f64) -> (f64, f64) {
-    let delta = p.huber_delta_m;
-    if p.robust == RobustLoss::None || r.abs() <= delta {
-        (r * r, 2.0 * r)
-    } else {
-        (
-            2.0 * delta * r.abs() - delta * delta,
-            2.0 * delta * r.signum(),
-        )
-    }
-}
-
-/// One observation's unnormalised E_depth and E_size under a map that is not affine (disparity
-/// space), with their weighted gradients added to `g` at `ix`: per pixel for E_depth, and for
-/// the extents over the trimmed tails (or every pixel for `minmax`).
-fn disparity_terms(
-    o: &Observation,
-    map: &Map,
-    p: &CalibrateParams,
-    [wd, ws]: [f64; 2],
-    g: &mut [f64],
-    ix: [usize; 2],
-) -> (f64, f64) {
-    let mut e_depth = 0.0;
-    let w = o.sample_weight();
-    for px in &o.samples {
-        let (f, f0, f1) = map.eval(px.d());
-        let (rho, drho) = loss(p, px.z() - f);
-        e_depth += w * rho;
-        g[ix[0]] -= wd * w * drho * f0;
-        g[ix[1]] -= wd * w * drho * f1;
-    }
-    let mut e_size = 0.0;
-    for k in 0..2 {
-        // a_k P over a set of pixels: its mean (trimmed) or its extreme (minmax), with gradient.
-        let point = |px: &Pixel| {
-            let (f, f0, f1) = map.eval(px.d());
-            let a = px.a(k);
-            (a * f, a * f0, a * f1)
-        };
-        let mean = |idx: &[Pixel]| {
-            let n = idx.len().max(1) as f64;
-            idx.iter().map(point).fold((0.0, 0.0, 0.0), |acc, v| {
-                (acc.0 + v.0 / n, acc.1 + v.1 / n, acc.2 + v.2 / n)
-            })
-        };
-        let (mesh, hi, lo) = match p.size_extent {
-            SizeExtent::Trimmed => (
-                o.trimmed_mesh_extent(k),
-                mean(&o.tail_pixels[k][0]),
-                mean(&o.tail_pixels[k][1]),
-            ),
-            SizeExtent::Minmax => {
-                // The extremes of a_k P lie where a_k does (P varies little across one person):
-                // the tails hold them, with the sample for the rare exception.
-                let pts: Vec<(f64, f64, f64)> = o
-                    .samples
-                    .iter()
-                    .chain(o.tail_pixels[k].iter().flatten())
-                    .map(point)
-                    .collect();
-                let pick = |better: fn(f64, f64) -> bool| {
-                    pts.iter()
-                        .copied()
-                        .reduce(|a, b| if better(b.0, a.0) { b } else { a })
-                };
-                let hi = pick(|a, b| a > b).unwrap_or_default();
-                let lo = pick(|a, b| a < b).unwrap_or_default();
-                (o.mesh_extent[k], hi, lo)
-            }
-        };
-        let diff = mesh - (hi.0 - lo.0);
-        e_size += diff * diff;
-        g[ix[0]] += ws * -2.0 * diff * (hi.1 - lo.1);
-        g[ix[1]] += ws * -2.0 * diff * (hi.2 - lo.2);
-    }
-    (e_depth, e_size)
-}
-
-/// Disparity space's starting point: (a, b) of 1/z(V) ≈ a / D + b by least squares weighted by
-/// z(V)⁴ (a disparity error δ is a depth error z² δ), a > 0 kept.
-fn closed_form_disparity(obs: &[&Observation]) -> (f64, f64) {
-    let (mut sw, mut sx, mut sxx, mut sy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for o in obs {
-        let ws = o.sample_weight();
-        for px in &o.samples {
-            let (z, d) = (px.z(), px.d());
-            if !(z > 0.0 && d > 0.0) {
-                continue;
-            }
-            let (w, x, y) = (ws * z.powi(4), 1.0 / d, 1.0 / z);
-            sw += w;
-            sx += w * x;
-            sxx += w * x * x;
-            sy += w * y;
-            sxy += w * x * y;
-        }
-    }
-    let det = sw * sxx - sx * sx;
-    if det.abs() > 1e-12 * sw * sxx.max(1e-12) {
-        let a = (sw * sxy - sx * sy) / det;
-        let b = (sy - a * sx) / sw;
-        if a > 0.0 {
-            return (a, b);
-        }
-    }
-    // Degenerate (one depth) or inverted: the scale alone.
-    (
-        if sxx > 0.0 {
-            (sxy / sxx).max(1e-6)
-        } else {
-            1.0
-        },
-        0.0,
-    )
-}
-
-/// The least-squares (s, o) of E_depth alone, from the sufficient statistics: the starting point.
-fn closed_form(obs: &[&Observation]) -> (f64, f64) {
-    let mut t = [0.0; 6];
-    for o in obs {
-        for (a, b) in t.iter_mut().zip(o.sums) {
-            *a += b;
-        }
-    }
-    let [n, sd, sdd, sz, szd, _] = t;
-    let det = n * sdd - sd * sd;
-    if det.abs() < 1e-12 * n * n.max(1.0) {
-        return (1.0, if n > 0.0 { (sz - sd) / n } else { 0.0 });
-    }
-    let s = (n * szd - sd * sz) / det;
-    (s, (sz - s * sd) / n)
-}
-
-fn solve(problem: &Problem<'_>, x0: Vec<f64>) -> Result<(Vec<f64>, u64), CalibrateError> {
-    let solver = LBFGS::new(MoreThuenteLineSearch::new(), 7);
-    let res = Executor::new(ProblemRef(problem), solver)
-        .configure(|s| s.param(x0.clone()).max_iters(problem.p.iterations as u64))
-        .run()
-        .map_err(|e| CalibrateError::Solver(e.to_string()))?;
-    let state = res.state();
-    let best = state.get_best_param().cloned().unwrap_or(x0);
-    Ok((best, state.get_iter()))
-}
-
-/// argmin takes its problem by value; the caller keeps the problem, so argmin gets a borrow.
-struct ProblemRef<'a, 'b>(&'a Problem<'b>);
-
-impl CostFunction for ProblemRef<'_, '_> {
-    type Param = Vec<f64>;
-    type Output = f64;
-    fn cost(&self, x: &Self::Param) -> Result<f64, argmin::core::Error> {
-        Ok(self.0.eval(x).0.total)
-    }
-}
-
-impl Gradient for ProblemRef<'_, '_> {
-    type Param = Vec<f64>;
-    type Gradient = Vec<f64>;
-    fn gradient(&self, x: &Self::Param) -> Result<Vec<f64>, argmin::core::Error> {
-        Ok(self.0.eval(x).1)
-    }
-}
-
-/// Mean |z(V) − P(D)| / z(V) over an observation's pixels.
-fn relative_residual(o: &Observation, map: &Map) -> f64 {
-    o.samples
-        .iter()
-        .map(|px| (px.z() - map.depth(px.d())).abs() / px.z().max(1e-6))
-        .sum::<f64>()
-        / o.samples.len().max(1) as f64
-}
-
-fn rms(o: &Observation, map: &Map) -> f64 {
-    (o.samples
-        .iter()
-        .map(|px| (px.z() - map.depth(px.d())).powi(2))
-        .sum::<f64>()
-        / o.samples.len().max(1) as f64)
-        .sqrt()
 }
 
 /// Solves for the calibration of `frames` frames from the gathered observations (`params.space`
@@ -630,16 +156,7 @@ pub fn calibrate(
                 relative_residual(o, &Map::new(space, s, off))
             })
             .collect();
-        let mut sorted = res.clone();
-        sorted.sort_by(f64::total_cmp);
-        let median = sorted[sorted.len() / 2];
-        let mut dev: Vec<f64> = res.iter().map(|r| (r - median).abs()).collect();
-        dev.sort_by(f64::total_cmp);
-        let mad = 1.4826 * dev[dev.len() / 2];
-        let next: Vec<bool> = res
-            .iter()
-            .map(|r| mad <= 1e-12 || *r <= median + params.outlier_mads * mad)
-            .collect();
+        let next = within_mads(&res, params.outlier_mads);
         if next == active || next.iter().filter(|a| **a).count() < 2 {
             break;
         }
@@ -659,9 +176,50 @@ pub fn calibrate(
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
-    let observations = observations
+    let observations = reports(observations, &active, &per_frame, space, params);
+    progress.step(1.0, "done");
+    Ok(Calibration {
+        mode: params.mode,
+        space,
+        scale: median(0),
+        offset_m: median(1),
+        per_frame,
+        energies_before,
+        energies_after,
+        observations,
+        iterations,
+    })
+}
+
+/// Which residuals lie within `mads` scaled median absolute deviations above the median (all of
+/// them where the residuals do not spread).
+fn within_mads(res: &[f64], mads: f64) -> Vec<bool> {
+    let mut sorted = res.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let Some(&median) = sorted.get(sorted.len() / 2) else {
+        return Vec::new();
+    };
+    let mut dev: Vec<f64> = res.iter().map(|r| (r - median).abs()).collect();
+    dev.sort_by(f64::total_cmp);
+    let mad = 1.4826 * dev.get(dev.len() / 2).copied().unwrap_or(0.0);
+    res.iter()
+        .map(|r| mad <= 1e-12 || *r <= median + mads * mad)
+        .collect()
+}
+
+/// What the app shows per (frame, person): depth RMS before and after, the size error after, and
+/// whether it was dropped as an outlier.
+fn reports(
+    observations: &[Observation],
+    active: &[bool],
+    per_frame: &[[f64; 2]],
+    space: CalibrationSpace,
+    params: &CalibrateParams,
+) -> Vec<ObservationReport> {
+    let frames = per_frame.len();
+    observations
         .iter()
-        .zip(&active)
+        .zip(active)
         .map(|(o, &a)| {
             let [s, off] = per_frame[o.frame.min(frames - 1)];
             let map = Map::new(space, s, off);
@@ -683,19 +241,7 @@ pub fn calibrate(
                 outlier: !a,
             }
         })
-        .collect();
-    progress.step(1.0, "done");
-    Ok(Calibration {
-        mode: params.mode,
-        space,
-        scale: median(0),
-        offset_m: median(1),
-        per_frame,
-        energies_before,
-        energies_after,
-        observations,
-        iterations,
-    })
+        .collect()
 }
 
 /// Σ_k (Δ_k(V) − Δ_k(P))² of an affine map, as E_size measures it.

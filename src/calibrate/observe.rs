@@ -281,21 +281,20 @@ fn spread<T: Copy>(idx: &[T], max: usize) -> Vec<T> {
     (0..max).map(|i| idx[i * idx.len() / max]).collect()
 }
 
-#[allow(clippy::too_many_arguments)]
-fn observe_one(
+/// A person's pixels of S_nt: normalised image coordinates, mesh depth, prior depth.
+type BodyPixels = (Vec<[f64; 2]>, Vec<f64>, Vec<f64>);
+
+/// S_nt = ρ(V^c_nt) ∩ M_nt: the pixels where the posed mesh, rasterised, and person `id`'s mask
+/// agree and the prior depth is finite — their normalised image coordinates, mesh depth and prior
+/// depth. `None` when the body falls outside the image.
+fn body_pixels(
     k: &Intrinsics,
     depth: &DepthMap,
     mask: &InstanceMask,
     model: &BodyModel,
-    frame: usize,
-    track: u32,
     p: &crate::core::BodyParams,
-    edge_reject: f64,
-) -> Option<Observation> {
-    let id = track as u16 + 1;
-    if !mask.0.data.contains(&id) {
-        return None;
-    }
+    id: u16,
+) -> Option<BodyPixels> {
     let posed = model.forward(p, true);
     // Rasterize only the body's box on the image: the cost follows the person, not the frame.
     let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
@@ -343,30 +342,62 @@ fn observe_one(
         z_mesh.push(f.depth as f64);
         d.push(depth.data[i] as f64);
     }
-    // Pixels of S whose prior depth jumps away from the person's (the mask or the mesh spilling
-    // onto the background at a depth edge) are not the person's surface.
-    if edge_reject > 0.0 && !d.is_empty() {
-        let mut sorted = d.clone();
-        sorted.sort_by(f64::total_cmp);
-        let median = sorted[sorted.len() / 2];
-        let keep: Vec<bool> = d
-            .iter()
-            .map(|v| (v - median).abs() <= edge_reject * median)
-            .collect();
-        let filter = |v: &mut Vec<f64>| {
-            let mut i = 0;
-            v.retain(|_| {
-                i += 1;
-                keep[i - 1]
-            });
-        };
-        filter(&mut z_mesh);
-        filter(&mut d);
+    Some((a, z_mesh, d))
+}
+
+/// Pixels of S whose prior depth jumps away from the person's median by more than `edge_reject`
+/// of it (the mask or the mesh spilling onto the background at a depth edge) are not the person's
+/// surface: dropped from all three lists.
+fn reject_depth_edges(
+    a: &mut Vec<[f64; 2]>,
+    z_mesh: &mut Vec<f64>,
+    d: &mut Vec<f64>,
+    edge_reject: f64,
+) {
+    if d.is_empty() {
+        return;
+    }
+    let mut sorted = d.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let keep: Vec<bool> = d
+        .iter()
+        .map(|v| (v - median).abs() <= edge_reject * median)
+        .collect();
+    let filter = |v: &mut Vec<f64>| {
         let mut i = 0;
-        a.retain(|_| {
+        v.retain(|_| {
             i += 1;
             keep[i - 1]
         });
+    };
+    filter(z_mesh);
+    filter(d);
+    let mut i = 0;
+    a.retain(|_| {
+        i += 1;
+        keep[i - 1]
+    });
+}
+
+#[allow(clippy::too_many_arguments)]
+fn observe_one(
+    k: &Intrinsics,
+    depth: &DepthMap,
+    mask: &InstanceMask,
+    model: &BodyModel,
+    frame: usize,
+    track: u32,
+    p: &crate::core::BodyParams,
+    edge_reject: f64,
+) -> Option<Observation> {
+    let id = track as u16 + 1;
+    if !mask.0.data.contains(&id) {
+        return None;
+    }
+    let (mut a, mut z_mesh, mut d) = body_pixels(k, depth, mask, model, p, id)?;
+    if edge_reject > 0.0 {
+        reject_depth_edges(&mut a, &mut z_mesh, &mut d, edge_reject);
     }
     if z_mesh.len() < 3 {
         return None;

@@ -160,7 +160,7 @@ fn keyframe_depth(
     scale: f64,
 ) -> anyhow::Result<Option<synchmr::eval::metrics::DepthStats>> {
     let kfs = synchmr::slam::read_keyframes(
-        &recon.stage_dir("slam").join(synchmr::slam::KEYFRAMES_FILE),
+        &synchmr::io::folders::slam_keyframes_path(&recon.root),
         seq.frame_count(),
     )?;
     let (inv, stride) = (&kfs.inv_depth, kfs.stride);

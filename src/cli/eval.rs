@@ -45,7 +45,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         let m = evaluate_priors(&Sequence::open(seq)?)?;
         (
             m,
-            Some(a.out.clone().unwrap_or_else(|| seq.join("metrics.json"))),
+            Some(
+                a.out
+                    .clone()
+                    .unwrap_or_else(|| seq.join(synchmr::io::folders::METRICS_FILE)),
+            ),
         )
     } else if let (Some(est), Some(gt)) = (&a.est_traj, &a.gt_traj) {
         let e = read_tum(est)?;
@@ -67,7 +71,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         let m = evaluate(&recon, &seq)?;
         (
             m,
-            Some(a.out.clone().unwrap_or_else(|| result.join("metrics.json"))),
+            Some(
+                a.out
+                    .clone()
+                    .unwrap_or_else(|| result.join(synchmr::io::folders::METRICS_FILE)),
+            ),
         )
     };
     if let Some(path) = &out {

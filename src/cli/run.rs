@@ -15,7 +15,7 @@ use synchmr::pipeline::{Config, Event, Pipeline, StageId};
 
 #[derive(clap::Args, Debug)]
 #[command(
-    after_help = "Stages of this build: decode, depth, people, bodies (priors from the input, or computed from the frames: --priors models, the default for a video or images), calibrate, slam, scene, place, refine.\nParameters and their defaults: docs/CONFIG.md.\n\nExamples:\n  synchmr run video.mp4 --out out/                         # people, bodies and a monocular SLAM from the pixels\n  synchmr run video.mp4 --out out/ --models models.toml    # with a depth network: calibrated depth (docs/MODELS.md)\n  synchmr run seq/ --out out/\n  synchmr run seq/ --out out/ --set calibrate.lambda=3      # re-runs calibrate and the stages after it\n  synchmr run seq/ --out out/ --set slam.mode=rgb-mask      # monocular SLAM, scale from the people\n  synchmr run seq/ --out out/ --from calibrate               # force calibrate and what follows\n  synchmr run video.mp4 --out out/ --to people             # only decode and people (tracks, masks)"
+    after_help = "Stages of this build: decode, depth, people, bodies (priors from the input, or computed from the frames: --priors models, the default for a video or images), calibrate, slam, place, scene, refine.\nParameters and their defaults: docs/CONFIG.md.\n\nExamples:\n  synchmr run video.mp4 --out out/                         # people, bodies and a monocular SLAM from the pixels\n  synchmr run video.mp4 --out out/ --models models.toml    # with a depth network: calibrated depth (docs/MODELS.md)\n  synchmr run seq/ --out out/\n  synchmr run seq/ --out out/ --set calibrate.lambda=3      # re-runs calibrate and the stages after it\n  synchmr run seq/ --out out/ --set slam.mode=rgb-mask      # monocular SLAM, scale from the people\n  synchmr run seq/ --out out/ --from calibrate               # force calibrate and what follows\n  synchmr run video.mp4 --out out/ --to people             # only decode and people (tracks, masks)"
 )]
 pub struct RunArgs {
     /// A video, a folder of images, or a sequence folder
@@ -75,12 +75,47 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     let pipeline = Pipeline::new(&a.input, &a.out, config)?;
 
     let multi = MultiProgress::new();
+    let events = progress_bars(&multi);
+    let report = pipeline.run_until(from, to, events, Arc::new(AtomicBool::new(false)))?;
+    drop(multi);
+
+    let metrics = write_metrics(&pipeline, &a.out)?;
+    if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam)
+        && slam.summary["metric"] == false
+        && slam.summary["scale_from_people"].is_null()
+    {
+        eprintln!(
+            "note: the camera path and the scene are up to scale: no depth measurement, and the people's motion gave no scale (docs/SLAM.md)"
+        );
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "report": report, "metrics": metrics })
+            )?
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    print_report(&report);
+    if let Some(m) = metrics {
+        println!(
+            "\nagainst the ground truth (written to {}):",
+            a.out.join(synchmr::io::folders::METRICS_FILE).display()
+        );
+        print!("{}", m.table());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A progress bar per stage, driven by the run's events.
+fn progress_bars(multi: &MultiProgress) -> Arc<dyn Fn(Event) + Send + Sync> {
     let style = ProgressStyle::with_template("{prefix:>10} [{bar:30}] {percent:>3}% {msg}")
         .unwrap_or_else(|_| ProgressStyle::default_bar())
         .progress_chars("=> ");
     let bars: Arc<Mutex<Vec<(StageId, ProgressBar)>>> = Arc::default();
-    let (m2, b2) = (multi.clone(), bars.clone());
-    let events = Arc::new(move |e: Event| {
+    let (m2, b2) = (multi.clone(), bars);
+    Arc::new(move |e: Event| {
         let Ok(mut bars) = b2.lock() else { return };
         let bar_of = |bars: &mut Vec<(StageId, ProgressBar)>, s: StageId| -> ProgressBar {
             if let Some((_, b)) = bars.iter().find(|(x, _)| *x == s) {
@@ -123,44 +158,11 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
                 bar_of(&mut bars, stage).abandon_with_message("cancelled")
             }
         }
-    });
-    let report = pipeline.run_until(from, to, events, Arc::new(AtomicBool::new(false)))?;
-    drop(multi);
+    })
+}
 
-    let mut metrics = None;
-    if let Some(seq) = pipeline
-        .input
-        .sequence()
-        .filter(|s| s.manifest.ground_truth)
-    {
-        let recon = Reconstruction::open(&a.out)?;
-        // The reconstruction stands without its metrics: an undefined one (a camera that never
-        // moves has no Sim(3) alignment) is reported, not a failed run.
-        match evaluate(&recon, seq) {
-            Ok(m) => {
-                write_json(&a.out.join("metrics.json"), &m)?;
-                metrics = Some(m);
-            }
-            Err(e) => eprintln!("note: no metrics against the ground truth: {e}"),
-        }
-    }
-    if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam)
-        && slam.summary["metric"] == false
-        && slam.summary["scale_from_people"].is_null()
-    {
-        eprintln!(
-            "note: the camera path and the scene are up to scale: no depth measurement, and the people's motion gave no scale (docs/SLAM.md)"
-        );
-    }
-    if a.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(
-                &serde_json::json!({ "report": report, "metrics": metrics })
-            )?
-        );
-        return Ok(ExitCode::SUCCESS);
-    }
+/// The run's report as a table: per stage whether it ran, time, frames/s, memory, disk, summary.
+fn print_report(report: &synchmr::pipeline::RunReport) {
     println!(
         "{:<10} {:>7} {:>9} {:>10} {:>9} {:>9}  summary",
         "stage", "ran", "seconds", "frames/s", "peak MiB", "disk MiB"
@@ -187,12 +189,29 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
             .map_or("n/a".into(), |m| format!("{m:.0} MiB")),
         report.priors
     );
-    if let Some(m) = metrics {
-        println!(
-            "\nagainst the ground truth (written to {}):",
-            a.out.join("metrics.json").display()
-        );
-        print!("{}", m.table());
+}
+
+/// The metrics against the sequence's ground truth, when it has one, written to `metrics.json`.
+fn write_metrics(
+    pipeline: &Pipeline,
+    out: &std::path::Path,
+) -> anyhow::Result<Option<synchmr::eval::report::Metrics>> {
+    let mut metrics = None;
+    if let Some(seq) = pipeline
+        .input
+        .sequence()
+        .filter(|s| s.manifest.ground_truth)
+    {
+        let recon = Reconstruction::open(out)?;
+        // The reconstruction stands without its metrics: an undefined one (a camera that never
+        // moves has no Sim(3) alignment) is reported, not a failed run.
+        match evaluate(&recon, seq) {
+            Ok(m) => {
+                write_json(&out.join(synchmr::io::folders::METRICS_FILE), &m)?;
+                metrics = Some(m);
+            }
+            Err(e) => eprintln!("note: no metrics against the ground truth: {e}"),
+        }
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(metrics)
 }

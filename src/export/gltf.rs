@@ -6,186 +6,20 @@
 //! animated glTF camera (looking down −z, +y up: the OpenCV axes turned half a turn about x), the
 //! cloud a POINTS primitive with COLOR_0, and the trajectory (plus optional frusta) lines.
 
-use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use glam::{DQuat, Vec3};
 use gltf_json as json;
 use json::validation::{Checked::Valid, USize64};
-use json::{Index, accessor, animation, buffer, mesh};
+use json::{Index, accessor, animation, mesh};
 
 use super::rig::Rig;
 use super::{ExportError, Scene, frustum_corners, opencv_to_gl_camera, track_colour, write_error};
 use crate::io::atomic;
 
-/// One binary buffer and the views and accessors into it.
-struct Builder {
-    root: json::Root,
-    bin: Vec<u8>,
-}
-
-#[derive(Clone, Copy)]
-enum Kind {
-    Vertex,
-    Index,
-    Other,
-}
-
-impl Builder {
-    fn view(&mut self, bytes: &[u8], kind: Kind, stride: Option<usize>) -> Index<buffer::View> {
-        while !self.bin.len().is_multiple_of(4) {
-            self.bin.push(0);
-        }
-        let offset = self.bin.len();
-        self.bin.extend_from_slice(bytes);
-        self.root.push(buffer::View {
-            buffer: Index::new(0),
-            byte_length: USize64::from(bytes.len()),
-            byte_offset: Some(USize64::from(offset)),
-            byte_stride: stride.map(buffer::Stride),
-            name: None,
-            target: match kind {
-                Kind::Vertex => Some(Valid(buffer::Target::ArrayBuffer)),
-                Kind::Index => Some(Valid(buffer::Target::ElementArrayBuffer)),
-                Kind::Other => None,
-            },
-            extensions: None,
-            extras: Default::default(),
-        })
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn accessor(
-        &mut self,
-        bytes: &[u8],
-        count: usize,
-        component: accessor::ComponentType,
-        type_: accessor::Type,
-        kind: Kind,
-        normalized: bool,
-        bounds: Option<(Vec<f32>, Vec<f32>)>,
-    ) -> Index<accessor::Accessor> {
-        // Vertex attributes of 1- and 2-byte components need a stride that is a multiple of 4.
-        let stride = match kind {
-            Kind::Vertex => Some(bytes.len() / count.max(1)).filter(|s| s % 4 == 0),
-            _ => None,
-        };
-        let view = self.view(bytes, kind, stride);
-        let (min, max) = match bounds {
-            Some((lo, hi)) => (Some(json::Value::from(lo)), Some(json::Value::from(hi))),
-            None => (None, None),
-        };
-        self.root.push(accessor::Accessor {
-            buffer_view: Some(view),
-            byte_offset: None,
-            count: USize64::from(count),
-            component_type: Valid(accessor::GenericComponentType(component)),
-            extensions: None,
-            extras: Default::default(),
-            type_: Valid(type_),
-            min,
-            max,
-            name: None,
-            normalized,
-            sparse: None,
-        })
-    }
-
-    fn vec3s(&mut self, v: &[Vec3], kind: Kind, bounds: bool) -> Index<accessor::Accessor> {
-        let b = bounds.then(|| {
-            let lo = v
-                .iter()
-                .copied()
-                .fold(Vec3::splat(f32::INFINITY), Vec3::min);
-            let hi = v
-                .iter()
-                .copied()
-                .fold(Vec3::splat(f32::NEG_INFINITY), Vec3::max);
-            (lo.to_array().to_vec(), hi.to_array().to_vec())
-        });
-        self.accessor(
-            bytemuck::cast_slice(v),
-            v.len(),
-            accessor::ComponentType::F32,
-            accessor::Type::Vec3,
-            kind,
-            false,
-            b,
-        )
-    }
-
-    fn vec4s(&mut self, v: &[[f32; 4]], kind: Kind) -> Index<accessor::Accessor> {
-        self.accessor(
-            bytemuck::cast_slice(v),
-            v.len(),
-            accessor::ComponentType::F32,
-            accessor::Type::Vec4,
-            kind,
-            false,
-            None,
-        )
-    }
-
-    fn times(&mut self, t: &[f32]) -> Index<accessor::Accessor> {
-        let lo = t.iter().copied().fold(f32::INFINITY, f32::min);
-        let hi = t.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        self.accessor(
-            bytemuck::cast_slice(t),
-            t.len(),
-            accessor::ComponentType::F32,
-            accessor::Type::Scalar,
-            Kind::Other,
-            false,
-            Some((vec![lo], vec![hi])),
-        )
-    }
-
-    fn material(&mut self, name: &str, rgb: [f32; 3], roughness: f32) -> Index<json::Material> {
-        let mut m = json::Material {
-            name: Some(name.into()),
-            ..Default::default()
-        };
-        m.pbr_metallic_roughness.base_color_factor =
-            json::material::PbrBaseColorFactor([rgb[0], rgb[1], rgb[2], 1.0]);
-        m.pbr_metallic_roughness.metallic_factor = json::material::StrengthFactor(0.0);
-        m.pbr_metallic_roughness.roughness_factor = json::material::StrengthFactor(roughness);
-        self.root.push(m)
-    }
-
-    fn mesh(
-        &mut self,
-        name: &str,
-        attributes: Vec<(mesh::Semantic, Index<accessor::Accessor>)>,
-        indices: Option<Index<accessor::Accessor>>,
-        mode: mesh::Mode,
-        material: Option<Index<json::Material>>,
-    ) -> Index<json::Mesh> {
-        let primitive = mesh::Primitive {
-            attributes: attributes
-                .into_iter()
-                .map(|(s, a)| (Valid(s), a))
-                .collect::<BTreeMap<_, _>>(),
-            extensions: None,
-            extras: Default::default(),
-            indices,
-            material,
-            mode: Valid(mode),
-            targets: None,
-        };
-        self.root.push(json::Mesh {
-            extensions: None,
-            extras: Default::default(),
-            name: Some(name.into()),
-            primitives: vec![primitive],
-            weights: None,
-        })
-    }
-
-    fn node(&mut self, node: json::Node) -> Index<json::Node> {
-        self.root.push(node)
-    }
-}
+mod builder;
+use builder::{Builder, Kind};
 
 fn push_channel(
     channels: &mut Vec<animation::Channel>,
@@ -257,6 +91,26 @@ fn add_track(
             ..Default::default()
         });
     }
+    let mesh_node = add_skinned_mesh(b, rig, &name, first);
+    if !rig.keys.is_empty() {
+        add_animation(b, scene, rig, first, channels, samplers);
+    }
+    // One root node per track holding its skeleton: importers (Blender's among them) make one
+    // armature per such subtree, where skeletons at the scene root are merged into one. The
+    // skinned mesh stays a root node, as the spec asks (parent transforms do not move a skin).
+    let rig_node = b.node(json::Node {
+        name: Some(format!("{name}_rig")),
+        children: Some(vec![joint_node(0)]),
+        ..Default::default()
+    });
+    vec![rig_node, mesh_node]
+}
+
+/// Track `rig`'s skin (inverse bind matrices translate(−J_k(β̄)), joints from node `first`) and its
+/// skinned rest mesh with 4 influences per vertex; returns the mesh's node.
+fn add_skinned_mesh(b: &mut Builder, rig: &Rig, name: &str, first: u32) -> Index<json::Node> {
+    let nj = rig.parents.len();
+    let joint_node = |j: usize| Index::<json::Node>::new(first + j as u32);
     let ibm: Vec<[f32; 16]> = rig
         .rest_joints
         .iter()
@@ -304,9 +158,9 @@ fn add_track(
         false,
         None,
     );
-    let material = b.material(&name, track_colour(rig.id), 0.7);
+    let material = b.material(name, track_colour(rig.id), 0.7);
     let mesh = b.mesh(
-        &name,
+        name,
         vec![
             (mesh::Semantic::Positions, positions),
             (mesh::Semantic::Normals, normals),
@@ -317,84 +171,86 @@ fn add_track(
         mesh::Mode::Triangles,
         Some(material),
     );
-    let mesh_node = b.node(json::Node {
-        name: Some(name.clone()),
+    b.node(json::Node {
+        name: Some(name.to_owned()),
         mesh: Some(mesh),
         skin: Some(skin),
         ..Default::default()
-    });
+    })
+}
 
-    if !rig.keys.is_empty() {
-        let times: Vec<f32> = rig
-            .keys
-            .iter()
-            .map(|k| scene.time_of(k.frame) as f32)
-            .collect();
-        let input = b.times(&times);
-        let root_t: Vec<Vec3> = rig
-            .keys
-            .iter()
-            .map(|k| k.root_translation.as_vec3())
-            .collect();
-        let out = b.vec3s(&root_t, Kind::Other, false);
+/// Track `rig`'s animation: the pelvis translation and every joint's rotation that moves, one key
+/// per frame, and its visibility as STEP scale keys (0 on the frames it is absent from).
+fn add_animation(
+    b: &mut Builder,
+    scene: &Scene,
+    rig: &Rig,
+    first: u32,
+    channels: &mut Vec<animation::Channel>,
+    samplers: &mut Vec<animation::Sampler>,
+) {
+    let nj = rig.parents.len();
+    let joint_node = |j: usize| Index::<json::Node>::new(first + j as u32);
+    let times: Vec<f32> = rig
+        .keys
+        .iter()
+        .map(|k| scene.time_of(k.frame) as f32)
+        .collect();
+    let input = b.times(&times);
+    let root_t: Vec<Vec3> = rig
+        .keys
+        .iter()
+        .map(|k| k.root_translation.as_vec3())
+        .collect();
+    let out = b.vec3s(&root_t, Kind::Other, false);
+    push_channel(
+        channels,
+        samplers,
+        joint_node(0),
+        animation::Property::Translation,
+        input,
+        out,
+        false,
+    );
+    for j in 0..nj {
+        let q: Vec<[f32; 4]> = rig.keys.iter().map(|k| f32q(k.rotations[j])).collect();
+        if q.iter().all(|x| *x == q[0]) && j > 0 {
+            continue; // A joint that never moves (hands of a 21-joint source, extra joints).
+        }
+        let out = b.vec4s(&q, Kind::Other);
         push_channel(
             channels,
             samplers,
-            joint_node(0),
-            animation::Property::Translation,
+            joint_node(j),
+            animation::Property::Rotation,
             input,
             out,
             false,
         );
-        for j in 0..nj {
-            let q: Vec<[f32; 4]> = rig.keys.iter().map(|k| f32q(k.rotations[j])).collect();
-            if q.iter().all(|x| *x == q[0]) && j > 0 {
-                continue; // A joint that never moves (hands of a 21-joint source, extra joints).
-            }
-            let out = b.vec4s(&q, Kind::Other);
-            push_channel(
-                channels,
-                samplers,
-                joint_node(j),
-                animation::Property::Rotation,
-                input,
-                out,
-                false,
-            );
-        }
-        // Visibility: scale 1 on frames the track has, 0 on the others (STEP keys at changes).
-        let changes = rig.presence_changes(scene.frames.clone());
-        let vis_t: Vec<f32> = changes
-            .iter()
-            .map(|(f, _)| scene.time_of(*f) as f32)
-            .collect();
-        let vis: Vec<Vec3> = changes
-            .iter()
-            .map(|(_, p)| Vec3::splat(if *p { 1.0 } else { 0.0 }))
-            .collect();
-        if vis.len() > 1 || vis.first().is_some_and(|v| v.x == 0.0) {
-            let input = b.times(&vis_t);
-            let out = b.vec3s(&vis, Kind::Other, false);
-            push_channel(
-                channels,
-                samplers,
-                joint_node(0),
-                animation::Property::Scale,
-                input,
-                out,
-                true,
-            );
-        }
     }
-    // One root node per track holding its skeleton: importers (Blender's among them) make one
-    // armature per such subtree, where skeletons at the scene root are merged into one. The
-    // skinned mesh stays a root node, as the spec asks (parent transforms do not move a skin).
-    let rig_node = b.node(json::Node {
-        name: Some(format!("{name}_rig")),
-        children: Some(vec![joint_node(0)]),
-        ..Default::default()
-    });
-    vec![rig_node, mesh_node]
+    // Visibility: scale 1 on frames the track has, 0 on the others (STEP keys at changes).
+    let changes = rig.presence_changes(scene.frames.clone());
+    let vis_t: Vec<f32> = changes
+        .iter()
+        .map(|(f, _)| scene.time_of(*f) as f32)
+        .collect();
+    let vis: Vec<Vec3> = changes
+        .iter()
+        .map(|(_, p)| Vec3::splat(if *p { 1.0 } else { 0.0 }))
+        .collect();
+    if vis.len() > 1 || vis.first().is_some_and(|v| v.x == 0.0) {
+        let input = b.times(&vis_t);
+        let out = b.vec3s(&vis, Kind::Other, false);
+        push_channel(
+            channels,
+            samplers,
+            joint_node(0),
+            animation::Property::Scale,
+            input,
+            out,
+            true,
+        );
+    }
 }
 
 fn add_camera(

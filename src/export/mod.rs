@@ -328,50 +328,7 @@ impl Scene {
                 ),
             ),
         };
-        let scene_cloud = if has_slam && opts.frames.is_none() {
-            recon.scene_cloud()?
-        } else {
-            None
-        };
-        let cloud = if opts.max_points == 0 {
-            PointCloud::default()
-        } else if let Some(c) = scene_cloud {
-            // The scene stage's multi-view consistent cloud, its static points only.
-            let keep: Vec<usize> = (0..c.points.len())
-                .filter(|&i| c.human.as_ref().is_none_or(|h| h[i] == 0))
-                .collect();
-            let confidence = c
-                .confidence
-                .as_ref()
-                .map(|w| keep.iter().map(|&i| w[i]).collect())
-                .unwrap_or_default();
-            PointCloud {
-                points_in_world: keep.iter().map(|&i| c.points[i]).collect(),
-                rgb: keep.iter().map(|&i| c.rgb[i]).collect(),
-                confidence,
-            }
-            .thinned(opts.max_points)
-        } else if let Some(depth) = crate::calibrate::CalibratedDepth::open(&recon.root)? {
-            let mut views = Vec::new();
-            for &f in &cloud_frames {
-                let g = cameras[f - frames.start];
-                let d = depth.frame(f).map_err(FolderError::from)?;
-                views.push((d, recon.frame(f)?, recon.masks(f)?, g));
-            }
-            scene::fuse(
-                &k,
-                views.iter().map(|(d, c, m, g)| FrameView {
-                    depth: d,
-                    rgb: c,
-                    people: m.as_ref(),
-                    world_from_cam: *g,
-                }),
-                &opts.fuse,
-            )
-            .thinned(opts.max_points)
-        } else {
-            PointCloud::default()
-        };
+        let cloud = export_cloud(recon, opts, has_slam, &cameras, &frames, &cloud_frames)?;
         let mut tracks = select_tracks(bodies, opts, &frames)?;
         let mut cloud = cloud;
         let mut cameras = cameras;
@@ -446,6 +403,65 @@ impl Scene {
             .map(|t| Rig::new(&self.model, t, self.up.to_y_up()))
             .collect()
     }
+}
+
+/// The exported cloud: the scene stage's static points (thinned to `max_points`) when the whole
+/// clip is exported, else the calibrated depth of `cloud_frames` fused with the cameras; none
+/// without either (or with `max_points` 0).
+fn export_cloud(
+    recon: &Reconstruction,
+    opts: &ExportOptions,
+    has_slam: bool,
+    cameras: &[Se3],
+    frames: &std::ops::Range<usize>,
+    cloud_frames: &[usize],
+) -> Result<PointCloud, ExportError> {
+    let k = recon.manifest.intrinsics;
+    let scene_cloud = if has_slam && opts.frames.is_none() {
+        recon.scene_cloud()?
+    } else {
+        None
+    };
+    let cloud = if opts.max_points == 0 {
+        PointCloud::default()
+    } else if let Some(c) = scene_cloud {
+        // The scene stage's multi-view consistent cloud, its static points only.
+        let keep: Vec<usize> = (0..c.points.len())
+            .filter(|&i| c.human.as_ref().is_none_or(|h| h[i] == 0))
+            .collect();
+        let confidence = c
+            .confidence
+            .as_ref()
+            .map(|w| keep.iter().map(|&i| w[i]).collect())
+            .unwrap_or_default();
+        PointCloud {
+            points_in_world: keep.iter().map(|&i| c.points[i]).collect(),
+            rgb: keep.iter().map(|&i| c.rgb[i]).collect(),
+            confidence,
+        }
+        .thinned(opts.max_points)
+    } else if let Some(depth) = crate::calibrate::CalibratedDepth::open(&recon.root)? {
+        let mut views = Vec::new();
+        for &f in cloud_frames {
+            let g = cameras[f - frames.start];
+            let d = depth.frame(f).map_err(FolderError::from)?;
+            views.push((d, recon.frame(f)?, recon.masks(f)?, g));
+        }
+        scene::fuse(
+            &k,
+            views.iter().map(|(d, c, m, g)| FrameView {
+                depth: d,
+                rgb: c,
+                people: m.as_ref(),
+                world_from_cam: *g,
+            }),
+            &opts.fuse,
+        )
+        .thinned(opts.max_points)
+    } else {
+        PointCloud::default()
+    };
+    Ok(cloud)
 }
 
 /// OpenCV camera axes (x right, y down, z forward) → glTF/USD camera axes (x right, y up, looking

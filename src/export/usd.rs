@@ -113,12 +113,24 @@ fn add_track(out: &mut String, scene: &Scene, rig: &Rig) {
         .join(", ");
     let _ = writeln!(out, "        token visibility.timeSamples = {{ {vis} }}");
 
+    write_skeleton(out, scene, rig, &root, &joints);
+    write_body_mesh(out, rig);
+    let _ = writeln!(
+        out,
+        "\n            rel skel:skeleton = <{root}/Skeleton>\n        }}\n    }}\n"
+    );
+}
+
+/// The track's Skeleton (rest and bind transforms) and its SkelAnimation: per frame the pelvis
+/// translation and every joint's rotation.
+fn write_skeleton(out: &mut String, scene: &Scene, rig: &Rig, root: &str, joints: &[String]) {
+    let nj = rig.parents.len();
     let _ = writeln!(
         out,
         "\n        def Skeleton \"Skeleton\" (\n            prepend apiSchemas = [\"SkelBindingAPI\"]\n        )\n        {{"
     );
     let _ = write!(out, "            uniform token[] joints = ");
-    list(out, &joints, |o, j| o.push_str(j));
+    list(out, joints, |o, j| o.push_str(j));
     let _ = write!(out, "\n            uniform matrix4d[] bindTransforms = ");
     list(out, &rig.rest_joints, |o, j| {
         matrix(o, DMat4::from_translation(*j))
@@ -137,7 +149,7 @@ fn add_track(out: &mut String, scene: &Scene, rig: &Rig) {
         "\n            def SkelAnimation \"Motion\"\n            {{"
     );
     let _ = write!(out, "                uniform token[] joints = ");
-    list(out, &joints, |o, j| o.push_str(j));
+    list(out, joints, |o, j| o.push_str(j));
     let _ = write!(out, "\n                half3[] scales = ");
     list(out, 0..nj, |o, _| o.push_str("(1, 1, 1)"));
     let _ = write!(
@@ -177,7 +189,11 @@ fn add_track(out: &mut String, scene: &Scene, rig: &Rig) {
         out.push_str(",\n");
     }
     let _ = writeln!(out, "                }}\n            }}\n        }}");
+}
 
+/// The track's skinned rest mesh: faces, points, normals, its colour, 4 joint influences per
+/// vertex.
+fn write_body_mesh(out: &mut String, rig: &Rig) {
     let [r, g, b] = track_colour(rig.id);
     let _ = writeln!(
         out,
@@ -227,10 +243,6 @@ fn add_track(out: &mut String, scene: &Scene, rig: &Rig) {
         "            matrix4d primvars:skel:geomBindTransform = "
     );
     matrix(out, DMat4::IDENTITY);
-    let _ = writeln!(
-        out,
-        "\n            rel skel:skeleton = <{root}/Skeleton>\n        }}\n    }}\n"
-    );
 }
 
 fn add_camera(out: &mut String, scene: &Scene) {

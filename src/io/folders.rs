@@ -186,6 +186,9 @@ fn read_tracks(dir: &Path) -> Result<Vec<BodyTrack>, FolderError> {
         .collect()
 }
 
+const PRIOR_DEPTH_DIR: &str = "priors/depth";
+const PRIOR_MASKS_DIR: &str = "priors/masks";
+
 /// An input sequence folder.
 #[derive(Clone, Debug)]
 pub struct Sequence {
@@ -300,14 +303,26 @@ impl Sequence {
         read_tracks(&self.root.join("gt/bodies_cam"))
     }
     pub fn prior_depth(&self, i: usize) -> Result<DepthMap, FolderError> {
-        self.depth_in("priors/depth", i)
+        self.depth_in(PRIOR_DEPTH_DIR, i)
     }
     pub fn prior_masks(&self, i: usize) -> Result<InstanceMask, FolderError> {
-        self.mask_in("priors/masks", i)
+        self.mask_in(PRIOR_MASKS_DIR, i)
     }
     /// Camera-frame body priors (a per-frame HMR's output).
     pub fn prior_bodies_cam(&self) -> Result<Vec<BodyTrack>, FolderError> {
-        read_tracks(&self.root.join("priors/bodies_cam"))
+        read_tracks(&self.prior_bodies_dir())
+    }
+    /// Frame `i`'s depth prior file (what the depth stage imports, for its key).
+    pub fn prior_depth_path(&self, i: usize) -> PathBuf {
+        depth_frame_path(&self.root.join(PRIOR_DEPTH_DIR), i)
+    }
+    /// Frame `i`'s instance-mask prior file.
+    pub fn prior_mask_path(&self, i: usize) -> PathBuf {
+        self.root.join(PRIOR_MASKS_DIR).join(frame_file(i, "png"))
+    }
+    /// The folder of camera-frame body priors (`priors/bodies_cam/*.npz`).
+    pub fn prior_bodies_dir(&self) -> PathBuf {
+        self.root.join("priors/bodies_cam")
     }
     pub fn has_gt_depth(&self) -> bool {
         depth_frame_path(&self.root.join("gt/depth"), 0).is_file()
@@ -320,315 +335,8 @@ impl Sequence {
     }
 }
 
-/// The folder every stage's outputs live under, inside a reconstruction folder.
-pub const STAGES_DIR: &str = "stages";
-
-/// Where stage `stage` of the reconstruction at `root` keeps its outputs (docs/FORMAT.md): with
-/// the accessors below, the one place that spells the layout.
-pub fn stage_dir(root: &Path, stage: &str) -> PathBuf {
-    root.join(STAGES_DIR).join(stage)
-}
-
-/// A camera trajectory's file name (TUM: `t tx ty tz qx qy qz qw`, world_from_cam).
-pub const CAMERAS_FILE: &str = "cameras.tum";
-pub const WORLD_FILE: &str = "world.json";
-
-/// The SLAM stage's cameras (`stages/slam/cameras.tum`).
-pub fn slam_cameras_path(root: &Path) -> PathBuf {
-    stage_dir(root, "slam").join(CAMERAS_FILE)
-}
-
-/// A sequence folder's true cameras (`gt/cameras.tum`).
-pub fn gt_cameras_path(root: &Path) -> PathBuf {
-    root.join("gt").join(CAMERAS_FILE)
-}
-
-/// The extension of the depth maps the pipeline writes: the compact depth PNG of `io::images`.
-pub const DEPTH_EXT: &str = "png";
-
-/// The extension of decoded frames: JPEG (`decode.jpeg_quality`; PNG where it is 0).
-pub const FRAME_EXT: &str = "jpg";
-
-/// Frame `i`'s file in `dir` with extension `ext`, else with the first of `older` that exists
-/// (folders written by earlier builds, and files handed in); `ext`'s path when none does.
-fn frame_path_in(dir: &Path, i: usize, ext: &str, older: &[&str]) -> PathBuf {
-    let p = dir.join(frame_file(i, ext));
-    if p.is_file() {
-        return p;
-    }
-    older
-        .iter()
-        .map(|e| dir.join(frame_file(i, e)))
-        .find(|p| p.is_file())
-        .unwrap_or(p)
-}
-
-/// Frame `i`'s depth map in `dir`: the depth PNG, or the `.npy` of priors handed in and of
-/// reconstructions written before depth PNGs.
-pub fn depth_frame_path(dir: &Path, i: usize) -> PathBuf {
-    frame_path_in(dir, i, DEPTH_EXT, &["npy"])
-}
-
-/// The depth stage's prior depth maps D (`stages/depth/depth/NNNNNN.png`).
-pub fn prior_depth_dir(root: &Path) -> PathBuf {
-    stage_dir(root, "depth").join("depth")
-}
-
-/// The calibrate stage's fitted map of D (`stages/calibrate/calibration.json`): calibrated depth
-/// is D through it (`calibrate::CalibratedDepth`); no per-frame maps are stored.
-pub fn calibration_path(root: &Path) -> PathBuf {
-    stage_dir(root, "calibrate").join("calibration.json")
-}
-
-/// The decode stage's frames at the working resolution (`stages/decode/frames/NNNNNN.jpg`).
-pub fn decoded_frames_dir(root: &Path) -> PathBuf {
-    stage_dir(root, "decode").join("frames")
-}
-
-/// Decoded frame `i` (the PNG of reconstructions written before JPEG frames, where that is what
-/// the folder has).
-pub fn decoded_frame_path(root: &Path, i: usize) -> PathBuf {
-    frame_path_in(&decoded_frames_dir(root), i, FRAME_EXT, &["png"])
-}
-
-/// The people stage's instance masks (`stages/people/masks/NNNNNN.png`).
-pub fn masks_dir(root: &Path) -> PathBuf {
-    stage_dir(root, "people").join("masks")
-}
-
-/// Frame `i`'s instance mask.
-pub fn mask_path(root: &Path, i: usize) -> PathBuf {
-    masks_dir(root).join(frame_file(i, "png"))
-}
-
-/// The bodies stage's camera-frame tracks (`stages/bodies/bodies/person_NN.npz`).
-pub fn camera_bodies_dir(root: &Path) -> PathBuf {
-    stage_dir(root, "bodies").join("bodies")
-}
-
-/// The place stage's `world.json` (`core::world::WorldFile`: the gravity-aligned world).
-pub fn world_path(root: &Path) -> PathBuf {
-    stage_dir(root, "place").join(WORLD_FILE)
-}
-
-/// The place stage's `world.json` under reconstruction `root`, if it has written one.
-pub fn read_world(root: &Path) -> Result<Option<crate::core::world::WorldFile>, FolderError> {
-    let p = world_path(root);
-    if !p.is_file() {
-        return Ok(None);
-    }
-    read_json(&p).map(Some)
-}
-
-/// `reconstruction.json`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ReconstructionManifest {
-    pub format: String,
-    pub version: u32,
-    /// The input it was made from, as given.
-    pub input: String,
-    pub fps: f64,
-    pub frame_count: usize,
-    pub intrinsics: Intrinsics,
-    #[serde(default = "default_body_model")]
-    pub body_model: String,
-    /// Where the priors came from (`simulated`, `models`, `imported`).
-    pub priors: String,
-}
-
-/// An output reconstruction folder.
-#[derive(Clone, Debug)]
-pub struct Reconstruction {
-    pub root: PathBuf,
-    pub manifest: ReconstructionManifest,
-}
-
-impl Reconstruction {
-    pub fn open(root: &Path) -> Result<Self, FolderError> {
-        let (m, path) = open_manifest::<ReconstructionManifest>(
-            root,
-            RECONSTRUCTION_MANIFEST,
-            RECONSTRUCTION_FORMAT,
-            "reconstruction",
-            |m| (&m.format, m.version),
-        )?;
-        let bad = |what: String| FolderError::Manifest {
-            path: path.clone(),
-            what,
-        };
-        m.intrinsics
-            .validate()
-            .map_err(|e| bad(format!("`intrinsics`: {e}")))?;
-        Ok(Self {
-            root: root.to_owned(),
-            manifest: m,
-        })
-    }
-
-    pub fn create(root: &Path, manifest: ReconstructionManifest) -> Result<Self, FolderError> {
-        write_json(&root.join(RECONSTRUCTION_MANIFEST), &manifest)?;
-        Ok(Self {
-            root: root.to_owned(),
-            manifest,
-        })
-    }
-
-    /// Where stage `name` keeps its outputs (docs/FORMAT.md).
-    pub fn stage_dir(&self, name: &str) -> PathBuf {
-        stage_dir(&self.root, name)
-    }
-    pub fn cameras_path(&self) -> PathBuf {
-        slam_cameras_path(&self.root)
-    }
-    /// The calibrate stage's `calibration.json` (read as `calibrate::Calibration`).
-    pub fn calibration_path(&self) -> PathBuf {
-        calibration_path(&self.root)
-    }
-    /// The SLAM stage's `slam.json`.
-    pub fn slam_report_path(&self) -> PathBuf {
-        self.stage_dir("slam").join("slam.json")
-    }
-    /// The estimated cameras, if the SLAM stage has run.
-    pub fn cameras(&self) -> Result<Option<Trajectory>, FolderError> {
-        let p = self.cameras_path();
-        if !p.is_file() {
-            return Ok(None);
-        }
-        Ok(Some(tum::read_tum(&p)?))
-    }
-    /// The scene stage's cloud (`stages/scene/cloud.ply`), if it has run.
-    pub fn scene_cloud(&self) -> Result<Option<super::ply::PlyCloud>, FolderError> {
-        let p = self.stage_dir("scene").join("cloud.ply");
-        if !p.is_file() {
-            return Ok(None);
-        }
-        super::ply::read_ply(&p)
-            .map(Some)
-            .map_err(|e| FolderError::Manifest {
-                path: p,
-                what: e.to_string(),
-            })
-    }
-    /// The gravity-aligned world (`world.json`), if the place stage has written one.
-    pub fn world(&self) -> Result<Option<crate::core::world::WorldFile>, FolderError> {
-        read_world(&self.root)
-    }
-    /// `world_from_slam` when the floor was found, else the SLAM world kept (identity).
-    pub fn world_from_slam(&self) -> Result<Option<crate::core::Se3>, FolderError> {
-        Ok(self.world()?.and_then(|w| w.world_from_slam()))
-    }
-    /// A decoded frame at the working resolution.
-    pub fn frame(&self, i: usize) -> Result<RgbImage, FolderError> {
-        Ok(images::read_rgb(&decoded_frame_path(&self.root, i))?)
-    }
-    /// The instance masks of frame `i`, if the people stage has run.
-    pub fn masks(&self, i: usize) -> Result<Option<InstanceMask>, FolderError> {
-        let p = mask_path(&self.root, i);
-        if !p.is_file() {
-            return Ok(None);
-        }
-        Ok(Some(images::read_instance_mask(&p)?))
-    }
-    /// Camera-frame body tracks (the bodies stage).
-    pub fn bodies_cam(&self) -> Result<Vec<BodyTrack>, FolderError> {
-        read_tracks(&camera_bodies_dir(&self.root))
-    }
-    /// World-frame bodies: the refined ones if refinement ran, else the placed ones.
-    /// The per-frame camera-frame bodies (`bodies` stage), if it has run.
-    pub fn camera_bodies(&self) -> Result<Vec<BodyTrack>, FolderError> {
-        let dir = camera_bodies_dir(&self.root);
-        if dir.is_dir() {
-            read_tracks(&dir)
-        } else {
-            Ok(Vec::new())
-        }
-    }
-
-    pub fn bodies(&self) -> Result<Vec<BodyTrack>, FolderError> {
-        for stage in ["refine", "place"] {
-            let dir = self.stage_dir(stage).join("bodies");
-            if dir.is_dir() {
-                return read_tracks(&dir);
-            }
-        }
-        Ok(Vec::new())
-    }
-}
+mod reconstruction;
+pub use reconstruction::*;
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn manifest() -> SequenceManifest {
-        SequenceManifest {
-            format: SEQUENCE_FORMAT.into(),
-            version: 1,
-            name: "t".into(),
-            fps: 30.0,
-            frame_count: 2,
-            intrinsics: Intrinsics::default_for(4, 3),
-            body_model: "bundled".into(),
-            ground_truth: false,
-            priors: None,
-            floor: None,
-        }
-    }
-
-    #[test]
-    fn sequence_manifest_is_checked() {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path();
-        let e = Sequence::open(root).unwrap_err().to_string();
-        assert!(e.contains("sequence.json: not found"), "{e}");
-        write_json(&root.join(SEQUENCE_MANIFEST), &manifest()).unwrap();
-        let e = Sequence::open(root).unwrap_err().to_string();
-        assert!(e.contains("frames/000000.png: missing"), "{e}");
-        let img = crate::core::Grid::new(4, 3, [0u8; 3]);
-        for i in 0..2 {
-            images::write_rgb(&root.join("frames").join(frame_file(i, "png")), &img).unwrap();
-        }
-        let seq = Sequence::open(root).unwrap();
-        assert_eq!(seq.frame(1).unwrap().width, 4);
-        write_json(
-            &root.join(SEQUENCE_MANIFEST),
-            &SequenceManifest {
-                fps: 0.0,
-                ..manifest()
-            },
-        )
-        .unwrap();
-        assert!(
-            Sequence::open(root)
-                .unwrap_err()
-                .to_string()
-                .contains("`fps` = 0 must be a positive number")
-        );
-        std::fs::write(
-            root.join(SEQUENCE_MANIFEST),
-            r#"{"format": "synchmr-sequence", "version": 1, "nmae": "x"}"#,
-        )
-        .unwrap();
-        let e = Sequence::open(root).unwrap_err().to_string();
-        assert!(
-            e.contains("sequence.json: invalid JSON: unknown field `nmae`"),
-            "{e}"
-        );
-        // A frame of the wrong size is named.
-        write_json(&root.join(SEQUENCE_MANIFEST), &manifest()).unwrap();
-        images::write_rgb(
-            &root.join("frames").join(frame_file(1, "png")),
-            &crate::core::Grid::new(5, 3, [0u8; 3]),
-        )
-        .unwrap();
-        let e = Sequence::open(root)
-            .unwrap()
-            .frame(1)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("000001.png: is 5x3, but the sequence is 4x3"),
-            "{e}"
-        );
-    }
-}
+mod tests;

@@ -82,22 +82,13 @@ pub fn write_ply(path: &Path, cloud: &PlyCloud, comment: &str) -> Result<(), Ply
     })
 }
 
-pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
-    let bytes = std::fs::read(path).map_err(|source| PlyError::Io {
-        path: path.into(),
-        source,
-    })?;
-    let bad = |what: String| PlyError::Invalid {
-        path: path.into(),
-        what,
-    };
-    let end = bytes
-        .windows(11)
-        .position(|w| w == b"end_header\n")
-        .ok_or_else(|| bad("no `end_header` line: not a PLY file".into()))?
-        + 11;
-    let header =
-        std::str::from_utf8(&bytes[..end]).map_err(|_| bad("the header is not text".into()))?;
+/// The header's vertex count and properties (name, bytes), of the one layout this reader takes:
+/// binary little-endian vertices with float x y z (confidence) and uchar red green blue (human,
+/// assumed).
+fn parse_header(
+    header: &str,
+    bad: &dyn Fn(String) -> PlyError,
+) -> Result<(usize, Vec<(String, usize)>), PlyError> {
     let mut lines = header.lines();
     if lines.next() != Some("ply") {
         return Err(bad("does not start with `ply`".into()));
@@ -139,6 +130,26 @@ pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
         }
     }
     let n = n.ok_or_else(|| bad("no `element vertex` line".into()))?;
+    Ok((n, props))
+}
+
+pub fn read_ply(path: &Path) -> Result<PlyCloud, PlyError> {
+    let bytes = std::fs::read(path).map_err(|source| PlyError::Io {
+        path: path.into(),
+        source,
+    })?;
+    let bad = |what: String| PlyError::Invalid {
+        path: path.into(),
+        what,
+    };
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .ok_or_else(|| bad("no `end_header` line: not a PLY file".into()))?
+        + 11;
+    let header =
+        std::str::from_utf8(&bytes[..end]).map_err(|_| bad("the header is not text".into()))?;
+    let (n, props) = parse_header(header, &bad)?;
     for need in ["x", "y", "z"] {
         if !props.iter().any(|p| p.0 == need) {
             return Err(bad(format!("no `{need}` property")));

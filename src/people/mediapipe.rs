@@ -9,103 +9,10 @@
 use glam::DVec2;
 
 use crate::core::{Grid, RgbImage};
-use crate::onnx::{Contract, Dim, Elem, Model, OnnxError, TensorSpec};
+use crate::onnx::{Model, OnnxError};
 
-pub const DETECTOR_SIZE: usize = 224;
-pub const LANDMARK_SIZE: usize = 256;
-pub const ANCHORS: usize = 2254;
-/// Landmarks per person: 33 BlazePose body landmarks and 6 auxiliary (the last two of which are
-/// MediaPipe's ROI points for the next frame).
-pub const LANDMARKS: usize = 39;
-pub const BODY_LANDMARKS: usize = crate::core::landmarks::LANDMARKS;
-
-const BUNDLED_DETECTOR: &[u8] = include_bytes!("../../assets/models/pose_detection.onnx");
-const BUNDLED_LANDMARKER: &[u8] = include_bytes!("../../assets/models/pose_landmark_full.onnx");
-pub const BUNDLED_DETECTOR_LABEL: &str = "<bundled>/pose_detection.onnx";
-pub const BUNDLED_LANDMARKER_LABEL: &str = "<bundled>/pose_landmark_full.onnx";
-
-/// The shipped models: label, bytes, contract.
-pub fn bundled_models() -> [(&'static str, &'static [u8], Contract); 2] {
-    [
-        (BUNDLED_DETECTOR_LABEL, BUNDLED_DETECTOR, DETECTOR),
-        (BUNDLED_LANDMARKER_LABEL, BUNDLED_LANDMARKER, LANDMARKER),
-    ]
-}
-
-pub const DETECTOR: Contract = Contract {
-    name: "pose detector",
-    inputs: &[TensorSpec {
-        name: "input_1",
-        dims: &[
-            Dim::Fixed(1),
-            Dim::Fixed(224),
-            Dim::Fixed(224),
-            Dim::Fixed(3),
-        ],
-        meaning: "letterboxed RGB, −1…1",
-        elem: Elem::F32,
-    }],
-    outputs: &[
-        TensorSpec {
-            name: "Identity",
-            dims: &[Dim::Fixed(1), Dim::Fixed(2254), Dim::Fixed(12)],
-            meaning: "per anchor: box cx, cy, w, h and 4 keypoints, input pixels relative to the anchor",
-            elem: Elem::F32,
-        },
-        TensorSpec {
-            name: "Identity_1",
-            dims: &[Dim::Fixed(1), Dim::Fixed(2254), Dim::Fixed(1)],
-            meaning: "score logits",
-            elem: Elem::F32,
-        },
-    ],
-};
-
-pub const LANDMARKER: Contract = Contract {
-    name: "pose landmarks",
-    inputs: &[TensorSpec {
-        name: "input_1",
-        dims: &[
-            Dim::Fixed(1),
-            Dim::Fixed(256),
-            Dim::Fixed(256),
-            Dim::Fixed(3),
-        ],
-        meaning: "the rotated ROI crop, RGB 0…1",
-        elem: Elem::F32,
-    }],
-    outputs: &[
-        TensorSpec {
-            name: "Identity",
-            dims: &[Dim::Fixed(1), Dim::Fixed(195)],
-            meaning: "39 × (x, y, z, visibility logit, presence logit), crop pixels",
-            elem: Elem::F32,
-        },
-        TensorSpec {
-            name: "Identity_1",
-            dims: &[Dim::Fixed(1), Dim::Fixed(1)],
-            meaning: "pose presence, 0…1",
-            elem: Elem::F32,
-        },
-        TensorSpec {
-            name: "Identity_2",
-            dims: &[
-                Dim::Fixed(1),
-                Dim::Fixed(256),
-                Dim::Fixed(256),
-                Dim::Fixed(1),
-            ],
-            meaning: "segmentation logits over the crop",
-            elem: Elem::F32,
-        },
-        TensorSpec {
-            name: "Identity_4",
-            dims: &[Dim::Fixed(1), Dim::Fixed(117)],
-            meaning: "39 × 3 world landmarks, metres, hip-centred",
-            elem: Elem::F32,
-        },
-    ],
-};
+mod contracts;
+pub use contracts::*;
 
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x.clamp(-100.0, 100.0)).exp())
@@ -624,42 +531,4 @@ pub fn person_mask(l: &PersonLandmarks, width: u32, height: u32) -> Grid<bool> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn there_are_2254_anchors_on_three_grids() {
-        let a = anchors();
-        assert_eq!(a.len(), ANCHORS);
-        // 28 × 28 × 2, then 14 × 14 × 2, then 7 × 7 × 6.
-        assert_eq!(a[0], DVec2::new(0.5 / 28.0, 0.5 / 28.0));
-        assert_eq!(a[1568], DVec2::new(0.5 / 14.0, 0.5 / 14.0));
-        assert_eq!(a[1568 + 392], DVec2::new(0.5 / 7.0, 0.5 / 7.0));
-        assert_eq!(a[ANCHORS - 1], DVec2::new(6.5 / 7.0, 6.5 / 7.0));
-    }
-
-    #[test]
-    fn roi_maps_round_trip_and_an_upright_body_is_not_turned() {
-        let d = Detection {
-            min: DVec2::ZERO,
-            max: DVec2::ONE,
-            keypoints: [
-                DVec2::new(100.0, 200.0),
-                DVec2::new(100.0, 120.0),
-                DVec2::ZERO,
-                DVec2::ZERO,
-            ],
-            score: 1.0,
-        };
-        let roi = d.roi();
-        assert!(roi.rotation.abs() < 1e-12, "{}", roi.rotation);
-        assert!((roi.side - 200.0).abs() < 1e-9);
-        let tilted = Roi {
-            centre: DVec2::new(50.0, 60.0),
-            side: 80.0,
-            rotation: 0.7,
-        };
-        let p = DVec2::new(73.0, 41.0);
-        assert!((tilted.to_image(tilted.to_crop(p)) - p).length() < 1e-9);
-    }
-}
+mod tests;

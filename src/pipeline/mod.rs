@@ -15,6 +15,7 @@ pub mod worker;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::OnceLock;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
@@ -78,65 +79,19 @@ impl StageId {
         Self::ALL.into_iter().find(|x| x.name() == s)
     }
 
+    /// The stage behind this id (its file in src/pipeline/stages/).
+    pub fn stage(self) -> &'static dyn stages::Stage {
+        stages::stage(self)
+    }
+
     /// Bumped when a stage's output for the same inputs changes, so old caches are not reused.
     pub fn version(self) -> u32 {
-        match self {
-            // 2: the depth measurement re-fitted to the BA's depths (slam.depth_refit).
-            // 3: per-keyframe scales of the measurement solved in the BA (slam.keyframe_scale).
-            // 4: the measurement's shared image-space field solved in the BA (slam.depth_field).
-            StageId::Slam => 4,
-            // 2: depth brought to the BA by a ratio field instead of one median ratio.
-            // 3: a per-point confidence in cloud.ply.
-            // 4: the assumed floor (`assumed` points) where depth was not observable.
-            StageId::Scene => 4,
-            // 2: scene terms, pose prior, the onnx backend.
-            StageId::Refine => 2,
-            // 2: the floor from the people and the gravity-aligned world (world.json).
-            StageId::Place => 2,
-            // 2: MoveNet detection, the Kalman/two-round tracker, masks owned by the nearer person.
-            StageId::People => 2,
-            // Frames as JPEG, depth maps as depth PNGs, calibrated depth as its map only.
-            StageId::Decode | StageId::Depth | StageId::Calibrate => 2,
-            _ => 1,
-        }
+        self.stage().version()
     }
 
     /// The stages whose outputs this one reads.
     pub fn deps(self) -> &'static [StageId] {
-        match self {
-            StageId::Decode => &[],
-            StageId::Depth | StageId::People => &[StageId::Decode],
-            // Fitted to the people's landmarks when the priors come from the models.
-            StageId::Bodies => &[StageId::Decode, StageId::People],
-            StageId::Calibrate => &[
-                StageId::Decode,
-                StageId::Depth,
-                StageId::People,
-                StageId::Bodies,
-            ],
-            StageId::Slam => &[
-                StageId::Decode,
-                StageId::Depth,
-                StageId::People,
-                StageId::Bodies,
-                StageId::Calibrate,
-            ],
-            // The place stage's floor: the assumed floor of a camera that does not translate.
-            StageId::Scene => &[
-                StageId::Decode,
-                StageId::People,
-                StageId::Calibrate,
-                StageId::Slam,
-                StageId::Place,
-            ],
-            StageId::Place => &[StageId::Decode, StageId::Bodies, StageId::Slam],
-            StageId::Refine => &[
-                StageId::Decode,
-                StageId::Slam,
-                StageId::Scene,
-                StageId::Place,
-            ],
-        }
+        self.stage().deps()
     }
 
     /// Whether `self` reads, directly or not, the output of `other`.
@@ -148,28 +103,7 @@ impl StageId {
 
     /// This stage's parameters as they enter its key.
     fn params(self, c: &Config) -> serde_json::Value {
-        match self {
-            StageId::Decode => serde_json::to_value(&c.decode),
-            StageId::Depth => {
-                serde_json::to_value(serde_json::json!({ "priors": c.priors, "depth": c.depth }))
-            }
-            StageId::People => {
-                serde_json::to_value(serde_json::json!({ "priors": c.priors, "people": c.people }))
-            }
-            // Edits enter the key only when there are some, so unedited reconstructions keep theirs.
-            StageId::Bodies if c.edits.is_empty() => {
-                serde_json::to_value(serde_json::json!({ "priors": c.priors, "bodies": c.bodies }))
-            }
-            StageId::Bodies => serde_json::to_value(
-                serde_json::json!({ "priors": c.priors, "bodies": c.bodies, "edits": c.edits }),
-            ),
-            StageId::Calibrate => serde_json::to_value(&c.calibrate),
-            StageId::Slam => serde_json::to_value(&c.slam),
-            StageId::Scene => serde_json::to_value(&c.scene),
-            StageId::Place => serde_json::to_value(&c.place),
-            StageId::Refine => serde_json::to_value(&c.refine),
-        }
-        .unwrap_or_default()
+        self.stage().params(c)
     }
 }
 
@@ -354,47 +288,7 @@ impl Pipeline {
             Input::Video(_) => 0,
         };
         for s in StageId::ALL {
-            let sources = match s {
-                StageId::Decode => stages::decode_sources(&self.input, &self.config),
-                StageId::Depth if !self.config.depth.model.is_empty() => {
-                    let mut v = stages::prior_sources(&self.input, s.name(), frames);
-                    v.push(PathBuf::from(&self.config.depth.model));
-                    v
-                }
-                StageId::Bodies => {
-                    let mut v = stages::prior_sources(&self.input, s.name(), frames);
-                    if self.config.bodies.backend == crate::people::BodiesBackend::Hmr {
-                        v.push(PathBuf::from(&self.config.bodies.hmr_model));
-                    }
-                    // Every later stage poses bodies with it, and reads the bodies stage's key.
-                    if !self.config.bodies.body_model.is_empty() {
-                        v.push(PathBuf::from(&self.config.bodies.body_model));
-                    }
-                    v
-                }
-                StageId::People => {
-                    let mut v = stages::prior_sources(&self.input, s.name(), frames);
-                    if !self.config.people.detector_model.is_empty() {
-                        v.push(PathBuf::from(&self.config.people.detector_model));
-                    }
-                    v
-                }
-                StageId::Depth => stages::prior_sources(&self.input, s.name(), frames),
-                // A network's weights decide the output as much as its parameters do.
-                StageId::Slam if self.config.slam.flow == crate::slam::FlowBackend::Onnx => {
-                    vec![PathBuf::from(&self.config.slam.flow_model)]
-                }
-                StageId::Refine
-                    if self.config.refine.backend == crate::humans::refine::RefineBackend::Onnx =>
-                {
-                    vec![PathBuf::from(&self.config.refine.onnx_model)]
-                }
-                StageId::Calibrate
-                | StageId::Slam
-                | StageId::Scene
-                | StageId::Place
-                | StageId::Refine => Vec::new(),
-            };
+            let sources = s.stage().sources(&self.input, &self.config, frames);
             let mut hashes = Vec::with_capacity(sources.len());
             for p in &sources {
                 // A missing source file gets no hash: the stage itself reports it when it runs.
@@ -461,9 +355,16 @@ impl Pipeline {
                 source,
             },
         )?;
-        let keys = self.keys()?;
+        let run = StageRunner {
+            pipeline: self,
+            keys: self.keys()?,
+            model: OnceLock::new(),
+            model_source: self.body_model_source(),
+            events,
+            cancel,
+            label,
+        };
         let mut reports = Vec::new();
-        let mut model: Option<BodyModel> = None;
         let mut forced = false;
         let mut run_peak = 0.0f64;
         // The decoded frame count, for frames/s; known once decode is done or cached.
@@ -472,9 +373,8 @@ impl Pipeline {
         for s in StageId::ALL.into_iter().filter(|s| wanted(*s)) {
             forced |= from == Some(s);
             let dir = self.stage_dir(s);
-            let state = cache::check(&dir, &keys[&s]);
-            if let (false, CacheState::Valid(rec)) = (forced, &state) {
-                events(Event::Finished {
+            if let (false, CacheState::Valid(rec)) = (forced, cache::check(&dir, &run.keys[&s])) {
+                (run.events)(Event::Finished {
                     stage: s,
                     seconds: 0.0,
                     cached: true,
@@ -486,126 +386,13 @@ impl Pipeline {
                     frames_per_s: None,
                     peak_rss_mb: None,
                     disk_mb: disk_mb(&dir),
-                    summary: rec.summary.clone(),
+                    summary: rec.summary,
                 });
                 continue;
             }
-            events(Event::Started { stage: s });
-            cache::invalidate(&dir).map_err(|source| PipelineError::Io {
-                path: dir.clone(),
-                source,
-            })?;
             // The run's peak is kept across the resets.
             run_peak = run_peak.max(peak_rss_mb().unwrap_or(0.0));
-            reset_peak_rss();
-            let t0 = Instant::now();
-            let sink = events.clone();
-            let progress = Progress::new(
-                move |f, m| {
-                    sink(Event::Progress {
-                        stage: s,
-                        fraction: f,
-                        message: m.to_owned(),
-                    })
-                },
-                cancel.clone(),
-            );
-            let ctx = Ctx {
-                root: &self.out,
-                dir: dir.clone(),
-                input: &self.input,
-                config: &self.config,
-                progress: &progress,
-            };
-            let result = match s {
-                StageId::Decode => stages::decode(&ctx),
-                StageId::Depth => stages::depth(&ctx),
-                StageId::Scene => stages::scene(&ctx),
-                StageId::People => stages::people(&ctx),
-                StageId::Bodies
-                | StageId::Calibrate
-                | StageId::Slam
-                | StageId::Place
-                | StageId::Refine => {
-                    if model.is_none() {
-                        model = Some(
-                            crate::body::BodyModel::named(&self.body_model_source(), Path::new(""))
-                                .map_err(|e| PipelineError::Stage {
-                                    stage: s.name(),
-                                    source: e.into(),
-                                })?,
-                        );
-                    }
-                    let m = model.as_ref().expect("loaded above");
-                    match s {
-                        StageId::Bodies => stages::bodies(&ctx, m),
-                        StageId::Calibrate => stages::calibrate(&ctx, m),
-                        StageId::Slam => stages::slam(&ctx, m),
-                        StageId::Place => stages::place(&ctx, m),
-                        _ => stages::refine(&ctx, m),
-                    }
-                }
-            };
-            let summary = match result {
-                Ok(v) => v,
-                Err(StageError::Cancelled) => {
-                    events(Event::Cancelled { stage: s });
-                    return Err(PipelineError::Cancelled(s.name()));
-                }
-                Err(e) => {
-                    events(Event::Failed {
-                        stage: s,
-                        error: e.to_string(),
-                    });
-                    return Err(PipelineError::Stage {
-                        stage: s.name(),
-                        source: e,
-                    });
-                }
-            };
-            let seconds = t0.elapsed().as_secs_f64();
-            let stage_peak = peak_rss_mb();
-            let inputs = s
-                .deps()
-                .iter()
-                .map(|d| (d.name().to_owned(), keys[d].clone()))
-                .collect();
-            let record = StageRecord {
-                stage: s.name().into(),
-                version: s.version(),
-                key: keys[&s].clone(),
-                params: s.params(&self.config),
-                inputs,
-                files: vec![],
-                seconds,
-                summary: summary.clone(),
-            };
-            cache::seal(&dir, record).map_err(|source| PipelineError::Io {
-                path: dir.clone(),
-                source,
-            })?;
-            if s == StageId::Decode {
-                self.write_manifest(label)?;
-            }
-            if frames.is_none() {
-                frames = stages::read_decode_info(&self.out)
-                    .ok()
-                    .map(|i| i.frames as f64);
-            }
-            events(Event::Finished {
-                stage: s,
-                seconds,
-                cached: false,
-            });
-            reports.push(StageReport {
-                stage: s,
-                ran: true,
-                seconds,
-                frames_per_s: frames.map(|n| n / seconds.max(1e-9)),
-                peak_rss_mb: stage_peak,
-                disk_mb: disk_mb(&dir),
-                summary,
-            });
+            reports.push(run.run_stage(s, &dir, &mut frames)?);
         }
         let report = RunReport {
             stages: reports,
@@ -613,7 +400,7 @@ impl Pipeline {
             peak_rss_mb: peak_rss_mb().map(|p| p.max(run_peak)),
             priors: label.into(),
         };
-        write_json(&self.out.join("report.json"), &report)?;
+        write_json(&self.out.join(crate::io::folders::REPORT_FILE), &report)?;
         Ok(report)
     }
 
@@ -639,5 +426,123 @@ impl Pipeline {
             },
         )?;
         Ok(())
+    }
+}
+
+/// What the stages of one run share: the keys, the body model (loaded by the first stage that
+/// poses bodies), the event sink and the cancel flag.
+struct StageRunner<'p> {
+    pipeline: &'p Pipeline,
+    keys: BTreeMap<StageId, String>,
+    model: OnceLock<BodyModel>,
+    model_source: String,
+    events: Arc<dyn Fn(Event) + Send + Sync>,
+    cancel: Arc<AtomicBool>,
+    /// The priors' label, for the manifest decode writes.
+    label: &'static str,
+}
+
+impl StageRunner<'_> {
+    /// Runs stage `s` into `dir` (emptied first), seals its outputs and reports it; `frames` is
+    /// the decoded frame count, read once decode has run.
+    fn run_stage(
+        &self,
+        s: StageId,
+        dir: &Path,
+        frames: &mut Option<f64>,
+    ) -> Result<StageReport, PipelineError> {
+        let p = self.pipeline;
+        (self.events)(Event::Started { stage: s });
+        cache::invalidate(dir).map_err(|source| PipelineError::Io {
+            path: dir.to_owned(),
+            source,
+        })?;
+        reset_peak_rss();
+        let t0 = Instant::now();
+        let summary = self.execute(s, dir)?;
+        let seconds = t0.elapsed().as_secs_f64();
+        let stage_peak = peak_rss_mb();
+        let record = StageRecord {
+            stage: s.name().into(),
+            version: s.version(),
+            key: self.keys[&s].clone(),
+            params: s.params(&p.config),
+            inputs: s
+                .deps()
+                .iter()
+                .map(|d| (d.name().to_owned(), self.keys[d].clone()))
+                .collect(),
+            files: vec![],
+            seconds,
+            summary: summary.clone(),
+        };
+        cache::seal(dir, record).map_err(|source| PipelineError::Io {
+            path: dir.to_owned(),
+            source,
+        })?;
+        if s == StageId::Decode {
+            p.write_manifest(self.label)?;
+        }
+        if frames.is_none() {
+            *frames = stages::read_decode_info(&p.out)
+                .ok()
+                .map(|i| i.frames as f64);
+        }
+        (self.events)(Event::Finished {
+            stage: s,
+            seconds,
+            cached: false,
+        });
+        Ok(StageReport {
+            stage: s,
+            ran: true,
+            seconds,
+            frames_per_s: frames.map(|n| n / seconds.max(1e-9)),
+            peak_rss_mb: stage_peak,
+            disk_mb: disk_mb(dir),
+            summary,
+        })
+    }
+
+    /// The stage's own work, with its progress sent as events; a failure or a cancel is sent too.
+    fn execute(&self, s: StageId, dir: &Path) -> Result<serde_json::Value, PipelineError> {
+        let p = self.pipeline;
+        let sink = self.events.clone();
+        let progress = Progress::new(
+            move |f, m| {
+                sink(Event::Progress {
+                    stage: s,
+                    fraction: f,
+                    message: m.to_owned(),
+                })
+            },
+            self.cancel.clone(),
+        );
+        let ctx = Ctx {
+            root: &p.out,
+            dir: dir.to_owned(),
+            input: &p.input,
+            config: &p.config,
+            progress: &progress,
+            body_model: &self.model,
+            body_model_source: &self.model_source,
+        };
+        match s.stage().run(&ctx) {
+            Ok(v) => Ok(v),
+            Err(StageError::Cancelled) => {
+                (self.events)(Event::Cancelled { stage: s });
+                Err(PipelineError::Cancelled(s.name()))
+            }
+            Err(e) => {
+                (self.events)(Event::Failed {
+                    stage: s,
+                    error: e.to_string(),
+                });
+                Err(PipelineError::Stage {
+                    stage: s.name(),
+                    source: e,
+                })
+            }
+        }
     }
 }

@@ -24,6 +24,9 @@ use rayon::prelude::*;
 use crate::core::rotation::skew;
 use crate::core::{Intrinsics, Se3};
 
+mod host;
+use host::HostSystem;
+
 /// The reduced grid: the centre of every `stride` × `stride` cell, in working-resolution pixels.
 #[derive(Clone, Debug)]
 pub struct GridSpec {
@@ -170,19 +173,20 @@ fn adjoint(t: &Se3) -> [[f64; 6]; 6] {
 /// Jacobian of a pixel (2 rows) with respect to a twist.
 pub type PoseJacobian = [[f64; 6]; 2];
 
-/// One reprojection of grid pixel `p` with inverse depth `d` through `t_ji`; returns the projected
+/// One reprojection of grid pixel `p` (of camera i) with inverse depth `d` into camera j through
+/// `cam_j_from_cam_i` (T_ji, with its adjoint); returns the projected
 /// pixel and the Jacobians (∂π/∂ξ_i, ∂π/∂ξ_j, ∂π/∂d), or `None` behind the camera.
 #[inline]
 pub fn project(
     k: &Intrinsics,
-    t_ji: &Se3,
+    cam_j_from_cam_i: &Se3,
     adj_ji: &[[f64; 6]; 6],
     p: DVec2,
     d: f64,
 ) -> Option<(DVec2, PoseJacobian, PoseJacobian, [f64; 2])> {
     let bar = DVec3::new((p.x - k.cx) / k.fx, (p.y - k.cy) / k.fy, 1.0);
-    let r = t_ji.rotation;
-    let pt = r * bar + t_ji.translation * d;
+    let r = cam_j_from_cam_i.rotation;
+    let pt = r * bar + cam_j_from_cam_i.translation * d;
     if pt.z <= 1e-6 * d.abs().max(1e-6) || pt.z <= 0.0 {
         return None;
     }
@@ -209,7 +213,7 @@ pub fn project(
             ji[row][c] = -(0..6).map(|m| jj[row][m] * adj_ji[m][c]).sum::<f64>();
         }
     }
-    let t = t_ji.translation;
+    let t = cam_j_from_cam_i.translation;
     let jd = [
         jp[0][0] * t.x + jp[0][2] * t.z,
         jp[1][1] * t.y + jp[1][2] * t.z,
@@ -217,189 +221,46 @@ pub fn project(
     Some((proj, ji, jj, jd))
 }
 
-/// Per host keyframe: the normal equations of its edges with its depths eliminated.
-struct HostSystem {
-    /// Keyframes whose poses these rows touch; slot 0 is the host.
-    slots: Vec<usize>,
-    /// Whether variable 6·slots is the host's measurement scale σ (after the pose ones).
-    scale: bool,
-    /// Whether the last `FIELD_TERMS` variables are the shared field's coefficients.
-    field: bool,
-    /// Reduced (6·slots + scale + field)² block and right-hand side.
-    s: Vec<f64>,
-    b: Vec<f64>,
-    /// Kept for back-substitution: per grid pixel Hdd, bd and the coupling C (one per variable).
-    hdd: Vec<f64>,
-    bd: Vec<f64>,
-    c: Vec<f64>,
-    cost: f64,
+/// One BA problem: the camera, the grid, the edges, which keyframes' poses and depths may move,
+/// and the parameters.
+pub struct BaProblem<'a> {
+    pub k: &'a Intrinsics,
+    pub grid: &'a GridSpec,
+    pub edges: &'a [Edge],
+    pub pose_free: &'a [bool],
+    pub depth_free: &'a [bool],
+    pub params: &'a BaParams,
 }
 
-#[allow(clippy::too_many_arguments)]
-fn host_system(
-    k: &Intrinsics,
-    grid: &GridSpec,
-    kfs: &[KeyframeState],
-    edges: &[&Edge],
-    host: usize,
-    depth_free: bool,
-    log_scale: Option<f64>,
-    shared: &SharedCorrection,
-    params: &BaParams,
-) -> HostSystem {
-    let mut slots = vec![host];
-    for e in edges {
-        if !slots.contains(&e.j) {
-            slots.push(e.j);
-        }
+impl BaProblem<'_> {
+    /// Whether edge `e` touches anything that may move.
+    fn active(&self, e: &Edge) -> bool {
+        self.pose_free[e.i] || self.pose_free[e.j] || self.depth_free[e.i]
     }
-    let ns = slots.len();
-    let scale = depth_free && log_scale.is_some() && params.depth_weight > 0.0;
-    let field_free = depth_free && params.depth_field && params.depth_weight > 0.0;
-    let f0 = 6 * ns + usize::from(scale);
-    let dim = f0 + if field_free { FIELD_TERMS } else { 0 };
-    let g = grid.len();
-    let mut h = vec![0.0; dim * dim];
-    let mut b = vec![0.0; dim];
-    let mut hdd = vec![0.0; g];
-    let mut bd = vec![0.0; g];
-    let mut c = vec![0.0; g * dim];
-    let mut cost = 0.0;
-    let kf = &kfs[host];
-    let world_from_i = kf.cam_from_world.inverse();
-    for e in edges {
-        let sj = slots.iter().position(|&s| s == e.j).unwrap_or(0);
-        let t_ji = kfs[e.j].cam_from_world * world_from_i;
-        let adj = adjoint(&t_ji);
-        for (px, ((&p, &target), &w)) in grid
-            .points
-            .iter()
-            .zip(&e.targets)
-            .zip(&e.weights)
-            .enumerate()
-        {
-            if w <= 0.0 {
-                continue;
-            }
-            let d = kf.inv_depth[px];
-            let Some((proj, ji, jj, jd)) = project(k, &t_ji, &adj, p, d) else {
-                continue;
-            };
-            let r = target - proj;
-            let n = r.length();
-            let robust = if n <= params.huber_px {
-                1.0
-            } else {
-                params.huber_px / n
-            };
-            let wr = w as f64 * robust;
-            cost += w as f64
-                * if n <= params.huber_px {
-                    0.5 * n * n
-                } else {
-                    params.huber_px * (n - 0.5 * params.huber_px)
-                };
-            let rr = [r.x, r.y];
-            // Stack the two pose Jacobians into the slot layout: host block 0, target block sj.
-            for row in 0..2 {
-                let mut jrow = [0.0f64; 12];
-                jrow[..6].copy_from_slice(&ji[row]);
-                jrow[6..].copy_from_slice(&jj[row]);
-                let blocks = [(0usize, 0usize), (sj, 6usize)];
-                for &(ba, oa) in &blocks {
-                    for a in 0..6 {
-                        let va = jrow[oa + a] * wr;
-                        b[6 * ba + a] += va * rr[row];
-                        for &(bb, ob) in &blocks {
-                            let base = (6 * ba + a) * dim + 6 * bb;
-                            for q in 0..6 {
-                                h[base + q] += va * jrow[ob + q];
-                            }
-                        }
-                    }
-                }
-                if depth_free {
-                    hdd[px] += wr * jd[row] * jd[row];
-                    bd[px] += wr * jd[row] * rr[row];
-                    for &(ba, oa) in &blocks {
-                        for a in 0..6 {
-                            c[px * dim + 6 * ba + a] += wr * jrow[oa + a] * jd[row];
-                        }
-                    }
-                }
-            }
+}
+
+/// Where each variable of the reduced camera system lives: 6 per free pose, then the free
+/// measurement scales σ, then the shared field's coefficients (when any host solves them).
+struct Layout {
+    pose_var: Vec<Option<usize>>,
+    scale_var: Vec<Option<usize>>,
+    field_var: Option<usize>,
+    dim: usize,
+}
+
+impl Layout {
+    /// A host system's variable → the reduced system's (none where it is held).
+    fn global_index(&self, sys: &HostSystem, local: usize) -> Option<usize> {
+        let poses = 6 * sys.slots.len();
+        if local < poses {
+            return self.pose_var[sys.slots[local / 6]].map(|v| 6 * v + local % 6);
         }
-    }
-    if depth_free {
-        let a2 = params.depth_weight * params.depth_weight;
-        let log_scale = log_scale.unwrap_or(0.0);
-        let sv = 6 * ns;
-        for px in 0..g {
-            let phi = &grid.field_basis[px];
-            let prior = shared.apply(kf.prior[px], log_scale, phi);
-            if a2 > 0.0 && prior.is_finite() {
-                let r = prior - kf.inv_depth[px];
-                hdd[px] += a2;
-                bd[px] += a2 * r;
-                cost += 0.5 * a2 * r * r;
-                // The residual d − μ, μ = e^(σ + c·φ) m, has ∂/∂σ = −μ and ∂/∂c = −μ φ.
-                let js = -prior;
-                if scale {
-                    h[sv * dim + sv] += a2 * js * js;
-                    b[sv] += a2 * js * r;
-                    c[px * dim + sv] += a2 * js;
-                }
-                if field_free {
-                    let jf = phi.map(|pa| js * pa);
-                    for (a, ja) in jf.iter().enumerate() {
-                        b[f0 + a] += a2 * ja * r;
-                        c[px * dim + f0 + a] += a2 * ja;
-                        if scale {
-                            h[sv * dim + f0 + a] += a2 * js * ja;
-                            h[(f0 + a) * dim + sv] += a2 * js * ja;
-                        }
-                        for (q, jq) in jf.iter().enumerate() {
-                            h[(f0 + a) * dim + f0 + q] += a2 * ja * jq;
-                        }
-                    }
-                }
-            }
-            // Levenberg-style damping keeps unobserved depths put.
-            hdd[px] += 1e-2;
+        if sys.scale && local == poses {
+            return self.scale_var[sys.slots[0]];
         }
-        // Schur complement: S = H − Σ C Cᵀ / Hdd, b' = b − Σ C bd / Hdd.
-        for px in 0..g {
-            let cp = &c[px * dim..(px + 1) * dim];
-            if cp.iter().all(|v| *v == 0.0) {
-                continue;
-            }
-            let inv = 1.0 / hdd[px];
-            for a in 0..dim {
-                let ca = cp[a] * inv;
-                if ca == 0.0 {
-                    continue;
-                }
-                b[a] -= ca * bd[px];
-                for q in 0..dim {
-                    h[a * dim + q] -= ca * cp[q];
-                }
-            }
-        }
-    }
-    if scale {
-        // A whisper of a prior on σ keeps a keyframe without a measurement solvable.
-        h[6 * ns * dim + 6 * ns] += 1e-9;
-    }
-    HostSystem {
-        slots,
-        scale,
-        field: field_free,
-        s: h,
-        b,
-        hdd,
-        bd,
-        c,
-        cost,
+        self.field_var
+            .filter(|_| sys.field)
+            .map(|f| f + local - poses - usize::from(sys.scale))
     }
 }
 
@@ -408,17 +269,12 @@ fn host_system(
 /// robust cost before the last step.
 /// `shared` is the measurement's shared correction: used in every depth term, and solved with
 /// `params.depth_field`.
-#[allow(clippy::too_many_arguments)]
 pub fn bundle_adjust(
-    k: &Intrinsics,
-    grid: &GridSpec,
+    problem: &BaProblem<'_>,
     kfs: &mut [KeyframeState],
-    edges: &[Edge],
-    pose_free: &[bool],
-    depth_free: &[bool],
     shared: &mut SharedCorrection,
-    params: &BaParams,
 ) -> f64 {
+    let (params, pose_free, depth_free) = (problem.params, problem.pose_free, problem.depth_free);
     let n = kfs.len();
     let mut pose_var = vec![None; n];
     let mut np = 0;
@@ -428,9 +284,10 @@ pub fn bundle_adjust(
             np += 1;
         }
     }
-    let mut hosts: Vec<usize> = edges
+    let mut hosts: Vec<usize> = problem
+        .edges
         .iter()
-        .filter(|e| pose_free[e.i] || pose_free[e.j] || depth_free[e.i])
+        .filter(|e| problem.active(e))
         .map(|e| e.i)
         .collect();
     hosts.sort_unstable();
@@ -453,132 +310,26 @@ pub fn bundle_adjust(
         let systems: Vec<HostSystem> = hosts
             .par_iter()
             .map(|&host| {
-                let es: Vec<&Edge> = edges
+                let es: Vec<&Edge> = problem
+                    .edges
                     .iter()
-                    .filter(|e| {
-                        e.i == host && (pose_free[e.i] || pose_free[e.j] || depth_free[e.i])
-                    })
+                    .filter(|e| e.i == host && problem.active(e))
                     .collect();
-                host_system(
-                    k,
-                    grid,
-                    kfs,
-                    &es,
-                    host,
-                    depth_free[host],
-                    scale_var[host].map(|_| log_scale[host]),
-                    shared,
-                    params,
-                )
+                let ls = scale_var[host].map(|_| log_scale[host]);
+                HostSystem::new(problem, kfs, &es, host, ls, shared)
             })
             .collect();
         cost = systems.iter().map(|s| s.cost).sum();
         let field_var = systems.iter().any(|s| s.field).then_some(6 * np + nscale);
-        let dim = 6 * np + nscale + if field_var.is_some() { FIELD_TERMS } else { 0 };
-        let mut delta = vec![0.0; dim];
-        // A host system's variable → the reduced system's (none where it is held).
-        let global_index = |sys: &HostSystem, local: usize| -> Option<usize> {
-            let poses = 6 * sys.slots.len();
-            if local < poses {
-                return pose_var[sys.slots[local / 6]].map(|v| 6 * v + local % 6);
-            }
-            if sys.scale && local == poses {
-                return scale_var[sys.slots[0]];
-            }
-            field_var
-                .filter(|_| sys.field)
-                .map(|f| f + local - poses - usize::from(sys.scale))
+        let layout = Layout {
+            pose_var: pose_var.clone(),
+            scale_var: scale_var.clone(),
+            field_var,
+            dim: 6 * np + nscale + if field_var.is_some() { FIELD_TERMS } else { 0 },
         };
-        if dim > 0 {
-            let mut s = faer::Mat::<f64>::zeros(dim, dim);
-            let mut rhs = faer::Mat::<f64>::zeros(dim, 1);
-            for sys in &systems {
-                let sd = sys.b.len();
-                let map: Vec<Option<usize>> = (0..sd).map(|l| global_index(sys, l)).collect();
-                for (la, ga) in map.iter().enumerate() {
-                    let Some(ga) = *ga else { continue };
-                    rhs[(ga, 0)] += sys.b[la];
-                    for (lb, gb) in map.iter().enumerate() {
-                        if let Some(gb) = *gb {
-                            s[(ga, gb)] += sys.s[la * sd + lb];
-                        }
-                    }
-                }
-            }
-            if let Some(f) = field_var {
-                for (a, (c, c0)) in shared.field.iter().zip(&start.field).enumerate() {
-                    s[(f + a, f + a)] += FIELD_PRIOR + params.field_anchor;
-                    rhs[(f + a, 0)] -= FIELD_PRIOR * c + params.field_anchor * (c - c0);
-                }
-            }
-            // Damping relative to the diagonal (Levenberg–Marquardt with a fixed factor).
-            for d in 0..dim {
-                let v = s[(d, d)];
-                s[(d, d)] = v * 1.0001 + 1e-4;
-            }
-            let x = match s.llt(faer::Side::Lower) {
-                Ok(llt) => llt.solve(&rhs),
-                Err(_) => s.partial_piv_lu().solve(&rhs),
-            };
-            for d in 0..dim {
-                delta[d] = if x[(d, 0)].is_finite() {
-                    x[(d, 0)]
-                } else {
-                    0.0
-                };
-            }
-        }
-        // Back-substitute the depths with the pose steps, then apply both.
-        let steps: Vec<(usize, Vec<f64>)> = systems
-            .par_iter()
-            .filter(|sys| depth_free[sys.slots[0]])
-            .map(|sys| {
-                let sd = sys.b.len();
-                let xs: Vec<f64> = (0..sd)
-                    .map(|l| global_index(sys, l).map_or(0.0, |g| delta[g]))
-                    .collect();
-                let dd = (0..sys.hdd.len())
-                    .map(|px| {
-                        (sys.bd[px]
-                            - sys.c[px * sd..(px + 1) * sd]
-                                .iter()
-                                .zip(&xs)
-                                .map(|(c, x)| c * x)
-                                .sum::<f64>())
-                            / sys.hdd[px]
-                    })
-                    .collect();
-                (sys.slots[0], dd)
-            })
-            .collect();
-        for (host, dd) in steps {
-            for (d, step) in kfs[host].inv_depth.iter_mut().zip(dd) {
-                if step.is_finite() {
-                    *d = (*d + step).clamp(1e-3, 50.0);
-                }
-            }
-        }
-        for i in 0..n {
-            if let Some(v) = pose_var[i] {
-                let x = &delta[6 * v..6 * v + 6];
-                let step = Se3::exp(DVec3::new(x[0], x[1], x[2]), DVec3::new(x[3], x[4], x[5]));
-                kfs[i].cam_from_world = step * kfs[i].cam_from_world;
-            }
-            if let Some(v) = scale_var[i]
-                && delta[v].is_finite()
-            {
-                // A keyframe's measurement is not rescaled by more than a third per step.
-                log_scale[i] += delta[v].clamp(-0.3, 0.3);
-            }
-        }
-        if let Some(f) = field_var {
-            // No more than 10 % of log-depth per coefficient and step, as the σ above.
-            for (a, c) in shared.field.iter_mut().enumerate() {
-                if delta[f + a].is_finite() {
-                    *c += delta[f + a].clamp(-0.1, 0.1);
-                }
-            }
-        }
+        let delta = solve_reduced(&systems, &layout, shared, &start, params);
+        apply_depth_steps(&systems, &layout, &delta, depth_free, kfs);
+        apply_steps(kfs, &layout, &delta, &mut log_scale, shared);
     }
     for (kf, ls) in kfs.iter_mut().zip(&log_scale) {
         if *ls != 0.0 {
@@ -587,6 +338,118 @@ pub fn bundle_adjust(
         }
     }
     cost
+}
+
+/// The reduced camera system (every host's Schur-reduced block, the field's prior and anchor,
+/// Levenberg–Marquardt damping) solved by faer's Cholesky (LU where it is not positive definite);
+/// non-finite steps are 0.
+fn solve_reduced(
+    systems: &[HostSystem],
+    layout: &Layout,
+    shared: &SharedCorrection,
+    start: &SharedCorrection,
+    params: &BaParams,
+) -> Vec<f64> {
+    let dim = layout.dim;
+    let mut delta = vec![0.0; dim];
+    if dim == 0 {
+        return delta;
+    }
+    let mut s = faer::Mat::<f64>::zeros(dim, dim);
+    let mut rhs = faer::Mat::<f64>::zeros(dim, 1);
+    for sys in systems {
+        let sd = sys.b.len();
+        let map: Vec<Option<usize>> = (0..sd).map(|l| layout.global_index(sys, l)).collect();
+        for (la, ga) in map.iter().enumerate() {
+            let Some(ga) = *ga else { continue };
+            rhs[(ga, 0)] += sys.b[la];
+            for (lb, gb) in map.iter().enumerate() {
+                if let Some(gb) = *gb {
+                    s[(ga, gb)] += sys.s[la * sd + lb];
+                }
+            }
+        }
+    }
+    if let Some(f) = layout.field_var {
+        for (a, (c, c0)) in shared.field.iter().zip(&start.field).enumerate() {
+            s[(f + a, f + a)] += FIELD_PRIOR + params.field_anchor;
+            rhs[(f + a, 0)] -= FIELD_PRIOR * c + params.field_anchor * (c - c0);
+        }
+    }
+    // Damping relative to the diagonal (Levenberg–Marquardt with a fixed factor).
+    for d in 0..dim {
+        let v = s[(d, d)];
+        s[(d, d)] = v * 1.0001 + 1e-4;
+    }
+    let x = match s.llt(faer::Side::Lower) {
+        Ok(llt) => llt.solve(&rhs),
+        Err(_) => s.partial_piv_lu().solve(&rhs),
+    };
+    for (d, out) in delta.iter_mut().enumerate() {
+        *out = if x[(d, 0)].is_finite() {
+            x[(d, 0)]
+        } else {
+            0.0
+        };
+    }
+    delta
+}
+
+/// The depths back-substituted from the reduced system's step (hosts whose depths are free).
+fn apply_depth_steps(
+    systems: &[HostSystem],
+    layout: &Layout,
+    delta: &[f64],
+    depth_free: &[bool],
+    kfs: &mut [KeyframeState],
+) {
+    let steps: Vec<(usize, Vec<f64>)> = systems
+        .par_iter()
+        .filter(|sys| depth_free[sys.slots[0]])
+        .map(|sys| {
+            let xs: Vec<f64> = (0..sys.b.len())
+                .map(|l| layout.global_index(sys, l).map_or(0.0, |g| delta[g]))
+                .collect();
+            (sys.slots[0], sys.depth_steps(&xs))
+        })
+        .collect();
+    for (host, dd) in steps {
+        for (d, step) in kfs[host].inv_depth.iter_mut().zip(dd) {
+            if step.is_finite() {
+                *d = (*d + step).clamp(1e-3, 50.0);
+            }
+        }
+    }
+}
+
+/// The pose steps (on the left: T ← exp(ξ) T), the measurement scales' (at most a third per
+/// step) and the field's (at most 10 % of log-depth per coefficient and step).
+fn apply_steps(
+    kfs: &mut [KeyframeState],
+    layout: &Layout,
+    delta: &[f64],
+    log_scale: &mut [f64],
+    shared: &mut SharedCorrection,
+) {
+    for (i, kf) in kfs.iter_mut().enumerate() {
+        if let Some(v) = layout.pose_var[i] {
+            let x = &delta[6 * v..6 * v + 6];
+            let step = Se3::exp(DVec3::new(x[0], x[1], x[2]), DVec3::new(x[3], x[4], x[5]));
+            kf.cam_from_world = step * kf.cam_from_world;
+        }
+        if let Some(v) = layout.scale_var[i]
+            && delta[v].is_finite()
+        {
+            log_scale[i] += delta[v].clamp(-0.3, 0.3);
+        }
+    }
+    if let Some(f) = layout.field_var {
+        for (a, c) in shared.field.iter_mut().enumerate() {
+            if delta[f + a].is_finite() {
+                *c += delta[f + a].clamp(-0.1, 0.1);
+            }
+        }
+    }
 }
 
 /// Motion-only BA: the pose of a frame from its correspondences with keyframes whose poses and
@@ -607,8 +470,8 @@ pub fn motion_only(
         used = 0.0;
         for &(kf, e) in obs {
             let host = &kfs[kf];
-            let t_ji = cam_from_world * host.cam_from_world.inverse();
-            let adj = adjoint(&t_ji);
+            let cam_from_host = cam_from_world * host.cam_from_world.inverse();
+            let adj = adjoint(&cam_from_host);
             for ((px, &p), (&target, &w)) in grid
                 .points
                 .iter()
@@ -618,7 +481,9 @@ pub fn motion_only(
                 if w <= 0.0 {
                     continue;
                 }
-                let Some((proj, _, jj, _)) = project(k, &t_ji, &adj, p, host.inv_depth[px]) else {
+                let Some((proj, _, jj, _)) =
+                    project(k, &cam_from_host, &adj, p, host.inv_depth[px])
+                else {
                     continue;
                 };
                 let r = target - proj;
@@ -659,322 +524,4 @@ pub fn motion_only(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use glam::DQuat;
-
-    fn scene() -> (Intrinsics, GridSpec, Vec<Se3>, Vec<Vec<f64>>) {
-        let k = Intrinsics::default_for(160, 120);
-        let grid = GridSpec::new(&k, 8);
-        // A wavy wall 3-5 m away seen from three cameras moving sideways and turning.
-        let poses: Vec<Se3> = (0..3)
-            .map(|i| {
-                Se3::new(
-                    DQuat::from_rotation_y(0.04 * i as f64),
-                    DVec3::new(0.15 * i as f64, 0.02 * i as f64, 0.05 * i as f64),
-                )
-                .inverse()
-            })
-            .collect();
-        let depth: Vec<Vec<f64>> = (0..3)
-            .map(|_| {
-                grid.points
-                    .iter()
-                    .map(|p| 1.0 / (4.0 + 0.8 * (p.x * 0.05).sin() * (p.y * 0.07).cos()))
-                    .collect()
-            })
-            .collect();
-        (k, grid, poses, depth)
-    }
-
-    /// Exact targets: where the true geometry sends each grid pixel of i in j.
-    fn edges(k: &Intrinsics, grid: &GridSpec, poses: &[Se3], depth: &[Vec<f64>]) -> Vec<Edge> {
-        let mut out = Vec::new();
-        for i in 0..poses.len() {
-            for j in 0..poses.len() {
-                if i == j {
-                    continue;
-                }
-                let t = poses[j] * poses[i].inverse();
-                let adj = adjoint(&t);
-                let mut targets = Vec::new();
-                let mut weights = Vec::new();
-                for (px, p) in grid.points.iter().enumerate() {
-                    match project(k, &t, &adj, *p, depth[i][px]) {
-                        Some((q, ..)) if q.x >= 0.0 && q.y >= 0.0 && q.x < 160.0 && q.y < 120.0 => {
-                            targets.push(q);
-                            weights.push(1.0);
-                        }
-                        _ => {
-                            targets.push(*p);
-                            weights.push(0.0);
-                        }
-                    }
-                }
-                out.push(Edge {
-                    i,
-                    j,
-                    targets,
-                    weights,
-                });
-            }
-        }
-        out
-    }
-
-    #[test]
-    fn jacobians_match_finite_differences() {
-        let (k, grid, poses, depth) = scene();
-        let t = poses[1] * poses[0].inverse();
-        let adj = adjoint(&t);
-        let p = grid.points[40];
-        let d = depth[0][40];
-        let (q0, ji, jj, jd) = project(&k, &t, &adj, p, d).unwrap();
-        let h = 1e-6;
-        for a in 0..6 {
-            let mut x = [0.0; 6];
-            x[a] = h;
-            let e = Se3::exp(DVec3::new(x[0], x[1], x[2]), DVec3::new(x[3], x[4], x[5]));
-            // ξ_j perturbs T_j on the left; ξ_i perturbs T_i on the left.
-            let (qj, ..) = project(&k, &(e * poses[1] * poses[0].inverse()), &adj, p, d).unwrap();
-            let (qi, ..) = project(&k, &(poses[1] * (e * poses[0]).inverse()), &adj, p, d).unwrap();
-            for row in 0..2 {
-                let fj = ((qj - q0) / h)[row];
-                let fi = ((qi - q0) / h)[row];
-                assert!(
-                    (fj - jj[row][a]).abs() < 1e-3 * (1.0 + fj.abs()),
-                    "∂/∂ξ_j[{a}] {fj} vs {}",
-                    jj[row][a]
-                );
-                assert!(
-                    (fi - ji[row][a]).abs() < 1e-3 * (1.0 + fi.abs()),
-                    "∂/∂ξ_i[{a}] {fi} vs {}",
-                    ji[row][a]
-                );
-            }
-        }
-        let (qd, ..) = project(&k, &t, &adj, p, d + h).unwrap();
-        for (row, j) in jd.iter().enumerate() {
-            assert!((((qd - q0) / h)[row] - j).abs() < 1e-3);
-        }
-    }
-
-    #[test]
-    fn recovers_poses_and_depths_from_exact_correspondences_and_a_depth_prior() {
-        let (k, grid, poses, depth) = scene();
-        let es = edges(&k, &grid, &poses, &depth);
-        // Start from identity poses and flat depth 4 m, with the true depth as a noisy prior.
-        let mut kfs: Vec<KeyframeState> = (0..3)
-            .map(|i| KeyframeState {
-                cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
-                inv_depth: vec![0.25; grid.len()],
-                prior: depth[i]
-                    .iter()
-                    .enumerate()
-                    .map(|(px, d)| d * (1.0 + 0.02 * ((px % 7) as f64 - 3.0) / 3.0))
-                    .collect(),
-            })
-            .collect();
-        let params = BaParams {
-            iterations: 12,
-            huber_px: 2.0,
-            depth_weight: 1.0,
-            keyframe_scale: false,
-            depth_field: false,
-            field_anchor: 0.0,
-        };
-        bundle_adjust(
-            &k,
-            &grid,
-            &mut kfs,
-            &es,
-            &[false, true, true],
-            &[true, true, true],
-            &mut SharedCorrection::default(),
-            &params,
-        );
-        for i in 1..3 {
-            let err = (kfs[i].cam_from_world.inverse().translation
-                - poses[i].inverse().translation)
-                .length();
-            let rot = kfs[i]
-                .cam_from_world
-                .rotation
-                .angle_between(poses[i].rotation);
-            assert!(err < 2e-3 && rot < 1e-3, "keyframe {i}: {err} m, {rot} rad");
-        }
-        let rel: f64 = kfs[0]
-            .inv_depth
-            .iter()
-            .zip(&depth[0])
-            .map(|(a, b)| ((a - b) / b).abs())
-            .sum::<f64>()
-            / grid.len() as f64;
-        assert!(rel < 0.01, "mean inverse-depth error {rel}");
-        // Motion-only BA recovers a frame's pose from the solved keyframes.
-        let obs = [(0usize, &es[1])]; // edge 0 → 2
-        let (pose, used) = motion_only(&k, &grid, &kfs, &obs, Se3::IDENTITY, 20, 2.0);
-        assert!(used > 100.0);
-        assert!((pose.inverse().translation - poses[2].inverse().translation).length() < 5e-3);
-    }
-
-    #[test]
-    fn keyframe_scales_absorb_a_flickering_measurement() {
-        let (k, grid, poses, depth) = scene();
-        let es = edges(&k, &grid, &poses, &depth);
-        // Keyframe 0's measurement is right; 1's says everything is 10 % nearer, 2's 8 % farther.
-        let flicker = [1.0, 1.1, 0.92];
-        let start = |i: usize| KeyframeState {
-            cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
-            inv_depth: vec![0.25; grid.len()],
-            prior: depth[i].iter().map(|d| d * flicker[i]).collect(),
-        };
-        let error = |kfs: &[KeyframeState]| {
-            (1..3)
-                .map(|i| {
-                    (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation)
-                        .length()
-                })
-                .fold(0.0, f64::max)
-        };
-        let solve = |keyframe_scale: bool| {
-            let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
-            let params = BaParams {
-                iterations: 15,
-                huber_px: 2.0,
-                depth_weight: 3.0,
-                keyframe_scale,
-                depth_field: false,
-                field_anchor: 0.0,
-            };
-            bundle_adjust(
-                &k,
-                &grid,
-                &mut kfs,
-                &es,
-                &[false, true, true],
-                &[true, true, true],
-                &mut SharedCorrection::default(),
-                &params,
-            );
-            kfs
-        };
-        let fixed = solve(false);
-        let free = solve(true);
-        assert!(
-            error(&free) < 2e-3,
-            "with keyframe scales: {} m",
-            error(&free)
-        );
-        assert!(
-            error(&fixed) > 5.0 * error(&free),
-            "the fixed measurement should pull the poses: {} vs {} m",
-            error(&fixed),
-            error(&free)
-        );
-        // The solved scales undo the flicker: the folded measurement matches the truth.
-        for (i, kf) in free.iter().enumerate() {
-            let ratio = kf
-                .prior
-                .iter()
-                .zip(&depth[i])
-                .map(|(m, d)| m / d)
-                .sum::<f64>()
-                / grid.len() as f64;
-            assert!(
-                (ratio - 1.0).abs() < 0.01,
-                "keyframe {i}: measurement / truth {ratio}"
-            );
-        }
-    }
-
-    #[test]
-    fn a_shared_field_absorbs_an_image_space_bias_of_the_measurement() {
-        let (k, grid, poses, depth) = scene();
-        let es = edges(&k, &grid, &poses, &depth);
-        // Every keyframe's measurement carries the same bias: depth 6 % too small at the left edge
-        // and too large at the right, bowed from top to bottom.
-        let truth = SharedCorrection {
-            field: [0.06, 0.0, 0.0, 0.0, -0.04, 0.0, 0.02, 0.0, 0.0],
-        };
-        let warped = SharedCorrection {
-            field: truth.field.map(|c| -c),
-        };
-        let start = |i: usize| KeyframeState {
-            cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
-            inv_depth: vec![0.25; grid.len()],
-            prior: depth[i]
-                .iter()
-                .zip(&grid.field_basis)
-                .map(|(d, phi)| warped.apply(*d, 0.0, phi))
-                .collect(),
-        };
-        let error = |kfs: &[KeyframeState]| {
-            (1..3)
-                .map(|i| {
-                    (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation)
-                        .length()
-                })
-                .fold(0.0, f64::max)
-        };
-        let solve = |depth_field: bool| {
-            let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
-            let mut shared = SharedCorrection::default();
-            let params = BaParams {
-                iterations: 20,
-                huber_px: 2.0,
-                depth_weight: 30.0,
-                keyframe_scale: true,
-                depth_field,
-                field_anchor: 0.0,
-            };
-            bundle_adjust(
-                &k,
-                &grid,
-                &mut kfs,
-                &es,
-                &[false, true, true],
-                &[true, true, true],
-                &mut shared,
-                &params,
-            );
-            (kfs, shared)
-        };
-        let (fixed, _) = solve(false);
-        let (free, shared) = solve(true);
-        assert!(error(&free) < 2e-3, "with the field: {} m", error(&free));
-        assert!(
-            error(&fixed) > 5.0 * error(&free),
-            "the biased measurement should pull the poses: {} vs {} m",
-            error(&fixed),
-            error(&free)
-        );
-        // The cubic terms are not orthogonal over the grid (u³ leans on u), so the field is
-        // compared where it acts: its change of depth at every grid pixel.
-        let off: Vec<f64> = grid
-            .field_basis
-            .iter()
-            .map(|phi| shared.apply(1.0, 0.0, phi).ln() - truth.apply(1.0, 0.0, phi).ln())
-            .collect();
-        let worst = off.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let rms = (off.iter().map(|v| v * v).sum::<f64>() / off.len() as f64).sqrt();
-        let bias_rms = (grid
-            .field_basis
-            .iter()
-            .map(|phi| truth.apply(1.0, 0.0, phi).ln().powi(2))
-            .sum::<f64>()
-            / off.len() as f64)
-            .sqrt();
-        // The bias spans −9.5 … +7.2 %; the weak prior on c and the grid's corners leave a little.
-        assert!(
-            rms < 0.01 && worst < 0.025,
-            "the solved field is off the bias by {:.2} % rms, {:.2} % at worst",
-            100.0 * rms,
-            100.0 * worst
-        );
-        assert!(
-            bias_rms > 4.0 * rms,
-            "the field should remove most of the bias: {bias_rms} rms before, {rms} after"
-        );
-    }
-}
+mod tests;

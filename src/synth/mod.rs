@@ -336,85 +336,72 @@ struct FrameOut {
     prior: Vec<Option<BodyParams>>,
 }
 
-/// Generates a sequence folder at `out`; `progress(done, total)` is called as frames finish.
-pub fn generate(
-    options: SynthOptions,
+/// Frame `f`: its image, true depth and masks, and its priors (depth, masks) written; the true
+/// bodies in both frames and the body prior returned for the tracks.
+fn write_frame(
+    world: &World,
+    f: usize,
     out: &Path,
-    progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<SynthSummary, SynthError> {
-    let start = std::time::Instant::now();
-    let world = World::new(options.clone())?;
+    depth_truth: &priors::DepthTruth,
+    noises: &[priors::BodyNoise],
+) -> Result<FrameOut, SynthError> {
     let o = &world.options;
-    let n_people = world.motion.people.len();
-    std::fs::create_dir_all(out).map_err(|source| SynthError::Io {
-        path: out.into(),
-        source,
-    })?;
+    let truth = world.render_frame(f);
+    let r = &truth.rendered;
+    let name = |dir: &str, ext: &str| out.join(dir).join(frame_file(f, ext));
+    images::write_rgb(&name("frames", "png"), &r.rgb)?;
+    images::write_depth(&name("gt/depth", DEPTH_EXT), &r.depth)?;
+    images::write_instance_mask(&name("gt/masks", "png"), &r.masks)?;
+    images::write_depth(
+        &name("priors/depth", DEPTH_EXT),
+        &priors::depth_prior(
+            &o.priors.depth,
+            depth_truth,
+            o.seed,
+            &world.view(f, &r.surfaces),
+            &r.depth,
+        ),
+    )?;
+    images::write_instance_mask(
+        &name("priors/masks", "png"),
+        &priors::mask_prior(&o.priors.masks, o.seed, f, &r.masks),
+    )?;
+    let cam_from_world = world.motion.world_from_cam[f].inverse();
+    let mut fo = FrameOut {
+        world: Vec::new(),
+        cam: Vec::new(),
+        joints_world: Vec::new(),
+        prior: Vec::new(),
+    };
+    for (n, (pw, posed)) in truth
+        .bodies_world
+        .iter()
+        .zip(&truth.posed_world)
+        .enumerate()
+    {
+        let pc = to_camera_frame(pw, cam_from_world, world.model.pelvis(&pw.betas));
+        let visible = r
+            .masks
+            .0
+            .data
+            .iter()
+            .filter(|v| **v == n as u16 + 1)
+            .count();
+        let prior = (visible >= o.priors.bodies.min_visible_px)
+            .then(|| priors::body_prior(&noises[n], &world.model, f, &pc))
+            .flatten();
+        fo.world.push(pw.clone());
+        fo.cam.push(pc);
+        fo.joints_world.push(posed.joints[..24].to_vec());
+        fo.prior.push(prior);
+    }
+    Ok(fo)
+}
 
-    let depth_truth = world.depth_prior_truth();
-    let noises: Vec<priors::BodyNoise> = (0..n_people)
-        .map(|n| priors::body_track_noise(&o.priors.bodies, o.seed, n, o.frames))
-        .collect();
-    let done = AtomicUsize::new(0);
-    let frames: Vec<FrameOut> = (0..o.frames)
-        .into_par_iter()
-        .map(|f| -> Result<FrameOut, SynthError> {
-            let truth = world.render_frame(f);
-            let r = &truth.rendered;
-            let name = |dir: &str, ext: &str| out.join(dir).join(frame_file(f, ext));
-            images::write_rgb(&name("frames", "png"), &r.rgb)?;
-            images::write_depth(&name("gt/depth", DEPTH_EXT), &r.depth)?;
-            images::write_instance_mask(&name("gt/masks", "png"), &r.masks)?;
-            images::write_depth(
-                &name("priors/depth", DEPTH_EXT),
-                &priors::depth_prior(
-                    &o.priors.depth,
-                    &depth_truth,
-                    o.seed,
-                    &world.view(f, &r.surfaces),
-                    &r.depth,
-                ),
-            )?;
-            images::write_instance_mask(
-                &name("priors/masks", "png"),
-                &priors::mask_prior(&o.priors.masks, o.seed, f, &r.masks),
-            )?;
-            let cam_from_world = world.motion.world_from_cam[f].inverse();
-            let mut fo = FrameOut {
-                world: Vec::new(),
-                cam: Vec::new(),
-                joints_world: Vec::new(),
-                prior: Vec::new(),
-            };
-            for (n, (pw, posed)) in truth
-                .bodies_world
-                .iter()
-                .zip(&truth.posed_world)
-                .enumerate()
-            {
-                let pc = to_camera_frame(pw, cam_from_world, world.model.pelvis(&pw.betas));
-                let visible = r
-                    .masks
-                    .0
-                    .data
-                    .iter()
-                    .filter(|v| **v == n as u16 + 1)
-                    .count();
-                let prior = (visible >= o.priors.bodies.min_visible_px)
-                    .then(|| priors::body_prior(&noises[n], &world.model, f, &pc))
-                    .flatten();
-                fo.world.push(pw.clone());
-                fo.cam.push(pc);
-                fo.joints_world.push(posed.joints[..24].to_vec());
-                fo.prior.push(prior);
-            }
-            progress(done.fetch_add(1, Ordering::Relaxed) + 1, o.frames);
-            Ok(fo)
-        })
-        .collect::<Result<_, _>>()?;
-
-    // Per-person tracks: the truth in both frames over every frame, the prior where detected.
-    let all: Vec<usize> = (0..o.frames).collect();
+/// Per-person tracks: the truth in both frames over every frame, the prior where detected, and
+/// the true joints.
+fn write_tracks(out: &Path, frames: &[FrameOut], n_people: usize) -> Result<(), SynthError> {
+    let all: Vec<usize> = (0..frames.len()).collect();
     for n in 0..n_people {
         let track = |params: Vec<BodyParams>, ids: Vec<usize>| BodyTrack {
             id: n as u32,
@@ -422,7 +409,7 @@ pub fn generate(
             frame_ids: ids,
             params,
         };
-        let file = format!("person_{n:02}.npz");
+        let file = crate::io::folders::track_file(n as u32);
         write_track(
             &out.join("gt/bodies").join(&file),
             &track(
@@ -449,7 +436,7 @@ pub fn generate(
         let mut joints = NpzOut::new();
         joints.add(
             "joints_world",
-            &[o.frames, 24, 3],
+            &[frames.len(), 24, 3],
             frames
                 .iter()
                 .flat_map(|f| f.joints_world[n].iter().flat_map(|j| j.to_array()))
@@ -457,11 +444,66 @@ pub fn generate(
         );
         joints.add(
             "frame_ids",
-            &[o.frames],
+            &[frames.len()],
             all.iter().map(|&i| i as i64).collect::<Vec<i64>>(),
         );
         joints.write(&out.join("gt/joints").join(&file))?;
     }
+    Ok(())
+}
+
+/// `preview.png`: the middle frame with its masks beside a top view of the room, the camera path
+/// and the people's paths.
+fn write_preview(world: &World, out: &Path, frames: &[FrameOut]) -> Result<(), SynthError> {
+    let o = &world.options;
+    let n_people = world.motion.people.len();
+    let mid = o.frames / 2;
+    let (mid_rgb, mid_masks) = (
+        images::read_rgb(&out.join("frames").join(frame_file(mid, "png")))?,
+        images::read_instance_mask(&out.join("gt/masks").join(frame_file(mid, "png")))?,
+    );
+    let paths: Vec<Vec<DVec3>> = (0..n_people)
+        .map(|n| frames.iter().map(|f| f.joints_world[n][0]).collect())
+        .collect();
+    let left = preview::overlay_masks(&mid_rgb, &mid_masks);
+    let right = preview::top_view(&world.scene, &world.motion.world_from_cam, &paths, o.height);
+    images::write_rgb(
+        &out.join("preview.png"),
+        &preview::side_by_side(&left, &right),
+    )?;
+    Ok(())
+}
+
+/// Generates a sequence folder at `out`; `progress(done, total)` is called as frames finish.
+pub fn generate(
+    options: SynthOptions,
+    out: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SynthSummary, SynthError> {
+    let start = std::time::Instant::now();
+    let world = World::new(options.clone())?;
+    let o = &world.options;
+    let n_people = world.motion.people.len();
+    std::fs::create_dir_all(out).map_err(|source| SynthError::Io {
+        path: out.into(),
+        source,
+    })?;
+
+    let depth_truth = world.depth_prior_truth();
+    let noises: Vec<priors::BodyNoise> = (0..n_people)
+        .map(|n| priors::body_track_noise(&o.priors.bodies, o.seed, n, o.frames))
+        .collect();
+    let done = AtomicUsize::new(0);
+    let frames: Vec<FrameOut> = (0..o.frames)
+        .into_par_iter()
+        .map(|f| -> Result<FrameOut, SynthError> {
+            let fo = write_frame(&world, f, out, &depth_truth, &noises)?;
+            progress(done.fetch_add(1, Ordering::Relaxed) + 1, o.frames);
+            Ok(fo)
+        })
+        .collect::<Result<_, _>>()?;
+
+    write_tracks(out, &frames, n_people)?;
     let timestamps: Vec<f64> = (0..o.frames).map(|f| f as f64 / o.fps).collect();
     let traj = Trajectory {
         timestamps,
@@ -481,20 +523,7 @@ pub fn generate(
         },
     )?;
 
-    let mid = o.frames / 2;
-    let (mid_rgb, mid_masks) = (
-        images::read_rgb(&out.join("frames").join(frame_file(mid, "png")))?,
-        images::read_instance_mask(&out.join("gt/masks").join(frame_file(mid, "png")))?,
-    );
-    let paths: Vec<Vec<DVec3>> = (0..n_people)
-        .map(|n| frames.iter().map(|f| f.joints_world[n][0]).collect())
-        .collect();
-    let left = preview::overlay_masks(&mid_rgb, &mid_masks);
-    let right = preview::top_view(&world.scene, &world.motion.world_from_cam, &paths, o.height);
-    images::write_rgb(
-        &out.join("preview.png"),
-        &preview::side_by_side(&left, &right),
-    )?;
+    write_preview(&world, out, &frames)?;
 
     // The intrinsics the sequence states (a wrong focal when the priors ask for one); the truth
     // beside the other ground truth.

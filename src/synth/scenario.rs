@@ -305,39 +305,25 @@ fn orbit_radius(mut radius: f64, sweep: f64, scene: &StaticScene) -> f64 {
     radius
 }
 
-/// Builds the people and the camera path of a scenario.
-pub fn motion(
+/// Where a scenario's people may walk: half the room's free extent along x and z, inside the
+/// orbiting camera's circle, over the clip's duration.
+struct WalkArea {
+    hx: f64,
+    hz: f64,
+    inside_orbit: f64,
+    duration: f64,
+}
+
+/// The scenario's people and their walks (waypoints drawn from `rng`).
+fn walkers(
     scenario: Scenario,
     seed: u64,
-    frames: usize,
-    fps: f64,
     people: usize,
+    area: &WalkArea,
     scene: &StaticScene,
-) -> Motion {
-    let mut rng = rng_for(seed, 0xCA3E4A, scenario as u64, 0);
-    let duration = frames as f64 / fps;
-    let (hx, hz) = (scene.size.x / 2.0 - 1.3, scene.size.z / 2.0 - 1.3);
-    // The orbiting camera's radius and sweep, decided first: people walk inside it with a metre to
-    // spare, so nobody walks through the camera.
-    let orbit = match scenario {
-        Scenario::Orbit | Scenario::Crowd | Scenario::Long => {
-            let (radius, sweep): (f64, f64) = match scenario {
-                Scenario::Long => (3.0, 1.6 * PI),
-                Scenario::Crowd => (3.4, 0.5 * PI),
-                _ => (2.9, 0.55 * PI),
-            };
-            Some((
-                orbit_radius(
-                    radius.min(scene.size.x.min(scene.size.z) / 2.0 - 0.4),
-                    sweep,
-                    scene,
-                ),
-                sweep,
-            ))
-        }
-        _ => None,
-    };
-    let inside_orbit = orbit.map_or(f64::INFINITY, |(r, _)| (r - 1.0).max(0.5));
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Vec<Person> {
+    let (hx, hz, inside_orbit, duration) = (area.hx, area.hz, area.inside_orbit, area.duration);
     let mut persons = Vec::new();
     match scenario {
         Scenario::Selfie => {
@@ -401,7 +387,7 @@ pub fn motion(
                 // Near to far and back, as in pan: one person's depth range is what the
                 // calibration's shift is seen through.
                 let mid = rng.random_range(far..near);
-                let waypoints = vec![at(&mut rng, near), at(&mut rng, far), at(&mut rng, mid)];
+                let waypoints = vec![at(rng, near), at(rng, far), at(rng, mid)];
                 persons.push(Person::new(seed, i as u64, waypoints, duration, 0.2));
             }
         }
@@ -411,9 +397,9 @@ pub fn motion(
             for i in 0..people {
                 let x = |rng: &mut rand_chacha::ChaCha8Rng| rng.random_range(-hx * 0.7..hx * 0.7);
                 let waypoints = vec![
-                    DVec2::new(x(&mut rng), hz * 0.55),
-                    DVec2::new(x(&mut rng), -hz * 0.9),
-                    DVec2::new(x(&mut rng), 0.0),
+                    DVec2::new(x(rng), hz * 0.55),
+                    DVec2::new(x(rng), -hz * 0.9),
+                    DVec2::new(x(rng), 0.0),
                 ];
                 persons.push(Person::new(seed, i as u64, waypoints, duration, 0.2));
             }
@@ -436,8 +422,23 @@ pub fn motion(
         }
     }
 
-    let shake = wobble(&mut rng);
-    let aim = wobble(&mut rng);
+    persons
+}
+
+/// The camera's path: an orbit (`orbit`: its radius and sweep), a pan from one spot, a tripod,
+/// or a selfie at arm's length; handheld shake and aim drawn from `rng`.
+fn camera_path(
+    scenario: Scenario,
+    frames: usize,
+    fps: f64,
+    persons: &[Person],
+    orbit: Option<(f64, f64)>,
+    scene: &StaticScene,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Vec<Se3> {
+    let duration = frames as f64 / fps;
+    let shake = wobble(rng);
+    let aim = wobble(rng);
     let centre = DVec3::ZERO;
     // Where a camera operator aims: the people's centroid, smoothed over ±1 s.
     let centroid = |t: f64| -> DVec3 {
@@ -457,7 +458,7 @@ pub fn motion(
         let c = sum / samples as f64;
         DVec3::new(c.x, 0.0, c.y)
     };
-    let world_from_cam: Vec<Se3> = (0..frames)
+    (0..frames)
         .map(|f| {
             let t = f as f64 / fps;
             let u = if frames > 1 {
@@ -511,7 +512,50 @@ pub fn motion(
                 }
             }
         })
-        .collect();
+        .collect()
+}
+
+/// Builds the people and the camera path of a scenario.
+pub fn motion(
+    scenario: Scenario,
+    seed: u64,
+    frames: usize,
+    fps: f64,
+    people: usize,
+    scene: &StaticScene,
+) -> Motion {
+    let mut rng = rng_for(seed, 0xCA3E4A, scenario as u64, 0);
+    let duration = frames as f64 / fps;
+    let (hx, hz) = (scene.size.x / 2.0 - 1.3, scene.size.z / 2.0 - 1.3);
+    // The orbiting camera's radius and sweep, decided first: people walk inside it with a metre to
+    // spare, so nobody walks through the camera.
+    let orbit = match scenario {
+        Scenario::Orbit | Scenario::Crowd | Scenario::Long => {
+            let (radius, sweep): (f64, f64) = match scenario {
+                Scenario::Long => (3.0, 1.6 * PI),
+                Scenario::Crowd => (3.4, 0.5 * PI),
+                _ => (2.9, 0.55 * PI),
+            };
+            Some((
+                orbit_radius(
+                    radius.min(scene.size.x.min(scene.size.z) / 2.0 - 0.4),
+                    sweep,
+                    scene,
+                ),
+                sweep,
+            ))
+        }
+        _ => None,
+    };
+    let inside_orbit = orbit.map_or(f64::INFINITY, |(r, _)| (r - 1.0).max(0.5));
+    let area = WalkArea {
+        hx,
+        hz,
+        inside_orbit,
+        duration,
+    };
+    let persons = walkers(scenario, seed, people, &area, scene, &mut rng);
+    let world_from_cam = camera_path(scenario, frames, fps, &persons, orbit, scene, &mut rng);
     Motion {
         people: persons,
         world_from_cam,

@@ -1,0 +1,148 @@
+//! Unit tests of `people::track`.
+
+use super::*;
+
+#[test]
+fn tracklets_of_one_person_lost_for_a_while_are_joined_and_others_are_not() {
+    let e = |id, first, last, a: (f64, f64), b: (f64, f64)| Ends {
+        id,
+        first,
+        last,
+        first_at: (DVec2::new(a.0, a.1), 300.0),
+        last_at: (DVec2::new(b.0, b.1), 300.0),
+        first_look: [0.5; 6],
+        last_look: [0.5; 6],
+    };
+    let ends = [
+        e(0, 0, 100, (50.0, 200.0), (340.0, 150.0)),
+        e(1, 0, 300, (260.0, 180.0), (330.0, 230.0)),
+        e(2, 120, 170, (300.0, 190.0), (290.0, 210.0)), // 0 lost for 20 frames, 55 px on
+        e(3, 180, 260, (320.0, 240.0), (270.0, 200.0)), // then 2 for 10
+        e(4, 200, 210, (900.0, 200.0), (905.0, 200.0)), // someone else, far away
+        e(5, 400, 420, (275.0, 205.0), (280.0, 205.0)), // too long after anyone
+    ];
+    let m = stitch(&ends, 45);
+    assert_eq!(m.into_iter().collect::<Vec<_>>(), vec![(2, 0), (3, 0)]);
+    // Someone in other trousers where person 0 was lost is not person 0 (but may still be
+    // continued by tracklet 3, whose look at its start is that tracklet's at its end).
+    let mut other = ends;
+    other[2].first_look = [0.5, 0.5, 0.5, 0.2, 0.2, 0.6];
+    assert_eq!(
+        stitch(&other, 45).into_iter().collect::<Vec<_>>(),
+        vec![(3, 2)]
+    );
+}
+
+fn person(x: f64, y: f64, look: f64) -> Observation {
+    let keypoints = (0..10)
+        .map(|k| (DVec2::new(x + 3.0 * k as f64, y + 10.0 * k as f64), 0.9))
+        .collect();
+    Observation {
+        min: DVec2::new(x - 20.0, y - 10.0),
+        max: DVec2::new(x + 50.0, y + 110.0),
+        keypoints,
+        score: 0.8,
+        look: Some([look; 6]),
+    }
+}
+
+#[test]
+fn two_people_crossing_keep_their_ids_through_an_occlusion() {
+    let mut t = Tracker::new(TrackerParams::default());
+    let mut seen: Vec<Vec<Option<u32>>> = Vec::new();
+    for f in 0..40 {
+        let (a, b) = (
+            person(50.0 + 4.0 * f as f64, 100.0, 0.3),
+            person(300.0 - 4.0 * f as f64, 100.0, 0.6),
+        );
+        // Person b is hidden for frames 18–25 (behind a), and the detector lists them in
+        // either order.
+        let obs = if (18..26).contains(&f) {
+            vec![a.clone()]
+        } else if f % 2 == 0 {
+            vec![a.clone(), b.clone()]
+        } else {
+            vec![b.clone(), a.clone()]
+        };
+        let ids = t.update(&obs);
+        let (ia, ib) = if (18..26).contains(&f) {
+            (ids[0], None)
+        } else if f % 2 == 0 {
+            (ids[0], ids[1])
+        } else {
+            (ids[1], ids[0])
+        };
+        seen.push(vec![ia, ib]);
+    }
+    assert!(seen.iter().all(|s| s[0] == Some(0)), "{seen:?}");
+    assert!(
+        seen.iter()
+            .filter(|s| s[1].is_some())
+            .all(|s| s[1] == Some(1)),
+        "{seen:?}"
+    );
+    // Someone new far away gets a new id.
+    assert_eq!(
+        t.update(&[person(50.0 + 160.0, 100.0, 0.3), person(900.0, 400.0, 0.5)]),
+        vec![Some(0), Some(2)]
+    );
+    assert_eq!(
+        t.confirmed().iter().copied().collect::<Vec<_>>(),
+        vec![0, 1]
+    );
+}
+
+#[test]
+fn low_scores_only_continue_tracks_and_one_frame_ghosts_are_never_confirmed() {
+    let mut t = Tracker::new(TrackerParams::default());
+    for f in 0..10 {
+        let mut a = person(100.0 + 2.0 * f as f64, 100.0, 0.3);
+        // Half hidden from frame 5 on: the detector is less sure, the person is still there.
+        if f >= 5 {
+            a.score = 0.25;
+        }
+        let mut obs = vec![a];
+        // A low-score detection of nobody we know, and a confident one-frame ghost.
+        let mut stray = person(600.0, 300.0, 0.9);
+        stray.score = 0.2;
+        obs.push(stray);
+        if f == 3 {
+            obs.push(person(400.0, 50.0, 0.1));
+        }
+        let ids = t.update(&obs);
+        assert_eq!(ids[0], Some(0), "frame {f}");
+        assert_eq!(ids[1], None, "frame {f}");
+    }
+    assert_eq!(t.confirmed().iter().copied().collect::<Vec<_>>(), vec![0]);
+}
+
+#[test]
+fn a_person_lost_for_two_seconds_is_recognised_and_a_stranger_is_not() {
+    for (look, expected) in [(0.3, Some(0)), (0.7, Some(1))] {
+        let mut t = Tracker::new(TrackerParams::default());
+        for f in 0..20 {
+            t.update(&[person(100.0 + 2.0 * f as f64, 100.0, 0.3)]);
+        }
+        // 60 frames behind a wall, then back a little farther on than where they were lost.
+        for _ in 0..60 {
+            t.update(&[]);
+        }
+        let ids = t.update(&[person(170.0, 100.0, look)]);
+        assert_eq!(ids, vec![expected], "look {look}");
+    }
+}
+
+#[test]
+fn the_kalman_filter_learns_a_constant_velocity() {
+    let mut a = Axis::new(0.0, 10.0, 5.0);
+    for f in 1..30 {
+        a.predict(1.0, 0.1);
+        a.update(3.0 * f as f64, 1.0);
+    }
+    assert!((a.v - 3.0).abs() < 0.05, "{}", a.v);
+    assert!((a.x - 87.0).abs() < 0.5, "{}", a.x);
+    // Uncertainty grows while nothing is seen.
+    let before = a.p[0][0];
+    a.predict(1.0, 0.1);
+    assert!(a.p[0][0] > before);
+}

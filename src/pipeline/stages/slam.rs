@@ -1,0 +1,219 @@
+//! slam: §3.2.3, the human-aware metric SLAM — camera poses and keyframe depths from the frames,
+//! with the people's masks out of the static grid and the depth the mode asks for (the calibrated
+//! depth by default; src/slam). Without depth (no depth network) it runs monocular and takes its
+//! metric scale from the people's smooth motion (`slam::scale`). Writes `cameras.tum`,
+//! `keyframes.npz` and `slam.json`.
+
+use std::path::{Path, PathBuf};
+
+use super::{
+    Ctx, DecodeInfo, Stage, StageError, calibrated_depth, has_calibrated_depth, has_depth_prior,
+    read_bodies, read_decode_info, section,
+};
+use crate::calibrate::CalibratedDepth;
+use crate::io::folders;
+use crate::io::images;
+use crate::pipeline::StageId;
+use crate::pipeline::config::Config;
+use crate::pipeline::input::Input;
+use crate::slam::{self, DepthInput, FrameInput, SlamError, SlamParams, SlamResult};
+
+pub struct Slam;
+
+impl Stage for Slam {
+    fn id(&self) -> StageId {
+        StageId::Slam
+    }
+    // 4: the depth measurement re-fitted to the BA's depths, with per-keyframe scales and a shared
+    // image-space field solved in the BA.
+    fn version(&self) -> u32 {
+        4
+    }
+    fn deps(&self) -> &'static [StageId] {
+        &[
+            StageId::Decode,
+            StageId::Depth,
+            StageId::People,
+            StageId::Bodies,
+            StageId::Calibrate,
+        ]
+    }
+    fn params(&self, config: &Config) -> serde_json::Value {
+        section(&config.slam)
+    }
+    /// A flow network's weights decide the output as much as its parameters do.
+    fn sources(&self, _input: &Input, config: &Config, _frames: usize) -> Vec<PathBuf> {
+        match config.slam.flow {
+            slam::FlowBackend::Onnx => vec![PathBuf::from(&config.slam.flow_model)],
+            slam::FlowBackend::LucasKanade => Vec::new(),
+        }
+    }
+    fn writes(&self) -> &'static [&'static str] {
+        &[
+            folders::CAMERAS_FILE,
+            folders::KEYFRAMES_FILE,
+            folders::SLAM_REPORT_FILE,
+        ]
+    }
+    fn run(&self, ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
+        let info = read_decode_info(ctx.root)?;
+        let params = &effective_params(ctx);
+        let mut r = track(ctx, params, &info.intrinsics, info.frames)?;
+        // Monocular: metric scale from the people's smooth motion, when they give one.
+        let mut scale_from_people = None;
+        if !r.metric && !r.translation_held {
+            let tracks = read_bodies(ctx.root)?;
+            if let Some(s) =
+                slam::scale::scale_from_people(&r.world_from_cam, &tracks, ctx.model()?)
+            {
+                for g in r.world_from_cam.iter_mut() {
+                    g.translation *= s;
+                }
+                for d in r.keyframe_inv_depth.iter_mut().flatten() {
+                    *d /= s;
+                }
+                scale_from_people = Some(s);
+            }
+        }
+        write_outputs(ctx, params, &r, &info, scale_from_people)
+    }
+}
+
+/// A frame whose trusted share of the static grid is below this is listed as low confidence
+/// (slam.json, the app's timeline): its pose rests on less than a third of the view.
+const LOW_CONFIDENCE: f64 = 0.3;
+
+/// The configured parameters, with a depth mode whose depth is missing (no depth prior, or none
+/// calibrated) replaced by its monocular counterpart.
+fn effective_params(ctx: &Ctx<'_>) -> SlamParams {
+    let requested = ctx.config.slam.mode;
+    let available = match requested.depth() {
+        DepthInput::None => true,
+        DepthInput::Prior => has_depth_prior(ctx.root),
+        DepthInput::Calibrated => has_calibrated_depth(ctx.root),
+    };
+    let fallback = if requested.uses_masks() {
+        slam::SlamMode::RgbMask
+    } else {
+        slam::SlamMode::Rgb
+    };
+    SlamParams {
+        mode: if available { requested } else { fallback },
+        ..ctx.config.slam.clone()
+    }
+}
+
+/// Frame `i` as the SLAM reads it: the frame, the people's union mask and the depth its mode uses.
+fn load_frame(
+    ctx: &Ctx<'_>,
+    params: &SlamParams,
+    calibrated: Option<&CalibratedDepth>,
+    i: usize,
+) -> Result<FrameInput, String> {
+    let rgb =
+        images::read_rgb(&folders::decoded_frame_path(ctx.root, i)).map_err(|e| e.to_string())?;
+    let people = if params.mode.uses_masks() {
+        Some(
+            images::read_instance_mask(&folders::mask_path(ctx.root, i))
+                .map_err(|e| e.to_string())?
+                .union(),
+        )
+    } else {
+        None
+    };
+    let depth = match (params.mode.depth(), calibrated) {
+        (DepthInput::None, _) => None,
+        (DepthInput::Calibrated, Some(c)) => Some(c.frame(i).map_err(|e| e.to_string())?),
+        _ => Some(
+            images::read_depth(&folders::depth_frame_path(
+                &folders::prior_depth_dir(ctx.root),
+                i,
+            ))
+            .map_err(|e| e.to_string())?,
+        ),
+    }
+    .map(|d| d.resize_nearest(rgb.width, rgb.height));
+    Ok(FrameInput { rgb, people, depth })
+}
+
+/// The SLAM over every frame with the configured correspondence (Lucas–Kanade or a flow network).
+fn track(
+    ctx: &Ctx<'_>,
+    params: &SlamParams,
+    k: &crate::core::Intrinsics,
+    frames: usize,
+) -> Result<SlamResult, StageError> {
+    let calibrated = match params.mode.depth() {
+        DepthInput::Calibrated => Some(calibrated_depth(ctx)?),
+        _ => None,
+    };
+    let load = |i: usize| load_frame(ctx, params, calibrated.as_ref(), i);
+    let learned = match params.flow {
+        slam::FlowBackend::Onnx => Some(slam::learned_flow::OnnxFlow::load(Path::new(
+            &params.flow_model,
+        ))?),
+        slam::FlowBackend::LucasKanade => None,
+    };
+    let lk = slam::flow::LucasKanade::default();
+    let flow: &dyn slam::flow::Correspondence = match &learned {
+        Some(f) => f,
+        None => &lk,
+    };
+    let result = slam::run_with(k, frames, &load, params, flow, ctx.progress);
+    if let Some(e) = learned.as_ref().and_then(|f| f.take_error()) {
+        return Err(e.into());
+    }
+    result.map_err(|e| match e {
+        SlamError::Cancelled(_) => StageError::Cancelled,
+        SlamError::Input(m) => StageError::Input(m),
+    })
+}
+
+/// `cameras.tum`, `keyframes.npz` and `slam.json`; returns the stage's summary.
+fn write_outputs(
+    ctx: &Ctx<'_>,
+    params: &SlamParams,
+    r: &SlamResult,
+    info: &DecodeInfo,
+    scale_from_people: Option<f64>,
+) -> Result<serde_json::Value, StageError> {
+    let requested = ctx.config.slam.mode;
+    let traj = crate::io::tum::Trajectory {
+        timestamps: (0..info.frames).map(|i| i as f64 / info.fps).collect(),
+        world_from_cam: r.world_from_cam.clone(),
+    };
+    crate::io::tum::write_tum(&ctx.dir.join(folders::CAMERAS_FILE), &traj)?;
+    slam::write_keyframes(
+        &ctx.dir.join(folders::KEYFRAMES_FILE),
+        r,
+        params.grid_stride,
+    )?;
+    let mean_conf = r.confidence.iter().sum::<f64>() / r.confidence.len().max(1) as f64;
+    let low: Vec<usize> = r
+        .confidence
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| **c < LOW_CONFIDENCE)
+        .map(|(i, _)| i)
+        .collect();
+    let report = slam::SlamReport {
+        mode: params.mode,
+        requested_mode: requested,
+        metric: r.metric,
+        scale_from_people,
+        keyframes: r.keyframes.clone(),
+        edges: r.edges,
+        confidence: r.confidence.clone(),
+        low_confidence_frames: low.clone(),
+        depth_field: r.depth_field,
+        depth_field_range_pct: r.depth_field_range_pct,
+        motion: Some(r.motion.clone()),
+        translation_held: r.translation_held,
+    };
+    folders::write_json(&ctx.dir.join(folders::SLAM_REPORT_FILE), &report)?;
+    Ok(serde_json::json!({
+        "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes.len(), "edges": r.edges,
+        "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(), "depth_field_range_pct": r.depth_field_range_pct,
+        "motion": r.motion.sequence, "translation_held": r.translation_held,
+    }))
+}

@@ -1,0 +1,325 @@
+//! Unit tests of `slam::ba`.
+
+use super::*;
+
+/// The BA of the tests: keyframe 0 held, the other two keyframes' poses free, every depth free.
+fn adjust_last_two(
+    k: &Intrinsics,
+    grid: &GridSpec,
+    edges: &[Edge],
+    params: &BaParams,
+    kfs: &mut [KeyframeState],
+    shared: &mut SharedCorrection,
+) {
+    let problem = BaProblem {
+        k,
+        grid,
+        edges,
+        pose_free: &[false, true, true],
+        depth_free: &[true, true, true],
+        params,
+    };
+    bundle_adjust(&problem, kfs, shared);
+}
+use glam::DQuat;
+
+fn scene() -> (Intrinsics, GridSpec, Vec<Se3>, Vec<Vec<f64>>) {
+    let k = Intrinsics::default_for(160, 120);
+    let grid = GridSpec::new(&k, 8);
+    // A wavy wall 3-5 m away seen from three cameras moving sideways and turning.
+    let poses: Vec<Se3> = (0..3)
+        .map(|i| {
+            Se3::new(
+                DQuat::from_rotation_y(0.04 * i as f64),
+                DVec3::new(0.15 * i as f64, 0.02 * i as f64, 0.05 * i as f64),
+            )
+            .inverse()
+        })
+        .collect();
+    let depth: Vec<Vec<f64>> = (0..3)
+        .map(|_| {
+            grid.points
+                .iter()
+                .map(|p| 1.0 / (4.0 + 0.8 * (p.x * 0.05).sin() * (p.y * 0.07).cos()))
+                .collect()
+        })
+        .collect();
+    (k, grid, poses, depth)
+}
+
+/// Exact targets: where the true geometry sends each grid pixel of i in j.
+fn edges(k: &Intrinsics, grid: &GridSpec, poses: &[Se3], depth: &[Vec<f64>]) -> Vec<Edge> {
+    let mut out = Vec::new();
+    for i in 0..poses.len() {
+        for j in 0..poses.len() {
+            if i == j {
+                continue;
+            }
+            let t = poses[j] * poses[i].inverse();
+            let adj = adjoint(&t);
+            let mut targets = Vec::new();
+            let mut weights = Vec::new();
+            for (px, p) in grid.points.iter().enumerate() {
+                match project(k, &t, &adj, *p, depth[i][px]) {
+                    Some((q, ..)) if q.x >= 0.0 && q.y >= 0.0 && q.x < 160.0 && q.y < 120.0 => {
+                        targets.push(q);
+                        weights.push(1.0);
+                    }
+                    _ => {
+                        targets.push(*p);
+                        weights.push(0.0);
+                    }
+                }
+            }
+            out.push(Edge {
+                i,
+                j,
+                targets,
+                weights,
+            });
+        }
+    }
+    out
+}
+
+#[test]
+fn jacobians_match_finite_differences() {
+    let (k, grid, poses, depth) = scene();
+    let t = poses[1] * poses[0].inverse();
+    let adj = adjoint(&t);
+    let p = grid.points[40];
+    let d = depth[0][40];
+    let (q0, ji, jj, jd) = project(&k, &t, &adj, p, d).unwrap();
+    let h = 1e-6;
+    for a in 0..6 {
+        let mut x = [0.0; 6];
+        x[a] = h;
+        let e = Se3::exp(DVec3::new(x[0], x[1], x[2]), DVec3::new(x[3], x[4], x[5]));
+        // ξ_j perturbs T_j on the left; ξ_i perturbs T_i on the left.
+        let (qj, ..) = project(&k, &(e * poses[1] * poses[0].inverse()), &adj, p, d).unwrap();
+        let (qi, ..) = project(&k, &(poses[1] * (e * poses[0]).inverse()), &adj, p, d).unwrap();
+        for row in 0..2 {
+            let fj = ((qj - q0) / h)[row];
+            let fi = ((qi - q0) / h)[row];
+            assert!(
+                (fj - jj[row][a]).abs() < 1e-3 * (1.0 + fj.abs()),
+                "∂/∂ξ_j[{a}] {fj} vs {}",
+                jj[row][a]
+            );
+            assert!(
+                (fi - ji[row][a]).abs() < 1e-3 * (1.0 + fi.abs()),
+                "∂/∂ξ_i[{a}] {fi} vs {}",
+                ji[row][a]
+            );
+        }
+    }
+    let (qd, ..) = project(&k, &t, &adj, p, d + h).unwrap();
+    for (row, j) in jd.iter().enumerate() {
+        assert!((((qd - q0) / h)[row] - j).abs() < 1e-3);
+    }
+}
+
+#[test]
+fn recovers_poses_and_depths_from_exact_correspondences_and_a_depth_prior() {
+    let (k, grid, poses, depth) = scene();
+    let es = edges(&k, &grid, &poses, &depth);
+    // Start from identity poses and flat depth 4 m, with the true depth as a noisy prior.
+    let mut kfs: Vec<KeyframeState> = (0..3)
+        .map(|i| KeyframeState {
+            cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
+            inv_depth: vec![0.25; grid.len()],
+            prior: depth[i]
+                .iter()
+                .enumerate()
+                .map(|(px, d)| d * (1.0 + 0.02 * ((px % 7) as f64 - 3.0) / 3.0))
+                .collect(),
+        })
+        .collect();
+    let params = BaParams {
+        iterations: 12,
+        huber_px: 2.0,
+        depth_weight: 1.0,
+        keyframe_scale: false,
+        depth_field: false,
+        field_anchor: 0.0,
+    };
+    adjust_last_two(
+        &k,
+        &grid,
+        &es,
+        &params,
+        &mut kfs,
+        &mut SharedCorrection::default(),
+    );
+    for i in 1..3 {
+        let err =
+            (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation).length();
+        let rot = kfs[i]
+            .cam_from_world
+            .rotation
+            .angle_between(poses[i].rotation);
+        assert!(err < 2e-3 && rot < 1e-3, "keyframe {i}: {err} m, {rot} rad");
+    }
+    let rel: f64 = kfs[0]
+        .inv_depth
+        .iter()
+        .zip(&depth[0])
+        .map(|(a, b)| ((a - b) / b).abs())
+        .sum::<f64>()
+        / grid.len() as f64;
+    assert!(rel < 0.01, "mean inverse-depth error {rel}");
+    // Motion-only BA recovers a frame's pose from the solved keyframes.
+    let obs = [(0usize, &es[1])]; // edge 0 → 2
+    let (pose, used) = motion_only(&k, &grid, &kfs, &obs, Se3::IDENTITY, 20, 2.0);
+    assert!(used > 100.0);
+    assert!((pose.inverse().translation - poses[2].inverse().translation).length() < 5e-3);
+}
+
+#[test]
+fn keyframe_scales_absorb_a_flickering_measurement() {
+    let (k, grid, poses, depth) = scene();
+    let es = edges(&k, &grid, &poses, &depth);
+    // Keyframe 0's measurement is right; 1's says everything is 10 % nearer, 2's 8 % farther.
+    let flicker = [1.0, 1.1, 0.92];
+    let start = |i: usize| KeyframeState {
+        cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
+        inv_depth: vec![0.25; grid.len()],
+        prior: depth[i].iter().map(|d| d * flicker[i]).collect(),
+    };
+    let error = |kfs: &[KeyframeState]| {
+        (1..3)
+            .map(|i| {
+                (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation)
+                    .length()
+            })
+            .fold(0.0, f64::max)
+    };
+    let solve = |keyframe_scale: bool| {
+        let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
+        let params = BaParams {
+            iterations: 15,
+            huber_px: 2.0,
+            depth_weight: 3.0,
+            keyframe_scale,
+            depth_field: false,
+            field_anchor: 0.0,
+        };
+        adjust_last_two(
+            &k,
+            &grid,
+            &es,
+            &params,
+            &mut kfs,
+            &mut SharedCorrection::default(),
+        );
+        kfs
+    };
+    let fixed = solve(false);
+    let free = solve(true);
+    assert!(
+        error(&free) < 2e-3,
+        "with keyframe scales: {} m",
+        error(&free)
+    );
+    assert!(
+        error(&fixed) > 5.0 * error(&free),
+        "the fixed measurement should pull the poses: {} vs {} m",
+        error(&fixed),
+        error(&free)
+    );
+    // The solved scales undo the flicker: the folded measurement matches the truth.
+    for (i, kf) in free.iter().enumerate() {
+        let ratio = kf
+            .prior
+            .iter()
+            .zip(&depth[i])
+            .map(|(m, d)| m / d)
+            .sum::<f64>()
+            / grid.len() as f64;
+        assert!(
+            (ratio - 1.0).abs() < 0.01,
+            "keyframe {i}: measurement / truth {ratio}"
+        );
+    }
+}
+
+#[test]
+fn a_shared_field_absorbs_an_image_space_bias_of_the_measurement() {
+    let (k, grid, poses, depth) = scene();
+    let es = edges(&k, &grid, &poses, &depth);
+    // Every keyframe's measurement carries the same bias: depth 6 % too small at the left edge
+    // and too large at the right, bowed from top to bottom.
+    let truth = SharedCorrection {
+        field: [0.06, 0.0, 0.0, 0.0, -0.04, 0.0, 0.02, 0.0, 0.0],
+    };
+    let warped = SharedCorrection {
+        field: truth.field.map(|c| -c),
+    };
+    let start = |i: usize| KeyframeState {
+        cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
+        inv_depth: vec![0.25; grid.len()],
+        prior: depth[i]
+            .iter()
+            .zip(&grid.field_basis)
+            .map(|(d, phi)| warped.apply(*d, 0.0, phi))
+            .collect(),
+    };
+    let error = |kfs: &[KeyframeState]| {
+        (1..3)
+            .map(|i| {
+                (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation)
+                    .length()
+            })
+            .fold(0.0, f64::max)
+    };
+    let solve = |depth_field: bool| {
+        let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
+        let mut shared = SharedCorrection::default();
+        let params = BaParams {
+            iterations: 20,
+            huber_px: 2.0,
+            depth_weight: 30.0,
+            keyframe_scale: true,
+            depth_field,
+            field_anchor: 0.0,
+        };
+        adjust_last_two(&k, &grid, &es, &params, &mut kfs, &mut shared);
+        (kfs, shared)
+    };
+    let (fixed, _) = solve(false);
+    let (free, shared) = solve(true);
+    assert!(error(&free) < 2e-3, "with the field: {} m", error(&free));
+    assert!(
+        error(&fixed) > 5.0 * error(&free),
+        "the biased measurement should pull the poses: {} vs {} m",
+        error(&fixed),
+        error(&free)
+    );
+    // The cubic terms are not orthogonal over the grid (u³ leans on u), so the field is
+    // compared where it acts: its change of depth at every grid pixel.
+    let off: Vec<f64> = grid
+        .field_basis
+        .iter()
+        .map(|phi| shared.apply(1.0, 0.0, phi).ln() - truth.apply(1.0, 0.0, phi).ln())
+        .collect();
+    let worst = off.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let rms = (off.iter().map(|v| v * v).sum::<f64>() / off.len() as f64).sqrt();
+    let bias_rms = (grid
+        .field_basis
+        .iter()
+        .map(|phi| truth.apply(1.0, 0.0, phi).ln().powi(2))
+        .sum::<f64>()
+        / off.len() as f64)
+        .sqrt();
+    // The bias spans −9.5 … +7.2 %; the weak prior on c and the grid's corners leave a little.
+    assert!(
+        rms < 0.01 && worst < 0.025,
+        "the solved field is off the bias by {:.2} % rms, {:.2} % at worst",
+        100.0 * rms,
+        100.0 * worst
+    );
+    assert!(
+        bias_rms > 4.0 * rms,
+        "the field should remove most of the bias: {bias_rms} rms before, {rms} after"
+    );
+}
