@@ -78,85 +78,10 @@ impl TrackEdits {
     ) -> Result<(Vec<BodyTrack>, EditReport), String> {
         let mut report = EditReport::default();
         for &[id, frame] in &self.split {
-            let frame = frame as usize;
-            let next = tracks.iter().map(|t| t.id + 1).max().unwrap_or(0);
-            let Some(t) = tracks.iter_mut().find(|t| t.id == id) else {
-                return Err(format!(
-                    "edits.split: no track {id} (tracks: {})",
-                    ids(&tracks)
-                ));
-            };
-            let at = t.frame_ids.partition_point(|&f| f < frame);
-            if at == 0 || at == t.len() {
-                return Err(format!(
-                    "edits.split: track {id} has frames {}–{}; splitting at {frame} leaves one side empty",
-                    t.frame_ids.first().copied().unwrap_or(0),
-                    t.frame_ids.last().copied().unwrap_or(0)
-                ));
-            }
-            let tail = BodyTrack {
-                id: next,
-                frame_ids: t.frame_ids.split_off(at),
-                params: t.params.split_off(at),
-                interpolated: t.interpolated.split_off(at.min(t.interpolated.len())),
-            };
-            tracks.push(tail);
-            report.id_changes.push(IdChange {
-                from: id,
-                to: next,
-                first_frame: frame,
-            });
-            report.new_ids.push(next);
+            split(&mut tracks, id, frame as usize, &mut report)?;
         }
         for &[keep, absorb] in &self.merge {
-            if keep == absorb {
-                return Err(format!(
-                    "edits.merge: [{keep}, {absorb}] merges a track with itself"
-                ));
-            }
-            let Some(ai) = tracks.iter().position(|t| t.id == absorb) else {
-                return Err(format!(
-                    "edits.merge: no track {absorb} (tracks: {})",
-                    ids(&tracks)
-                ));
-            };
-            if !tracks.iter().any(|t| t.id == keep) {
-                return Err(format!(
-                    "edits.merge: no track {keep} (tracks: {})",
-                    ids(&tracks)
-                ));
-            }
-            let a = tracks.remove(ai);
-            let Some(k) = tracks.iter_mut().find(|t| t.id == keep) else {
-                return Err(format!("edits.merge: no track {keep}"));
-            };
-            let mut rows: Vec<(usize, crate::core::BodyParams, bool)> = (0..k.len())
-                .map(|i| {
-                    (
-                        k.frame_ids[i],
-                        k.params[i].clone(),
-                        k.interpolated.get(i).copied().unwrap_or(false),
-                    )
-                })
-                .collect();
-            for i in 0..a.len() {
-                if k.frame_ids.binary_search(&a.frame_ids[i]).is_err() {
-                    rows.push((
-                        a.frame_ids[i],
-                        a.params[i].clone(),
-                        a.interpolated.get(i).copied().unwrap_or(false),
-                    ));
-                }
-            }
-            rows.sort_by_key(|r| r.0);
-            k.frame_ids = rows.iter().map(|r| r.0).collect();
-            k.params = rows.iter().map(|r| r.1.clone()).collect();
-            k.interpolated = rows.iter().map(|r| r.2).collect();
-            report.id_changes.push(IdChange {
-                from: absorb,
-                to: keep,
-                first_frame: 0,
-            });
+            merge(&mut tracks, keep, absorb, &mut report)?;
         }
         for &id in &self.delete {
             let Some(i) = tracks.iter().position(|t| t.id == id) else {
@@ -178,6 +103,102 @@ impl TrackEdits {
         tracks.sort_by_key(|t| t.id);
         Ok((tracks, report))
     }
+}
+
+/// Track `id`'s rows from `frame` on become a new track (the next free id).
+fn split(
+    tracks: &mut Vec<BodyTrack>,
+    id: u32,
+    frame: usize,
+    report: &mut EditReport,
+) -> Result<(), String> {
+    let next = tracks.iter().map(|t| t.id + 1).max().unwrap_or(0);
+    let Some(t) = tracks.iter_mut().find(|t| t.id == id) else {
+        return Err(format!(
+            "edits.split: no track {id} (tracks: {})",
+            ids(tracks)
+        ));
+    };
+    let at = t.frame_ids.partition_point(|&f| f < frame);
+    if at == 0 || at == t.len() {
+        return Err(format!(
+            "edits.split: track {id} has frames {}–{}; splitting at {frame} leaves one side empty",
+            t.frame_ids.first().copied().unwrap_or(0),
+            t.frame_ids.last().copied().unwrap_or(0)
+        ));
+    }
+    let tail = BodyTrack {
+        id: next,
+        frame_ids: t.frame_ids.split_off(at),
+        params: t.params.split_off(at),
+        interpolated: t.interpolated.split_off(at.min(t.interpolated.len())),
+    };
+    tracks.push(tail);
+    report.id_changes.push(IdChange {
+        from: id,
+        to: next,
+        first_frame: frame,
+    });
+    report.new_ids.push(next);
+    Ok(())
+}
+
+/// Track `absorb`'s rows join track `keep` where `keep` has none.
+fn merge(
+    tracks: &mut Vec<BodyTrack>,
+    keep: u32,
+    absorb: u32,
+    report: &mut EditReport,
+) -> Result<(), String> {
+    if keep == absorb {
+        return Err(format!(
+            "edits.merge: [{keep}, {absorb}] merges a track with itself"
+        ));
+    }
+    let Some(ai) = tracks.iter().position(|t| t.id == absorb) else {
+        return Err(format!(
+            "edits.merge: no track {absorb} (tracks: {})",
+            ids(tracks)
+        ));
+    };
+    if !tracks.iter().any(|t| t.id == keep) {
+        return Err(format!(
+            "edits.merge: no track {keep} (tracks: {})",
+            ids(tracks)
+        ));
+    }
+    let a = tracks.remove(ai);
+    let Some(k) = tracks.iter_mut().find(|t| t.id == keep) else {
+        return Err(format!("edits.merge: no track {keep}"));
+    };
+    let mut rows: Vec<(usize, crate::core::BodyParams, bool)> = (0..k.len())
+        .map(|i| {
+            (
+                k.frame_ids[i],
+                k.params[i].clone(),
+                k.interpolated.get(i).copied().unwrap_or(false),
+            )
+        })
+        .collect();
+    for i in 0..a.len() {
+        if k.frame_ids.binary_search(&a.frame_ids[i]).is_err() {
+            rows.push((
+                a.frame_ids[i],
+                a.params[i].clone(),
+                a.interpolated.get(i).copied().unwrap_or(false),
+            ));
+        }
+    }
+    rows.sort_by_key(|r| r.0);
+    k.frame_ids = rows.iter().map(|r| r.0).collect();
+    k.params = rows.iter().map(|r| r.1.clone()).collect();
+    k.interpolated = rows.iter().map(|r| r.2).collect();
+    report.id_changes.push(IdChange {
+        from: absorb,
+        to: keep,
+        first_frame: 0,
+    });
+    Ok(())
 }
 
 #[cfg(test)]

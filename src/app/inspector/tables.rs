@@ -218,68 +218,12 @@ pub(super) fn tracks_tab(ui: &mut egui::Ui, d: &SceneData, app: &mut App) {
                 app.frame = first;
             }
         }
-        let Some(p) = app.project.as_mut() else {
-            continue;
-        };
-        ui.horizontal(|ui| {
-            ui.add_space(12.0);
-            let splittable = first < frame && frame <= last;
-            if ui
-                .add_enabled(
-                    splittable,
-                    egui::Button::new(format!("Split {} at {frame}", t.id)).small(),
-                )
-                .on_hover_text("the rows from this frame on become a new track (an identity swap)")
-                .clicked()
-            {
-                p.edit(|e| e.split.push([t.id, frame as u32]));
-            }
-            if ui
-                .add(egui::Button::new(format!("Delete {}", t.id)).small())
-                .clicked()
-            {
-                p.edit(|e| e.delete.push(t.id));
-            }
-            egui::ComboBox::from_id_salt(("merge", t.id))
-                .selected_text(format!("Merge {} into…", t.id))
-                .show_ui(ui, |ui| {
-                    for &other in ids.iter().filter(|&&o| o != t.id) {
-                        if ui
-                            .selectable_label(false, format!("track {other}"))
-                            .clicked()
-                        {
-                            p.edit(|e| e.merge.push([other, t.id]));
-                        }
-                    }
-                });
-        });
+        if let Some(p) = app.project.as_mut() {
+            track_edits(ui, p, t, frame, &ids);
+        }
     }
     if let Some(p) = app.project.as_mut() {
-        ui.separator();
-        let mut bad = p.edits().bad_frames.contains(&frame);
-        if ui
-            .checkbox(
-                &mut bad,
-                format!("frame {frame} is bad (no body used for calibration or refinement)"),
-            )
-            .changed()
-        {
-            p.edit(|e| {
-                if bad {
-                    e.bad_frames.push(frame);
-                    e.bad_frames.sort_unstable();
-                } else {
-                    e.bad_frames.retain(|&f| f != frame);
-                }
-            });
-        }
-        let e = p.edits();
-        if !e.is_empty() {
-            ui.label(format!("edits (applied by the bodies stage on the next run): split {:?} · merge {:?} · delete {:?} · bad frames {:?}", e.split, e.merge, e.delete, e.bad_frames));
-            if ui.small_button("Clear edits").clicked() {
-                p.edit(|e| *e = Default::default());
-            }
-        }
+        frame_edits(ui, p, frame);
     }
     if d.gt.is_some() {
         ui.label(
@@ -291,5 +235,78 @@ pub(super) fn tracks_tab(ui: &mut egui::Ui, d: &SceneData, app: &mut App) {
     }
     for w in &d.warnings {
         ui.colored_label(egui::Color32::from_rgb(240, 170, 80), w);
+    }
+}
+
+/// A track's edit buttons: split it at the current frame, delete it, merge another into it.
+fn track_edits(
+    ui: &mut egui::Ui,
+    p: &mut crate::app::Project,
+    t: &crate::core::BodyTrack,
+    frame: usize,
+    ids: &[u32],
+) {
+    let first = t.frame_ids.first().copied().unwrap_or(0);
+    let last = t.frame_ids.last().copied().unwrap_or(0);
+    ui.horizontal(|ui| {
+        ui.add_space(12.0);
+        let splittable = first < frame && frame <= last;
+        if ui
+            .add_enabled(
+                splittable,
+                egui::Button::new(format!("Split {} at {frame}", t.id)).small(),
+            )
+            .on_hover_text("the rows from this frame on become a new track (an identity swap)")
+            .clicked()
+        {
+            p.edit(|e| e.split.push([t.id, frame as u32]));
+        }
+        if ui
+            .add(egui::Button::new(format!("Delete {}", t.id)).small())
+            .clicked()
+        {
+            p.edit(|e| e.delete.push(t.id));
+        }
+        egui::ComboBox::from_id_salt(("merge", t.id))
+            .selected_text(format!("Merge {} into…", t.id))
+            .show_ui(ui, |ui| {
+                for &other in ids.iter().filter(|&&o| o != t.id) {
+                    if ui
+                        .selectable_label(false, format!("track {other}"))
+                        .clicked()
+                    {
+                        p.edit(|e| e.merge.push([other, t.id]));
+                    }
+                }
+            });
+    });
+}
+
+/// Marking the current frame bad, and the edits so far (applied on the next run).
+fn frame_edits(ui: &mut egui::Ui, p: &mut crate::app::Project, frame: usize) {
+    ui.separator();
+    let mut bad = p.edits().bad_frames.contains(&frame);
+    if ui
+        .checkbox(
+            &mut bad,
+            format!("frame {frame} is bad (no body used for calibration or refinement)"),
+        )
+        .changed()
+    {
+        p.edit(|e| {
+            if bad {
+                e.bad_frames.push(frame);
+                e.bad_frames.sort_unstable();
+            } else {
+                e.bad_frames.retain(|&f| f != frame);
+            }
+        });
+    }
+    let e = p.edits();
+    if !e.is_empty() {
+        ui.label(format!("edits (applied by the bodies stage on the next run): split {:?} · merge {:?} · delete {:?} · bad frames {:?}", e.split, e.merge, e.delete, e.bad_frames));
+        if ui.small_button("Clear edits").clicked() {
+            p.edit(|e| *e = Default::default());
+        }
     }
 }
