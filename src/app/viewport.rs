@@ -320,14 +320,10 @@ impl super::App {
             (rect.width() * ppp).round().max(1.0) as u32,
             (rect.height() * ppp).round().max(1.0) as u32,
         ];
-        let Some(rs) = frame.wgpu_render_state() else {
+        let (Some(rs), true) = (frame.wgpu_render_state(), self.renderer.is_some()) else {
             centred_note(ui, rect, "the 3D view needs the wgpu renderer", 14.0);
             return;
         };
-        if self.renderer.is_none() {
-            centred_note(ui, rect, "the 3D view needs the wgpu renderer", 14.0);
-            return;
-        }
         self.update_geometry();
         let Some(id) = self.render_texture(ui, rs, size, moving) else {
             return;

@@ -114,6 +114,20 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), FolderErro
     })
 }
 
+/// The `.npz` files of a folder, sorted by name (tracks whose ids follow the file order).
+pub fn npz_files(dir: &Path) -> Result<Vec<PathBuf>, FolderError> {
+    let entries = std::fs::read_dir(dir).map_err(|source| FolderError::Io {
+        path: dir.into(),
+        source,
+    })?;
+    let mut files: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "npz"))
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
 /// Sorted `person_*.npz` files of a folder with the id in their name.
 fn person_files(dir: &Path) -> Result<Vec<(u32, PathBuf)>, FolderError> {
     if !dir.is_dir() {

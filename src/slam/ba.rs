@@ -306,6 +306,13 @@ pub fn bundle_adjust(
     }
     let start = *shared;
     let mut cost = 0.0;
+    // The poses' and scales' places are fixed; the field's exist when a host solves it.
+    let mut layout = Layout {
+        pose_var,
+        scale_var,
+        field_var: None,
+        dim: 6 * np + nscale,
+    };
     for _ in 0..params.iterations {
         let systems: Vec<HostSystem> = hosts
             .par_iter()
@@ -315,18 +322,19 @@ pub fn bundle_adjust(
                     .iter()
                     .filter(|e| e.i == host && problem.active(e))
                     .collect();
-                let ls = scale_var[host].map(|_| log_scale[host]);
+                let ls = layout.scale_var[host].map(|_| log_scale[host]);
                 HostSystem::new(problem, kfs, &es, host, ls, shared)
             })
             .collect();
         cost = systems.iter().map(|s| s.cost).sum();
-        let field_var = systems.iter().any(|s| s.field).then_some(6 * np + nscale);
-        let layout = Layout {
-            pose_var: pose_var.clone(),
-            scale_var: scale_var.clone(),
-            field_var,
-            dim: 6 * np + nscale + if field_var.is_some() { FIELD_TERMS } else { 0 },
-        };
+        layout.field_var = systems.iter().any(|s| s.field).then_some(6 * np + nscale);
+        layout.dim = 6 * np
+            + nscale
+            + if layout.field_var.is_some() {
+                FIELD_TERMS
+            } else {
+                0
+            };
         let delta = solve_reduced(&systems, &layout, shared, &start, params);
         apply_depth_steps(&systems, &layout, &delta, depth_free, kfs);
         apply_steps(kfs, &layout, &delta, &mut log_scale, shared);

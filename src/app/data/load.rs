@@ -95,17 +95,12 @@ pub(super) fn read_landmark_tracks(
     warnings: &mut Vec<String>,
 ) -> Vec<(u32, Vec<crate::core::landmarks::LandmarkFrame>)> {
     let mut landmarks = Vec::new();
-    if let Ok(entries) = std::fs::read_dir(crate::io::folders::landmarks_dir(&recon.root)) {
-        let mut files: Vec<PathBuf> = entries
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "npz"))
-            .collect();
-        files.sort();
-        for (n, f) in files.iter().enumerate() {
-            match crate::io::landmarks::read_landmarks(f, n as u32) {
-                Ok(l) => landmarks.push(l),
-                Err(e) => warnings.push(e.to_string()),
-            }
+    let files = crate::io::folders::npz_files(&crate::io::folders::landmarks_dir(&recon.root))
+        .unwrap_or_default();
+    for (n, f) in files.iter().enumerate() {
+        match crate::io::landmarks::read_landmarks(f, n as u32) {
+            Ok(l) => landmarks.push(l),
+            Err(e) => warnings.push(e.to_string()),
         }
     }
     landmarks

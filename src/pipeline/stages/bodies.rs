@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 
 use super::{
-    Ctx, MODELS, Stage, StageError, from_models, npz_files_in, prior_label, read_decode_info,
-    read_tracks_in, sequence_of,
+    Ctx, MODELS, Stage, StageError, from_models, prior_label, read_decode_info, read_tracks_in,
+    sequence_of,
 };
 use crate::body::BodyModel;
 use crate::core::BodyTrack;
@@ -84,7 +84,7 @@ impl Stage for Bodies {
 fn prior_body_files(input: &Input) -> Vec<PathBuf> {
     input
         .sequence()
-        .map(|s| npz_files_in(&s.prior_bodies_dir()).unwrap_or_default())
+        .map(|s| folders::npz_files(&s.prior_bodies_dir()).unwrap_or_default())
         .unwrap_or_default()
 }
 
@@ -112,11 +112,12 @@ fn bodies_from_landmarks(
 ) -> Result<serde_json::Value, StageError> {
     use crate::people::fit::{FitParams, fit_track};
     let info = read_decode_info(ctx.root)?;
-    let tracks: Vec<(u32, Vec<LandmarkFrame>)> = npz_files_in(&folders::landmarks_dir(ctx.root))?
-        .iter()
-        .enumerate()
-        .map(|(n, p)| crate::io::landmarks::read_landmarks(p, n as u32))
-        .collect::<Result<_, _>>()?;
+    let tracks: Vec<(u32, Vec<LandmarkFrame>)> =
+        folders::npz_files(&folders::landmarks_dir(ctx.root))?
+            .iter()
+            .enumerate()
+            .map(|(n, p)| crate::io::landmarks::read_landmarks(p, n as u32))
+            .collect::<Result<_, _>>()?;
     let long: Vec<_> = tracks
         .iter()
         .filter(|(_, frames)| frames.len() >= MIN_TRACK_FRAMES)

@@ -5,8 +5,8 @@
 //! (`calibrate::CalibratedDepth`).
 
 use super::{
-    Ctx, Stage, StageError, has_depth_prior, read_bodies, read_decode_info, read_edit_report,
-    section,
+    Ctx, DecodeInfo, Stage, StageError, has_depth_prior, read_bodies, read_decode_info,
+    read_edit_report, section,
 };
 use crate::calibrate::{self, CalibrateError};
 use crate::core::{DepthMap, InstanceMask};
@@ -45,9 +45,9 @@ impl Stage for Calibrate {
                 serde_json::json!({ "mode": "none", "reason": "no depth prior (no depth model is configured): SLAM runs monocular and takes its scale from the people" }),
             );
         }
-        let obs = observe(ctx)?;
-        ctx.progress.check()?;
         let info = read_decode_info(ctx.root)?;
+        let obs = observe(ctx, &info)?;
+        ctx.progress.check()?;
         // Disparity space for an inverse-relative prior (what the depth stage said it wrote).
         let mut params = ctx.config.calibrate.clone();
         params.space = params.space.for_prior(&prior_depth_kind(ctx));
@@ -79,8 +79,7 @@ fn prior_depth_kind(ctx: &Ctx<'_>) -> String {
 /// The people's observations in every frame: the prior's depth under each person's mask (S_nt
 /// pairs track n with mask value n + 1, renamed as the user's edits renamed the tracks) against
 /// their posed meshes.
-fn observe(ctx: &Ctx<'_>) -> Result<Vec<calibrate::Observation>, StageError> {
-    let info = read_decode_info(ctx.root)?;
+fn observe(ctx: &Ctx<'_>, info: &DecodeInfo) -> Result<Vec<calibrate::Observation>, StageError> {
     let report = read_edit_report(ctx.root)?;
     let prior_dir = folders::prior_depth_dir(ctx.root);
     let load = |f: usize| -> Result<(DepthMap, InstanceMask), calibrate::ObserveError> {

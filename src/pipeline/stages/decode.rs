@@ -60,15 +60,7 @@ pub struct DecodeInfo {
 
 /// The decode stage's `decode.json` under reconstruction `root`.
 pub fn read_decode_info(root: &Path) -> Result<DecodeInfo, StageError> {
-    let p = folders::decode_info_path(root);
-    let text = std::fs::read_to_string(&p).map_err(|source| StageError::Io {
-        path: p.clone(),
-        source,
-    })?;
-    serde_json::from_str(&text).map_err(|e| StageError::Io {
-        path: p,
-        source: std::io::Error::other(e),
-    })
+    Ok(folders::read_json(&folders::decode_info_path(root))?)
 }
 
 /// The working size for an input of `w` × `h`: the long side brought down to `long_side` (0 or a

@@ -223,23 +223,9 @@ fn import_frames(
     Ok(label)
 }
 
-/// The `.npz` files of a folder, sorted by name.
-fn npz_files_in(dir: &Path) -> Result<Vec<PathBuf>, StageError> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|source| StageError::Io {
-            path: dir.into(),
-            source,
-        })?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "npz"))
-        .collect();
-    files.sort();
-    Ok(files)
-}
-
 /// The `.npz` tracks of a stage's folder, in file-name order (ids default to that order).
 pub fn read_tracks_in(dir: &Path) -> Result<Vec<crate::core::BodyTrack>, StageError> {
-    npz_files_in(dir)?
+    folders::npz_files(dir)?
         .iter()
         .enumerate()
         .map(|(n, p)| Ok(read_track(p, n as u32)?))

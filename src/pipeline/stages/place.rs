@@ -79,11 +79,6 @@ fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageErr
     }))
 }
 
-/// The place stage's `world.json`, if it wrote one.
-pub(super) fn read_world(ctx: &Ctx<'_>) -> Result<Option<WorldFile>, StageError> {
-    Ok(folders::read_world(ctx.root)?)
-}
-
 /// The gravity-aligned world of the placed tracks' floor, or the SLAM world with the reason.
 fn world_of(
     model: &BodyModel,

@@ -7,7 +7,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use super::place::{create_body_dirs, read_world, write_world_track};
+use super::place::{create_body_dirs, write_world_track};
 use super::{Ctx, Stage, StageError, calibrated_depth, read_decode_info, read_tracks_in, section};
 use crate::body::BodyModel;
 use crate::calibrate::CalibratedDepth;
@@ -71,7 +71,7 @@ impl Stage for Refine {
             .filter(|(i, _)| is_static(*i))
             .map(|(_, p)| p.as_dvec3());
         // The floor's normal where the people gave one (world.json), else their mean upright.
-        let up = read_world(ctx)?
+        let up = folders::read_world(ctx.root)?
             .and_then(|w| w.floor)
             .map(|f| f.normal())
             .or_else(|| up_from_bodies(model, &placed_tracks))
@@ -115,8 +115,16 @@ struct Refiner<'c, 'a> {
     model: &'a BodyModel,
     traj: &'c Trajectory,
     scene: &'c SceneConstraint,
-    denoiser: Option<crate::onnx::Model>,
+    denoiser: Option<Denoiser>,
     points: HashMap<usize, Vec<[f32; 7]>>,
+}
+
+/// The learned denoiser with what its scene points are lifted with: the camera, and the
+/// calibrated depth (opened when the first track needs it).
+struct Denoiser {
+    model: crate::onnx::Model,
+    k: crate::core::Intrinsics,
+    calibrated: Option<CalibratedDepth>,
 }
 
 impl<'c, 'a> Refiner<'c, 'a> {
@@ -126,10 +134,14 @@ impl<'c, 'a> Refiner<'c, 'a> {
         scene: &'c SceneConstraint,
     ) -> Result<Self, StageError> {
         let denoiser = match ctx.config.refine.backend {
-            RefineBackend::Onnx => Some(crate::onnx::Model::load(
-                Path::new(&ctx.config.refine.onnx_model),
-                crate::humans::denoise::DENOISER,
-            )?),
+            RefineBackend::Onnx => Some(Denoiser {
+                model: crate::onnx::Model::load(
+                    Path::new(&ctx.config.refine.onnx_model),
+                    crate::humans::denoise::DENOISER,
+                )?,
+                k: read_decode_info(ctx.root)?.intrinsics,
+                calibrated: None,
+            }),
             _ => None,
         };
         Ok(Self {
@@ -145,7 +157,7 @@ impl<'c, 'a> Refiner<'c, 'a> {
     /// The refined track and how many contact rows the optimiser used (0 for the denoiser).
     fn refine(&mut self, placed: &BodyTrack) -> Result<(BodyTrack, usize), StageError> {
         let params = &self.ctx.config.refine;
-        let Some(m) = &self.denoiser else {
+        let Some(d) = &mut self.denoiser else {
             let (t, r) = refine_track(
                 self.model,
                 placed,
@@ -155,23 +167,20 @@ impl<'c, 'a> Refiner<'c, 'a> {
             );
             return Ok((t, r.contact_rows));
         };
-        let l = crate::humans::denoise::scene_points_per_frame(m, params.onnx_scene_points);
-        let calibrated = calibrated_depth(self.ctx)?;
-        let k = read_decode_info(self.ctx.root)?.intrinsics;
+        let l = crate::humans::denoise::scene_points_per_frame(&d.model, params.onnx_scene_points);
+        let calibrated = match &mut d.calibrated {
+            Some(c) => c,
+            empty => empty.insert(calibrated_depth(self.ctx)?),
+        };
         for &f in &placed.frame_ids {
             if let std::collections::hash_map::Entry::Vacant(e) = self.points.entry(f) {
                 e.insert(frame_scene_points(
-                    self.ctx,
-                    &calibrated,
-                    &k,
-                    self.traj,
-                    f,
-                    l,
+                    self.ctx, calibrated, &d.k, self.traj, f, l,
                 )?);
             }
         }
         let points = &self.points;
-        let t = crate::humans::denoise::denoise_track(m, placed, l, &|f| {
+        let t = crate::humans::denoise::denoise_track(&d.model, placed, l, &|f| {
             points.get(&f).cloned().unwrap_or_default()
         })?;
         Ok((t, 0))

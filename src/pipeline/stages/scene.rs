@@ -7,7 +7,6 @@
 //! people's floor instead, flagged `assumed` (src/scene/floor.rs); otherwise the measured cloud is
 //! checked against that floor.
 
-use super::place::read_world;
 use super::{Ctx, DecodeInfo, Stage, StageError, read_decode_info, section};
 use crate::calibrate::CalibratedDepth;
 use crate::core::Grid;
@@ -68,7 +67,7 @@ impl Stage for Scene {
         let mut out = ply_of(cloud);
         // The people's floor: the scene where depth was not observable, else checked against the
         // measured cloud's points near it.
-        let world = read_world(ctx)?;
+        let world = folders::read_world(ctx.root)?;
         let floor = world.as_ref().and_then(|w| w.floor.as_ref());
         let observed = calibrated || kfs.inv_depth.iter().any(|d| *d > 0.0);
         let mut assumed_points = 0;
