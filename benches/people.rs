@@ -4,6 +4,10 @@
 //! tracker, and all of it per frame as the stage runs it (frames/s; target ≥ 10 on 2 cores);
 //! then BlazePose's own detector in rounds for comparison, and the landmark body fit per
 //! person-frame (`people::fit`).
+#![allow(
+    clippy::too_many_lines,
+    reason = "a bench measures one setup top to bottom"
+)]
 
 use std::time::Instant;
 

@@ -5,6 +5,10 @@
 //! shaders) and the instanced quads (the fallback). Interactive means ≤ 33 ms per frame (30 fps)
 //! at 2M points; while the camera moves the viewer draws a 300k-point budget of the (shuffled)
 //! cloud, measured last.
+#![allow(
+    clippy::too_many_lines,
+    reason = "a bench measures one setup top to bottom"
+)]
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use glam::{DVec3, Vec3};

@@ -2,6 +2,10 @@
 //! sequence and run it; move λ and see calibrate and every later stage go stale; "Run from
 //! calibrate" re-runs exactly those; scrubbing changes the frame shown; snapshots of the main
 //! views under tests/snapshots/ (regenerate with UPDATE_SNAPSHOTS=1 after a deliberate change).
+#![allow(
+    clippy::too_many_lines,
+    reason = "each test is one scenario, read top to bottom: setup, action, every check"
+)]
 
 use std::path::Path;
 use std::time::{Duration, Instant};

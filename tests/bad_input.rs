@@ -2,6 +2,10 @@
 //! message that names the file (or key) and what is wrong — never a panic — or, for inputs that
 //! are odd but valid, run through. (Issue: bad input and faults; the ONNX cases are in
 //! tests/onnx.rs, the config parser's own cases in src/pipeline/config.rs.)
+#![allow(
+    clippy::too_many_lines,
+    reason = "each test is one scenario, read top to bottom: setup, action, every check"
+)]
 
 mod common;
 

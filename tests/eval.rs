@@ -1,6 +1,10 @@
 //! Evaluation tests: our ATE against evo's own numbers (tools/evo_fixtures.py →
 //! tests/fixtures/evo), through the library and the CLI, and `synchmr eval RESULT --gt SEQUENCE`
 //! on folders with known errors.
+#![allow(
+    clippy::too_many_lines,
+    reason = "each test is one scenario, read top to bottom: setup, action, every check"
+)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

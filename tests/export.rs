@@ -2,6 +2,10 @@
 //! a hand parser for PLY, our TUM/npz readers) against the sequence's ground truth, and the
 //! errors a user sees. The format checkers and the skinning round trips (glTF-Validator,
 //! usd-core) run in tools/check_exports.py, called by `make test`.
+#![allow(
+    clippy::too_many_lines,
+    reason = "each test is one scenario, read top to bottom: setup, action, every check"
+)]
 
 use std::path::Path;
 use std::process::Command;

@@ -1,6 +1,10 @@
 //! People in the world: placement (paper §3.3.1) against the synthetic truth, the `place` and
 //! `refine` stages end to end, and the `onnx` denoiser backend's plumbing on a model the test
 //! builds.
+#![allow(
+    clippy::too_many_lines,
+    reason = "each test is one scenario, read top to bottom: setup, action, every check"
+)]
 
 mod common;
 

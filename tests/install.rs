@@ -4,6 +4,10 @@
 //! interrupted and resumed, a download with the wrong checksum refused and deleted, `--from` a
 //! wrong file refused naming both SHA-256s, and `synchmr run video.mp4` with the installed
 //! disparity model by its name running calibrate and the calibrated SLAM.
+#![allow(
+    clippy::too_many_lines,
+    reason = "each test is one scenario, read top to bottom: setup, action, every check"
+)]
 
 mod common;
 

@@ -1,5 +1,9 @@
 //! The shipped MediaPipe pose models through synchmr's ONNX Runtime integration, against the
 //! golden outputs of Python onnxruntime (../shared/models/MODELS.md; copies in tests/fixtures/mediapipe/).
+#![allow(
+    clippy::too_many_lines,
+    reason = "each test is one scenario, read top to bottom: setup, action, every check"
+)]
 
 use std::path::Path;
 

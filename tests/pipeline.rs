@@ -1,5 +1,9 @@
 //! The pipeline runner: which stages run when something changes, cancellation, corrupted caches,
 //! configuration errors, reopening a reconstruction, and `synchmr run` end to end.
+#![allow(
+    clippy::too_many_lines,
+    reason = "each test is one scenario, read top to bottom: setup, action, every check"
+)]
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;

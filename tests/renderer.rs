@@ -1,6 +1,10 @@
 //! The viewport renderer on the headless adapter (lavapipe in CI): the compute point rasteriser
 //! puts each point on the pixel its projection names, keeps the nearest point per pixel,
 //! depth-tests against meshes both ways, and draws what a CPU reference of its definition draws.
+#![allow(
+    clippy::too_many_lines,
+    reason = "each test is one scenario, read top to bottom: setup, action, every check"
+)]
 
 use glam::{Vec3, Vec4};
 use synchmr::render::{

@@ -1,5 +1,9 @@
 //! Synthetic scenes: the truth checked against itself (reprojection, masks, camera-frame joints),
 //! determinism, the scenarios' properties, and the simulated priors' difficulty.
+#![allow(
+    clippy::too_many_lines,
+    reason = "each test is one scenario, read top to bottom: setup, action, every check"
+)]
 
 use std::path::Path;
 

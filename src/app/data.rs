@@ -94,8 +94,8 @@ pub struct SceneData {
 
 mod load;
 use load::{
-    cloud_vertices, load_cameras, read_json, read_landmark_tracks, read_typed, to_gravity_world,
-    up_and_floor,
+    cloud_vertices, load_cameras, load_tracks, read_json, read_landmark_tracks, read_typed,
+    to_gravity_world, up_and_floor, warned,
 };
 
 impl SceneData {
@@ -106,54 +106,20 @@ impl SceneData {
         let m = &recon.manifest;
         let mut warnings = Vec::new();
         let cameras = load_cameras(&recon, &mut warnings);
-        let mut warn = |r: Result<(), String>| {
-            if let Err(e) = r {
-                warnings.push(e);
-            }
-        };
         let mut intrinsics = m.intrinsics;
         if let Ok(f) = recon.frame(0)
             && (f.width != intrinsics.width || f.height != intrinsics.height)
         {
             intrinsics = intrinsics.scaled_to(f.width, f.height);
         }
-        let (tracks, tracks_in_world) = if cameras.is_some() {
-            match recon.bodies() {
-                Ok(t) if !t.is_empty() => (t, true),
-                Ok(_) => (Vec::new(), true),
-                Err(e) => {
-                    warn(Err(e.to_string()));
-                    (Vec::new(), true)
-                }
-            }
-        } else {
-            (recon.bodies_cam().unwrap_or_default(), false)
-        };
-        let model = match BodyModel::named(&m.body_model, &recon.root) {
-            Ok(b) => Some(b),
-            Err(e) => {
-                warn(Err(e.to_string()));
-                None
-            }
-        };
-        let (cloud, assumed_points) = match recon.scene_cloud() {
-            Ok(Some(c)) => cloud_vertices(&c),
-            Ok(None) => (Vec::new(), 0),
-            Err(e) => {
-                warn(Err(e.to_string()));
-                (Vec::new(), 0)
-            }
-        };
-        let mut cloud = cloud;
+        let (tracks, tracks_in_world) = load_tracks(&recon, cameras.is_some(), &mut warnings);
+        let model = warned(BodyModel::named(&m.body_model, &recon.root), &mut warnings);
+        let (mut cloud, assumed_points) = warned(recon.scene_cloud(), &mut warnings)
+            .flatten()
+            .map_or((Vec::new(), 0), |c| cloud_vertices(&c));
         crate::render::shuffle_points(&mut cloud);
         // The gravity-aligned world (+y up, floor at 0) when the place stage found the floor.
-        let world = match recon.world() {
-            Ok(w) => w,
-            Err(e) => {
-                warnings.push(e.to_string());
-                None
-            }
-        };
+        let world = warned(recon.world(), &mut warnings).flatten();
         let world_from_slam = world.as_ref().and_then(|w| w.world_from_slam());
         let (mut cameras, mut tracks) = (cameras, tracks);
         if let (Some(g), Some(cams)) = (world_from_slam, cameras.as_mut()) {

@@ -110,35 +110,13 @@ impl Inspector {
             .as_ref()
             .is_none_or(|(f, m, _)| *f != frame || *m != masks)
         {
-            let mask = Reconstruction::open(&d.root)
-                .ok()
-                .and_then(|r| r.masks(frame).ok().flatten());
-            let Some((px, w, h)) = self.frame_rgba(d, frame) else {
+            let Some(tex) = self.frame_texture(ui.ctx(), d, frame, masks) else {
                 ui.label(
                     egui::RichText::new(format!("frame {frame}: no decoded image (run decode)"))
                         .weak(),
                 );
                 return;
             };
-            let mut px = px.to_vec();
-            if let (true, Some(m)) = (masks, mask)
-                && m.0.width == w
-                && m.0.height == h
-            {
-                for (i, &v) in m.0.data.iter().enumerate() {
-                    if v > 0 {
-                        let c = track_rgb(u32::from(v) - 1);
-                        for k in 0..3 {
-                            px[i * 4 + k] =
-                                ((u16::from(px[i * 4 + k]) + u16::from(c[k])) / 2) as u8;
-                        }
-                    }
-                }
-            }
-            let img = egui::ColorImage::from_rgba_unmultiplied([w as usize, h as usize], &px);
-            let tex =
-                ui.ctx()
-                    .load_texture(format!("frame-{frame}"), img, egui::TextureOptions::LINEAR);
             self.image = Some((frame, masks, tex));
         }
         let Some((_, _, tex)) = &self.image else {
@@ -167,24 +145,38 @@ impl Inspector {
             size.x,
             size.y
         ));
-        let flags: Vec<String> = d
-            .flags
-            .iter()
-            .filter(|f| f.frame == frame)
-            .map(|f| {
-                format!(
-                    "{}{}",
-                    f.kind.label(),
-                    f.track.map(|t| format!(" (track {t})")).unwrap_or_default()
-                )
-            })
-            .collect();
-        if !flags.is_empty() {
-            ui.colored_label(
-                egui::Color32::from_rgb(240, 170, 80),
-                format!("flags: {}", flags.join(", ")),
-            );
+        flags_line(ui, d, frame);
+    }
+
+    /// The decoded frame as a texture, each person's mask blended in its track colour when
+    /// `masks`; `None` when the frame was not decoded.
+    fn frame_texture(
+        &mut self,
+        ctx: &egui::Context,
+        d: &SceneData,
+        frame: usize,
+        masks: bool,
+    ) -> Option<egui::TextureHandle> {
+        let mask = Reconstruction::open(&d.root)
+            .ok()
+            .and_then(|r| r.masks(frame).ok().flatten());
+        let (px, w, h) = self.frame_rgba(d, frame)?;
+        let mut px = px.to_vec();
+        if let (true, Some(m)) = (masks, mask)
+            && m.0.width == w
+            && m.0.height == h
+        {
+            for (i, &v) in m.0.data.iter().enumerate() {
+                if v > 0 {
+                    let c = track_rgb(u32::from(v) - 1);
+                    for k in 0..3 {
+                        px[i * 4 + k] = ((u16::from(px[i * 4 + k]) + u16::from(c[k])) / 2) as u8;
+                    }
+                }
+            }
         }
+        let img = egui::ColorImage::from_rgba_unmultiplied([w as usize, h as usize], &px);
+        Some(ctx.load_texture(format!("frame-{frame}"), img, egui::TextureOptions::LINEAR))
     }
 
     fn depth_tab(&mut self, ui: &mut egui::Ui, d: &SceneData, frame: usize) {
@@ -198,58 +190,10 @@ impl Inspector {
             .as_ref()
             .is_none_or(|(f, c, ..)| *f != frame || *c != calibrated)
         {
-            let prior_dir = crate::io::folders::prior_depth_dir(&d.root);
-            let path = crate::io::folders::depth_frame_path(&prior_dir, frame);
-            let read = if calibrated {
-                d.calibration
-                    .as_ref()
-                    .ok_or_else(|| "the depth is not calibrated".to_owned())
-                    .and_then(|c| {
-                        crate::calibrate::calibrated_frame(&prior_dir, c, frame)
-                            .map_err(|e| e.to_string())
-                    })
-            } else {
-                crate::io::images::read_depth(&path).map_err(|e| e.to_string())
-            };
-            let (tex, range) = match read {
+            let (tex, range) = match read_depth_frame(d, frame, calibrated) {
                 Ok(depth) => {
-                    let mut v: Vec<f32> = depth
-                        .data
-                        .iter()
-                        .copied()
-                        .filter(|x| x.is_finite())
-                        .collect();
-                    v.sort_by(f32::total_cmp);
-                    let lo = v.get(v.len() / 50).copied().unwrap_or(0.0);
-                    let hi = v
-                        .get(v.len() * 49 / 50)
-                        .copied()
-                        .unwrap_or(1.0)
-                        .max(lo + 1e-3);
-                    let px: Vec<egui::Color32> = depth
-                        .data
-                        .iter()
-                        .map(|&z| {
-                            if z.is_finite() {
-                                ramp(((z - lo) / (hi - lo)).clamp(0.0, 1.0))
-                            } else {
-                                egui::Color32::BLACK
-                            }
-                        })
-                        .collect();
-                    let img = egui::ColorImage {
-                        size: [depth.width as usize, depth.height as usize],
-                        source_size: egui::vec2(depth.width as f32, depth.height as f32),
-                        pixels: px,
-                    };
-                    (
-                        Some(ui.ctx().load_texture(
-                            format!("depth-{frame}"),
-                            img,
-                            egui::TextureOptions::NEAREST,
-                        )),
-                        [lo, hi],
-                    )
+                    let (tex, range) = depth_texture(ui.ctx(), &depth, frame);
+                    (Some(tex), range)
                 }
                 Err(_) => (None, [0.0, 0.0]),
             };
@@ -269,6 +213,87 @@ impl Inspector {
             }
         }
     }
+}
+
+/// The flags of `frame`, if it has any, on one line.
+fn flags_line(ui: &mut egui::Ui, d: &SceneData, frame: usize) {
+    let flags: Vec<String> = d
+        .flags
+        .iter()
+        .filter(|f| f.frame == frame)
+        .map(|f| {
+            format!(
+                "{}{}",
+                f.kind.label(),
+                f.track.map(|t| format!(" (track {t})")).unwrap_or_default()
+            )
+        })
+        .collect();
+    if !flags.is_empty() {
+        ui.colored_label(
+            egui::Color32::from_rgb(240, 170, 80),
+            format!("flags: {}", flags.join(", ")),
+        );
+    }
+}
+
+/// Frame `frame`'s depth prior, or its calibrated depth D_m = s·D + o.
+fn read_depth_frame(
+    d: &SceneData,
+    frame: usize,
+    calibrated: bool,
+) -> Result<crate::core::DepthMap, String> {
+    let prior_dir = crate::io::folders::prior_depth_dir(&d.root);
+    if calibrated {
+        let c = d
+            .calibration
+            .as_ref()
+            .ok_or_else(|| "the depth is not calibrated".to_owned())?;
+        crate::calibrate::calibrated_frame(&prior_dir, c, frame).map_err(|e| e.to_string())
+    } else {
+        let path = crate::io::folders::depth_frame_path(&prior_dir, frame);
+        crate::io::images::read_depth(&path).map_err(|e| e.to_string())
+    }
+}
+
+/// A depth map as a texture on the blue → red ramp between its 2nd and 98th percentile (returned
+/// in metres); pixels without depth black.
+fn depth_texture(
+    ctx: &egui::Context,
+    depth: &crate::core::DepthMap,
+    frame: usize,
+) -> (egui::TextureHandle, [f32; 2]) {
+    let mut v: Vec<f32> = depth
+        .data
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite())
+        .collect();
+    v.sort_by(f32::total_cmp);
+    let lo = v.get(v.len() / 50).copied().unwrap_or(0.0);
+    let hi = v
+        .get(v.len() * 49 / 50)
+        .copied()
+        .unwrap_or(1.0)
+        .max(lo + 1e-3);
+    let px: Vec<egui::Color32> = depth
+        .data
+        .iter()
+        .map(|&z| {
+            if z.is_finite() {
+                ramp(((z - lo) / (hi - lo)).clamp(0.0, 1.0))
+            } else {
+                egui::Color32::BLACK
+            }
+        })
+        .collect();
+    let img = egui::ColorImage {
+        size: [depth.width as usize, depth.height as usize],
+        source_size: egui::vec2(depth.width as f32, depth.height as f32),
+        pixels: px,
+    };
+    let tex = ctx.load_texture(format!("depth-{frame}"), img, egui::TextureOptions::NEAREST);
+    (tex, [lo, hi])
 }
 
 /// A blue → red ramp for depth maps.

@@ -68,33 +68,7 @@ fn state_colour(ui: &egui::Ui, s: &StageState) -> egui::Color32 {
 }
 
 pub fn panel(app: &mut App, ui: &mut egui::Ui) {
-    ui.horizontal(|ui| {
-        ui.heading("Stages");
-        ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
-            if app.run.running {
-                if ui.button("Cancel").clicked() {
-                    app.cancel();
-                }
-            } else if ui
-                .button("Run")
-                .on_hover_text("runs every stage that is not done")
-                .clicked()
-            {
-                app.start_run(None);
-            }
-        });
-    });
-    if let Some(p) = &app.project {
-        if let Err(e) = &p.config {
-            ui.colored_label(ui.visuals().error_fg_color, e.clone());
-        }
-        if let Some(e) = &p.status_error {
-            ui.colored_label(ui.visuals().error_fg_color, e.clone());
-        }
-    }
-    if let Some(Err(e)) = &app.run.last_result {
-        ui.colored_label(ui.visuals().error_fg_color, e.clone());
-    }
+    header(app, ui);
     ui.separator();
     let mut run_from = None;
     let mut edited = Edit::default();
@@ -118,18 +92,7 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
                         ui.colored_label(ui.visuals().error_fg_color, e);
                     }
                     if let Some(p) = &mut app.project {
-                        let section = section_of(s);
-                        if let Some(toml::Value::Table(t)) = p.doc.get_mut(section) {
-                            egui::Grid::new(("params", s.name()))
-                                .num_columns(2)
-                                .striped(true)
-                                .show(ui, |ui| {
-                                    for (key, value) in t.iter_mut() {
-                                        edited = edited.or(value_widget(ui, section, key, value));
-                                        ui.end_row();
-                                    }
-                                });
-                        }
+                        edited = edited.or(parameters(ui, &mut p.doc, s));
                     }
                     ui.add_enabled_ui(!app.run.running, |ui| {
                         if ui
@@ -158,6 +121,55 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
     if let Some(s) = run_from {
         app.start_run(Some(s));
     }
+}
+
+/// The heading with Run or Cancel, and the errors of the config, the status and the last run.
+fn header(app: &mut App, ui: &mut egui::Ui) {
+    ui.horizontal(|ui| {
+        ui.heading("Stages");
+        ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
+            if app.run.running {
+                if ui.button("Cancel").clicked() {
+                    app.cancel();
+                }
+            } else if ui
+                .button("Run")
+                .on_hover_text("runs every stage that is not done")
+                .clicked()
+            {
+                app.start_run(None);
+            }
+        });
+    });
+    if let Some(p) = &app.project {
+        if let Err(e) = &p.config {
+            ui.colored_label(ui.visuals().error_fg_color, e.clone());
+        }
+        if let Some(e) = &p.status_error {
+            ui.colored_label(ui.visuals().error_fg_color, e.clone());
+        }
+    }
+    if let Some(Err(e)) = &app.run.last_result {
+        ui.colored_label(ui.visuals().error_fg_color, e.clone());
+    }
+}
+
+/// The stage's section of the config document as a grid of widgets.
+fn parameters(ui: &mut egui::Ui, doc: &mut toml::Table, s: StageId) -> Edit {
+    let section = section_of(s);
+    let mut edited = Edit::default();
+    if let Some(toml::Value::Table(t)) = doc.get_mut(section) {
+        egui::Grid::new(("params", s.name()))
+            .num_columns(2)
+            .striped(true)
+            .show(ui, |ui| {
+                for (key, value) in t.iter_mut() {
+                    edited = edited.or(value_widget(ui, section, key, value));
+                    ui.end_row();
+                }
+            });
+    }
+    edited
 }
 
 /// What a parameter's widget did this frame.

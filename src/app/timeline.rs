@@ -5,7 +5,7 @@
 use eframe::egui;
 
 use super::App;
-use super::data::FlagKind;
+use super::data::{Flag, FlagKind};
 use super::viewport::track_rgb;
 
 fn flag_colour(k: FlagKind) -> egui::Color32 {
@@ -30,61 +30,22 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
         egui::vec2(ui.available_width(), 10.0 * rows as f32 + 6.0),
         egui::Sense::click(),
     );
-    let painter = ui.painter_at(rect);
-    let x_of = |f: usize| rect.left() + (f as f32 + 0.5) / n.max(1) as f32 * rect.width();
-    let w = (rect.width() / n.max(1) as f32).max(1.0);
-    for (row, t) in d.tracks.iter().enumerate() {
-        let y = rect.top() + 10.0 * row as f32 + 1.0;
-        let [r, g, b] = track_rgb(t.id);
-        let c = egui::Color32::from_rgb(r, g, b);
-        let dim = if app.selected_track.is_some_and(|s| s != t.id) {
-            0.4
-        } else {
-            1.0
-        };
-        for (i, &f) in t.frame_ids.iter().enumerate() {
-            let interp = t.interpolated.get(i).copied().unwrap_or(false);
-            let col = c.gamma_multiply(if interp { 0.35 * dim } else { dim });
-            painter.rect_filled(
-                egui::Rect::from_min_size(egui::pos2(x_of(f) - w * 0.5, y), egui::vec2(w, 7.0)),
-                0.0,
-                col,
-            );
-        }
-    }
+    let strip = Strip {
+        rect,
+        frames: n.max(1),
+        painter: ui.painter_at(rect),
+    };
+    strip.presence_bars(&d.tracks, app.selected_track);
     let flag_y = rect.top() + 10.0 * d.tracks.len() as f32 + 1.0;
-    let mut hovered_flag = None;
-    let pointer = response.hover_pos();
-    for fl in &d.flags {
-        let x = x_of(fl.frame);
-        let r =
-            egui::Rect::from_center_size(egui::pos2(x, flag_y + 4.0), egui::vec2(w.max(3.0), 8.0));
-        painter.rect_filled(r, 1.0, flag_colour(fl.kind));
-        if pointer.is_some_and(|p| r.expand(2.0).contains(p)) {
-            hovered_flag = Some(fl.clone());
-        }
-    }
+    let hovered_flag = strip.flag_markers(&d.flags, flag_y, response.hover_pos());
     // Frames marked bad by the user (an edit, applied on the next run).
     if let Some(p) = &app.project {
+        let bad = egui::Color32::from_rgba_unmultiplied(255, 60, 60, 120);
         for f in p.edits().bad_frames {
-            let x = x_of(f);
-            painter.line_segment(
-                [egui::pos2(x, rect.top()), egui::pos2(x, rect.bottom())],
-                egui::Stroke::new(
-                    w.max(2.0),
-                    egui::Color32::from_rgba_unmultiplied(255, 60, 60, 120),
-                ),
-            );
+            strip.frame_line(f, egui::Stroke::new(strip.width().max(2.0), bad));
         }
     }
-    // The playhead.
-    painter.line_segment(
-        [
-            egui::pos2(x_of(app.frame), rect.top()),
-            egui::pos2(x_of(app.frame), rect.bottom()),
-        ],
-        egui::Stroke::new(1.5, egui::Color32::WHITE),
-    );
+    strip.frame_line(app.frame, egui::Stroke::new(1.5, egui::Color32::WHITE));
     if let Some(fl) = &hovered_flag {
         response.clone().on_hover_text(format!(
             "frame {}: {}{}",
@@ -111,6 +72,76 @@ pub fn panel(app: &mut App, ui: &mut egui::Ui) {
             ui.colored_label(flag_colour(k), format!("{} ({count})", k.label()));
         }
     });
+}
+
+/// The timeline's strip: one column per frame across `rect`.
+struct Strip {
+    rect: egui::Rect,
+    frames: usize,
+    painter: egui::Painter,
+}
+
+impl Strip {
+    fn x_of(&self, f: usize) -> f32 {
+        self.rect.left() + (f as f32 + 0.5) / self.frames as f32 * self.rect.width()
+    }
+
+    /// One frame's width, at least a pixel.
+    fn width(&self) -> f32 {
+        (self.rect.width() / self.frames as f32).max(1.0)
+    }
+
+    /// A vertical line over the whole strip at frame `f`.
+    fn frame_line(&self, f: usize, stroke: egui::Stroke) {
+        let x = self.x_of(f);
+        self.painter.line_segment(
+            [
+                egui::pos2(x, self.rect.top()),
+                egui::pos2(x, self.rect.bottom()),
+            ],
+            stroke,
+        );
+    }
+
+    /// One row per track: its colour where it is observed, lighter where interpolated, dimmed
+    /// when another track is selected.
+    fn presence_bars(&self, tracks: &[crate::core::sequence::BodyTrack], selected: Option<u32>) {
+        let w = self.width();
+        for (row, t) in tracks.iter().enumerate() {
+            let y = self.rect.top() + 10.0 * row as f32 + 1.0;
+            let [r, g, b] = track_rgb(t.id);
+            let c = egui::Color32::from_rgb(r, g, b);
+            let dim = if selected.is_some_and(|s| s != t.id) {
+                0.4
+            } else {
+                1.0
+            };
+            for (i, &f) in t.frame_ids.iter().enumerate() {
+                let interp = t.interpolated.get(i).copied().unwrap_or(false);
+                let col = c.gamma_multiply(if interp { 0.35 * dim } else { dim });
+                let at = egui::pos2(self.x_of(f) - w * 0.5, y);
+                self.painter.rect_filled(
+                    egui::Rect::from_min_size(at, egui::vec2(w, 7.0)),
+                    0.0,
+                    col,
+                );
+            }
+        }
+    }
+
+    /// The flagged frames' markers in the row at `y`; returns the one under the pointer.
+    fn flag_markers(&self, flags: &[Flag], y: f32, pointer: Option<egui::Pos2>) -> Option<Flag> {
+        let mut hovered = None;
+        for fl in flags {
+            let size = egui::vec2(self.width().max(3.0), 8.0);
+            let r = egui::Rect::from_center_size(egui::pos2(self.x_of(fl.frame), y + 4.0), size);
+            self.painter.rect_filled(r, 1.0, flag_colour(fl.kind));
+            if pointer.is_some_and(|p| r.expand(2.0).contains(p)) {
+                hovered = Some(fl.clone());
+            }
+        }
+        hovered
+    }
 }
 
 /// Play/pause, step, the frame slider, speed and loop.

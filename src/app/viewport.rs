@@ -135,32 +135,8 @@ pub fn lines(
     settings: &ViewSettings,
 ) -> (Vec<LineVertex>, Option<[Vec3; 4]>) {
     let mut v = Vec::new();
-    let up = data.up;
     if settings.show_grid {
-        let floor_centre = data.centre - up * (data.centre.dot(up) - data.floor_height);
-        let half = (data.radius * 1.5).clamp(2.0, 50.0).ceil();
-        v.extend(grid_lines(
-            floor_centre,
-            up,
-            half,
-            if half > 10.0 { 1.0 } else { 0.5 },
-            pack_color([90, 90, 100], 140),
-        ));
-        // Axes at the world origin: x red, y green, z blue.
-        for (axis, c) in [
-            (Vec3::X, [230, 60, 60]),
-            (Vec3::Y, [60, 200, 60]),
-            (Vec3::Z, [70, 110, 240]),
-        ] {
-            v.push(LineVertex {
-                position: [0.0; 3],
-                color: pack_color(c, 255),
-            });
-            v.push(LineVertex {
-                position: (axis * 0.5).to_array(),
-                color: pack_color(c, 255),
-            });
-        }
+        floor_grid_and_axes(&mut v, data);
     }
     let mut image_quad = None;
     if settings.show_cameras {
@@ -176,42 +152,15 @@ pub fn lines(
             .collect();
         for f in frusta {
             let current = f == frame;
-            let depth = if current { scale * 2.0 } else { scale };
-            let corners = frustum_corners(&data.intrinsics, depth);
-            let g = data.camera(f);
-            let o = g.translation.as_vec3();
-            let w: Vec<Vec3> = corners
-                .iter()
-                .map(|c| g.transform_point(*c).as_vec3())
-                .collect();
-            let col = pack_color(
-                if current {
-                    [255, 255, 255]
-                } else {
-                    [200, 160, 60]
-                },
-                255,
+            let w = frustum(
+                &mut v,
+                data,
+                f,
+                if current { scale * 2.0 } else { scale },
+                current,
             );
-            for i in 0..4 {
-                v.push(LineVertex {
-                    position: o.to_array(),
-                    color: col,
-                });
-                v.push(LineVertex {
-                    position: w[i].to_array(),
-                    color: col,
-                });
-                v.push(LineVertex {
-                    position: w[i].to_array(),
-                    color: col,
-                });
-                v.push(LineVertex {
-                    position: w[(i + 1) % 4].to_array(),
-                    color: col,
-                });
-            }
-            if current && w.len() == 4 {
-                image_quad = Some([w[0], w[1], w[2], w[3]]);
+            if current {
+                image_quad = Some(w);
             }
         }
         if let (true, Some(gt)) = (settings.show_gt, &data.gt) {
@@ -219,6 +168,63 @@ pub fn lines(
         }
     }
     (v, image_quad)
+}
+
+/// A grid on the floor around the scene and the world axes at the origin (x red, y green, z blue).
+fn floor_grid_and_axes(v: &mut Vec<LineVertex>, data: &SceneData) {
+    let up = data.up;
+    let floor_centre = data.centre - up * (data.centre.dot(up) - data.floor_height);
+    let half = (data.radius * 1.5).clamp(2.0, 50.0).ceil();
+    v.extend(grid_lines(
+        floor_centre,
+        up,
+        half,
+        if half > 10.0 { 1.0 } else { 0.5 },
+        pack_color([90, 90, 100], 140),
+    ));
+    for (axis, c) in [
+        (Vec3::X, [230, 60, 60]),
+        (Vec3::Y, [60, 200, 60]),
+        (Vec3::Z, [70, 110, 240]),
+    ] {
+        v.push(LineVertex {
+            position: [0.0; 3],
+            color: pack_color(c, 255),
+        });
+        v.push(LineVertex {
+            position: (axis * 0.5).to_array(),
+            color: pack_color(c, 255),
+        });
+    }
+}
+
+/// Frame `f`'s camera as a pyramid `depth` deep (white when `current`); returns the base's
+/// corners in the world.
+fn frustum(
+    v: &mut Vec<LineVertex>,
+    data: &SceneData,
+    f: usize,
+    depth: f64,
+    current: bool,
+) -> [Vec3; 4] {
+    let g = data.camera(f);
+    let o = g.translation.as_vec3();
+    let w = frustum_corners(&data.intrinsics, depth).map(|c| g.transform_point(c).as_vec3());
+    let rgb = if current {
+        [255, 255, 255]
+    } else {
+        [200, 160, 60]
+    };
+    let color = pack_color(rgb, 255);
+    for i in 0..4 {
+        for p in [o, w[i], w[i], w[(i + 1) % 4]] {
+            v.push(LineVertex {
+                position: p.to_array(),
+                color,
+            });
+        }
+    }
+    w
 }
 
 /// The camera centres as a polyline (line-list pairs).

@@ -134,6 +134,33 @@ fn faces_of(
 
 /// The skinning weights per vertex (non-zero ones), each row checked to sum to 1 and renormalised
 /// so that θ = 0 reproduces the template exactly despite f32 storage.
+/// The first `count` of a `(vertices, 3, directions)` array's directions, per vertex.
+fn directions(a: &ndarray::ArrayD<f64>, count: usize) -> Vec<DVec3> {
+    let nv = a.shape()[0];
+    let mut out = Vec::with_capacity(nv * count);
+    for v in 0..nv {
+        for k in 0..count {
+            out.push(DVec3::new(a[[v, 0, k]], a[[v, 1, k]], a[[v, 2, k]]));
+        }
+    }
+    out
+}
+
+/// The non-zero entries of each row of a `(joints, vertices)` regressor.
+fn sparse_rows(j_regressor: &ndarray::ArrayD<f64>) -> Vec<Vec<(u32, f64)>> {
+    let (nj, nv) = (j_regressor.shape()[0], j_regressor.shape()[1]);
+    (0..nj)
+        .map(|j| {
+            (0..nv)
+                .filter_map(|v| {
+                    let w = j_regressor[[j, v]];
+                    (w != 0.0).then_some((v as u32, w))
+                })
+                .collect()
+        })
+        .collect()
+}
+
 fn skin_of(
     weights: &ndarray::ArrayD<f64>,
     nv: usize,
@@ -238,37 +265,9 @@ impl BodyModel {
         let v_template: Vec<DVec3> = (0..nv)
             .map(|v| DVec3::new(v_template[[v, 0]], v_template[[v, 1]], v_template[[v, 2]]))
             .collect();
-        let mut sd = Vec::with_capacity(nv * num_betas);
-        for v in 0..nv {
-            for b in 0..num_betas {
-                sd.push(DVec3::new(
-                    shapedirs[[v, 0, b]],
-                    shapedirs[[v, 1, b]],
-                    shapedirs[[v, 2, b]],
-                ));
-            }
-        }
-        let posedirs = posedirs.map(|p| {
-            let np = p.shape()[2];
-            let mut out = Vec::with_capacity(nv * np);
-            for v in 0..nv {
-                for k in 0..np {
-                    out.push(DVec3::new(p[[v, 0, k]], p[[v, 1, k]], p[[v, 2, k]]));
-                }
-            }
-            out
-        });
-
-        let regressor: Vec<Vec<(u32, f64)>> = (0..nj)
-            .map(|j| {
-                (0..nv)
-                    .filter_map(|v| {
-                        let w = j_regressor[[j, v]];
-                        (w != 0.0).then_some((v as u32, w))
-                    })
-                    .collect()
-            })
-            .collect();
+        let sd = directions(&shapedirs, num_betas);
+        let posedirs = posedirs.map(|p| directions(&p, p.shape()[2]));
+        let regressor = sparse_rows(&j_regressor);
         let skin = skin_of(&weights, nv, nj, &invalid)?;
 
         let mut model = Self {

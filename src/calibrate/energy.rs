@@ -81,52 +81,8 @@ impl Problem<'_> {
                 e_size += es;
                 continue;
             }
-            match self.p.robust {
-                RobustLoss::None => {
-                    let [n, sd, sdd, sz, szd, szz] = o.sums;
-                    e_depth += szz - 2.0 * s * szd - 2.0 * off * sz
-                        + s * s * sdd
-                        + 2.0 * s * off * sd
-                        + off * off * n;
-                    g[is] += wd * (-2.0 * szd + 2.0 * s * sdd + 2.0 * off * sd);
-                    g[io] += wd * (-2.0 * sz + 2.0 * s * sd + 2.0 * off * n);
-                }
-                RobustLoss::Huber => {
-                    let delta = self.p.huber_delta_m;
-                    let w = o.sample_weight();
-                    for px in &o.samples {
-                        let (z, d) = (px.z(), px.d());
-                        let r = z - (s * d + off);
-                        let (rho, drho) = if r.abs() <= delta {
-                            (r * r, 2.0 * r)
-                        } else {
-                            (
-                                2.0 * delta * r.abs() - delta * delta,
-                                2.0 * delta * r.signum(),
-                            )
-                        };
-                        e_depth += w * rho;
-                        g[is] += wd * w * drho * -d;
-                        g[io] += wd * w * -drho;
-                    }
-                }
-            }
-            for k in 0..2 {
-                let (mesh, ext, ds, d_o) = match self.p.size_extent {
-                    SizeExtent::Minmax => {
-                        let (ext, hi, lo) = o.extent(k, s, off);
-                        (o.mesh_extent[k], ext, hi[0] - lo[0], hi[1] - lo[1])
-                    }
-                    SizeExtent::Trimmed => {
-                        let (ext, ds, d_o) = o.trimmed_extent(k, s, off);
-                        (o.trimmed_mesh_extent(k), ext, ds, d_o)
-                    }
-                };
-                let diff = mesh - ext;
-                e_size += diff * diff;
-                g[is] += ws * -2.0 * diff * ds;
-                g[io] += ws * -2.0 * diff * d_o;
-            }
+            self.add_depth_term(o, (s, off), wd, &mut e_depth, &mut g, [is, io]);
+            self.add_size_term(o, (s, off), ws, &mut e_size, &mut g, [is, io]);
         }
         let e_depth = e_depth / self.total_px.max(1.0);
         let e_size = e_size / n_obs;
@@ -150,6 +106,81 @@ impl Problem<'_> {
             },
             g,
         )
+    }
+}
+
+impl Problem<'_> {
+    /// E_depth's sum over `o`'s pixels at the map (s, o) added to `e`, and its gradient (weighted
+    /// by `wd`) to the variables `idx` of `g`: in closed form from the moments without a robust
+    /// loss, pixel by pixel with Huber's.
+    fn add_depth_term(
+        &self,
+        o: &Observation,
+        (s, off): (f64, f64),
+        wd: f64,
+        e: &mut f64,
+        g: &mut [f64],
+        [is, io]: [usize; 2],
+    ) {
+        match self.p.robust {
+            RobustLoss::None => {
+                let [n, sd, sdd, sz, szd, szz] = o.sums;
+                *e += szz - 2.0 * s * szd - 2.0 * off * sz
+                    + s * s * sdd
+                    + 2.0 * s * off * sd
+                    + off * off * n;
+                g[is] += wd * (-2.0 * szd + 2.0 * s * sdd + 2.0 * off * sd);
+                g[io] += wd * (-2.0 * sz + 2.0 * s * sd + 2.0 * off * n);
+            }
+            RobustLoss::Huber => {
+                let delta = self.p.huber_delta_m;
+                let w = o.sample_weight();
+                for px in &o.samples {
+                    let (z, d) = (px.z(), px.d());
+                    let r = z - (s * d + off);
+                    let (rho, drho) = if r.abs() <= delta {
+                        (r * r, 2.0 * r)
+                    } else {
+                        (
+                            2.0 * delta * r.abs() - delta * delta,
+                            2.0 * delta * r.signum(),
+                        )
+                    };
+                    *e += w * rho;
+                    g[is] += wd * w * drho * -d;
+                    g[io] += wd * w * -drho;
+                }
+            }
+        }
+    }
+
+    /// E_size's two extents (width, height) of `o` at the map (s, o) added to `e`, and their
+    /// gradient (weighted by `ws`) to `g`.
+    fn add_size_term(
+        &self,
+        o: &Observation,
+        (s, off): (f64, f64),
+        ws: f64,
+        e: &mut f64,
+        g: &mut [f64],
+        [is, io]: [usize; 2],
+    ) {
+        for k in 0..2 {
+            let (mesh, ext, ds, d_o) = match self.p.size_extent {
+                SizeExtent::Minmax => {
+                    let (ext, hi, lo) = o.extent(k, s, off);
+                    (o.mesh_extent[k], ext, hi[0] - lo[0], hi[1] - lo[1])
+                }
+                SizeExtent::Trimmed => {
+                    let (ext, ds, d_o) = o.trimmed_extent(k, s, off);
+                    (o.trimmed_mesh_extent(k), ext, ds, d_o)
+                }
+            };
+            let diff = mesh - ext;
+            *e += diff * diff;
+            g[is] += ws * -2.0 * diff * ds;
+            g[io] += ws * -2.0 * diff * d_o;
+        }
     }
 }
 

@@ -111,37 +111,23 @@ pub fn calibrate(
         CalibrationSpace::Disparity => CalibrationSpace::Disparity,
         _ => CalibrationSpace::Depth,
     };
+    let fit = Fit {
+        observations,
+        frames,
+        params,
+        space,
+    };
     let mut active: Vec<bool> = vec![true; observations.len()];
-    let make = |active: &[bool]| -> Problem<'_> {
-        let obs: Vec<&Observation> = observations
-            .iter()
-            .zip(active)
-            .filter(|(_, a)| **a)
-            .map(|(o, _)| o)
-            .collect();
-        let total_px = obs.iter().map(|o| o.pixels() as f64).sum();
-        Problem {
-            obs,
-            frames,
-            p: params,
-            total_px,
-            space,
-        }
-    };
-    let expand = |s: f64, o: f64| match params.mode {
-        CalibrationMode::Global => vec![s, o],
-        CalibrationMode::PerFrame => [vec![s; frames], vec![o; frames]].concat(),
-    };
     let mut iterations = 0;
     let mut x = Vec::new();
     for round in 0..2 {
         progress.check().map_err(|_| CalibrateError::Cancelled)?;
-        let problem = make(&active);
+        let problem = fit.problem(&active);
         let (s0, o0) = match space {
             CalibrationSpace::Disparity => closed_form_disparity(&problem.obs),
             _ => closed_form(&problem.obs),
         };
-        let (sol, it) = solve(&problem, expand(s0, o0))?;
+        let (sol, it) = solve(&problem, fit.expand(s0, o0))?;
         iterations += it;
         x = sol;
         progress.step(0.5 + 0.25 * round as f64, "L-BFGS");
@@ -162,33 +148,84 @@ pub fn calibrate(
         }
         active = next;
     }
-    let problem = make(&active);
-    let (energies_after, _) = problem.eval(&x);
-    let (energies_before, _) = problem.eval(&expand(1.0, 0.0));
-    let per_frame: Vec<[f64; 2]> = (0..frames)
-        .map(|t| {
-            let (s, o, _, _) = problem.so(&x, t);
-            [s, o]
-        })
-        .collect();
-    let median = |k: usize| {
-        let mut v: Vec<f64> = per_frame.iter().map(|p| p[k]).collect();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    let observations = reports(observations, &active, &per_frame, space, params);
+    let calibration = fit.result(&active, &x, iterations);
     progress.step(1.0, "done");
-    Ok(Calibration {
-        mode: params.mode,
-        space,
-        scale: median(0),
-        offset_m: median(1),
-        per_frame,
-        energies_before,
-        energies_after,
-        observations,
-        iterations,
-    })
+    Ok(calibration)
+}
+
+/// One calibration problem: the observations, the sequence's length, the parameters and the map's
+/// space (depth or disparity).
+struct Fit<'a> {
+    observations: &'a [Observation],
+    frames: usize,
+    params: &'a CalibrateParams,
+    space: CalibrationSpace,
+}
+
+impl<'a> Fit<'a> {
+    /// The energy over the `active` observations.
+    fn problem(&self, active: &[bool]) -> Problem<'a> {
+        let obs: Vec<&Observation> = self
+            .observations
+            .iter()
+            .zip(active)
+            .filter(|(_, a)| **a)
+            .map(|(o, _)| o)
+            .collect();
+        let total_px = obs.iter().map(|o| o.pixels() as f64).sum();
+        Problem {
+            obs,
+            frames: self.frames,
+            p: self.params,
+            total_px,
+            space: self.space,
+        }
+    }
+
+    /// The variables of one map (s, o) for every frame: two in global mode, 2T per frame.
+    fn expand(&self, s: f64, o: f64) -> Vec<f64> {
+        match self.params.mode {
+            CalibrationMode::Global => vec![s, o],
+            CalibrationMode::PerFrame => [vec![s; self.frames], vec![o; self.frames]].concat(),
+        }
+    }
+
+    /// The solution `x` as the stored calibration: the per-frame maps, their medians, the energies
+    /// before (identity map) and after, and each observation's report.
+    fn result(&self, active: &[bool], x: &[f64], iterations: u64) -> Calibration {
+        let problem = self.problem(active);
+        let (energies_after, _) = problem.eval(x);
+        let (energies_before, _) = problem.eval(&self.expand(1.0, 0.0));
+        let per_frame: Vec<[f64; 2]> = (0..self.frames)
+            .map(|t| {
+                let (s, o, _, _) = problem.so(x, t);
+                [s, o]
+            })
+            .collect();
+        let median = |k: usize| {
+            let mut v: Vec<f64> = per_frame.iter().map(|p| p[k]).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let observations = reports(
+            self.observations,
+            active,
+            &per_frame,
+            self.space,
+            self.params,
+        );
+        Calibration {
+            mode: self.params.mode,
+            space: self.space,
+            scale: median(0),
+            offset_m: median(1),
+            per_frame,
+            energies_before,
+            energies_after,
+            observations,
+            iterations,
+        }
+    }
 }
 
 /// Which residuals lie within `mads` scaled median absolute deviations above the median (all of

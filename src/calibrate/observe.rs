@@ -402,15 +402,23 @@ fn observe_one(
     if z_mesh.len() < 3 {
         return None;
     }
+    Some(summarise(frame, track, &a, &z_mesh, &d))
+}
+
+/// What the energies need of one (frame, person): the body's extent, the hulls that give the
+/// prior's extent under any map, the moment sums of E_depth, the tails of the trimmed extent, and
+/// a spread-out sample of the pixels (normalised image coordinates `a`, the mesh's depth `z_mesh`
+/// and the prior's `d` of each).
+fn summarise(frame: usize, track: u32, a: &[[f64; 2]], z_mesh: &[f64], d: &[f64]) -> Observation {
     let mut mesh_extent = [0.0; 2];
     let mut hulls = [Vec::new(), Vec::new()];
     for kk in 0..2 {
-        let coord: Vec<f64> = a.iter().zip(&z_mesh).map(|(a, z)| a[kk] * z).collect();
+        let coord: Vec<f64> = a.iter().zip(z_mesh).map(|(a, z)| a[kk] * z).collect();
         let (lo, hi) = coord
             .iter()
             .fold((f64::MAX, f64::MIN), |(l, h), c| (l.min(*c), h.max(*c)));
         mesh_extent[kk] = hi - lo;
-        hulls[kk] = hull(a.iter().zip(&d).map(|(a, d)| [a[kk] * d, a[kk]]).collect());
+        hulls[kk] = hull(a.iter().zip(d).map(|(a, d)| [a[kk] * d, a[kk]]).collect());
     }
     let pixel = |i: usize| Pixel {
         a: [a[i][0] as f32, a[i][1] as f32],
@@ -442,7 +450,7 @@ fn observe_one(
         });
     }
     let mut sums = [0.0; 6];
-    for (z, dd) in z_mesh.iter().zip(&d) {
+    for (z, dd) in z_mesh.iter().zip(d) {
         sums[0] += 1.0;
         sums[1] += dd;
         sums[2] += dd * dd;
@@ -451,7 +459,7 @@ fn observe_one(
         sums[5] += z * z;
     }
     let all: Vec<usize> = (0..z_mesh.len()).collect();
-    Some(Observation {
+    Observation {
         frame,
         track,
         pixels: z_mesh.len(),
@@ -461,7 +469,7 @@ fn observe_one(
         sums,
         tails,
         tail_pixels,
-    })
+    }
 }
 
 #[cfg(test)]

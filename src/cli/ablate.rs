@@ -52,76 +52,81 @@ pub fn run(a: AblateArgs) -> anyhow::Result<ExitCode> {
     let mut rows = Vec::new();
     let mut path_length = 0.0;
     for mode in SlamMode::ALL {
-        let mut sets = a.sets.clone();
-        sets.push(format!("slam.mode={}", mode.name()));
-        let config = Config::from_sources(&[], &sets)?;
-        let pipeline = Pipeline::new(&a.sequence, &a.out, config)?;
-        let Some(seq) = pipeline
-            .input
-            .sequence()
-            .filter(|s| s.manifest.ground_truth)
-            .cloned()
-        else {
-            bail!(
-                "{}: ablate needs a sequence folder with ground truth (`synchmr synth`)",
-                a.sequence.display()
-            );
-        };
-        eprintln!("mode {} ...", mode.name());
-        let report = pipeline.run(
-            None,
-            Arc::new(|_: Event| {}),
-            Arc::new(AtomicBool::new(false)),
-        )?;
-        let slam_seconds = report
-            .stages
-            .iter()
-            .find(|s| s.stage.name() == "slam")
-            .map_or(0.0, |s| s.seconds);
-        let recon = Reconstruction::open(&a.out)?;
-        let est = recon
-            .cameras()?
-            .context("the slam stage wrote no cameras")?;
-        let gt = seq.gt_cameras()?;
-        let r = compare_trajectories(&est, &gt, 0.01)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", recon.cameras_path().display()))?;
-        path_length = r.gt_path_length_m;
-        let modes = a.out.join("modes");
-        std::fs::create_dir_all(&modes)
-            .with_context(|| format!("{}: cannot create", modes.display()))?;
-        std::fs::copy(
-            recon.cameras_path(),
-            modes.join(format!("{}.tum", mode.name())),
-        )
-        .with_context(|| format!("{}: cannot write", modes.display()))?;
-        let depth = keyframe_depth(&recon, &seq, r.scale)?;
-        let keyframes = report
-            .stages
-            .iter()
-            .find(|s| s.stage.name() == "slam")
-            .and_then(|s| s.summary.get("keyframes"))
-            .and_then(|v| v.as_u64())
-            .unwrap_or(0);
-        rows.push(Row {
-            mode: mode.name(),
-            ate_sim3_mm: r.ate_sim3.stats.rmse * 1e3,
-            ate_se3_mm: r.ate_se3.stats.rmse * 1e3,
-            ate_sim3_pct_of_path: 100.0 * r.ate_sim3.stats.rmse / r.gt_path_length_m.max(1e-12),
-            ate_se3_pct_of_path: 100.0 * r.ate_se3.stats.rmse / r.gt_path_length_m.max(1e-12),
-            scale_error: (r.scale - 1.0).abs(),
-            depth_delta1: depth.map(|d| d.delta1),
-            depth_rel: depth.map(|d| d.rel),
-            depth_rmse_m: depth.map(|d| d.rmse_m),
-            keyframes,
-            slam_seconds,
-        });
+        let (row, length) = run_mode(&a, mode)?;
+        rows.push(row);
+        path_length = length;
     }
     let doc = serde_json::json!({ "sequence": a.sequence.display().to_string(), "gt_path_length_m": path_length, "modes": rows });
     write_json(&a.out.join("ablation.json"), &doc)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&doc)?);
-        return Ok(ExitCode::SUCCESS);
+    } else {
+        print_table(&a, path_length, &rows);
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs the pipeline with the SLAM in `mode` and measures it; returns its row and the true
+/// camera path's length.
+fn run_mode(a: &AblateArgs, mode: SlamMode) -> anyhow::Result<(Row, f64)> {
+    let mut sets = a.sets.clone();
+    sets.push(format!("slam.mode={}", mode.name()));
+    let config = Config::from_sources(&[], &sets)?;
+    let pipeline = Pipeline::new(&a.sequence, &a.out, config)?;
+    let Some(seq) = pipeline
+        .input
+        .sequence()
+        .filter(|s| s.manifest.ground_truth)
+        .cloned()
+    else {
+        bail!(
+            "{}: ablate needs a sequence folder with ground truth (`synchmr synth`)",
+            a.sequence.display()
+        );
+    };
+    eprintln!("mode {} ...", mode.name());
+    let report = pipeline.run(
+        None,
+        Arc::new(|_: Event| {}),
+        Arc::new(AtomicBool::new(false)),
+    )?;
+    let slam = report.stages.iter().find(|s| s.stage.name() == "slam");
+    let recon = Reconstruction::open(&a.out)?;
+    let est = recon
+        .cameras()?
+        .context("the slam stage wrote no cameras")?;
+    let gt = seq.gt_cameras()?;
+    let r = compare_trajectories(&est, &gt, 0.01)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", recon.cameras_path().display()))?;
+    let modes = a.out.join("modes");
+    std::fs::create_dir_all(&modes)
+        .with_context(|| format!("{}: cannot create", modes.display()))?;
+    std::fs::copy(
+        recon.cameras_path(),
+        modes.join(format!("{}.tum", mode.name())),
+    )
+    .with_context(|| format!("{}: cannot write", modes.display()))?;
+    let depth = keyframe_depth(&recon, &seq, r.scale)?;
+    let row = Row {
+        mode: mode.name(),
+        ate_sim3_mm: r.ate_sim3.stats.rmse * 1e3,
+        ate_se3_mm: r.ate_se3.stats.rmse * 1e3,
+        ate_sim3_pct_of_path: 100.0 * r.ate_sim3.stats.rmse / r.gt_path_length_m.max(1e-12),
+        ate_se3_pct_of_path: 100.0 * r.ate_se3.stats.rmse / r.gt_path_length_m.max(1e-12),
+        scale_error: (r.scale - 1.0).abs(),
+        depth_delta1: depth.map(|d| d.delta1),
+        depth_rel: depth.map(|d| d.rel),
+        depth_rmse_m: depth.map(|d| d.rmse_m),
+        keyframes: slam
+            .and_then(|s| s.summary.get("keyframes"))
+            .and_then(|v| v.as_u64())
+            .unwrap_or(0),
+        slam_seconds: slam.map_or(0.0, |s| s.seconds),
+    };
+    Ok((row, r.gt_path_length_m))
+}
+
+fn print_table(a: &AblateArgs, path_length: f64, rows: &[Row]) {
     println!(
         "{} (camera path {:.2} m)",
         a.sequence.display(),
@@ -132,7 +137,7 @@ pub fn run(a: AblateArgs) -> anyhow::Result<ExitCode> {
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let opt = |v: Option<f64>, p: usize| v.map_or("-".to_owned(), |v| format!("{v:.p$}"));
-    for r in &rows {
+    for r in rows {
         println!(
             "| {} | {:.1} | {:.2} | {:.1} | {:.2} | {:.3} | {} | {} | {} | {} | {:.1} |",
             r.mode,
@@ -149,7 +154,6 @@ pub fn run(a: AblateArgs) -> anyhow::Result<ExitCode> {
         );
     }
     println!("written to {}", a.out.join("ablation.json").display());
-    Ok(ExitCode::SUCCESS)
 }
 
 /// The keyframes' BA depth (scaled by the trajectory's Sim(3) scale) against the true depth of

@@ -76,7 +76,8 @@ fn parse_frames(s: &str, n: usize) -> anyhow::Result<std::ops::Range<usize>> {
     Ok(a..b)
 }
 
-pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
+/// The format and the export options the arguments ask for, checked.
+fn options(a: &ExportArgs) -> anyhow::Result<(Format, ExportOptions)> {
     let format = match &a.format {
         Some(f) => Format::parse(f)
             .with_context(|| format!("unknown --format {f:?}: choose {}", Format::names()))?,
@@ -117,7 +118,11 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
     };
     opts.fuse.voxel_m = a.voxel;
     opts.fuse.pixel_stride = a.pixel_stride.max(1);
+    Ok((format, opts))
+}
 
+pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
+    let (format, mut opts) = options(&a)?;
     let started = Instant::now();
     let scene = if a.input.join(SEQUENCE_MANIFEST).is_file() {
         let seq = Sequence::open(&a.input)?;

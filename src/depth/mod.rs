@@ -181,6 +181,47 @@ impl DepthModel {
             (Some(h), Some(w)) => (h, w),
             _ => self.preprocess.input_size(h0, w0),
         };
+        let input = self.input_tensor(frame, (h, w))?;
+        let out = self.model.run(vec![(vec![1, 3, h, w], input)])?;
+        let Some((oshape, data)) = out.into_iter().next() else {
+            return Err(OnnxError::Run {
+                path: self.path().into(),
+                message: "no depth output".into(),
+            });
+        };
+        // The contract's [1, H', W'] (docs/MODELS.md); any other rank is refused below.
+        let (oh, ow) = match oshape.as_slice() {
+            [_, oh, ow] => (*oh, *ow),
+            _ => (0, 0),
+        };
+        if oh == 0 || ow == 0 || data.len() != oh * ow {
+            return Err(OnnxError::Run {
+                path: self.path().into(),
+                message: format!("predicted_depth has shape {oshape:?}"),
+            });
+        }
+        let mut values = Grid {
+            width: ow as u32,
+            height: oh as u32,
+            data,
+        }
+        .resize_bilinear(frame.width, frame.height)
+        .data;
+        self.output.to_depth_like(&mut values);
+        Ok(Grid {
+            width: frame.width,
+            height: frame.height,
+            data: values,
+        })
+    }
+
+    /// The frame resized to the network's `(h, w)` input, normalised by its family's recipe, as
+    /// a (3, h, w) tensor.
+    fn input_tensor(
+        &self,
+        frame: &RgbImage,
+        (h, w): (usize, usize),
+    ) -> Result<Vec<f32>, OnnxError> {
         let rgb = image::RgbImage::from_raw(
             frame.width,
             frame.height,
@@ -203,34 +244,15 @@ impl DepthModel {
                 input[c * h * w + i] = (f32::from(p.0[c]) / 255.0 - r.mean[c]) / r.std[c];
             }
         }
-        let out = self.model.run(vec![(vec![1, 3, h, w], input)])?;
-        let Some((oshape, data)) = out.into_iter().next() else {
-            return Err(OnnxError::Run {
-                path: self.path().into(),
-                message: "no depth output".into(),
-            });
-        };
-        let (oh, ow) = (oshape[1], oshape[2]);
-        if oh == 0 || ow == 0 {
-            return Err(OnnxError::Run {
-                path: self.path().into(),
-                message: format!("predicted_depth has shape {oshape:?}"),
-            });
-        }
-        if data.len() != oh * ow {
-            return Err(OnnxError::Run {
-                path: self.path().into(),
-                message: format!("predicted_depth has shape {oshape:?}"),
-            });
-        }
-        let mut values = Grid {
-            width: ow as u32,
-            height: oh as u32,
-            data,
-        }
-        .resize_bilinear(frame.width, frame.height)
-        .data;
-        match self.output {
+        Ok(input)
+    }
+}
+
+impl DepthOutput {
+    /// The network's values as depth-like ones (NaN where there is nothing usable): metric and
+    /// relative depth as they are, inverse depth inverted after dividing by its median.
+    fn to_depth_like(self, values: &mut [f32]) {
+        match self {
             DepthOutput::Metric | DepthOutput::Relative => {
                 for v in values.iter_mut().filter(|v| **v <= 0.0) {
                     *v = f32::NAN;
@@ -250,11 +272,6 @@ impl DepthModel {
                 }
             }
         }
-        Ok(Grid {
-            width: frame.width,
-            height: frame.height,
-            data: values,
-        })
     }
 }
 

@@ -273,31 +273,12 @@ fn download(model: &KnownModel, part: &Path, say: &dyn Fn(&str)) -> Result<(), I
                 model.name, model.size_mb, model.url
             ));
         }
-        let mut cmd = Command::new("curl");
-        cmd.args([
-            "--fail",
-            "--location",
-            "--show-error",
-            "--connect-timeout",
-            "30",
-        ])
-        .args(["--continue-at", "-", "--output"])
-        .arg(part)
-        .arg(&model.url);
-        cmd.arg(if std::io::stderr().is_terminal() {
-            "--progress-bar"
-        } else {
-            "--silent"
-        });
-        let status = match cmd.status() {
-            Ok(s) => s,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                return Err(fail(
-                    "curl, which synchmr downloads with, is not installed".into(),
-                ));
+        let status = curl(&model.url, part).map_err(|e| match e.kind() {
+            std::io::ErrorKind::NotFound => {
+                fail("curl, which synchmr downloads with, is not installed".into())
             }
-            Err(e) => return Err(fail(format!("cannot run curl: {e}"))),
-        };
+            _ => fail(format!("cannot run curl: {e}")),
+        })?;
         if status.success() {
             return Ok(());
         }
@@ -331,6 +312,28 @@ fn download(model: &KnownModel, part: &Path, say: &dyn Fn(&str)) -> Result<(), I
         }
     }
     Err(fail("the transfer kept stopping".into()))
+}
+
+/// Runs curl to fetch `url` into `part`, continuing where `part` ends; a progress bar on a
+/// terminal.
+fn curl(url: &str, part: &Path) -> std::io::Result<std::process::ExitStatus> {
+    let mut cmd = Command::new("curl");
+    cmd.args([
+        "--fail",
+        "--location",
+        "--show-error",
+        "--connect-timeout",
+        "30",
+    ])
+    .args(["--continue-at", "-", "--output"])
+    .arg(part)
+    .arg(url);
+    cmd.arg(if std::io::stderr().is_terminal() {
+        "--progress-bar"
+    } else {
+        "--silent"
+    });
+    cmd.status()
 }
 
 /// curl's exit codes that users meet, in words (curl(1), EXIT CODES).

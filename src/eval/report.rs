@@ -489,7 +489,18 @@ pub fn evaluate_priors(seq: &Sequence) -> Result<Metrics, EvalError> {
             (p.source.clone(), p.depth_kind.clone())
         });
     m.set("priors.source", source);
-    let space = AffineSpace::for_kind(&kind);
+    depth_and_mask_priors(seq, AffineSpace::for_kind(&kind), &mut m)?;
+    body_priors(seq, &mut m)?;
+    Ok(m)
+}
+
+/// `priors.depth.*` (raw, and after the best affine map in `space` over the sequence and per
+/// frame) and `priors.masks.iou`.
+fn depth_and_mask_priors(
+    seq: &Sequence,
+    space: AffineSpace,
+    m: &mut Metrics,
+) -> Result<(), EvalError> {
     let mut depth = DepthAccumulator::default();
     let mut sequence_fit = AffineFit::default();
     let mut frame_fits = Vec::with_capacity(seq.frame_count());
@@ -535,6 +546,11 @@ pub fn evaluate_priors(seq: &Sequence) -> Result<Metrics, EvalError> {
     if iou_n > 0 {
         m.set_f64("priors.masks.iou", iou_sum / iou_n as f64);
     }
+    Ok(())
+}
+
+/// `priors.bodies.*`: the camera-frame body prior against the true camera-frame bodies.
+fn body_priors(seq: &Sequence, m: &mut Metrics) -> Result<(), EvalError> {
     let model = BodyModel::named(&seq.manifest.body_model, &seq.root)?;
     let (gt_tracks, prior_tracks) = (seq.gt_bodies_cam()?, seq.prior_bodies_cam()?);
     let (mut pa, mut depth_err, mut n) = (0.0, 0.0, 0usize);
@@ -567,5 +583,5 @@ pub fn evaluate_priors(seq: &Sequence) -> Result<Metrics, EvalError> {
     if let Some(r) = metrics::lag1_autocorrelation(&series) {
         m.set_f64("priors.bodies.root_depth_error_lag1", r);
     }
-    Ok(m)
+    Ok(())
 }

@@ -331,11 +331,9 @@ impl Scene {
                 ),
             ),
         };
-        let cloud = export_cloud(recon, opts, has_slam, &cameras, &frames, &cloud_frames)?;
+        let mut cloud = export_cloud(recon, opts, has_slam, &cameras, &frames, &cloud_frames)?;
         let mut tracks = select_tracks(bodies, opts, &frames)?;
-        let mut cloud = cloud;
-        let mut cameras = cameras;
-        let mut description = description;
+        let (mut cameras, mut description) = (cameras, description);
         // The gravity-aligned world (floor y = 0) when the place stage found the floor.
         let world = if has_slam {
             recon.world_from_slam()?
@@ -343,16 +341,11 @@ impl Scene {
             None
         };
         if let Some(world_from_slam) = world {
-            for c in cameras.iter_mut() {
-                *c = world_from_slam * *c;
-            }
-            for t in tracks.iter_mut() {
-                *t = crate::humans::place::move_track(&model, t, &world_from_slam);
-            }
-            let m = world_from_slam.to_affine();
-            for p in cloud.points_in_world.iter_mut() {
-                *p = m.transform_point3(p.as_dvec3()).as_vec3();
-            }
+            move_to_world(
+                &world_from_slam,
+                &model,
+                (&mut cameras, &mut tracks, &mut cloud),
+            );
             description = format!(
                 "reconstruction {} (gravity-aligned world: +y up, floor at y = 0; stages/place/world.json)",
                 recon.root.display()
@@ -497,6 +490,24 @@ pub fn track_colour(id: u32) -> [f32; 3] {
         [0.55, 0.55, 0.55],
     ];
     PALETTE[id as usize % PALETTE.len()]
+}
+
+/// Cameras, bodies and cloud from the SLAM's world into another (the gravity-aligned one).
+fn move_to_world(
+    world_from_slam: &Se3,
+    model: &BodyModel,
+    (cameras, tracks, cloud): (&mut [Se3], &mut [BodyTrack], &mut PointCloud),
+) {
+    for c in cameras.iter_mut() {
+        *c = *world_from_slam * *c;
+    }
+    for t in tracks.iter_mut() {
+        *t = crate::humans::place::move_track(model, t, world_from_slam);
+    }
+    let m = world_from_slam.to_affine();
+    for p in cloud.points_in_world.iter_mut() {
+        *p = m.transform_point3(p.as_dvec3()).as_vec3();
+    }
 }
 
 /// The corners of a camera's image at `depth_m` in front of it, in the camera frame (OpenCV).

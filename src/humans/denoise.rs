@@ -15,9 +15,9 @@
 
 use glam::{DQuat, DVec3};
 
-use crate::core::BodyTrack;
 use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
 use crate::core::sequence::BODY_JOINTS;
+use crate::core::{BodyParams, BodyTrack};
 use crate::onnx::{Contract, Dim, Elem, Model, OnnxError, TensorSpec};
 
 /// Frames per window.
@@ -158,6 +158,67 @@ pub fn denoise_track(
     Ok(out)
 }
 
+/// The network's inputs for the window of `len` frames from `first` (padded to WINDOW by repeating
+/// the last frame, which `valid` marks): each frame's rotations as quaternions, shape and
+/// translation relative to `origin`, and its scene points relative to `origin`.
+fn window_inputs(
+    track: &BodyTrack,
+    first: usize,
+    len: usize,
+    origin: DVec3,
+    (points_per_frame, frame_points): (usize, &dyn Fn(usize) -> Vec<[f32; SCENE_CHANNELS]>),
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut smpl = Vec::with_capacity(WINDOW * SMPL_FEATURES);
+    let mut valid = Vec::with_capacity(WINDOW);
+    let mut scene = Vec::with_capacity(WINDOW * points_per_frame * SCENE_CHANNELS);
+    for t in 0..WINDOW {
+        let i = first + t.min(len - 1);
+        let p = &track.params[i];
+        smpl.extend(wxyz(quat_from_axis_angle(p.global_orient)));
+        for r in &p.body_pose {
+            smpl.extend(wxyz(quat_from_axis_angle(*r)));
+        }
+        smpl.extend((0..10).map(|b| p.betas.get(b).copied().unwrap_or(0.0) as f32));
+        smpl.extend((p.transl - origin).to_array().map(|v| v as f32));
+        valid.push(if t < len { 1.0 } else { 0.0 });
+        let pts = frame_points(track.frame_ids[i]);
+        for l in 0..points_per_frame {
+            let mut c = pts.get(l).copied().unwrap_or([0.0; SCENE_CHANNELS]);
+            for (v, o) in c.iter_mut().zip(origin.to_array()) {
+                *v -= o as f32;
+            }
+            scene.extend(c);
+        }
+    }
+    (smpl, valid, scene)
+}
+
+/// Window row `t`'s residuals (orientation, pose, shape, translation outputs) applied to `p`:
+/// the rotations, the shape and the translation; `None` where a residual quaternion is zero.
+fn apply_residuals(
+    p: &BodyParams,
+    t: usize,
+    [d_orient, d_pose, d_betas, d_transl]: [&[f32]; 4],
+) -> Option<([DQuat; 1 + BODY_JOINTS], [f64; 10], DVec3)> {
+    let mut rots = [DQuat::IDENTITY; 1 + BODY_JOINTS];
+    rots[0] =
+        (quat(&d_orient[t * 4..t * 4 + 4])? * quat_from_axis_angle(p.global_orient)).normalize();
+    for (j, r) in p.body_pose.iter().enumerate() {
+        let o = (t * BODY_JOINTS + j) * 4;
+        rots[j + 1] = (quat(&d_pose[o..o + 4])? * quat_from_axis_angle(*r)).normalize();
+    }
+    let mut betas = [0.0; 10];
+    for (b, v) in betas.iter_mut().enumerate() {
+        *v = p.betas.get(b).copied().unwrap_or(0.0) + f64::from(d_betas[t * 10 + b]);
+    }
+    let dt = DVec3::new(
+        f64::from(d_transl[t * 3]),
+        f64::from(d_transl[t * 3 + 1]),
+        f64::from(d_transl[t * 3 + 2]),
+    );
+    Some((rots, betas, p.transl + dt))
+}
+
 fn denoise_run(
     model: &Model,
     track: &BodyTrack,
@@ -172,29 +233,13 @@ fn denoise_run(
     let mut best: Vec<Option<WindowRow>> = vec![None; n];
     for &(ws_start, len) in &ws {
         let origin = track.params[run.start + ws_start].transl;
-        let mut smpl = Vec::with_capacity(WINDOW * SMPL_FEATURES);
-        let mut valid = Vec::with_capacity(WINDOW);
-        let mut scene = Vec::with_capacity(WINDOW * points_per_frame * SCENE_CHANNELS);
-        for t in 0..WINDOW {
-            let k = ws_start + t.min(len - 1);
-            let i = run.start + k;
-            let p = &track.params[i];
-            smpl.extend(wxyz(quat_from_axis_angle(p.global_orient)));
-            for r in &p.body_pose {
-                smpl.extend(wxyz(quat_from_axis_angle(*r)));
-            }
-            smpl.extend((0..10).map(|b| p.betas.get(b).copied().unwrap_or(0.0) as f32));
-            smpl.extend((p.transl - origin).to_array().map(|v| v as f32));
-            valid.push(if t < len { 1.0 } else { 0.0 });
-            let pts = frame_points(track.frame_ids[i]);
-            for l in 0..points_per_frame {
-                let mut c = pts.get(l).copied().unwrap_or([0.0; SCENE_CHANNELS]);
-                for (v, o) in c.iter_mut().zip(origin.to_array()) {
-                    *v -= o as f32;
-                }
-                scene.extend(c);
-            }
-        }
+        let (smpl, valid, scene) = window_inputs(
+            track,
+            run.start + ws_start,
+            len,
+            origin,
+            (points_per_frame, frame_points),
+        );
         let outputs = model.run(vec![
             (vec![1, WINDOW, SMPL_FEATURES], smpl),
             (vec![1, WINDOW], valid),
@@ -221,25 +266,9 @@ fn denoise_run(
                     track.frame_ids[run.start + k]
                 ),
             };
-            let mut rots = [DQuat::IDENTITY; 1 + BODY_JOINTS];
-            rots[0] = (quat(&d_orient[t * 4..t * 4 + 4]).ok_or_else(bad)?
-                * quat_from_axis_angle(p.global_orient))
-            .normalize();
-            for (j, r) in p.body_pose.iter().enumerate() {
-                let o = (t * BODY_JOINTS + j) * 4;
-                rots[j + 1] = (quat(&d_pose[o..o + 4]).ok_or_else(bad)? * quat_from_axis_angle(*r))
-                    .normalize();
-            }
-            let mut betas = [0.0; 10];
-            for (b, v) in betas.iter_mut().enumerate() {
-                *v = p.betas.get(b).copied().unwrap_or(0.0) + f64::from(d_betas[t * 10 + b]);
-            }
-            let dt = DVec3::new(
-                f64::from(d_transl[t * 3]),
-                f64::from(d_transl[t * 3 + 1]),
-                f64::from(d_transl[t * 3 + 2]),
-            );
-            best[k] = Some((distance, rots, betas, p.transl + dt));
+            let (rots, betas, transl) =
+                apply_residuals(p, t, [d_orient, d_pose, d_betas, d_transl]).ok_or_else(bad)?;
+            best[k] = Some((distance, rots, betas, transl));
         }
     }
     for (k, b) in best.into_iter().enumerate() {

@@ -58,7 +58,6 @@ pub fn read_track(path: &Path, default_id: u32) -> Result<BodyTrack, NpzError> {
     } else {
         default_id
     };
-
     let mut track = BodyTrack {
         id,
         frame_ids: Vec::with_capacity(n),
@@ -74,30 +73,10 @@ pub fn read_track(path: &Path, default_id: u32) -> Result<BodyTrack, NpzError> {
                 reason: format!("entry {i} is negative ({fid})"),
             });
         }
-        let mut p = BodyParams {
-            global_orient: DVec3::new(orient[[i, 0]], orient[[i, 1]], orient[[i, 2]]),
-            transl: DVec3::new(transl[[i, 0]], transl[[i, 1]], transl[[i, 2]]),
-            ..Default::default()
-        };
-        for j in 0..pose_width / 3 {
-            p.body_pose[j] =
-                DVec3::new(pose[[i, 3 * j]], pose[[i, 3 * j + 1]], pose[[i, 3 * j + 2]]);
-        }
-        let nb = if shared_betas {
-            betas.shape()[0]
-        } else {
-            betas.shape()[1]
-        }
-        .min(NUM_BETAS);
-        for b in 0..nb {
-            p.betas[b] = if shared_betas {
-                betas[[b]]
-            } else {
-                betas[[i, b]]
-            };
-        }
         track.frame_ids.push(fid as usize);
-        track.params.push(p);
+        track
+            .params
+            .push(body_params(i, &orient, &pose, &transl, &betas));
     }
     track.validate().map_err(|reason| NpzError::Read {
         path: path.into(),
@@ -105,6 +84,40 @@ pub fn read_track(path: &Path, default_id: u32) -> Result<BodyTrack, NpzError> {
         reason,
     })?;
     Ok(track)
+}
+
+/// Row `i` of the checked arrays as body parameters (`betas` one row for the track when 1-D; a
+/// 63-wide pose leaves the hands at rest).
+fn body_params(
+    i: usize,
+    orient: &ndarray::ArrayD<f64>,
+    pose: &ndarray::ArrayD<f64>,
+    transl: &ndarray::ArrayD<f64>,
+    betas: &ndarray::ArrayD<f64>,
+) -> BodyParams {
+    let mut p = BodyParams {
+        global_orient: DVec3::new(orient[[i, 0]], orient[[i, 1]], orient[[i, 2]]),
+        transl: DVec3::new(transl[[i, 0]], transl[[i, 1]], transl[[i, 2]]),
+        ..Default::default()
+    };
+    for j in 0..pose.shape()[1] / 3 {
+        p.body_pose[j] = DVec3::new(pose[[i, 3 * j]], pose[[i, 3 * j + 1]], pose[[i, 3 * j + 2]]);
+    }
+    let shared_betas = betas.ndim() == 1;
+    let nb = if shared_betas {
+        betas.shape()[0]
+    } else {
+        betas.shape()[1]
+    }
+    .min(NUM_BETAS);
+    for b in 0..nb {
+        p.betas[b] = if shared_betas {
+            betas[[b]]
+        } else {
+            betas[[i, b]]
+        };
+    }
+    p
 }
 
 /// Writes a track atomically with 69-wide `body_pose` and per-frame `betas`.

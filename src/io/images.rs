@@ -310,24 +310,7 @@ fn read_depth_png(path: &Path) -> Result<DepthMap, ImageError> {
                  this PNG has none, so its values are not depths"
             ))
         })?;
-    let field = |name: &str| -> Result<f64, ImageError> {
-        text.split_whitespace()
-            .find_map(|kv| kv.strip_prefix(name)?.strip_prefix('='))
-            .and_then(|v| v.parse::<f64>().ok())
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| invalid(format!("`{DEPTH_PNG_KEY}` chunk `{text}`: no valid {name}")))
-    };
-    let (lo, step) = (field("ln_min")?, field("step")?);
-    if !text.starts_with("log ") || step <= 0.0 {
-        return Err(invalid(format!(
-            "`{DEPTH_PNG_KEY}` chunk `{text}` is not a log quantisation"
-        )));
-    }
-    if !((lo + 65_534.0 * step).exp() as f32).is_finite() {
-        return Err(invalid(format!(
-            "`{DEPTH_PNG_KEY}` chunk `{text}`: depths beyond float32"
-        )));
-    }
+    let (lo, step) = depth_quantisation(&text).map_err(invalid)?;
     let mut buf = vec![
         0u8;
         reader
@@ -358,6 +341,30 @@ fn read_depth_png(path: &Path) -> Result<DepthMap, ImageError> {
     })
 }
 
+/// `(ln_min, step)` of a depth PNG's text chunk (`log ln_min=… step=…`): depth = exp(ln_min +
+/// (q − 1)·step) for a stored value q ≥ 1.
+fn depth_quantisation(text: &str) -> Result<(f64, f64), String> {
+    let field = |name: &str| -> Result<f64, String> {
+        text.split_whitespace()
+            .find_map(|kv| kv.strip_prefix(name)?.strip_prefix('='))
+            .and_then(|v| v.parse::<f64>().ok())
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("`{DEPTH_PNG_KEY}` chunk `{text}`: no valid {name}"))
+    };
+    let (lo, step) = (field("ln_min")?, field("step")?);
+    if !text.starts_with("log ") || step <= 0.0 {
+        return Err(format!(
+            "`{DEPTH_PNG_KEY}` chunk `{text}` is not a log quantisation"
+        ));
+    }
+    if !((lo + 65_534.0 * step).exp() as f32).is_finite() {
+        return Err(format!(
+            "`{DEPTH_PNG_KEY}` chunk `{text}`: depths beyond float32"
+        ));
+    }
+    Ok((lo, step))
+}
+
 fn write_depth_npy(path: &Path, depth: &DepthMap) -> Result<(), ImageError> {
     let arr = Array2::from_shape_vec(
         (depth.height as usize, depth.width as usize),
@@ -379,7 +386,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn rasters_round_trip() {
+    fn frames_round_trip() {
         let dir = tempfile::tempdir().unwrap();
         let rgb = Grid::from_vec(
             3,
@@ -420,6 +427,15 @@ mod tests {
             write_instance_mask(&dir.path().join("m.png"), &m).unwrap();
             assert_eq!(read_instance_mask(&dir.path().join("m.png")).unwrap(), m);
         }
+        let e = read_rgb(&dir.path().join("none.png"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("none.png: cannot read"), "{e}");
+    }
+
+    #[test]
+    fn depths_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
         let d = Grid::from_vec(2, 1, vec![1.5f32, f32::NAN]).unwrap();
         write_depth(&dir.path().join("d.npy"), &d).unwrap();
         let back = read_depth(&dir.path().join("d.npy")).unwrap();
@@ -450,6 +466,11 @@ mod tests {
         for (t, b) in wide.data.iter().zip(&back.data) {
             assert!(((b - t) / t).abs() < 2.7e-4, "{t} read back as {b}");
         }
+    }
+
+    #[test]
+    fn files_that_are_not_depth_maps_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
         // An ordinary 16-bit PNG is not a depth map: it says so rather than invent depths.
         write_instance_mask(
             &dir.path().join("m16.png"),
@@ -468,9 +489,5 @@ mod tests {
             e.contains("bad.npy") && e.contains("float32/float64 (H, W) .npy"),
             "{e}"
         );
-        let e = read_rgb(&dir.path().join("none.png"))
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("none.png: cannot read"), "{e}");
     }
 }

@@ -40,101 +40,139 @@ pub fn decode(
     size: impl Fn(u32, u32) -> (u32, u32),
     mut each: impl FnMut(usize, RgbImage) -> Result<(), String>,
 ) -> Result<(VideoInfo, usize), VideoError> {
-    let err_open = |reason: String| VideoError::Open {
-        path: path.into(),
-        reason,
+    let mut input = Input::open(path)?;
+    let (w, h) = size(input.info.width, input.info.height);
+    let mut out = Output {
+        scaler: ffmpeg::software::scaling::Context::get(
+            input.decoder.format(),
+            input.info.width,
+            input.info.height,
+            ffmpeg::format::Pixel::RGB24,
+            w,
+            h,
+            ffmpeg::software::scaling::Flags::BILINEAR,
+        )
+        .map_err(|e| decode_error(path, e))?,
+        size: (w, h),
+        count: 0,
+        limit: if max_frames == 0 {
+            usize::MAX
+        } else {
+            max_frames
+        },
     };
-    let err_dec = |e: ffmpeg::Error| VideoError::Decode {
-        path: path.into(),
-        reason: e.to_string(),
-    };
-    ffmpeg::init().map_err(|e| err_open(e.to_string()))?;
-    let mut ictx = ffmpeg::format::input(path).map_err(|e| err_open(e.to_string()))?;
-    let stream = ictx
-        .streams()
-        .best(ffmpeg::media::Type::Video)
-        .ok_or_else(|| VideoError::NoVideo { path: path.into() })?;
-    let index = stream.index();
-    let rate = stream.avg_frame_rate();
-    let fps = if rate.denominator() != 0 && rate.numerator() > 0 {
-        rate.numerator() as f64 / rate.denominator() as f64
-    } else {
-        30.0
-    };
-    let ctx =
-        ffmpeg::codec::context::Context::from_parameters(stream.parameters()).map_err(err_dec)?;
-    let mut decoder = ctx.decoder().video().map_err(err_dec)?;
-    let (w0, h0) = (decoder.width(), decoder.height());
-    if w0 == 0 || h0 == 0 {
-        return Err(VideoError::Decode {
-            path: path.into(),
-            reason: "the stream reports a 0x0 picture".into(),
-        });
-    }
-    let (w, h) = size(w0, h0);
-    let mut scaler = ffmpeg::software::scaling::Context::get(
-        decoder.format(),
-        w0,
-        h0,
-        ffmpeg::format::Pixel::RGB24,
-        w,
-        h,
-        ffmpeg::software::scaling::Flags::BILINEAR,
-    )
-    .map_err(err_dec)?;
-    let info = VideoInfo {
-        width: w0,
-        height: h0,
-        fps,
-    };
-    let mut count = 0usize;
-    let limit = if max_frames == 0 {
-        usize::MAX
-    } else {
-        max_frames
-    };
-    let mut drain =
-        |decoder: &mut ffmpeg::decoder::Video, count: &mut usize| -> Result<(), VideoError> {
-            let mut frame = ffmpeg::util::frame::video::Video::empty();
-            while *count < limit && decoder.receive_frame(&mut frame).is_ok() {
-                let mut rgb = ffmpeg::util::frame::video::Video::empty();
-                scaler.run(&frame, &mut rgb).map_err(err_dec)?;
-                let (stride, data) = (rgb.stride(0), rgb.data(0));
-                let mut pixels = Vec::with_capacity(w as usize * h as usize);
-                for y in 0..h as usize {
-                    let row = &data[y * stride..y * stride + 3 * w as usize];
-                    pixels.extend(row.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
-                }
-                each(
-                    *count,
-                    Grid {
-                        width: w,
-                        height: h,
-                        data: pixels,
-                    },
-                )
-                .map_err(VideoError::Consumer)?;
-                *count += 1;
-            }
-            Ok(())
-        };
-    for (s, packet) in ictx.packets() {
-        if count >= limit {
+    for (s, packet) in input.ictx.packets() {
+        if out.count >= out.limit {
             break;
         }
-        if s.index() != index {
+        if s.index() != input.stream {
             continue;
         }
         // A corrupt packet is skipped (the decoder resyncs); a broken stream ends decoding.
-        if decoder.send_packet(&packet).is_err() {
+        if input.decoder.send_packet(&packet).is_err() {
             continue;
         }
-        drain(&mut decoder, &mut count)?;
+        out.drain(path, &mut input.decoder, &mut each)?;
     }
-    let _ = decoder.send_eof();
-    drain(&mut decoder, &mut count)?;
-    if count == 0 {
+    let _ = input.decoder.send_eof();
+    out.drain(path, &mut input.decoder, &mut each)?;
+    if out.count == 0 {
         return Err(VideoError::Empty { path: path.into() });
     }
-    Ok((info, count))
+    Ok((input.info, out.count))
+}
+
+fn decode_error(path: &Path, e: ffmpeg::Error) -> VideoError {
+    VideoError::Decode {
+        path: path.into(),
+        reason: e.to_string(),
+    }
+}
+
+/// The demuxer, the best video stream's index, its decoder and what the stream says.
+struct Input {
+    ictx: ffmpeg::format::context::Input,
+    stream: usize,
+    decoder: ffmpeg::decoder::Video,
+    info: VideoInfo,
+}
+
+impl Input {
+    fn open(path: &Path) -> Result<Self, VideoError> {
+        let err_open = |e: ffmpeg::Error| VideoError::Open {
+            path: path.into(),
+            reason: e.to_string(),
+        };
+        ffmpeg::init().map_err(err_open)?;
+        let ictx = ffmpeg::format::input(path).map_err(err_open)?;
+        let stream = ictx
+            .streams()
+            .best(ffmpeg::media::Type::Video)
+            .ok_or_else(|| VideoError::NoVideo { path: path.into() })?;
+        let rate = stream.avg_frame_rate();
+        // Streams without a frame rate (some image sequences) are read at the common 30 fps.
+        let fps = if rate.denominator() != 0 && rate.numerator() > 0 {
+            rate.numerator() as f64 / rate.denominator() as f64
+        } else {
+            30.0
+        };
+        let ctx = ffmpeg::codec::context::Context::from_parameters(stream.parameters())
+            .map_err(|e| decode_error(path, e))?;
+        let decoder = ctx.decoder().video().map_err(|e| decode_error(path, e))?;
+        let (width, height) = (decoder.width(), decoder.height());
+        if width == 0 || height == 0 {
+            return Err(VideoError::Decode {
+                path: path.into(),
+                reason: "the stream reports a 0x0 picture".into(),
+            });
+        }
+        let stream = stream.index();
+        Ok(Self {
+            ictx,
+            stream,
+            decoder,
+            info: VideoInfo { width, height, fps },
+        })
+    }
+}
+
+/// Scaling to the working size and handing frames on, up to `limit` of them.
+struct Output {
+    scaler: ffmpeg::software::scaling::Context,
+    size: (u32, u32),
+    count: usize,
+    limit: usize,
+}
+
+impl Output {
+    /// Hands on every frame the decoder has ready.
+    fn drain(
+        &mut self,
+        path: &Path,
+        decoder: &mut ffmpeg::decoder::Video,
+        each: &mut impl FnMut(usize, RgbImage) -> Result<(), String>,
+    ) -> Result<(), VideoError> {
+        let (w, h) = self.size;
+        let mut frame = ffmpeg::util::frame::video::Video::empty();
+        while self.count < self.limit && decoder.receive_frame(&mut frame).is_ok() {
+            let mut rgb = ffmpeg::util::frame::video::Video::empty();
+            self.scaler
+                .run(&frame, &mut rgb)
+                .map_err(|e| decode_error(path, e))?;
+            let (stride, data) = (rgb.stride(0), rgb.data(0));
+            let mut pixels = Vec::with_capacity(w as usize * h as usize);
+            for y in 0..h as usize {
+                let row = &data[y * stride..y * stride + 3 * w as usize];
+                pixels.extend(row.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+            }
+            let image = Grid {
+                width: w,
+                height: h,
+                data: pixels,
+            };
+            each(self.count, image).map_err(VideoError::Consumer)?;
+            self.count += 1;
+        }
+        Ok(())
+    }
 }

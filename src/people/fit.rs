@@ -442,6 +442,26 @@ impl FrameProblem<'_> {
     }
 }
 
+/// A frame's parameters without a previous frame to start from: the torso's orientation, the
+/// track's shape, and the translation that puts the joints on the landmarks (`None` when the
+/// landmarks do not give one).
+fn cold_start(
+    model: &BodyModel,
+    k: &Intrinsics,
+    f: &LandmarkFrame,
+    p: &FitParams,
+    betas: [f64; NUM_BETAS],
+) -> Option<Vec<f64>> {
+    let mut init = BodyParams {
+        global_orient: orient_from_torso(f),
+        betas,
+        ..Default::default()
+    };
+    let joints = model.joints(&init);
+    init.transl = translation_from_image(k, &joints, f, p)?;
+    Some(vector_of(&init))
+}
+
 /// Fits one track's landmarks (frames in increasing order) into camera-frame body parameters.
 pub fn fit_track(
     model: &BodyModel,
@@ -478,18 +498,11 @@ pub fn fit_track(
         let x0 = match &warm {
             Some(x) => x.clone(),
             None => {
-                let mut init = BodyParams {
-                    global_orient: orient_from_torso(f),
-                    betas,
-                    ..Default::default()
-                };
-                let joints = model.joints(&init);
-                let Some(t) = translation_from_image(k, &joints, f, p) else {
+                let Some(x) = cold_start(model, k, f, p, betas) else {
                     report.frames_skipped += 1;
                     continue;
                 };
-                init.transl = t;
-                vector_of(&init)
+                x
             }
         };
         let problem = FrameProblem {
@@ -505,13 +518,11 @@ pub fn fit_track(
         let x = levenberg_marquardt(&residual, x0, p.iterations);
         let params = params_of(&x, &betas);
         let joints = model.joints(&params);
-        for pair in &PAIRS {
-            if visible(f, pair.landmark, p).is_some()
-                && let Some(q) = k.project(joints[pair.joint])
-            {
-                errors.push((q - f.image[pair.landmark]).length());
-            }
-        }
+        errors.extend(PAIRS.iter().filter_map(|pair| {
+            visible(f, pair.landmark, p)?;
+            let q = k.project(joints[pair.joint])?;
+            Some((q - f.image[pair.landmark]).length())
+        }));
         if !params.is_finite() {
             report.frames_skipped += 1;
             continue;

@@ -299,6 +299,14 @@ fn assign(
         .collect()
 }
 
+/// Someone else's box overlaps observation `o`'s: its look is mixed.
+fn crowded(observations: &[Observation], o: usize) -> bool {
+    observations
+        .iter()
+        .enumerate()
+        .any(|(q, other)| q != o && other.iou(&observations[o]) > 0.1)
+}
+
 impl Tracker {
     pub fn new(params: TrackerParams) -> Self {
         Self {
@@ -321,16 +329,40 @@ impl Tracker {
         let high: Vec<usize> = (0..observations.len())
             .filter(|&o| observations[o].score >= p.high_score)
             .collect();
+        for (t, o) in self.associate(observations, &high) {
+            let c = crowded(observations, o);
+            let track = &mut self.tracks[t];
+            track.update(&observations[o], c);
+            track.confirmed |= track.hits >= p.confirm_frames;
+            if track.confirmed {
+                self.confirmed.insert(track.id);
+            }
+            matched[t] = true;
+            ids[o] = Some(track.id);
+        }
+        for (t, m) in self.tracks.iter_mut().zip(&matched) {
+            if !m {
+                t.missed += 1;
+            }
+        }
+        // A tentative track that misses a frame was no one; a confirmed one waits.
+        self.tracks
+            .retain(|t| t.missed == 0 || (t.confirmed && t.missed <= p.max_lost_frames));
+        for &o in &high {
+            if ids[o].is_none() {
+                ids[o] = Some(self.start_track(&observations[o], crowded(observations, o)));
+            }
+        }
+        ids
+    }
+
+    /// ByteTrack's two rounds: (track, observation) pairs of the confident observations `high`
+    /// by similarity, then of the low-score ones with the tracks still open by box overlap.
+    fn associate(&self, observations: &[Observation], high: &[usize]) -> Vec<(usize, usize)> {
+        let p = self.params;
         let low: Vec<usize> = (0..observations.len())
             .filter(|&o| observations[o].score < p.high_score)
             .collect();
-        // Someone else's box overlaps this one: its look is mixed.
-        let crowded = |o: usize| {
-            observations
-                .iter()
-                .enumerate()
-                .any(|(q, other)| q != o && other.iou(&observations[o]) > 0.1)
-        };
         let tracks = &self.tracks;
         let first = assign(tracks.len(), high.len(), |t, c| {
             tracks[t]
@@ -353,51 +385,29 @@ impl Tracker {
             (iou >= p.low_iou && track.distance2(o) <= GATE && looks_alike).then_some(iou)
         });
         pairs.extend(second.into_iter().map(|(t, c)| (open[t], low[c])));
-        for (t, o) in pairs {
-            let c = crowded(o);
-            let track = &mut self.tracks[t];
-            track.update(&observations[o], c);
-            track.confirmed |= track.hits >= p.confirm_frames;
-            if track.confirmed {
-                self.confirmed.insert(track.id);
-            }
-            matched[t] = true;
-            ids[o] = Some(track.id);
+        pairs
+    }
+
+    /// A new (tentative) track for `obs`; its look is not kept when someone overlaps it.
+    fn start_track(&mut self, obs: &Observation, crowded: bool) -> u32 {
+        let p = self.params;
+        let z = obs.measurement();
+        let h = z[3];
+        let id = self.next_id;
+        self.next_id += 1;
+        self.tracks.push(Track {
+            id,
+            axes: std::array::from_fn(|k| Axis::new(z[k], 2.0 * POS_STD * h, 10.0 * VEL_STD * h)),
+            last: obs.clone(),
+            look: if crowded { None } else { obs.look },
+            hits: 1,
+            confirmed: p.confirm_frames <= 1,
+            missed: 0,
+        });
+        if p.confirm_frames <= 1 {
+            self.confirmed.insert(id);
         }
-        for (t, m) in self.tracks.iter_mut().zip(&matched) {
-            if !m {
-                t.missed += 1;
-            }
-        }
-        // A tentative track that misses a frame was no one; a confirmed one waits.
-        self.tracks
-            .retain(|t| t.missed == 0 || (t.confirmed && t.missed <= p.max_lost_frames));
-        for &o in &high {
-            if ids[o].is_some() {
-                continue;
-            }
-            let obs = &observations[o];
-            let z = obs.measurement();
-            let h = z[3];
-            let id = self.next_id;
-            self.next_id += 1;
-            self.tracks.push(Track {
-                id,
-                axes: std::array::from_fn(|k| {
-                    Axis::new(z[k], 2.0 * POS_STD * h, 10.0 * VEL_STD * h)
-                }),
-                last: obs.clone(),
-                look: if crowded(o) { None } else { obs.look },
-                hits: 1,
-                confirmed: p.confirm_frames <= 1,
-                missed: 0,
-            });
-            if p.confirm_frames <= 1 {
-                self.confirmed.insert(id);
-            }
-            ids[o] = Some(id);
-        }
-        ids
+        id
     }
 
     /// Confirmed tracks that this frame's `update` left unmatched although their person was seen

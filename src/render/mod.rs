@@ -337,25 +337,8 @@ impl Renderer {
     pub fn render(&mut self, size: [u32; 2], view: &View) -> &wgpu::TextureView {
         let size = [size[0].max(1), size[1].max(1)];
         self.ensure_targets(size);
-        let g = Globals {
-            clip_from_world: (view.clip_from_view * view.view_from_world).to_cols_array_2d(),
-            view_from_world: view.view_from_world.to_cols_array_2d(),
-            viewport: [
-                size[0] as f32,
-                size[1] as f32,
-                view.point_size_px,
-                view.point_color.code(),
-            ],
-            up: [view.up.x, view.up.y, view.up.z, view.floor_height],
-            ramp: [
-                view.depth_ramp_m[0],
-                view.depth_ramp_m[1],
-                view.height_ramp_m,
-                0.0,
-            ],
-        };
         self.queue
-            .write_buffer(&self.globals, 0, bytemuck::bytes_of(&g));
+            .write_buffer(&self.globals, 0, bytemuck::bytes_of(&globals(size, view)));
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -381,71 +364,85 @@ impl Renderer {
             _ => None,
         };
         if let Some(t) = &self.targets {
-            let [r, gr, b] = view.background.map(f64::from);
-            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("viewport"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: &t.color_view,
-                    depth_slice: None,
-                    resolve_target: None,
-                    ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color {
-                            r,
-                            g: gr,
-                            b,
-                            a: 1.0,
-                        }),
-                        store: wgpu::StoreOp::Store,
-                    },
-                })],
-                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                    view: &t.depth_view,
-                    depth_ops: Some(wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(1.0),
-                        store: wgpu::StoreOp::Discard,
-                    }),
-                    stencil_ops: None,
-                }),
-                timestamp_writes: None,
-                occlusion_query_set: None,
-                multiview_mask: None,
-            });
-            pass.set_bind_group(0, &self.globals_group, &[]);
-            if let (Some(vb), Some(ib)) = (self.mesh_vertices.live(), self.mesh_indices.live()) {
-                pass.set_pipeline(&self.pipes.mesh);
-                pass.set_vertex_buffer(0, vb.slice(..));
-                pass.set_index_buffer(ib.slice(..), wgpu::IndexFormat::Uint32);
-                pass.draw_indexed(0..self.mesh_indices.count, 0, 0..1);
-            }
-            match (&rasterised, &self.raster, self.points.live()) {
-                (Some(group), Some(raster), _) => {
-                    pass.set_pipeline(&raster.resolve);
-                    pass.set_bind_group(1, group, &[]);
-                    pass.draw(0..3, 0..1);
-                }
-                (None, _, Some(b)) => {
-                    pass.set_pipeline(&self.pipes.points);
-                    pass.set_vertex_buffer(0, b.slice(..));
-                    pass.draw(0..6, 0..n_points);
-                }
-                _ => {}
-            }
-            if let (Some(b), Some((group, _, _))) = (self.image_quad.live(), &self.image_group) {
-                pass.set_pipeline(&self.pipes.image);
-                pass.set_bind_group(1, group, &[]);
-                pass.set_vertex_buffer(0, b.slice(..));
-                pass.draw(0..self.image_quad.count, 0..1);
-            }
-            if let Some(b) = self.lines.live() {
-                pass.set_pipeline(&self.pipes.lines);
-                pass.set_vertex_buffer(0, b.slice(..));
-                pass.draw(0..self.lines.count, 0..1);
-            }
+            self.draw(
+                &mut encoder,
+                t,
+                view.background,
+                rasterised.as_ref(),
+                n_points,
+            );
         }
         self.queue.submit([encoder.finish()]);
         match &self.targets {
             Some(t) => &t.color_view,
             None => unreachable!("ensure_targets just made them"),
+        }
+    }
+
+    /// The render pass: meshes, then the points (the compute raster's resolve when it ran, else
+    /// instanced quads of the first `n_points`), the frame's image, and the lines.
+    fn draw(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        t: &Targets,
+        background: [f32; 3],
+        rasterised: Option<&wgpu::BindGroup>,
+        n_points: u32,
+    ) {
+        let [r, g, b] = background.map(f64::from);
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("viewport"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &t.color_view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a: 1.0 }),
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &t.depth_view,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Discard,
+                }),
+                stencil_ops: None,
+            }),
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_bind_group(0, &self.globals_group, &[]);
+        if let (Some(vb), Some(ib)) = (self.mesh_vertices.live(), self.mesh_indices.live()) {
+            pass.set_pipeline(&self.pipes.mesh);
+            pass.set_vertex_buffer(0, vb.slice(..));
+            pass.set_index_buffer(ib.slice(..), wgpu::IndexFormat::Uint32);
+            pass.draw_indexed(0..self.mesh_indices.count, 0, 0..1);
+        }
+        match (rasterised, &self.raster, self.points.live()) {
+            (Some(group), Some(raster), _) => {
+                pass.set_pipeline(&raster.resolve);
+                pass.set_bind_group(1, group, &[]);
+                pass.draw(0..3, 0..1);
+            }
+            (None, _, Some(b)) => {
+                pass.set_pipeline(&self.pipes.points);
+                pass.set_vertex_buffer(0, b.slice(..));
+                pass.draw(0..6, 0..n_points);
+            }
+            _ => {}
+        }
+        if let (Some(b), Some((group, _, _))) = (self.image_quad.live(), &self.image_group) {
+            pass.set_pipeline(&self.pipes.image);
+            pass.set_bind_group(1, group, &[]);
+            pass.set_vertex_buffer(0, b.slice(..));
+            pass.draw(0..self.image_quad.count, 0..1);
+        }
+        if let Some(b) = self.lines.live() {
+            pass.set_pipeline(&self.pipes.lines);
+            pass.set_vertex_buffer(0, b.slice(..));
+            pass.draw(0..self.lines.count, 0..1);
         }
     }
 
@@ -519,5 +516,26 @@ impl Renderer {
         buffer.unmap();
         image::RgbaImage::from_raw(w, h, pixels)
             .ok_or_else(|| RenderError::Readback("image size".into()))
+    }
+}
+
+/// The view's uniforms for a target of `size` pixels.
+fn globals(size: [u32; 2], view: &View) -> Globals {
+    Globals {
+        clip_from_world: (view.clip_from_view * view.view_from_world).to_cols_array_2d(),
+        view_from_world: view.view_from_world.to_cols_array_2d(),
+        viewport: [
+            size[0] as f32,
+            size[1] as f32,
+            view.point_size_px,
+            view.point_color.code(),
+        ],
+        up: [view.up.x, view.up.y, view.up.z, view.floor_height],
+        ramp: [
+            view.depth_ramp_m[0],
+            view.depth_ramp_m[1],
+            view.height_ramp_m,
+            0.0,
+        ],
     }
 }

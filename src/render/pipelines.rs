@@ -45,11 +45,7 @@ impl Pipelines {
                 name: "points",
                 module: &points_module,
                 layout: &layout,
-                buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: 16,
-                    step_mode: wgpu::VertexStepMode::Instance,
-                    attributes: &point_attrs,
-                })],
+                buffers: &vertex_buffer(16, wgpu::VertexStepMode::Instance, &point_attrs),
                 topology: tri,
                 blend: None,
             },
@@ -60,11 +56,7 @@ impl Pipelines {
                 name: "mesh",
                 module: &mesh_module,
                 layout: &layout,
-                buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: 32,
-                    step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &mesh_attrs,
-                })],
+                buffers: &vertex_buffer(32, wgpu::VertexStepMode::Vertex, &mesh_attrs),
                 topology: tri,
                 blend: None,
             },
@@ -75,11 +67,7 @@ impl Pipelines {
                 name: "lines",
                 module: &lines_module,
                 layout: &layout,
-                buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: 16,
-                    step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &point_attrs,
-                })],
+                buffers: &vertex_buffer(16, wgpu::VertexStepMode::Vertex, &point_attrs),
                 topology: wgpu::PrimitiveTopology::LineList,
                 blend: Some(wgpu::BlendState::ALPHA_BLENDING),
             },
@@ -90,11 +78,7 @@ impl Pipelines {
                 name: "image",
                 module: &image_module,
                 layout: &image_pipeline_layout,
-                buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: 20,
-                    step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &image_attrs,
-                })],
+                buffers: &vertex_buffer(20, wgpu::VertexStepMode::Vertex, &image_attrs),
                 topology: tri,
                 blend: None,
             },
@@ -107,6 +91,19 @@ impl Pipelines {
             image_layout,
         }
     }
+}
+
+/// One vertex buffer of `stride` bytes per vertex (or instance).
+fn vertex_buffer(
+    stride: u64,
+    step_mode: wgpu::VertexStepMode,
+    attributes: &[wgpu::VertexAttribute],
+) -> [Option<wgpu::VertexBufferLayout<'_>>; 1] {
+    [Some(wgpu::VertexBufferLayout {
+        array_stride: stride,
+        step_mode,
+        attributes,
+    })]
 }
 
 /// The frame image's bind group: its texture and a filtering sampler.

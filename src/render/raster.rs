@@ -43,6 +43,35 @@ pub(super) fn storage_entry(
     }
 }
 
+/// Whether the device has what the compute raster needs: workgroups of its size and two storage
+/// buffers per stage.
+fn has_compute_raster(limits: &wgpu::Limits) -> bool {
+    limits.max_compute_workgroup_size_x >= RASTER_WORKGROUP
+        && limits.max_compute_invocations_per_workgroup >= RASTER_WORKGROUP
+        && limits.max_storage_buffers_per_shader_stage >= 2
+        && limits.max_compute_workgroups_per_dimension != 0
+}
+
+/// The full-screen draw that turns the per-pixel buffer into colour and depth.
+fn resolve_pipeline(device: &wgpu::Device, layout: &wgpu::PipelineLayout) -> wgpu::RenderPipeline {
+    let module = shader(
+        device,
+        "points resolve",
+        include_str!("../../shaders/points_resolve.wgsl"),
+    );
+    pipeline(
+        device,
+        PipelineSpec {
+            name: "points resolve",
+            module: &module,
+            layout,
+            buffers: &[],
+            topology: wgpu::PrimitiveTopology::TriangleList,
+            blend: None,
+        },
+    )
+}
+
 impl Raster {
     /// The compute path where the device has compute shaders with storage buffers, else none (the
     /// instanced quads draw the points).
@@ -51,11 +80,7 @@ impl Raster {
         globals_layout: &wgpu::BindGroupLayout,
     ) -> Option<Self> {
         let limits = device.limits();
-        if limits.max_compute_workgroup_size_x < RASTER_WORKGROUP
-            || limits.max_compute_invocations_per_workgroup < RASTER_WORKGROUP
-            || limits.max_storage_buffers_per_shader_stage < 2
-            || limits.max_compute_workgroups_per_dimension == 0
-        {
+        if !has_compute_raster(&limits) {
             return None;
         }
         let points_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -95,22 +120,7 @@ impl Raster {
                 cache: None,
             })
         };
-        let resolve_module = shader(
-            device,
-            "points resolve",
-            include_str!("../../shaders/points_resolve.wgsl"),
-        );
-        let resolve = pipeline(
-            device,
-            PipelineSpec {
-                name: "points resolve",
-                module: &resolve_module,
-                layout: &resolve_pipeline_layout,
-                buffers: &[],
-                topology: wgpu::PrimitiveTopology::TriangleList,
-                blend: None,
-            },
-        );
+        let resolve = resolve_pipeline(device, &resolve_pipeline_layout);
         let align = u64::from(limits.min_storage_buffer_offset_alignment.max(16));
         let bytes = limits
             .max_storage_buffer_binding_size

@@ -474,6 +474,52 @@ fn write_preview(world: &World, out: &Path, frames: &[FrameOut]) -> Result<(), S
     Ok(())
 }
 
+/// The depth prior's drawn map and structure, for the tests and the curious.
+fn write_depth_prior_truth(
+    out: &Path,
+    kind: priors::DepthPriorKind,
+    t: &priors::DepthTruth,
+) -> Result<(), SynthError> {
+    let doc = match kind {
+        priors::DepthPriorKind::MetricWithBias => {
+            serde_json::json!({ "kind": "depth", "scale": t.scale, "offset_m": t.offset_m, "drift": t.drift, "structure": t.structure, "note": "D* = scale * D + offset_m, before warp, drift and noise; structure: the structural errors' gamma and reference depth (docs/SYNTH.md)" })
+        }
+        priors::DepthPriorKind::Disparity => {
+            serde_json::json!({ "kind": "disparity", "scale": t.scale, "offset_m": t.offset_m, "drift": t.drift, "structure": t.structure, "note": "1/D* = scale / D + offset_m (1/m), before warp, drift and noise; structure: the structural errors' gamma and reference depth (docs/SYNTH.md)" })
+        }
+    };
+    write_json(&out.join("gt/depth_prior_truth.json"), &doc)?;
+    Ok(())
+}
+
+/// The true intrinsics beside the other ground truth, and the manifest with the intrinsics the
+/// sequence states (a wrong focal when the priors ask for one). Written last: a folder with a
+/// manifest is complete.
+fn write_manifest(world: &World, out: &Path) -> Result<(), SynthError> {
+    let o = &world.options;
+    let mut stated = world.intrinsics;
+    stated.fx *= 1.0 + o.priors.camera.focal_error;
+    stated.fy *= 1.0 + o.priors.camera.focal_error;
+    write_json(&out.join("gt/intrinsics.json"), &world.intrinsics)?;
+    let manifest = SequenceManifest {
+        format: SEQUENCE_FORMAT.into(),
+        version: 1,
+        name: format!("{}-seed{}", o.scenario.name(), o.seed),
+        fps: o.fps,
+        frame_count: o.frames,
+        intrinsics: stated,
+        body_model: "bundled".into(),
+        ground_truth: true,
+        priors: Some(PriorsInfo {
+            source: "simulated".into(),
+            depth_kind: o.priors.depth.kind.label().into(),
+        }),
+        floor: Some([0.0, 1.0, 0.0, 0.0]),
+    };
+    write_json(&out.join(SEQUENCE_MANIFEST), &manifest)?;
+    Ok(())
+}
+
 /// Generates a sequence folder at `out`; `progress(done, total)` is called as frames finish.
 pub fn generate(
     options: SynthOptions,
@@ -511,43 +557,11 @@ pub fn generate(
     };
     write_tum(&crate::io::folders::gt_cameras_path(out), &traj)?;
     write_json(&out.join("priors/config.json"), &o.priors)?;
-    write_json(
-        &out.join("gt/depth_prior_truth.json"),
-        &match o.priors.depth.kind {
-            priors::DepthPriorKind::MetricWithBias => {
-                serde_json::json!({ "kind": "depth", "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "structure": depth_truth.structure, "note": "D* = scale * D + offset_m, before warp, drift and noise; structure: the structural errors' gamma and reference depth (docs/SYNTH.md)" })
-            }
-            priors::DepthPriorKind::Disparity => {
-                serde_json::json!({ "kind": "disparity", "scale": depth_truth.scale, "offset_m": depth_truth.offset_m, "drift": depth_truth.drift, "structure": depth_truth.structure, "note": "1/D* = scale / D + offset_m (1/m), before warp, drift and noise; structure: the structural errors' gamma and reference depth (docs/SYNTH.md)" })
-            }
-        },
-    )?;
+    write_depth_prior_truth(out, o.priors.depth.kind, &depth_truth)?;
 
     write_preview(&world, out, &frames)?;
 
-    // The intrinsics the sequence states (a wrong focal when the priors ask for one); the truth
-    // beside the other ground truth.
-    let mut stated = world.intrinsics;
-    stated.fx *= 1.0 + o.priors.camera.focal_error;
-    stated.fy *= 1.0 + o.priors.camera.focal_error;
-    write_json(&out.join("gt/intrinsics.json"), &world.intrinsics)?;
-    let manifest = SequenceManifest {
-        format: SEQUENCE_FORMAT.into(),
-        version: 1,
-        name: format!("{}-seed{}", o.scenario.name(), o.seed),
-        fps: o.fps,
-        frame_count: o.frames,
-        intrinsics: stated,
-        body_model: "bundled".into(),
-        ground_truth: true,
-        priors: Some(PriorsInfo {
-            source: "simulated".into(),
-            depth_kind: o.priors.depth.kind.label().into(),
-        }),
-        floor: Some([0.0, 1.0, 0.0, 0.0]),
-    };
-    // The manifest last: a folder with a manifest is complete.
-    write_json(&out.join(SEQUENCE_MANIFEST), &manifest)?;
+    write_manifest(&world, out)?;
     Ok(SynthSummary {
         frames: o.frames,
         people: n_people,

@@ -52,20 +52,10 @@ pub struct DepthTruth {
     pub structure: StructureTruth,
 }
 
-/// Draws (s*, o*) (and the warp) so that the prior of `probes` (a few frames spread over the
-/// sequence: the truth, and the depth the network believes with its structural errors), before
-/// drift and noise, has a REL and a δ1 in the target ranges; when no draw in 10 000 does, the one
-/// nearest to both ranges' centres.
-pub fn draw_depth_truth(
-    cfg: &DepthPriorConfig,
-    seed: u64,
-    frames: usize,
-    probes: &[(DepthMap, DepthMap)],
-    structure: StructureTruth,
-) -> DepthTruth {
-    let mut rng = rng_for(seed, 0xDE97, 0, 0);
-    // (u, v, believed depth, true depth).
-    let samples: Vec<(f64, f64, f64, f64)> = probes
+/// (u, v, believed depth, true depth) of every 7th pixel with a depth in `probes` (u, v normalised
+/// to the image).
+fn depth_samples(probes: &[(DepthMap, DepthMap)]) -> Vec<(f64, f64, f64, f64)> {
+    probes
         .iter()
         .flat_map(|(g, believed)| {
             let w = g.width as usize;
@@ -84,7 +74,22 @@ pub fn draw_depth_truth(
                     )
                 })
         })
-        .collect();
+        .collect()
+}
+
+/// Draws (s*, o*) (and the warp) so that the prior of `probes` (a few frames spread over the
+/// sequence: the truth, and the depth the network believes with its structural errors), before
+/// drift and noise, has a REL and a δ1 in the target ranges; when no draw in 10 000 does, the one
+/// nearest to both ranges' centres.
+pub fn draw_depth_truth(
+    cfg: &DepthPriorConfig,
+    seed: u64,
+    frames: usize,
+    probes: &[(DepthMap, DepthMap)],
+    structure: StructureTruth,
+) -> DepthTruth {
+    let mut rng = rng_for(seed, 0xDE97, 0, 0);
+    let samples = depth_samples(probes);
     let score = |t: &DepthTruth| {
         let (mut rel, mut good) = (0.0, 0usize);
         for &(u, v, b, d) in &samples {
@@ -391,6 +396,55 @@ pub fn body_prior(
     Some(p)
 }
 
+/// The box `[x0, y0, x1, y1]` around every person's pixels (x1 < 0 when there are none) and the
+/// people's mean area in pixels.
+fn people_bounds(g: &crate::core::Grid<u16>) -> ([i64; 4], f64) {
+    let (w, h) = (g.width as i64, g.height as i64);
+    let (mut x0, mut y0, mut x1, mut y1) = (w, h, -1i64, -1i64);
+    let mut areas: std::collections::BTreeMap<u16, usize> = Default::default();
+    for (i, &v) in g.data.iter().enumerate() {
+        if v != 0 {
+            let (x, y) = (i as i64 % w, i as i64 / w);
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+            *areas.entry(v).or_insert(0) += 1;
+        }
+    }
+    let mean_area = if areas.is_empty() {
+        0.0
+    } else {
+        areas.values().sum::<usize>() as f64 / areas.len() as f64
+    };
+    ([x0, y0, x1, y1], mean_area)
+}
+
+/// The first value other than `here` within `reach` pixels of (x, y) (a person's when not
+/// `any`, anything including the background when `any`).
+fn different_within(
+    g: &crate::core::Grid<u16>,
+    (x, y): (i64, i64),
+    reach: i64,
+    here: u16,
+    any: bool,
+) -> Option<u16> {
+    let (w, h) = (g.width as i64, g.height as i64);
+    for dy in -reach..=reach {
+        for dx in -reach..=reach {
+            if dx * dx + dy * dy > reach * reach {
+                continue;
+            }
+            let (xx, yy) = (x + dx, y + dy);
+            if xx < 0 || yy < 0 || xx >= w || yy >= h {
+                continue;
+            }
+            let v = g.data[(yy * w + xx) as usize];
+            if v != here && (any || v != 0) {
+                return Some(v);
+            }
+        }
+    }
+    None
+}
+
 /// The mask prior of one frame: boundaries moved by a smooth random field, some masks missing.
 pub fn mask_prior(
     cfg: &MaskPriorConfig,
@@ -409,20 +463,7 @@ pub fn mask_prior(
     let (w, h) = (g.width as i64, g.height as i64);
     let mut out = g.clone();
     // Only pixels within `radius` of a person can change.
-    let (mut x0, mut y0, mut x1, mut y1) = (w, h, -1i64, -1i64);
-    let mut areas: std::collections::BTreeMap<u16, usize> = Default::default();
-    for (i, &v) in g.data.iter().enumerate() {
-        if v != 0 {
-            let (x, y) = (i as i64 % w, i as i64 / w);
-            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-            *areas.entry(v).or_insert(0) += 1;
-        }
-    }
-    let mean_area = if areas.is_empty() {
-        0.0
-    } else {
-        areas.values().sum::<usize>() as f64 / areas.len() as f64
-    };
+    let ([x0, y0, x1, y1], mean_area) = people_bounds(g);
     let boundary_px = (cfg.boundary_frac * mean_area.sqrt()).min(8.0);
     let radius = boundary_px.ceil() as i64;
     if radius > 0 && x1 >= 0 {
@@ -448,23 +489,7 @@ pub fn mask_prior(
                     }
                     // Dilate (r > 0): take a person found within reach; erode (r < 0): drop the pixel
                     // if anything else lies within reach.
-                    let mut found = None;
-                    'search: for dy in -reach..=reach {
-                        for dx in -reach..=reach {
-                            if dx * dx + dy * dy > reach * reach {
-                                continue;
-                            }
-                            let (xx, yy) = (x + dx, y + dy);
-                            if xx < 0 || yy < 0 || xx >= w || yy >= h {
-                                continue;
-                            }
-                            let v = g.data[(yy * w + xx) as usize];
-                            if v != here && (r < 0.0 || v != 0) {
-                                found = Some(v);
-                                break 'search;
-                            }
-                        }
-                    }
+                    let found = different_within(g, (x, y), reach, here, r < 0.0);
                     if let Some(v) = found {
                         if r > 0.0 && here == 0 {
                             row[x as usize] = v;

@@ -11,7 +11,7 @@ use super::depth_errors::{NO_SURFACE, PERSON_SURFACE, SCENE_SURFACE, SurfaceId};
 use super::noise::{fbm3, mix};
 use super::scene::{StaticScene, albedo};
 use crate::body::{BodyModel, Posed};
-use crate::core::raster::{NO_OBJECT, Raster};
+use crate::core::raster::{Fragment, NO_OBJECT, Raster};
 use crate::core::{DepthMap, Grid, InstanceMask, Intrinsics, RgbImage, Se3};
 
 /// What a body part is dressed in.
@@ -86,8 +86,15 @@ pub fn render(
         raster.draw(&v, &model.faces, n as u32 + 1);
     }
 
-    let light = Vec3::new(0.35, 1.0, 0.25).normalize();
-    let eye = world_from_cam.translation.as_vec3();
+    let shader = Shader {
+        scene,
+        model,
+        dress,
+        bodies,
+        light: Vec3::new(0.35, 1.0, 0.25).normalize(),
+        eye: world_from_cam.translation.as_vec3(),
+        frame_seed,
+    };
     let width = k.width as usize;
     let mut rgb = Grid::new(k.width, k.height, [0u8; 3]);
     rgb.data
@@ -95,54 +102,11 @@ pub fn render(
         .enumerate()
         .for_each(|(y, row)| {
             for (x, out) in row.iter_mut().enumerate() {
-                let Some(f) = raster.fragments.get(x as u32, y as u32) else {
-                    continue;
-                };
-                if f.object == NO_OBJECT {
-                    continue;
+                if let Some(f) = raster.fragments.get(x as u32, y as u32)
+                    && f.object != NO_OBJECT
+                {
+                    *out = shader.pixel(f, (y * width + x) as u64);
                 }
-                let b = [1.0 - f.bary[0] - f.bary[1], f.bary[0], f.bary[1]];
-                let interp = |tri: [u32; 3], pts: &[DVec3]| -> Vec3 {
-                    (0..3).map(|i| pts[tri[i] as usize].as_vec3() * b[i]).sum()
-                };
-                let (colour, p, n) = if f.object == 0 {
-                    let t = f.triangle as usize;
-                    let tri = scene.triangles[t];
-                    let p = interp(tri, &scene.vertices);
-                    let n = scene.normal(t).as_vec3();
-                    (
-                        albedo(&scene.materials[scene.triangle_material[t] as usize], p, n),
-                        p,
-                        n,
-                    )
-                } else {
-                    let body = &bodies[f.object as usize - 1];
-                    let t = f.triangle as usize;
-                    let tri = model.faces[t];
-                    let p = interp(tri, &body.posed.vertices);
-                    let [a, bb, c] = tri.map(|i| body.posed.vertices[i as usize]);
-                    let n = (bb - a).cross(c - a).normalize_or_zero().as_vec3();
-                    // Body-attached texture: the rest-pose position of this surface point.
-                    let rest = interp(tri, &model.v_template);
-                    let cloth = 0.85
-                        + 0.15 * fbm3(body.seed, rest.x * 14.0, rest.y * 14.0, rest.z * 14.0, 3);
-                    let base = match dress[t] {
-                        Dress::Skin => SKIN,
-                        Dress::Shirt => body.colours[0],
-                        Dress::Trousers => body.colours[1],
-                        Dress::Shoes => SHOES,
-                    };
-                    (base * cloth, p, n)
-                };
-                // Two-sided Lambert: use the side of the surface that faces the camera.
-                let n = if n.dot(eye - p) < 0.0 { -n } else { n };
-                let shade = 0.42 + 0.58 * n.dot(light).max(0.0);
-                let grain = ((mix(frame_seed ^ ((y * width + x) as u64)) >> 56) as f32 / 255.0
-                    - 0.5)
-                    * 0.02;
-                let c = (colour * shade + Vec3::splat(grain)).clamp(Vec3::ZERO, Vec3::ONE);
-                // Linear to sRGB-ish gamma so the image looks like a photograph.
-                *out = [c.x, c.y, c.z].map(|v| (v.powf(1.0 / 2.2) * 255.0 + 0.5) as u8);
             }
         });
     let depth = raster.depth();
@@ -164,5 +128,61 @@ pub fn render(
         depth,
         masks,
         surfaces,
+    }
+}
+
+/// What shading a pixel needs: the scene, the bodies, the light and the eye (world frame).
+struct Shader<'a> {
+    scene: &'a StaticScene,
+    model: &'a BodyModel,
+    dress: &'a [Dress],
+    bodies: &'a [BodyInstance<'a>],
+    light: Vec3,
+    eye: Vec3,
+    frame_seed: u64,
+}
+
+impl Shader<'_> {
+    /// The sRGB colour of the surface fragment `f` shows at pixel number `pixel`.
+    fn pixel(&self, f: &Fragment, pixel: u64) -> [u8; 3] {
+        let (colour, p, n) = self.surface(f);
+        // Two-sided Lambert: use the side of the surface that faces the camera.
+        let n = if n.dot(self.eye - p) < 0.0 { -n } else { n };
+        let shade = 0.42 + 0.58 * n.dot(self.light).max(0.0);
+        let grain = ((mix(self.frame_seed ^ pixel) >> 56) as f32 / 255.0 - 0.5) * 0.02;
+        let c = (colour * shade + Vec3::splat(grain)).clamp(Vec3::ZERO, Vec3::ONE);
+        // Linear to sRGB-ish gamma so the image looks like a photograph.
+        [c.x, c.y, c.z].map(|v| (v.powf(1.0 / 2.2) * 255.0 + 0.5) as u8)
+    }
+
+    /// The albedo, the world point and the world normal of the surface under `f`.
+    fn surface(&self, f: &Fragment) -> (Vec3, Vec3, Vec3) {
+        let b = [1.0 - f.bary[0] - f.bary[1], f.bary[0], f.bary[1]];
+        let interp = |tri: [u32; 3], pts: &[DVec3]| -> Vec3 {
+            (0..3).map(|i| pts[tri[i] as usize].as_vec3() * b[i]).sum()
+        };
+        let t = f.triangle as usize;
+        if f.object == 0 {
+            let scene = self.scene;
+            let p = interp(scene.triangles[t], &scene.vertices);
+            let n = scene.normal(t).as_vec3();
+            let material = &scene.materials[scene.triangle_material[t] as usize];
+            return (albedo(material, p, n), p, n);
+        }
+        let body = &self.bodies[f.object as usize - 1];
+        let tri = self.model.faces[t];
+        let p = interp(tri, &body.posed.vertices);
+        let [a, bb, c] = tri.map(|i| body.posed.vertices[i as usize]);
+        let n = (bb - a).cross(c - a).normalize_or_zero().as_vec3();
+        // Body-attached texture: the rest-pose position of this surface point.
+        let rest = interp(tri, &self.model.v_template);
+        let cloth = 0.85 + 0.15 * fbm3(body.seed, rest.x * 14.0, rest.y * 14.0, rest.z * 14.0, 3);
+        let base = match self.dress[t] {
+            Dress::Skin => SKIN,
+            Dress::Shirt => body.colours[0],
+            Dress::Trousers => body.colours[1],
+            Dress::Shoes => SHOES,
+        };
+        (base * cloth, p, n)
     }
 }

@@ -5,6 +5,7 @@
 
 use glam::{DVec2, DVec3, Vec3};
 use rand::Rng;
+use rand_chacha::ChaCha8Rng;
 
 use super::noise::{fbm3, rng_for, value3};
 
@@ -36,6 +37,18 @@ pub struct Obstacle {
     pub max: DVec3,
 }
 
+/// The materials of the room's floor, walls and ceiling.
+struct ShellMaterials {
+    floor: u16,
+    walls: [u16; 4],
+    ceiling: u16,
+}
+
+/// A base colour varied by ±10–15 % so that rooms of different seeds differ.
+fn tint(rng: &mut ChaCha8Rng, c: [f32; 3]) -> Vec3 {
+    Vec3::from_array(c) * rng.random_range(0.85..1.1)
+}
+
 /// The room and its contents as one triangle mesh.
 #[derive(Clone, Debug)]
 pub struct StaticScene {
@@ -63,12 +76,17 @@ impl StaticScene {
             materials: Vec::new(),
             obstacles: Vec::new(),
         };
-        let tint = |rng: &mut rand_chacha::ChaCha8Rng, c: [f32; 3]| {
-            Vec3::from_array(c) * rng.random_range(0.85..1.1)
-        };
-        let floor = s.material(Material {
-            base: tint(&mut rng, [0.55, 0.45, 0.36]),
-            accent: tint(&mut rng, [0.30, 0.24, 0.20]),
+        // The draw order (materials, then furniture) fixes every seed's room: keep it.
+        let shell = s.shell_materials(&mut rng);
+        s.add_shell(&shell);
+        s.add_furniture(&mut rng);
+        s
+    }
+
+    fn shell_materials(&mut self, rng: &mut ChaCha8Rng) -> ShellMaterials {
+        let floor = self.material(Material {
+            base: tint(rng, [0.55, 0.45, 0.36]),
+            accent: tint(rng, [0.30, 0.24, 0.20]),
             pattern: Pattern::Tiles {
                 size: rng.random_range(0.4..0.8),
             },
@@ -80,80 +98,81 @@ impl StaticScene {
             [0.72, 0.58, 0.50],
             [0.60, 0.66, 0.52],
         ];
-        let walls: Vec<u16> = wall_colours
-            .iter()
-            .map(|c| {
-                s.material(Material {
-                    base: tint(&mut rng, *c),
-                    accent: tint(&mut rng, [0.25, 0.22, 0.2]),
-                    pattern: Pattern::Plaster,
-                    seed: rng.random(),
-                })
+        let walls = wall_colours.map(|c| {
+            self.material(Material {
+                base: tint(rng, c),
+                accent: tint(rng, [0.25, 0.22, 0.2]),
+                pattern: Pattern::Plaster,
+                seed: rng.random(),
             })
-            .collect();
-        let ceiling = s.material(Material {
+        });
+        let ceiling = self.material(Material {
             base: Vec3::splat(0.8),
             accent: Vec3::splat(0.6),
             pattern: Pattern::Plaster,
             seed: rng.random(),
         });
-        let (hx, hz, h) = (size.x / 2.0, size.z / 2.0, size.y);
-        // Floor and ceiling, wound so that their normals face into the room.
-        s.quad(
-            [
-                DVec3::new(-hx, 0.0, -hz),
-                DVec3::new(-hx, 0.0, hz),
-                DVec3::new(hx, 0.0, hz),
-                DVec3::new(hx, 0.0, -hz),
-            ],
+        ShellMaterials {
             floor,
-        );
-        s.quad(
-            [
-                DVec3::new(-hx, h, -hz),
-                DVec3::new(hx, h, -hz),
-                DVec3::new(hx, h, hz),
-                DVec3::new(-hx, h, hz),
-            ],
+            walls,
             ceiling,
-        );
-        s.quad(
-            [
-                DVec3::new(-hx, 0.0, -hz),
-                DVec3::new(hx, 0.0, -hz),
-                DVec3::new(hx, h, -hz),
-                DVec3::new(-hx, h, -hz),
-            ],
-            walls[0],
-        );
-        s.quad(
-            [
-                DVec3::new(hx, 0.0, hz),
-                DVec3::new(-hx, 0.0, hz),
-                DVec3::new(-hx, h, hz),
-                DVec3::new(hx, h, hz),
-            ],
-            walls[1],
-        );
-        s.quad(
-            [
-                DVec3::new(-hx, 0.0, hz),
-                DVec3::new(-hx, 0.0, -hz),
-                DVec3::new(-hx, h, -hz),
-                DVec3::new(-hx, h, hz),
-            ],
-            walls[2],
-        );
-        s.quad(
-            [
-                DVec3::new(hx, 0.0, -hz),
-                DVec3::new(hx, 0.0, hz),
-                DVec3::new(hx, h, hz),
-                DVec3::new(hx, h, -hz),
-            ],
-            walls[3],
-        );
-        // Furniture: boxes against the walls (cabinets, tables, shelves), 4 to 7 of them.
+        }
+    }
+
+    /// Floor, ceiling and the four walls, each wound so that its normal faces into the room.
+    fn add_shell(&mut self, m: &ShellMaterials) {
+        let (hx, hz, h) = (self.size.x / 2.0, self.size.z / 2.0, self.size.y);
+        let p = |x: f64, y: f64, z: f64| DVec3::new(x, y, z);
+        let faces = [
+            (
+                [
+                    p(-hx, 0.0, -hz),
+                    p(-hx, 0.0, hz),
+                    p(hx, 0.0, hz),
+                    p(hx, 0.0, -hz),
+                ],
+                m.floor,
+            ),
+            (
+                [p(-hx, h, -hz), p(hx, h, -hz), p(hx, h, hz), p(-hx, h, hz)],
+                m.ceiling,
+            ),
+            (
+                [
+                    p(-hx, 0.0, -hz),
+                    p(hx, 0.0, -hz),
+                    p(hx, h, -hz),
+                    p(-hx, h, -hz),
+                ],
+                m.walls[0],
+            ),
+            (
+                [p(hx, 0.0, hz), p(-hx, 0.0, hz), p(-hx, h, hz), p(hx, h, hz)],
+                m.walls[1],
+            ),
+            (
+                [
+                    p(-hx, 0.0, hz),
+                    p(-hx, 0.0, -hz),
+                    p(-hx, h, -hz),
+                    p(-hx, h, hz),
+                ],
+                m.walls[2],
+            ),
+            (
+                [p(hx, 0.0, -hz), p(hx, 0.0, hz), p(hx, h, hz), p(hx, h, -hz)],
+                m.walls[3],
+            ),
+        ];
+        for (corners, material) in faces {
+            self.quad(corners, material);
+        }
+    }
+
+    /// Boxes against the walls (cabinets, tables, shelves): 4 to 7 drawn, those that would overlap
+    /// one already placed left out.
+    fn add_furniture(&mut self, rng: &mut ChaCha8Rng) {
+        let (hx, hz) = (self.size.x / 2.0, self.size.z / 2.0);
         let count = rng.random_range(4..=7);
         let palette = [
             [0.45, 0.30, 0.18],
@@ -183,7 +202,8 @@ impl StaticScene {
             };
             let min = DVec3::new(centre.x - half.x, 0.0, centre.z - half.z);
             let max = DVec3::new(centre.x + half.x, bh, centre.z + half.z);
-            if s.obstacles
+            if self
+                .obstacles
                 .iter()
                 .any(|o| o.min.x < max.x && o.max.x > min.x && o.min.z < max.z && o.max.z > min.z)
             {
@@ -197,15 +217,14 @@ impl StaticScene {
             } else {
                 Pattern::Fabric
             };
-            let m = s.material(Material {
-                base: tint(&mut rng, c),
-                accent: tint(&mut rng, c) * 0.6,
+            let m = self.material(Material {
+                base: tint(rng, c),
+                accent: tint(rng, c) * 0.6,
                 pattern,
                 seed: rng.random(),
             });
-            s.add_box(min, max, m);
+            self.add_box(min, max, m);
         }
-        s
     }
 
     fn material(&mut self, m: Material) -> u16 {

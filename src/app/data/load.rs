@@ -106,6 +106,28 @@ pub(super) fn read_landmark_tracks(
     landmarks
 }
 
+/// A part of the folder that could not be read is a warning (naming its file) and left empty.
+pub(super) fn warned<T, E: std::fmt::Display>(
+    r: Result<T, E>,
+    warnings: &mut Vec<String>,
+) -> Option<T> {
+    r.map_err(|e| warnings.push(e.to_string())).ok()
+}
+
+/// The bodies, and whether they are world-frame: the placed ones once the SLAM has cameras, else
+/// the people stage's camera-frame ones.
+pub(super) fn load_tracks(
+    recon: &Reconstruction,
+    has_cameras: bool,
+    warnings: &mut Vec<String>,
+) -> (Vec<BodyTrack>, bool) {
+    if has_cameras {
+        (warned(recon.bodies(), warnings).unwrap_or_default(), true)
+    } else {
+        (recon.bodies_cam().unwrap_or_default(), false)
+    }
+}
+
 /// The SLAM's cameras, if they are there and one per frame (else a warning says why not).
 pub(super) fn load_cameras(
     recon: &Reconstruction,

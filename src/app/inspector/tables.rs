@@ -25,6 +25,38 @@ pub(super) fn calibration_tab(ui: &mut egui::Ui, d: &SceneData, frame: usize) {
     };
     // The two values are (s, o) in depth space and (a, b) in disparity space (1/P = a / D + b).
     let disparity = c.space == crate::calibrate::CalibrationSpace::Disparity;
+    calibration_grid(ui, c, disparity);
+    if !c.per_frame.is_empty() {
+        let series = |k: usize| -> PlotPoints {
+            c.per_frame
+                .iter()
+                .enumerate()
+                .map(|(i, v)| [i as f64, v[k]])
+                .collect()
+        };
+        let (n0, n1) = if disparity {
+            ("a", "b (1/m)")
+        } else {
+            ("s", "o (m)")
+        };
+        ui.label(format!("per-frame {n0} and {n1}"));
+        Plot::new("s_o")
+            .height(140.0)
+            .legend(Legend::default())
+            .show(ui, |p| {
+                p.line(Line::new(n0, series(0)));
+                p.line(Line::new(n1, series(1)));
+                p.vline(egui_plot::VLine::new("frame", frame as f64));
+            });
+    }
+    if !c.observations.is_empty() {
+        residual_plot(ui, &c.observations, frame);
+    }
+    slam_plot(ui, d, frame);
+}
+
+/// The calibration's map, energies before and after, and iterations.
+fn calibration_grid(ui: &mut egui::Ui, c: &crate::calibrate::Calibration, disparity: bool) {
     let (p0, p1) = if disparity {
         ("a (disparity scale)", "b (disparity offset, 1/m)")
     } else {
@@ -58,50 +90,31 @@ pub(super) fn calibration_tab(ui: &mut egui::Ui, d: &SceneData, frame: usize) {
                 ui.end_row();
             }
         });
-    if !c.per_frame.is_empty() {
-        let series = |k: usize| -> PlotPoints {
-            c.per_frame
-                .iter()
-                .enumerate()
-                .map(|(i, v)| [i as f64, v[k]])
-                .collect()
-        };
-        let (n0, n1) = if disparity {
-            ("a", "b (1/m)")
-        } else {
-            ("s", "o (m)")
-        };
-        ui.label(format!("per-frame {n0} and {n1}"));
-        Plot::new("s_o")
-            .height(140.0)
-            .legend(Legend::default())
-            .show(ui, |p| {
-                p.line(Line::new(n0, series(0)));
-                p.line(Line::new(n1, series(1)));
-                p.vline(egui_plot::VLine::new("frame", frame as f64));
-            });
-    }
-    if !c.observations.is_empty() {
-        let point = |o: &crate::calibrate::ObservationReport| [o.frame as f64, o.depth_rms_after_m];
-        let pts: PlotPoints = c.observations.iter().map(point).collect();
-        let out: PlotPoints = c
-            .observations
-            .iter()
-            .filter(|o| o.outlier)
-            .map(point)
-            .collect();
-        ui.label("depth residual after calibration per observation (m); outliers in red");
-        Plot::new("residuals").height(140.0).show(ui, |p| {
-            p.points(Points::new("residual", pts).radius(2.0));
-            p.points(
-                Points::new("outlier", out)
-                    .radius(3.0)
-                    .color(egui::Color32::RED),
-            );
-            p.vline(egui_plot::VLine::new("frame", frame as f64));
-        });
-    }
-    slam_plot(ui, d, frame);
+}
+
+/// Each observation's depth residual after calibration, the outliers in red.
+fn residual_plot(
+    ui: &mut egui::Ui,
+    observations: &[crate::calibrate::ObservationReport],
+    frame: usize,
+) {
+    let point = |o: &crate::calibrate::ObservationReport| [o.frame as f64, o.depth_rms_after_m];
+    let pts: PlotPoints = observations.iter().map(point).collect();
+    let out: PlotPoints = observations
+        .iter()
+        .filter(|o| o.outlier)
+        .map(point)
+        .collect();
+    ui.label("depth residual after calibration per observation (m); outliers in red");
+    Plot::new("residuals").height(140.0).show(ui, |p| {
+        p.points(Points::new("residual", pts).radius(2.0));
+        p.points(
+            Points::new("outlier", out)
+                .radius(3.0)
+                .color(egui::Color32::RED),
+        );
+        p.vline(egui_plot::VLine::new("frame", frame as f64));
+    });
 }
 
 fn slam_plot(ui: &mut egui::Ui, d: &SceneData, frame: usize) {
