@@ -102,24 +102,46 @@ pub struct TrajectoryReport {
     pub gt_path_length_m: f64,
 }
 
+/// Why two trajectories cannot be compared.
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    #[error(
+        "only {matched} of {poses} estimated poses have a ground-truth pose within {max_diff_s} s; need at least 3"
+    )]
+    TooFewMatches {
+        matched: usize,
+        poses: usize,
+        max_diff_s: f64,
+    },
+    #[error("the estimated camera's positions give no Sim(3) alignment")]
+    NoAlignment,
+    #[error("too few poses for RPE")]
+    TooFewForRpe,
+}
+
 /// Associates by timestamp (evo's rule), then aligns and measures. `Err` says why it cannot.
 pub fn compare_trajectories(
     est: &Trajectory,
     gt: &Trajectory,
     max_diff_s: f64,
-) -> Result<TrajectoryReport, String> {
+) -> Result<TrajectoryReport, CompareError> {
     let pairs = associate(est, gt, max_diff_s);
     if pairs.len() < 3 {
-        return Err(format!(
-            "only {} of {} estimated poses have a ground-truth pose within {max_diff_s} s; need at least 3",
-            pairs.len(),
-            est.len()
-        ));
+        return Err(CompareError::TooFewMatches {
+            matched: pairs.len(),
+            poses: est.len(),
+            max_diff_s,
+        });
     }
     let e = est.select(&pairs.iter().map(|p| p.0).collect::<Vec<_>>());
     let g = gt.select(&pairs.iter().map(|p| p.1).collect::<Vec<_>>());
     let (ep, gp) = (e.positions(), g.positions());
-    let ate_se3 = ate(&ep, &gp, Alignment::Se3).ok_or("no poses to align")?;
+    // At least three pairs were associated above, so there are poses to align.
+    let ate_se3 = ate(&ep, &gp, Alignment::Se3).ok_or(CompareError::TooFewMatches {
+        matched: pairs.len(),
+        poses: est.len(),
+        max_diff_s,
+    })?;
     // A camera held in place (a tripod, a pan: `slam.static_motion = "hold"`) has no Sim(3)
     // alignment: every scale maps its one position onto the same point, so the rigid alignment
     // is the similarity one, with scale 1.
@@ -127,11 +149,11 @@ pub fn compare_trajectories(
     let ate_sim3 = match ate(&ep, &gp, Alignment::Sim3) {
         Some(a) => a,
         None if stationary => ate_se3,
-        None => return Err("the estimated camera's positions give no Sim(3) alignment".into()),
+        None => return Err(CompareError::NoAlignment),
     };
     let scale = ate_sim3.alignment.scale;
     let (rpe_trans, rpe_rot) =
-        rpe(&e.world_from_cam, &g.world_from_cam, 1, scale).ok_or("too few poses for RPE")?;
+        rpe(&e.world_from_cam, &g.world_from_cam, 1, scale).ok_or(CompareError::TooFewForRpe)?;
     Ok(TrajectoryReport {
         pairs: pairs.len(),
         ate_sim3,

@@ -19,8 +19,6 @@ pub enum VideoError {
     Decode { path: PathBuf, reason: String },
     #[error("{path}: contains no decodable frame")]
     Empty { path: PathBuf },
-    #[error("{0}")]
-    Consumer(String),
 }
 
 /// What the stream says about itself.
@@ -33,13 +31,14 @@ pub struct VideoInfo {
 
 /// Decodes `path`, scaling each frame with `size(width, height) -> (w, h)`, and calls `each` with
 /// the frame index and the RGB frame, up to `max_frames` frames (0 = all). Returns the stream's info
-/// and the number of frames delivered.
-pub fn decode(
+/// and the number of frames delivered; the first error of `each` (the caller's own error type,
+/// which a [`VideoError`] converts into) ends decoding and is returned.
+pub fn decode<E: From<VideoError>>(
     path: &Path,
     max_frames: usize,
     size: impl Fn(u32, u32) -> (u32, u32),
-    mut each: impl FnMut(usize, RgbImage) -> Result<(), String>,
-) -> Result<(VideoInfo, usize), VideoError> {
+    mut each: impl FnMut(usize, RgbImage) -> Result<(), E>,
+) -> Result<(VideoInfo, usize), E> {
     let mut input = Input::open(path)?;
     let (w, h) = size(input.info.width, input.info.height);
     let mut out = Output {
@@ -77,7 +76,7 @@ pub fn decode(
     let _ = input.decoder.send_eof();
     out.drain(path, &mut input.decoder, &mut each)?;
     if out.count == 0 {
-        return Err(VideoError::Empty { path: path.into() });
+        return Err(VideoError::Empty { path: path.into() }.into());
     }
     Ok((input.info, out.count))
 }
@@ -146,12 +145,12 @@ struct Output {
 
 impl Output {
     /// Hands on every frame the decoder has ready.
-    fn drain(
+    fn drain<E: From<VideoError>>(
         &mut self,
         path: &Path,
         decoder: &mut ffmpeg::decoder::Video,
-        each: &mut impl FnMut(usize, RgbImage) -> Result<(), String>,
-    ) -> Result<(), VideoError> {
+        each: &mut impl FnMut(usize, RgbImage) -> Result<(), E>,
+    ) -> Result<(), E> {
         let (w, h) = self.size;
         let mut frame = ffmpeg::util::frame::video::Video::empty();
         while self.count < self.limit && decoder.receive_frame(&mut frame).is_ok() {
@@ -170,7 +169,7 @@ impl Output {
                 height: h,
                 data: pixels,
             };
-            each(self.count, image).map_err(VideoError::Consumer)?;
+            each(self.count, image)?;
             self.count += 1;
         }
         Ok(())

@@ -157,13 +157,15 @@ impl Regressor {
     }
 
     /// A track's bodies: each frame's crop regressed, then one shape (the median β) for all.
-    pub fn track(
+    /// `image_of` reads a frame, with the caller's error type (which the network's errors
+    /// convert into).
+    pub fn track<E: From<OnnxError>>(
         &self,
         id: u32,
         frames: &[LandmarkFrame],
-        image_of: &dyn Fn(usize) -> Result<RgbImage, String>,
+        image_of: &dyn Fn(usize) -> Result<RgbImage, E>,
         k: &Intrinsics,
-    ) -> Result<BodyTrack, String> {
+    ) -> Result<BodyTrack, E> {
         let mut t = BodyTrack {
             id,
             ..Default::default()
@@ -174,8 +176,7 @@ impl Regressor {
             };
             let img = image_of(f.frame)?;
             if let Some(p) = self
-                .regress(&img, centre, side, k)
-                .map_err(|e| e.to_string())?
+                .regress(&img, centre, side, k)?
                 .filter(BodyParams::is_finite)
             {
                 t.frame_ids.push(f.frame);

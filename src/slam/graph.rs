@@ -12,6 +12,7 @@ use super::pyramid::Pyramid;
 use super::*;
 use crate::core::median;
 use crate::core::{DepthMap, Intrinsics, Mask, Se3};
+use crate::io::images::ImageError;
 
 pub(super) struct Keyframe {
     pub(super) frame: usize,
@@ -104,7 +105,7 @@ const FIELD_ANCHOR_PER_KEYFRAME: f64 = 1e4;
 /// rebuilt from their frames when an edge needs them (the backend's proximity edges and
 /// re-tracking), so that memory follows the local window, not the length of the clip.
 pub(super) struct Pyramids<'a> {
-    pub(super) load: &'a (dyn Fn(usize) -> Result<FrameInput, String> + Sync),
+    pub(super) load: &'a (dyn Fn(usize) -> Result<FrameInput, ImageError> + Sync),
     pub(super) levels: usize,
     pub(super) capacity: usize,
     /// (keyframe, pyramid), least recently used first.
@@ -139,10 +140,7 @@ impl Pyramids<'_> {
         };
         let p = match hit {
             Some(p) => p,
-            None => std::sync::Arc::new(Pyramid::new(
-                &(self.load)(frame).map_err(SlamError::Input)?.rgb,
-                self.levels,
-            )),
+            None => std::sync::Arc::new(Pyramid::new(&(self.load)(frame)?.rgb, self.levels)),
         };
         self.insert(kf, p.clone());
         Ok(p)

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::core::median;
 use crate::core::{Cancelled, DepthMap, Intrinsics, Mask, Progress, RgbImage, Se3};
+use crate::io::images::ImageError;
 use flow::{Correspondence, LucasKanade};
 use graph::Slam;
 pub use keyframes::{KEYFRAMES_FILE, KeyframeGrids, read_keyframes, write_keyframes};
@@ -42,6 +43,9 @@ pub struct FrameInput {
 pub enum SlamError {
     #[error(transparent)]
     Cancelled(#[from] Cancelled),
+    /// A frame, mask or depth map that could not be read (the error names the file).
+    #[error(transparent)]
+    Frame(#[from] ImageError),
     #[error("{0}")]
     Input(String),
 }
@@ -107,7 +111,7 @@ pub struct SlamReport {
 pub fn run(
     k: &Intrinsics,
     frames: usize,
-    load: &(dyn Fn(usize) -> Result<FrameInput, String> + Sync),
+    load: &(dyn Fn(usize) -> Result<FrameInput, ImageError> + Sync),
     params: &SlamParams,
     progress: &Progress,
 ) -> Result<SlamResult, SlamError> {
@@ -120,7 +124,7 @@ pub fn run(
 pub fn run_with(
     k: &Intrinsics,
     frames: usize,
-    load: &(dyn Fn(usize) -> Result<FrameInput, String> + Sync),
+    load: &(dyn Fn(usize) -> Result<FrameInput, ImageError> + Sync),
     params: &SlamParams,
     flow: &dyn Correspondence,
     progress: &Progress,

@@ -13,6 +13,7 @@ use super::graph::{
 use super::pyramid::Pyramid;
 use super::*;
 use crate::core::{Intrinsics, Progress, Se3, median};
+use crate::io::images::ImageError;
 
 /// Pyramid levels of the correspondence search.
 const PYRAMID_LEVELS: usize = 3;
@@ -31,7 +32,7 @@ pub(super) struct Frontend {
 impl<'a> Slam<'a> {
     pub(super) fn new(
         k: &Intrinsics,
-        load: &'a (dyn Fn(usize) -> Result<FrameInput, String> + Sync),
+        load: &'a (dyn Fn(usize) -> Result<FrameInput, ImageError> + Sync),
         params: &'a SlamParams,
         flow: &'a dyn Correspondence,
     ) -> Self {
@@ -71,7 +72,7 @@ impl<'a> Slam<'a> {
 
     /// Frame `i` as loaded, checked against the intrinsics' size.
     fn load_checked(&self, i: usize) -> Result<FrameInput, SlamError> {
-        let f = (self.pyramids.load)(i).map_err(SlamError::Input)?;
+        let f = (self.pyramids.load)(i)?;
         if (f.rgb.width, f.rgb.height) != (self.k.width, self.k.height) {
             return Err(SlamError::Input(format!(
                 "frame {i} is {}x{}, the intrinsics are for {}x{}",
@@ -377,7 +378,7 @@ impl<'a> Slam<'a> {
                 before[t] * before[self.kfs[a].frame].inverse() * self.states[a].cam_from_world;
             let mut obs: Vec<(usize, Edge)> = vec![(a, edge_a)];
             if a + 1 < n {
-                let f = (self.pyramids.load)(t).map_err(SlamError::Input)?;
+                let f = (self.pyramids.load)(t)?;
                 let (pyr, human, _) = self.prepare(f);
                 let (targets, weights) = self.track(a + 1, &pyr, &human, &start)?;
                 obs.push((

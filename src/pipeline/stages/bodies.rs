@@ -169,15 +169,13 @@ fn regress_tracks(
     k: &crate::core::Intrinsics,
 ) -> Result<Vec<(BodyTrack, FitReport)>, StageError> {
     let hmr = crate::people::hmr::Regressor::load(Path::new(&ctx.config.bodies.hmr_model))?;
-    let image_of = |f: usize| {
-        images::read_rgb(&folders::decoded_frame_path(ctx.root, f)).map_err(|e| e.to_string())
+    let image_of = |f: usize| -> Result<_, StageError> {
+        Ok(images::read_rgb(&folders::decoded_frame_path(ctx.root, f))?)
     };
     let mut out = Vec::new();
     for (n, (id, frames)) in long.iter().enumerate() {
         ctx.progress.check()?;
-        let t = hmr
-            .track(*id, frames, &image_of, k)
-            .map_err(StageError::Input)?;
+        let t = hmr.track(*id, frames, &image_of, k)?;
         let report = FitReport {
             frames_fitted: t.len(),
             frames_skipped: frames.len() - t.len(),

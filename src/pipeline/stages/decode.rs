@@ -178,8 +178,8 @@ fn decode_video(ctx: &Ctx<'_>, path: &Path) -> Result<serde_json::Value, StageEr
         path,
         ctx.config.decode.max_frames,
         |w, h| working_size(w, h, long),
-        |i, img| {
-            ctx.progress.check().map_err(|_| "cancelled".to_owned())?;
+        |i, img| -> Result<(), StageError> {
+            ctx.progress.check()?;
             (out_w, out_h) = (img.width, img.height);
             images::write_rgb_with(
                 &ctx.dir
@@ -187,16 +187,11 @@ fn decode_video(ctx: &Ctx<'_>, path: &Path) -> Result<serde_json::Value, StageEr
                     .join(frame_file(i, ctx.config.decode.frame_ext())),
                 &img,
                 ctx.config.decode.jpeg_quality,
-            )
-            .map_err(|e| e.to_string())?;
+            )?;
             ctx.progress.step(0.5, &format!("frame {}", i + 1));
             Ok(())
         },
-    )
-    .map_err(|e| match e {
-        crate::io::video::VideoError::Consumer(m) if m == "cancelled" => StageError::Cancelled,
-        e => StageError::Input(e.to_string()),
-    })?;
+    )?;
     let k = Intrinsics::default_for(out_w, out_h);
     let decode_info = DecodeInfo {
         frames,

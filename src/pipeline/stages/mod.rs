@@ -99,6 +99,8 @@ pub enum StageError {
     Tum(#[from] crate::io::tum::TumError),
     #[error(transparent)]
     Ply(#[from] crate::io::ply::PlyError),
+    #[error(transparent)]
+    Video(#[from] crate::io::video::VideoError),
     /// A model file (depth, detector, HMR, flow, denoiser): missing, of another contract, failing.
     #[error(transparent)]
     Onnx(#[from] crate::onnx::OnnxError),

@@ -12,7 +12,7 @@ use super::{
 };
 use crate::calibrate::CalibratedDepth;
 use crate::io::folders;
-use crate::io::images;
+use crate::io::images::{self, ImageError};
 use crate::pipeline::StageId;
 use crate::pipeline::config::Config;
 use crate::pipeline::input::Input;
@@ -109,28 +109,20 @@ fn load_frame(
     params: &SlamParams,
     calibrated: Option<&CalibratedDepth>,
     i: usize,
-) -> Result<FrameInput, String> {
-    let rgb =
-        images::read_rgb(&folders::decoded_frame_path(ctx.root, i)).map_err(|e| e.to_string())?;
+) -> Result<FrameInput, ImageError> {
+    let rgb = images::read_rgb(&folders::decoded_frame_path(ctx.root, i))?;
     let people = if params.mode.uses_masks() {
-        Some(
-            images::read_instance_mask(&folders::mask_path(ctx.root, i))
-                .map_err(|e| e.to_string())?
-                .union(),
-        )
+        Some(images::read_instance_mask(&folders::mask_path(ctx.root, i))?.union())
     } else {
         None
     };
     let depth = match (params.mode.depth(), calibrated) {
         (DepthInput::None, _) => None,
-        (DepthInput::Calibrated, Some(c)) => Some(c.frame(i).map_err(|e| e.to_string())?),
-        _ => Some(
-            images::read_depth(&folders::depth_frame_path(
-                &folders::prior_depth_dir(ctx.root),
-                i,
-            ))
-            .map_err(|e| e.to_string())?,
-        ),
+        (DepthInput::Calibrated, Some(c)) => Some(c.frame(i)?),
+        _ => Some(images::read_depth(&folders::depth_frame_path(
+            &folders::prior_depth_dir(ctx.root),
+            i,
+        ))?),
     }
     .map(|d| d.resize_nearest(rgb.width, rgb.height));
     Ok(FrameInput { rgb, people, depth })
@@ -165,6 +157,7 @@ fn track(
     }
     result.map_err(|e| match e {
         SlamError::Cancelled(_) => StageError::Cancelled,
+        SlamError::Frame(e) => StageError::Image(e),
         SlamError::Input(m) => StageError::Input(m),
     })
 }
