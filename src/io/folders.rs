@@ -200,8 +200,30 @@ fn read_tracks(dir: &Path) -> Result<Vec<BodyTrack>, FolderError> {
         .collect()
 }
 
-const PRIOR_DEPTH_DIR: &str = "priors/depth";
-const PRIOR_MASKS_DIR: &str = "priors/masks";
+/// A sequence folder's layout (docs/FORMAT.md), relative to its root: the frames, the truth
+/// (`gt/`) and the priors (`priors/`); per-frame files are named by [`frame_file`], per-person
+/// ones by [`track_file`].
+pub mod seq {
+    pub const FRAMES_DIR: &str = "frames";
+    pub const GT_DEPTH_DIR: &str = "gt/depth";
+    pub const GT_MASKS_DIR: &str = "gt/masks";
+    pub const GT_BODIES_DIR: &str = "gt/bodies";
+    pub const GT_BODIES_CAM_DIR: &str = "gt/bodies_cam";
+    pub const GT_JOINTS_DIR: &str = "gt/joints";
+    pub const GT_INTRINSICS_FILE: &str = "gt/intrinsics.json";
+    /// The simulated depth prior's drawn map and structural errors.
+    pub const DEPTH_PRIOR_TRUTH_FILE: &str = "gt/depth_prior_truth.json";
+    pub const PRIOR_DEPTH_DIR: &str = "priors/depth";
+    pub const PRIOR_MASKS_DIR: &str = "priors/masks";
+    pub const PRIOR_BODIES_CAM_DIR: &str = "priors/bodies_cam";
+    /// The simulated priors' knobs.
+    pub const PRIORS_CONFIG_FILE: &str = "priors/config.json";
+    pub const PREVIEW_FILE: &str = "preview.png";
+}
+use seq::{
+    FRAMES_DIR as SEQ_FRAMES_DIR, GT_BODIES_CAM_DIR, GT_BODIES_DIR, GT_DEPTH_DIR, GT_MASKS_DIR,
+    PRIOR_BODIES_CAM_DIR, PRIOR_DEPTH_DIR, PRIOR_MASKS_DIR,
+};
 
 /// An input sequence folder.
 #[derive(Clone, Debug)]
@@ -264,7 +286,7 @@ impl Sequence {
     }
 
     pub fn frame_path(&self, i: usize) -> PathBuf {
-        self.root.join("frames").join(frame_file(i, "png"))
+        self.root.join(SEQ_FRAMES_DIR).join(frame_file(i, "png"))
     }
 
     pub fn frame(&self, i: usize) -> Result<RgbImage, FolderError> {
@@ -303,18 +325,18 @@ impl Sequence {
         Ok(tum::read_tum(&gt_cameras_path(&self.root))?)
     }
     pub fn gt_depth(&self, i: usize) -> Result<DepthMap, FolderError> {
-        self.depth_in("gt/depth", i)
+        self.depth_in(GT_DEPTH_DIR, i)
     }
     pub fn gt_masks(&self, i: usize) -> Result<InstanceMask, FolderError> {
-        self.mask_in("gt/masks", i)
+        self.mask_in(GT_MASKS_DIR, i)
     }
     /// Ground-truth bodies in the world frame.
     pub fn gt_bodies_world(&self) -> Result<Vec<BodyTrack>, FolderError> {
-        read_tracks(&self.root.join("gt/bodies"))
+        read_tracks(&self.root.join(GT_BODIES_DIR))
     }
     /// Ground-truth bodies in the camera frame.
     pub fn gt_bodies_cam(&self) -> Result<Vec<BodyTrack>, FolderError> {
-        read_tracks(&self.root.join("gt/bodies_cam"))
+        read_tracks(&self.root.join(GT_BODIES_CAM_DIR))
     }
     pub fn prior_depth(&self, i: usize) -> Result<DepthMap, FolderError> {
         self.depth_in(PRIOR_DEPTH_DIR, i)
@@ -336,14 +358,14 @@ impl Sequence {
     }
     /// The folder of camera-frame body priors (`priors/bodies_cam/*.npz`).
     pub fn prior_bodies_dir(&self) -> PathBuf {
-        self.root.join("priors/bodies_cam")
+        self.root.join(PRIOR_BODIES_CAM_DIR)
     }
     pub fn has_gt_depth(&self) -> bool {
-        depth_frame_path(&self.root.join("gt/depth"), 0).is_file()
+        depth_frame_path(&self.root.join(GT_DEPTH_DIR), 0).is_file()
     }
     pub fn has_gt_masks(&self) -> bool {
         self.root
-            .join("gt/masks")
+            .join(GT_MASKS_DIR)
             .join(frame_file(0, "png"))
             .is_file()
     }

@@ -31,7 +31,7 @@ use crate::eval::metrics::{AffineFit, AffineSpace, DepthAccumulator, apply_affin
 use crate::io::bodies::write_track;
 use crate::io::folders::{
     DEPTH_EXT, FolderError, PriorsInfo, SEQUENCE_FORMAT, SEQUENCE_MANIFEST, SequenceManifest,
-    frame_file, write_json,
+    frame_file, seq, write_json,
 };
 use crate::io::images::{self, ImageError};
 use crate::io::npz::{NpzError, NpzOut};
@@ -349,11 +349,11 @@ fn write_frame(
     let truth = world.render_frame(f);
     let r = &truth.rendered;
     let name = |dir: &str, ext: &str| out.join(dir).join(frame_file(f, ext));
-    images::write_rgb(&name("frames", "png"), &r.rgb)?;
-    images::write_depth(&name("gt/depth", DEPTH_EXT), &r.depth)?;
-    images::write_instance_mask(&name("gt/masks", "png"), &r.masks)?;
+    images::write_rgb(&name(seq::FRAMES_DIR, "png"), &r.rgb)?;
+    images::write_depth(&name(seq::GT_DEPTH_DIR, DEPTH_EXT), &r.depth)?;
+    images::write_instance_mask(&name(seq::GT_MASKS_DIR, "png"), &r.masks)?;
     images::write_depth(
-        &name("priors/depth", DEPTH_EXT),
+        &name(seq::PRIOR_DEPTH_DIR, DEPTH_EXT),
         &priors::depth_prior(
             &o.priors.depth,
             depth_truth,
@@ -363,7 +363,7 @@ fn write_frame(
         ),
     )?;
     images::write_instance_mask(
-        &name("priors/masks", "png"),
+        &name(seq::PRIOR_MASKS_DIR, "png"),
         &priors::mask_prior(&o.priors.masks, o.seed, f, &r.masks),
     )?;
     let cam_from_world = world.motion.world_from_cam[f].inverse();
@@ -411,14 +411,14 @@ fn write_tracks(out: &Path, frames: &[FrameOut], n_people: usize) -> Result<(), 
         };
         let file = crate::io::folders::track_file(n as u32);
         write_track(
-            &out.join("gt/bodies").join(&file),
+            &out.join(seq::GT_BODIES_DIR).join(&file),
             &track(
                 frames.iter().map(|f| f.world[n].clone()).collect(),
                 all.clone(),
             ),
         )?;
         write_track(
-            &out.join("gt/bodies_cam").join(&file),
+            &out.join(seq::GT_BODIES_CAM_DIR).join(&file),
             &track(
                 frames.iter().map(|f| f.cam[n].clone()).collect(),
                 all.clone(),
@@ -430,7 +430,7 @@ fn write_tracks(out: &Path, frames: &[FrameOut], n_people: usize) -> Result<(), 
             .filter_map(|(i, f)| f.prior[n].clone().map(|p| (i, p)))
             .unzip();
         write_track(
-            &out.join("priors/bodies_cam").join(&file),
+            &out.join(seq::PRIOR_BODIES_CAM_DIR).join(&file),
             &track(params, ids),
         )?;
         let mut joints = NpzOut::new();
@@ -447,7 +447,7 @@ fn write_tracks(out: &Path, frames: &[FrameOut], n_people: usize) -> Result<(), 
             &[frames.len()],
             all.iter().map(|&i| i as i64).collect::<Vec<i64>>(),
         );
-        joints.write(&out.join("gt/joints").join(&file))?;
+        joints.write(&out.join(seq::GT_JOINTS_DIR).join(&file))?;
     }
     Ok(())
 }
@@ -459,8 +459,8 @@ fn write_preview(world: &World, out: &Path, frames: &[FrameOut]) -> Result<(), S
     let n_people = world.motion.people.len();
     let mid = o.frames / 2;
     let (mid_rgb, mid_masks) = (
-        images::read_rgb(&out.join("frames").join(frame_file(mid, "png")))?,
-        images::read_instance_mask(&out.join("gt/masks").join(frame_file(mid, "png")))?,
+        images::read_rgb(&out.join(seq::FRAMES_DIR).join(frame_file(mid, "png")))?,
+        images::read_instance_mask(&out.join(seq::GT_MASKS_DIR).join(frame_file(mid, "png")))?,
     );
     let paths: Vec<Vec<DVec3>> = (0..n_people)
         .map(|n| frames.iter().map(|f| f.joints_world[n][0]).collect())
@@ -468,7 +468,7 @@ fn write_preview(world: &World, out: &Path, frames: &[FrameOut]) -> Result<(), S
     let left = preview::overlay_masks(&mid_rgb, &mid_masks);
     let right = preview::top_view(&world.scene, &world.motion.world_from_cam, &paths, o.height);
     images::write_rgb(
-        &out.join("preview.png"),
+        &out.join(seq::PREVIEW_FILE),
         &preview::side_by_side(&left, &right),
     )?;
     Ok(())
@@ -488,7 +488,7 @@ fn write_depth_prior_truth(
             serde_json::json!({ "kind": "disparity", "scale": t.scale, "offset_m": t.offset_m, "drift": t.drift, "structure": t.structure, "note": "1/D* = scale / D + offset_m (1/m), before warp, drift and noise; structure: the structural errors' gamma and reference depth (docs/SYNTH.md)" })
         }
     };
-    write_json(&out.join("gt/depth_prior_truth.json"), &doc)?;
+    write_json(&out.join(seq::DEPTH_PRIOR_TRUTH_FILE), &doc)?;
     Ok(())
 }
 
@@ -500,7 +500,7 @@ fn write_manifest(world: &World, out: &Path) -> Result<(), SynthError> {
     let mut stated = world.intrinsics;
     stated.fx *= 1.0 + o.priors.camera.focal_error;
     stated.fy *= 1.0 + o.priors.camera.focal_error;
-    write_json(&out.join("gt/intrinsics.json"), &world.intrinsics)?;
+    write_json(&out.join(seq::GT_INTRINSICS_FILE), &world.intrinsics)?;
     let manifest = SequenceManifest {
         format: SEQUENCE_FORMAT.into(),
         version: 1,
@@ -556,7 +556,7 @@ pub fn generate(
         world_from_cam: world.motion.world_from_cam.clone(),
     };
     write_tum(&crate::io::folders::gt_cameras_path(out), &traj)?;
-    write_json(&out.join("priors/config.json"), &o.priors)?;
+    write_json(&out.join(seq::PRIORS_CONFIG_FILE), &o.priors)?;
     write_depth_prior_truth(out, o.priors.depth.kind, &depth_truth)?;
 
     write_preview(&world, out, &frames)?;
