@@ -107,9 +107,7 @@ impl Problem<'_> {
             g,
         )
     }
-}
 
-impl Problem<'_> {
     /// E_depth's sum over `o`'s pixels at the map (s, o) added to `e`, and its gradient (weighted
     /// by `wd`) to the variables `idx` of `g`: in closed form from the moments without a robust
     /// loss, pixel by pixel with Huber's.

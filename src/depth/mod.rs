@@ -52,6 +52,31 @@ impl DepthOutput {
             DepthOutput::InverseRelative => "inverse-relative",
         }
     }
+
+    /// The network's values as depth-like ones (NaN where there is nothing usable): metric and
+    /// relative depth as they are, inverse depth inverted after dividing by its median.
+    fn to_depth_like(self, values: &mut [f32]) {
+        match self {
+            DepthOutput::Metric | DepthOutput::Relative => {
+                for v in values.iter_mut().filter(|v| **v <= 0.0) {
+                    *v = f32::NAN;
+                }
+            }
+            DepthOutput::InverseRelative => {
+                let mut positive: Vec<f32> = values.iter().copied().filter(|v| *v > 0.0).collect();
+                let median = if positive.is_empty() {
+                    1.0
+                } else {
+                    let mid = positive.len() / 2;
+                    *positive.select_nth_unstable_by(mid, f32::total_cmp).1
+                };
+                // Disparity near 0 is the far background: capped at 100 × the median depth.
+                for v in values.iter_mut() {
+                    *v = 1.0 / (*v / median).max(0.01);
+                }
+            }
+        }
+    }
 }
 
 /// The model family's pre-processing (Hugging Face's processor defaults for it).
@@ -245,33 +270,6 @@ impl DepthModel {
             }
         }
         Ok(input)
-    }
-}
-
-impl DepthOutput {
-    /// The network's values as depth-like ones (NaN where there is nothing usable): metric and
-    /// relative depth as they are, inverse depth inverted after dividing by its median.
-    fn to_depth_like(self, values: &mut [f32]) {
-        match self {
-            DepthOutput::Metric | DepthOutput::Relative => {
-                for v in values.iter_mut().filter(|v| **v <= 0.0) {
-                    *v = f32::NAN;
-                }
-            }
-            DepthOutput::InverseRelative => {
-                let mut positive: Vec<f32> = values.iter().copied().filter(|v| *v > 0.0).collect();
-                let median = if positive.is_empty() {
-                    1.0
-                } else {
-                    let mid = positive.len() / 2;
-                    *positive.select_nth_unstable_by(mid, f32::total_cmp).1
-                };
-                // Disparity near 0 is the far background: capped at 100 × the median depth.
-                for v in values.iter_mut() {
-                    *v = 1.0 / (*v / median).max(0.01);
-                }
-            }
-        }
     }
 }
 

@@ -12,9 +12,7 @@ pub(super) fn read_typed<T: serde::de::DeserializeOwned>(
     if !path.is_file() {
         return None;
     }
-    crate::io::folders::read_json(path)
-        .map_err(|e| warnings.push(e.to_string()))
-        .ok()
+    warned(crate::io::folders::read_json(path), warnings)
 }
 
 pub(super) fn read_json(path: &Path) -> Option<serde_json::Value> {
