@@ -14,7 +14,7 @@ BPY_PY := $(CACHE)/bpy-venv/bin/python
 app: demo
 	$(BIN) view demo/orbit-out
 
-.PHONY: setup setup-run build demo app peers bench bench-priors bench-tracking bench-disparity bench-long floor-real screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
+.PHONY: setup setup-run build demo app peers bench bench-priors bench-tracking bench-disparity bench-depth-speed bench-long floor-real screenshots test check-fixtures check-exports check-dcc denoiser-fixture clean-cache
 
 setup:
 	@bash tools/setup.sh
@@ -68,6 +68,26 @@ bench-priors: setup
 bench-disparity: setup
 	cargo build --locked
 	$(VENV_PY) tools/bench_disparity.py $(CARGO_TARGET_DIR)/debug/synchmr
+
+# The depth stage's speed with Depth Anything V2 Small's fp32 and int8 files, measured on stand-ins of
+# the same architecture and size (tools/build_depth_standin.py: the real files cannot be downloaded
+# here; docs/MODELS.md): the orbit scenario's 120 frames (512 × 384) and, when present, 80 frames of
+# ../shared/data/real/forest_walk.mp4 (512 × 288). Prints the depth stage's line of each run.
+STANDIN := /tmp/synchmr-standin
+bench-depth-speed: build
+	SYNCHMR_STANDIN=1 bash tools/setup.sh
+	$(VENV_PY) tools/build_depth_standin.py $(STANDIN)
+	$(BIN) synth --scenario orbit --seed 1 --out $(STANDIN)/orbit >/dev/null
+	for m in da2-small-standin da2-small-standin-int8; do \
+	  rm -rf $(STANDIN)/out-$$m; \
+	  $(BIN) run $(STANDIN)/orbit --out $(STANDIN)/out-$$m --priors models --to depth \
+	    --set depth.model=$(STANDIN)/$$m.onnx --set depth.output=inverse-relative | grep '^depth ' | sed "s|^|orbit 512x384 $$m: |" || exit 1; \
+	  if [ -f $(or $(REAL),../shared/data/real)/forest_walk.mp4 ]; then \
+	    rm -rf $(STANDIN)/real-$$m; \
+	    $(BIN) run $(or $(REAL),../shared/data/real)/forest_walk.mp4 --out $(STANDIN)/real-$$m --to depth --set decode.max_frames=80 \
+	      --set depth.model=$(STANDIN)/$$m.onnx --set depth.output=inverse-relative | grep '^depth ' | sed "s|^|forest_walk 512x288 $$m: |" || exit 1; \
+	  fi; \
+	done
 
 # Long videos: time, peak memory and disk per stage at 300 … 9,000 frames (docs/PERFORMANCE.md;
 # the 9,000-frame run takes about 40 minutes and 5 GB of scratch space).

@@ -82,6 +82,17 @@ if [ "$RUN_ONLY" = 0 ]; then
     log "python: bpy $BPY_VERSION present"
   fi
 
+  # The depth networks' stand-ins (tools/build_depth_standin.py, `make bench-depth-speed`) need the
+  # onnx and onnxruntime Python packages (about 100 MB installed): only when asked.
+  if [ "${SYNCHMR_STANDIN:-0}" = 1 ]; then
+    if ! "$VENV/bin/python" -c 'import onnx, onnxruntime' 2>/dev/null; then
+      log "python: installing onnx==1.23.2 onnxruntime==$ORT_VERSION (depth stand-ins)"
+      "$VENV/bin/python" -m pip install -q --disable-pip-version-check onnx==1.23.2 "onnxruntime==$ORT_VERSION"
+    else
+      log "python: onnx and onnxruntime present"
+    fi
+  fi
+
   # The SLAM peer (tools/open3d_peer.py, `make peers`) needs Open3D (312 MB): only when asked.
   if [ "${SYNCHMR_PEERS:-0}" = 1 ]; then
     if ! "$VENV/bin/python" -c 'import open3d' 2>/dev/null; then
