@@ -426,3 +426,74 @@ fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time()
         );
     }
 }
+
+#[test]
+fn priors_with_a_trackers_identities_carry_its_ids_in_masks_and_bodies_alike() {
+    use synchmr::eval::report::evaluate_priors;
+    use synchmr::synth::priors::SimPriorsConfig;
+    let run = |tracker: bool| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut o = SynthOptions::new(Scenario::Crowd, 4);
+        (o.frames, o.width, o.height) = (60, 384, 288);
+        o.priors = SimPriorsConfig::default();
+        o.priors.identities.tracker = tracker;
+        generate(o, dir.path(), &|_, _| {}).unwrap();
+        let seq = Sequence::open(dir.path()).unwrap();
+        // With the tracker's ids every prior body stands where its track's mask is: the ids of
+        // masks and bodies agree (the true ids' masks go missing on their own, `masks.miss_rate`).
+        let tracks = seq.prior_bodies_cam().unwrap();
+        for t in tracks.iter().filter(|_| tracker) {
+            for &f in &t.frame_ids {
+                let pixels = seq
+                    .prior_masks(f)
+                    .unwrap()
+                    .of_track(t.id)
+                    .data
+                    .iter()
+                    .filter(|v| **v)
+                    .count();
+                assert!(
+                    pixels > 0,
+                    "track {} frame {f}: a body without its mask",
+                    t.id
+                );
+            }
+        }
+        let m = evaluate_priors(&seq).unwrap();
+        let get = |k: &str| m.get_f64(k).unwrap_or_else(|| panic!("{k} missing"));
+        eprintln!(
+            "tracker {tracker}: {} prior tracks, IDF1 {:.3}, {} switches, coverage {:.3}, \
+             body PA-MPJPE {:.1} mm",
+            tracks.len(),
+            get("priors.people.idf1"),
+            get("priors.people.id_switches"),
+            get("priors.people.coverage"),
+            get("priors.bodies.pa_mpjpe_mm")
+        );
+        (
+            tracks.len(),
+            get("priors.people.idf1"),
+            get("priors.people.id_switches"),
+            get("priors.bodies.pa_mpjpe_mm"),
+        )
+    };
+    // The true ids: one track per person, no switch (IDF1 below 1 only by the masks' misses).
+    let (tracks, idf1, switches, pa) = run(false);
+    assert_eq!(tracks, 4);
+    assert!(
+        switches == 0.0 && idf1 > 0.95,
+        "IDF1 {idf1}, {switches} switches with the true ids"
+    );
+    // The tracker's: people still followed (IDF1 well above chance), the bodies as good per
+    // frame (each compared with the person it follows).
+    let (tracks, idf1_tracked, _, pa_tracked) = run(true);
+    assert!(tracks >= 4, "{tracks} tracks for 4 people");
+    assert!(
+        (0.6..=1.0).contains(&idf1_tracked),
+        "IDF1 with the tracker's ids {idf1_tracked}"
+    );
+    assert!(
+        pa_tracked < 1.5 * pa,
+        "body PA-MPJPE {pa_tracked} mm with the tracker's ids, {pa} mm with the true ones"
+    );
+}

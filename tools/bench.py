@@ -57,6 +57,9 @@ PRIOR_KEYS = [
     ("root depth %", "bodies", "root_depth_error_pct", True),
     ("root lag-1", "bodies", "root_depth_error_lag1", False),
     ("mask IoU", "masks", "iou", False),
+    ("IDF1", "people", "idf1", False),
+    ("ID switches", "people", "id_switches", True),
+    ("tracks", "people", "tracks", True),
 ]
 
 

@@ -12,12 +12,17 @@
 //!   lost for a while must also look like themselves);
 //! - tracks are tentative until seen `confirm_frames` frames in a row (a spurious detection dies
 //!   there), kept `max_lost_frames` after their person is lost, and re-identified by appearance
-//!   and predicted position when the person comes back.
+//!   and predicted position when the person comes back (a person missed for only a few frames is
+//!   continued on the predicted box as if seen: their look changes more from frame to frame than
+//!   a strict re-identification allows).
 //!
 //! After the last frame, `stitch` joins tracklets that are one person lost for longer than that.
 
 use glam::DVec2;
 use pathfinding::prelude::{Matrix, kuhn_munkres};
+
+mod clip;
+pub use clip::track_clip;
 
 /// Appearance: mean colour (0–1) of the person's mask above and below the hips.
 pub type Look = [f64; 6];
@@ -104,6 +109,11 @@ const GATE: f64 = 9.21;
 const LOOK_SIGMA: f64 = 0.06;
 /// A lost track is re-identified only by a person who looks like it.
 const MAX_REID_LOOK: f64 = 0.1;
+/// Frames a track may go unseen and still be continued on its predicted box alone, as a track
+/// seen in the last frame is: a detector misses a person for a frame or two all the time, and
+/// their look then changes with the frame's pose, light and crop (the hips' row splits it) as much
+/// as between people; re-identification by look is for a person lost for longer.
+const BRIEF_LOSS_FRAMES: usize = 5;
 
 /// Position and velocity of one box coordinate with its 2 × 2 covariance.
 #[derive(Clone, Copy, Debug)]
@@ -217,7 +227,7 @@ impl Track {
         let look = match (&self.look, &o.look) {
             (Some(a), Some(b)) => {
                 let d = look_distance(a, b);
-                if self.missed > 0 && d > MAX_REID_LOOK {
+                if self.missed > BRIEF_LOSS_FRAMES && d > MAX_REID_LOOK {
                     return None;
                 }
                 (-0.5 * (d / LOOK_SIGMA).powi(2)).exp()

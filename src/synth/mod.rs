@@ -10,12 +10,14 @@
 //! track), so the same arguments give byte-identical files.
 
 pub mod depth_errors;
+pub mod identities;
 pub mod noise;
 pub mod preview;
 pub mod priors;
 pub mod render;
 pub mod scenario;
 pub mod scene;
+mod tracks;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -26,15 +28,14 @@ use rayon::prelude::*;
 use crate::body::motion::walk_pose;
 use crate::body::{BodyModel, BodyModelError, Posed};
 use crate::core::rotation::{axis_angle_from_quat, quat_from_axis_angle};
-use crate::core::{BodyParams, BodyTrack, DepthMap, Grid, Intrinsics, Se3};
+use crate::core::{BodyParams, DepthMap, Grid, Intrinsics, Se3};
 use crate::eval::metrics::{AffineFit, AffineSpace, DepthAccumulator, apply_affine};
-use crate::io::bodies::write_track;
 use crate::io::folders::{
     DEPTH_EXT, FolderError, PriorsInfo, SEQUENCE_FORMAT, SEQUENCE_MANIFEST, SequenceManifest,
     frame_file, seq, write_json,
 };
 use crate::io::images::{self, ImageError};
-use crate::io::npz::{NpzError, NpzOut};
+use crate::io::npz::NpzError;
 use crate::io::tum::{Trajectory, TumError, write_tum};
 use depth_errors::{SurfaceId, View};
 pub use priors::SimPriorsConfig;
@@ -334,6 +335,8 @@ struct FrameOut {
     cam: Vec<BodyParams>,
     joints_world: Vec<Vec<DVec3>>,
     prior: Vec<Option<BodyParams>>,
+    /// The people as a detector would see them in the priors (`identities.tracker` only).
+    sightings: Vec<identities::Sighting>,
 }
 
 /// Frame `f`: its image, true depth and masks, and its priors (depth, masks) written; the true
@@ -362,16 +365,15 @@ fn write_frame(
             &r.depth,
         ),
     )?;
-    images::write_instance_mask(
-        &name(seq::PRIOR_MASKS_DIR, "png"),
-        &priors::mask_prior(&o.priors.masks, o.seed, f, &r.masks),
-    )?;
+    let prior_masks = priors::mask_prior(&o.priors.masks, o.seed, f, &r.masks);
+    images::write_instance_mask(&name(seq::PRIOR_MASKS_DIR, "png"), &prior_masks)?;
     let cam_from_world = world.motion.world_from_cam[f].inverse();
     let mut fo = FrameOut {
         world: Vec::new(),
         cam: Vec::new(),
         joints_world: Vec::new(),
         prior: Vec::new(),
+        sightings: Vec::new(),
     };
     for (n, (pw, posed)) in truth
         .bodies_world
@@ -395,61 +397,15 @@ fn write_frame(
         fo.joints_world.push(posed.joints[..24].to_vec());
         fo.prior.push(prior);
     }
-    Ok(fo)
-}
-
-/// Per-person tracks: the truth in both frames over every frame, the prior where detected, and
-/// the true joints.
-fn write_tracks(out: &Path, frames: &[FrameOut], n_people: usize) -> Result<(), SynthError> {
-    let all: Vec<usize> = (0..frames.len()).collect();
-    for n in 0..n_people {
-        let track = |params: Vec<BodyParams>, ids: Vec<usize>| BodyTrack {
-            id: n as u32,
-            interpolated: vec![false; ids.len()],
-            frame_ids: ids,
-            params,
-        };
-        let file = crate::io::folders::track_file(n as u32);
-        write_track(
-            &out.join(seq::GT_BODIES_DIR).join(&file),
-            &track(
-                frames.iter().map(|f| f.world[n].clone()).collect(),
-                all.clone(),
-            ),
-        )?;
-        write_track(
-            &out.join(seq::GT_BODIES_CAM_DIR).join(&file),
-            &track(
-                frames.iter().map(|f| f.cam[n].clone()).collect(),
-                all.clone(),
-            ),
-        )?;
-        let (ids, params): (Vec<usize>, Vec<BodyParams>) = frames
+    if o.priors.identities.tracker {
+        let joints: Vec<Option<Vec<DVec3>>> = fo
+            .prior
             .iter()
-            .enumerate()
-            .filter_map(|(i, f)| f.prior[n].clone().map(|p| (i, p)))
-            .unzip();
-        write_track(
-            &out.join(seq::PRIOR_BODIES_CAM_DIR).join(&file),
-            &track(params, ids),
-        )?;
-        let mut joints = NpzOut::new();
-        joints.add(
-            "joints_world",
-            &[frames.len(), 24, 3],
-            frames
-                .iter()
-                .flat_map(|f| f.joints_world[n].iter().flat_map(|j| j.to_array()))
-                .collect::<Vec<f64>>(),
-        );
-        joints.add(
-            "frame_ids",
-            &[frames.len()],
-            all.iter().map(|&i| i as i64).collect::<Vec<i64>>(),
-        );
-        joints.write(&out.join(seq::GT_JOINTS_DIR).join(&file))?;
+            .map(|p| p.as_ref().map(|p| world.model.joints(p)))
+            .collect();
+        fo.sightings = identities::sightings(&world.intrinsics, &r.rgb, &prior_masks, &joints);
     }
-    Ok(())
+    Ok(fo)
 }
 
 /// `preview.png`: the middle frame with its masks beside a top view of the room, the camera path
@@ -540,7 +496,7 @@ pub fn generate(
         .map(|n| priors::body_track_noise(&o.priors.bodies, o.seed, n, o.frames))
         .collect();
     let done = AtomicUsize::new(0);
-    let frames: Vec<FrameOut> = (0..o.frames)
+    let mut frames: Vec<FrameOut> = (0..o.frames)
         .into_par_iter()
         .map(|f| -> Result<FrameOut, SynthError> {
             let fo = write_frame(&world, f, out, &depth_truth, &noises)?;
@@ -549,7 +505,19 @@ pub fn generate(
         })
         .collect::<Result<_, _>>()?;
 
-    write_tracks(out, &frames, n_people)?;
+    // The tracker's ids in place of the true ones (`identities.tracker`).
+    let ids = o.priors.identities.tracker.then(|| {
+        let sightings: Vec<Vec<identities::Sighting>> = frames
+            .iter_mut()
+            .map(|f| std::mem::take(&mut f.sightings))
+            .collect();
+        let tracker = crate::people::PeopleParams::default().tracker(o.fps);
+        identities::assign(&o.priors.identities, o.seed, tracker, &sightings)
+    });
+    if let Some(ids) = &ids {
+        identities::relabel_masks(&out.join(seq::PRIOR_MASKS_DIR), ids)?;
+    }
+    tracks::write_tracks(out, &frames, n_people, ids.as_deref())?;
     let timestamps: Vec<f64> = (0..o.frames).map(|f| f as f64 / o.fps).collect();
     let traj = Trajectory {
         timestamps,

@@ -35,8 +35,8 @@ pub(super) fn normal(std: f64) -> Normal<f64> {
 
 mod config;
 pub use config::{
-    BodyPriorConfig, CameraPriorConfig, DepthPriorConfig, DepthPriorKind, MaskPriorConfig,
-    SimPriorsConfig,
+    BodyPriorConfig, CameraPriorConfig, DepthPriorConfig, DepthPriorKind, IdentityPriorConfig,
+    MaskPriorConfig, SimPriorsConfig,
 };
 
 /// The per-sequence draws of the depth prior.

@@ -117,6 +117,29 @@ fn low_scores_only_continue_tracks_and_one_frame_ghosts_are_never_confirmed() {
 }
 
 #[test]
+fn a_person_missed_for_a_frame_is_continued_though_their_look_changed() {
+    let mut t = Tracker::new(TrackerParams::default());
+    for f in 0..10 {
+        t.update(&[person(100.0 + 2.0 * f as f64, 100.0, 0.3)]);
+    }
+    // One frame without a detection, then the same person where they should be, their look
+    // shifted by the pose (farther than a re-identification after a long loss accepts).
+    t.update(&[]);
+    let back = person(122.0, 100.0, 0.3 + 1.5 * MAX_REID_LOOK);
+    assert_eq!(t.update(&[back]), vec![Some(0)]);
+    // After a long loss the same change is someone else.
+    let mut t = Tracker::new(TrackerParams::default());
+    for f in 0..10 {
+        t.update(&[person(100.0 + 2.0 * f as f64, 100.0, 0.3)]);
+    }
+    for _ in 0..=BRIEF_LOSS_FRAMES {
+        t.update(&[]);
+    }
+    let back = person(120.0, 100.0, 0.3 + 1.5 * MAX_REID_LOOK);
+    assert_eq!(t.update(&[back]), vec![Some(1)]);
+}
+
+#[test]
 fn a_person_lost_for_two_seconds_is_recognised_and_a_stranger_is_not() {
     for (look, expected) in [(0.3, Some(0)), (0.7, Some(1))] {
         let mut t = Tracker::new(TrackerParams::default());

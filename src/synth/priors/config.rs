@@ -150,6 +150,38 @@ impl Default for MaskPriorConfig {
     }
 }
 
+/// Whose ids the priors' masks and bodies carry (`synth::identities`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IdentityPriorConfig {
+    /// Simulated detections through the people stage's tracker; false: the true person indices.
+    pub tracker: bool,
+    /// Share of the detections of a person the detector misses at any visibility.
+    pub miss_rate: f64,
+    /// False detections per person and frame, beside the person and their size (scores 0.1–0.45).
+    pub false_positive_rate: f64,
+    /// Standard deviation of each box corner's shift, as a fraction of the box's size.
+    pub box_jitter: f64,
+    /// Standard deviation of the detection score around 0.2 + 0.75 × the visible share of the
+    /// person (their mask's size against its median over the clip).
+    pub score_noise: f64,
+    /// Detections scoring below this are missed.
+    pub min_score: f64,
+}
+
+impl Default for IdentityPriorConfig {
+    fn default() -> Self {
+        Self {
+            tracker: false,
+            miss_rate: 0.05,
+            false_positive_rate: 0.02,
+            box_jitter: 0.05,
+            score_noise: 0.1,
+            min_score: 0.15,
+        }
+    }
+}
+
 /// What the sequence says about its camera.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -168,6 +200,7 @@ pub struct SimPriorsConfig {
     pub bodies: BodyPriorConfig,
     pub masks: MaskPriorConfig,
     pub camera: CameraPriorConfig,
+    pub identities: IdentityPriorConfig,
 }
 
 impl SimPriorsConfig {
@@ -201,6 +234,7 @@ impl SimPriorsConfig {
                 miss_rate: 0.0,
             },
             camera: CameraPriorConfig::default(),
+            identities: IdentityPriorConfig::default(),
         }
     }
 }
