@@ -2,10 +2,10 @@
 //! (`priors.*` of docs/METRICS.md): the depth prior raw and after the best affine map, the
 //! camera-frame body prior, the masks and the ids they carry.
 
-use super::super::identity::IdentityAccumulator;
-use super::super::metrics::{self, AffineFit, AffineSpace, DepthAccumulator, apply_affine};
 use super::{EvalError, Metrics, match_to_truth};
 use crate::body::BodyModel;
+use crate::eval::identity::IdentityAccumulator;
+use crate::eval::metrics::{self, AffineFit, AffineSpace, DepthAccumulator, apply_affine};
 use crate::io::folders::Sequence;
 
 /// How good a sequence's priors are before any stage uses them: the raw depth prior against the
@@ -13,8 +13,9 @@ use crate::io::folders::Sequence;
 /// sequence and per frame: what no calibration of the prior's ambiguity can remove), the
 /// camera-frame body prior against the true camera-frame bodies (`priors.bodies.pa_mpjpe_mm`,
 /// `priors.bodies.root_depth_error_pct`: the pelvis's error along z as a percentage of its true
-/// depth, and how long that error persists: its lag-1 autocorrelation) and the mask prior against
-/// the true masks (`priors.masks.iou`, mean over every (frame, person) with a visible true mask).
+/// depth, and how long that error persists: its lag-1 autocorrelation), the mask prior against
+/// the true masks (`priors.masks.iou`, mean over every (frame, person) with a visible true mask)
+/// and the ids the masks carry (`priors.people.*`).
 pub fn evaluate_priors(seq: &Sequence) -> Result<Metrics, EvalError> {
     let mut m = Metrics::default();
     let (source, kind) = seq
@@ -31,7 +32,7 @@ pub fn evaluate_priors(seq: &Sequence) -> Result<Metrics, EvalError> {
 }
 
 /// `priors.depth.*` (raw, and after the best affine map in `space` over the sequence and per
-/// frame) and `priors.masks.iou`.
+/// frame), `priors.masks.iou` and `priors.people.*`.
 fn depth_and_mask_priors(
     seq: &Sequence,
     space: AffineSpace,
