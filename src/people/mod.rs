@@ -163,10 +163,24 @@ impl PeopleParams {
 pub fn person_look(img: &crate::core::RgbImage, person: &mediapipe::Person) -> (track::Look, u32) {
     let l = &person.landmarks;
     let hips_y = (l.image[23].y + l.image[24].y) / 2.0;
+    look_of(
+        img,
+        |p| person.mask.data.get(p).copied().unwrap_or(false),
+        hips_y,
+    )
+}
+
+/// The look of the pixels `on` selects (by index into `img`): their mean colour (0–1) above and
+/// below the row `hips_y`, and the lowest row among them.
+pub fn look_of(
+    img: &crate::core::RgbImage,
+    on: impl Fn(usize) -> bool,
+    hips_y: f64,
+) -> (track::Look, u32) {
     let width = img.width.max(1) as usize;
     let (mut sums, mut counts, mut bottom) = ([0.0f64; 6], [0usize; 2], 0u32);
-    for (p, (px, on)) in img.data.iter().zip(&person.mask.data).enumerate() {
-        if *on {
+    for (p, px) in img.data.iter().enumerate() {
+        if on(p) {
             let row = p / width;
             bottom = bottom.max(row as u32);
             let half = usize::from(row as f64 + 0.5 > hips_y);

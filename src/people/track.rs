@@ -68,6 +68,11 @@ impl Observation {
     }
 }
 
+/// The mean of `looks`, value by value (zeros for none).
+pub fn mean_look(looks: &[Look]) -> Look {
+    std::array::from_fn(|k| looks.iter().map(|l| l[k]).sum::<f64>() / looks.len().max(1) as f64)
+}
+
 /// RMS difference of two looks over the six colour values.
 pub fn look_distance(a: &Look, b: &Look) -> f64 {
     (a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / 6.0).sqrt()

@@ -66,34 +66,24 @@ pub fn sightings(
             .collect();
         let hips_y = keypoints.first().map_or(h / 2.0, |(p, _)| p.y);
         let (mut min, mut max) = (DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY));
-        let (mut upper, mut lower) = (([0.0; 3], 0.0), ([0.0; 3], 0.0));
         let mut pixels = 0;
-        for (i, (v, c)) in masks.0.data.iter().zip(&rgb.data).enumerate() {
-            if *v != id {
-                continue;
-            }
+        for (i, _) in masks.0.data.iter().enumerate().filter(|(_, v)| **v == id) {
             let p = DVec2::new((i % k.width as usize) as f64, (i / k.width as usize) as f64);
             min = min.min(p);
             max = max.max(p + 1.0);
             pixels += 1;
-            let half = if p.y < hips_y { &mut upper } else { &mut lower };
-            for (s, v) in half.0.iter_mut().zip(c) {
-                *s += f64::from(*v) / 255.0;
-            }
-            half.1 += 1.0;
         }
         if pixels == 0 {
             continue;
         }
-        let mean = |(s, n): ([f64; 3], f64)| s.map(|v| if n > 0.0 { v / n } else { 0.0 });
-        let (u, l) = (mean(upper), mean(lower));
+        let (look, _) = crate::people::look_of(rgb, |p| masks.0.data.get(p) == Some(&id), hips_y);
         out.push(Sighting {
             person: n,
             min,
             max,
             pixels,
             keypoints,
-            look: [u[0], u[1], u[2], l[0], l[1], l[2]],
+            look,
         });
     }
     out

@@ -44,9 +44,7 @@ fn ends(frames: &[Vec<Observation>], ids: &[Vec<Option<u32>>]) -> Vec<Ends> {
     };
     let mean_look = |v: &[(usize, &Observation)]| -> Option<Look> {
         let looks: Vec<Look> = v.iter().filter_map(|(_, o)| o.look).collect();
-        (!looks.is_empty()).then(|| {
-            std::array::from_fn(|k| looks.iter().map(|l| l[k]).sum::<f64>() / looks.len() as f64)
-        })
+        (!looks.is_empty()).then(|| super::mean_look(&looks))
     };
     seen.iter()
         .filter_map(|(id, v)| {

@@ -228,13 +228,9 @@ fn stitch_tracks(
     frames: usize,
     fps: f64,
 ) -> Result<usize, StageError> {
-    use crate::people::track::{Ends, stitch};
+    use crate::people::track::{Ends, mean_look, stitch};
     let at = |f: &LandmarkFrame| {
         crate::people::hmr::crop_box(f, 0.5).unwrap_or((glam::DVec2::ZERO, 0.0))
-    };
-    // A tracklet's look at an end: the mean over its 5 frames there.
-    let look = |v: &[[f64; 6]]| -> [f64; 6] {
-        std::array::from_fn(|k| v.iter().map(|l| l[k]).sum::<f64>() / v.len().max(1) as f64)
     };
     let ends: Vec<Ends> = tracks
         .iter()
@@ -247,8 +243,9 @@ fn stitch_tracks(
                 last: fs.last()?.frame,
                 first_at: at(fs.first()?),
                 last_at: at(fs.last()?),
-                first_look: look(&l[..n]),
-                last_look: look(&l[l.len() - n..]),
+                // A tracklet's look at an end: the mean over its 5 frames there.
+                first_look: mean_look(&l[..n]),
+                last_look: mean_look(&l[l.len() - n..]),
             })
         })
         .filter(|e| e.first_at.1 > 0.0 && e.last_at.1 > 0.0)
