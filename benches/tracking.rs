@@ -95,6 +95,36 @@ fn median_and_worst(values: &mut [f64], higher_is_better: bool) -> (f64, f64) {
     (median, worst.copied().unwrap_or(f64::NAN))
 }
 
+/// The synthetic sequence of `scenario` and `seed` under `tmp`, and its frames as an MPEG-4 video.
+fn render(tmp: &Path, scenario: Scenario, seed: u64, frames: usize) -> (PathBuf, PathBuf) {
+    let root = tmp.join(format!("{}-{seed}", scenario.name()));
+    let mut o = SynthOptions::new(scenario, seed);
+    o.frames = frames;
+    generate(o, &root, &|_, _| {}).expect("synthetic sequence");
+    let video = root.join("video.mp4");
+    let status = std::process::Command::new("ffmpeg")
+        .args(["-y", "-loglevel", "error", "-framerate", "30", "-i"])
+        .arg(root.join("frames").join("%06d.png"))
+        .args(["-c:v", "mpeg4", "-q:v", "2", "-pix_fmt", "yuv420p"])
+        .arg(&video)
+        .status()
+        .expect("ffmpeg (tools/setup.sh installs it)");
+    assert!(status.success(), "ffmpeg failed on {}", root.display());
+    (root, video)
+}
+
+/// One seed's identity metrics in a line.
+fn seed_summary(m: &Metrics) -> String {
+    let f = |k: &str| m.get_f64(k).unwrap_or(f64::NAN);
+    format!(
+        "IDF1 {:.3}, ID switches {}, tracks {}, coverage of the worst person {:.3}",
+        f("people.idf1"),
+        f("people.id_switches"),
+        f("people.tracks"),
+        f("people.coverage_worst"),
+    )
+}
+
 fn synth(tmp: &Path) {
     let seeds: u64 = std::env::var("SEEDS")
         .ok()
@@ -114,24 +144,12 @@ fn synth(tmp: &Path) {
         "| scenario | detector | true people | tracks ≥ 10 frames (most) | IDF1 | ID switches | coverage (mean) | coverage (worst person) | people fps |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
+    // Each seed's numbers after the table: a median of three hides which seed moved.
+    let mut per_seed = Vec::new();
     for scenario in scenarios {
-        let mut seqs = Vec::new();
-        for seed in 1..=seeds {
-            let root = tmp.join(format!("{}-{seed}", scenario.name()));
-            let mut o = SynthOptions::new(scenario, seed);
-            o.frames = frames;
-            generate(o, &root, &|_, _| {}).expect("synthetic sequence");
-            let video = root.join("video.mp4");
-            let status = std::process::Command::new("ffmpeg")
-                .args(["-y", "-loglevel", "error", "-framerate", "30", "-i"])
-                .arg(root.join("frames").join("%06d.png"))
-                .args(["-c:v", "mpeg4", "-q:v", "2", "-pix_fmt", "yuv420p"])
-                .arg(&video)
-                .status()
-                .expect("ffmpeg (tools/setup.sh installs it)");
-            assert!(status.success(), "ffmpeg failed on {}", root.display());
-            seqs.push((root, video));
-        }
+        let seqs: Vec<(PathBuf, PathBuf)> = (1..=seeds)
+            .map(|seed| render(tmp, scenario, seed, frames))
+            .collect();
         for detector in detectors.split(',') {
             let mut rows: Vec<Metrics> = Vec::new();
             let mut speeds = Vec::new();
@@ -147,6 +165,12 @@ fn synth(tmp: &Path) {
                 let recon = Reconstruction::open(&out).expect("reconstruction");
                 add_people(&mut m, &recon, &Sequence::open(root).expect("sequence"))
                     .expect("identity metrics");
+                per_seed.push(format!(
+                    "{} {detector} seed {}: {}",
+                    scenario.name(),
+                    rows.len() + 1,
+                    seed_summary(&m)
+                ));
                 rows.push(m);
             }
             let get = |key: &str| -> Vec<f64> {
@@ -170,6 +194,10 @@ fn synth(tmp: &Path) {
                 cell("people.coverage_worst", true, 3),
             );
         }
+    }
+    println!();
+    for line in per_seed {
+        println!("{line}");
     }
 }
 
