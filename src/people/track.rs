@@ -119,6 +119,10 @@ const MAX_REID_LOOK: f64 = 0.1;
 /// their look then changes with the frame's pose, light and crop (the hips' row splits it) as much
 /// as between people; re-identification by look is for a person lost for longer.
 const BRIEF_LOSS_FRAMES: usize = 5;
+/// How well a briefly lost track's keypoints must fit the detection's to skip the look test: a
+/// walker back after a miss scored 0.42–0.67, the person half hidden behind a missed one 0.20
+/// (rendered long and crowd, docs/MODELS.md).
+const BRIEF_LOSS_OKS: f64 = 0.3;
 
 /// Position and velocity of one box coordinate with its 2 × 2 covariance.
 #[derive(Clone, Copy, Debug)]
@@ -232,7 +236,7 @@ impl Track {
         let look = match (&self.look, &o.look) {
             (Some(a), Some(b)) => {
                 let d = look_distance(a, b);
-                if self.missed > BRIEF_LOSS_FRAMES && d > MAX_REID_LOOK {
+                if self.missed > 0 && !self.brief_loss(o) && d > MAX_REID_LOOK {
                     return None;
                 }
                 (-0.5 * (d / LOOK_SIGMA).powi(2)).exp()
@@ -246,6 +250,14 @@ impl Track {
                 + 0.25 * look
                 + 0.15 * (-0.5 * d2 / 2.0).exp(),
         )
+    }
+
+    /// A person missed for a frame or two comes back in about the pose they left in: their
+    /// keypoints fit the prediction (OKS ≥ `BRIEF_LOSS_OKS`) and they are continued without the
+    /// look test. Someone else half hidden near them, as large and as coloured, does not.
+    fn brief_loss(&self, o: &Observation) -> bool {
+        self.missed <= BRIEF_LOSS_FRAMES
+            && self.predicted().keypoint_similarity(o) >= BRIEF_LOSS_OKS
     }
 
     fn predict(&mut self) {

@@ -140,6 +140,22 @@ fn a_person_missed_for_a_frame_is_continued_though_their_look_changed() {
 }
 
 #[test]
+fn someone_in_another_pose_where_a_missed_person_was_must_look_like_them() {
+    // a is missed for a frame; where they should be, the detector finds someone half hidden
+    // behind them: as large, a little differently coloured, their keypoints in another pose.
+    let mut t = Tracker::new(TrackerParams::default());
+    for f in 0..10 {
+        t.update(&[person(100.0 + 2.0 * f as f64, 100.0, 0.3)]);
+    }
+    t.update(&[]);
+    let mut other = person(122.0, 100.0, 0.3 + 1.5 * MAX_REID_LOOK);
+    for (k, (p, _)) in other.keypoints.iter_mut().enumerate() {
+        *p = DVec2::new(122.0 + 40.0 - 6.0 * k as f64, 100.0 + 5.0 * k as f64);
+    }
+    assert_eq!(t.update(&[other]), vec![Some(1)]);
+}
+
+#[test]
 fn a_person_lost_for_two_seconds_is_recognised_and_a_stranger_is_not() {
     for (look, expected) in [(0.3, Some(0)), (0.7, Some(1))] {
         let mut t = Tracker::new(TrackerParams::default());
