@@ -119,9 +119,9 @@ const MAX_REID_LOOK: f64 = 0.1;
 /// their look then changes with the frame's pose, light and crop (the hips' row splits it) as much
 /// as between people; re-identification by look is for a person lost for longer.
 const BRIEF_LOSS_FRAMES: usize = 5;
-/// How well a briefly lost track's keypoints must fit the detection's to skip the look test: a
-/// walker back after a miss scored 0.42–0.67, the person half hidden behind a missed one 0.20
-/// (rendered long and crowd, docs/MODELS.md).
+/// How well a briefly lost track's keypoints must fit the detection's to skip the look test: six
+/// of seven returns of a walker after a miss scored 0.42–0.67, the person half hidden behind a
+/// missed one 0.20 (rendered long and crowd, docs/MODELS.md).
 const BRIEF_LOSS_OKS: f64 = 0.3;
 
 /// Position and velocity of one box coordinate with its 2 × 2 covariance.
