@@ -233,31 +233,26 @@ impl Track {
         if d2 > GATE {
             return None;
         }
+        let p = self.predicted();
+        let oks = p.keypoint_similarity(o);
         let look = match (&self.look, &o.look) {
             (Some(a), Some(b)) => {
                 let d = look_distance(a, b);
-                if self.missed > 0 && !self.brief_loss(o) && d > MAX_REID_LOOK {
+                if self.missed > 0 && !self.brief_loss(oks) && d > MAX_REID_LOOK {
                     return None;
                 }
                 (-0.5 * (d / LOOK_SIGMA).powi(2)).exp()
             }
             _ => 0.5,
         };
-        let p = self.predicted();
-        Some(
-            0.35 * p.iou(o)
-                + 0.25 * p.keypoint_similarity(o)
-                + 0.25 * look
-                + 0.15 * (-0.5 * d2 / 2.0).exp(),
-        )
+        Some(0.35 * p.iou(o) + 0.25 * oks + 0.25 * look + 0.15 * (-0.5 * d2 / 2.0).exp())
     }
 
     /// A person missed for a frame or two comes back in about the pose they left in: their
-    /// keypoints fit the prediction (OKS ≥ `BRIEF_LOSS_OKS`) and they are continued without the
+    /// keypoints fit the prediction (`oks` ≥ `BRIEF_LOSS_OKS`) and they are continued without the
     /// look test. Someone else half hidden near them, as large and as coloured, does not.
-    fn brief_loss(&self, o: &Observation) -> bool {
-        self.missed <= BRIEF_LOSS_FRAMES
-            && self.predicted().keypoint_similarity(o) >= BRIEF_LOSS_OKS
+    fn brief_loss(&self, oks: f64) -> bool {
+        self.missed <= BRIEF_LOSS_FRAMES && oks >= BRIEF_LOSS_OKS
     }
 
     fn predict(&mut self) {

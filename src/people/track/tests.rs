@@ -116,25 +116,28 @@ fn low_scores_only_continue_tracks_and_one_frame_ghosts_are_never_confirmed() {
     assert_eq!(t.confirmed().iter().copied().collect::<Vec<_>>(), vec![0]);
 }
 
-#[test]
-fn a_person_missed_for_a_frame_is_continued_though_their_look_changed() {
+/// A tracker that saw one person walk right for 10 frames (look 0.3, at x = 118 last), then
+/// missed them for `missed` frames.
+fn walker_missed(missed: usize) -> Tracker {
     let mut t = Tracker::new(TrackerParams::default());
     for f in 0..10 {
         t.update(&[person(100.0 + 2.0 * f as f64, 100.0, 0.3)]);
     }
+    for _ in 0..missed {
+        t.update(&[]);
+    }
+    t
+}
+
+#[test]
+fn a_person_missed_for_a_frame_is_continued_though_their_look_changed() {
     // One frame without a detection, then the same person where they should be, their look
     // shifted by the pose (farther than a re-identification after a long loss accepts).
-    t.update(&[]);
+    let mut t = walker_missed(1);
     let back = person(122.0, 100.0, 0.3 + 1.5 * MAX_REID_LOOK);
     assert_eq!(t.update(&[back]), vec![Some(0)]);
     // After a long loss the same change is someone else.
-    let mut t = Tracker::new(TrackerParams::default());
-    for f in 0..10 {
-        t.update(&[person(100.0 + 2.0 * f as f64, 100.0, 0.3)]);
-    }
-    for _ in 0..=BRIEF_LOSS_FRAMES {
-        t.update(&[]);
-    }
+    let mut t = walker_missed(BRIEF_LOSS_FRAMES + 1);
     let back = person(120.0, 100.0, 0.3 + 1.5 * MAX_REID_LOOK);
     assert_eq!(t.update(&[back]), vec![Some(1)]);
 }
@@ -143,11 +146,7 @@ fn a_person_missed_for_a_frame_is_continued_though_their_look_changed() {
 fn someone_in_another_pose_where_a_missed_person_was_must_look_like_them() {
     // a is missed for a frame; where they should be, the detector finds someone half hidden
     // behind them: as large, a little differently coloured, their keypoints in another pose.
-    let mut t = Tracker::new(TrackerParams::default());
-    for f in 0..10 {
-        t.update(&[person(100.0 + 2.0 * f as f64, 100.0, 0.3)]);
-    }
-    t.update(&[]);
+    let mut t = walker_missed(1);
     let mut other = person(122.0, 100.0, 0.3 + 1.5 * MAX_REID_LOOK);
     for (k, (p, _)) in other.keypoints.iter_mut().enumerate() {
         *p = DVec2::new(122.0 + 40.0 - 6.0 * k as f64, 100.0 + 5.0 * k as f64);
