@@ -83,9 +83,10 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam)
         && slam.summary["metric"] == false
         && slam.summary["scale_from_people"].is_null()
+        && slam.summary["scale_from_floor"].is_null()
     {
         eprintln!(
-            "note: the camera path and the scene are up to scale: no depth measurement, and the people's motion gave no scale (docs/SLAM.md)"
+            "note: the camera path and the scene are up to scale: no depth measurement, and neither the people's floor nor their motion gave a scale (docs/SLAM.md)"
         );
     }
     if a.json {

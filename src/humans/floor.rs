@@ -162,7 +162,7 @@ fn line_fit(xy: impl Iterator<Item = (f64, f64)>) -> Option<(f64, f64)> {
 }
 
 /// The mean of a foot's lowest vertices along `up`.
-fn sole(vertices: &[DVec3], foot: &[usize], up: DVec3) -> DVec3 {
+pub(super) fn sole(vertices: &[DVec3], foot: &[usize], up: DVec3) -> DVec3 {
     let mut v: Vec<DVec3> = foot
         .iter()
         .filter_map(|&i| vertices.get(i).copied())

@@ -6,5 +6,6 @@
 pub mod contact;
 pub mod denoise;
 pub mod floor;
+pub mod ground;
 pub mod place;
 pub mod refine;

@@ -37,6 +37,17 @@ pub struct FrameInput {
     pub people: Option<Mask>,
     /// The depth measurement (metres), in the modes that use one.
     pub depth: Option<DepthMap>,
+    /// The floor in this frame's camera, where the people give one (monocular modes start a
+    /// keyframe's depths on it; it is never a measurement).
+    pub ground: Option<Ground>,
+}
+
+/// The floor in a frame's camera (`humans::ground`): floor points x have `up_in_cam · x =
+/// height_m`, negative with the camera above the floor.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ground {
+    pub up_in_cam: glam::DVec3,
+    pub height_m: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -76,6 +87,9 @@ pub struct SlamResult {
     /// Whether the translation was held at the origin (`StaticMotion::Hold` on a monocular
     /// sequence that does not translate); the keyframe depths are then 0 (none).
     pub translation_held: bool,
+    /// Monocular with floor seeds: the factor that makes the result metric by the people's floor
+    /// (the median over keyframes of their inverse depths against their seeds on the floor).
+    pub floor_scale: Option<f64>,
 }
 
 /// The SLAM stage's report (`slam.json`, `io::folders::slam_report_path`): what ran, the
@@ -88,9 +102,14 @@ pub struct SlamReport {
     pub requested_mode: SlamMode,
     /// Whether the poses are metric (a depth measurement was used).
     pub metric: bool,
-    /// The monocular scale taken from the people's motion, where it was.
+    /// The monocular scale the people's smooth motion gives (`slam::scale`), where it gives one;
+    /// applied only without `scale_from_floor`.
     #[serde(default)]
     pub scale_from_people: Option<f64>,
+    /// The monocular scale the people's floor gives (the keyframes' depths against their floor
+    /// seeds, `SlamResult::floor_scale`); applied where there is one.
+    #[serde(default)]
+    pub scale_from_floor: Option<f64>,
     pub keyframes: Vec<usize>,
     pub edges: usize,
     /// Per frame: the share of static grid pixels with a trusted correspondence.

@@ -119,6 +119,9 @@ pub struct SlamParams {
     pub motion_static_px: f64,
     /// What a monocular SLAM does when the sequence does not translate.
     pub static_motion: StaticMotion,
+    /// A monocular SLAM starts each keyframe's depths on the floor the people stand on in that
+    /// frame (`humans::ground`) instead of one constant depth.
+    pub floor_seed: bool,
 }
 
 /// The monocular SLAM on a sequence that only turns or stands still (`SlamParams::static_motion`).
@@ -177,6 +180,7 @@ impl Default for SlamParams {
             motion_parallax_px: 2.0,
             motion_static_px: 1.0,
             static_motion: StaticMotion::Hold,
+            floor_seed: true,
         }
     }
 }

@@ -7,8 +7,8 @@
 use super::ba::{self, BaParams, Edge, GridSpec, KeyframeState, SharedCorrection};
 use super::flow::Correspondence;
 use super::graph::{
-    Keyframe, PackedEdge, Pyramids, Slam, human_grid, prior_grid, recentre_scale,
-    refit_depth_measurement,
+    Keyframe, PackedEdge, Pyramids, Seed, Slam, ground_grid, human_grid, prior_grid,
+    recentre_scale, refit_depth_measurement, seed_ratio,
 };
 use super::pyramid::Pyramid;
 use super::*;
@@ -84,7 +84,7 @@ impl<'a> Slam<'a> {
 
     /// A frame's pyramid, its people on the grid (masked modes) and its measured inverse depth
     /// on the grid (the modes with depth).
-    fn prepare(&self, f: FrameInput) -> (Pyramid, Vec<bool>, Vec<f64>) {
+    fn prepare(&self, f: FrameInput) -> (Pyramid, Vec<bool>, Vec<f64>, Vec<Seed>) {
         let mode = self.params.mode;
         let human = human_grid(
             &self.grid,
@@ -102,7 +102,17 @@ impl<'a> Slam<'a> {
                 f.depth.as_ref()
             },
         );
-        (Pyramid::new(&f.rgb, self.pyramids.levels), human, prior)
+        let seed = if mode.depth() == DepthInput::None && self.params.floor_seed {
+            ground_grid(&self.grid, &self.k, f.ground.as_ref())
+        } else {
+            vec![Seed::None; self.grid.len()]
+        };
+        (
+            Pyramid::new(&f.rgb, self.pyramids.levels),
+            human,
+            prior,
+            seed,
+        )
     }
 
     /// A new keyframe at frame `frame` with pose `cam_from_world` and depths `inv_depth`.
@@ -113,6 +123,7 @@ impl<'a> Slam<'a> {
         inv_depth: Vec<f64>,
         human: Vec<bool>,
         prior: Vec<f64>,
+        seed: Vec<Seed>,
     ) {
         let measured = median(prior.clone()).unwrap_or(f64::NAN);
         self.states.push(KeyframeState {
@@ -124,6 +135,7 @@ impl<'a> Slam<'a> {
             frame,
             human,
             measured,
+            seed,
         });
     }
 
@@ -138,14 +150,10 @@ impl<'a> Slam<'a> {
     ) -> Result<Frontend, SlamError> {
         let k = self.k;
         let f0 = self.load_checked(0)?;
-        let (pyr, human, prior) = self.prepare(f0);
+        let (pyr, human, prior, seed) = self.prepare(f0);
         self.pyramids.insert(0, std::sync::Arc::new(pyr));
-        let init = median(prior.clone()).unwrap_or(1.0);
-        let inv_depth = prior
-            .iter()
-            .map(|p| if p.is_finite() { *p } else { init })
-            .collect();
-        self.push_keyframe(0, Se3::IDENTITY, inv_depth, human, prior);
+        let inv_depth = self.initial_depths(&prior, &seed);
+        self.push_keyframe(0, Se3::IDENTITY, inv_depth, human, prior, seed);
         let mut out = Frontend {
             cam_from_world: vec![Se3::IDENTITY; frames],
             confidence: vec![0.0; frames],
@@ -164,7 +172,7 @@ impl<'a> Slam<'a> {
                 &format!("tracking frame {t}/{frames}, {} keyframes", self.kfs.len()),
             );
             let f = self.load_checked(t)?;
-            let (pyr, human, prior) = self.prepare(f);
+            let (pyr, human, prior, seed) = self.prepare(f);
             let last = self.kfs.len() - 1;
             let predicted = velocity * out.cam_from_world[t - 1];
             let (edge, pose) = self.track_against(last, &pyr, &human, predicted)?;
@@ -194,7 +202,7 @@ impl<'a> Slam<'a> {
                 || confidence < LOST_CONFIDENCE
                 || t == frames - 1
             {
-                out.cam_from_world[t] = self.make_keyframe(t, pose, pyr, human, prior)?;
+                out.cam_from_world[t] = self.make_keyframe(t, pose, pyr, human, (prior, seed))?;
                 kf_confidence = confidence.max(MIN_KEYFRAME_CONFIDENCE);
             } else {
                 out.tracked[t] = Some(PackedEdge::pack(&edge, pack_scale));
@@ -240,13 +248,11 @@ impl<'a> Slam<'a> {
         pose: Se3,
         pyr: Pyramid,
         human: Vec<bool>,
-        prior: Vec<f64>,
+        (prior, seed): (Vec<f64>, Vec<Seed>),
     ) -> Result<Se3, SlamError> {
         let params = self.params;
-        let last = self.kfs.len() - 1;
-        let carried = median(self.states[last].inv_depth.clone()).unwrap_or(1.0);
-        let inv_depth = self.initial_depths(&prior, carried);
-        self.push_keyframe(t, pose, inv_depth, human, prior);
+        let inv_depth = self.initial_depths(&prior, &seed);
+        self.push_keyframe(t, pose, inv_depth, human, prior, seed);
         let new = self.kfs.len() - 1;
         self.pyramids.insert(new, std::sync::Arc::new(pyr));
         for back in 1..=params.neighbours.min(new) {
@@ -379,7 +385,7 @@ impl<'a> Slam<'a> {
             let mut obs: Vec<(usize, Edge)> = vec![(a, edge_a)];
             if a + 1 < n {
                 let f = (self.pyramids.load)(t)?;
-                let (pyr, human, _) = self.prepare(f);
+                let (pyr, human, ..) = self.prepare(f);
                 let (targets, weights) = self.track(a + 1, &pyr, &human, &start)?;
                 obs.push((
                     a + 1,
@@ -454,6 +460,16 @@ impl<'a> Slam<'a> {
             }
         }
         let depth_field_range_pct = field_solved.then(|| self.field_range_pct());
+        // The floor seeds are metric as the bodies are: every keyframe's depths against its seed
+        // say how far the SLAM's units are from metres.
+        let floor_scale = median(
+            self.kfs
+                .iter()
+                .zip(&self.states)
+                .filter_map(|(kf, st)| seed_ratio(kf, st))
+                .collect(),
+        )
+        .filter(|s| !translation_held && *s > 0.0);
         SlamResult {
             world_from_cam,
             keyframes: self.kfs.iter().map(|kf| kf.frame).collect(),
@@ -467,6 +483,7 @@ impl<'a> Slam<'a> {
             metric: params.mode.depth() != DepthInput::None,
             depth_field: field_solved.then_some(self.shared.field),
             depth_field_range_pct,
+            floor_scale,
         }
     }
 

@@ -1,7 +1,7 @@
 //! Unit tests of `slam`.
 
 use super::ba::{GridSpec, KeyframeState, SharedCorrection};
-use super::graph::{Keyframe, refit_depth_measurement};
+use super::graph::{Keyframe, Seed, refit_depth_measurement};
 use super::*;
 
 #[test]
@@ -39,6 +39,7 @@ fn the_depth_refit_recovers_per_keyframe_scales_and_a_shared_image_field() {
             frame: k,
             human: (0..gw * gh).map(|px| px == 5).collect(),
             measured: f64::NAN,
+            seed: vec![Seed::None; gw * gh],
         });
     }
     let mut scale_only = states.clone();
@@ -69,4 +70,63 @@ fn the_depth_refit_recovers_per_keyframe_scales_and_a_shared_image_field() {
             "scale {a}: median ratio after the refit {ratio}"
         );
     }
+}
+
+#[test]
+fn the_floor_seed_is_where_each_ray_meets_the_floor() {
+    let k = Intrinsics {
+        fx: 400.0,
+        fy: 400.0,
+        cx: 256.0,
+        cy: 192.0,
+        width: 512,
+        height: 384,
+    };
+    let grid = GridSpec::new(&k, 8);
+    // A level camera 1.5 m above the floor (OpenCV: y down, so up is −y).
+    let ground = Ground {
+        up_in_cam: glam::DVec3::NEG_Y,
+        height_m: -1.5,
+    };
+    let seeds = super::graph::ground_grid(&grid, &k, Some(&ground));
+    let (mut floor, mut above, mut beyond) = (0, 0, 0);
+    for (p, s) in grid.points.iter().zip(&seeds) {
+        let below = (p.y - k.cy) / k.fy;
+        match *s {
+            // The floor point at depth z is 1.5 m below the axis: z = 1.5 / below.
+            Seed::Floor(d) => {
+                assert!((d - below / 1.5).abs() < 1e-12, "{p:?}: {d}");
+                floor += 1;
+            }
+            Seed::Above => {
+                assert!(below <= 0.0, "{p:?}");
+                above += 1;
+            }
+            // Farther than 10 camera heights: rays within 0.1 (in y/z) below the horizon.
+            Seed::Beyond => {
+                assert!(below > 0.0 && 1.5 / below >= 15.0, "{p:?}");
+                beyond += 1;
+            }
+            Seed::None => panic!("{p:?}: no seed"),
+        }
+    }
+    assert!(
+        floor > 0 && above > 0 && beyond > 0,
+        "{floor} {above} {beyond}"
+    );
+    // No floor, no seeds; a floor above the camera is no floor.
+    assert!(
+        super::graph::ground_grid(&grid, &k, None)
+            .iter()
+            .all(|s| *s == Seed::None)
+    );
+    let above_camera = Ground {
+        height_m: 1.5,
+        ..ground
+    };
+    assert!(
+        super::graph::ground_grid(&grid, &k, Some(&above_camera))
+            .iter()
+            .all(|s| *s == Seed::None)
+    );
 }

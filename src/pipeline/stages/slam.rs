@@ -59,24 +59,32 @@ impl Stage for Slam {
         let info = read_decode_info(ctx.root)?;
         let params = &effective_params(ctx);
         let mut r = track(ctx, params, &info.intrinsics, info.frames)?;
-        // Monocular: metric scale from the people's smooth motion, when they give one.
-        let mut scale_from_people = None;
+        // Monocular: metric scale from the people — their floor under the seeded keyframes where
+        // there is one, else their smooth motion.
+        let mut scales = Scales::default();
         if !r.metric && !r.translation_held {
             let tracks = read_bodies(ctx.root)?;
-            if let Some(s) =
-                slam::scale::scale_from_people(&r.world_from_cam, &tracks, ctx.model()?)
-            {
+            scales.people =
+                slam::scale::scale_from_people(&r.world_from_cam, &tracks, ctx.model()?);
+            scales.floor = r.floor_scale;
+            if let Some(s) = scales.floor.or(scales.people) {
                 for g in r.world_from_cam.iter_mut() {
                     g.translation *= s;
                 }
                 for d in r.keyframe_inv_depth.iter_mut().flatten() {
                     *d /= s;
                 }
-                scale_from_people = Some(s);
             }
         }
-        write_outputs(ctx, params, &r, &info, scale_from_people)
+        write_outputs(ctx, params, &r, &info, scales)
     }
+}
+
+/// The monocular scale's two sources (`slam.json`): the floor seeds' wins where there is one.
+#[derive(Clone, Copy, Debug, Default)]
+struct Scales {
+    people: Option<f64>,
+    floor: Option<f64>,
 }
 
 /// A frame whose trusted share of the static grid is below this is listed as low confidence
@@ -108,6 +116,7 @@ fn load_frame(
     ctx: &Ctx<'_>,
     params: &SlamParams,
     calibrated: Option<&CalibratedDepth>,
+    grounds: &[Option<slam::Ground>],
     i: usize,
 ) -> Result<FrameInput, ImageError> {
     let rgb = images::read_rgb(&folders::decoded_frame_path(ctx.root, i))?;
@@ -125,7 +134,33 @@ fn load_frame(
         ))?),
     }
     .map(|d| d.resize_nearest(rgb.width, rgb.height));
-    Ok(FrameInput { rgb, people, depth })
+    Ok(FrameInput {
+        rgb,
+        people,
+        depth,
+        ground: grounds.get(i).copied().flatten(),
+    })
+}
+
+/// The floor in each frame's camera from the camera-frame bodies (`humans::ground`), which a
+/// monocular SLAM starts its keyframes' depths on.
+fn grounds(ctx: &Ctx<'_>, frames: usize) -> Result<Vec<Option<slam::Ground>>, StageError> {
+    let info = read_decode_info(ctx.root)?;
+    let planes = crate::humans::ground::floor_in_cameras(
+        ctx.model()?,
+        &read_bodies(ctx.root)?,
+        frames,
+        info.fps,
+    );
+    Ok(planes
+        .into_iter()
+        .map(|p| {
+            p.map(|p| slam::Ground {
+                up_in_cam: p.normal,
+                height_m: p.height,
+            })
+        })
+        .collect())
 }
 
 /// The SLAM over every frame with the configured correspondence (Lucas–Kanade or a flow network).
@@ -139,7 +174,12 @@ fn track(
         DepthInput::Calibrated => Some(calibrated_depth(ctx)?),
         _ => None,
     };
-    let load = |i: usize| load_frame(ctx, params, calibrated.as_ref(), i);
+    let grounds = if params.mode.depth() == DepthInput::None && params.floor_seed {
+        grounds(ctx, frames)?
+    } else {
+        Vec::new()
+    };
+    let load = |i: usize| load_frame(ctx, params, calibrated.as_ref(), &grounds, i);
     let learned = match params.flow {
         slam::FlowBackend::Onnx => Some(slam::learned_flow::OnnxFlow::load(Path::new(
             &params.flow_model,
@@ -168,7 +208,7 @@ fn write_outputs(
     params: &SlamParams,
     r: &SlamResult,
     info: &DecodeInfo,
-    scale_from_people: Option<f64>,
+    scales: Scales,
 ) -> Result<serde_json::Value, StageError> {
     let requested = ctx.config.slam.mode;
     let traj = crate::io::tum::Trajectory {
@@ -193,7 +233,8 @@ fn write_outputs(
         mode: params.mode,
         requested_mode: requested,
         metric: r.metric,
-        scale_from_people,
+        scale_from_people: scales.people,
+        scale_from_floor: scales.floor,
         keyframes: r.keyframes.clone(),
         edges: r.edges,
         confidence: r.confidence.clone(),
@@ -205,7 +246,7 @@ fn write_outputs(
     };
     folders::write_json(&ctx.dir.join(folders::SLAM_REPORT_FILE), &report)?;
     Ok(serde_json::json!({
-        "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scale_from_people, "keyframes": r.keyframes.len(), "edges": r.edges,
+        "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scales.people, "scale_from_floor": scales.floor, "keyframes": r.keyframes.len(), "edges": r.edges,
         "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(), "depth_field_range_pct": r.depth_field_range_pct,
         "motion": r.motion.sequence, "translation_held": r.translation_held,
     }))
