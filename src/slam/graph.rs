@@ -21,8 +21,8 @@ pub(super) struct Keyframe {
     /// Median inverse depth of the measurement as it came (NaN without one): the BA's per-keyframe
     /// scales are re-centred on it.
     pub(super) measured: f64,
-    /// What the people's floor says of each grid pixel (monocular modes): a later keyframe's
-    /// seed is scaled against this one's, and starts its pixels off the floor from theirs.
+    /// What the people's floor says of each grid pixel (monocular modes): the next keyframe's seed
+    /// is brought to the SLAM's units against this one's.
     pub(super) seed: Vec<Seed>,
 }
 

@@ -120,7 +120,8 @@ pub struct SlamParams {
     /// What a monocular SLAM does when the sequence does not translate.
     pub static_motion: StaticMotion,
     /// A monocular SLAM starts each keyframe's depths on the floor the people stand on in that
-    /// frame (`humans::ground`) instead of one constant depth.
+    /// frame (`humans::ground`) instead of one constant depth. Off by default: on the bodies the
+    /// shipped models fit to a rendered orbit video it lost the path (docs/SLAM.md).
     pub floor_seed: bool,
 }
 
@@ -180,7 +181,7 @@ impl Default for SlamParams {
             motion_parallax_px: 2.0,
             motion_static_px: 1.0,
             static_motion: StaticMotion::Hold,
-            floor_seed: true,
+            floor_seed: false,
         }
     }
 }
