@@ -89,6 +89,24 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
             "note: the camera path and the scene are up to scale: no depth measurement, and neither the people's floor nor their motion gave a scale (docs/SLAM.md)"
         );
     }
+    if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam)
+        && let Some(lost) = slam.summary["low_confidence_frames"].as_u64()
+        && let Some(frames) = report
+            .stages
+            .iter()
+            .find(|s| s.stage == StageId::Decode)
+            .and_then(|d| d.summary["frames"].as_u64())
+        && lost * 4 > frames
+    {
+        eprintln!(
+            "note: the SLAM kept too little of the scene in view on {lost} of {frames} frames (slam.json `confidence`, the app's timeline): the camera path is unreliable there{}",
+            if slam.summary["metric"] == false {
+                "; a depth network helps: `synchmr models install depth-anything-v2-small` (docs/MODELS.md)"
+            } else {
+                ""
+            }
+        );
+    }
     if a.json {
         println!(
             "{}",

@@ -1,12 +1,16 @@
 //! The floor in each camera, from the camera-frame bodies (issue #20; the paper's premise that
 //! humans calibrate the scene, used before the SLAM): per frame, the people's upright (pelvis →
 //! neck) over a short window is the floor's normal, and the median height of their lower soles
-//! along it is the floor's height. A monocular SLAM starts its keyframes' depths from this plane
-//! (`slam::Ground`): a flat sheet facing the camera lets forward motion over the ground be
-//! explained as pitch, a floor receding from the camera explains it as translation.
+//! along it is the floor's height. A monocular SLAM starts its first keyframe's depths, and the
+//! ground each later keyframe newly sees, from this plane (`slam::Ground`, src/slam/seed.rs): a
+//! flat sheet facing the camera lets forward motion over the ground be explained as pitch, a floor
+//! receding from the camera explains it as translation.
 //!
 //! Nothing here is a world: each plane is in its own frame's camera and metric as the bodies are
-//! (a per-frame HMR's distance is off by a few per cent, which only scales the seed).
+//! (a per-frame HMR's distance is off by a few per cent, which only scales the seed). Its up is
+//! off by the bodies' lean towards or away from the camera, which a monocular fit barely sees
+//! (5–7° on a rendered video with the shipped models): why the SLAM starts later keyframes on its
+//! own depths.
 
 use glam::DVec3;
 use rayon::prelude::*;

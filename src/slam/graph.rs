@@ -9,6 +9,7 @@ use glam::DVec2;
 use super::ba::{self, BaParams, Edge, GridSpec, KeyframeState, SharedCorrection};
 use super::flow::{Correspondence, Match};
 use super::pyramid::Pyramid;
+use super::seed::Seed;
 use super::*;
 use crate::core::median;
 use crate::core::{DepthMap, Intrinsics, Mask, Se3};
@@ -97,53 +98,6 @@ pub(super) fn prior_grid(grid: &GridSpec, depth: Option<&DepthMap>) -> Vec<f64> 
         }
     }
     out
-}
-
-/// A seed's depth is at most this many camera heights: the floor near the horizon is far, and a
-/// ray that would meet it farther away is more likely to meet something else first.
-pub(super) const SEED_MAX_HEIGHTS: f64 = 10.0;
-
-/// What the people's floor in a keyframe's camera says of one grid pixel.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(super) enum Seed {
-    /// No floor (none in this frame, or a mode with a depth measurement).
-    None,
-    /// The ray meets the floor at this inverse depth (1/m).
-    Floor(f64),
-    /// The ray meets the floor beyond [`SEED_MAX_HEIGHTS`] camera heights.
-    Beyond,
-    /// The ray points above the horizon: not the floor, at a depth nothing here says.
-    Above,
-}
-
-impl Seed {
-    fn floor(self) -> Option<f64> {
-        match self {
-            Seed::Floor(d) => Some(d),
-            _ => None,
-        }
-    }
-}
-
-/// Per grid pixel: where its ray meets the floor `ground` (all [`Seed::None`] without one).
-pub(super) fn ground_grid(grid: &GridSpec, k: &Intrinsics, ground: Option<&Ground>) -> Vec<Seed> {
-    let Some(g) = ground.filter(|g| g.height_m < 0.0 && g.up_in_cam.is_finite()) else {
-        return vec![Seed::None; grid.len()];
-    };
-    let far = SEED_MAX_HEIGHTS * -g.height_m;
-    grid.points
-        .iter()
-        .map(|p| {
-            let ray = glam::DVec3::new((p.x - k.cx) / k.fx, (p.y - k.cy) / k.fy, 1.0);
-            // Depth along the optical axis where up · (z ray) = height.
-            let c = g.up_in_cam.dot(ray);
-            match g.height_m / c {
-                _ if c >= 0.0 => Seed::Above,
-                z if z < far => Seed::Floor(1.0 / z),
-                _ => Seed::Beyond,
-            }
-        })
-        .collect()
 }
 
 /// The field anchor of a local BA per keyframe left out of it (pixels² per unit² of log-depth), so
@@ -391,42 +345,6 @@ impl Slam<'_> {
         ba::bundle_adjust(&problem, &mut self.states, &mut self.shared);
     }
 
-    /// A new keyframe's starting inverse depths: its measurement with the shared correction solved
-    /// so far; else, with a floor, its floor seed in the SLAM's units (the last keyframe's depths
-    /// against its own seed) and, off the floor (above the horizon, or beyond the seeds' reach),
-    /// the median of its floor seeds; else the last keyframe's median.
-    pub(super) fn initial_depths(&self, prior: &[f64], seed: &[Seed]) -> Vec<f64> {
-        let last = self
-            .kfs
-            .len()
-            .checked_sub(1)
-            .map(|l| (&self.kfs[l], &self.states[l]));
-        let carried = last
-            .and_then(|(_, st)| median(st.inv_depth.clone()))
-            // The first keyframe has no last one: its measurement's median.
-            .or_else(|| median(prior.to_vec()))
-            .unwrap_or(1.0);
-        let to_slam = last.and_then(|(kf, st)| seed_ratio(kf, st)).unwrap_or(1.0);
-        let off_floor =
-            median(seed.iter().filter_map(|s| s.floor()).collect()).map(|d| d * to_slam);
-        prior
-            .iter()
-            .zip(seed)
-            .zip(&self.grid.field_basis)
-            .map(|((p, s), phi)| {
-                let seeded = match s {
-                    Seed::Floor(d) => Some(d * to_slam),
-                    Seed::Above | Seed::Beyond => off_floor,
-                    Seed::None => None,
-                };
-                Some(self.shared.apply(*p, 0.0, phi))
-                    .filter(|d| d.is_finite())
-                    .or(seeded.filter(|d| d.is_finite() && *d > 0.0))
-                    .unwrap_or(carried)
-            })
-            .collect()
-    }
-
     /// Mean parallax of trusted correspondences from keyframe `i` into a camera at
     /// `cam_from_world`: the flow left after removing what the rotation alone explains. Rotation
     /// moves pixels without making depth observable, so it should not spawn keyframes.
@@ -460,23 +378,6 @@ impl Slam<'_> {
         }
         (n > 0.0).then(|| s / n)
     }
-}
-
-/// The median ratio of a keyframe's inverse depths to its floor seed over the static pixels on the
-/// floor: the factor from the SLAM's units to the people's metres.
-pub(super) fn seed_ratio(kf: &Keyframe, st: &KeyframeState) -> Option<f64> {
-    median(
-        st.inv_depth
-            .iter()
-            .zip(&kf.seed)
-            .zip(&kf.human)
-            .filter_map(|((d, s), h)| {
-                s.floor()
-                    .filter(|s| !*h && *d > 0.0 && *s > 0.0)
-                    .map(|s| d / s)
-            })
-            .collect(),
-    )
 }
 
 /// Re-fits the depth measurement to the BA's own depths where they disagree smoothly: per keyframe a

@@ -1,9 +1,10 @@
 //! Human-aware metric SLAM (paper §3.2.3): DROID-SLAM's structure with classical parts. A
 //! frontend tracks every frame against the last keyframe (correspondences seeded by the flow the
 //! current estimate induces, motion-only BA), makes a keyframe when the mean flow grows past a
-//! threshold, and runs a local dense BA over a window of keyframes; a backend adds edges between
-//! keyframes close in view and runs a global BA; non-keyframes then get their poses by motion-only
-//! BA against their two neighbouring keyframes. Human pixels are taken out of the weights
+//! threshold (monocular: also at least every `keyframe_max_gap` frames; their depths start as
+//! `seed.rs` says), and runs a local dense BA over a window of keyframes; a backend adds edges
+//! between keyframes close in view and runs a global BA; non-keyframes then get their poses by
+//! motion-only BA against their two neighbouring keyframes. Human pixels are taken out of the weights
 //! (Σ' = diag((1 − [M_i, M_j]) ⊙ w)) and the calibrated depth D^m enters as the RGB-D mode's depth
 //! measurement, which makes the result metric; without any depth the result is up to scale. The
 //! measurement gets a scale per keyframe in the local BAs and one image-space field shared by all
@@ -19,6 +20,7 @@ mod params;
 mod passes;
 pub mod pyramid;
 pub mod scale;
+mod seed;
 
 use serde::{Deserialize, Serialize};
 

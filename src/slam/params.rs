@@ -119,10 +119,14 @@ pub struct SlamParams {
     pub motion_static_px: f64,
     /// What a monocular SLAM does when the sequence does not translate.
     pub static_motion: StaticMotion,
-    /// A monocular SLAM starts each keyframe's depths on the floor the people stand on in that
-    /// frame (`humans::ground`) instead of one constant depth. Off by default: on the bodies the
-    /// shipped models fit to a rendered orbit video it lost the path (docs/SLAM.md).
+    /// A monocular SLAM starts its first keyframe's depths on the floor the people stand on in
+    /// that frame (`humans::ground`), and each later keyframe's on the last keyframe's depths
+    /// warped into it, with the floor where the warp leaves none (`seed.rs`; docs/SLAM.md).
     pub floor_seed: bool,
+    /// A monocular SLAM makes a keyframe at least every this many frames, whatever the parallax
+    /// (0: no limit). Walking towards where the camera looks shows little parallax while the view
+    /// changes all the same; tracking against a keyframe seen long ago then decays.
+    pub keyframe_max_gap: usize,
 }
 
 /// The monocular SLAM on a sequence that only turns or stands still (`SlamParams::static_motion`).
@@ -181,7 +185,8 @@ impl Default for SlamParams {
             motion_parallax_px: 2.0,
             motion_static_px: 1.0,
             static_motion: StaticMotion::Hold,
-            floor_seed: false,
+            floor_seed: true,
+            keyframe_max_gap: 15,
         }
     }
 }

@@ -7,10 +7,11 @@
 use super::ba::{self, BaParams, Edge, GridSpec, KeyframeState, SharedCorrection};
 use super::flow::Correspondence;
 use super::graph::{
-    Keyframe, PackedEdge, Pyramids, Seed, Slam, ground_grid, human_grid, prior_grid,
-    recentre_scale, refit_depth_measurement, seed_ratio,
+    Keyframe, PackedEdge, Pyramids, Slam, human_grid, prior_grid, recentre_scale,
+    refit_depth_measurement,
 };
 use super::pyramid::Pyramid;
+use super::seed::{Seed, ground_grid, seed_ratio};
 use super::*;
 use crate::core::{Intrinsics, Progress, Se3, median};
 use crate::io::images::ImageError;
@@ -82,8 +83,22 @@ impl<'a> Slam<'a> {
         Ok(f)
     }
 
+    /// Keyframes start on the people's floor and on the last keyframe's depths (`seed.rs`): a
+    /// monocular mode with `floor_seed`.
+    fn seeded(&self) -> bool {
+        self.params.mode.depth() == DepthInput::None && self.params.floor_seed
+    }
+
+    /// Frames after which the frontend makes a keyframe whatever the parallax (monocular modes).
+    fn max_keyframe_gap(&self) -> usize {
+        match self.params.keyframe_max_gap {
+            g if g > 0 && self.params.mode.depth() == DepthInput::None => g,
+            _ => usize::MAX,
+        }
+    }
+
     /// A frame's pyramid, its people on the grid (masked modes) and its measured inverse depth
-    /// on the grid (the modes with depth).
+    /// on the grid (the modes with depth), and its floor seeds (seeded modes).
     fn prepare(&self, f: FrameInput) -> (Pyramid, Vec<bool>, Vec<f64>, Vec<Seed>) {
         let mode = self.params.mode;
         let human = human_grid(
@@ -102,7 +117,7 @@ impl<'a> Slam<'a> {
                 f.depth.as_ref()
             },
         );
-        let seed = if mode.depth() == DepthInput::None && self.params.floor_seed {
+        let seed = if self.seeded() {
             ground_grid(&self.grid, &self.k, f.ground.as_ref())
         } else {
             vec![Seed::None; self.grid.len()]
@@ -152,7 +167,7 @@ impl<'a> Slam<'a> {
         let f0 = self.load_checked(0)?;
         let (pyr, human, prior, seed) = self.prepare(f0);
         self.pyramids.insert(0, std::sync::Arc::new(pyr));
-        let inv_depth = self.initial_depths(&prior, &seed);
+        let inv_depth = self.initial_depths(&prior, &seed, None);
         self.push_keyframe(0, Se3::IDENTITY, inv_depth, human, prior, seed);
         let mut out = Frontend {
             cam_from_world: vec![Se3::IDENTITY; frames],
@@ -200,6 +215,7 @@ impl<'a> Slam<'a> {
             if parallax > self.keyframe_px
                 || confidence < VIEW_KEPT_SHARE * kf_confidence
                 || confidence < LOST_CONFIDENCE
+                || t - self.kfs[last].frame >= self.max_keyframe_gap()
                 || t == frames - 1
             {
                 out.cam_from_world[t] = self.make_keyframe(t, pose, pyr, human, (prior, seed))?;
@@ -251,7 +267,8 @@ impl<'a> Slam<'a> {
         (prior, seed): (Vec<f64>, Vec<Seed>),
     ) -> Result<Se3, SlamError> {
         let params = self.params;
-        let inv_depth = self.initial_depths(&prior, &seed);
+        let warped = self.seeded().then(|| self.warped_from_last(&pose));
+        let inv_depth = self.initial_depths(&prior, &seed, warped.as_deref());
         self.push_keyframe(t, pose, inv_depth, human, prior, seed);
         let new = self.kfs.len() - 1;
         self.pyramids.insert(new, std::sync::Arc::new(pyr));

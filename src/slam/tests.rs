@@ -1,7 +1,8 @@
 //! Unit tests of `slam`.
 
 use super::ba::{GridSpec, KeyframeState, SharedCorrection};
-use super::graph::{Keyframe, Seed, refit_depth_measurement};
+use super::graph::{Keyframe, refit_depth_measurement};
+use super::seed::Seed;
 use super::*;
 
 #[test]
@@ -72,23 +73,28 @@ fn the_depth_refit_recovers_per_keyframe_scales_and_a_shared_image_field() {
     }
 }
 
-#[test]
-fn the_floor_seed_is_where_each_ray_meets_the_floor() {
-    let k = Intrinsics {
+/// A 512×384 camera with a 400 px focal, principal point at the centre.
+fn camera_512x384() -> Intrinsics {
+    Intrinsics {
         fx: 400.0,
         fy: 400.0,
         cx: 256.0,
         cy: 192.0,
         width: 512,
         height: 384,
-    };
+    }
+}
+
+#[test]
+fn the_floor_seed_is_where_each_ray_meets_the_floor() {
+    let k = camera_512x384();
     let grid = GridSpec::new(&k, 8);
     // A level camera 1.5 m above the floor (OpenCV: y down, so up is −y).
     let ground = Ground {
         up_in_cam: glam::DVec3::NEG_Y,
         height_m: -1.5,
     };
-    let seeds = super::graph::ground_grid(&grid, &k, Some(&ground));
+    let seeds = super::seed::ground_grid(&grid, &k, Some(&ground));
     let (mut floor, mut above, mut beyond) = (0, 0, 0);
     for (p, s) in grid.points.iter().zip(&seeds) {
         let below = (p.y - k.cy) / k.fy;
@@ -98,13 +104,11 @@ fn the_floor_seed_is_where_each_ray_meets_the_floor() {
                 assert!((d - below / 1.5).abs() < 1e-12, "{p:?}: {d}");
                 floor += 1;
             }
-            Seed::Above => {
-                assert!(below <= 0.0, "{p:?}");
-                above += 1;
-            }
-            // Farther than 10 camera heights: rays within 0.1 (in y/z) below the horizon.
-            Seed::Beyond => {
-                assert!(below > 0.0 && 1.5 / below >= 15.0, "{p:?}");
+            // Above the horizon, or farther than 10 camera heights: rays within 0.1 (in y/z)
+            // below it.
+            Seed::Off if below <= 0.0 => above += 1,
+            Seed::Off => {
+                assert!(1.5 / below >= 15.0, "{p:?}");
                 beyond += 1;
             }
             Seed::None => panic!("{p:?}: no seed"),
@@ -116,7 +120,7 @@ fn the_floor_seed_is_where_each_ray_meets_the_floor() {
     );
     // No floor, no seeds; a floor above the camera is no floor.
     assert!(
-        super::graph::ground_grid(&grid, &k, None)
+        super::seed::ground_grid(&grid, &k, None)
             .iter()
             .all(|s| *s == Seed::None)
     );
@@ -125,8 +129,40 @@ fn the_floor_seed_is_where_each_ray_meets_the_floor() {
         ..ground
     };
     assert!(
-        super::graph::ground_grid(&grid, &k, Some(&above_camera))
+        super::seed::ground_grid(&grid, &k, Some(&above_camera))
             .iter()
             .all(|s| *s == Seed::None)
     );
+}
+
+#[test]
+fn a_keyframe_warped_into_a_camera_moved_forward_lands_nearer_and_keeps_its_people_out() {
+    let k = camera_512x384();
+    let grid = GridSpec::new(&k, 8);
+    // A wall 2 m ahead, a person over the left half of the view.
+    let inv_depth = vec![0.5; grid.len()];
+    let human: Vec<bool> = grid.points.iter().map(|p| p.x < k.cx).collect();
+    // The camera 0.5 m nearer the wall: a point at z = 2 is at z = 1.5 there.
+    let forward = Se3::new(glam::DQuat::IDENTITY, glam::DVec3::new(0.0, 0.0, -0.5));
+    let warped = super::seed::warp(&k, &grid, &inv_depth, &human, &forward);
+    let landed: Vec<(usize, f64)> = warped
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|(_, d)| d.is_finite())
+        .collect();
+    assert!(landed.len() > grid.len() / 4, "{} landed", landed.len());
+    for &(i, d) in &landed {
+        assert!((d - 1.0 / 1.5).abs() < 1e-12, "cell {i}: {d}");
+        // Moving forward spreads the view out from the centre: nothing of the right half lands
+        // left of the centre, where the person was.
+        assert!(grid.points[i].x > k.cx, "cell {i} at {:?}", grid.points[i]);
+    }
+    // Turned round, the wall is behind the camera.
+    let turned = Se3::new(
+        glam::DQuat::from_rotation_y(std::f64::consts::PI),
+        glam::DVec3::ZERO,
+    );
+    let none = super::seed::warp(&k, &grid, &inv_depth, &human, &turned);
+    assert!(none.iter().all(|d| d.is_nan()));
 }

@@ -25,9 +25,10 @@ impl Stage for Slam {
         StageId::Slam
     }
     // 4: the depth measurement re-fitted to the BA's depths, with per-keyframe scales and a shared
-    // image-space field solved in the BA.
+    // image-space field solved in the BA. 5: monocular keyframes start on the people's floor and
+    // the last keyframe's warped depths, and come at least every `keyframe_max_gap` frames.
     fn version(&self) -> u32 {
-        4
+        5
     }
     fn deps(&self) -> &'static [StageId] {
         &[
