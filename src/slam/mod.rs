@@ -179,6 +179,9 @@ const PARALLAX_WEIGHT: f32 = 0.3;
 /// A frame with fewer trusted correspondences than this share of its static grid is lost: it
 /// becomes a keyframe, so that tracking restarts from it.
 const LOST_CONFIDENCE: f64 = 0.15;
+/// A frame with fewer trusted correspondences than this share of its static grid keeps the pose
+/// the motion model predicts for it.
+const COAST_CONFIDENCE: f64 = 0.02;
 /// A keyframe when the trusted share falls below this fraction of what the last keyframe had: half
 /// of its view is gone (turning also changes the view without parallax).
 const VIEW_KEPT_SHARE: f64 = 0.5;
