@@ -80,7 +80,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     drop(multi);
 
     let metrics = write_metrics(&pipeline, &a.out)?;
-    if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam)
+    let slam = report.stages.iter().find(|s| s.stage == StageId::Slam);
+    if let Some(slam) = slam
         && slam.summary["metric"] == false
         && slam.summary["scale_from_people"].is_null()
         && slam.summary["scale_from_floor"].is_null()
@@ -89,7 +90,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
             "note: the camera path and the scene are up to scale: no depth measurement, and neither the people's floor nor their motion gave a scale (docs/SLAM.md)"
         );
     }
-    if let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam)
+    if let Some(slam) = slam
         && let Some(lost) = slam.summary["low_confidence_frames"].as_u64()
         && let Some(frames) = report
             .stages

@@ -192,6 +192,12 @@ impl Default for SlamParams {
 }
 
 impl SlamParams {
+    /// Keyframes start on the people's floor and on the last keyframe's depths (`seed.rs`): a
+    /// monocular mode with `floor_seed`.
+    pub fn floor_seeded(&self) -> bool {
+        self.mode.depth() == DepthInput::None && self.floor_seed
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         let pos = |v: f64, k: &str| {
             if v.is_finite() && v > 0.0 {

@@ -83,12 +83,6 @@ impl<'a> Slam<'a> {
         Ok(f)
     }
 
-    /// Keyframes start on the people's floor and on the last keyframe's depths (`seed.rs`): a
-    /// monocular mode with `floor_seed`.
-    fn seeded(&self) -> bool {
-        self.params.mode.depth() == DepthInput::None && self.params.floor_seed
-    }
-
     /// Frames after which the frontend makes a keyframe whatever the parallax (monocular modes).
     fn max_keyframe_gap(&self) -> usize {
         match self.params.keyframe_max_gap {
@@ -117,7 +111,7 @@ impl<'a> Slam<'a> {
                 f.depth.as_ref()
             },
         );
-        let seed = if self.seeded() {
+        let seed = if self.params.floor_seeded() {
             ground_grid(&self.grid, &self.k, f.ground.as_ref())
         } else {
             vec![Seed::None; self.grid.len()]
@@ -274,7 +268,10 @@ impl<'a> Slam<'a> {
         (prior, seed): (Vec<f64>, Vec<Seed>),
     ) -> Result<Se3, SlamError> {
         let params = self.params;
-        let warped = self.seeded().then(|| self.warped_from_last(&pose));
+        let warped = self
+            .params
+            .floor_seeded()
+            .then(|| self.warped_from_last(&pose));
         let inv_depth = self.initial_depths(&prior, &seed, warped.as_deref());
         self.push_keyframe(t, pose, inv_depth, human, prior, seed);
         let new = self.kfs.len() - 1;

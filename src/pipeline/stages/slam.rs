@@ -59,7 +59,7 @@ impl Stage for Slam {
     fn run(&self, ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         let info = read_decode_info(ctx.root)?;
         let params = &effective_params(ctx);
-        let mut r = track(ctx, params, &info.intrinsics, info.frames)?;
+        let mut r = track(ctx, params, &info)?;
         // Monocular: metric scale from the people — their floor under the seeded keyframes where
         // there is one, else their smooth motion.
         let mut scales = Scales::default();
@@ -145,14 +145,13 @@ fn load_frame(
 
 /// The floor in each frame's camera from the camera-frame bodies (`humans::ground`), which a
 /// monocular SLAM starts its keyframes' depths on.
-fn grounds(ctx: &Ctx<'_>, frames: usize) -> Result<Vec<Option<slam::Ground>>, StageError> {
-    let info = read_decode_info(ctx.root)?;
-    let planes = crate::humans::ground::floor_in_cameras(
-        ctx.model()?,
-        &read_bodies(ctx.root)?,
-        frames,
-        info.fps,
-    );
+fn grounds(
+    ctx: &Ctx<'_>,
+    frames: usize,
+    fps: f64,
+) -> Result<Vec<Option<slam::Ground>>, StageError> {
+    let planes =
+        crate::humans::ground::floor_in_cameras(ctx.model()?, &read_bodies(ctx.root)?, frames, fps);
     Ok(planes
         .into_iter()
         .map(|p| {
@@ -165,18 +164,14 @@ fn grounds(ctx: &Ctx<'_>, frames: usize) -> Result<Vec<Option<slam::Ground>>, St
 }
 
 /// The SLAM over every frame with the configured correspondence (Lucas–Kanade or a flow network).
-fn track(
-    ctx: &Ctx<'_>,
-    params: &SlamParams,
-    k: &crate::core::Intrinsics,
-    frames: usize,
-) -> Result<SlamResult, StageError> {
+fn track(ctx: &Ctx<'_>, params: &SlamParams, info: &DecodeInfo) -> Result<SlamResult, StageError> {
+    let (k, frames) = (&info.intrinsics, info.frames);
     let calibrated = match params.mode.depth() {
         DepthInput::Calibrated => Some(calibrated_depth(ctx)?),
         _ => None,
     };
-    let grounds = if params.mode.depth() == DepthInput::None && params.floor_seed {
-        grounds(ctx, frames)?
+    let grounds = if params.floor_seeded() {
+        grounds(ctx, frames, info.fps)?
     } else {
         Vec::new()
     };
