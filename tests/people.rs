@@ -328,6 +328,68 @@ fn people_of_synthetic_scenes_are_found_masked_and_tracked() {
     }
 }
 
+/// Two people walking one half behind the other (orbit seed 3): the landmark model run on the
+/// hidden one's detection lands on the one in front. Looking again with the people found greyed
+/// out finds the hidden one with their own landmarks and a mask of their own pixels: measured,
+/// both found in 13 of the 19 frames (every third of 60) where both show 3000 pixels, 10 of 19
+/// without the second look, and no one matched twice (3 times before the mask left out the grey
+/// silhouettes).
+#[test]
+fn a_person_half_behind_another_is_found_with_their_own_landmarks() {
+    use synchmr::people::{PeopleFinder, PeopleParams};
+    use synchmr::synth::{Scenario, SynthOptions, generate};
+    let dir = tempfile::tempdir().unwrap();
+    let mut o = SynthOptions::new(Scenario::Orbit, 3);
+    o.frames = 60;
+    generate(o, dir.path(), &|_, _| {}).unwrap();
+    let seq = synchmr::io::folders::Sequence::open(dir.path()).unwrap();
+    let finder = PeopleFinder::new(&PeopleParams::default()).unwrap();
+    // Frames where each true person shows at least 3000 pixels, and where they are found: a
+    // person found whose mask is the true one's with IoU ≥ 0.5.
+    let (mut both_visible, mut both_found, mut doubles) = (0usize, 0usize, 0usize);
+    for f in (0..seq.frame_count()).step_by(3) {
+        let img = seq.frame(f).unwrap();
+        let truth = seq.gt_masks(f).unwrap();
+        let people = finder.find(&img).unwrap();
+        let mut area: std::collections::BTreeMap<u16, usize> = Default::default();
+        for v in truth.0.data.iter().filter(|v| **v > 0) {
+            *area.entry(*v).or_default() += 1;
+        }
+        let visible: Vec<u16> = area
+            .iter()
+            .filter(|(_, a)| **a >= 3000)
+            .map(|(t, _)| *t)
+            .collect();
+        if visible.len() < 2 {
+            continue;
+        }
+        both_visible += 1;
+        let matched: Vec<u16> = people
+            .iter()
+            .filter_map(|q| {
+                visible.iter().copied().find(|&t| {
+                    let (mut inter, mut union) = (0usize, 0usize);
+                    for (m, v) in q.mask.data.iter().zip(&truth.0.data) {
+                        inter += usize::from(*m && *v == t);
+                        union += usize::from(*m || *v == t);
+                    }
+                    inter as f64 >= 0.5 * union.max(1) as f64
+                })
+            })
+            .collect();
+        let distinct: std::collections::BTreeSet<u16> = matched.iter().copied().collect();
+        both_found += usize::from(distinct.len() == 2);
+        doubles += matched.len() - distinct.len();
+    }
+    eprintln!("both people found in {both_found} of {both_visible} frames, {doubles} found twice");
+    assert!(both_visible >= 15, "{both_visible}");
+    assert!(
+        both_found as f64 >= 0.6 * both_visible as f64,
+        "both people found in {both_found} of {both_visible} frames"
+    );
+    assert_eq!(doubles, 0);
+}
+
 /// The video smoke test: a synthetic sequence encoded to mp4 with ffmpeg runs end to end on
 /// its pixels (decode → detection → landmarks → body fit → monocular SLAM scaled by the people →
 /// scene → placement → refinement) with no priors, and what comes out is checked against the

@@ -61,6 +61,19 @@ impl Detection {
         super::box_iou((self.min, self.max), (o.min, o.max))
     }
 
+    /// Whether this detection's hip centre is clear of `found`'s (by a twentieth of their
+    /// region's side): a second detection of the same person is not.
+    pub fn apart_from(&self, found: &PersonLandmarks) -> bool {
+        (self.keypoints[0] - found.hip_centre()).length() > 0.05 * found.roi.side
+    }
+
+    /// Whether landmarks `l` are this detection's person rather than `found`: their hip centre
+    /// is nearer this detection's.
+    pub fn owns(&self, l: &PersonLandmarks, found: &PersonLandmarks) -> bool {
+        let hips = l.hip_centre();
+        (hips - self.keypoints[0]).length() < (hips - found.hip_centre()).length()
+    }
+
     /// The landmark model's rotated square ROI (MediaPipe's AlignmentPointsRects with target
     /// angle 90°, then ×1.25): centred on the hip centre, side 2.5 × its distance to the body
     /// circle point, turned so that the body is upright in the crop.
@@ -215,6 +228,12 @@ impl PersonLandmarks {
         } else {
             crate::core::raster::bounds(self.image[..BODY_LANDMARKS].iter().copied())
         }
+    }
+
+    /// The middle of the two hip landmarks, in image pixels.
+    pub fn hip_centre(&self) -> DVec2 {
+        // MediaPipe's left and right hip.
+        0.5 * (self.image[23] + self.image[24])
     }
 
     /// Whether `other` is this person found again: their body landmarks coincide (median
@@ -397,14 +416,44 @@ impl PoseModels {
         p: &DetectParams,
     ) -> Result<Vec<Person>, OnnxError> {
         let mut out: Vec<Person> = Vec::new();
+        // The frame with the people accepted so far greyed out (and how many of them), made when
+        // a detection's landmarks first land on one of them.
+        let mut hidden: Option<(RgbImage, usize)> = None;
         for d in detections {
             if out.len() >= p.max_people {
                 break;
             }
-            let l = self.landmarks(img, d.roi())?;
-            let again = out.iter().any(|o| o.landmarks.same_person(&l));
-            if l.pose_presence >= p.min_presence && !again {
-                let mask = person_mask(&l, img.width, img.height);
+            let mut l = self.landmarks(img, d.roi())?;
+            let looked_again = out.iter().any(|o| o.landmarks.same_person(&l));
+            if looked_again {
+                // The landmark model follows the most prominent person in its region, so for
+                // someone half behind another it finds the one in front. Where the detection's
+                // hips are not that person's, look again with the people found greyed out (as
+                // the detector's rounds do, `people`) and keep what is nearer this detection
+                // than anyone found.
+                if !out.iter().all(|o| d.apart_from(&o.landmarks)) {
+                    continue;
+                }
+                let (work, greyed) = hidden.get_or_insert_with(|| (img.clone(), 0));
+                for o in &out[*greyed..] {
+                    grey_out(work, &o.mask);
+                }
+                *greyed = out.len();
+                l = self.landmarks(work, d.roi())?;
+                if !out.iter().all(|o| d.owns(&l, &o.landmarks)) {
+                    continue;
+                }
+            }
+            if l.pose_presence >= p.min_presence {
+                let mut mask = person_mask(&l, img.width, img.height);
+                if looked_again {
+                    // The grey silhouettes of the people found are segmented as a person too.
+                    for o in &out {
+                        for (m, other) in mask.data.iter_mut().zip(&o.mask.data) {
+                            *m &= !*other;
+                        }
+                    }
+                }
                 out.push(Person {
                     detection: d,
                     landmarks: l,
@@ -460,11 +509,7 @@ impl PoseModels {
                 let l = self.landmarks(img, d.roi())?;
                 if l.pose_presence >= p.min_presence {
                     let mask = person_mask(&l, img.width, img.height);
-                    for (px, m) in work.data.iter_mut().zip(&mask.data) {
-                        if *m {
-                            *px = [128; 3];
-                        }
-                    }
+                    grey_out(&mut work, &mask);
                     out.push(Person {
                         detection: d,
                         landmarks: l,
@@ -478,6 +523,15 @@ impl PoseModels {
             }
         }
         Ok(out)
+    }
+}
+
+/// `img` with the pixels of `mask` mid-grey: a person the models should no longer see.
+fn grey_out(img: &mut RgbImage, mask: &Grid<bool>) {
+    for (px, m) in img.data.iter_mut().zip(&mask.data) {
+        if *m {
+            *px = [128; 3];
+        }
     }
 }
 

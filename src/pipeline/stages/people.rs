@@ -26,8 +26,9 @@ impl Stage for People {
         StageId::People
     }
     // 2: MoveNet detection, the Kalman/two-round tracker, masks owned by the nearer person.
+    // 3: a second look, with the people found greyed out, for someone half behind another.
     fn version(&self) -> u32 {
-        2
+        3
     }
     fn deps(&self) -> &'static [StageId] {
         &[StageId::Decode]
