@@ -405,10 +405,11 @@ impl PoseModels {
     }
 
     /// Landmarks and masks of the people at `detections` (another detector's, best first): a
-    /// landmark result with a pose presence below `min_presence` is dropped, and so is one that is
-    /// a person already accepted again — their body landmarks coincide (median distance under a
-    /// tenth of the region's side): two detections of people who overlap can lead the landmark
-    /// model to the same one of them, while two people who overlap keep apart landmarks.
+    /// landmark result with a pose presence below `min_presence` is dropped. One whose body
+    /// landmarks coincide with a person already accepted (`PersonLandmarks::same_person`) is a
+    /// second detection of them when the detection's hips are on theirs (dropped), else someone
+    /// half behind them whom the landmark model passed over for the one in front: they get a
+    /// second look with the people accepted greyed out (`Detection::apart_from`, `owns`).
     pub fn people_at(
         &self,
         img: &RgbImage,
