@@ -13,6 +13,16 @@ use synchmr::io::npz::Npz;
 use synchmr::onnx::Model;
 use synchmr::people::mediapipe::{LANDMARKER, LANDMARKS, PoseModels, Roi};
 
+/// IoU of a person's mask with true person `t`'s pixels of an instance mask.
+fn mask_iou(mask: &synchmr::core::Grid<bool>, truth: &synchmr::core::InstanceMask, t: u16) -> f64 {
+    let (mut inter, mut union) = (0usize, 0usize);
+    for (m, v) in mask.data.iter().zip(&truth.0.data) {
+        inter += usize::from(*m && *v == t);
+        union += usize::from(*m || *v == t);
+    }
+    inter as f64 / union.max(1) as f64
+}
+
 /// Copies of ../shared/models/golden_* (Python onnxruntime 1.32 on the shipped models).
 const SHARED: &str = "tests/fixtures/mediapipe";
 
@@ -288,15 +298,7 @@ fn people_of_synthetic_scenes_are_found_masked_and_tracked() {
                 let mask = &person.mask;
                 let best = area
                     .keys()
-                    .map(|&t| {
-                        let (mut inter, mut union) = (0usize, 0usize);
-                        for (m, v) in mask.data.iter().zip(&truth.0.data) {
-                            let tv = *v == t;
-                            inter += usize::from(*m && tv);
-                            union += usize::from(*m || tv);
-                        }
-                        (t, inter as f64 / union.max(1) as f64)
-                    })
+                    .map(|&t| (t, mask_iou(mask, &truth, t)))
                     .max_by(|a, b| a.1.total_cmp(&b.1));
                 match best {
                     Some((t, iou)) if iou > 0.3 => {
@@ -367,14 +369,10 @@ fn a_person_half_behind_another_is_found_with_their_own_landmarks() {
         let matched: Vec<u16> = people
             .iter()
             .filter_map(|q| {
-                visible.iter().copied().find(|&t| {
-                    let (mut inter, mut union) = (0usize, 0usize);
-                    for (m, v) in q.mask.data.iter().zip(&truth.0.data) {
-                        inter += usize::from(*m && *v == t);
-                        union += usize::from(*m || *v == t);
-                    }
-                    inter as f64 >= 0.5 * union.max(1) as f64
-                })
+                visible
+                    .iter()
+                    .copied()
+                    .find(|&t| mask_iou(&q.mask, &truth, t) >= 0.5)
             })
             .collect();
         let distinct: std::collections::BTreeSet<u16> = matched.iter().copied().collect();

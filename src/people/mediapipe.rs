@@ -417,9 +417,6 @@ impl PoseModels {
         p: &DetectParams,
     ) -> Result<Vec<Person>, OnnxError> {
         let mut out: Vec<Person> = Vec::new();
-        // The frame with the people accepted so far greyed out (and how many of them), made when
-        // a detection's landmarks first land on one of them.
-        let mut hidden: Option<(RgbImage, usize)> = None;
         for d in detections {
             if out.len() >= p.max_people {
                 break;
@@ -435,12 +432,11 @@ impl PoseModels {
                 if !out.iter().all(|o| d.apart_from(&o.landmarks)) {
                     continue;
                 }
-                let (work, greyed) = hidden.get_or_insert_with(|| (img.clone(), 0));
-                for o in &out[*greyed..] {
-                    grey_out(work, &o.mask);
+                let mut work = img.clone();
+                for o in &out {
+                    grey_out(&mut work, &o.mask);
                 }
-                *greyed = out.len();
-                l = self.landmarks(work, d.roi())?;
+                l = self.landmarks(&work, d.roi())?;
                 if !out.iter().all(|o| d.owns(&l, &o.landmarks)) {
                     continue;
                 }

@@ -161,12 +161,10 @@ impl PeopleParams {
 /// and the tracklet joining, and the lowest image row their mask reaches (which of two
 /// overlapping people is nearer).
 pub fn person_look(img: &crate::core::RgbImage, person: &mediapipe::Person) -> (track::Look, u32) {
-    let l = &person.landmarks;
-    let hips_y = (l.image[23].y + l.image[24].y) / 2.0;
     look_of(
         img,
         |p| person.mask.data.get(p).copied().unwrap_or(false),
-        hips_y,
+        person.landmarks.hip_centre().y,
     )
 }
 
