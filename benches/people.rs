@@ -64,7 +64,7 @@ fn main() {
     for (f, ps) in frames.iter().zip(&people) {
         let o: Vec<Observation> = ps
             .iter()
-            .map(|q| observation(q, person_look(f, q).0))
+            .map(|q| observation(q, person_look(f, q).0, &p))
             .collect();
         obs.push(o);
     }

@@ -284,7 +284,7 @@ fn people_of_synthetic_scenes_are_found_masked_and_tracked() {
             let people = finder.find(&img).unwrap();
             let obs: Vec<Observation> = people
                 .iter()
-                .map(|p| observation(p, person_look(&img, p).0))
+                .map(|p| observation(p, person_look(&img, p).0, &params))
                 .collect();
             let ids = tracker.update(&obs);
             let mut area: std::collections::BTreeMap<u16, usize> = Default::default();

@@ -67,6 +67,9 @@ pub struct PeopleParams {
     pub long_side: usize,
     /// A landmark result with a pose presence below this is dropped.
     pub min_presence: f32,
+    /// A detection below `high_score` whose landmarks have a pose presence above this counts as
+    /// confident (starts a track): the landmark model has confirmed the person (1 = never).
+    pub verify_presence: f32,
     /// People per frame at most.
     pub max_people: usize,
     /// Frames in a row a new track must be seen to be confirmed (unconfirmed tracks get no body).
@@ -87,6 +90,7 @@ impl Default for PeopleParams {
             keypoint_score: m.keypoint_score,
             long_side: m.long_side,
             min_presence: mediapipe::DetectParams::default().min_presence,
+            verify_presence: 0.9,
             max_people: movenet::CANDIDATES,
             confirm_frames: t.confirm_frames,
             lost_seconds: 5.0,
@@ -107,6 +111,7 @@ impl PeopleParams {
         unit("high_score", self.high_score)?;
         unit("keypoint_score", self.keypoint_score)?;
         unit("min_presence", self.min_presence)?;
+        unit("verify_presence", self.verify_presence)?;
         if self.high_score < self.min_score {
             return Err(format!(
                 "people.high_score = {} is below people.min_score = {}: no detection would start a track",
@@ -256,15 +261,29 @@ impl PeopleFinder {
     }
 }
 
-/// What the tracker needs of a person found in a frame.
-pub fn observation(person: &mediapipe::Person, look: track::Look) -> track::Observation {
+/// What the tracker needs of a person found in a frame. A detection the landmark model confirms
+/// (pose presence above `p.verify_presence`) counts as confident whatever its score: MoveNet
+/// scores someone half hidden, crouching or at the frame's edge 0.2–0.35 for frames on end (the
+/// second child on bedroom.mp4, the rendered people of `synchmr synth`), and ByteTrack's rule
+/// that such a detection only continues a track then never starts theirs; a second model that
+/// finds a whole body there is the evidence against a false positive that the score would be.
+pub fn observation(
+    person: &mediapipe::Person,
+    look: track::Look,
+    p: &PeopleParams,
+) -> track::Observation {
+    let score = person.detection.score;
     track::Observation {
         min: person.detection.min,
         max: person.detection.max,
         keypoints: (0..mediapipe::BODY_LANDMARKS)
             .map(|k| (person.landmarks.image[k], person.landmarks.visibility[k]))
             .collect(),
-        score: person.detection.score,
+        score: if person.landmarks.pose_presence > p.verify_presence {
+            score.max(p.high_score)
+        } else {
+            score
+        },
         look: Some(look),
     }
 }
@@ -277,4 +296,56 @@ pub fn box_iou(a: (DVec2, DVec2), b: (DVec2, DVec2)) -> f64 {
     let area = |(lo, hi): (DVec2, DVec2)| (hi - lo).max(DVec2::ZERO).element_product();
     let union = area(a) + area(b) - inter;
     if union > 0.0 { inter / union } else { 0.0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DVec3;
+
+    fn person(score: f32, pose_presence: f32) -> mediapipe::Person {
+        mediapipe::Person {
+            detection: mediapipe::Detection {
+                min: DVec2::new(10.0, 20.0),
+                max: DVec2::new(60.0, 160.0),
+                keypoints: [DVec2::new(35.0, 90.0); 4],
+                score,
+            },
+            landmarks: mediapipe::PersonLandmarks {
+                roi: mediapipe::Roi {
+                    centre: DVec2::new(35.0, 90.0),
+                    side: 160.0,
+                    rotation: 0.0,
+                },
+                image: [DVec2::new(35.0, 90.0); mediapipe::LANDMARKS],
+                z: [0.0; mediapipe::LANDMARKS],
+                visibility: [0.9; mediapipe::LANDMARKS],
+                presence: [0.9; mediapipe::LANDMARKS],
+                world: [DVec3::ZERO; mediapipe::LANDMARKS],
+                pose_presence,
+                mask_logits: Vec::new(),
+            },
+            mask: crate::core::Grid::new(4, 4, false),
+        }
+    }
+
+    #[test]
+    fn a_low_score_detection_the_landmarks_confirm_is_confident_for_the_tracker() {
+        let p = PeopleParams::default();
+        let look = [0.5; 6];
+        // MoveNet's 0.25 for a half-hidden person, the landmark model sure of a body there.
+        let confirmed = observation(&person(0.25, 0.98), look, &p);
+        assert_eq!(confirmed.score, p.high_score);
+        // Without that confirmation it only continues a track; a confident one keeps its score.
+        assert_eq!(observation(&person(0.25, 0.6), look, &p).score, 0.25);
+        assert_eq!(observation(&person(0.7, 0.98), look, &p).score, 0.7);
+        let off = PeopleParams {
+            verify_presence: 1.0,
+            ..p.clone()
+        };
+        assert_eq!(observation(&person(0.25, 1.0), look, &off).score, 0.25);
+        let mut tracker = track::Tracker::new(p.tracker(30.0));
+        let ids = tracker.update(&[confirmed]);
+        assert!(ids[0].is_some(), "a confirmed detection starts a track");
+    }
 }

@@ -14,7 +14,7 @@ use crate::io::folders::{self, frame_file};
 use crate::io::images;
 use crate::people::mediapipe::{Person, Roi};
 use crate::people::track::{Look, Observation, Tracker};
-use crate::people::{PeopleFinder, observation, person_look};
+use crate::people::{PeopleFinder, PeopleParams, observation, person_look};
 use crate::pipeline::StageId;
 use crate::pipeline::config::Config;
 use crate::pipeline::input::Input;
@@ -27,8 +27,9 @@ impl Stage for People {
     }
     // 2: MoveNet detection, the Kalman/two-round tracker, masks owned by the nearer person.
     // 3: a second look, with the people found greyed out, for someone half behind another.
+    // 4: detections the landmark model confirms start tracks; tracklets joined on a pose-free size.
     fn version(&self) -> u32 {
-        3
+        4
     }
     fn deps(&self) -> &'static [StageId] {
         &[StageId::Decode]
@@ -82,13 +83,14 @@ fn find_people(
     tracker: &mut Tracker,
     next_roi: &BTreeMap<u32, Roi>,
     img: &RgbImage,
+    p: &PeopleParams,
 ) -> Result<FramePeople, StageError> {
     let mut people = finder.find(img)?;
     let mut seen: Vec<(Look, u32)> = people.iter().map(|q| person_look(img, q)).collect();
     let obs: Vec<Observation> = people
         .iter()
         .zip(&seen)
-        .map(|(q, (look, _))| observation(q, *look))
+        .map(|(q, (look, _))| observation(q, *look, p))
         .collect();
     let mut ids = tracker.update(&obs);
     let mut retracked = 0;
@@ -106,7 +108,7 @@ fn find_people(
             continue;
         };
         let look = person_look(img, &person);
-        if tracker.continue_track(id, &observation(&person, look.0)) {
+        if tracker.continue_track(id, &observation(&person, look.0, p)) {
             people.push(person);
             seen.push(look);
             ids.push(Some(id));
@@ -170,7 +172,7 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     for i in 0..info.frames {
         ctx.progress.check()?;
         let img = images::read_rgb(&folders::decoded_frame_path(ctx.root, i))?;
-        let frame = find_people(&finder, &mut tracker, &next_roi, &img)?;
+        let frame = find_people(&finder, &mut tracker, &next_roi, &img, p)?;
         retracked += frame.retracked;
         next_roi = frame
             .people
@@ -219,6 +221,10 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     }))
 }
 
+/// A standing adult's crop side in metres (1.2 × ~1.7 m): the unit of a tracklet end's size, so
+/// that `stitch`'s distances in person sizes keep the scale of the crops they were set on.
+const STANDING_CROP_M: f64 = 2.0;
+
 /// Joins the tracklets of one person (`people::track::stitch`): their landmarks become one track
 /// and the masks of the frames they cover are rewritten with the joined id. Returns how many
 /// tracklets were joined to an earlier one.
@@ -230,20 +236,34 @@ fn stitch_tracks(
     fps: f64,
 ) -> Result<usize, StageError> {
     use crate::people::track::{Ends, mean_look, stitch};
-    let at = |f: &LandmarkFrame| {
-        crate::people::hmr::crop_box(f, 0.5).unwrap_or((glam::DVec2::ZERO, 0.0))
+    // A tracklet's end: where the person is in its end frame, and their size as the median over
+    // its 5 frames there of a pose-free scale (pixels per metre of the body) in units of a
+    // standing adult's crop. The crop's own side follows the pose: bedroom.mp4's second child
+    // spans 83–200 px in ten frames as they crouch and jump, 98–146 px per metre.
+    let at = |end: &LandmarkFrame, near: &[LandmarkFrame]| {
+        let centre = crate::people::hmr::crop_box(end, 0.5).map(|(c, _)| c);
+        let mut scales: Vec<f64> = near
+            .iter()
+            .filter_map(|f| f.pixels_per_metre(0.5))
+            .collect();
+        scales.sort_by(f64::total_cmp);
+        match (centre, scales.get(scales.len() / 2)) {
+            (Some(c), Some(s)) => (c, s * STANDING_CROP_M),
+            _ => (glam::DVec2::ZERO, 0.0),
+        }
     };
     let ends: Vec<Ends> = tracks
         .iter()
         .filter_map(|(id, fs)| {
             let l = looks.get(id)?;
             let n = l.len().min(5);
+            let m = fs.len().min(5);
             Some(Ends {
                 id: *id,
                 first: fs.first()?.frame,
                 last: fs.last()?.frame,
-                first_at: at(fs.first()?),
-                last_at: at(fs.last()?),
+                first_at: at(fs.first()?, &fs[..m]),
+                last_at: at(fs.last()?, &fs[fs.len() - m..]),
                 // A tracklet's look at an end: the mean over its 5 frames there.
                 first_look: mean_look(&l[..n]),
                 last_look: mean_look(&l[l.len() - n..]),
