@@ -264,9 +264,10 @@ impl PeopleFinder {
 /// What the tracker needs of a person found in a frame. A detection the landmark model confirms
 /// (pose presence above `p.verify_presence`) counts as confident whatever its score: MoveNet
 /// scores someone half hidden, crouching or at the frame's edge 0.2–0.35 for frames on end (the
-/// second child on bedroom.mp4, the rendered people of `synchmr synth`), and ByteTrack's rule
-/// that such a detection only continues a track then never starts theirs; a second model that
-/// finds a whole body there is the evidence against a false positive that the score would be.
+/// second child on bedroom.mp4, the rendered people of `synchmr synth`), and under ByteTrack's
+/// rule that such a detection only continues a track their track would never start. A second
+/// model that finds a whole body there is the evidence against a false positive that a high
+/// score would be.
 pub fn observation(
     person: &mediapipe::Person,
     look: track::Look,

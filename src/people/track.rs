@@ -34,7 +34,8 @@ pub struct Observation {
     pub max: DVec2,
     /// Landmarks in image pixels and their visibility (0…1).
     pub keypoints: Vec<(DVec2, f32)>,
-    /// The detector's score (0…1): below `TrackerParams::high_score` it only continues a track.
+    /// The detector's score (0…1), raised to `TrackerParams::high_score` where the landmark model
+    /// confirms the person (`people::observation`): below that it only continues a track.
     pub score: f32,
     pub look: Option<Look>,
 }
