@@ -242,12 +242,11 @@ fn stitch_tracks(
     // spans 83–200 px in ten frames as they crouch and jump, 98–146 px per metre.
     let at = |end: &LandmarkFrame, near: &[LandmarkFrame]| {
         let centre = crate::people::hmr::crop_box(end, 0.5).map(|(c, _)| c);
-        let mut scales: Vec<f64> = near
+        let scales = near
             .iter()
             .filter_map(|f| f.pixels_per_metre(0.5))
             .collect();
-        scales.sort_by(f64::total_cmp);
-        match (centre, scales.get(scales.len() / 2)) {
+        match (centre, crate::core::median(scales)) {
             (Some(c), Some(s)) => (c, s * STANDING_CROP_M),
             _ => (glam::DVec2::ZERO, 0.0),
         }
