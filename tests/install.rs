@@ -252,8 +252,14 @@ fn a_model_is_installed_resumed_checked_and_used_by_its_name() {
         cal["scale"].as_f64().is_some_and(|s| s.is_finite()),
         "{cal}"
     );
+    assert_eq!(cal["space"], "disparity", "{cal}");
     let slam = json("stages/slam/slam.json");
     assert_eq!(slam["mode"], "rgb-calibrated-mask", "{slam}");
+    // A disparity calibration turns the measurement about the people (`slam.depth_slope = auto`).
+    assert!(
+        slam["depth_slope"].as_f64().is_some_and(f64::is_finite),
+        "{slam}"
+    );
 }
 
 /// A name that is neither known nor a file, and a known model not installed, are named with what

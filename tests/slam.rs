@@ -23,7 +23,11 @@ fn sequence(dir: &Path, scenario: Scenario, frames: usize) -> Sequence {
 }
 
 fn slam(seq: &Sequence, out: &Path, mode: &str) -> TrajectoryReport {
-    let config = Config::from_sources(&[], &[format!("slam.mode={mode}")]).unwrap();
+    slam_with(seq, out, &[format!("slam.mode={mode}")])
+}
+
+fn slam_with(seq: &Sequence, out: &Path, sets: &[String]) -> TrajectoryReport {
+    let config = Config::from_sources(&[], sets).unwrap();
     Pipeline::new(&seq.root, out, config)
         .unwrap()
         .run(None, Arc::new(|_| {}), Arc::new(AtomicBool::new(false)))
@@ -176,4 +180,36 @@ fn a_camera_that_does_not_translate_is_classified_and_held_in_place_without_dept
         slam(&seq, &out, "rgb-calibrated-mask");
         assert_eq!(motion_of(&out), (class.to_owned(), false));
     }
+}
+
+/// A disparity prior (Depth Anything's kind) calibrated by the people is right at their depth and
+/// off in slope about it, the scene nearer and farther extrapolated: the SLAM solves that slope
+/// (`slam.depth_slope = auto` turns it on for a disparity calibration) and its metric scale is the
+/// people's, not the scene's bias.
+#[test]
+fn a_disparity_prior_takes_its_metric_scale_from_the_people_not_from_the_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut o = SynthOptions::new(Scenario::Orbit, 1);
+    o.frames = 64;
+    (o.width, o.height) = (320, 240);
+    o.priors.depth.kind = synchmr::synth::priors::DepthPriorKind::Disparity;
+    generate(o, &dir.path().join("seq"), &|_, _| {}).unwrap();
+    let seq = Sequence::open(&dir.path().join("seq")).unwrap();
+    let turned = slam_with(&seq, &dir.path().join("out"), &[]);
+    let held = slam_with(
+        &seq,
+        &dir.path().join("out"),
+        &["slam.depth_slope=never".to_string()],
+    );
+    let (turned_err, held_err) = ((turned.scale - 1.0).abs(), (held.scale - 1.0).abs());
+    eprintln!(
+        "orbit, disparity prior: scale error {turned_err:.3} with the slope, {held_err:.3} without; ATE-SE(3) {:.2} / {:.2} %",
+        pct(&turned).1,
+        pct(&held).1
+    );
+    assert!(turned_err < 0.05, "scale {} with the slope", turned.scale);
+    assert!(
+        held_err > 2.0 * turned_err,
+        "the scene's bias should set the scale without the slope: {held_err:.3} vs {turned_err:.3}"
+    );
 }

@@ -11,7 +11,12 @@
 //! measurement keeps the metric scale (the caller may re-centre the σ afterwards). With
 //! `depth_field` it is further e^(c·φ(p)): one smooth image-space field shared by all keyframes
 //! (a depth network's bias that depends on where a pixel is in the image), c nine cubic
-//! coefficients of the reduced system coupled to every host's depths. Gauss–Newton:
+//! coefficients of the reduced system coupled to every host's depths. With `depth_slope` the
+//! measurement m is first turned about the people's inverse depth q_i of its keyframe,
+//! m + κ(m − q_i), κ one more shared coefficient: the people calibrated the measurement (§3.1), so
+//! it is right at their depth, but they span a narrow range of depths and fix its slope poorly; the
+//! flow sees the scene's relative depths and so κ, and the metric scale stays where the people put
+//! it rather than wherever the scene's bias takes it. Gauss–Newton:
 //! the depths are block-diagonal, so each host keyframe's depths are eliminated with the Schur
 //! complement onto the poses, σ and c they touch, the reduced camera system is solved with
 //! faer's Cholesky, and the depths are back-substituted. Poses are `cam_from_world` T_i, updated
@@ -24,7 +29,9 @@ use rayon::prelude::*;
 use crate::core::rotation::skew;
 use crate::core::{Intrinsics, Se3};
 
+mod correction;
 mod host;
+pub use correction::{FIELD_TERMS, SHARED_TERMS, SharedCorrection, field_basis};
 use host::HostSystem;
 
 /// The reduced grid: the centre of every `stride` × `stride` cell, in working-resolution pixels.
@@ -36,43 +43,6 @@ pub struct GridSpec {
     pub points: Vec<DVec2>,
     /// φ(p) of every grid pixel: the basis of the measurement's image-space field.
     pub field_basis: Vec<[f64; FIELD_TERMS]>,
-}
-
-/// Terms of the shared image-space field of the depth measurement: the cubic monomials of the
-/// normalised image coordinates without the constant (the keyframes' scales hold that).
-pub const FIELD_TERMS: usize = 9;
-
-/// φ(u, v) for u, v ∈ [−1, 1] across the image; the even squares are centred on their mean over
-/// the image so that the field moves the measurement's scale as little as possible.
-pub fn field_basis(u: f64, v: f64) -> [f64; FIELD_TERMS] {
-    [
-        u,
-        v,
-        u * u - 1.0 / 3.0,
-        u * v,
-        v * v - 1.0 / 3.0,
-        u * u * u,
-        u * u * v,
-        u * v * v,
-        v * v * v,
-    ]
-}
-
-/// The correction of the depth measurement shared by all keyframes, solved in the BA with
-/// `BaParams::depth_field`: an image-space field, a depth network's bias that depends on where in
-/// the image a pixel is.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct SharedCorrection {
-    /// c: the log-multiplicative field c·φ(p).
-    pub field: [f64; FIELD_TERMS],
-}
-
-impl SharedCorrection {
-    /// The corrected inverse-depth measurement e^(σ + c·φ) m of a pixel whose measured inverse
-    /// depth is m (NaN stays NaN).
-    pub fn apply(&self, m: f64, log_scale: f64, phi: &[f64; FIELD_TERMS]) -> f64 {
-        m * (log_scale + self.field.iter().zip(phi).map(|(c, b)| c * b).sum::<f64>()).exp()
-    }
 }
 
 impl GridSpec {
@@ -120,6 +90,9 @@ pub struct KeyframeState {
     pub inv_depth: Vec<f64>,
     /// Inverse depth of the depth measurement per grid pixel; NaN = none.
     pub prior: Vec<f64>,
+    /// The people's inverse depth in the measurement, in `prior`'s units (the point the
+    /// measurement's slope turns about); NaN where the keyframe has none.
+    pub pivot: f64,
 }
 
 /// Correspondences of edge (i → j): for grid pixel p of keyframe i, its target in j.
@@ -145,9 +118,24 @@ pub struct BaParams {
     /// Solve the measurement's `SharedCorrection` (the field's coefficients c): the measurement of
     /// grid pixel p becomes e^(σ_i + c·φ(p)) / D^m_i(p).
     pub depth_field: bool,
+    /// Solve the measurement's `SharedCorrection::slope` about each keyframe's people.
+    pub depth_slope: bool,
     /// Weight of a prior holding the field at its value when the BA starts (pixels² per unit² of
     /// log-depth): the evidence of the keyframes a local BA leaves out.
     pub field_anchor: f64,
+}
+
+impl BaParams {
+    /// How many of the `SharedCorrection`'s coefficients the BA solves: the field's with
+    /// `depth_field`, and the slope after them with `depth_slope` (the field's then held at 0
+    /// where `depth_field` is off).
+    pub fn shared_terms(&self) -> usize {
+        match (self.depth_field, self.depth_slope) {
+            (_, true) => SHARED_TERMS,
+            (true, false) => FIELD_TERMS,
+            (false, false) => 0,
+        }
+    }
 }
 
 /// Prior weight on each field coefficient (pixels² per unit² of log-depth):
@@ -240,11 +228,11 @@ impl BaProblem<'_> {
 }
 
 /// Where each variable of the reduced camera system lives: 6 per free pose, then the free
-/// measurement scales σ, then the shared field's coefficients (when any host solves them).
+/// measurement scales σ, then the shared correction's coefficients (when any host solves them).
 struct Layout {
     pose_var: Vec<Option<usize>>,
     scale_var: Vec<Option<usize>>,
-    field_var: Option<usize>,
+    shared_var: Option<usize>,
     dim: usize,
 }
 
@@ -258,8 +246,8 @@ impl Layout {
         if sys.scale && local == poses {
             return self.scale_var[sys.slots[0]];
         }
-        self.field_var
-            .filter(|_| sys.field)
+        self.shared_var
+            .filter(|_| sys.shared)
             .map(|f| f + local - poses - usize::from(sys.scale))
     }
 }
@@ -310,7 +298,7 @@ pub fn bundle_adjust(
     let mut layout = Layout {
         pose_var,
         scale_var,
-        field_var: None,
+        shared_var: None,
         dim: 6 * np + nscale,
     };
     for _ in 0..params.iterations {
@@ -327,11 +315,11 @@ pub fn bundle_adjust(
             })
             .collect();
         cost = systems.iter().map(|s| s.cost).sum();
-        layout.field_var = systems.iter().any(|s| s.field).then_some(6 * np + nscale);
+        layout.shared_var = systems.iter().any(|s| s.shared).then_some(6 * np + nscale);
         layout.dim = 6 * np
             + nscale
-            + if layout.field_var.is_some() {
-                FIELD_TERMS
+            + if layout.shared_var.is_some() {
+                params.shared_terms()
             } else {
                 0
             };
@@ -343,6 +331,7 @@ pub fn bundle_adjust(
         if *ls != 0.0 {
             let f = ls.exp();
             kf.prior.iter_mut().for_each(|m| *m *= f);
+            kf.pivot *= f;
         }
     }
     cost
@@ -378,8 +367,9 @@ fn solve_reduced(
             }
         }
     }
-    if let Some(f) = layout.field_var {
-        for (a, (c, c0)) in shared.field.iter().zip(&start.field).enumerate() {
+    if let Some(f) = layout.shared_var {
+        let terms = shared.terms().into_iter().zip(start.terms());
+        for (a, (c, c0)) in terms.take(params.shared_terms()).enumerate() {
             s[(f + a, f + a)] += FIELD_PRIOR + params.field_anchor;
             rhs[(f + a, 0)] -= FIELD_PRIOR * c + params.field_anchor * (c - c0);
         }
@@ -431,7 +421,8 @@ fn apply_depth_steps(
 }
 
 /// The pose steps (on the left: T ← exp(ξ) T), the measurement scales' (at most a third per
-/// step) and the field's (at most 10 % of log-depth per coefficient and step).
+/// step) and the shared correction's (at most 0.1 per coefficient and step: 10 % of log-depth for
+/// the field's).
 fn apply_steps(
     kfs: &mut [KeyframeState],
     layout: &Layout,
@@ -451,10 +442,10 @@ fn apply_steps(
             log_scale[i] += delta[v].clamp(-0.3, 0.3);
         }
     }
-    if let Some(f) = layout.field_var {
-        for (a, c) in shared.field.iter_mut().enumerate() {
+    if let Some(f) = layout.shared_var {
+        for a in 0..layout.dim - f {
             if delta[f + a].is_finite() {
-                *c += delta[f + a].clamp(-0.1, 0.1);
+                shared.add_term(a, delta[f + a].clamp(-0.1, 0.1));
             }
         }
     }

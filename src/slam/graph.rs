@@ -67,8 +67,52 @@ pub(super) fn human_grid(grid: &GridSpec, mask: Option<&Mask>) -> Vec<bool> {
     out
 }
 
+/// A frame's depth measurement on the grid.
+pub(super) struct Measurement {
+    /// Per grid pixel: 1 / (median valid depth of the cell), NaN where the cell has none.
+    pub(super) inv_depth: Vec<f64>,
+    /// The people's inverse depth: the median of `inv_depth` over the cells that are at least half
+    /// a person (NaN: no people, or no measurement on them).
+    pub(super) people: f64,
+}
+
+impl Measurement {
+    pub(super) fn new(grid: &GridSpec, depth: Option<&DepthMap>, people: Option<&Mask>) -> Self {
+        let inv_depth = prior_grid(grid, depth);
+        let people = match people.filter(|_| depth.is_some()) {
+            Some(mask) => median(
+                person_share(grid, mask)
+                    .into_iter()
+                    .zip(&inv_depth)
+                    .filter(|(share, m)| *share >= 0.5 && m.is_finite())
+                    .map(|(_, m)| *m)
+                    .collect(),
+            )
+            .unwrap_or(f64::NAN),
+            None => f64::NAN,
+        };
+        Measurement { inv_depth, people }
+    }
+}
+
+/// Per grid pixel: the share of its cell's pixels that are on a person.
+fn person_share(grid: &GridSpec, mask: &Mask) -> Vec<f64> {
+    let s = grid.stride;
+    let area = f64::from(s * s);
+    (0..grid.len())
+        .map(|px| {
+            let (gx, gy) = ((px % grid.width) as u32, (px / grid.width) as u32);
+            let on = (gy * s..(gy + 1) * s)
+                .flat_map(|y| (gx * s..(gx + 1) * s).map(move |x| (x, y)))
+                .filter(|&(x, y)| mask.get(x, y).copied().unwrap_or(false))
+                .count();
+            on as f64 / area
+        })
+        .collect()
+}
+
 /// Per grid pixel: 1 / (median valid depth of the cell), NaN where the cell has none.
-pub(super) fn prior_grid(grid: &GridSpec, depth: Option<&DepthMap>) -> Vec<f64> {
+fn prior_grid(grid: &GridSpec, depth: Option<&DepthMap>) -> Vec<f64> {
     let Some(d) = depth else {
         return vec![f64::NAN; grid.len()];
     };
@@ -401,7 +445,7 @@ pub(super) fn refit_depth_measurement(
     let ratio = |st: &KeyframeState, kf: &Keyframe, px: usize| {
         let (d, m) = (
             st.inv_depth[px],
-            shared.apply(st.prior[px], 0.0, &grid.field_basis[px]),
+            shared.apply(st.prior[px], st.pivot, 0.0, &grid.field_basis[px]),
         );
         (!kf.human[px] && m.is_finite() && m > 0.0 && d > 0.0).then(|| d / m)
     };
@@ -451,6 +495,7 @@ pub(super) fn refit_depth_measurement(
         for (m, f) in st.prior.iter_mut().zip(&field) {
             *m *= a * f;
         }
+        st.pivot *= a;
     }
 }
 
@@ -476,5 +521,6 @@ pub(super) fn recentre_scale(states: &mut [KeyframeState], kfs: &[Keyframe]) {
         st.cam_from_world.translation *= c;
         st.inv_depth.iter_mut().for_each(|d| *d /= c);
         st.prior.iter_mut().for_each(|m| *m /= c);
+        st.pivot /= c;
     }
 }

@@ -30,7 +30,9 @@ use crate::io::images::ImageError;
 use flow::{Correspondence, LucasKanade};
 use graph::Slam;
 pub use keyframes::{KEYFRAMES_FILE, KeyframeGrids, read_keyframes, write_keyframes};
-pub use params::{DepthInput, DepthRefit, FlowBackend, SlamMode, SlamParams, StaticMotion};
+pub use params::{
+    DepthInput, DepthRefit, DepthSlope, FlowBackend, SlamMode, SlamParams, StaticMotion,
+};
 
 /// One frame as the SLAM reads it.
 pub struct FrameInput {
@@ -84,6 +86,8 @@ pub struct SlamResult {
     /// The field's effect on depth over the grid, lowest and highest, in percent (−3 = the
     /// measurement's depth made 3 % smaller).
     pub depth_field_range_pct: Option<[f64; 2]>,
+    /// The measurement's slope κ about the people's depth the BA solved (`None` where it was not).
+    pub depth_slope: Option<f64>,
     /// How the camera moved (static, rotation only, translating), per window and overall.
     pub motion: motion::MotionSummary,
     /// Whether the translation was held at the origin (`StaticMotion::Hold` on a monocular
@@ -122,6 +126,8 @@ pub struct SlamReport {
     pub depth_field: Option<[f64; ba::FIELD_TERMS]>,
     #[serde(default)]
     pub depth_field_range_pct: Option<[f64; 2]>,
+    #[serde(default)]
+    pub depth_slope: Option<f64>,
     #[serde(default)]
     pub motion: Option<motion::MotionSummary>,
     #[serde(default)]

@@ -108,6 +108,10 @@ pub struct SlamParams {
     /// keyframes (a depth network's bias that depends on where in the image a pixel is): a cubic
     /// in the image coordinates, its scale left to the keyframes' scales.
     pub depth_field: bool,
+    /// Whether the BA solves the depth measurement's slope about the people's depth (m + κ(m − q)
+    /// in inverse depth, q the keyframe's people, κ shared by all keyframes): the metric scale is
+    /// then the measurement's at the people, not on the scene.
+    pub depth_slope: DepthSlope,
     /// `flow = "onnx"`: path of the flow network's .onnx file (contract in docs/MODELS.md).
     pub flow_model: String,
     /// Frames per window of the motion classification (`motion::classify`).
@@ -127,6 +131,34 @@ pub struct SlamParams {
     /// (0: no limit). Walking towards where the camera looks shows little parallax while the view
     /// changes all the same; tracking against a keyframe seen long ago then decays.
     pub keyframe_max_gap: usize,
+}
+
+/// When the BA solves the depth measurement's slope about the people's depth
+/// (`SlamParams::depth_slope`, docs/SLAM.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DepthSlope {
+    /// Where the measurement is calibrated in disparity space (1/P = a / D + b), decided by the
+    /// SLAM stage: the people fix a disparity's unknown shift b only at their own depths, and the
+    /// scene nearer and farther is extrapolated, so the measurement is right at the people and off
+    /// in slope about them (#21's diagnosis: scene 9–11 % off, people 2–4 %). A depth-space
+    /// calibration's offset is small beside the depths and its scene is the better gauge (the
+    /// people's own error, 3–5 %, is then the larger). Without that knowledge: never.
+    Auto,
+    Always,
+    Never,
+}
+
+impl DepthSlope {
+    /// Whether the slope is solved, `Auto` resolved by whether the measurement was calibrated in
+    /// disparity space.
+    pub fn solved(self, disparity_calibrated: bool) -> bool {
+        match self {
+            DepthSlope::Auto => disparity_calibrated,
+            DepthSlope::Always => true,
+            DepthSlope::Never => false,
+        }
+    }
 }
 
 /// The monocular SLAM on a sequence that only turns or stands still (`SlamParams::static_motion`).
@@ -181,6 +213,7 @@ impl Default for SlamParams {
             depth_refit_rounds: 4,
             keyframe_scale: true,
             depth_field: true,
+            depth_slope: DepthSlope::Auto,
             motion_window: 30,
             motion_parallax_px: 2.0,
             motion_static_px: 1.0,

@@ -7,7 +7,7 @@
 use super::ba::{self, BaParams, Edge, GridSpec, KeyframeState, SharedCorrection};
 use super::flow::Correspondence;
 use super::graph::{
-    Keyframe, PackedEdge, Pyramids, Slam, human_grid, prior_grid, recentre_scale,
+    Keyframe, Measurement, PackedEdge, Pyramids, Slam, human_grid, recentre_scale,
     refit_depth_measurement,
 };
 use super::pyramid::Pyramid;
@@ -62,6 +62,7 @@ impl<'a> Slam<'a> {
                 },
                 keyframe_scale: params.keyframe_scale,
                 depth_field: params.depth_field,
+                depth_slope: params.depth_slope.solved(false),
                 field_anchor: 0.0,
             },
             kfs: Vec::new(),
@@ -91,25 +92,25 @@ impl<'a> Slam<'a> {
         }
     }
 
-    /// A frame's pyramid, its people on the grid (masked modes) and its measured inverse depth
-    /// on the grid (the modes with depth), and its floor seeds (seeded modes).
-    fn prepare(&self, f: FrameInput) -> (Pyramid, Vec<bool>, Vec<f64>, Vec<Seed>) {
+    /// A frame's pyramid, its people on the grid (masked modes), its depth measurement on the
+    /// grid (the modes with depth; the people's depth in it in masked modes), and its floor seeds
+    /// (seeded modes).
+    fn prepare(&self, f: FrameInput) -> (Pyramid, Vec<bool>, Measurement, Vec<Seed>) {
         let mode = self.params.mode;
-        let human = human_grid(
-            &self.grid,
-            if mode.uses_masks() {
-                f.people.as_ref()
-            } else {
-                None
-            },
-        );
-        let prior = prior_grid(
+        let people = if mode.uses_masks() {
+            f.people.as_ref()
+        } else {
+            None
+        };
+        let human = human_grid(&self.grid, people);
+        let prior = Measurement::new(
             &self.grid,
             if mode.depth() == DepthInput::None {
                 None
             } else {
                 f.depth.as_ref()
             },
+            people,
         );
         let seed = if self.params.floor_seeded() {
             ground_grid(&self.grid, &self.k, f.ground.as_ref())
@@ -124,6 +125,15 @@ impl<'a> Slam<'a> {
         )
     }
 
+    /// Where a new keyframe's measurement turns (`SharedCorrection::slope`): about its people, or
+    /// where it shows none, about the last keyframe's.
+    pub(super) fn pivot(&self, prior: &Measurement) -> f64 {
+        match self.states.last() {
+            Some(last) if !prior.people.is_finite() => last.pivot,
+            _ => prior.people,
+        }
+    }
+
     /// A new keyframe at frame `frame` with pose `cam_from_world` and depths `inv_depth`.
     fn push_keyframe(
         &mut self,
@@ -131,14 +141,16 @@ impl<'a> Slam<'a> {
         cam_from_world: Se3,
         inv_depth: Vec<f64>,
         human: Vec<bool>,
-        prior: Vec<f64>,
+        prior: Measurement,
         seed: Vec<Seed>,
     ) {
-        let measured = median(prior.clone()).unwrap_or(f64::NAN);
+        let measured = median(prior.inv_depth.clone()).unwrap_or(f64::NAN);
+        let pivot = self.pivot(&prior);
         self.states.push(KeyframeState {
             cam_from_world,
             inv_depth,
-            prior,
+            prior: prior.inv_depth,
+            pivot,
         });
         self.kfs.push(Keyframe {
             frame,
@@ -265,7 +277,7 @@ impl<'a> Slam<'a> {
         pose: Se3,
         pyr: Pyramid,
         human: Vec<bool>,
-        (prior, seed): (Vec<f64>, Vec<Seed>),
+        (prior, seed): (Measurement, Vec<Seed>),
     ) -> Result<Se3, SlamError> {
         let params = self.params;
         let warped = self
@@ -439,9 +451,8 @@ impl<'a> Slam<'a> {
     pub(super) fn result(self, cam_from_world: &[Se3], front: Frontend) -> SlamResult {
         let (k, params) = (&self.k, self.params);
         let frames = cam_from_world.len();
-        let field_solved = params.depth_field
-            && params.mode.depth() != DepthInput::None
-            && params.depth_weight > 0.0;
+        let measured = params.mode.depth() != DepthInput::None && params.depth_weight > 0.0;
+        let field_solved = params.depth_field && measured;
         let mut world_from_cam: Vec<Se3> = cam_from_world.iter().map(|t| t.inverse()).collect();
         let mut parallax_samples = front.parallax_samples;
         for e in &self.edges {
@@ -504,6 +515,8 @@ impl<'a> Slam<'a> {
             metric: params.mode.depth() != DepthInput::None,
             depth_field: field_solved.then_some(self.shared.field),
             depth_field_range_pct,
+            depth_slope: (measured && params.depth_slope.solved(false))
+                .then_some(self.shared.slope),
             floor_scale,
         }
     }
@@ -511,8 +524,9 @@ impl<'a> Slam<'a> {
     /// The shared field's effect on depth over the grid, lowest and highest, in percent: the
     /// corrected inverse depth is e^(c·φ) times the measured one, so depth × e^(−c·φ).
     fn field_range_pct(&self) -> [f64; 2] {
-        let pct =
-            |phi: &[f64; ba::FIELD_TERMS]| 100.0 * (self.shared.apply(1.0, 0.0, phi).recip() - 1.0);
+        let pct = |phi: &[f64; ba::FIELD_TERMS]| {
+            100.0 * (self.shared.apply(1.0, f64::NAN, 0.0, phi).recip() - 1.0)
+        };
         self.grid
             .field_basis
             .iter()

@@ -13,7 +13,7 @@ use glam::{DVec2, DVec3};
 
 use super::Ground;
 use super::ba::{GridSpec, KeyframeState};
-use super::graph::{Keyframe, Slam};
+use super::graph::{Keyframe, Measurement, Slam};
 use crate::core::{Intrinsics, Se3, median};
 
 /// A seed's depth is at most this many camera heights: the floor near the horizon is far, and a
@@ -90,7 +90,7 @@ impl Slam<'_> {
     /// median.
     pub(super) fn initial_depths(
         &self,
-        prior: &[f64],
+        prior: &Measurement,
         seed: &[Seed],
         warped: Option<&[f64]>,
     ) -> Vec<f64> {
@@ -102,13 +102,15 @@ impl Slam<'_> {
         let carried = last
             .and_then(|(_, st)| median(st.inv_depth.clone()))
             // The first keyframe has no last one: its measurement's median.
-            .or_else(|| median(prior.to_vec()))
+            .or_else(|| median(prior.inv_depth.clone()))
             .unwrap_or(1.0);
         let to_slam = last.and_then(|(kf, st)| seed_ratio(kf, st)).unwrap_or(1.0);
         let off_floor =
             median(seed.iter().filter_map(|s| s.floor()).collect()).map(|d| d * to_slam);
         let usable = |d: &f64| d.is_finite() && *d > 0.0;
+        let pivot = self.pivot(prior);
         prior
+            .inv_depth
             .iter()
             .zip(seed)
             .zip(&self.grid.field_basis)
@@ -119,7 +121,7 @@ impl Slam<'_> {
                     Seed::Off => off_floor,
                     Seed::None => None,
                 };
-                Some(self.shared.apply(*p, 0.0, phi))
+                Some(self.shared.apply(*p, pivot, 0.0, phi))
                     .filter(|d| d.is_finite())
                     .or(warped.and_then(|w| w.get(i).copied()).filter(usable))
                     .or(seeded.filter(usable))

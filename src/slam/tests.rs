@@ -35,6 +35,7 @@ fn the_depth_refit_recovers_per_keyframe_scales_and_a_shared_image_field() {
             cam_from_world: Se3::IDENTITY,
             inv_depth,
             prior,
+            pivot: f64::NAN,
         });
         kfs.push(Keyframe {
             frame: k,

@@ -10,13 +10,13 @@ use super::{
     Ctx, DecodeInfo, Stage, StageError, calibrated_depth, has_calibrated_depth, has_depth_prior,
     read_bodies, read_decode_info, section,
 };
-use crate::calibrate::CalibratedDepth;
+use crate::calibrate::{CalibratedDepth, CalibrationSpace};
 use crate::io::folders;
 use crate::io::images::{self, ImageError};
 use crate::pipeline::StageId;
 use crate::pipeline::config::Config;
 use crate::pipeline::input::Input;
-use crate::slam::{self, DepthInput, FrameInput, SlamError, SlamParams, SlamResult};
+use crate::slam::{self, DepthInput, DepthSlope, FrameInput, SlamError, SlamParams, SlamResult};
 
 pub struct Slam;
 
@@ -26,9 +26,11 @@ impl Stage for Slam {
     }
     // 4: the depth measurement re-fitted to the BA's depths, with per-keyframe scales and a shared
     // image-space field solved in the BA. 5: monocular keyframes start on the people's floor and
-    // the last keyframe's warped depths, and come at least every `keyframe_max_gap` frames.
+    // the last keyframe's warped depths, and come at least every `keyframe_max_gap` frames. 6: the
+    // measurement's slope about the people's depth solved in the BA where the calibration ran in
+    // disparity space (`slam.depth_slope`).
     fn version(&self) -> u32 {
-        5
+        6
     }
     fn deps(&self) -> &'static [StageId] {
         &[
@@ -170,6 +172,17 @@ fn track(ctx: &Ctx<'_>, params: &SlamParams, info: &DecodeInfo) -> Result<SlamRe
         DepthInput::Calibrated => Some(calibrated_depth(ctx)?),
         _ => None,
     };
+    let disparity = calibrated
+        .as_ref()
+        .is_some_and(|c| c.calibration().space == CalibrationSpace::Disparity);
+    let params = &SlamParams {
+        depth_slope: if params.depth_slope.solved(disparity) {
+            DepthSlope::Always
+        } else {
+            DepthSlope::Never
+        },
+        ..params.clone()
+    };
     let grounds = if params.floor_seeded() {
         grounds(ctx, frames, info.fps)?
     } else {
@@ -237,13 +250,14 @@ fn write_outputs(
         low_confidence_frames: low.clone(),
         depth_field: r.depth_field,
         depth_field_range_pct: r.depth_field_range_pct,
+        depth_slope: r.depth_slope,
         motion: Some(r.motion.clone()),
         translation_held: r.translation_held,
     };
     folders::write_json(&ctx.dir.join(folders::SLAM_REPORT_FILE), &report)?;
     Ok(serde_json::json!({
         "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scales.people, "scale_from_floor": scales.floor, "keyframes": r.keyframes.len(), "edges": r.edges,
-        "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(), "depth_field_range_pct": r.depth_field_range_pct,
+        "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(), "depth_field_range_pct": r.depth_field_range_pct, "depth_slope": r.depth_slope,
         "motion": r.motion.sequence, "translation_held": r.translation_held,
     }))
 }

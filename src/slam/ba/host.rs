@@ -1,8 +1,10 @@
 //! One host keyframe's share of the BA's normal equations: the reprojection terms of its edges
 //! (Huber-weighted), its depth measurement's terms (with the keyframe's scale σ and the shared
-//! field's coefficients c), and its per-pixel depths eliminated by the Schur complement onto the
-//! poses, σ and c they touch (the depths are block-diagonal: one variable per grid pixel).
+//! correction's coefficients: the field's c and the slope κ), and its per-pixel depths eliminated
+//! by the Schur complement onto the poses, σ, c and κ they touch (the depths are block-diagonal:
+//! one variable per grid pixel).
 
+use super::SHARED_TERMS;
 use super::{BaProblem, Edge, FIELD_TERMS, KeyframeState, SharedCorrection, adjoint, project};
 
 /// Per host keyframe: the normal equations of its edges with its depths eliminated.
@@ -11,9 +13,10 @@ pub(super) struct HostSystem {
     pub(super) slots: Vec<usize>,
     /// Whether variable 6·slots is the host's measurement scale σ (after the pose ones).
     pub(super) scale: bool,
-    /// Whether the last `FIELD_TERMS` variables are the shared field's coefficients.
-    pub(super) field: bool,
-    /// Reduced (6·slots + scale + field)² block and right-hand side.
+    /// Whether the last `BaParams::shared_terms` variables are the shared correction's
+    /// coefficients.
+    pub(super) shared: bool,
+    /// Reduced (6·slots + scale + shared)² block and right-hand side.
     pub(super) s: Vec<f64>,
     pub(super) b: Vec<f64>,
     /// Kept for back-substitution: per grid pixel Hdd, bd and the coupling C (one per variable).
@@ -43,13 +46,17 @@ impl HostSystem {
             }
         }
         let scale = depth_free && log_scale.is_some() && params.depth_weight > 0.0;
-        let field = depth_free && params.depth_field && params.depth_weight > 0.0;
-        let dim = 6 * slots.len() + usize::from(scale) + if field { FIELD_TERMS } else { 0 };
+        let shared_terms = if depth_free && params.depth_weight > 0.0 {
+            params.shared_terms()
+        } else {
+            0
+        };
+        let dim = 6 * slots.len() + usize::from(scale) + shared_terms;
         let g = problem.grid.len();
         let mut sys = HostSystem {
             slots,
             scale,
-            field,
+            shared: shared_terms > 0,
             s: vec![0.0; dim * dim],
             b: vec![0.0; dim],
             hdd: vec![0.0; g],
@@ -149,8 +156,8 @@ impl HostSystem {
         }
     }
 
-    /// The depth measurement's terms α² (d − μ)², μ = e^(σ + c·φ) m, with σ and c where they are
-    /// solved, and the damping that keeps unobserved depths put.
+    /// The depth measurement's terms α² (d − μ)², μ = e^(σ + c·φ) (m + κ(m − q)), with σ, c and
+    /// κ where they are solved, and the damping that keeps unobserved depths put.
     fn add_measurement(
         &mut self,
         problem: &BaProblem<'_>,
@@ -162,23 +169,34 @@ impl HostSystem {
         let a2 = problem.params.depth_weight * problem.params.depth_weight;
         let sv = 6 * self.slots.len();
         let f0 = sv + usize::from(self.scale);
+        let nf = dim - f0;
         for px in 0..self.hdd.len() {
             let phi = &problem.grid.field_basis[px];
-            let prior = shared.apply(kf.prior[px], log_scale, phi);
+            let prior = shared.apply(kf.prior[px], kf.pivot, log_scale, phi);
             if a2 > 0.0 && prior.is_finite() {
                 let r = prior - kf.inv_depth[px];
                 self.hdd[px] += a2;
                 self.bd[px] += a2 * r;
                 self.cost += 0.5 * a2 * r * r;
-                // The residual d − μ has ∂/∂σ = −μ and ∂/∂c = −μ φ.
+                // The residual d − μ has ∂/∂σ = −μ, ∂/∂c = −μ φ and ∂/∂κ = −e^(σ + c·φ)(m − q).
                 let js = -prior;
                 if self.scale {
                     self.s[sv * dim + sv] += a2 * js * js;
                     self.b[sv] += a2 * js * r;
                     self.c[px * dim + sv] += a2 * js;
                 }
-                if self.field {
-                    let jf = phi.map(|pa| js * pa);
+                if self.shared {
+                    let mut jf = [0.0; SHARED_TERMS];
+                    if problem.params.depth_field {
+                        for (j, pa) in jf.iter_mut().zip(phi) {
+                            *j = js * pa;
+                        }
+                    }
+                    if problem.params.depth_slope {
+                        jf[FIELD_TERMS] =
+                            -shared.slope_jacobian(kf.prior[px], kf.pivot, log_scale, phi);
+                    }
+                    let jf = &jf[..nf];
                     for (a, ja) in jf.iter().enumerate() {
                         self.b[f0 + a] += a2 * ja * r;
                         self.c[px * dim + f0 + a] += a2 * ja;

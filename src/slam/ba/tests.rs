@@ -133,6 +133,7 @@ fn recovers_poses_and_depths_from_exact_correspondences_and_a_depth_prior() {
                 .enumerate()
                 .map(|(px, d)| d * (1.0 + 0.02 * ((px % 7) as f64 - 3.0) / 3.0))
                 .collect(),
+            pivot: f64::NAN,
         })
         .collect();
     let params = BaParams {
@@ -141,6 +142,7 @@ fn recovers_poses_and_depths_from_exact_correspondences_and_a_depth_prior() {
         depth_weight: 1.0,
         keyframe_scale: false,
         depth_field: false,
+        depth_slope: false,
         field_anchor: 0.0,
     };
     adjust_last_two(
@@ -185,6 +187,7 @@ fn keyframe_scales_absorb_a_flickering_measurement() {
         cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
         inv_depth: vec![0.25; grid.len()],
         prior: depth[i].iter().map(|d| d * flicker[i]).collect(),
+        pivot: f64::NAN,
     };
     let error = |kfs: &[KeyframeState]| {
         (1..3)
@@ -202,6 +205,7 @@ fn keyframe_scales_absorb_a_flickering_measurement() {
             depth_weight: 3.0,
             keyframe_scale,
             depth_field: false,
+            depth_slope: false,
             field_anchor: 0.0,
         };
         adjust_last_two(
@@ -251,9 +255,11 @@ fn a_shared_field_absorbs_an_image_space_bias_of_the_measurement() {
     // and too large at the right, bowed from top to bottom.
     let truth = SharedCorrection {
         field: [0.06, 0.0, 0.0, 0.0, -0.04, 0.0, 0.02, 0.0, 0.0],
+        slope: 0.0,
     };
     let warped = SharedCorrection {
         field: truth.field.map(|c| -c),
+        slope: 0.0,
     };
     let start = |i: usize| KeyframeState {
         cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
@@ -261,8 +267,9 @@ fn a_shared_field_absorbs_an_image_space_bias_of_the_measurement() {
         prior: depth[i]
             .iter()
             .zip(&grid.field_basis)
-            .map(|(d, phi)| warped.apply(*d, 0.0, phi))
+            .map(|(d, phi)| warped.apply(*d, f64::NAN, 0.0, phi))
             .collect(),
+        pivot: f64::NAN,
     };
     let error = |kfs: &[KeyframeState]| {
         (1..3)
@@ -281,6 +288,7 @@ fn a_shared_field_absorbs_an_image_space_bias_of_the_measurement() {
             depth_weight: 30.0,
             keyframe_scale: true,
             depth_field,
+            depth_slope: false,
             field_anchor: 0.0,
         };
         adjust_last_two(&k, &grid, &es, &params, &mut kfs, &mut shared);
@@ -300,14 +308,16 @@ fn a_shared_field_absorbs_an_image_space_bias_of_the_measurement() {
     let off: Vec<f64> = grid
         .field_basis
         .iter()
-        .map(|phi| shared.apply(1.0, 0.0, phi).ln() - truth.apply(1.0, 0.0, phi).ln())
+        .map(|phi| {
+            shared.apply(1.0, f64::NAN, 0.0, phi).ln() - truth.apply(1.0, f64::NAN, 0.0, phi).ln()
+        })
         .collect();
     let worst = off.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     let rms = (off.iter().map(|v| v * v).sum::<f64>() / off.len() as f64).sqrt();
     let bias_rms = (grid
         .field_basis
         .iter()
-        .map(|phi| truth.apply(1.0, 0.0, phi).ln().powi(2))
+        .map(|phi| truth.apply(1.0, f64::NAN, 0.0, phi).ln().powi(2))
         .sum::<f64>()
         / off.len() as f64)
         .sqrt();
@@ -321,5 +331,89 @@ fn a_shared_field_absorbs_an_image_space_bias_of_the_measurement() {
     assert!(
         bias_rms > 4.0 * rms,
         "the field should remove most of the bias: {bias_rms} rms before, {rms} after"
+    );
+}
+
+#[test]
+fn a_shared_slope_about_the_people_undoes_a_calibration_right_only_at_their_depth() {
+    let (k, _, poses, _) = scene();
+    // A fine grid: the slope's weak prior (FIELD_PRIOR) is negligible beside the data only with
+    // about as many pixels as a real keyframe's grid has.
+    let grid = GridSpec::new(&k, 2);
+    // A floor-to-wall scene from 2 m (left) to 6 m (right), the people at 3.5 m. The calibration
+    // is right at the people's depth and its slope is off: m* = m + κ*(m − q), κ* = 0.15, so the
+    // far scene is measured 9 % too near and the near one 6 % too far.
+    let depth: Vec<Vec<f64>> = (0..3)
+        .map(|_| {
+            grid.points
+                .iter()
+                .map(|p| 1.0 / (2.0 + 4.0 * p.x / 160.0 + 0.3 * (p.y * 0.07).cos()))
+                .collect()
+        })
+        .collect();
+    let es = edges(&k, &grid, &poses, &depth);
+    let (q, kappa) = (1.0 / 3.5, 0.15);
+    let start = |i: usize| KeyframeState {
+        cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
+        inv_depth: vec![0.3; grid.len()],
+        prior: depth[i]
+            .iter()
+            .map(|m| (m + kappa * q) / (1.0 + kappa))
+            .collect(),
+        pivot: q,
+    };
+    let error = |kfs: &[KeyframeState]| {
+        (1..3)
+            .map(|i| {
+                (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation)
+                    .length()
+            })
+            .fold(0.0, f64::max)
+    };
+    let solve = |depth_slope: bool| {
+        let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
+        let mut shared = SharedCorrection::default();
+        let params = BaParams {
+            iterations: 20,
+            huber_px: 2.0,
+            depth_weight: 30.0,
+            keyframe_scale: true,
+            depth_field: false,
+            depth_slope,
+            field_anchor: 0.0,
+        };
+        adjust_last_two(&k, &grid, &es, &params, &mut kfs, &mut shared);
+        (kfs, shared)
+    };
+    let (fixed, held) = solve(false);
+    let (free, shared) = solve(true);
+    assert_eq!(
+        held.slope, 0.0,
+        "the slope is not solved without depth_slope"
+    );
+    assert!(
+        (shared.slope - kappa).abs() < 0.02,
+        "solved slope {} against {kappa}",
+        shared.slope
+    );
+    assert!(error(&free) < 3e-3, "with the slope: {} m", error(&free));
+    assert!(
+        error(&fixed) > 3.0 * error(&free),
+        "the measurement's slope should pull the poses: {} vs {} m",
+        error(&fixed),
+        error(&free)
+    );
+    // The corrected measurement is the truth, the far scene and the near one alike.
+    let kf = &free[0];
+    let worst = kf
+        .prior
+        .iter()
+        .zip(&depth[0])
+        .zip(&grid.field_basis)
+        .map(|((m, d), phi)| (shared.apply(*m, kf.pivot, 0.0, phi) / d - 1.0).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 0.01,
+        "corrected measurement off the truth by {worst}"
     );
 }
