@@ -212,4 +212,27 @@ fn a_disparity_prior_takes_its_metric_scale_from_the_people_not_from_the_scene()
         held_err > 2.0 * turned_err,
         "the scene's bias should set the scale without the slope: {held_err:.3} vs {turned_err:.3}"
     );
+    let slope = |out: &Path| -> serde_json::Value {
+        let info: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("stages/slam/slam.json")).unwrap(),
+        )
+        .unwrap();
+        info["depth_slope"].clone()
+    };
+    assert!(
+        slope(&dir.path().join("out")).is_null(),
+        "never: not solved"
+    );
+    slam_with(&seq, &dir.path().join("out"), &[]);
+    assert!(slope(&dir.path().join("out")).is_f64(), "auto: solved");
+    // A camera that only turns shows no depth: the slope is held at 0 and reported as not solved.
+    // (At 32 and 60 frames pan's sweep is fast enough to lose tracking at the start, and the
+    // parallax of the lost frames classifies it as translating; at its default 120 it turns.)
+    let mut o = SynthOptions::new(Scenario::Pan, 1);
+    (o.width, o.height) = (320, 240);
+    o.priors.depth.kind = synchmr::synth::priors::DepthPriorKind::Disparity;
+    generate(o, &dir.path().join("pan"), &|_, _| {}).unwrap();
+    let pan = Sequence::open(&dir.path().join("pan")).unwrap();
+    slam_with(&pan, &dir.path().join("pan-out"), &[]);
+    assert!(slope(&dir.path().join("pan-out")).is_null());
 }

@@ -168,7 +168,7 @@ pub fn run_with(
     );
     slam.add_proximity_edges()?;
     progress.check()?;
-    slam.global_ba(progress)?;
+    slam.global_ba(&front, progress)?;
     let cam_from_world = slam.place_frames(&mut front, progress)?;
     progress.step(1.0, "done");
     Ok(slam.result(&cam_from_world, front))

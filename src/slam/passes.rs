@@ -339,10 +339,28 @@ impl<'a> Slam<'a> {
 
     /// Every edge re-tracked from the current estimate, then the global BA over all keyframes
     /// (the first held), the depth measurement's re-fits each followed by another, and the
-    /// keyframes' measurement scales re-centred.
-    pub(super) fn global_ba(&mut self, progress: &Progress) -> Result<(), SlamError> {
+    /// keyframes' measurement scales re-centred. Where the frontend's frames show the camera does
+    /// not translate, the measurement's slope is put back to 0 and held.
+    pub(super) fn global_ba(
+        &mut self,
+        front: &Frontend,
+        progress: &Progress,
+    ) -> Result<(), SlamError> {
         let params = self.params;
         let n = self.kfs.len();
+        // Without translation the flow sees no depth, and the slope the local BAs solved fitted the
+        // flow's noise (pan seed 2: κ 0.20 on disparity priors, ATE-SE(3) 13.9 → 19.3 %; 0.44 on
+        // metric ones, 15.2 → 69 %).
+        let frames = front.cam_from_world.len();
+        if self.ba.depth_slope
+            && !self
+                .motion(frames, &front.parallax_samples)
+                .sequence
+                .translates()
+        {
+            self.ba.depth_slope = false;
+            self.shared.slope = 0.0;
+        }
         self.retrack(|_| true)?;
         let all_free: Vec<bool> = (0..n).map(|i| i > 0).collect();
         let depth_free = vec![true; n];
@@ -464,16 +482,7 @@ impl<'a> Slam<'a> {
                     .map(|s| (a.frame.max(b.frame), s)),
             );
         }
-        let motion = motion::classify(
-            frames,
-            &parallax_samples,
-            &motion::MotionParams {
-                window: params.motion_window,
-                parallax_px: params.motion_parallax_px,
-                static_px: params.motion_static_px,
-                translating_share: MOTION_TRANSLATING_SHARE,
-            },
-        );
+        let motion = self.motion(frames, &parallax_samples);
         let mut keyframe_inv_depth: Vec<Vec<f64>> =
             self.states.iter().map(|s| s.inv_depth.clone()).collect();
         // Without a depth measurement, a camera that does not translate leaves depth and
@@ -515,10 +524,27 @@ impl<'a> Slam<'a> {
             metric: params.mode.depth() != DepthInput::None,
             depth_field: field_solved.then_some(self.shared.field),
             depth_field_range_pct,
-            depth_slope: (measured && params.depth_slope.solved(false))
-                .then_some(self.shared.slope),
+            depth_slope: (measured && self.ba.depth_slope).then_some(self.shared.slope),
             floor_scale,
         }
+    }
+
+    /// How the camera moved over `frames` frames, from the parallax samples (frame, sample).
+    fn motion(
+        &self,
+        frames: usize,
+        parallax_samples: &[(usize, motion::ParallaxSample)],
+    ) -> motion::MotionSummary {
+        motion::classify(
+            frames,
+            parallax_samples,
+            &motion::MotionParams {
+                window: self.params.motion_window,
+                parallax_px: self.params.motion_parallax_px,
+                static_px: self.params.motion_static_px,
+                translating_share: MOTION_TRANSLATING_SHARE,
+            },
+        )
     }
 
     /// The shared field's effect on depth over the grid, lowest and highest, in percent: the
