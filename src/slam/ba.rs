@@ -18,7 +18,7 @@
 //! flow sees the scene's relative depths and so κ, and the metric scale stays where the people put
 //! it rather than wherever the scene's bias takes it. Gauss–Newton:
 //! the depths are block-diagonal, so each host keyframe's depths are eliminated with the Schur
-//! complement onto the poses, σ and c they touch, the reduced camera system is solved with
+//! complement onto the poses, σ, c and κ they touch, the reduced camera system is solved with
 //! faer's Cholesky, and the depths are back-substituted. Poses are `cam_from_world` T_i, updated
 //! on the left: T ← exp(ξ) T, ξ = (ρ, ω).
 

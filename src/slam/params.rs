@@ -141,9 +141,9 @@ pub enum DepthSlope {
     /// Where the measurement is calibrated in disparity space (1/P = a / D + b), decided by the
     /// SLAM stage: the people fix a disparity's unknown shift b only at their own depths, and the
     /// scene nearer and farther is extrapolated, so the measurement is right at the people and off
-    /// in slope about them (#21's diagnosis: scene 9–11 % off, people 2–4 %). A depth-space
-    /// calibration's offset is small beside the depths and its scene is the better gauge (the
-    /// people's own error, 3–5 %, is then the larger). Without that knowledge: never.
+    /// in slope about them (#21's diagnosis, orbit and selfie: scene 10–11 % off, people 2–4 %).
+    /// A depth-space calibration's offset is small beside the depths and its scene is the better
+    /// gauge (the people's own error, 2–5 %, is then the larger). Without that knowledge: never.
     Auto,
     Always,
     Never,
