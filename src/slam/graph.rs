@@ -27,27 +27,13 @@ pub(super) struct Keyframe {
     pub(super) seed: Vec<Seed>,
 }
 
-/// Per grid pixel: near a person (cell or 8-neighbour with a person pixel).
-pub(super) fn human_grid(grid: &GridSpec, mask: Option<&Mask>) -> Vec<bool> {
-    let Some(m) = mask else {
+/// Per grid pixel: near a person (a cell or 8-neighbour with a person pixel), from the cells'
+/// `person_share` (none: nobody is masked).
+pub(super) fn human_grid(grid: &GridSpec, share: Option<&[f64]>) -> Vec<bool> {
+    let Some(share) = share else {
         return vec![false; grid.len()];
     };
-    let s = grid.stride;
-    let mut cell = vec![false; grid.len()];
-    for gy in 0..grid.height {
-        for gx in 0..grid.width {
-            let mut any = false;
-            'c: for y in gy as u32 * s..(gy as u32 + 1) * s {
-                for x in gx as u32 * s..(gx as u32 + 1) * s {
-                    if m.get(x, y).copied().unwrap_or(false) {
-                        any = true;
-                        break 'c;
-                    }
-                }
-            }
-            cell[gy * grid.width + gx] = any;
-        }
-    }
+    let cell: Vec<bool> = share.iter().map(|s| *s > 0.0).collect();
     let mut out = cell.clone();
     for gy in 0..grid.height as i64 {
         for gx in 0..grid.width as i64 {
@@ -77,14 +63,15 @@ pub(super) struct Measurement {
 }
 
 impl Measurement {
-    pub(super) fn new(grid: &GridSpec, depth: Option<&DepthMap>, people: Option<&Mask>) -> Self {
+    /// `share`: the cells' `person_share` (none: nobody is masked).
+    pub(super) fn new(grid: &GridSpec, depth: Option<&DepthMap>, share: Option<&[f64]>) -> Self {
         let inv_depth = prior_grid(grid, depth);
-        let people = match people.filter(|_| depth.is_some()) {
-            Some(mask) => median(
-                person_share(grid, mask)
-                    .into_iter()
+        let people = match share.filter(|_| depth.is_some()) {
+            Some(share) => median(
+                share
+                    .iter()
                     .zip(&inv_depth)
-                    .filter(|(share, m)| *share >= 0.5 && m.is_finite())
+                    .filter(|(share, m)| **share >= 0.5 && m.is_finite())
                     .map(|(_, m)| *m)
                     .collect(),
             )
@@ -96,7 +83,7 @@ impl Measurement {
 }
 
 /// Per grid pixel: the share of its cell's pixels that are on a person.
-fn person_share(grid: &GridSpec, mask: &Mask) -> Vec<f64> {
+pub(super) fn person_share(grid: &GridSpec, mask: &Mask) -> Vec<f64> {
     let s = grid.stride;
     let area = f64::from(s * s);
     (0..grid.len())

@@ -7,7 +7,7 @@
 use super::ba::{self, BaParams, Edge, GridSpec, KeyframeState, SharedCorrection};
 use super::flow::Correspondence;
 use super::graph::{
-    Keyframe, Measurement, PackedEdge, Pyramids, Slam, human_grid, recentre_scale,
+    Keyframe, Measurement, PackedEdge, Pyramids, Slam, human_grid, person_share, recentre_scale,
     refit_depth_measurement,
 };
 use super::pyramid::Pyramid;
@@ -102,7 +102,9 @@ impl<'a> Slam<'a> {
         } else {
             None
         };
-        let human = human_grid(&self.grid, people);
+        // One pass over the mask serves the people's cells and their depth.
+        let share = people.map(|m| person_share(&self.grid, m));
+        let human = human_grid(&self.grid, share.as_deref());
         let prior = Measurement::new(
             &self.grid,
             if mode.depth() == DepthInput::None {
@@ -110,7 +112,7 @@ impl<'a> Slam<'a> {
             } else {
                 f.depth.as_ref()
             },
-            people,
+            share.as_deref(),
         );
         let seed = if self.params.floor_seeded() {
             ground_grid(&self.grid, &self.k, f.ground.as_ref())

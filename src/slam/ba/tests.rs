@@ -47,6 +47,15 @@ fn scene() -> (Intrinsics, GridSpec, Vec<Se3>, Vec<Vec<f64>>) {
     (k, grid, poses, depth)
 }
 
+/// The farthest the free keyframes 1 and 2 end from their true camera positions, metres.
+fn worst_position_error(kfs: &[KeyframeState], poses: &[Se3]) -> f64 {
+    (1..3)
+        .map(|i| {
+            (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation).length()
+        })
+        .fold(0.0, f64::max)
+}
+
 /// Exact targets: where the true geometry sends each grid pixel of i in j.
 fn edges(k: &Intrinsics, grid: &GridSpec, poses: &[Se3], depth: &[Vec<f64>]) -> Vec<Edge> {
     let mut out = Vec::new();
@@ -189,14 +198,7 @@ fn keyframe_scales_absorb_a_flickering_measurement() {
         prior: depth[i].iter().map(|d| d * flicker[i]).collect(),
         pivot: f64::NAN,
     };
-    let error = |kfs: &[KeyframeState]| {
-        (1..3)
-            .map(|i| {
-                (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation)
-                    .length()
-            })
-            .fold(0.0, f64::max)
-    };
+    let error = |kfs: &[KeyframeState]| worst_position_error(kfs, &poses);
     let solve = |keyframe_scale: bool| {
         let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
         let params = BaParams {
@@ -271,14 +273,7 @@ fn a_shared_field_absorbs_an_image_space_bias_of_the_measurement() {
             .collect(),
         pivot: f64::NAN,
     };
-    let error = |kfs: &[KeyframeState]| {
-        (1..3)
-            .map(|i| {
-                (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation)
-                    .length()
-            })
-            .fold(0.0, f64::max)
-    };
+    let error = |kfs: &[KeyframeState]| worst_position_error(kfs, &poses);
     let solve = |depth_field: bool| {
         let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
         let mut shared = SharedCorrection::default();
@@ -362,14 +357,7 @@ fn a_shared_slope_about_the_people_undoes_a_calibration_right_only_at_their_dept
             .collect(),
         pivot: q,
     };
-    let error = |kfs: &[KeyframeState]| {
-        (1..3)
-            .map(|i| {
-                (kfs[i].cam_from_world.inverse().translation - poses[i].inverse().translation)
-                    .length()
-            })
-            .fold(0.0, f64::max)
-    };
+    let error = |kfs: &[KeyframeState]| worst_position_error(kfs, &poses);
     let solve = |depth_slope: bool| {
         let mut kfs: Vec<KeyframeState> = (0..3).map(start).collect();
         let mut shared = SharedCorrection::default();
