@@ -253,8 +253,9 @@ fn the_onnx_denoiser_backend_packs_windows_and_applies_the_heads_residuals() {
     assert_eq!(out.frame_ids, frame_ids);
 }
 
-/// The floor from the people (src/humans/floor.rs) makes the world gravity-aligned, with a depth
-/// prior on a moving camera and without one on a tripod (where the scene is that floor, assumed):
+/// The floor from the people (src/humans/floor/mod.rs) makes the world gravity-aligned, with a depth
+/// prior on a moving camera (the floor tilted as the SLAM's floor plane, src/scene/support.rs) and
+/// without one on a tripod (the people's tilt; the scene is that floor, assumed):
 /// up and floor height against the truth (eval's `world.*`, aligned at the first camera), the
 /// export +y up with the first camera at its height above the floor, and
 /// every person's lowest vertex on y = 0 where the true person stands.
@@ -298,10 +299,19 @@ fn the_peoples_floor_makes_a_gravity_aligned_world_with_and_without_a_depth_prio
             scenario.name(),
             world.note
         );
-        // Measured (seed 2, 60 frames): orbit 2.2°, 2.6 cm; static 2.1°, 8.0 cm. The floor is
-        // where the bodies' feet are, so its height carries the camera-frame bodies' depth bias
-        // (docs/METRICS.md's table over seeds): the bound is the worst seen with a margin.
-        assert!(up < 5.0 && height < 0.25, "{}: {m}", scenario.name());
+        // Measured (seed 2, 60 frames): orbit 2.2°, 2.6 cm from the people alone (stop 39's
+        // build), 1.8°, 3.0 cm with the scene's tilt (the SLAM's plane 3.9° from the people's,
+        // 58 % of the points near it on it); static 2.1°, 9.1 cm. The floor's height is where the bodies' feet are,
+        // so it carries the camera-frame bodies' depth bias (docs/BENCH.md's table over seeds):
+        // the bounds are the worst seen with a margin.
+        let check = floor.scene.as_ref().expect("the scene was checked");
+        if scenario == Scenario::Orbit {
+            assert!(check.tilt_from_scene, "{check:?}");
+            assert!(up < 2.0 && height < 0.25, "{}: {m}", scenario.name());
+        } else {
+            assert!(!check.tilt_from_scene && check.candidates == 0, "{check:?}");
+            assert!(up < 5.0 && height < 0.25, "{}: {m}", scenario.name());
+        }
 
         // Without depth the tripod's scene is the floor, every point on the plane and flagged.
         let cloud = recon.scene_cloud().unwrap().unwrap();

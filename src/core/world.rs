@@ -43,6 +43,28 @@ pub struct FloorReport {
     /// Median stature of the tracks' shapes, metres.
     pub people_stature_m: Option<f64>,
     pub tracks: Vec<TrackFloor>,
+    /// The people's floor against the measured scene's dominant plane (src/scene/support.rs),
+    /// where the SLAM measured the scene's depth and the camera translates; absent in files
+    /// written before it.
+    #[serde(default)]
+    pub scene: Option<SceneFloorCheck>,
+}
+
+/// The measured scene's floor against the people's, and which one gave the floor's tilt.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SceneFloorCheck {
+    /// Static keyframe points (the SLAM's grid) within 0.3 m of the people's floor.
+    pub candidates: usize,
+    /// Those on the scene's plane (0 where none was found).
+    pub inliers: usize,
+    /// Angle between the scene's plane and the people's, degrees (`None`: no plane found).
+    pub angle_to_people_deg: Option<f64>,
+    /// The scene's plane below the first camera minus the people's there, metres.
+    pub height_to_people_m: Option<f64>,
+    /// The floor's tilt is the scene's (its height is still the people's contacts').
+    pub tilt_from_scene: bool,
+    /// Why that one won, for the user.
+    pub why: String,
 }
 
 impl FloorReport {
@@ -135,6 +157,7 @@ mod tests {
             camera_height_m: 1.5,
             people_stature_m: None,
             tracks: Vec::new(),
+            scene: None,
         };
         let w = WorldFile::gravity(floor, &Se3::IDENTITY, "");
         let t = w.world_from_slam().unwrap();

@@ -35,7 +35,7 @@ pub struct PlaceParams {
     /// empty (0 = never fill).
     pub max_gap: usize,
     pub shape: ShapeMode,
-    /// Where the world's floor comes from (src/humans/floor.rs).
+    /// Where the world's floor comes from (src/humans/floor/mod.rs).
     pub floor: super::floor::FloorSource,
     /// A foot contact within this of the floor plane is an inlier, metres.
     pub floor_inlier_m: f64,
@@ -43,6 +43,14 @@ pub struct PlaceParams {
     pub floor_min_contacts: usize,
     /// A lower foot whose height changes faster than this is no contact (a jump, stairs), m/s.
     pub floor_max_rise_m_s: f64,
+    /// Check the people's floor against the measured scene's dominant plane where the camera
+    /// translates, and take its tilt where they agree (src/scene/support.rs).
+    pub floor_scene: bool,
+    /// The scene's plane gives the tilt only within this angle of the people's, degrees.
+    pub floor_scene_agree_deg: f64,
+    /// ... and only where at least this share of the static points near the people's floor lie
+    /// on it (within 3 cm).
+    pub floor_scene_min_share: f64,
 }
 
 impl Default for PlaceParams {
@@ -54,6 +62,9 @@ impl Default for PlaceParams {
             floor_inlier_m: 0.05,
             floor_min_contacts: 10,
             floor_max_rise_m_s: 0.5,
+            floor_scene: true,
+            floor_scene_agree_deg: 5.0,
+            floor_scene_min_share: 0.4,
         }
     }
 }
@@ -63,10 +74,17 @@ impl PlaceParams {
         for (v, k) in [
             (self.floor_inlier_m, "floor_inlier_m"),
             (self.floor_max_rise_m_s, "floor_max_rise_m_s"),
+            (self.floor_scene_agree_deg, "floor_scene_agree_deg"),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("place.{k} = {v}: must be > 0"));
             }
+        }
+        if !(0.0..=1.0).contains(&self.floor_scene_min_share) {
+            return Err(format!(
+                "place.floor_scene_min_share = {}: must be in [0, 1]",
+                self.floor_scene_min_share
+            ));
         }
         if self.floor_min_contacts < 3 {
             return Err(format!(

@@ -1,6 +1,6 @@
 //! The assumed floor (issue #20): where the camera does not translate and no depth network
 //! measured the frames, depth cannot be seen (paper §3.2.3's clouds need D_t), but the people
-//! gave a floor plane (src/humans/floor.rs). Every non-person pixel whose ray goes below the
+//! gave a floor plane (src/humans/floor/mod.rs). Every non-person pixel whose ray goes below the
 //! horizon is lifted to where the ray meets that plane, coloured from the frame: the scene is the
 //! floor, flagged as assumed geometry. Walls and furniture below the horizon land on the floor too
 //! (nothing tells them apart without depth), so the confidence falls with distance, where a small

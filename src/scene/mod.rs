@@ -7,6 +7,7 @@
 //! paper filters its clouds; people's points are kept apart with their human flag.
 
 pub mod floor;
+pub mod support;
 
 use std::collections::HashMap;
 

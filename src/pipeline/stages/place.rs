@@ -1,12 +1,12 @@
 //! place: §3.3.1, the camera-frame tracks into the SLAM world with its metric cameras, gaps
 //! filled (src/humans/place.rs); then the floor from the people's foot contacts and the
-//! gravity-aligned world it defines (src/humans/floor.rs, src/core/world.rs). Writes
+//! gravity-aligned world it defines (src/humans/floor/mod.rs, src/core/world.rs). Writes
 //! `bodies/person_NN.npz` (GVHMR-style keys, SLAM world), `joints/person_NN.npz`
 //! (`joints_world (N, 24, 3)`, `frame_ids`) and `world.json`.
 
 use std::path::Path;
 
-use super::{Ctx, Stage, StageError, read_bodies, read_decode_info, section};
+use super::{Ctx, DecodeInfo, Stage, StageError, read_bodies, read_decode_info, section};
 use crate::body::BodyModel;
 use crate::core::BodyTrack;
 use crate::core::world::WorldFile;
@@ -21,12 +21,19 @@ impl Stage for Place {
     fn id(&self) -> StageId {
         StageId::Place
     }
-    // 2: the floor from the people and the gravity-aligned world (world.json).
+    // 2: the floor from the people and the gravity-aligned world (world.json). 3: its tilt from
+    // the measured scene where the camera translates and the two agree (`scene` in world.json).
     fn version(&self) -> u32 {
-        2
+        3
     }
+    /// People: the masks that keep the people's pixels out of the scene's floor.
     fn deps(&self) -> &'static [StageId] {
-        &[StageId::Decode, StageId::Bodies, StageId::Slam]
+        &[
+            StageId::Decode,
+            StageId::People,
+            StageId::Bodies,
+            StageId::Slam,
+        ]
     }
     fn params(&self, config: &Config) -> serde_json::Value {
         section(&config.place)
@@ -69,7 +76,7 @@ fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageErr
         placed.push(w);
     }
     ctx.progress.check()?;
-    let world = world_of(model, &placed, &traj, &ctx.config.place, info.fps);
+    let world = world_of(ctx, model, &placed, &traj, &info)?;
     folders::write_json(&ctx.dir.join(folders::WORLD_FILE), &world)?;
     Ok(serde_json::json!({
         "tracks": summary, "interpolated_frames": filled,
@@ -79,30 +86,185 @@ fn place(ctx: &Ctx<'_>, model: &BodyModel) -> Result<serde_json::Value, StageErr
     }))
 }
 
-/// The gravity-aligned world of the placed tracks' floor, or the SLAM world with the reason.
+/// The gravity-aligned world of the placed tracks' floor (its tilt checked against the measured
+/// scene, [`scene_tilt`]), or the SLAM world with the reason.
 fn world_of(
+    ctx: &Ctx<'_>,
     model: &BodyModel,
     placed: &[BodyTrack],
     traj: &crate::io::tum::Trajectory,
-    params: &crate::humans::place::PlaceParams,
-    fps: f64,
-) -> WorldFile {
-    use crate::humans::floor::{FloorSource, describe, find_floor};
+    info: &DecodeInfo,
+) -> Result<WorldFile, StageError> {
+    use crate::humans::floor::{FloorSource, describe, people_floor};
+    let params = &ctx.config.place;
     if params.floor == FloorSource::None {
-        return WorldFile::slam(
+        return Ok(WorldFile::slam(
             "place.floor = \"none\": the SLAM world (the first camera's frame) is kept",
-        );
+        ));
     }
     let cam0 = traj.world_from_cam.first().copied().unwrap_or_default();
-    match find_floor(model, placed, &cam0, &params.floor_fit(fps)) {
-        Ok(floor) => {
-            let note = describe(&floor);
-            WorldFile::gravity(floor, &cam0, note)
+    let fit = params.floor_fit(info.fps);
+    let people = match people_floor(model, placed, &fit) {
+        Ok(f) => f,
+        Err(why) => {
+            return Ok(WorldFile::slam(format!(
+                "{why}; the SLAM world (the first camera's frame) is kept"
+            )));
         }
-        Err(why) => WorldFile::slam(format!(
-            "{why}; the SLAM world (the first camera's frame) is kept"
-        )),
+    };
+    let (floor, check) = scene_tilt(ctx, people, traj, info, &fit)?;
+    let mut report = floor.report(model, placed, &cam0);
+    report.scene = check;
+    let note = describe(&report);
+    Ok(WorldFile::gravity(report, &cam0, note))
+}
+
+/// The people's floor checked against the measured scene's dominant plane near it
+/// (src/scene/support.rs; issue #20): where the camera translates, the SLAM's keyframe depths
+/// cover the floor around every camera and their plane's tilt is better than the one the bodies'
+/// lean allows (docs/BENCH.md), so it is taken where the two agree within
+/// `place.floor_scene_agree_deg`; where they disagree by more, the scene's plane is more likely
+/// the one in error (a bent depth, a ramp, the SLAM's drift) and the people's is kept, and so it
+/// is where fewer than `place.floor_scene_min_share` of the points near the floor lie on the
+/// plane (depths that scatter, as a monocular SLAM's on a short baseline do). A camera
+/// that does not translate gives the SLAM no check of depth (a rotating camera's cloud is the
+/// network's alone, or the people's floor itself): the people's floor is kept.
+fn scene_tilt(
+    ctx: &Ctx<'_>,
+    people: crate::humans::floor::PeopleFloor,
+    traj: &crate::io::tum::Trajectory,
+    info: &DecodeInfo,
+    fit: &crate::humans::floor::FloorFit,
+) -> Result<
+    (
+        crate::humans::floor::PeopleFloor,
+        Option<crate::core::world::SceneFloorCheck>,
+    ),
+    StageError,
+> {
+    use crate::core::world::SceneFloorCheck;
+    let params = &ctx.config.place;
+    if !params.floor_scene {
+        return Ok((people, None));
     }
+    let report: crate::slam::SlamReport = folders::read_json(&folders::slam_report_path(ctx.root))?;
+    let translates = report
+        .motion
+        .as_ref()
+        .is_some_and(|m| m.sequence.translates());
+    let mut check = SceneFloorCheck {
+        candidates: 0,
+        inliers: 0,
+        angle_to_people_deg: None,
+        height_to_people_m: None,
+        tilt_from_scene: false,
+        why: String::new(),
+    };
+    if !translates || report.translation_held {
+        check.why = "the camera does not translate (slam.json's motion): nothing checks the scene's depth, so its floor is not used".into();
+        return Ok((people, Some(check)));
+    }
+    let points = keyframe_static_points(ctx, traj, info)?;
+    let plane = people.plane();
+    let Some(scene) = crate::scene::support::support_plane(&points, plane.normal, plane.height)
+    else {
+        check.why = format!(
+            "no plane among the {} static keyframe points within {:.1} m of the people's floor: the people's tilt is kept",
+            points.len(),
+            crate::scene::support::WINDOW_M
+        );
+        return Ok((people, Some(check)));
+    };
+    let cam0 = traj
+        .world_from_cam
+        .first()
+        .map_or(glam::DVec3::ZERO, |g| g.translation);
+    let angle = scene.normal.angle_between(plane.normal).to_degrees();
+    check.candidates = scene.candidates;
+    check.inliers = scene.inliers;
+    check.angle_to_people_deg = Some(angle);
+    check.height_to_people_m =
+        Some((plane.normal.dot(cam0) - plane.height) - (scene.normal.dot(cam0) - scene.height));
+    let share = scene.inliers as f64 / scene.candidates.max(1) as f64;
+    if share < params.floor_scene_min_share {
+        check.why = format!(
+            "only {} of the {} static keyframe points near the people's floor lie on the scene's plane ({:.0} %, below place.floor_scene_min_share = {}): the scene's depths scatter too much to tilt the floor, the people's tilt is kept",
+            scene.inliers,
+            scene.candidates,
+            100.0 * share,
+            params.floor_scene_min_share
+        );
+        return Ok((people, Some(check)));
+    }
+    if angle > params.floor_scene_agree_deg {
+        check.why = format!(
+            "the scene's floor ({} points) is {angle:.1}° from the people's, more than place.floor_scene_agree_deg = {}: the people's tilt is kept (a bent depth, a ramp or the SLAM's drift would tilt the scene's)",
+            scene.inliers, params.floor_scene_agree_deg
+        );
+        return Ok((people, Some(check)));
+    }
+    match people.with_scene_tilt(scene.normal, fit) {
+        Some(floor) => {
+            check.tilt_from_scene = true;
+            check.why = format!(
+                "the scene's floor ({} points) is {angle:.1}° from the people's, within place.floor_scene_agree_deg = {}: its tilt is taken, the height is the people's contacts'",
+                scene.inliers, params.floor_scene_agree_deg
+            );
+            Ok((floor, Some(check)))
+        }
+        None => {
+            check.why = "the people's contacts agree on no floor with the scene's tilt: the people's is kept".into();
+            Ok((people, Some(check)))
+        }
+    }
+}
+
+/// The SLAM's keyframe grid points (`keyframes.npz`, the BA's depths) whose cell holds no
+/// person's pixel, in the SLAM world: the measured static scene, coarse (one point per 8 px cell).
+fn keyframe_static_points(
+    ctx: &Ctx<'_>,
+    traj: &crate::io::tum::Trajectory,
+    info: &DecodeInfo,
+) -> Result<Vec<glam::DVec3>, StageError> {
+    let kfs = crate::slam::read_keyframes(
+        &folders::slam_keyframes_path(ctx.root),
+        info.frames.min(traj.len()),
+    )?;
+    let grid = crate::slam::ba::GridSpec::new(&info.intrinsics, kfs.stride);
+    let (gh, gw) = (kfs.inv_depth.shape()[1], kfs.inv_depth.shape()[2]);
+    if (gh, gw) != (grid.height, grid.width) {
+        return Err(StageError::Input(format!(
+            "{}: a {gw} × {gh} grid, where {} × {} frames at stride {} give {} × {}",
+            folders::slam_keyframes_path(ctx.root).display(),
+            info.intrinsics.width,
+            info.intrinsics.height,
+            kfs.stride,
+            grid.width,
+            grid.height
+        )));
+    }
+    let s = kfs.stride;
+    let mut out = Vec::new();
+    for (k, &f) in kfs.frames.iter().enumerate() {
+        ctx.progress.check()?;
+        let (Some(g), Ok(mask)) = (
+            traj.world_from_cam.get(f),
+            crate::io::images::read_instance_mask(&folders::mask_path(ctx.root, f)),
+        ) else {
+            continue;
+        };
+        for (px, pixel) in grid.points.iter().enumerate() {
+            let (gx, gy) = ((px % gw) as u32, (px / gw) as u32);
+            let inv = kfs.inv_depth[[k, gy as usize, gx as usize]];
+            let person = (gy * s..(gy + 1) * s).any(|y| {
+                (gx * s..(gx + 1) * s).any(|x| mask.0.get(x, y).is_some_and(|&id| id > 0))
+            });
+            if inv.is_finite() && inv > 0.0 && !person {
+                out.push(g.transform_point(info.intrinsics.unproject(*pixel, 1.0 / inv)));
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// The (possibly empty: a video with nobody in it) `bodies/` and `joints/` of a stage that writes

@@ -241,7 +241,7 @@ fn add_assumed_floor(
     Ok(added)
 }
 
-/// The measured static cloud against the people's floor (which is kept either way).
+/// The measured static cloud against the place stage's floor (which is kept either way).
 fn check_floor(ctx: &Ctx<'_>, measured: &[glam::Vec3], floor: &FloorReport) -> serde_json::Value {
     let inlier = ctx.config.place.floor_inlier_m;
     match crate::scene::floor::cloud_against_floor(
@@ -251,7 +251,7 @@ fn check_floor(ctx: &Ctx<'_>, measured: &[glam::Vec3], floor: &FloorReport) -> s
         inlier,
     ) {
         Some((share, median)) => serde_json::json!({
-            "kept": "the people's floor: the bodies stand on it and it defines the world (world.json)",
+            "kept": "the place stage's floor (world.json): the people's contacts, tilted as the SLAM's keyframes' plane where the camera translates and the two agree; the bodies stand on it and it defines the world",
             "cloud_share_on_floor": share, "cloud_median_height_near_floor_m": median,
             "agrees": median.abs() <= inlier,
         }),

@@ -1,8 +1,9 @@
 //! The floor from the people (issue #20; the paper's premise, §3.2, that humans calibrate the
 //! scene, taken to its simplest geometry): where no depth network measures the scene, the placed
 //! bodies still stand on it. Each frame's lower foot, when it is nearly still, is a contact (its
-//! sole: the mean of the foot's lowest vertices); a robust plane through every person's contacts
-//! (RANSAC, then least squares on the inliers) is the floor, its normal the up direction.
+//! sole: the mean of the foot's lowest vertices, smoothed over a quarter second); a robust plane
+//! through every person's contacts (RANSAC, then least squares on the inliers) is the floor, its
+//! normal the up direction.
 //!
 //! The plane is fitted as a height field over the people's mean upright direction u, with a
 //! height offset δ_p per person: minimise Σ (h_i − a·x_i − b·y_i − c − δ_p(i))² / σ_h² +
@@ -14,7 +15,10 @@
 //! straight line fixes the slope along it and nothing across it; the prior then keeps the normal
 //! on the bodies' upright direction (σ_u ≈ 3°, how far a walker's mean torso leans). A RANSAC over
 //! all contacts first finds the dominant plane; a person whose contacts are mostly off it (on a
-//! bed, a stair) is named, not fitted.
+//! bed, a stair) is named, not fitted. Where a measured scene gives a better tilt (its floor plane,
+//! src/scene/support.rs), `PeopleFloor::with_scene_tilt` fits the same contacts again with the
+//! slope prior centred on the scene's normal, tightly: the tilt is the scene's, the height the
+//! people's.
 
 use glam::DVec3;
 use rand::{Rng, SeedableRng};
@@ -62,6 +66,10 @@ pub struct Contact {
 const SOLE_VERTICES: usize = 8;
 /// The slope prior's spread: how far the people's mean upright direction is from gravity, rad.
 const UPRIGHT_SIGMA_RAD: f64 = 0.052;
+/// The slope prior's spread about a measured scene plane's normal, rad (0.5°): thousands of floor
+/// points leave the SLAM's own drift as its error, which on the synthetic scenes that translate
+/// put the scene's floor 0.05–0.6° from the truth (docs/BENCH.md).
+const SCENE_SLOPE_SIGMA_RAD: f64 = 0.0087;
 /// A contact's height noise after its local fit, metres (the inliers' rms is 2–3 cm).
 const CONTACT_SIGMA_M: f64 = 0.03;
 /// Spread of a person's height offset above the common floor, metres: a monocular body's
@@ -79,10 +87,12 @@ const OUTLIER_TRACK_SHARE: f64 = 0.5;
 
 /// Every track's contacts (observed frames only: interpolated ones are guesses). A frame's lower
 /// foot along `up` is the one standing in a walk (the swing foot is above it); per-frame bodies
-/// jitter by decimetres (a monocular HMR's depth), so its sole is a local linear fit over
-/// ±[`WINDOW_S`]: the fitted height at the frame and the window's mean position across `up`. A
-/// frame whose fitted height changes faster than `max_rise_m_s` (a jump, climbing, a fall
-/// of the estimate) is no contact.
+/// jitter by decimetres (a monocular HMR's depth), so each foot's sole is a local linear fit over
+/// ±[`WINDOW_S`] (the fitted height at the frame and the window's mean position across `up`), and
+/// the lower of the two fits is the contact. Taking the lower foot frame by frame before the fit
+/// would bias the floor low: the minimum of two feet that jitter apart by σ lies about 0.56 σ
+/// below either (a standing person's two feet, both on the floor). A frame whose fitted height
+/// changes faster than `max_rise_m_s` (a jump, climbing, a fall of the estimate) is no contact.
 pub fn contacts(
     model: &BodyModel,
     tracks: &[BodyTrack],
@@ -97,39 +107,44 @@ pub fn contacts(
             .filter(|&i| !t.interpolated.get(i).copied().unwrap_or(false))
             .collect();
         // One posed mesh at a time: a long track's meshes together would not fit in memory.
-        let lower: Vec<DVec3> = observed
+        let soles: Vec<[DVec3; 2]> = observed
             .par_iter()
             .map(|&i| {
                 let v = model.forward(&t.params[i], false).vertices;
-                let [a, b] = [0, 1].map(|side| sole(&v, &feet[side], up));
-                if up.dot(a) <= up.dot(b) { a } else { b }
+                [0, 1].map(|side| sole(&v, &feet[side], up))
             })
             .collect();
         let frames: Vec<usize> = observed.iter().map(|&i| t.frame_ids[i]).collect();
-        for k in 0..lower.len() {
+        for k in 0..soles.len() {
             // Frame ids increase: the window is a contiguous run around k.
             let first = frames.partition_point(|&f| f + half < frames[k]);
             let end = frames.partition_point(|&f| f <= frames[k] + half);
-            let window: Vec<(f64, DVec3)> = (first..end)
-                .filter(|&j| lower[j].is_finite())
-                .map(|j| {
-                    (
-                        (frames[j] as f64 - frames[k] as f64) / fit.fps.max(1e-6),
-                        lower[j],
-                    )
+            let lower = [0, 1]
+                .into_iter()
+                .filter_map(|side| {
+                    let window: Vec<(f64, DVec3)> = (first..end)
+                        .filter(|&j| soles[j][side].is_finite())
+                        .map(|j| {
+                            (
+                                (frames[j] as f64 - frames[k] as f64) / fit.fps.max(1e-6),
+                                soles[j][side],
+                            )
+                        })
+                        .collect();
+                    if window.len() <= half {
+                        return None;
+                    }
+                    let (height, rate) = line_fit(window.iter().map(|(dt, p)| (*dt, up.dot(*p))))?;
+                    let mean = window.iter().map(|(_, p)| *p).sum::<DVec3>() / window.len() as f64;
+                    Some((height, rate, mean))
                 })
-                .collect();
-            if window.len() <= half {
-                continue;
-            }
-            let Some((height, rate)) = line_fit(window.iter().map(|(dt, p)| (*dt, up.dot(*p))))
-            else {
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            let Some((height, rate, mean)) = lower else {
                 continue;
             };
             if rate.abs() > fit.max_rise_m_s {
                 continue;
             }
-            let mean = window.iter().map(|(_, p)| *p).sum::<DVec3>() / window.len() as f64;
             out.push(Contact {
                 track: t.id,
                 frame: frames[k],
@@ -219,15 +234,20 @@ fn ridge_plane(points: &[DVec3], up: DVec3, weight: f64) -> Option<Plane> {
     })
 }
 
-fn slope_weight(count: usize) -> f64 {
-    count as f64 * (CONTACT_SIGMA_M / UPRIGHT_SIGMA_RAD).powi(2)
+fn slope_weight(count: usize, slope_sigma_rad: f64) -> f64 {
+    count as f64 * (CONTACT_SIGMA_M / slope_sigma_rad).powi(2)
 }
 
 /// The floor through `contacts` (RANSAC over ridge fits of three for the dominant plane, then the
 /// fit with a height offset per person over the people on it, three times, re-selecting the
-/// inliers), or `None` with too few contacts or no hypothesis near `up`. The flags say which
-/// contacts the final fit used.
-pub fn fit_plane(contacts: &[Contact], up: DVec3, fit: &FloorFit) -> Option<(Plane, Vec<bool>)> {
+/// inliers), its slopes drawn to `up` with a prior of spread `slope_sigma_rad`, or `None` with too
+/// few contacts or no hypothesis near `up`. The flags say which contacts the final fit used.
+pub fn fit_plane(
+    contacts: &[Contact],
+    up: DVec3,
+    slope_sigma_rad: f64,
+    fit: &FloorFit,
+) -> Option<(Plane, Vec<bool>)> {
     if contacts.len() < fit.min_contacts.max(3) {
         return None;
     }
@@ -238,7 +258,7 @@ pub fn fit_plane(contacts: &[Contact], up: DVec3, fit: &FloorFit) -> Option<(Pla
         let sample: Vec<DVec3> = (0..3)
             .map(|_| points[rng.random_range(0..points.len())])
             .collect();
-        let Some(plane) = ridge_plane(&sample, up, slope_weight(3)) else {
+        let Some(plane) = ridge_plane(&sample, up, slope_weight(3, slope_sigma_rad)) else {
             continue;
         };
         if plane.normal.angle_between(up) > MAX_TILT_RAD {
@@ -281,7 +301,7 @@ pub fn fit_plane(contacts: &[Contact], up: DVec3, fit: &FloorFit) -> Option<(Pla
         .collect();
     let mut plane = dominant;
     for _ in 0..3 {
-        let (p, offsets) = offset_plane(contacts, &used, up, fit)?;
+        let (p, offsets) = offset_plane(contacts, &used, up, slope_sigma_rad, fit)?;
         plane = p;
         used = contacts
             .iter()
@@ -304,13 +324,15 @@ fn tracks_of<'a>(contacts: impl IntoIterator<Item = &'a Contact>) -> Vec<u32> {
 }
 
 /// The floor with a height offset per person (module header): weighted least squares for
-/// (a, b, c, δ_1 … δ_T) over the `used` contacts, with the slope prior of the people's upright and
-/// the offsets' prior of [`PERSON_OFFSET_SIGMA_M`]; contacts sharing their local fit's window
-/// count together as one. The plane, and each person's offset above it.
+/// (a, b, c, δ_1 … δ_T) over the `used` contacts, with the slope prior of spread
+/// `slope_sigma_rad` about `up` and the offsets' prior of [`PERSON_OFFSET_SIGMA_M`]; contacts
+/// sharing their local fit's window count together as one. The plane, and each person's offset
+/// above it.
 fn offset_plane(
     contacts: &[Contact],
     used: &[bool],
     up: DVec3,
+    slope_sigma_rad: f64,
     fit: &FloorFit,
 ) -> Option<(Plane, std::collections::HashMap<u32, f64>)> {
     let chosen: Vec<&Contact> = contacts
@@ -345,7 +367,7 @@ fn offset_plane(
         }
     }
     for i in 0..2 {
-        a[(i, i)] += 1.0 / (UPRIGHT_SIGMA_RAD * UPRIGHT_SIGMA_RAD);
+        a[(i, i)] += 1.0 / (slope_sigma_rad * slope_sigma_rad);
     }
     for i in 3..dim {
         a[(i, i)] += 1.0 / (PERSON_OFFSET_SIGMA_M * PERSON_OFFSET_SIGMA_M);
@@ -366,74 +388,123 @@ fn offset_plane(
     plane.normal.is_finite().then_some((plane, offsets))
 }
 
-/// The floor of world-frame `tracks`, or why there is none. `slam_from_cam0` is the first camera.
-pub fn find_floor(
+/// The people's floor before it is reported: the contacts it was fitted to, so that it can be
+/// fitted again with the tilt of a measured scene plane ([`PeopleFloor::with_scene_tilt`]).
+#[derive(Clone, Debug)]
+pub struct PeopleFloor {
+    /// The bodies' mean upright direction.
+    up: DVec3,
+    contacts: Vec<Contact>,
+    plane: Plane,
+    inliers: Vec<bool>,
+}
+
+/// The floor of world-frame `tracks`, or why there is none (the people's contacts alone).
+pub fn people_floor(
     model: &BodyModel,
     tracks: &[BodyTrack],
-    slam_from_cam0: &Se3,
     fit: &FloorFit,
-) -> Result<FloorReport, String> {
+) -> Result<PeopleFloor, String> {
     let Some(up) = up_from_bodies(model, tracks) else {
         return Err("nobody in the video: no floor from people".into());
     };
-    let found = contacts(model, tracks, up, fit);
-    let Some((plane, inliers)) = fit_plane(&found, up, fit) else {
+    let contacts = contacts(model, tracks, up, fit);
+    let Some((plane, inliers)) = fit_plane(&contacts, up, UPRIGHT_SIGMA_RAD, fit) else {
         return Err(format!(
             "{} foot contacts of {} people agree on no floor (at least {} within {:.0} cm are needed)",
-            found.len(),
+            contacts.len(),
             tracks.len(),
             fit.min_contacts,
             100.0 * fit.inlier_m
         ));
     };
-    let inside: Vec<f64> = found
-        .iter()
-        .zip(&inliers)
-        .filter(|(_, i)| **i)
-        .map(|(c, _)| plane.distance(c.sole).powi(2))
-        .collect();
-    let mut per_track = tracks
-        .iter()
-        .map(|t| {
-            let mine: Vec<(f64, bool)> = found
-                .iter()
-                .zip(&inliers)
-                .filter(|(c, _)| c.track == t.id)
-                .map(|(c, i)| (plane.distance(c.sole), *i))
-                .collect();
-            let n_in = mine.iter().filter(|(_, i)| *i).count();
-            TrackFloor {
-                id: t.id,
-                contacts: mine.len(),
-                inliers: n_in,
-                median_height_m: median(mine.iter().map(|(d, _)| *d).collect()).unwrap_or(0.0),
-                outlier: !mine.is_empty()
-                    && (n_in as f64) < OUTLIER_TRACK_SHARE * mine.len() as f64,
-            }
+    Ok(PeopleFloor {
+        up,
+        contacts,
+        plane,
+        inliers,
+    })
+}
+
+impl PeopleFloor {
+    pub fn plane(&self) -> Plane {
+        self.plane
+    }
+
+    /// The floor fitted to the same contacts with its slopes drawn to a measured scene plane's
+    /// `normal` (spread [`SCENE_SLOPE_SIGMA_RAD`]) instead of the bodies' upright: the tilt is
+    /// the scene's, the height and each person's offset still the contacts'. The scene's height
+    /// is not taken: it carries the SLAM's scale error (a few per cent of the camera's height),
+    /// where the bodies' feet carry only their own depth error. `None` where the contacts agree on
+    /// no plane with that tilt.
+    pub fn with_scene_tilt(&self, normal: DVec3, fit: &FloorFit) -> Option<PeopleFloor> {
+        let (plane, inliers) = fit_plane(&self.contacts, normal, SCENE_SLOPE_SIGMA_RAD, fit)?;
+        Some(PeopleFloor {
+            plane,
+            inliers,
+            ..self.clone()
         })
-        .collect::<Vec<TrackFloor>>();
-    // A person is off the floor only against others on it; when nobody agrees with the plane,
-    // the contacts are not on one plane at all (describe says so).
-    if per_track.iter().all(|t| t.outlier || t.contacts == 0) {
-        for t in per_track.iter_mut() {
-            t.outlier = false;
+    }
+
+    /// The report of this floor for `tracks` (those it was fitted to), seen from the first
+    /// camera `slam_from_cam0`.
+    pub fn report(
+        &self,
+        model: &BodyModel,
+        tracks: &[BodyTrack],
+        slam_from_cam0: &Se3,
+    ) -> FloorReport {
+        let (plane, found, inliers) = (self.plane, &self.contacts, &self.inliers);
+        let inside: Vec<f64> = found
+            .iter()
+            .zip(inliers)
+            .filter(|(_, i)| **i)
+            .map(|(c, _)| plane.distance(c.sole).powi(2))
+            .collect();
+        let mut per_track = tracks
+            .iter()
+            .map(|t| {
+                let mine: Vec<(f64, bool)> = found
+                    .iter()
+                    .zip(inliers)
+                    .filter(|(c, _)| c.track == t.id)
+                    .map(|(c, i)| (plane.distance(c.sole), *i))
+                    .collect();
+                let n_in = mine.iter().filter(|(_, i)| *i).count();
+                TrackFloor {
+                    id: t.id,
+                    contacts: mine.len(),
+                    inliers: n_in,
+                    median_height_m: median(mine.iter().map(|(d, _)| *d).collect()).unwrap_or(0.0),
+                    outlier: !mine.is_empty()
+                        && (n_in as f64) < OUTLIER_TRACK_SHARE * mine.len() as f64,
+                }
+            })
+            .collect::<Vec<TrackFloor>>();
+        // A person is off the floor only against others on it; when nobody agrees with the
+        // plane, the contacts are not on one plane at all (describe says so).
+        if per_track.iter().all(|t| t.outlier || t.contacts == 0) {
+            for t in per_track.iter_mut() {
+                t.outlier = false;
+            }
+        }
+        let statures = tracks
+            .iter()
+            .filter_map(|t| median(t.params.iter().map(|p| model.stature(&p.betas)).collect()))
+            .collect();
+        FloorReport {
+            normal_in_slam: plane.normal.to_array(),
+            height_in_slam: plane.height,
+            contacts: found.len(),
+            inliers: inside.len(),
+            rmse_m: (inside.iter().sum::<f64>() / inside.len().max(1) as f64).sqrt(),
+            tilt_from_people_deg: plane.normal.angle_between(self.up).to_degrees(),
+            camera_height_m: plane.distance(slam_from_cam0.translation),
+            people_stature_m: median(statures),
+            tracks: per_track,
+            scene: None,
         }
     }
-    let statures = tracks
-        .iter()
-        .filter_map(|t| median(t.params.iter().map(|p| model.stature(&p.betas)).collect()))
-        .collect();
-    Ok(FloorReport {
-        normal_in_slam: plane.normal.to_array(),
-        height_in_slam: plane.height,
-        contacts: found.len(),
-        inliers: inside.len(),
-        rmse_m: (inside.iter().sum::<f64>() / inside.len().max(1) as f64).sqrt(),
-        tilt_from_people_deg: plane.normal.angle_between(up).to_degrees(),
-        camera_height_m: plane.distance(slam_from_cam0.translation),
-        people_stature_m: median(statures),
-        tracks: per_track,
-    })
 }
 
 /// The user's line about the floor: which people are off it.
@@ -460,80 +531,12 @@ pub fn describe(floor: &FloorReport) -> String {
             t.id, t.inliers, t.contacts, t.median_height_m
         ));
     }
+    if let Some(c) = &floor.scene {
+        s.push_str("; ");
+        s.push_str(&c.why);
+    }
     s
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn fit() -> FloorFit {
-        FloorFit {
-            inlier_m: 0.05,
-            min_contacts: 10,
-            max_rise_m_s: 0.5,
-            fps: 30.0,
-        }
-    }
-
-    fn contact(track: u32, sole: DVec3) -> Contact {
-        Contact {
-            track,
-            frame: 0,
-            sole,
-        }
-    }
-
-    #[test]
-    fn a_tilted_floor_is_found_and_a_person_on_a_bed_is_named_not_fitted() {
-        let normal = DVec3::new(0.1, -1.0, 0.05).normalize();
-        let e1 = normal.any_orthonormal_vector();
-        let e2 = normal.cross(e1);
-        let mut cs = Vec::new();
-        for i in 0..60 {
-            let (x, y) = ((i % 10) as f64 * 0.4 - 2.0, (i / 10) as f64 * 0.5);
-            let noise = 0.01 * ((i * 7919) % 13) as f64 / 13.0 - 0.005;
-            cs.push(contact(0, e1 * x + e2 * y + normal * (-1.4 + noise)));
-        }
-        // Someone on a bed 0.5 m up, 30 contacts.
-        for i in 0..30 {
-            cs.push(contact(1, e1 * (i as f64 * 0.02) + e2 + normal * (-0.9)));
-        }
-        // The people's upright, 4° off the true normal: the spread contacts win.
-        let up = (normal + 0.07 * e1).normalize();
-        let (plane, inliers) = fit_plane(&cs, up, &fit()).unwrap();
-        assert!(
-            plane.normal.angle_between(normal).to_degrees() < 0.3,
-            "{plane:?}"
-        );
-        assert!((plane.height + 1.4).abs() < 0.005, "{plane:?}");
-        assert!(inliers[..60].iter().all(|i| *i) && inliers[60..].iter().all(|i| !*i));
-    }
-
-    #[test]
-    fn contacts_on_one_line_keep_the_peoples_upright_across_it() {
-        let up = DVec3::NEG_Y;
-        // A walker going straight away on a floor sloping 5° along the walk.
-        let along = DVec3::new(0.0, -5f64.to_radians().sin(), 5f64.to_radians().cos());
-        let cs: Vec<Contact> = (0..40)
-            .map(|i| contact(0, DVec3::new(0.0, 1.5, 2.0) + along * (i as f64 * 0.1)))
-            .collect();
-        let (plane, _) = fit_plane(&cs, up, &fit()).unwrap();
-        let true_normal = DVec3::X.cross(along).normalize();
-        let true_normal = if true_normal.dot(up) < 0.0 {
-            -true_normal
-        } else {
-            true_normal
-        };
-        assert!(
-            plane.normal.angle_between(true_normal).to_degrees() < 0.5,
-            "{plane:?} vs {true_normal}"
-        );
-        // Across the line nothing is measured: the normal has no x component.
-        assert!(plane.normal.x.abs() < 1e-6, "{plane:?}");
-        assert!(
-            fit_plane(&cs[..5], up, &fit()).is_none(),
-            "too few contacts"
-        );
-    }
-}
+mod tests;
