@@ -59,7 +59,8 @@ pub struct SceneFloorCheck {
     pub inliers: usize,
     /// Angle between the scene's plane and the people's, degrees (`None`: no plane found).
     pub angle_to_people_deg: Option<f64>,
-    /// The scene's plane below the first camera minus the people's there, metres.
+    /// How far the scene's plane lies above the people's below the first camera, metres
+    /// (negative: below it).
     pub height_to_people_m: Option<f64>,
     /// The floor's tilt is the scene's (its height is still the people's contacts').
     pub tilt_from_scene: bool,

@@ -67,8 +67,9 @@ const SOLE_VERTICES: usize = 8;
 /// The slope prior's spread: how far the people's mean upright direction is from gravity, rad.
 const UPRIGHT_SIGMA_RAD: f64 = 0.052;
 /// The slope prior's spread about a measured scene plane's normal, rad (0.5°): thousands of floor
-/// points leave the SLAM's own drift as its error, which on the synthetic scenes that translate
-/// put the scene's floor 0.05–0.6° from the truth (docs/BENCH.md).
+/// points leave the SLAM's own drift as its error; on the orbit, selfie and crowd runs of
+/// docs/BENCH.md's floor table that a throwaway script checked, the keyframe grids' plane was
+/// 0.03–1.0° from the true floor with the depth prior (up to 1.9° without it).
 const SCENE_SLOPE_SIGMA_RAD: f64 = 0.0087;
 /// A contact's height noise after its local fit, metres (the inliers' rms is 2–3 cm).
 const CONTACT_SIGMA_M: f64 = 0.03;
@@ -90,8 +91,8 @@ const OUTLIER_TRACK_SHARE: f64 = 0.5;
 /// jitter by decimetres (a monocular HMR's depth), so each foot's sole is a local linear fit over
 /// ±[`WINDOW_S`] (the fitted height at the frame and the window's mean position across `up`), and
 /// the lower of the two fits is the contact. Taking the lower foot frame by frame before the fit
-/// would bias the floor low: the minimum of two feet that jitter apart by σ lies about 0.56 σ
-/// below either (a standing person's two feet, both on the floor). A frame whose fitted height
+/// would bias the floor low: the lower of two feet on the floor that each jitter by σ lies
+/// σ / √π ≈ 0.56 σ below it on average (a standing person). A frame whose fitted height
 /// changes faster than `max_rise_m_s` (a jump, climbing, a fall of the estimate) is no contact.
 pub fn contacts(
     model: &BodyModel,

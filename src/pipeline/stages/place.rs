@@ -247,12 +247,10 @@ fn keyframe_static_points(
     let mut out = Vec::new();
     for (k, &f) in kfs.frames.iter().enumerate() {
         ctx.progress.check()?;
-        let (Some(g), Ok(mask)) = (
-            traj.world_from_cam.get(f),
-            crate::io::images::read_instance_mask(&folders::mask_path(ctx.root, f)),
-        ) else {
+        let Some(g) = traj.world_from_cam.get(f) else {
             continue;
         };
+        let mask = crate::io::images::read_instance_mask(&folders::mask_path(ctx.root, f))?;
         for (px, pixel) in grid.points.iter().enumerate() {
             let (gx, gy) = ((px % gw) as u32, (px / gw) as u32);
             let inv = kfs.inv_depth[[k, gy as usize, gx as usize]];
