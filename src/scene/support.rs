@@ -14,8 +14,10 @@ use rand::{Rng, SeedableRng};
 /// people's floor is right to a few centimetres in height, and a table top, a bed or a step lies
 /// farther away.
 pub const WINDOW_M: f64 = 0.3;
-/// A point within this of a hypothesis is an inlier, metres. The SLAM's keyframe depths on a
-/// floor 2–5 m away scatter by 1–3 cm on the synthetic scenes (measured as the inliers' spread).
+/// A point within this of a hypothesis is an inlier, metres: a little above the 2 cm of the
+/// offline fits this was tried with (the synthetic scenes' floors 2–5 m from the camera). Real
+/// footage scatters more (forest_walk: 27 % of the candidates within it), and a distance that
+/// grows with depth would suit it better; not tried.
 pub const INLIER_M: f64 = 0.03;
 /// Hypotheses tilted more than this from the people's floor are no floor (a ramp, a sofa's
 /// back), degrees.
