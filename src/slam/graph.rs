@@ -83,7 +83,7 @@ impl Measurement {
 }
 
 /// Per grid pixel: the share of its cell's pixels that are on a person.
-pub(super) fn person_share(grid: &GridSpec, mask: &Mask) -> Vec<f64> {
+pub fn person_share(grid: &GridSpec, mask: &Mask) -> Vec<f64> {
     let s = grid.stride;
     let area = f64::from(s * s);
     (0..grid.len())

@@ -29,6 +29,7 @@ use crate::core::{Cancelled, DepthMap, Intrinsics, Mask, Progress, RgbImage, Se3
 use crate::io::images::ImageError;
 use flow::{Correspondence, LucasKanade};
 use graph::Slam;
+pub use graph::person_share;
 pub use keyframes::{KEYFRAMES_FILE, KeyframeGrids, read_keyframes, write_keyframes};
 pub use params::{
     DepthInput, DepthRefit, DepthSlope, FlowBackend, SlamMode, SlamParams, StaticMotion,

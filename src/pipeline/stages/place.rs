@@ -112,7 +112,7 @@ fn world_of(
             )));
         }
     };
-    let (floor, check) = scene_tilt(ctx, people, traj, info, &fit)?;
+    let (floor, check) = scene_tilt(ctx, people, traj, &cam0, info, &fit)?;
     let mut report = floor.report(model, placed, &cam0);
     report.scene = check;
     let note = describe(&report);
@@ -133,6 +133,7 @@ fn scene_tilt(
     ctx: &Ctx<'_>,
     people: crate::humans::floor::PeopleFloor,
     traj: &crate::io::tum::Trajectory,
+    cam0: &crate::core::Se3,
     info: &DecodeInfo,
     fit: &crate::humans::floor::FloorFit,
 ) -> Result<
@@ -175,10 +176,7 @@ fn scene_tilt(
         );
         return Ok((people, Some(check)));
     };
-    let cam0 = traj
-        .world_from_cam
-        .first()
-        .map_or(glam::DVec3::ZERO, |g| g.translation);
+    let cam0 = cam0.translation;
     let angle = scene.normal.angle_between(plane.normal).to_degrees();
     check.candidates = scene.candidates;
     check.inliers = scene.inliers;
@@ -243,7 +241,6 @@ fn keyframe_static_points(
             grid.height
         )));
     }
-    let s = kfs.stride;
     let mut out = Vec::new();
     for (k, &f) in kfs.frames.iter().enumerate() {
         ctx.progress.check()?;
@@ -251,13 +248,10 @@ fn keyframe_static_points(
             continue;
         };
         let mask = crate::io::images::read_instance_mask(&folders::mask_path(ctx.root, f))?;
-        for (px, pixel) in grid.points.iter().enumerate() {
-            let (gx, gy) = ((px % gw) as u32, (px / gw) as u32);
-            let inv = kfs.inv_depth[[k, gy as usize, gx as usize]];
-            let person = (gy * s..(gy + 1) * s).any(|y| {
-                (gx * s..(gx + 1) * s).any(|x| mask.0.get(x, y).is_some_and(|&id| id > 0))
-            });
-            if inv.is_finite() && inv > 0.0 && !person {
+        let share = crate::slam::person_share(&grid, &mask.union());
+        for (px, (pixel, person)) in grid.points.iter().zip(share).enumerate() {
+            let inv = kfs.inv_depth[[k, px / gw, px % gw]];
+            if inv.is_finite() && inv > 0.0 && person == 0.0 {
                 out.push(g.transform_point(info.intrinsics.unproject(*pixel, 1.0 / inv)));
             }
         }
