@@ -174,30 +174,43 @@ pub fn person_look(img: &crate::core::RgbImage, person: &mediapipe::Person) -> (
 }
 
 /// The look of the pixels `on` selects (by index into `img`): their mean colour (0–1) above and
-/// below the row `hips_y`, and the lowest row among them.
+/// below the row `hips_y`, and the lowest row among them. A half with fewer than
+/// `MIN_HALF_SHARE` of the pixels is not shown (`None`): a few pixels of it are the mask's
+/// ragged edge or a sliver of someone else, not the clothes.
 pub fn look_of(
     img: &crate::core::RgbImage,
     on: impl Fn(usize) -> bool,
     hips_y: f64,
 ) -> (track::Look, u32) {
     let width = img.width.max(1) as usize;
-    let (mut sums, mut counts, mut bottom) = ([0.0f64; 6], [0usize; 2], 0u32);
+    let (mut sums, mut counts, mut bottom) = ([[0.0f64; 3]; 2], [0usize; 2], 0u32);
     for (p, px) in img.data.iter().enumerate() {
         if on(p) {
             let row = p / width;
             bottom = bottom.max(row as u32);
             let half = usize::from(row as f64 + 0.5 > hips_y);
             for c in 0..3 {
-                sums[3 * half + c] += f64::from(px[c]) / 255.0;
+                sums[half][c] += f64::from(px[c]) / 255.0;
             }
             counts[half] += 1;
         }
     }
+    let total = (counts[0] + counts[1]) as f64;
+    let shown = |h: usize| {
+        let n = counts[h] as f64;
+        (n > 0.0 && n >= MIN_HALF_SHARE * total).then(|| sums[h].map(|s| s / n))
+    };
     (
-        std::array::from_fn(|k| sums[k] / counts[k / 3].max(1) as f64),
+        track::Look {
+            upper: shown(0),
+            lower: shown(1),
+        },
         bottom,
     )
 }
+
+/// Least share of a person's mask pixels a half of their look needs to count as shown.
+const MIN_HALF_SHARE: f64 = 0.1;
 
 /// The shipped (or configured) models behind `[people]`, and everyone they find in a frame.
 pub struct PeopleFinder {
@@ -331,9 +344,27 @@ mod tests {
     }
 
     #[test]
+    fn a_half_with_a_sliver_of_the_mask_is_not_shown() {
+        // 10 × 10: red rows 0–4, blue rows 5–9.
+        let mut img = crate::core::Grid::new(10, 10, [255u8, 0, 0]);
+        for px in &mut img.data[50..] {
+            *px = [0, 0, 255];
+        }
+        // Column 0, rows 2–9, hips at row 5: both halves shown.
+        let (look, bottom) = look_of(&img, |p| p % 10 == 0 && p >= 20, 5.0);
+        assert_eq!(bottom, 9);
+        assert_eq!(look.upper, Some([1.0, 0.0, 0.0]));
+        assert_eq!(look.lower, Some([0.0, 0.0, 1.0]));
+        // Rows 0–8 and one pixel of row 9, hips at row 9: 1 of 91 pixels below them is no half.
+        let (look, _) = look_of(&img, |p| p < 91, 9.0);
+        assert_eq!(look.lower, None);
+        assert!(look.upper.is_some());
+    }
+
+    #[test]
     fn a_low_score_detection_the_landmarks_confirm_is_confident_for_the_tracker() {
         let p = PeopleParams::default();
-        let look = [0.5; 6];
+        let look = track::Look::whole([0.5; 3], [0.5; 3]);
         // MoveNet's 0.25 for a half-hidden person, the landmark model sure of a body there.
         let confirmed = observation(&person(0.25, 0.98), look, &p);
         assert_eq!(confirmed.score, p.high_score);

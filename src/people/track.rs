@@ -3,13 +3,15 @@
 //! model (Wojke et al., ICIP 2017):
 //! - a Kalman filter per track over the box centre and size with constant velocity (four
 //!   independent position/velocity filters: the model's covariances are diagonal per coordinate,
-//!   noise proportional to the box height), whose prediction gates matches by Mahalanobis distance;
+//!   noise proportional to the box height), whose prediction gates matches by Mahalanobis distance
+//!   of the box's centre or of its top or bottom edge (a person hidden from the waist down keeps
+//!   their head where it was), and which starts afresh when the box's height jumps;
 //! - two association rounds per frame, each an exact assignment (Hungarian, `pathfinding`):
 //!   confident detections first, against every live track, on a similarity that combines box IoU
 //!   with the prediction, keypoint agreement (OKS), appearance (mean colour of the person's mask
-//!   above and below the hips) and the Kalman likelihood; then the low-score detections against the
-//!   tracks still unmatched, on box IoU (a person half hidden scores low but is still there; one
-//!   lost for a while must also look like themselves);
+//!   above and below the hips, compared on the halves both show) and the Kalman likelihood; then
+//!   the low-score detections against the tracks still unmatched, on box IoU (a person half
+//!   hidden scores low but is still there; one lost for a while must also look like themselves);
 //! - tracks are tentative until seen `confirm_frames` frames in a row (a spurious detection dies
 //!   there), kept `max_lost_frames` after their person is lost, and re-identified by appearance
 //!   and predicted position when the person comes back (a person missed for only a few frames is
@@ -22,10 +24,9 @@ use glam::DVec2;
 use pathfinding::prelude::{Matrix, kuhn_munkres};
 
 mod clip;
+mod look;
 pub use clip::track_clip;
-
-/// Appearance: mean colour (0–1) of the person's mask above and below the hips.
-pub type Look = [f64; 6];
+pub use look::{Look, looks_within, mean_look};
 
 /// What the tracker needs of a person in one frame.
 #[derive(Clone, Debug, PartialEq)]
@@ -67,16 +68,6 @@ impl Observation {
         let (c, e) = (0.5 * (self.min + self.max), self.max - self.min);
         [c.x, c.y, e.x.max(1.0), e.y.max(1.0)]
     }
-}
-
-/// The mean of `looks`, value by value (zeros for none).
-pub fn mean_look(looks: &[Look]) -> Look {
-    std::array::from_fn(|k| looks.iter().map(|l| l[k]).sum::<f64>() / looks.len().max(1) as f64)
-}
-
-/// RMS difference of two looks over the six colour values.
-pub fn look_distance(a: &Look, b: &Look) -> f64 {
-    (a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / 6.0).sqrt()
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -218,14 +209,22 @@ impl Track {
         (POS_STD * self.height()).powi(2)
     }
 
-    /// Squared Mahalanobis distance of `o`'s box centre from the prediction.
+    /// Squared Mahalanobis distance of `o`'s box from the prediction: of its centre, or of the
+    /// centre of its top or bottom edge where that is nearer. A person hidden from the waist down
+    /// behind someone nearer, or whose legs leave the frame's bottom edge, keeps the top of their
+    /// box (the head), and one seen only below the waist its bottom (the feet), while its centre
+    /// jumps by half the lost height: on the simulated crowd a person's box went from 420 px to
+    /// 75 px tall in one frame, its centre 65 px up, past any gate on the centre alone.
     fn distance2(&self, o: &Observation) -> f64 {
         let r = self.measurement_variance();
-        self.axes[..2]
-            .iter()
-            .zip(o.measurement())
-            .map(|(a, z)| a.distance2(z, r))
-            .sum()
+        let [x, y, _, _] = o.measurement();
+        let (cy, half) = (self.axes[1].x, 0.5 * self.height());
+        let vertical =
+            |z: f64, predicted: f64| (z - predicted).powi(2) / (self.axes[1].p[0][0] + r);
+        let along = vertical(y, cy)
+            .min(vertical(o.min.y, cy - half))
+            .min(vertical(o.max.y, cy + half));
+        self.axes[0].distance2(x, r) + along
     }
 
     /// How much `o` looks like this track's person, 0…1 (high-score round).
@@ -236,15 +235,19 @@ impl Track {
         }
         let p = self.predicted();
         let oks = p.keypoint_similarity(o);
+        // Without a half both show, the look says nothing either way (as without a look).
         let look = match (&self.look, &o.look) {
-            (Some(a), Some(b)) => {
-                let d = look_distance(a, b);
+            (Some(a), Some(b)) => a.distance(b),
+            _ => None,
+        };
+        let look = match look {
+            Some(d) => {
                 if self.missed > 0 && !self.brief_loss(oks) && d > MAX_REID_LOOK {
                     return None;
                 }
                 (-0.5 * (d / LOOK_SIGMA).powi(2)).exp()
             }
-            _ => 0.5,
+            None => 0.5,
         };
         Some(0.35 * p.iou(o) + 0.25 * oks + 0.25 * look + 0.15 * (-0.5 * d2 / 2.0).exp())
     }
@@ -269,14 +272,25 @@ impl Track {
     }
 
     fn update(&mut self, o: &Observation, crowded: bool) {
-        let r = self.measurement_variance();
-        for (a, z) in self.axes.iter_mut().zip(o.measurement()) {
-            a.update(z, r);
+        let z = o.measurement();
+        let ratio = z[3] / self.height();
+        if (1.0 / MAX_HEIGHT_STEP..=MAX_HEIGHT_STEP).contains(&ratio) {
+            let r = self.measurement_variance();
+            for (a, z) in self.axes.iter_mut().zip(z) {
+                a.update(z, r);
+            }
+        } else {
+            // The box now spans another part of the person (hidden to the chest, or whole
+            // again): filtered, the jump would become a velocity the person does not have.
+            // Start the box afresh, keeping the person's sideways speed.
+            let v = self.axes[0].v;
+            self.axes = fresh_axes(z);
+            self.axes[0].v = v;
         }
         // A look taken while someone overlaps the person mixes the two: keep the old one.
         if !crowded && let Some(l) = o.look {
             self.look = Some(match self.look {
-                Some(old) => std::array::from_fn(|k| 0.9 * old[k] + 0.1 * l[k]),
+                Some(old) => old.blend(&l, 0.1),
                 None => l,
             });
         }
@@ -285,6 +299,17 @@ impl Track {
         self.missed = 0;
     }
 }
+
+/// The filter of a box first seen at `z` (centre x, y, width, height): DeepSORT's initial
+/// uncertainty, twice the position noise and ten times the velocity noise.
+fn fresh_axes(z: [f64; 4]) -> [Axis; 4] {
+    let h = z[3];
+    std::array::from_fn(|k| Axis::new(z[k], 2.0 * POS_STD * h, 10.0 * VEL_STD * h))
+}
+
+/// Largest factor by which a box's height may change from the prediction and still be filtered
+/// as the same extent of the person.
+const MAX_HEIGHT_STEP: f64 = 1.5;
 
 /// Frame-by-frame tracker.
 pub struct Tracker {
@@ -404,7 +429,7 @@ impl Tracker {
             let (track, o) = (&tracks[open[t]], &observations[low[c]]);
             let iou = track.predicted().iou(o);
             let looks_alike = track.missed == 0
-                || matches!((&track.look, &o.look), (Some(a), Some(b)) if look_distance(a, b) <= MAX_REID_LOOK);
+                || matches!((&track.look, &o.look), (Some(a), Some(b)) if looks_within(a, b, MAX_REID_LOOK));
             (iou >= p.low_iou && track.distance2(o) <= GATE && looks_alike).then_some(iou)
         });
         pairs.extend(second.into_iter().map(|(t, c)| (open[t], low[c])));
@@ -415,12 +440,11 @@ impl Tracker {
     fn start_track(&mut self, obs: &Observation, crowded: bool) -> u32 {
         let p = self.params;
         let z = obs.measurement();
-        let h = z[3];
         let id = self.next_id;
         self.next_id += 1;
         self.tracks.push(Track {
             id,
-            axes: std::array::from_fn(|k| Axis::new(z[k], 2.0 * POS_STD * h, 10.0 * VEL_STD * h)),
+            axes: fresh_axes(z),
             last: obs.clone(),
             look: if crowded { None } else { obs.look },
             hits: 1,
@@ -450,7 +474,7 @@ impl Tracker {
             return false;
         };
         let alike = match (&t.look, &o.look) {
-            (Some(a), Some(b)) => look_distance(a, b) <= MAX_REID_LOOK,
+            (Some(a), Some(b)) => a.distance(b).is_none_or(|d| d <= MAX_REID_LOOK),
             _ => true,
         };
         // Its look is not learnt from: a region carried over from the last frame may have slid
@@ -476,8 +500,8 @@ pub struct Ends {
     pub last: usize,
     pub first_at: (DVec2, f64),
     pub last_at: (DVec2, f64),
-    pub first_look: [f64; 6],
-    pub last_look: [f64; 6],
+    pub first_look: Look,
+    pub last_look: Look,
 }
 
 /// Largest difference of looks (RMS over the six colour values) for two tracklets to be one person.
@@ -499,7 +523,10 @@ pub fn stitch(ends: &[Ends], max_gap: usize) -> std::collections::BTreeMap<u32, 
             let size = a.last_at.1.max(b.first_at.1).max(1.0);
             let ratio = a.last_at.1.max(1e-9) / b.first_at.1.max(1e-9);
             let d = (b.first_at.0 - a.last_at.0).length() / size;
-            let look = look_distance(&a.last_look, &b.first_look);
+            // Looks that share no half cannot vouch for one person.
+            let Some(look) = a.last_look.distance(&b.first_look) else {
+                continue;
+            };
             if (1.0 / 1.5..=1.5).contains(&ratio) && d <= 0.5 + gap / 30.0 && look <= MAX_LOOK {
                 pairs.push((
                     d + gap / max_gap.max(1) as f64 + look / MAX_LOOK,

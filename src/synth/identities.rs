@@ -213,7 +213,10 @@ fn detect(
             // Beside the person, their size: what a detector mistakes for someone.
             let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
             let shift = DVec2::new(side * rng.random_range(0.6..1.2) * size.x, 0.0);
-            let look: Look = std::array::from_fn(|_| rng.random::<f64>());
+            let look = Look::whole(
+                std::array::from_fn(|_| rng.random::<f64>()),
+                std::array::from_fn(|_| rng.random::<f64>()),
+            );
             obs.push(Observation {
                 min: s.min + shift,
                 max: s.max + shift,
@@ -239,9 +242,9 @@ mod tests {
             pixels: 3000,
             keypoints: vec![(DVec2::new(x + 20.0, 160.0), 1.0)],
             look: if person == 0 {
-                [0.8, 0.1, 0.1, 0.1, 0.1, 0.8]
+                Look::whole([0.8, 0.1, 0.1], [0.1, 0.1, 0.8])
             } else {
-                [0.1, 0.8, 0.1, 0.8, 0.8, 0.1]
+                Look::whole([0.1, 0.8, 0.1], [0.8, 0.8, 0.1])
             },
         }
     }

@@ -10,8 +10,8 @@ fn tracklets_of_one_person_lost_for_a_while_are_joined_and_others_are_not() {
         last,
         first_at: (DVec2::new(a.0, a.1), 300.0),
         last_at: (DVec2::new(b.0, b.1), 300.0),
-        first_look: [0.5; 6],
-        last_look: [0.5; 6],
+        first_look: Look::whole([0.5; 3], [0.5; 3]),
+        last_look: Look::whole([0.5; 3], [0.5; 3]),
     };
     let ends = [
         e(0, 0, 100, (50.0, 200.0), (340.0, 150.0)),
@@ -26,7 +26,7 @@ fn tracklets_of_one_person_lost_for_a_while_are_joined_and_others_are_not() {
     // Someone in other trousers where person 0 was lost is not person 0 (but may still be
     // continued by tracklet 3, whose look at its start is that tracklet's at its end).
     let mut other = ends;
-    other[2].first_look = [0.5, 0.5, 0.5, 0.2, 0.2, 0.6];
+    other[2].first_look = Look::whole([0.5; 3], [0.2, 0.2, 0.6]);
     assert_eq!(
         stitch(&other, 45).into_iter().collect::<Vec<_>>(),
         vec![(3, 2)]
@@ -42,7 +42,7 @@ fn person(x: f64, y: f64, look: f64) -> Observation {
         max: DVec2::new(x + 50.0, y + 110.0),
         keypoints,
         score: 0.8,
-        look: Some([look; 6]),
+        look: Some(Look::whole([look; 3], [look; 3])),
     }
 }
 
@@ -183,4 +183,96 @@ fn the_kalman_filter_learns_a_constant_velocity() {
     let before = a.p[0][0];
     a.predict(1.0, 0.1);
     assert!(a.p[0][0] > before);
+}
+
+/// `p` with only `keep` of its box's height seen, from the top (`from_top`: a person hidden from
+/// the waist down, or cut by the frame's bottom edge) or from the bottom (seen below the waist
+/// only); the look's other half is not shown.
+fn cut(p: &Observation, keep: f64, from_top: bool) -> Observation {
+    let mut o = p.clone();
+    let h = keep * (p.max.y - p.min.y);
+    if from_top {
+        o.max.y = o.min.y + h;
+        o.look = o.look.map(|l| Look { lower: None, ..l });
+    } else {
+        o.min.y = o.max.y - h;
+        o.look = o.look.map(|l| Look { upper: None, ..l });
+    }
+    o
+}
+
+#[test]
+fn a_person_hidden_in_part_and_seen_whole_again_keeps_their_id() {
+    let mut t = Tracker::new(TrackerParams::default());
+    // Walking right; in frames 15–29 only the head and shoulders show, in frames 40–54 only the
+    // legs: the box's centre jumps by a third of the person's height and back, its height by
+    // 3.3×.
+    let mut ids = Vec::new();
+    for f in 0..65 {
+        let a = person(100.0 + 2.0 * f as f64, 100.0, 0.3);
+        let a = match f {
+            15..30 => cut(&a, 0.3, true),
+            40..55 => cut(&a, 0.3, false),
+            _ => a,
+        };
+        ids.push(t.update(&[a])[0]);
+    }
+    assert!(ids.iter().all(|i| *i == Some(0)), "{ids:?}");
+    // The look kept both halves, each from the frames that showed it.
+    let track = &t.tracks[0];
+    assert!(
+        track
+            .look
+            .is_some_and(|l| l.lower.is_some() && l.upper.is_some())
+    );
+}
+
+#[test]
+fn looks_are_compared_on_the_halves_both_show() {
+    let whole = Look::whole([0.3; 3], [0.3; 3]);
+    let chest = Look {
+        upper: Some([0.32; 3]),
+        lower: None,
+    };
+    assert!((whole.distance(&chest).unwrap_or(1.0) - 0.02).abs() < 1e-12);
+    let legs = Look {
+        upper: None,
+        lower: Some([0.3; 3]),
+    };
+    assert_eq!(chest.distance(&legs), None);
+    assert!(!looks_within(&chest, &legs, 1.0));
+    // The mean and the learnt look keep a half where any look shows it.
+    let mean = mean_look(&[chest, legs]);
+    assert_eq!(mean.upper, Some([0.32; 3]));
+    assert_eq!(mean.lower, Some([0.3; 3]));
+    assert_eq!(chest.blend(&legs, 0.1), mean);
+    let blended = whole.blend(&chest, 0.5);
+    assert!((blended.upper.unwrap_or([0.0; 3])[0] - 0.31).abs() < 1e-12);
+    assert_eq!(blended.lower, Some([0.3; 3]));
+}
+
+#[test]
+fn tracklets_whose_looks_share_no_half_are_not_joined() {
+    let e = |id, first, last, look: Look| Ends {
+        id,
+        first,
+        last,
+        first_at: (DVec2::new(100.0, 100.0), 300.0),
+        last_at: (DVec2::new(100.0, 100.0), 300.0),
+        first_look: look,
+        last_look: look,
+    };
+    let chest = Look {
+        upper: Some([0.3; 3]),
+        lower: None,
+    };
+    let legs = Look {
+        upper: None,
+        lower: Some([0.3; 3]),
+    };
+    assert!(stitch(&[e(0, 0, 10, chest), e(1, 20, 30, legs)], 45).is_empty());
+    assert_eq!(
+        stitch(&[e(0, 0, 10, chest), e(1, 20, 30, chest)], 45).len(),
+        1
+    );
 }

@@ -28,8 +28,9 @@ impl Stage for People {
     // 2: MoveNet detection, the Kalman/two-round tracker, masks owned by the nearer person.
     // 3: a second look, with the people found greyed out, for someone half behind another.
     // 4: detections the landmark model confirms start tracks; tracklets joined on a pose-free size.
+    // 5: looks compared on the halves both show; the gate also on the box's top or bottom edge.
     fn version(&self) -> u32 {
-        4
+        5
     }
     fn deps(&self) -> &'static [StageId] {
         &[StageId::Decode]
@@ -165,7 +166,7 @@ fn people_from_frames(ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
     let finder = PeopleFinder::new(p)?;
     let mut tracker = Tracker::new(p.tracker(info.fps));
     let mut tracks: BTreeMap<u32, Vec<LandmarkFrame>> = Default::default();
-    let mut looks: BTreeMap<u32, Vec<[f64; 6]>> = Default::default();
+    let mut looks: BTreeMap<u32, Vec<Look>> = Default::default();
     let (mut found, mut frames_with_people, mut retracked) = (0usize, 0usize, 0usize);
     // Each track's region for the next frame, from the landmarks of the frame just done.
     let mut next_roi: BTreeMap<u32, Roi> = Default::default();
@@ -231,7 +232,7 @@ const STANDING_CROP_M: f64 = 2.0;
 fn stitch_tracks(
     ctx: &Ctx<'_>,
     tracks: &mut BTreeMap<u32, Vec<LandmarkFrame>>,
-    looks: &BTreeMap<u32, Vec<[f64; 6]>>,
+    looks: &BTreeMap<u32, Vec<Look>>,
     frames: usize,
     fps: f64,
 ) -> Result<usize, StageError> {
