@@ -213,8 +213,8 @@ impl Track {
     /// centre of its top or bottom edge where that is nearer. A person hidden from the waist down
     /// behind someone nearer, or whose legs leave the frame's bottom edge, keeps the top of their
     /// box (the head), and one seen only below the waist its bottom (the feet), while its centre
-    /// jumps by half the lost height: on the simulated crowd a person's box went from 420 px to
-    /// 75 px tall in one frame, its centre 65 px up, past any gate on the centre alone.
+    /// jumps by half the lost height: on the simulated crowd (seed 2) a person's box went from
+    /// 237 px to 73 px tall in one frame, its centre 66 px up, past any gate on the centre alone.
     fn distance2(&self, o: &Observation) -> f64 {
         let r = self.measurement_variance();
         let [x, y, _, _] = o.measurement();
@@ -504,7 +504,8 @@ pub struct Ends {
     pub last_look: Look,
 }
 
-/// Largest difference of looks (RMS over the six colour values) for two tracklets to be one person.
+/// Largest difference of looks (RMS over the colour values of the halves both show) for two
+/// tracklets to be one person.
 const MAX_LOOK: f64 = 0.08;
 
 /// Joins tracklets across gaps of up to `max_gap` frames: B can continue A when B starts after A
