@@ -26,7 +26,7 @@ use pathfinding::prelude::{Matrix, kuhn_munkres};
 mod clip;
 mod look;
 pub use clip::track_clip;
-pub use look::{Look, looks_within, mean_look};
+pub use look::{Look, mean_look};
 
 /// What the tracker needs of a person in one frame.
 #[derive(Clone, Debug, PartialEq)]
@@ -236,11 +236,7 @@ impl Track {
         let p = self.predicted();
         let oks = p.keypoint_similarity(o);
         // Without a half both show, the look says nothing either way (as without a look).
-        let look = match (&self.look, &o.look) {
-            (Some(a), Some(b)) => a.distance(b),
-            _ => None,
-        };
-        let look = match look {
+        let look = match self.look_distance(o) {
             Some(d) => {
                 if self.missed > 0 && !self.brief_loss(oks) && d > MAX_REID_LOOK {
                     return None;
@@ -257,6 +253,12 @@ impl Track {
     /// look test. Someone else half hidden near them, as large and as coloured, does not.
     fn brief_loss(&self, oks: f64) -> bool {
         self.missed <= BRIEF_LOSS_FRAMES && oks >= BRIEF_LOSS_OKS
+    }
+
+    /// How far `o`'s look is from this track's; `None` where either has none or they share no
+    /// half.
+    fn look_distance(&self, o: &Observation) -> Option<f64> {
+        self.look.zip(o.look).and_then(|(a, b)| a.distance(&b))
     }
 
     fn predict(&mut self) {
@@ -428,8 +430,8 @@ impl Tracker {
         let second = assign(open.len(), low.len(), |t, c| {
             let (track, o) = (&tracks[open[t]], &observations[low[c]]);
             let iou = track.predicted().iou(o);
-            let looks_alike = track.missed == 0
-                || matches!((&track.look, &o.look), (Some(a), Some(b)) if looks_within(a, b, MAX_REID_LOOK));
+            let looks_alike =
+                track.missed == 0 || track.look_distance(o).is_some_and(|d| d <= MAX_REID_LOOK);
             (iou >= p.low_iou && track.distance2(o) <= GATE && looks_alike).then_some(iou)
         });
         pairs.extend(second.into_iter().map(|(t, c)| (open[t], low[c])));
@@ -473,10 +475,7 @@ impl Tracker {
         let Some(t) = self.tracks.iter_mut().find(|t| t.id == id) else {
             return false;
         };
-        let alike = match (&t.look, &o.look) {
-            (Some(a), Some(b)) => a.distance(b).is_none_or(|d| d <= MAX_REID_LOOK),
-            _ => true,
-        };
+        let alike = t.look_distance(o).is_none_or(|d| d <= MAX_REID_LOOK);
         // Its look is not learnt from: a region carried over from the last frame may have slid
         // onto whoever hides the person.
         if alike && t.distance2(o) <= GATE {

@@ -63,9 +63,3 @@ pub fn mean_look(looks: &[Look]) -> Look {
         lower: mean(|l| l.lower),
     }
 }
-
-/// Whether two looks are the same clothes within `max` (RMS, 0–1 colour): they must show a half
-/// in common.
-pub fn looks_within(a: &Look, b: &Look, max: f64) -> bool {
-    a.distance(b).is_some_and(|d| d <= max)
-}

@@ -240,7 +240,7 @@ fn looks_are_compared_on_the_halves_both_show() {
         lower: Some([0.3; 3]),
     };
     assert_eq!(chest.distance(&legs), None);
-    assert!(!looks_within(&chest, &legs, 1.0));
+    assert!(!chest.distance(&legs).is_some_and(|d| d <= 1.0));
     // The mean and the learnt look keep a half where any look shows it.
     let mean = mean_look(&[chest, legs]);
     assert_eq!(mean.upper, Some([0.32; 3]));
