@@ -195,11 +195,17 @@ fn a_disparity_prior_takes_its_metric_scale_from_the_people_not_from_the_scene()
     o.priors.depth.kind = synchmr::synth::priors::DepthPriorKind::Disparity;
     generate(o, &dir.path().join("seq"), &|_, _| {}).unwrap();
     let seq = Sequence::open(&dir.path().join("seq")).unwrap();
-    let turned = slam_with(&seq, &dir.path().join("out"), &[]);
+    // The people's floor would also move the scale (the next test): off, to see the slope alone.
+    let gauge_off = "slam.floor_gauge=false".to_string();
+    let turned = slam_with(
+        &seq,
+        &dir.path().join("out"),
+        std::slice::from_ref(&gauge_off),
+    );
     let held = slam_with(
         &seq,
         &dir.path().join("out"),
-        &["slam.depth_slope=never".to_string()],
+        &["slam.depth_slope=never".to_string(), gauge_off],
     );
     let (turned_err, held_err) = ((turned.scale - 1.0).abs(), (held.scale - 1.0).abs());
     eprintln!(
@@ -235,4 +241,47 @@ fn a_disparity_prior_takes_its_metric_scale_from_the_people_not_from_the_scene()
     let pan = Sequence::open(&dir.path().join("pan")).unwrap();
     slam_with(&pan, &dir.path().join("pan-out"), &[]);
     assert!(slope(&dir.path().join("pan-out")).is_null());
+}
+
+/// The realistic priors (assets/priors/realistic.json: each object's depth off by its own 10–20 %,
+/// far depth compressed, bodies whose errors persist) calibrated by the people are right on them
+/// and off on the scene, whose scale the SLAM takes. The people's floor against the keyframes'
+/// depths (`slam.floor_gauge`, src/slam/gauge.rs) brings the scale back.
+#[test]
+fn the_peoples_floor_corrects_a_metric_slam_that_took_the_scenes_wrong_scale() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/priors/realistic.json"),
+    )
+    .unwrap();
+    let mut o = SynthOptions::new(Scenario::Orbit, 1);
+    (o.frames, o.width, o.height) = (64, 320, 240);
+    o.priors = serde_json::from_str(&text).unwrap();
+    generate(o, &dir.path().join("seq"), &|_, _| {}).unwrap();
+    let seq = Sequence::open(&dir.path().join("seq")).unwrap();
+    let out = dir.path().join("out");
+    let off = slam_with(&seq, &out, &["slam.floor_gauge=false".to_string()]);
+    let on = slam_with(&seq, &out, &[]);
+    let (on_err, off_err) = ((on.scale - 1.0).abs(), (off.scale - 1.0).abs());
+    eprintln!(
+        "orbit, realistic priors: scale error {on_err:.3} with the floor's gauge, {off_err:.3} without; ATE-SE(3) {:.2} / {:.2} %",
+        pct(&on).1,
+        pct(&off).1
+    );
+    // Measured: 0.041 with, 0.200 without (ATE-SE(3) 1.30 / 4.68 %).
+    assert!(
+        off_err > 0.15,
+        "the scene's scale should be off: {off_err:.3}"
+    );
+    assert!(on_err < 0.07, "scale error {on_err:.3} with the gauge");
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("stages/slam/slam.json")).unwrap())
+            .unwrap();
+    let g = &info["floor_gauge"];
+    assert!(g["weight"].as_f64().unwrap() > 0.9, "{g}");
+    // `scale` takes the estimate to the truth: the factor the gauge applied.
+    assert!(
+        (g["applied"].as_f64().unwrap() - off.scale).abs() < 0.07,
+        "{g}"
+    );
 }

@@ -80,34 +80,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     drop(multi);
 
     let metrics = write_metrics(&pipeline, &a.out)?;
-    let slam = report.stages.iter().find(|s| s.stage == StageId::Slam);
-    if let Some(slam) = slam
-        && slam.summary["metric"] == false
-        && slam.summary["scale_from_people"].is_null()
-        && slam.summary["scale_from_floor"].is_null()
-    {
-        eprintln!(
-            "note: the camera path and the scene are up to scale: no depth measurement, and neither the people's floor nor their motion gave a scale (docs/SLAM.md)"
-        );
-    }
-    if let Some(slam) = slam
-        && let Some(lost) = slam.summary["low_confidence_frames"].as_u64()
-        && let Some(frames) = report
-            .stages
-            .iter()
-            .find(|s| s.stage == StageId::Decode)
-            .and_then(|d| d.summary["frames"].as_u64())
-        && lost * 4 > frames
-    {
-        eprintln!(
-            "note: the SLAM kept too little of the scene in view on {lost} of {frames} frames (slam.json `confidence`, the app's timeline): the camera path is unreliable there{}",
-            if slam.summary["metric"] == false {
-                "; a depth network helps: `synchmr models install depth-anything-v2-small` (docs/MODELS.md)"
-            } else {
-                ""
-            }
-        );
-    }
+    print_slam_notes(&report);
     if a.json {
         println!(
             "{}",
@@ -182,6 +155,52 @@ fn progress_bars(multi: &MultiProgress) -> Arc<dyn Fn(Event) + Send + Sync> {
 }
 
 /// The run's report as a table: per stage whether it ran, time, frames/s, memory, disk, summary.
+/// What the SLAM's summary says the user should know: a path without scale, a scale moved to the
+/// people's floor, frames where tracking was thin.
+fn print_slam_notes(report: &synchmr::pipeline::RunReport) {
+    let slam = report.stages.iter().find(|s| s.stage == StageId::Slam);
+    if let Some(slam) = slam
+        && slam.summary["metric"] == false
+        && slam.summary["scale_from_people"].is_null()
+        && slam.summary["scale_from_floor"].is_null()
+    {
+        eprintln!(
+            "note: the camera path and the scene are up to scale: no depth measurement, and neither the people's floor nor their motion gave a scale (docs/SLAM.md)"
+        );
+    }
+    if let Some(slam) = slam
+        && let (Some(ratio), Some(applied)) = (
+            slam.summary["floor_gauge"]["ratio"].as_f64(),
+            slam.summary["floor_gauge"]["applied"].as_f64(),
+        )
+        && (applied - 1.0).abs() > 0.05
+    {
+        eprintln!(
+            "note: the floor in the depth lay {:.0} % {} than the people's floor; the camera path and the scene's depths were scaled by {applied:.3} towards it (slam.json `floor_gauge`, docs/SLAM.md; `--set slam.floor_gauge=false` keeps the depth's scale)",
+            100.0 * (1.0 / ratio - 1.0).abs(),
+            if ratio > 1.0 { "nearer" } else { "farther" }
+        );
+    }
+    if let Some(slam) = slam
+        && let Some(lost) = slam.summary["low_confidence_frames"].as_u64()
+        && let Some(frames) = report
+            .stages
+            .iter()
+            .find(|s| s.stage == StageId::Decode)
+            .and_then(|d| d.summary["frames"].as_u64())
+        && lost * 4 > frames
+    {
+        eprintln!(
+            "note: the SLAM kept too little of the scene in view on {lost} of {frames} frames (slam.json `confidence`, the app's timeline): the camera path is unreliable there{}",
+            if slam.summary["metric"] == false {
+                "; a depth network helps: `synchmr models install depth-anything-v2-small` (docs/MODELS.md)"
+            } else {
+                ""
+            }
+        );
+    }
+}
+
 fn print_report(report: &synchmr::pipeline::RunReport) {
     println!(
         "{:<10} {:>7} {:>9} {:>10} {:>9} {:>9}  summary",

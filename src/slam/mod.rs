@@ -12,6 +12,7 @@
 
 pub mod ba;
 pub mod flow;
+pub mod gauge;
 mod graph;
 mod keyframes;
 pub mod learned_flow;
@@ -117,6 +118,11 @@ pub struct SlamReport {
     /// seeds, `SlamResult::floor_scale`); applied where there is one.
     #[serde(default)]
     pub scale_from_floor: Option<f64>,
+    /// With a depth measurement: the people's floor against the keyframes' depths, and the factor
+    /// applied to the translations (`gauge.rs`); absent where there was no floor or the check is
+    /// off.
+    #[serde(default)]
+    pub floor_gauge: Option<gauge::FloorGauge>,
     pub keyframes: Vec<usize>,
     pub edges: usize,
     /// Per frame: the share of static grid pixels with a trusted correspondence.

@@ -131,6 +131,13 @@ pub struct SlamParams {
     /// (0: no limit). Walking towards where the camera looks shows little parallax while the view
     /// changes all the same; tracking against a keyframe seen long ago then decays.
     pub keyframe_max_gap: usize,
+    /// With a depth measurement, the keyframes' depths are checked against the people's floor and
+    /// the translations scaled towards it where the two disagree by more than the people's own
+    /// error (`gauge.rs`; docs/SLAM.md).
+    pub floor_gauge: bool,
+    /// The people's floor's own scale error (log scale, ~ relative): statures and depths of a
+    /// per-frame body fit, averaged over a clip. A disagreement within it changes nothing.
+    pub floor_gauge_people_error: f64,
 }
 
 /// When the BA solves the depth measurement's slope about the people's depth
@@ -220,6 +227,8 @@ impl Default for SlamParams {
             static_motion: StaticMotion::Hold,
             floor_seed: true,
             keyframe_max_gap: 15,
+            floor_gauge: true,
+            floor_gauge_people_error: 0.04,
         }
     }
 }
@@ -254,6 +263,12 @@ impl SlamParams {
             return Err(format!(
                 "slam.depth_weight = {} must be 0 or positive",
                 self.depth_weight
+            ));
+        }
+        if !(self.floor_gauge_people_error.is_finite() && self.floor_gauge_people_error >= 0.0) {
+            return Err(format!(
+                "slam.floor_gauge_people_error = {} must be 0 or positive",
+                self.floor_gauge_people_error
             ));
         }
         if self.window < 2 {

@@ -33,7 +33,7 @@ pub(super) enum Seed {
 }
 
 impl Seed {
-    fn floor(self) -> Option<f64> {
+    pub(super) fn floor(self) -> Option<f64> {
         match self {
             Seed::Floor(d) => Some(d),
             _ => None,

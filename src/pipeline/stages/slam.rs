@@ -28,9 +28,10 @@ impl Stage for Slam {
     // image-space field solved in the BA. 5: monocular keyframes start on the people's floor and
     // the last keyframe's warped depths, and come at least every `keyframe_max_gap` frames. 6: the
     // measurement's slope about the people's depth solved in the BA where the calibration ran in
-    // disparity space (`slam.depth_slope`).
+    // disparity space (`slam.depth_slope`). 7: a metric SLAM's scale checked against the people's
+    // floor and moved towards it where they disagree (`slam.floor_gauge`).
     fn version(&self) -> u32 {
-        6
+        7
     }
     fn deps(&self) -> &'static [StageId] {
         &[
@@ -71,23 +72,70 @@ impl Stage for Slam {
                 slam::scale::scale_from_people(&r.world_from_cam, &tracks, ctx.model()?);
             scales.floor = r.floor_scale;
             if let Some(s) = scales.floor.or(scales.people) {
-                for g in r.world_from_cam.iter_mut() {
-                    g.translation *= s;
+                rescale(&mut r, s);
+            }
+        }
+        // With depth: the measurement's metres checked against the people's floor. A camera that
+        // does not translate has no path whose scale the scene could have set (on `pan` the
+        // floor's check then only moved a path of a few centimetres): reported, not applied.
+        if r.metric && params.floor_gauge {
+            scales.gauge = floor_gauge(ctx, params, &r, &info)?;
+            if let Some(g) = scales.gauge.as_mut() {
+                if !r.motion.sequence.translates() {
+                    (g.weight, g.applied) = (0.0, 1.0);
                 }
-                for d in r.keyframe_inv_depth.iter_mut().flatten() {
-                    *d /= s;
-                }
+                rescale(&mut r, g.applied);
             }
         }
         write_outputs(ctx, params, &r, &info, scales)
     }
 }
 
-/// The monocular scale's two sources (`slam.json`): the floor seeds' wins where there is one.
+/// `s · translation` for every pose, the keyframes' depths with them.
+fn rescale(r: &mut SlamResult, s: f64) {
+    for g in r.world_from_cam.iter_mut() {
+        g.translation *= s;
+    }
+    for d in r.keyframe_inv_depth.iter_mut().flatten() {
+        *d /= s;
+    }
+}
+
+/// The scale's sources (`slam.json`): monocular, the floor seeds' wins where there is one; with
+/// depth, the people's floor's check.
 #[derive(Clone, Copy, Debug, Default)]
 struct Scales {
     people: Option<f64>,
     floor: Option<f64>,
+    gauge: Option<slam::gauge::FloorGauge>,
+}
+
+/// The people's floor in each keyframe's camera against its bundle-adjusted depths
+/// (`slam::gauge`), off the people's cells.
+fn floor_gauge(
+    ctx: &Ctx<'_>,
+    params: &SlamParams,
+    r: &SlamResult,
+    info: &DecodeInfo,
+) -> Result<Option<slam::gauge::FloorGauge>, StageError> {
+    let grounds = grounds(ctx, info.frames, info.fps)?;
+    let grid = slam::ba::GridSpec::new(&info.intrinsics, params.grid_stride);
+    let mut kfs = Vec::with_capacity(r.keyframes.len());
+    for (&f, inv_depth) in r.keyframes.iter().zip(&r.keyframe_inv_depth) {
+        ctx.progress.check()?;
+        let mask = images::read_instance_mask(&folders::mask_path(ctx.root, f))?;
+        kfs.push(slam::gauge::GaugeKeyframe {
+            inv_depth,
+            human: slam::gauge::human_cells(&grid, &mask.union()),
+            ground: grounds.get(f).copied().flatten(),
+        });
+    }
+    Ok(slam::gauge::floor_gauge(
+        &info.intrinsics,
+        &grid,
+        &kfs,
+        params.floor_gauge_people_error,
+    ))
 }
 
 /// A frame whose trusted share of the static grid is below this is listed as low confidence
@@ -244,6 +292,7 @@ fn write_outputs(
         metric: r.metric,
         scale_from_people: scales.people,
         scale_from_floor: scales.floor,
+        floor_gauge: scales.gauge,
         keyframes: r.keyframes.clone(),
         edges: r.edges,
         confidence: r.confidence.clone(),
@@ -256,7 +305,7 @@ fn write_outputs(
     };
     folders::write_json(&ctx.dir.join(folders::SLAM_REPORT_FILE), &report)?;
     Ok(serde_json::json!({
-        "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scales.people, "scale_from_floor": scales.floor, "keyframes": r.keyframes.len(), "edges": r.edges,
+        "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scales.people, "scale_from_floor": scales.floor, "floor_gauge": scales.gauge, "keyframes": r.keyframes.len(), "edges": r.edges,
         "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(), "depth_field_range_pct": r.depth_field_range_pct, "depth_slope": r.depth_slope,
         "motion": r.motion.sequence, "translation_held": r.translation_held,
     }))
