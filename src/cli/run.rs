@@ -154,13 +154,13 @@ fn progress_bars(multi: &MultiProgress) -> Arc<dyn Fn(Event) + Send + Sync> {
     })
 }
 
-/// The run's report as a table: per stage whether it ran, time, frames/s, memory, disk, summary.
 /// What the SLAM's summary says the user should know: a path without scale, a scale moved to the
 /// people's floor, frames where tracking was thin.
 fn print_slam_notes(report: &synchmr::pipeline::RunReport) {
-    let slam = report.stages.iter().find(|s| s.stage == StageId::Slam);
-    if let Some(slam) = slam
-        && slam.summary["metric"] == false
+    let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam) else {
+        return;
+    };
+    if slam.summary["metric"] == false
         && slam.summary["scale_from_people"].is_null()
         && slam.summary["scale_from_floor"].is_null()
     {
@@ -168,12 +168,10 @@ fn print_slam_notes(report: &synchmr::pipeline::RunReport) {
             "note: the camera path and the scene are up to scale: no depth measurement, and neither the people's floor nor their motion gave a scale (docs/SLAM.md)"
         );
     }
-    if let Some(slam) = slam
-        && let (Some(ratio), Some(applied)) = (
-            slam.summary["floor_gauge"]["ratio"].as_f64(),
-            slam.summary["floor_gauge"]["applied"].as_f64(),
-        )
-        && (applied - 1.0).abs() > 0.05
+    if let (Some(ratio), Some(applied)) = (
+        slam.summary["floor_gauge"]["ratio"].as_f64(),
+        slam.summary["floor_gauge"]["applied"].as_f64(),
+    ) && (applied - 1.0).abs() > 0.05
     {
         eprintln!(
             "note: the floor in the depth lay {:.0} % {} than the people's floor; the camera path and the scene's depths were scaled by {applied:.3} towards it (slam.json `floor_gauge`, docs/SLAM.md; `--set slam.floor_gauge=false` keeps the depth's scale)",
@@ -181,8 +179,7 @@ fn print_slam_notes(report: &synchmr::pipeline::RunReport) {
             if ratio > 1.0 { "nearer" } else { "farther" }
         );
     }
-    if let Some(slam) = slam
-        && let Some(lost) = slam.summary["low_confidence_frames"].as_u64()
+    if let Some(lost) = slam.summary["low_confidence_frames"].as_u64()
         && let Some(frames) = report
             .stages
             .iter()
@@ -201,6 +198,7 @@ fn print_slam_notes(report: &synchmr::pipeline::RunReport) {
     }
 }
 
+/// The run's report as a table: per stage whether it ran, time, frames/s, memory, disk, summary.
 fn print_report(report: &synchmr::pipeline::RunReport) {
     println!(
         "{:<10} {:>7} {:>9} {:>10} {:>9} {:>9}  summary",
