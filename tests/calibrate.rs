@@ -351,3 +351,85 @@ fn disparity_space_calibrates_an_inverse_depth_prior_exactly_where_depth_space_c
         CalibrationSpace::Depth
     );
 }
+
+/// The realistic priors (assets/priors/realistic.json: each object's depth off by its own 10–20 %,
+/// far depth compressed) calibrated by the people alone are right on them and off on the rest of
+/// the scene; the people's floor (E_floor, src/calibrate/floor.rs) brings the prior's floor, the
+/// scene's largest surface, towards the plane the bodies stand on, and the scene's depth with it.
+#[test]
+fn the_peoples_floor_calibrates_the_scene_the_people_alone_leave_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/priors/realistic.json"),
+    )
+    .unwrap();
+    let d = make(
+        dir.path(),
+        Scenario::Crowd,
+        60,
+        serde_json::from_str(&text).unwrap(),
+        1,
+    );
+    let model = BodyModel::bundled().unwrap();
+    let k = d.seq.intrinsics();
+    let p = CalibrateParams::default();
+    let obs = calibrate::observe(
+        &k,
+        &d.depth,
+        &d.masks,
+        &d.bodies,
+        &model,
+        &[],
+        p.edge_reject,
+        &Progress::none(),
+    )
+    .unwrap();
+    let floors: Vec<Option<calibrate::FloorInCamera>> =
+        synchmr::humans::ground::floor_in_cameras(&model, &d.bodies, d.depth.len(), 30.0)
+            .into_iter()
+            .map(|p| {
+                p.map(|p| calibrate::FloorInCamera {
+                    up_in_cam: p.normal,
+                    height_m: p.height,
+                })
+            })
+            .collect();
+    let frames = calibrate::Frames {
+        count: d.depth.len(),
+        load: &|t| Ok((d.depth[t].clone(), d.masks[t].clone())),
+    };
+    let floor = calibrate::observe_floor(&k, &frames, &floors, &[], &Progress::none()).unwrap();
+    assert!(floor.len() > 50, "{} frames with a floor", floor.len());
+    let people = calibrate::calibrate(&obs, d.depth.len(), &p, &Progress::none()).unwrap();
+    let with = calibrate::calibrate_with_floor(&obs, &floor, d.depth.len(), &p, &Progress::none())
+        .unwrap();
+    let off = calibrate::calibrate_with_floor(
+        &obs,
+        &floor,
+        d.depth.len(),
+        &CalibrateParams {
+            floor_weight: 0.0,
+            ..p.clone()
+        },
+        &Progress::none(),
+    )
+    .unwrap();
+    assert_eq!(off, people, "floor_weight 0 is the people alone");
+    let (d1_people, rel_people) = depth_quality(&d, &people);
+    let (d1_floor, rel_floor) = depth_quality(&d, &with);
+    let report = with.floor.expect("a floor term");
+    eprintln!(
+        "crowd seed 1, realistic priors: δ1 {d1_people:.3} → {d1_floor:.3}, REL {rel_people:.3} → {rel_floor:.3}; floor / prior {:.3} → {:.3} over {} of {} pixels",
+        report.ratio_before, report.ratio_after, report.kept, report.candidates
+    );
+    // Measured: δ1 0.654 → 0.887, REL 0.179 → 0.115; floor / prior 1.183 → 1.047.
+    assert!(with.energies_after.e_floor > 0.0 && people.energies_after.e_floor == 0.0);
+    assert!(
+        (report.ratio_after - 1.0).abs() < 0.5 * (report.ratio_before - 1.0).abs(),
+        "{report:?}"
+    );
+    assert!(
+        d1_floor > 0.8 && d1_floor > d1_people + 0.15 && rel_floor < rel_people - 0.04,
+        "δ1 {d1_people:.3} → {d1_floor:.3}, REL {rel_people:.3} → {rel_floor:.3}"
+    );
+}

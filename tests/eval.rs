@@ -190,6 +190,7 @@ fn folders_with_known_errors(root: &Path) -> (PathBuf, PathBuf) {
         energies_after: Default::default(),
         observations: vec![],
         iterations: 0,
+        floor: None,
     };
     synchmr::io::folders::write_json(&rec.join("stages/calibrate/calibration.json"), &calibration)
         .unwrap();

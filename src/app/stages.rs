@@ -35,10 +35,11 @@ pub fn section_of(stage: StageId) -> &'static str {
 }
 
 /// Keys shown as sliders, with their ranges; every other number is a drag value.
-const SLIDERS: [(&str, &str, f64, f64, &str); 3] = [
+const SLIDERS: [(&str, &str, f64, f64, &str); 4] = [
     ("calibrate", "lambda", 0.0, 10.0, "λ"),
     ("calibrate", "depth_weight", 0.0, 10.0, "depth weight"),
     ("calibrate", "size_weight", 0.0, 10.0, "size weight"),
+    ("calibrate", "floor_weight", 0.0, 10.0, "floor weight"),
 ];
 
 pub fn state_of(app: &App, s: StageId) -> StageState {

@@ -53,6 +53,10 @@ pub(super) struct Problem<'a> {
     pub(super) total_px: f64,
     /// Depth or Disparity (never Auto).
     pub(super) space: CalibrationSpace,
+    /// The floor pixels of E_floor (frame, pixel: `z_mesh` is the plane's depth), empty without
+    /// the term, and z̄², the people's mean squared depth, that brings it to metres².
+    pub(super) floor: Vec<(usize, Pixel)>,
+    pub(super) floor_scale: f64,
 }
 
 impl Problem<'_> {
@@ -86,7 +90,10 @@ impl Problem<'_> {
         }
         let e_depth = e_depth / self.total_px.max(1.0);
         let e_size = e_size / n_obs;
-        let mut total = self.p.depth_weight * e_depth + self.p.lambda * self.p.size_weight * e_size;
+        let e_floor = self.add_floor_term(x, &mut g);
+        let mut total = self.p.depth_weight * e_depth
+            + self.p.lambda * self.p.size_weight * e_size
+            + self.p.floor_weight * e_floor;
         if self.p.mode == CalibrationMode::PerFrame && self.frames > 1 {
             let mu = self.p.smoothness / (self.frames - 1) as f64;
             for t in 1..self.frames {
@@ -102,10 +109,32 @@ impl Problem<'_> {
             Energies {
                 e_depth,
                 e_size,
+                e_floor,
                 total,
             },
             g,
         )
+    }
+
+    /// E_floor at `x` (floor.rs's module doc), its gradient weighted by `floor_weight` added to
+    /// `g`: 0 without floor pixels.
+    fn add_floor_term(&self, x: &[f64], g: &mut [f64]) -> f64 {
+        if self.floor.is_empty() {
+            return 0.0;
+        }
+        let norm = self.floor_scale / self.floor.len() as f64;
+        let wf = self.p.floor_weight * norm;
+        let mut e = 0.0;
+        for (frame, px) in &self.floor {
+            let (s, off, is, io) = self.so(x, *frame);
+            let (f, f0, f1) = Map::new(self.space, s, off).eval(px.d());
+            let z = px.z().max(1e-6);
+            let r = (z - f) / z;
+            e += r * r;
+            g[is] -= wf * 2.0 * r * f0 / z;
+            g[io] -= wf * 2.0 * r * f1 / z;
+        }
+        e * norm
     }
 
     /// E_depth's sum over `o`'s pixels at the map (s, o) added to `e`, and its gradient (weighted

@@ -11,7 +11,10 @@
 //! temporal smoothness term μ Σ_t ‖(s_t, o_t) − (s_{t−1}, o_{t−1})‖² / (T − 1), for depth that
 //! drifts or is only relative; frames with nobody take values through the smoothness term.
 //! Observations whose relative depth residual is far off (a body and its depth that disagree) can
-//! be dropped as outliers and the problem solved again.
+//! be dropped as outliers and the problem solved again. Then, with `floor_weight` > 0, the
+//! people's floor adds a third term, E_floor (floor.rs): the prior's floor pixels held to the plane
+//! the camera-frame bodies stand on, so that the map fits the scene's largest surface and not only
+//! the people, whose own depth errors a monocular network does not share with the scene.
 //!
 //! Networks that give affine-invariant inverse depth (Depth Anything, MiDaS: `inverse-relative`)
 //! are calibrated in disparity space instead: the depth stage hands over D = 1/q̂ with q̂ the
@@ -22,6 +25,7 @@
 //! space matches it at every depth.
 
 mod energy;
+pub mod floor;
 pub mod observe;
 mod params;
 
@@ -31,17 +35,21 @@ use energy::{
     Map, Problem, closed_form, closed_form_disparity, disparity_terms, relative_residual, rms,
     solve,
 };
+pub use floor::{FloorFrame, FloorInCamera, FloorReport, observe_floor};
 pub use observe::{Frames, Observation, ObserveError, Pixel, observe, observe_frames};
 use params::depth_space;
 pub use params::{CalibrateParams, CalibrationMode, CalibrationSpace, RobustLoss, SizeExtent};
 
 use crate::core::{DepthMap, Progress};
 
-/// E_depth, E_size (both m²) and the weighted total.
+/// E_depth, E_size, E_floor (all m²; E_floor 0 without the people's floor) and the weighted
+/// total.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Energies {
     pub e_depth: f64,
     pub e_size: f64,
+    #[serde(default)]
+    pub e_floor: f64,
     pub total: f64,
 }
 
@@ -76,6 +84,9 @@ pub struct Calibration {
     pub energies_after: Energies,
     pub observations: Vec<ObservationReport>,
     pub iterations: u64,
+    /// The people's floor term (E_floor), where it had enough floor pixels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub floor: Option<FloorReport>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -103,6 +114,20 @@ pub fn calibrate(
     params: &CalibrateParams,
     progress: &Progress,
 ) -> Result<Calibration, CalibrateError> {
+    calibrate_with_floor(observations, &[], frames, params, progress)
+}
+
+/// [`calibrate`] with the people's floor (`floor`'s candidates, `observe_floor`) as the third
+/// term E_floor, weighted by `params.floor_weight`: the people alone fit first, as the paper
+/// does, then the floor's pixels are found under that map and the problem solved with them
+/// (twice, the floor found again under the new map).
+pub fn calibrate_with_floor(
+    observations: &[Observation],
+    floor: &[FloorFrame],
+    frames: usize,
+    params: &CalibrateParams,
+    progress: &Progress,
+) -> Result<Calibration, CalibrateError> {
     params.validate().map_err(CalibrateError::Params)?;
     if observations.is_empty() || frames == 0 {
         return Err(CalibrateError::NoPeople);
@@ -113,6 +138,7 @@ pub fn calibrate(
     };
     let fit = Fit {
         observations,
+        floor,
         frames,
         params,
         space,
@@ -122,7 +148,7 @@ pub fn calibrate(
     let mut x = Vec::new();
     for round in 0..2 {
         progress.check().map_err(|_| CalibrateError::Cancelled)?;
-        let problem = fit.problem(&active);
+        let problem = fit.problem(&active, None);
         let (s0, o0) = match space {
             CalibrationSpace::Disparity => closed_form_disparity(&problem.obs),
             _ => closed_form(&problem.obs),
@@ -148,23 +174,29 @@ pub fn calibrate(
         }
         active = next;
     }
-    let calibration = fit.result(&active, &x, iterations);
+    let (kept, report) = fit.floor_rounds(&active, &mut x, &mut iterations)?;
+    let mut calibration = fit.result(&active, kept.as_deref(), &x, iterations);
+    calibration.floor = report;
     progress.step(1.0, "done");
     Ok(calibration)
 }
+
+/// Solves with the floor found under the map before each (floor.rs).
+const FLOOR_ROUNDS: usize = 2;
 
 /// One calibration problem: the observations, the sequence's length, the parameters and the map's
 /// space (depth or disparity).
 struct Fit<'a> {
     observations: &'a [Observation],
+    floor: &'a [FloorFrame],
     frames: usize,
     params: &'a CalibrateParams,
     space: CalibrationSpace,
 }
 
 impl<'a> Fit<'a> {
-    /// The energy over the `active` observations.
-    fn problem(&self, active: &[bool]) -> Problem<'a> {
+    /// The energy over the `active` observations and the `kept` floor pixels (none: no E_floor).
+    fn problem(&self, active: &[bool], kept: Option<&[Vec<bool>]>) -> Problem<'a> {
         let obs: Vec<&Observation> = self
             .observations
             .iter()
@@ -173,13 +205,97 @@ impl<'a> Fit<'a> {
             .map(|(o, _)| o)
             .collect();
         let total_px = obs.iter().map(|o| o.pixels() as f64).sum();
+        let (n, zz) = obs
+            .iter()
+            .fold((0.0, 0.0), |(n, zz), o| (n + o.sums[0], zz + o.sums[5]));
+        let floor = kept
+            .map(|kept| {
+                self.floor
+                    .iter()
+                    .zip(kept)
+                    .flat_map(|(f, k)| {
+                        f.samples
+                            .iter()
+                            .zip(k)
+                            .filter(|(_, k)| **k)
+                            .map(|(px, _)| (f.frame, *px))
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
         Problem {
             obs,
             frames: self.frames,
             p: self.params,
             total_px,
             space: self.space,
+            floor,
+            floor_scale: if n > 0.0 { zz / n } else { 1.0 },
         }
+    }
+
+    /// The map of frame `frame` in the solution `x`.
+    fn map_at(&self, x: &[f64], frame: usize) -> Map {
+        let (s, o) = match self.params.mode {
+            CalibrationMode::Global => (x[0], x[1]),
+            CalibrationMode::PerFrame => {
+                let t = frame.min(self.frames - 1);
+                (x[t], x[self.frames + t])
+            }
+        };
+        Map::new(self.space, s, o)
+    }
+
+    /// E_floor's rounds after the people's fit (`x` on entry): the floor found under the map,
+    /// solved with, and found again. The kept pixels of the last solve and the term's report;
+    /// `None` where the term is off or too few floor pixels agree.
+    #[allow(clippy::type_complexity)]
+    fn floor_rounds(
+        &self,
+        active: &[bool],
+        x: &mut Vec<f64>,
+        iterations: &mut u64,
+    ) -> Result<(Option<Vec<Vec<bool>>>, Option<FloorReport>), CalibrateError> {
+        if self.params.floor_weight <= 0.0 || self.floor.is_empty() {
+            return Ok((None, None));
+        }
+        let select = |x: &[f64]| floor::select(self.floor, |t, d| self.map_at(x, t).depth(d));
+        let Some((mut kept, ratio_before)) = select(x) else {
+            return Ok((None, None));
+        };
+        for round in 0..FLOOR_ROUNDS {
+            let (sol, it) = solve(&self.problem(active, Some(&kept)), x.clone())?;
+            *iterations += it;
+            *x = sol;
+            if round + 1 < FLOOR_ROUNDS {
+                match select(x) {
+                    Some((k, _)) => kept = k,
+                    None => break,
+                }
+            }
+        }
+        let ratios: Vec<f64> = self
+            .floor
+            .iter()
+            .zip(&kept)
+            .flat_map(|(f, k)| {
+                let map = self.map_at(x, f.frame);
+                f.samples
+                    .iter()
+                    .zip(k)
+                    .filter(|(_, k)| **k)
+                    .map(move |(px, _)| px.z() / map.depth(px.d()))
+            })
+            .collect();
+        let kept_px = ratios.len();
+        let report = crate::core::median(ratios).map(|ratio_after| FloorReport {
+            frames: self.floor.len(),
+            candidates: self.floor.iter().map(|f| f.samples.len()).sum(),
+            kept: kept_px,
+            ratio_before,
+            ratio_after,
+        });
+        Ok((Some(kept), report))
     }
 
     /// The variables of one map (s, o) for every frame: two in global mode, 2T per frame.
@@ -192,8 +308,14 @@ impl<'a> Fit<'a> {
 
     /// The solution `x` as the stored calibration: the per-frame maps, their medians, the energies
     /// before (identity map) and after, and each observation's report.
-    fn result(&self, active: &[bool], x: &[f64], iterations: u64) -> Calibration {
-        let problem = self.problem(active);
+    fn result(
+        &self,
+        active: &[bool],
+        kept: Option<&[Vec<bool>]>,
+        x: &[f64],
+        iterations: u64,
+    ) -> Calibration {
+        let problem = self.problem(active, kept);
         let (energies_after, _) = problem.eval(x);
         let (energies_before, _) = problem.eval(&self.expand(1.0, 0.0));
         let per_frame: Vec<[f64; 2]> = (0..self.frames)
@@ -224,6 +346,7 @@ impl<'a> Fit<'a> {
             energies_after,
             observations,
             iterations,
+            floor: None,
         }
     }
 }

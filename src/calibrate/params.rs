@@ -98,6 +98,9 @@ pub struct CalibrateParams {
     pub outlier_mads: f64,
     /// Depth space (s, o), disparity space (a, b), or auto: disparity for inverse-relative priors.
     pub space: CalibrationSpace,
+    /// Weight of E_floor, the prior's floor pixels against the people's floor (floor.rs); 0
+    /// fits the people alone, as the paper does.
+    pub floor_weight: f64,
 }
 
 impl Default for CalibrateParams {
@@ -115,6 +118,7 @@ impl Default for CalibrateParams {
             edge_reject: 0.25,
             outlier_mads: 3.0,
             space: CalibrationSpace::Auto,
+            floor_weight: 4.0,
         }
     }
 }
@@ -129,6 +133,7 @@ impl CalibrateParams {
             ("smoothness", self.smoothness),
             ("outlier_mads", self.outlier_mads),
             ("edge_reject", self.edge_reject),
+            ("floor_weight", self.floor_weight),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("calibrate.{k} = {v}: must be a finite number ≥ 0"));

@@ -38,3 +38,22 @@ pub fn median(mut v: Vec<f64>) -> Option<f64> {
     v.select_nth_unstable_by(mid, f64::total_cmp);
     Some(v[mid])
 }
+
+/// The centre of the most populated bin (width `bin`, over ±`range`) of log ratios, the counts
+/// smoothed over five bins: where the values of one surface agree while others spread to one
+/// side (the SLAM's floor gauge, calibration's floor term). `None` when no value is in range.
+pub fn log_ratio_peak(logs: &[f64], bin: f64, range: f64) -> Option<f64> {
+    let bins = (2.0 * range / bin).ceil() as usize;
+    let mut hist = vec![0usize; bins];
+    for l in logs.iter().filter(|l| l.abs() < range) {
+        let b = ((l + range) / bin) as usize;
+        if let Some(h) = hist.get_mut(b) {
+            *h += 1;
+        }
+    }
+    let smooth = |i: usize| -> usize { hist[i.saturating_sub(2)..(i + 3).min(bins)].iter().sum() };
+    (0..bins)
+        .filter(|&i| hist[i] > 0)
+        .max_by_key(|&i| smooth(i))
+        .map(|i| -range + (i as f64 + 0.5) * bin)
+}

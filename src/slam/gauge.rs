@@ -1,8 +1,9 @@
 //! The people's floor as a check of a metric SLAM's scale (issues #19, #20). With a depth
 //! measurement the SLAM's metres are the calibrated depth's (§3.2.2–3.2.3): the calibration makes
-//! that depth right on the people's pixels (Eq. 4–6), but a monocular network errs between objects
-//! and compresses far depth, so the scene the SLAM measures can sit 10–30 % nearer or farther than
-//! the people who stand in it, and the camera's path takes the scene's scale. The people's feet
+//! that depth right on the people's pixels (Eq. 4–6) and the floor's (`calibrate::floor`), but a
+//! monocular network errs between objects and compresses far depth, and the BA's scale follows
+//! every static cell's measurement, so the scene the SLAM measures can sit 10–30 % nearer or
+//! farther than the people who stand in it, and the camera's path takes the scene's scale. The people's feet
 //! are on the floor, so the floor each frame's camera-frame bodies give (`humans::ground`, metric
 //! as the bodies are) says where the SLAM's floor should be: the keyframes' bundle-adjusted depths
 //! on the floor's cells against that plane give the factor between the SLAM's units and the
@@ -20,7 +21,7 @@ use super::Ground;
 use super::ba::GridSpec;
 use super::graph::{human_grid, person_share};
 use super::seed::ground_grid;
-use crate::core::{Intrinsics, Mask, median};
+use crate::core::{Intrinsics, Mask, log_ratio_peak, median};
 
 /// Fewest floor cells (over all keyframes) that make a gauge: fewer say too little of the floor.
 const MIN_CELLS: usize = 200;
@@ -87,7 +88,7 @@ pub fn floor_gauge(
         }
         used += usize::from(logs.len() > before);
     }
-    let peak = peak(&logs)?;
+    let peak = log_ratio_peak(&logs, BIN, LOG_RANGE)?;
     let near: Vec<f64> = logs
         .iter()
         .copied()
@@ -112,23 +113,6 @@ pub fn shrinkage(d: f64, sigma: f64) -> f64 {
         return 0.0;
     }
     (1.0 - (sigma * sigma) / (d * d)).max(0.0)
-}
-
-/// The centre of the most populated bin of `logs`, smoothed over five bins (`None`: empty).
-fn peak(logs: &[f64]) -> Option<f64> {
-    let bins = (2.0 * LOG_RANGE / BIN).ceil() as usize;
-    let mut hist = vec![0usize; bins];
-    for l in logs {
-        let b = ((l + LOG_RANGE) / BIN) as usize;
-        if let Some(h) = hist.get_mut(b) {
-            *h += 1;
-        }
-    }
-    let smooth = |i: usize| -> usize { hist[i.saturating_sub(2)..(i + 3).min(bins)].iter().sum() };
-    (0..bins)
-        .filter(|&i| hist[i] > 0)
-        .max_by_key(|&i| smooth(i))
-        .map(|i| -LOG_RANGE + (i as f64 + 0.5) * BIN)
 }
 
 #[cfg(test)]

@@ -70,7 +70,16 @@ fn calibration_grid(ui: &mut egui::Ui, c: &crate::calibrate::Calibration, dispar
                 crate::calibrate::CalibrationMode::Global => "global",
                 crate::calibrate::CalibrationMode::PerFrame => "per-frame",
             };
-            let rows: [(&str, String); 9] = [
+            let floor = c.floor.map_or_else(
+                || "none".to_owned(),
+                |f| {
+                    format!(
+                        "{} px, ×{:.3} → ×{:.3}",
+                        f.kept, f.ratio_before, f.ratio_after
+                    )
+                },
+            );
+            let rows: [(&str, String); 12] = [
                 ("space", c.space.name().to_owned()),
                 ("mode", mode.to_owned()),
                 (p0, format!("{:.4}", c.scale)),
@@ -82,6 +91,12 @@ fn calibration_grid(ui: &mut egui::Ui, c: &crate::calibrate::Calibration, dispar
                 ("E_depth after", format!("{:.4}", c.energies_after.e_depth)),
                 ("E_size before", format!("{:.4}", c.energies_before.e_size)),
                 ("E_size after", format!("{:.4}", c.energies_after.e_size)),
+                (
+                    "E_floor before",
+                    format!("{:.4}", c.energies_before.e_floor),
+                ),
+                ("E_floor after", format!("{:.4}", c.energies_after.e_floor)),
+                ("floor / prior", floor),
                 ("iterations", c.iterations.to_string()),
             ];
             for (label, value) in rows {

@@ -1,6 +1,7 @@
 //! calibrate: §3.2.2, human-aware depth calibration — the depth prior's (s, o) (or, for an
 //! inverse-relative prior, its disparity map) fitted so that the people's pixels meet their
-//! camera-frame meshes in depth (E_depth) and size (E_size), weighted by λ (src/calibrate). Writes
+//! camera-frame meshes in depth (E_depth) and size (E_size), weighted by λ, and the prior's floor
+//! meets the floor those bodies stand on (E_floor, `calibrate.floor_weight`; src/calibrate). Writes
 //! the map alone (`calibration.json`): calibrated depth is read back through it
 //! (`calibrate::CalibratedDepth`).
 
@@ -21,9 +22,9 @@ impl Stage for Calibrate {
     fn id(&self) -> StageId {
         StageId::Calibrate
     }
-    // 2: calibrated depth as its map only.
+    // 2: calibrated depth as its map only. 3: the people's floor term (E_floor).
     fn version(&self) -> u32 {
-        2
+        3
     }
     fn deps(&self) -> &'static [StageId] {
         &[
@@ -46,23 +47,22 @@ impl Stage for Calibrate {
             );
         }
         let info = read_decode_info(ctx.root)?;
-        let obs = observe(ctx, &info)?;
+        let (obs, floor) = observe(ctx, &info)?;
         ctx.progress.check()?;
         // Disparity space for an inverse-relative prior (what the depth stage said it wrote).
         let mut params = ctx.config.calibrate.clone();
         params.space = params.space.for_prior(&prior_depth_kind(ctx));
-        let cal =
-            calibrate::calibrate(&obs, info.frames, &params, ctx.progress).map_err(
-                |e| match e {
-                    CalibrateError::Cancelled => StageError::Cancelled,
-                    e => e.into(),
-                },
-            )?;
+        let cal = calibrate::calibrate_with_floor(&obs, &floor, info.frames, &params, ctx.progress)
+            .map_err(|e| match e {
+                CalibrateError::Cancelled => StageError::Cancelled,
+                e => e.into(),
+            })?;
         folders::write_json(&ctx.dir.join(folders::CALIBRATION_FILE), &cal)?;
         Ok(serde_json::json!({
             "scale": cal.scale, "offset_m": cal.offset_m, "mode": cal.mode, "space": cal.space, "observations": cal.observations.len(),
             "outliers": cal.observations.iter().filter(|o| o.outlier).count(),
             "e_before": cal.energies_before.total, "e_after": cal.energies_after.total, "iterations": cal.iterations,
+            "floor": cal.floor,
         }))
     }
 }
@@ -78,8 +78,12 @@ fn prior_depth_kind(ctx: &Ctx<'_>) -> String {
 
 /// The people's observations in every frame: the prior's depth under each person's mask (S_nt
 /// pairs track n with mask value n + 1, renamed as the user's edits renamed the tracks) against
-/// their posed meshes.
-fn observe(ctx: &Ctx<'_>, info: &DecodeInfo) -> Result<Vec<calibrate::Observation>, StageError> {
+/// their posed meshes; and, with `floor_weight` > 0, the prior's floor candidates against the
+/// people's floor in each camera (`humans::ground`).
+fn observe(
+    ctx: &Ctx<'_>,
+    info: &DecodeInfo,
+) -> Result<(Vec<calibrate::Observation>, Vec<calibrate::FloorFrame>), StageError> {
     let report = read_edit_report(ctx.root)?;
     let prior_dir = folders::prior_depth_dir(ctx.root);
     let load = |f: usize| -> Result<(DepthMap, InstanceMask), calibrate::ObserveError> {
@@ -93,20 +97,38 @@ fn observe(ctx: &Ctx<'_>, info: &DecodeInfo) -> Result<Vec<calibrate::Observatio
         Ok((depth, mask))
     };
     let bodies = read_bodies(ctx.root)?;
-    calibrate::observe_frames(
+    let frames = calibrate::Frames {
+        count: info.frames,
+        load: &load,
+    };
+    let fail = |e| match e {
+        calibrate::ObserveError::Cancelled => StageError::Cancelled,
+        e => StageError::Calibrate(e.into()),
+    };
+    let obs = calibrate::observe_frames(
         &info.intrinsics,
-        &calibrate::Frames {
-            count: info.frames,
-            load: &load,
-        },
+        &frames,
         &bodies,
         ctx.model()?,
         &[],
         ctx.config.calibrate.edge_reject,
         ctx.progress,
     )
-    .map_err(|e| match e {
-        calibrate::ObserveError::Cancelled => StageError::Cancelled,
-        e => StageError::Calibrate(e.into()),
-    })
+    .map_err(fail)?;
+    if ctx.config.calibrate.floor_weight <= 0.0 {
+        return Ok((obs, Vec::new()));
+    }
+    let floors: Vec<Option<calibrate::FloorInCamera>> =
+        crate::humans::ground::floor_in_cameras(ctx.model()?, &bodies, info.frames, info.fps)
+            .into_iter()
+            .map(|p| {
+                p.map(|p| calibrate::FloorInCamera {
+                    up_in_cam: p.normal,
+                    height_m: p.height,
+                })
+            })
+            .collect();
+    let floor = calibrate::observe_floor(&info.intrinsics, &frames, &floors, &[], ctx.progress)
+        .map_err(fail)?;
+    Ok((obs, floor))
 }
