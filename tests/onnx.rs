@@ -537,6 +537,9 @@ fn a_depth_network_feeds_calibration_and_the_calibrated_slam() {
                 .is_some_and(|s| s.is_finite() && s > 0.0),
         "{cal}"
     );
+    // This "network" is brightness, not geometry: the floor's tiles fit it best reversed (s < 0
+    // measured), which the calibration refuses, keeping the people's map.
+    assert_eq!(cal["floor"]["applied"], false, "{cal}");
     assert_eq!(summary("slam")["mode"], "rgb-calibrated-mask");
     assert!(
         dir.path()

@@ -70,6 +70,15 @@ pub struct FloorReport {
     /// after: how far the people's map had left the floor, and what is left.
     pub ratio_before: f64,
     pub ratio_after: f64,
+    /// False where the solution with the floor reversed the prior's depth order (a scale s or a
+    /// of 0 or below in some frame): no map of a depth network does that, so the people's map
+    /// was kept (`ratio_after` is then under it) and the floor said nothing.
+    #[serde(default = "yes")]
+    pub applied: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// The floor candidates of every frame that has a floor (read one frame at a time, as

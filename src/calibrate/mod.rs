@@ -247,8 +247,9 @@ impl<'a> Fit<'a> {
     }
 
     /// E_floor's rounds after the people's fit (`x` on entry): the floor found under the map,
-    /// solved with, and found again. The kept pixels of the last solve and the term's report;
-    /// `None` where the term is off or too few floor pixels agree.
+    /// solved with, and found again; the people's map back where that reversed the depth order.
+    /// The kept pixels of the last solve (`None`: no E_floor in the result) and the term's
+    /// report (`None` where the term is off or too few floor pixels agree).
     #[allow(clippy::type_complexity)]
     fn floor_rounds(
         &self,
@@ -263,6 +264,7 @@ impl<'a> Fit<'a> {
         let Some((mut kept, ratio_before)) = select(x) else {
             return Ok((None, None));
         };
+        let people = x.clone();
         for round in 0..FLOOR_ROUNDS {
             let (sol, it) = solve(&self.problem(active, Some(&kept)), x.clone())?;
             *iterations += it;
@@ -273,6 +275,10 @@ impl<'a> Fit<'a> {
                     None => break,
                 }
             }
+        }
+        let applied = (0..self.frames).all(|t| self.map_at(x, t).p[0] > 0.0);
+        if !applied {
+            *x = people;
         }
         let ratios: Vec<f64> = self
             .floor
@@ -294,8 +300,9 @@ impl<'a> Fit<'a> {
             kept: kept_px,
             ratio_before,
             ratio_after,
+            applied,
         });
-        Ok((Some(kept), report))
+        Ok((applied.then_some(kept), report))
     }
 
     /// The variables of one map (s, o) for every frame: two in global mode, 2T per frame.

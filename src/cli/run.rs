@@ -80,6 +80,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     drop(multi);
 
     let metrics = write_metrics(&pipeline, &a.out)?;
+    print_calibration_note(&report);
     print_slam_notes(&report);
     if a.json {
         println!(
@@ -156,6 +157,18 @@ fn progress_bars(multi: &MultiProgress) -> Arc<dyn Fn(Event) + Send + Sync> {
 
 /// What the SLAM's summary says the user should know: a path without scale, a scale moved to the
 /// people's floor, frames where tracking was thin.
+/// Says where the people's floor could not take part in the calibration although it ran.
+fn print_calibration_note(report: &synchmr::pipeline::RunReport) {
+    let Some(cal) = report.stages.iter().find(|s| s.stage == StageId::Calibrate) else {
+        return;
+    };
+    if cal.summary["floor"]["applied"] == false {
+        eprintln!(
+            "note: calibrating the depth on the people's floor as well reversed its depth order, so the depth is calibrated on the people alone (calibration.json `floor`, docs/CONFIG.md `calibrate.floor_weight`)"
+        );
+    }
+}
+
 fn print_slam_notes(report: &synchmr::pipeline::RunReport) {
     let Some(slam) = report.stages.iter().find(|s| s.stage == StageId::Slam) else {
         return;

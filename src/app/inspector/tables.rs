@@ -73,8 +73,13 @@ fn calibration_grid(ui: &mut egui::Ui, c: &crate::calibrate::Calibration, dispar
             let floor = c.floor.map_or_else(
                 || "none".to_owned(),
                 |f| {
+                    let refused = if f.applied {
+                        ""
+                    } else {
+                        " (refused: it reversed the depth order)"
+                    };
                     format!(
-                        "{} px, ×{:.3} → ×{:.3}",
+                        "{} px, ×{:.3} → ×{:.3}{refused}",
                         f.kept, f.ratio_before, f.ratio_after
                     )
                 },
