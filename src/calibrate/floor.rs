@@ -1,7 +1,7 @@
 //! The people's floor as a third term of the calibration (issues #19, #21). Eq. 4–6 fit the map
 //! of the prior on the people's pixels alone, which pins it where they stand: a monocular network
 //! errs between objects (each object's depth off by its own few per cent) and compresses far
-//! depth, so a map fitted on the people can leave the rest of the scene 10–30 % off, and the
+//! depth, so a map fitted on the people can leave the rest of the scene 10–50 % off, and the
 //! people's narrow range of depths barely fixes the offset. The people stand on the floor, and the
 //! floor each frame's camera-frame bodies give (`humans::ground`, metric as the bodies are) says
 //! where the prior's floor pixels should be: along each such pixel's ray, at the plane. So
