@@ -144,6 +144,16 @@ fn run_then_edit_lambda_then_rerun_from_calibrate_then_scrub() {
     h.state_mut().view.point_color = synchmr::render::PointColor::Rgb;
     h.run_steps(2);
 
+    // The Calibration tab shows the people's floor term: its energy, and the floor's pixels with
+    // the floor / prior ratio before and after it.
+    h.get_by_label("Calibration").click();
+    h.run_steps(2);
+    h.get_by_label("E_floor after");
+    h.get_by_label("floor / prior");
+    h.get_by_label_contains(" px, ×");
+    h.get_by_label("Frame").click();
+    h.run_steps(2);
+
     // λ: calibrate and everything after it go stale, nothing before it.
     h.get_by_role_and_label(Role::Slider, "λ")
         .set_value_accesskit(3.0);

@@ -79,7 +79,7 @@ fn calibration_grid(ui: &mut egui::Ui, c: &crate::calibrate::Calibration, dispar
                         " (refused: it reversed the depth order)"
                     };
                     format!(
-                        "{} px, ×{:.3} → ×{:.3}{refused}",
+                        "{} px, ×{:.3} before, ×{:.3} after{refused}",
                         f.kept, f.ratio_before, f.ratio_after
                     )
                 },
