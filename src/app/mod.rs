@@ -177,7 +177,7 @@ impl App {
         match Project::open(path, out) {
             Ok((p, state)) => {
                 self.log(format!(
-                    "opened {} → {}",
+                    "opened {}, results in {}",
                     p.input.display(),
                     p.out.display()
                 ));

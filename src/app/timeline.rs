@@ -156,12 +156,16 @@ fn controls(app: &mut App, ui: &mut egui::Ui, last: usize) {
         }
         if ui
             .button("Prev")
-            .on_hover_text("previous frame (←)")
+            .on_hover_text("previous frame (left arrow key)")
             .clicked()
         {
             app.frame = app.frame.saturating_sub(1);
         }
-        if ui.button("Next").on_hover_text("next frame (→)").clicked() {
+        if ui
+            .button("Next")
+            .on_hover_text("next frame (right arrow key)")
+            .clicked()
+        {
             app.frame = (app.frame + 1).min(last);
         }
         let mut f = app.frame;
