@@ -2,6 +2,8 @@
 //! priors, accuracy with the default simulated priors on every scenario, per-frame against global
 //! on drifting depth, what λ does, and the errors.
 
+mod common;
+
 use std::path::Path;
 
 use synchmr::body::BodyModel;
@@ -44,19 +46,23 @@ fn make(dir: &Path, scenario: Scenario, frames: usize, priors: SimPriorsConfig, 
     }
 }
 
-fn solve(d: &Data, p: &CalibrateParams) -> calibrate::Calibration {
-    let model = BodyModel::bundled().unwrap();
-    let obs = calibrate::observe(
+/// The people's observations of `d` (S_nt, as the calibrate stage gathers them).
+fn observations(d: &Data, p: &CalibrateParams, model: &BodyModel) -> Vec<calibrate::Observation> {
+    calibrate::observe(
         &d.seq.intrinsics(),
         &d.depth,
         &d.masks,
         &d.bodies,
-        &model,
+        model,
         &[],
         p.edge_reject,
         &Progress::none(),
     )
-    .unwrap();
+    .unwrap()
+}
+
+fn solve(d: &Data, p: &CalibrateParams) -> calibrate::Calibration {
+    let obs = observations(d, p, &BodyModel::bundled().unwrap());
     calibrate::calibrate(&obs, d.depth.len(), p, &Progress::none()).unwrap()
 }
 
@@ -359,41 +365,18 @@ fn disparity_space_calibrates_an_inverse_depth_prior_exactly_where_depth_space_c
 #[test]
 fn the_peoples_floor_calibrates_the_scene_the_people_alone_leave_off() {
     let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/priors/realistic.json"),
-    )
-    .unwrap();
     let d = make(
         dir.path(),
         Scenario::Crowd,
         60,
-        serde_json::from_str(&text).unwrap(),
+        common::realistic_priors(),
         1,
     );
     let model = BodyModel::bundled().unwrap();
     let k = d.seq.intrinsics();
     let p = CalibrateParams::default();
-    let obs = calibrate::observe(
-        &k,
-        &d.depth,
-        &d.masks,
-        &d.bodies,
-        &model,
-        &[],
-        p.edge_reject,
-        &Progress::none(),
-    )
-    .unwrap();
-    let floors: Vec<Option<calibrate::FloorInCamera>> =
-        synchmr::humans::ground::floor_in_cameras(&model, &d.bodies, d.depth.len(), 30.0)
-            .into_iter()
-            .map(|p| {
-                p.map(|p| calibrate::FloorInCamera {
-                    up_in_cam: p.normal,
-                    height_m: p.height,
-                })
-            })
-            .collect();
+    let obs = observations(&d, &p, &model);
+    let floors = synchmr::humans::ground::floor_in_cameras(&model, &d.bodies, d.depth.len(), 30.0);
     let frames = calibrate::Frames {
         count: d.depth.len(),
         load: &|t| Ok((d.depth[t].clone(), d.masks[t].clone())),

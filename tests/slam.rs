@@ -2,6 +2,8 @@
 //! (noisy calibrated depth, imperfect masks), through the pipeline as `synchmr run` runs it.
 //! The full numbers for every scenario and mode at 512×384 are `synchmr ablate`'s (docs/SLAM.md).
 
+mod common;
+
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -250,13 +252,9 @@ fn a_disparity_prior_takes_its_metric_scale_from_the_people_not_from_the_scene()
 #[test]
 fn the_peoples_floor_corrects_a_metric_slam_that_took_the_scenes_wrong_scale() {
     let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/priors/realistic.json"),
-    )
-    .unwrap();
     let mut o = SynthOptions::new(Scenario::Orbit, 1);
     (o.frames, o.width, o.height) = (64, 320, 240);
-    o.priors = serde_json::from_str(&text).unwrap();
+    o.priors = common::realistic_priors();
     generate(o, &dir.path().join("seq"), &|_, _| {}).unwrap();
     let seq = Sequence::open(&dir.path().join("seq")).unwrap();
     let out = dir.path().join("out");

@@ -5,6 +5,8 @@
     reason = "each test is one scenario, read top to bottom: setup, action, every check"
 )]
 
+mod common;
+
 use std::path::Path;
 
 use glam::{DVec2, DVec3};
@@ -367,11 +369,7 @@ fn cli_synth_and_eval_priors_write_their_files() {
 fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time() {
     use synchmr::eval::report::evaluate_priors;
     use synchmr::synth::priors::SimPriorsConfig;
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/priors/realistic.json"),
-    )
-    .unwrap();
-    let realistic: SimPriorsConfig = serde_json::from_str(&text).unwrap();
+    let realistic = common::realistic_priors();
     for scenario in Scenario::ALL {
         let name = scenario.name();
         let measure = |priors: &SimPriorsConfig| {

@@ -23,7 +23,7 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use super::observe::{Frames, ObserveError, Pixel};
-use crate::core::{DepthMap, InstanceMask, Intrinsics, Progress, log_ratio_peak};
+use crate::core::{CameraFloor, DepthMap, InstanceMask, Intrinsics, Progress, log_ratio_peak};
 
 /// A ray meets the floor at most this many camera heights away: the floor near the horizon is
 /// far, thin in the image, and where a network compresses depth most.
@@ -43,14 +43,6 @@ pub const MIN_KEPT: usize = 200;
 const BIN: f64 = 0.02;
 const PEAK_HALF_WIDTH: f64 = 0.08;
 const LOG_RANGE: f64 = 1.5;
-
-/// The floor in one frame's camera: floor points x have `up_in_cam · x = height_m` (negative:
-/// the camera is above it).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FloorInCamera {
-    pub up_in_cam: DVec3,
-    pub height_m: f64,
-}
 
 /// One frame's floor candidates: `z_mesh` is the depth where the pixel's ray meets the plane.
 #[derive(Clone, Debug)]
@@ -86,7 +78,7 @@ fn yes() -> bool {
 pub fn observe_floor(
     k: &Intrinsics,
     frames: &Frames<'_>,
-    floors: &[Option<FloorInCamera>],
+    floors: &[Option<CameraFloor>],
     excluded: &[usize],
     progress: &Progress,
 ) -> Result<Vec<FloorFrame>, ObserveError> {
@@ -118,7 +110,7 @@ pub fn floor_frame(
     k: &Intrinsics,
     depth: &DepthMap,
     mask: &InstanceMask,
-    floor: &FloorInCamera,
+    floor: &CameraFloor,
     frame: usize,
 ) -> Option<FloorFrame> {
     if !(floor.height_m < 0.0 && floor.up_in_cam.is_finite())
@@ -240,8 +232,8 @@ mod tests {
     }
 
     /// A level camera 1.5 m above the floor (OpenCV: y down, so up is −y).
-    fn level_floor() -> FloorInCamera {
-        FloorInCamera {
+    fn level_floor() -> CameraFloor {
+        CameraFloor {
             up_in_cam: DVec3::NEG_Y,
             height_m: -1.5,
         }
@@ -285,7 +277,7 @@ mod tests {
         let k = camera();
         let depth = Grid::new(k.width, k.height, 3.0_f32);
         let mask = InstanceMask(Grid::new(k.width, k.height, 0u16));
-        let above = FloorInCamera {
+        let above = CameraFloor {
             height_m: 0.5,
             ..level_floor()
         };

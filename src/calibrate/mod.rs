@@ -35,7 +35,7 @@ use energy::{
     Map, Problem, closed_form, closed_form_disparity, disparity_terms, relative_residual, rms,
     solve,
 };
-pub use floor::{FloorFrame, FloorInCamera, FloorReport, observe_floor};
+pub use floor::{FloorFrame, FloorReport, observe_floor};
 pub use observe::{Frames, Observation, ObserveError, Pixel, observe, observe_frames};
 use params::depth_space;
 pub use params::{CalibrateParams, CalibrationMode, CalibrationSpace, RobustLoss, SizeExtent};

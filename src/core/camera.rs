@@ -7,6 +7,15 @@
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
+/// The floor in one frame's camera, as the camera-frame bodies give it (`humans::ground`): floor
+/// points x have `up_in_cam · x = height_m`, negative with the camera above the floor. The SLAM
+/// seeds and gauges on it and the calibration's E_floor holds the prior's floor to it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraFloor {
+    pub up_in_cam: DVec3,
+    pub height_m: f64,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Intrinsics {
     pub width: u32,

@@ -12,7 +12,7 @@ pub mod sequence;
 pub mod transform;
 pub mod world;
 
-pub use camera::Intrinsics;
+pub use camera::{CameraFloor, Intrinsics};
 pub use image::{DepthMap, Grid, InstanceMask, Mask, RgbImage};
 pub use progress::{Cancelled, Progress};
 pub use sequence::{BodyParams, BodyTrack, FrameIndex};

@@ -2,7 +2,7 @@
 //! humans calibrate the scene, used before the SLAM): per frame, the people's upright (pelvis →
 //! neck) over a short window is the floor's normal, and the median height of their lower soles
 //! along it is the floor's height. A monocular SLAM starts its first keyframe's depths, and the
-//! ground each later keyframe newly sees, from this plane (`slam::Ground`, src/slam/seed.rs): a
+//! ground each later keyframe newly sees, from this plane (`core::CameraFloor`, src/slam/seed.rs): a
 //! flat sheet facing the camera lets forward motion over the ground be explained as pitch, a floor
 //! receding from the camera explains it as translation.
 //!
@@ -16,10 +16,10 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use crate::body::BodyModel;
-use crate::core::{BodyTrack, median};
+use crate::core::{BodyTrack, CameraFloor, median};
 
 use super::contact::foot_vertices;
-use super::floor::{Plane, sole};
+use super::floor::sole;
 
 /// Half the window of bodies that make a frame's plane, seconds: long enough for a walker's
 /// alternating feet to give a stance foot, short enough that a turning camera keeps its plane.
@@ -36,14 +36,13 @@ struct Row {
 }
 
 /// The floor in the camera of each of `frames` frames (`None` where no observed body is within
-/// the window or the plane would not be below the camera): `normal` is up, and floor points `x`
-/// have `normal · x = height` (negative: the camera is above the floor).
+/// the window or the plane would not be below the camera).
 pub fn floor_in_cameras(
     model: &BodyModel,
     tracks: &[BodyTrack],
     frames: usize,
     fps: f64,
-) -> Vec<Option<Plane>> {
+) -> Vec<Option<CameraFloor>> {
     let feet = foot_vertices(model);
     let rows: Vec<Row> = tracks
         .iter()
@@ -78,7 +77,10 @@ pub fn floor_in_cameras(
             }
             let up = near.iter().map(|r| r.up).sum::<DVec3>().try_normalize()?;
             let height = median(near.iter().map(|r| up.dot(r.sole)).collect())?;
-            (height < 0.0).then_some(Plane { normal: up, height })
+            (height < 0.0).then_some(CameraFloor {
+                up_in_cam: up,
+                height_m: height,
+            })
         })
         .collect()
 }
@@ -140,14 +142,14 @@ mod tests {
         for (f, p) in planes.iter().enumerate().take(40) {
             let p = p.unwrap();
             assert!(
-                p.normal.angle_between(true_up).to_degrees() < 1.0,
+                p.up_in_cam.angle_between(true_up).to_degrees() < 1.0,
                 "frame {f}: up {:?}",
-                p.normal
+                p.up_in_cam
             );
             assert!(
-                (p.height + height).abs() < 0.03,
+                (p.height_m + height).abs() < 0.03,
                 "frame {f}: height {}",
-                p.height
+                p.height_m
             );
         }
         // No one within half a second of the last frames.

@@ -17,11 +17,10 @@
 //! squared error takes the weight w = max(0, 1 − σ² / d²) on the floor (the positive-part
 //! James–Stein shrinkage): a disagreement within σ changes nothing, a large one is mostly believed.
 
-use super::Ground;
 use super::ba::GridSpec;
 use super::graph::{human_grid, person_share};
 use super::seed::ground_grid;
-use crate::core::{Intrinsics, Mask, log_ratio_peak, median};
+use crate::core::{CameraFloor, Intrinsics, Mask, log_ratio_peak, median};
 
 /// Fewest floor cells (over all keyframes) that make a gauge: fewer say too little of the floor.
 const MIN_CELLS: usize = 200;
@@ -40,7 +39,7 @@ pub struct GaugeKeyframe<'a> {
     /// Grid cells on or next to a person (their depth is not the floor's).
     pub human: Vec<bool>,
     /// The people's floor in this keyframe's camera, where they give one.
-    pub ground: Option<Ground>,
+    pub ground: Option<CameraFloor>,
 }
 
 /// The grid cells on or next to one of the people in `mask`, as the SLAM leaves them out.
@@ -150,7 +149,7 @@ mod tests {
     #[test]
     fn a_slam_a_fifth_too_small_is_measured_against_the_peoples_floor_despite_a_wall() {
         let (k, grid) = camera();
-        let ground = Ground {
+        let ground = CameraFloor {
             up_in_cam: DVec3::new(0.0, -1.0, 0.0),
             height_m: -1.5,
         };

@@ -45,15 +45,7 @@ pub struct FrameInput {
     pub depth: Option<DepthMap>,
     /// The floor in this frame's camera, where the people give one (monocular modes start a
     /// keyframe's depths on it; it is never a measurement).
-    pub ground: Option<Ground>,
-}
-
-/// The floor in a frame's camera (`humans::ground`): floor points x have `up_in_cam · x =
-/// height_m`, negative with the camera above the floor.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Ground {
-    pub up_in_cam: glam::DVec3,
-    pub height_m: f64,
+    pub ground: Option<crate::core::CameraFloor>,
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -11,10 +11,9 @@
 
 use glam::{DVec2, DVec3};
 
-use super::Ground;
 use super::ba::{GridSpec, KeyframeState};
 use super::graph::{Keyframe, Measurement, Slam};
-use crate::core::{Intrinsics, Se3, median};
+use crate::core::{CameraFloor, Intrinsics, Se3, median};
 
 /// A seed's depth is at most this many camera heights: the floor near the horizon is far, and a
 /// ray that would meet it farther away is more likely to meet something else first.
@@ -42,7 +41,11 @@ impl Seed {
 }
 
 /// Per grid pixel: where its ray meets the floor `ground` (all [`Seed::None`] without one).
-pub(super) fn ground_grid(grid: &GridSpec, k: &Intrinsics, ground: Option<&Ground>) -> Vec<Seed> {
+pub(super) fn ground_grid(
+    grid: &GridSpec,
+    k: &Intrinsics,
+    ground: Option<&CameraFloor>,
+) -> Vec<Seed> {
     let Some(g) = ground.filter(|g| g.height_m < 0.0 && g.up_in_cam.is_finite()) else {
         return vec![Seed::None; grid.len()];
     };

@@ -4,6 +4,7 @@ use super::ba::{GridSpec, KeyframeState, SharedCorrection};
 use super::graph::{Keyframe, refit_depth_measurement};
 use super::seed::Seed;
 use super::*;
+use crate::core::CameraFloor;
 
 #[test]
 fn the_depth_refit_recovers_per_keyframe_scales_and_a_shared_image_field() {
@@ -91,7 +92,7 @@ fn the_floor_seed_is_where_each_ray_meets_the_floor() {
     let k = camera_512x384();
     let grid = GridSpec::new(&k, 8);
     // A level camera 1.5 m above the floor (OpenCV: y down, so up is −y).
-    let ground = Ground {
+    let ground = CameraFloor {
         up_in_cam: glam::DVec3::NEG_Y,
         height_m: -1.5,
     };
@@ -125,7 +126,7 @@ fn the_floor_seed_is_where_each_ray_meets_the_floor() {
             .iter()
             .all(|s| *s == Seed::None)
     );
-    let above_camera = Ground {
+    let above_camera = CameraFloor {
         height_m: 1.5,
         ..ground
     };

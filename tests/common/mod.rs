@@ -4,6 +4,13 @@
 
 pub mod onnx_builder;
 
+/// `assets/priors/realistic.json`: simulated priors with the errors real networks make.
+pub fn realistic_priors() -> synchmr::synth::SimPriorsConfig {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/priors/realistic.json");
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
 /// Encodes a sequence's frames (`frames/%06d.png`) to an MPEG-4 video with the ffmpeg program the
 /// setup installs, at high quality.
 pub fn encode_video(frames: &std::path::Path, out: &std::path::Path) {

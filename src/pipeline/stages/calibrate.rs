@@ -118,16 +118,8 @@ fn observe(
     if ctx.config.calibrate.floor_weight <= 0.0 {
         return Ok((obs, Vec::new()));
     }
-    let floors: Vec<Option<calibrate::FloorInCamera>> =
-        crate::humans::ground::floor_in_cameras(ctx.model()?, &bodies, info.frames, info.fps)
-            .into_iter()
-            .map(|p| {
-                p.map(|p| calibrate::FloorInCamera {
-                    up_in_cam: p.normal,
-                    height_m: p.height,
-                })
-            })
-            .collect();
+    let floors =
+        crate::humans::ground::floor_in_cameras(ctx.model()?, &bodies, info.frames, info.fps);
     let floor = calibrate::observe_floor(&info.intrinsics, &frames, &floors, &[], ctx.progress)
         .map_err(fail)?;
     Ok((obs, floor))

@@ -11,6 +11,7 @@ use super::{
     read_bodies, read_decode_info, section,
 };
 use crate::calibrate::{CalibratedDepth, CalibrationSpace};
+use crate::core::CameraFloor;
 use crate::io::folders;
 use crate::io::images::{self, ImageError};
 use crate::pipeline::StageId;
@@ -167,7 +168,7 @@ fn load_frame(
     ctx: &Ctx<'_>,
     params: &SlamParams,
     calibrated: Option<&CalibratedDepth>,
-    grounds: &[Option<slam::Ground>],
+    grounds: &[Option<CameraFloor>],
     i: usize,
 ) -> Result<FrameInput, ImageError> {
     let rgb = images::read_rgb(&folders::decoded_frame_path(ctx.root, i))?;
@@ -195,22 +196,13 @@ fn load_frame(
 
 /// The floor in each frame's camera from the camera-frame bodies (`humans::ground`), which a
 /// monocular SLAM starts its keyframes' depths on.
-fn grounds(
-    ctx: &Ctx<'_>,
-    frames: usize,
-    fps: f64,
-) -> Result<Vec<Option<slam::Ground>>, StageError> {
-    let planes =
-        crate::humans::ground::floor_in_cameras(ctx.model()?, &read_bodies(ctx.root)?, frames, fps);
-    Ok(planes
-        .into_iter()
-        .map(|p| {
-            p.map(|p| slam::Ground {
-                up_in_cam: p.normal,
-                height_m: p.height,
-            })
-        })
-        .collect())
+fn grounds(ctx: &Ctx<'_>, frames: usize, fps: f64) -> Result<Vec<Option<CameraFloor>>, StageError> {
+    Ok(crate::humans::ground::floor_in_cameras(
+        ctx.model()?,
+        &read_bodies(ctx.root)?,
+        frames,
+        fps,
+    ))
 }
 
 /// The SLAM over every frame with the configured correspondence (Lucas–Kanade or a flow network).
