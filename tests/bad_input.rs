@@ -311,6 +311,9 @@ fn odd_but_valid_inputs_run_through() {
     let tiny = d.join("tiny");
     let mut o = SynthOptions::new(Scenario::Orbit, 5);
     (o.frames, o.width, o.height) = (6, 64, 48);
+    // The true ids: at 64 × 48 the simulated detector's scores keep the tracker from confirming
+    // anyone in 6 frames, and with nobody the calibration has nothing to calibrate against.
+    o.priors = synchmr::synth::SimPriorsConfig::affine();
     generate(o, &tiny, &|_, _| {}).unwrap();
     let out = std::process::Command::new(bin)
         .arg("run")

@@ -66,6 +66,23 @@ fn solve(d: &Data, p: &CalibrateParams) -> calibrate::Calibration {
     calibrate::calibrate(&obs, d.depth.len(), p, &Progress::none()).unwrap()
 }
 
+/// The calibration the pipeline runs by default: the people and their floor (E_floor), and the
+/// floor's observations it used.
+fn solve_with_floor(d: &Data, p: &CalibrateParams) -> (calibrate::Calibration, usize) {
+    let model = BodyModel::bundled().unwrap();
+    let obs = observations(d, p, &model);
+    let floors = synchmr::humans::ground::floor_in_cameras(&model, &d.bodies, d.depth.len(), 30.0);
+    let frames = calibrate::Frames {
+        count: d.depth.len(),
+        load: &|t| Ok((d.depth[t].clone(), d.masks[t].clone())),
+    };
+    let k = d.seq.intrinsics();
+    let floor = calibrate::observe_floor(&k, &frames, &floors, &[], &Progress::none()).unwrap();
+    let cal =
+        calibrate::calibrate_with_floor(&obs, &floor, d.depth.len(), p, &Progress::none()).unwrap();
+    (cal, floor.len())
+}
+
 fn depth_quality(d: &Data, cal: &calibrate::Calibration) -> (f64, f64) {
     let mut acc = DepthAccumulator::default();
     for (i, prior) in d.depth.iter().enumerate() {
@@ -113,13 +130,15 @@ fn exact_priors_give_back_scale_and_offset_to_half_a_percent() {
     }
 }
 
+/// On the first milestone's priors (assets/priors/affine.json) the depth prior is the truth under
+/// one affine map and a warp, so the calibration's own map recovers it: the mechanics, to δ1 0.95.
 #[test]
-fn default_priors_calibrate_to_delta1_095_and_rel_008_on_every_scenario() {
+fn affine_priors_calibrate_to_delta1_095_and_rel_008_on_every_scenario() {
     let mut table =
         String::from("scenario  s*      s       o*      o       prior REL  prior δ1  REL    δ1\n");
     for scenario in Scenario::ALL {
         let dir = tempfile::tempdir().unwrap();
-        let d = make(dir.path(), scenario, 60, SimPriorsConfig::default(), 1);
+        let d = make(dir.path(), scenario, 60, SimPriorsConfig::affine(), 1);
         let cal = solve(&d, &CalibrateParams::default());
         let (d1, rel) = depth_quality(&d, &cal);
         let mut raw = DepthAccumulator::default();
@@ -150,6 +169,56 @@ fn default_priors_calibrate_to_delta1_095_and_rel_008_on_every_scenario() {
         );
     }
     println!("{table}");
+}
+
+/// On the default priors (real networks' errors, docs/SYNTH.md) no affine map fits the whole
+/// scene. The default calibration (the people and their floor) against the raw prior, the people
+/// alone (the paper's two terms) and the best affine map of the sequence to the truth
+/// (`priors.depth.*_affine`, an oracle no method reaches); REL / δ1 each.
+#[test]
+fn default_priors_calibrate_towards_the_best_affine_map_on_every_scenario() {
+    use synchmr::eval::report::evaluate_priors;
+    let mut table =
+        String::from("scenario  prior          people alone   people + floor  best affine\n");
+    let mut rows = Vec::new();
+    for scenario in Scenario::ALL {
+        let dir = tempfile::tempdir().unwrap();
+        let d = make(dir.path(), scenario, 60, SimPriorsConfig::default(), 1);
+        let p = CalibrateParams::default();
+        let people = depth_quality(&d, &solve(&d, &p));
+        let floor = depth_quality(&d, &solve_with_floor(&d, &p).0);
+        let m = evaluate_priors(&d.seq).unwrap();
+        let get = |k: &str| m.get_f64(k).unwrap();
+        let raw = (get("priors.depth.delta1"), get("priors.depth.rel"));
+        let best = (
+            get("priors.depth.delta1_affine"),
+            get("priors.depth.rel_affine"),
+        );
+        let cell = |(d1, rel): (f64, f64)| format!("{rel:.3} / {d1:.3}  ");
+        table.push_str(&format!(
+            "{:<9} {} {} {}  {}\n",
+            scenario.name(),
+            cell(raw),
+            cell(people),
+            cell(floor),
+            cell(best)
+        ));
+        rows.push((scenario, raw, floor, best));
+    }
+    println!("{table}");
+    // Measured (seed 1, 60 frames), REL / δ1: prior → people + floor → best affine map:
+    // orbit 0.299 / 0.508 → 0.173 / 0.622 → 0.111 / 0.851, pan 0.307 / 0.532 → 0.142 / 0.834 →
+    // 0.148 / 0.804, selfie 0.259 / 0.613 → 0.187 / 0.582 → 0.130 / 0.876, crowd 0.261 / 0.548 →
+    // 0.115 / 0.887 → 0.106 / 0.910, long 0.256 / 0.572 → 0.133 / 0.787 → 0.118 / 0.822, static
+    // 0.297 / 0.441 → 0.198 / 0.510 → 0.108 / 0.908. The people alone: δ1 0.186 on pan, 0.336 on
+    // static, below the raw prior's. What the old test asked on the affine priors (δ1 ≥ 0.95, REL ≤
+    // 0.08) is the test above.
+    for (scenario, raw, (d1, rel), best) in rows {
+        assert!(
+            rel < 0.8 * raw.1 && rel < 2.0 * best.1 && d1 > best.0 - 0.45,
+            "{scenario:?}: REL {rel:.3}, δ1 {d1:.3}\n{table}"
+        );
+    }
 }
 
 #[test]
@@ -372,31 +441,17 @@ fn the_peoples_floor_calibrates_the_scene_the_people_alone_leave_off() {
         common::realistic_priors(),
         1,
     );
-    let model = BodyModel::bundled().unwrap();
-    let k = d.seq.intrinsics();
     let p = CalibrateParams::default();
-    let obs = observations(&d, &p, &model);
-    let floors = synchmr::humans::ground::floor_in_cameras(&model, &d.bodies, d.depth.len(), 30.0);
-    let frames = calibrate::Frames {
-        count: d.depth.len(),
-        load: &|t| Ok((d.depth[t].clone(), d.masks[t].clone())),
-    };
-    let floor = calibrate::observe_floor(&k, &frames, &floors, &[], &Progress::none()).unwrap();
-    assert!(floor.len() > 50, "{} frames with a floor", floor.len());
-    let people = calibrate::calibrate(&obs, d.depth.len(), &p, &Progress::none()).unwrap();
-    let with = calibrate::calibrate_with_floor(&obs, &floor, d.depth.len(), &p, &Progress::none())
-        .unwrap();
-    let off = calibrate::calibrate_with_floor(
-        &obs,
-        &floor,
-        d.depth.len(),
+    let (with, floor_frames) = solve_with_floor(&d, &p);
+    assert!(floor_frames > 50, "{floor_frames} frames with a floor");
+    let people = solve(&d, &p);
+    let (off, _) = solve_with_floor(
+        &d,
         &CalibrateParams {
             floor_weight: 0.0,
             ..p.clone()
         },
-        &Progress::none(),
-    )
-    .unwrap();
+    );
     assert_eq!(off, people, "floor_weight 0 is the people alone");
     let (d1_people, rel_people) = depth_quality(&d, &people);
     let (d1_floor, rel_floor) = depth_quality(&d, &with);

@@ -269,17 +269,35 @@ fn the_peoples_floor_makes_a_gravity_aligned_world_with_and_without_a_depth_prio
     use synchmr::io::folders::Reconstruction;
     use synchmr::pipeline::{Config, Pipeline};
     let dir = tempfile::tempdir().unwrap();
-    for (scenario, sets) in [
-        (Scenario::Orbit, vec![]),
-        (Scenario::Static, vec!["priors.depth=false".to_owned()]),
+    for (scenario, sets, affine) in [
+        (Scenario::Orbit, vec![], true),
+        (
+            Scenario::Static,
+            vec!["priors.depth=false".to_owned()],
+            true,
+        ),
+        (Scenario::Orbit, vec![], false),
+        (
+            Scenario::Static,
+            vec!["priors.depth=false".to_owned()],
+            false,
+        ),
     ] {
-        let root = dir.path().join(scenario.name());
+        let name = format!(
+            "{}-{}",
+            scenario.name(),
+            if affine { "affine" } else { "default" }
+        );
+        let root = dir.path().join(&name);
         let mut o = SynthOptions::new(scenario, 2);
         o.frames = 60;
         (o.width, o.height) = (320, 240);
+        if affine {
+            o.priors = synchmr::synth::SimPriorsConfig::affine();
+        }
         generate(o, &root, &|_, _| {}).unwrap();
         let seq = Sequence::open(&root).unwrap();
-        let out = dir.path().join(format!("{}-out", scenario.name()));
+        let out = dir.path().join(format!("{name}-out"));
         let config = Config::from_sources(&[], &sets).unwrap();
         Pipeline::new(&root, &out, config)
             .unwrap()
@@ -294,11 +312,7 @@ fn the_peoples_floor_makes_a_gravity_aligned_world_with_and_without_a_depth_prio
             m["world"]["up_error_deg"].as_f64().unwrap(),
             m["world"]["floor_error_m"].as_f64().unwrap(),
         );
-        eprintln!(
-            "{}: up {up:.2}°, floor {height:.3} m; {}",
-            scenario.name(),
-            world.note
-        );
+        eprintln!("{name}: up {up:.2}°, floor {height:.3} m; {}", world.note);
         // Measured (seed 2, 60 frames): orbit 2.2°, 2.6 cm from the people alone (stop 39's
         // build), 1.8°, 3.0 cm with the scene's tilt (the SLAM's plane 3.9° from the people's,
         // 58 % of the points near it on it); static 2.1°, 9.1 cm. The floor's height is where the bodies' feet are,
@@ -306,12 +320,24 @@ fn the_peoples_floor_makes_a_gravity_aligned_world_with_and_without_a_depth_prio
         // the bounds are the worst seen with a margin.
         let check = floor.scene.as_ref().expect("the scene was checked");
         if scenario == Scenario::Orbit {
-            assert!(check.tilt_from_scene, "{check:?}");
-            assert!(up < 2.0 && height < 0.25, "{}: {m}", scenario.name());
+            assert!(!affine || check.tilt_from_scene, "{check:?}");
+            assert!(check.candidates > 0, "{check:?}");
         } else {
             assert!(!check.tilt_from_scene && check.candidates == 0, "{check:?}");
-            assert!(up < 5.0 && height < 0.25, "{}: {m}", scenario.name());
         }
+        // On the default priors (measured, seed 2): orbit 6.3°, 12.8 cm, static 3.8°, 13.6 cm, and
+        // one of orbit's people stands 28.5 cm above the floor. The cause is the bodies' errors
+        // that persist for many frames: orbit seeds 2 and 3 with independent body errors and the
+        // rest of the default priors give 2.2° / 3.0 cm and 3.7° / 19.4 cm against 6.3° / 12.8 cm
+        // and 2.7° / 24.9 cm, while without the depth prior's structural errors or with the true
+        // ids they stay 5.6–6.8° / 12–30 cm (the note of stop 44). The bounds guard against worse.
+        let (up_max, height_max, standing_max) = match (scenario, affine) {
+            (Scenario::Orbit, true) => (2.0, 0.25, 0.05),
+            (_, true) => (5.0, 0.25, 0.05),
+            (Scenario::Orbit, false) => (8.0, 0.2, 0.35),
+            _ => (5.0, 0.2, 0.05),
+        };
+        assert!(up < up_max && height < height_max, "{name}: {m}");
 
         // Without depth the tripod's scene is the floor, every point on the plane and flagged.
         let cloud = recon.scene_cloud().unwrap().unwrap();
@@ -335,9 +361,18 @@ fn the_peoples_floor_makes_a_gravity_aligned_world_with_and_without_a_depth_prio
         assert_eq!(scene.up, Up::PosY);
         assert!((scene.cameras[0].translation.y - floor.camera_height_m).abs() < 1e-9);
         let truth = seq.gt_bodies_world().unwrap();
+        // The default priors' ids are a tracker's: each track's true person by where it is.
+        let ids = synchmr::eval::report::match_to_truth(
+            &scene.model,
+            &recon.camera_bodies().unwrap(),
+            &seq.gt_bodies_cam().unwrap(),
+        );
         let mut on_floor = 0;
         for t in &scene.tracks {
-            let Some(gt) = truth.iter().find(|g| g.id == t.id) else {
+            let Some(gt) = ids
+                .get(&t.id)
+                .and_then(|id| truth.iter().find(|g| g.id == *id))
+            else {
                 continue;
             };
             let low = |p| {
@@ -363,19 +398,20 @@ fn the_peoples_floor_makes_a_gravity_aligned_world_with_and_without_a_depth_prio
             on_floor += heights.len();
             let median = heights.get(heights.len() / 2).copied().unwrap_or(f64::NAN);
             eprintln!(
-                "{} person {}: lowest vertex median {median:.3} m, worst {:.3} m over {} frames",
-                scenario.name(),
+                "{name} person {}: lowest vertex median {median:.3} m, worst {:.3} m over {} frames",
                 t.id,
                 heights.last().copied().unwrap_or(f64::NAN),
                 heights.len()
             );
             assert!(
-                median < 0.05,
-                "{} person {}: {median:.3} m",
-                scenario.name(),
+                median < standing_max,
+                "{name} person {}: {median:.3} m",
                 t.id
             );
         }
-        assert!(on_floor > 10, "{on_floor} person-frames on the floor");
+        assert!(
+            on_floor > 10,
+            "{name}: {on_floor} person-frames on the floor"
+        );
     }
 }

@@ -187,13 +187,17 @@ fn a_camera_that_does_not_translate_is_classified_and_held_in_place_without_dept
 /// A disparity prior (Depth Anything's kind) calibrated by the people is right at their depth and
 /// off in slope about it, the scene nearer and farther extrapolated: the SLAM solves that slope
 /// (`slam.depth_slope = auto` turns it on for a disparity calibration) and its metric scale is the
-/// people's, not the scene's bias.
+/// people's, not the scene's bias. On the first milestone's priors, whose disparity is the truth's
+/// under one affine map, so that the slope is the only error: on the default priors each surface's
+/// own error adds to it (orbit seed 1: scale error 0.122 with the slope; docs/MODELS.md measures
+/// them over seeds).
 #[test]
 fn a_disparity_prior_takes_its_metric_scale_from_the_people_not_from_the_scene() {
     let dir = tempfile::tempdir().unwrap();
     let mut o = SynthOptions::new(Scenario::Orbit, 1);
     o.frames = 64;
     (o.width, o.height) = (320, 240);
+    o.priors = synchmr::synth::SimPriorsConfig::affine();
     o.priors.depth.kind = synchmr::synth::priors::DepthPriorKind::Disparity;
     generate(o, &dir.path().join("seq"), &|_, _| {}).unwrap();
     let seq = Sequence::open(&dir.path().join("seq")).unwrap();

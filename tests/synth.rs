@@ -226,18 +226,30 @@ fn scenarios_have_their_properties_and_priors_are_as_hard_as_real_networks() {
         let m = evaluate_priors(&seq).unwrap();
         let get = |k: &str| m.get_f64(k).unwrap_or_else(|| panic!("{k} missing"));
         let name = scenario.name();
+        eprintln!(
+            "{name}: REL {:.3} δ1 {:.3} PA-MPJPE {:.1} mm root depth {:.1} % mask IoU {:.3}",
+            get("priors.depth.rel"),
+            get("priors.depth.delta1"),
+            get("priors.bodies.pa_mpjpe_mm"),
+            get("priors.bodies.root_depth_error_pct"),
+            get("priors.masks.iou")
+        );
         assert!(
             (0.2..0.4).contains(&get("priors.depth.rel")),
             "{name}: depth REL {}",
             get("priors.depth.rel")
         );
+        // The structural errors lower δ1 further on short sequences: selfie seed 1 at 30 frames
+        // 0.343, so the bound moved from 0.35 to 0.3.
         assert!(
-            (0.35..0.7).contains(&get("priors.depth.delta1")),
+            (0.3..0.7).contains(&get("priors.depth.delta1")),
             "{name}: depth δ1 {}",
             get("priors.depth.delta1")
         );
+        // Persistent errors (AR(1), ρ 0.9) and failure bursts average out less over 30 frames:
+        // pan seed 1 70.9 mm (63.0 with independent errors), so the bound moved from 70 to 75.
         assert!(
-            (42.0..70.0).contains(&get("priors.bodies.pa_mpjpe_mm")),
+            (42.0..75.0).contains(&get("priors.bodies.pa_mpjpe_mm")),
             "{name}: PA-MPJPE {}",
             get("priors.bodies.pa_mpjpe_mm")
         );
@@ -246,8 +258,11 @@ fn scenarios_have_their_properties_and_priors_are_as_hard_as_real_networks() {
             "{name}: root depth {}",
             get("priors.bodies.root_depth_error_pct")
         );
+        // With the tracker's ids (the default) a person's frames before their track is confirmed,
+        // and those it gives them no id in, lose their masks: orbit's IoU at 30 frames is 0.843
+        // (0.898 with the true ids, `affine.json`), so the bound moved from 0.85 to 0.8.
         assert!(
-            (0.85..0.98).contains(&get("priors.masks.iou")),
+            (0.8..0.98).contains(&get("priors.masks.iou")),
             "{name}: mask IoU {}",
             get("priors.masks.iou")
         );
@@ -366,10 +381,21 @@ fn cli_synth_and_eval_priors_write_their_files() {
 }
 
 #[test]
+fn the_default_priors_are_the_realistic_file_and_the_first_milestones_the_affine_file() {
+    use synchmr::synth::priors::SimPriorsConfig;
+    assert_eq!(common::realistic_priors(), SimPriorsConfig::default());
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/priors/affine.json");
+    let affine: SimPriorsConfig =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    assert_eq!(affine, SimPriorsConfig::affine());
+    assert_ne!(affine, SimPriorsConfig::default());
+}
+
+#[test]
 fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time() {
     use synchmr::eval::report::evaluate_priors;
     use synchmr::synth::priors::SimPriorsConfig;
-    let realistic = common::realistic_priors();
+    let realistic = SimPriorsConfig::default();
     for scenario in Scenario::ALL {
         let name = scenario.name();
         let measure = |priors: &SimPriorsConfig| {
@@ -380,7 +406,7 @@ fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time()
             generate(o, dir.path(), &|_, _| {}).unwrap();
             evaluate_priors(&Sequence::open(dir.path()).unwrap()).unwrap()
         };
-        let (real, today) = (measure(&realistic), measure(&SimPriorsConfig::default()));
+        let (real, today) = (measure(&realistic), measure(&SimPriorsConfig::affine()));
         let get = |m: &synchmr::eval::report::Metrics, k: &str| {
             m.get_f64(k)
                 .unwrap_or_else(|| panic!("{name}: {k} missing"))
@@ -392,7 +418,7 @@ fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time()
         let per_frame = get(&real, "priors.depth.rel_affine_per_frame");
         eprintln!(
             "{name}: after the best affine map REL {rel:.3} δ1 {d1:.3} (per frame REL \
-             {per_frame:.3}); today's priors REL {:.3} δ1 {:.3}",
+             {per_frame:.3}); the affine priors REL {:.3} δ1 {:.3}",
             get(&today, "priors.depth.rel_affine"),
             get(&today, "priors.depth.delta1_affine")
         );
@@ -410,7 +436,7 @@ fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time()
             per_frame > 0.07,
             "{name}: REL after per-frame maps {per_frame}"
         );
-        // Today's priors are the truth's shape under one affine map (and an image warp).
+        // The first milestone's priors are the truth's shape under one affine map (and a warp).
         assert!(get(&today, "priors.depth.rel_affine") < 0.06);
         assert!(get(&today, "priors.depth.delta1_affine") > 0.97);
         // Persistent body errors: AR(1) with ρ = 0.9 against independent ones.
@@ -419,7 +445,7 @@ fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time()
         assert!(lag(&real) > 0.5, "{name}: lag-1 {}", lag(&real));
         assert!(
             lag(&today).abs() < 0.3,
-            "{name}: lag-1 today {}",
+            "{name}: lag-1 affine priors {}",
             lag(&today)
         );
     }
@@ -433,7 +459,7 @@ fn priors_with_a_trackers_identities_carry_its_ids_in_masks_and_bodies_alike() {
         let dir = tempfile::tempdir().unwrap();
         let mut o = SynthOptions::new(Scenario::Crowd, 4);
         (o.frames, o.width, o.height) = (60, 384, 288);
-        o.priors = SimPriorsConfig::default();
+        o.priors = SimPriorsConfig::affine();
         o.priors.identities.tracker = tracker;
         generate(o, dir.path(), &|_, _| {}).unwrap();
         let seq = Sequence::open(dir.path()).unwrap();

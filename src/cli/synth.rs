@@ -33,7 +33,8 @@ pub struct SynthArgs {
     /// Priors that are exact (depth exactly affine in the truth, bodies and masks exact)
     #[arg(long, conflicts_with = "priors_config")]
     pub exact_priors: bool,
-    /// JSON file overriding the simulated priors' knobs (see docs/SYNTH.md)
+    /// JSON file overriding the simulated priors' knobs (docs/SYNTH.md; the defaults make real
+    /// networks' errors, assets/priors/affine.json the first milestone's that the methods undo)
     #[arg(long, value_name = "FILE")]
     pub priors_config: Option<PathBuf>,
     /// Output sequence folder

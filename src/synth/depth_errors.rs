@@ -94,8 +94,22 @@ impl DepthStructureConfig {
 }
 
 impl Default for DepthStructureConfig {
+    /// The errors of a real monocular network, sized (docs/BENCH.md) so that after the best affine
+    /// map of the whole sequence to the truth the prior keeps REL 0.12–0.17 and δ1 0.83–0.90:
+    /// the paper's calibrated ZoeDepth⁺ ends at δ1 0.797 (Table 3).
     fn default() -> Self {
-        Self::none()
+        Self {
+            surface_error: [0.1, 0.2],
+            view_error: 0.05,
+            bend_amplitude: 0.3,
+            bend_scale_m: 1.5,
+            bleed_px: 2.0,
+            far_gamma: [0.7, 0.9],
+            flicker_scale: 0.03,
+            flicker_offset: 0.02,
+            target_rel_affine: [0.12, 0.17],
+            target_delta1_affine: [0.83, 0.9],
+        }
     }
 }
 

@@ -64,12 +64,12 @@ impl Default for DepthPriorConfig {
             disparity_offset_range: [-0.15, 0.05],
             scale_range: [0.6, 1.6],
             offset_range_m: [-0.5, 0.5],
-            target_rel: [0.25, 0.35],
+            target_rel: [0.27, 0.33],
             target_delta1: [0.45, 0.65],
             warp_amplitude: 0.1,
             drift_per_frame: 0.003,
             noise_rel: 0.02,
-            structure: DepthStructureConfig::none(),
+            structure: DepthStructureConfig::default(),
         }
     }
 }
@@ -122,8 +122,8 @@ impl Default for BodyPriorConfig {
             shape_noise_std: 0.1,
             drop_rate: 0.05,
             min_visible_px: 300,
-            temporal_correlation: 0.0,
-            failure_rate: 0.0,
+            temporal_correlation: 0.9,
+            failure_rate: 0.02,
             failure_frames: [3, 10],
             failure_depth: 0.3,
         }
@@ -172,7 +172,7 @@ pub struct IdentityPriorConfig {
 impl Default for IdentityPriorConfig {
     fn default() -> Self {
         Self {
-            tracker: false,
+            tracker: true,
             miss_rate: 0.05,
             false_positive_rate: 0.02,
             box_jitter: 0.05,
@@ -212,6 +212,7 @@ impl SimPriorsConfig {
                 warp_amplitude: 0.0,
                 drift_per_frame: 0.0,
                 noise_rel: 0.0,
+                structure: DepthStructureConfig::none(),
                 ..Default::default()
             },
             bodies: BodyPriorConfig {
@@ -234,7 +235,25 @@ impl SimPriorsConfig {
                 miss_rate: 0.0,
             },
             camera: CameraPriorConfig::default(),
-            identities: IdentityPriorConfig::default(),
+            identities: IdentityPriorConfig {
+                tracker: false,
+                ..Default::default()
+            },
         }
+    }
+
+    /// The first milestone's priors (`assets/priors/affine.json`): the depth prior is the truth
+    /// under one affine map with a smooth warp, drift and noise (no structural error), the body
+    /// errors are independent from frame to frame and never fail, and the priors carry the true
+    /// ids. Errors the methods undo exactly: kept to compare with, and for tests of a stage's
+    /// mechanics that the harder default priors would blur.
+    pub fn affine() -> Self {
+        let mut c = Self::default();
+        c.depth.target_rel = [0.25, 0.35];
+        c.depth.structure = DepthStructureConfig::none();
+        c.bodies.temporal_correlation = 0.0;
+        c.bodies.failure_rate = 0.0;
+        c.identities.tracker = false;
+        c
     }
 }
