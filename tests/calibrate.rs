@@ -174,7 +174,8 @@ fn affine_priors_calibrate_to_delta1_095_and_rel_008_on_every_scenario() {
 /// On the default priors (real networks' errors, docs/SYNTH.md) no affine map fits the whole
 /// scene. The default calibration (the people and their floor) against the raw prior, the people
 /// alone (the paper's two terms) and the best affine map of the sequence to the truth
-/// (`priors.depth.*_affine`, an oracle no method reaches); REL / δ1 each.
+/// (`priors.depth.*_affine`, an oracle fitted in least squares, so that a map fitted otherwise can
+/// have a lower REL: pan's); REL / δ1 each.
 #[test]
 fn default_priors_calibrate_towards_the_best_affine_map_on_every_scenario() {
     use synchmr::eval::report::evaluate_priors;

@@ -247,7 +247,8 @@ fn scenarios_have_their_properties_and_priors_are_as_hard_as_real_networks() {
             get("priors.depth.delta1")
         );
         // Persistent errors (AR(1), ρ 0.9) and failure bursts average out less over 30 frames:
-        // pan seed 1 70.9 mm (63.0 with independent errors), so the bound moved from 70 to 75.
+        // pan seed 1 70.9 mm (under the old bound of 70 with independent errors), so the bound
+        // moved from 70 to 75.
         assert!(
             (42.0..75.0).contains(&get("priors.bodies.pa_mpjpe_mm")),
             "{name}: PA-MPJPE {}",
@@ -260,7 +261,8 @@ fn scenarios_have_their_properties_and_priors_are_as_hard_as_real_networks() {
         );
         // With the tracker's ids (the default) a person's frames before their track is confirmed,
         // and those it gives them no id in, lose their masks: orbit's IoU at 30 frames is 0.843
-        // (0.898 with the true ids, `affine.json`), so the bound moved from 0.85 to 0.8.
+        // (above the old bound of 0.85 with the true ids, `affine.json`), so the bound moved from
+        // 0.85 to 0.8.
         assert!(
             (0.8..0.98).contains(&get("priors.masks.iou")),
             "{name}: mask IoU {}",
@@ -406,7 +408,7 @@ fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time()
             generate(o, dir.path(), &|_, _| {}).unwrap();
             evaluate_priors(&Sequence::open(dir.path()).unwrap()).unwrap()
         };
-        let (real, today) = (measure(&realistic), measure(&SimPriorsConfig::affine()));
+        let (real, affine) = (measure(&realistic), measure(&SimPriorsConfig::affine()));
         let get = |m: &synchmr::eval::report::Metrics, k: &str| {
             m.get_f64(k)
                 .unwrap_or_else(|| panic!("{name}: {k} missing"))
@@ -419,8 +421,8 @@ fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time()
         eprintln!(
             "{name}: after the best affine map REL {rel:.3} δ1 {d1:.3} (per frame REL \
              {per_frame:.3}); the affine priors REL {:.3} δ1 {:.3}",
-            get(&today, "priors.depth.rel_affine"),
-            get(&today, "priors.depth.delta1_affine")
+            get(&affine, "priors.depth.rel_affine"),
+            get(&affine, "priors.depth.delta1_affine")
         );
         // The issue's ranges (REL 0.12–0.20, δ1 0.80–0.90) hold on the medians at full length
         // (docs/SYNTH.md); one short sequence gets a margin.
@@ -437,16 +439,16 @@ fn realistic_priors_keep_errors_that_no_affine_map_removes_and_persist_in_time()
             "{name}: REL after per-frame maps {per_frame}"
         );
         // The first milestone's priors are the truth's shape under one affine map (and a warp).
-        assert!(get(&today, "priors.depth.rel_affine") < 0.06);
-        assert!(get(&today, "priors.depth.delta1_affine") > 0.97);
+        assert!(get(&affine, "priors.depth.rel_affine") < 0.06);
+        assert!(get(&affine, "priors.depth.delta1_affine") > 0.97);
         // Persistent body errors: AR(1) with ρ = 0.9 against independent ones.
         let lag =
             |m: &synchmr::eval::report::Metrics| get(m, "priors.bodies.root_depth_error_lag1");
         assert!(lag(&real) > 0.5, "{name}: lag-1 {}", lag(&real));
         assert!(
-            lag(&today).abs() < 0.3,
+            lag(&affine).abs() < 0.3,
             "{name}: lag-1 affine priors {}",
-            lag(&today)
+            lag(&affine)
         );
     }
 }

@@ -120,6 +120,13 @@ class Source:
         k = self.k
         return np.array([k["fx"] * pc[0] / pc[2] + k["cx"], k["fy"] * pc[1] / pc[2] + k["cy"]])
 
+    def pelvis_pixel(self, model, track, frame):
+        """Where the track's pelvis projects in `frame` (OpenCV pixels), or None where absent."""
+        ref = self.posed(model, track, frame)
+        if ref is None:
+            return None
+        return self.opencv_pixel(frame, np.linalg.solve(self.to_blender, ref[1][0]))
+
     def check_frames(self):
         return (0, self.frames // 2 + 3, self.frames - 1)
 
@@ -314,18 +321,38 @@ def expect_failure(what, fn):
     sys.exit(f"the checks did not catch a planted defect: {what}")
 
 
+def true_person_of(src, truth, model):
+    """Each reconstructed track's true person: the one whose pelvis projects nearest to its pelvis,
+    on average over the frames both have (the simulated priors' ids are a tracker's, not the true
+    person indices), each true person taken once."""
+    pairs = []
+    for t in src.tracks:
+        for g in truth.tracks:
+            d = [np.linalg.norm(a - b) for k in range(src.frames)
+                 if (a := src.pelvis_pixel(model, t, k)) is not None
+                 and (b := truth.pelvis_pixel(model, g, k)) is not None]
+            if len(d) >= 3:
+                pairs.append((float(np.mean(d)), t, g))
+    out = {}
+    for _, t, g in sorted(pairs):
+        if t not in out and g not in out.values():
+            out[t] = g
+    return out
+
+
 def recon_floor(src, truth, model, worst):
     """The reconstruction opened again (its glb's script) against the truth it was made from: over
-    the checked frames where a true person's lowest vertex is within 2 cm of the floor, that
-    person's skinned mesh in Blender has its lowest vertex within 5 cm of z = 0 (the median: single
-    frames jitter with the bodies' depth)."""
+    the checked frames where a track's true person's lowest vertex is within 2 cm of the floor,
+    that track's skinned mesh in Blender has its lowest vertex within 5 cm of z = 0 (the median:
+    single frames jitter with the bodies' depth)."""
     open_in_blender(f"{src.out}/{src.label}.glb.blender.py")
     meshes = skinned_meshes()
+    person = true_person_of(src, truth, model)
     heights = {}
     for k in range(0, src.frames, 3):
         bpy.context.scene.frame_set(k)
         for t in src.tracks:
-            ref = truth.posed(model, t, k)
+            ref = truth.posed(model, person[t], k) if t in person else None
             if ref is None or ref[0][:, 2].min() > 0.02 or t not in meshes:
                 continue
             heights.setdefault(t, []).append(abs(world_vertices(meshes[t])[:, 2].min()))
