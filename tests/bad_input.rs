@@ -268,7 +268,8 @@ fn malformed_inputs_fail_with_the_file_and_what_is_wrong() {
 }
 
 /// Odd but valid inputs run through: a one-frame video (nothing to reconstruct; the run says the
-/// result is up to scale) and a sequence folder whose path has spaces and bytes that are not UTF-8.
+/// result is up to scale), a sequence folder whose path has spaces and bytes that are not UTF-8,
+/// a tiny one whose camera never moves, and one with a depth prior and nobody found in it.
 #[test]
 fn odd_but_valid_inputs_run_through() {
     let dir = tempfile::tempdir().unwrap();
@@ -307,28 +308,48 @@ fn odd_but_valid_inputs_run_through() {
     assert!(out.status.success() && err.contains("up to scale"), "{err}");
     // A sequence so small that its SLAM camera never moves (found while seeding tests/fuzz.rs):
     // the reconstruction stands, and its camera is measured with the rigid alignment, which is
-    // the similarity one for a single position (docs/METRICS.md).
-    let tiny = d.join("tiny");
-    let mut o = SynthOptions::new(Scenario::Orbit, 5);
-    (o.frames, o.width, o.height) = (6, 64, 48);
-    // The true ids: at 64 × 48 the simulated detector's scores keep the tracker from confirming
-    // anyone in 6 frames, and with nobody the calibration has nothing to calibrate against.
-    o.priors = synchmr::synth::SimPriorsConfig::affine();
-    generate(o, &tiny, &|_, _| {}).unwrap();
-    let out = std::process::Command::new(bin)
-        .arg("run")
-        .arg(&tiny)
-        .arg("--out")
-        .arg(d.join("tiny-out"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
-    let metrics: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(d.join("tiny-out/metrics.json")).expect("metrics.json"),
-    )
-    .unwrap();
+    // the similarity one for a single position (docs/METRICS.md). With the true ids (affine.json):
+    // at 64 × 48 the default priors' simulated detector keeps the tracker from confirming anyone
+    // in 6 frames, which is the next case.
+    let run_tiny = |name: &str, priors: synchmr::synth::SimPriorsConfig| {
+        let tiny = d.join(name);
+        let mut o = SynthOptions::new(Scenario::Orbit, 5);
+        (o.frames, o.width, o.height) = (6, 64, 48);
+        o.priors = priors;
+        generate(o, &tiny, &|_, _| {}).unwrap();
+        let out_dir = d.join(format!("{name}-out"));
+        let out = std::process::Command::new(bin)
+            .arg("run")
+            .arg(&tiny)
+            .arg("--out")
+            .arg(&out_dir)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{name}: {err}");
+        let read = |f: &str| -> serde_json::Value {
+            serde_json::from_str(&std::fs::read_to_string(out_dir.join(f)).expect(f)).unwrap()
+        };
+        (read("metrics.json"), read("report.json"))
+    };
+    let (metrics, _) = run_tiny("tiny", synchmr::synth::SimPriorsConfig::affine());
     let camera = &metrics["camera"];
     assert_eq!(camera["scale"], 1.0, "{camera}");
     assert_eq!(camera["ate_sim3_m"], camera["ate_se3_m"], "{camera}");
+    // Nobody confirmed, a depth prior there: nothing to calibrate it against, and the run goes on
+    // without a calibration (the SLAM monocular) instead of failing.
+    let (_, report) = run_tiny("nobody", synchmr::synth::SimPriorsConfig::default());
+    let calibrate = report["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["stage"] == "calibrate")
+        .expect("the calibrate stage in the report");
+    assert_eq!(calibrate["summary"]["mode"], "none", "{calibrate}");
+    assert!(
+        calibrate["summary"]["reason"]
+            .as_str()
+            .is_some_and(|r| r.starts_with("nobody to calibrate")),
+        "{calibrate}"
+    );
 }

@@ -3,7 +3,8 @@
 //! camera-frame meshes in depth (E_depth) and size (E_size), weighted by λ, and the prior's floor
 //! meets the floor those bodies stand on (E_floor, `calibrate.floor_weight`; src/calibrate). Writes
 //! the map alone (`calibration.json`): calibrated depth is read back through it
-//! (`calibrate::CalibratedDepth`).
+//! (`calibrate::CalibratedDepth`). Without a depth prior, or with nobody in the clip to calibrate
+//! it against, it writes nothing and says why: the SLAM then runs monocular.
 
 use super::{
     Ctx, DecodeInfo, Stage, StageError, has_depth_prior, read_bodies, read_decode_info,
@@ -22,9 +23,10 @@ impl Stage for Calibrate {
     fn id(&self) -> StageId {
         StageId::Calibrate
     }
-    // 2: calibrated depth as its map only. 3: the people's floor term (E_floor).
+    // 2: calibrated depth as its map only. 3: the people's floor term (E_floor). 4: nobody to
+    // calibrate against is no calibration, not an error.
     fn version(&self) -> u32 {
-        3
+        4
     }
     fn deps(&self) -> &'static [StageId] {
         &[
@@ -49,6 +51,14 @@ impl Stage for Calibrate {
         let info = read_decode_info(ctx.root)?;
         let (obs, floor) = observe(ctx, &info)?;
         ctx.progress.check()?;
+        if obs.is_empty() {
+            // A clip with nobody in it still runs: without a calibration the SLAM runs monocular,
+            // as it does without a depth prior. An error here would lose the whole run.
+            return Ok(serde_json::json!({
+                "mode": "none",
+                "reason": "nobody to calibrate the depth against (no frame has a person whose body overlaps their mask): the depth prior is not used; SLAM runs monocular, up to scale where no one gives it one",
+            }));
+        }
         // Disparity space for an inverse-relative prior (what the depth stage said it wrote).
         let mut params = ctx.config.calibrate.clone();
         params.space = params.space.for_prior(&prior_depth_kind(ctx));
