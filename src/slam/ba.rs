@@ -8,7 +8,9 @@
 //! `keyframe_scale` the measurement of each keyframe i > 0 is e^σ_i / D^m_i, σ_i solved jointly:
 //! monocular depth flickers in scale from frame to frame, and a fixed measurement would pin the
 //! keyframes' relative scales — which the flow observes only weakly — to that flicker; keyframe 0's
-//! measurement keeps the metric scale (the caller may re-centre the σ afterwards). With
+//! measurement keeps the metric scale (the caller may re-centre the σ afterwards), and so does a
+//! keyframe whose edges match under 5 % of the grid (`observes_scale`: a view of nearly all
+//! people, where a free σ runs away with the depths and the path). With
 //! `depth_field` it is further e^(c·φ(p)): one smooth image-space field shared by all keyframes
 //! (a depth network's bias that depends on where a pixel is in the image), c nine cubic
 //! coefficients of the reduced system coupled to every host's depths. With `depth_slope` the
@@ -137,6 +139,11 @@ impl BaParams {
         }
     }
 }
+
+/// A keyframe's measurement scale is solved only where its edges' trusted correspondences cover
+/// at least this share of the grid on average (`observes_scale`): 5 %, about 150 cells at 512 ×
+/// 384, a view that is nearly all people.
+const MIN_SCALE_SHARE: f64 = 0.05;
 
 /// Prior weight on each field coefficient (pixels² per unit² of log-depth):
 /// keeps the correction at zero where the flow does not see depth (a camera that only turns) and
@@ -286,7 +293,7 @@ pub fn bundle_adjust(
     let mut nscale = 0;
     if params.keyframe_scale && params.depth_weight > 0.0 {
         for &h in &hosts {
-            if h > 0 && depth_free[h] {
+            if h > 0 && depth_free[h] && observes_scale(problem, h) {
                 scale_var[h] = Some(6 * np + nscale);
                 nscale += 1;
             }
@@ -335,6 +342,28 @@ pub fn bundle_adjust(
         }
     }
     cost
+}
+
+/// Whether keyframe `h`'s measurement scale is solved: only where its edges' trusted
+/// correspondences cover at least `MIN_SCALE_SHARE` of the grid on average. A keyframe whose view
+/// is nearly all people sees too little of the scene for the flow to tell its scale, and a free
+/// scale there runs away with its depths and the poses that follow (crowd seed 2: ×0.09 against
+/// its neighbours in one keyframe, the path 25× too long). It keeps the measurement's scale.
+fn observes_scale(problem: &BaProblem<'_>, h: usize) -> bool {
+    let (mut trusted, mut edges) = (0usize, 0usize);
+    for e in problem
+        .edges
+        .iter()
+        .filter(|e| e.i == h && problem.active(e))
+    {
+        edges += 1;
+        trusted += e
+            .weights
+            .iter()
+            .filter(|w| **w > super::TRUSTED_WEIGHT)
+            .count();
+    }
+    edges > 0 && trusted as f64 >= MIN_SCALE_SHARE * (edges * problem.grid.len()) as f64
 }
 
 /// The reduced camera system (every host's Schur-reduced block, the field's prior and anchor,

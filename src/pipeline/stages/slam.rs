@@ -30,9 +30,10 @@ impl Stage for Slam {
     // the last keyframe's warped depths, and come at least every `keyframe_max_gap` frames. 6: the
     // measurement's slope about the people's depth solved in the BA where the calibration ran in
     // disparity space (`slam.depth_slope`). 7: a metric SLAM's scale checked against the people's
-    // floor and moved towards it where they disagree (`slam.floor_gauge`).
+    // floor and moved towards it where they disagree (`slam.floor_gauge`). 8: a keyframe whose view
+    // is nearly all people keeps its measurement's scale (`ba::observes_scale`).
     fn version(&self) -> u32 {
-        7
+        8
     }
     fn deps(&self) -> &'static [StageId] {
         &[

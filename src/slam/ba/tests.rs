@@ -250,6 +250,68 @@ fn keyframe_scales_absorb_a_flickering_measurement() {
 }
 
 #[test]
+fn a_keyframe_that_sees_almost_nothing_keeps_its_measurements_scale() {
+    let (k, grid, poses, depth) = scene();
+    let mut es = edges(&k, &grid, &poses, &depth);
+    // Keyframe 2 is nearly all people: from it, 1 pixel in 40 is matched (2.5 % of the grid).
+    for e in es.iter_mut().filter(|e| e.i == 2) {
+        for (px, w) in e.weights.iter_mut().enumerate() {
+            if px % 40 != 0 {
+                *w = 0.0;
+            }
+        }
+    }
+    // Both keyframes' measurements say 10 % nearer than the truth.
+    let mut kfs: Vec<KeyframeState> = (0..3)
+        .map(|i| KeyframeState {
+            cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
+            inv_depth: vec![0.25; grid.len()],
+            prior: depth[i]
+                .iter()
+                .map(|d| d * if i == 0 { 1.0 } else { 1.1 })
+                .collect(),
+            pivot: f64::NAN,
+        })
+        .collect();
+    let params = BaParams {
+        iterations: 15,
+        huber_px: 2.0,
+        depth_weight: 3.0,
+        keyframe_scale: true,
+        depth_field: false,
+        depth_slope: false,
+        field_anchor: 0.0,
+    };
+    adjust_last_two(
+        &k,
+        &grid,
+        &es,
+        &params,
+        &mut kfs,
+        &mut SharedCorrection::default(),
+    );
+    let ratio = |i: usize| {
+        kfs[i]
+            .prior
+            .iter()
+            .zip(&depth[i])
+            .map(|(m, d)| m / d)
+            .sum::<f64>()
+            / grid.len() as f64
+    };
+    // Keyframe 1 sees the wall: its scale is solved and undoes the error.
+    assert!((ratio(1) - 1.0).abs() < 0.01, "keyframe 1: {}", ratio(1));
+    // Keyframe 2's scale is not solved: its measurement is as it came. (These correspondences are
+    // exact, so here the 2.5 % would have told the scale; in a real view that is nearly all
+    // people, the few "static" matches include the people the masks miss.)
+    assert!(
+        (ratio(2) - 1.1).abs() < 1e-12,
+        "keyframe 2: measurement / truth {}",
+        ratio(2)
+    );
+}
+
+#[test]
 fn a_shared_field_absorbs_an_image_space_bias_of_the_measurement() {
     let (k, grid, poses, depth) = scene();
     let es = edges(&k, &grid, &poses, &depth);
