@@ -107,6 +107,16 @@ pub struct Edge {
     pub weights: Vec<f32>,
 }
 
+impl Edge {
+    /// How many of its correspondences are trusted (weight above `slam::TRUSTED_WEIGHT`).
+    pub fn trusted(&self) -> usize {
+        self.weights
+            .iter()
+            .filter(|w| **w > super::TRUSTED_WEIGHT)
+            .count()
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BaParams {
     pub iterations: usize,
@@ -357,11 +367,7 @@ fn observes_scale(problem: &BaProblem<'_>, h: usize) -> bool {
         .filter(|e| e.i == h && problem.active(e))
     {
         edges += 1;
-        trusted += e
-            .weights
-            .iter()
-            .filter(|w| **w > super::TRUSTED_WEIGHT)
-            .count();
+        trusted += e.trusted();
     }
     edges > 0 && trusted as f64 >= MIN_SCALE_SHARE * (edges * problem.grid.len()) as f64
 }

@@ -210,7 +210,7 @@ impl<'a> Slam<'a> {
                 .map(|s| (t, s)),
             );
             let static_px = self.kfs[last].human.iter().filter(|h| !**h).count().max(1);
-            let trusted = edge.weights.iter().filter(|w| **w > TRUSTED_WEIGHT).count() as f64;
+            let trusted = edge.trusted() as f64;
             let confidence = trusted / static_px as f64;
             // A frame that matched next to nothing says nothing of its pose (the motion-only BA
             // then fits noise: 300 m in one frame on crowd seed 2): it coasts on the motion model.

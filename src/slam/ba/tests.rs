@@ -56,6 +56,11 @@ fn worst_position_error(kfs: &[KeyframeState], poses: &[Se3]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The keyframe's measurement over the true inverse depth, averaged over the grid.
+fn measurement_over_truth(kf: &KeyframeState, truth: &[f64]) -> f64 {
+    kf.prior.iter().zip(truth).map(|(m, d)| m / d).sum::<f64>() / truth.len() as f64
+}
+
 /// Exact targets: where the true geometry sends each grid pixel of i in j.
 fn edges(k: &Intrinsics, grid: &GridSpec, poses: &[Se3], depth: &[Vec<f64>]) -> Vec<Edge> {
     let mut out = Vec::new();
@@ -235,13 +240,7 @@ fn keyframe_scales_absorb_a_flickering_measurement() {
     );
     // The solved scales undo the flicker: the folded measurement matches the truth.
     for (i, kf) in free.iter().enumerate() {
-        let ratio = kf
-            .prior
-            .iter()
-            .zip(&depth[i])
-            .map(|(m, d)| m / d)
-            .sum::<f64>()
-            / grid.len() as f64;
+        let ratio = measurement_over_truth(kf, &depth[i]);
         assert!(
             (ratio - 1.0).abs() < 0.01,
             "keyframe {i}: measurement / truth {ratio}"
@@ -290,15 +289,7 @@ fn a_keyframe_that_sees_almost_nothing_keeps_its_measurements_scale() {
         &mut kfs,
         &mut SharedCorrection::default(),
     );
-    let ratio = |i: usize| {
-        kfs[i]
-            .prior
-            .iter()
-            .zip(&depth[i])
-            .map(|(m, d)| m / d)
-            .sum::<f64>()
-            / grid.len() as f64
-    };
+    let ratio = |i: usize| measurement_over_truth(&kfs[i], &depth[i]);
     // Keyframe 1 sees the wall: its scale is solved and undoes the error.
     assert!((ratio(1) - 1.0).abs() < 0.01, "keyframe 1: {}", ratio(1));
     // Keyframe 2's scale is not solved: its measurement is as it came. (These correspondences are
