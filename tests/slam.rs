@@ -101,7 +101,11 @@ fn masks_keep_a_person_filling_the_frame_out_of_the_camera_motion() {
     let unmasked = slam(&seq, &dir.path().join("out"), "rgb-depth");
     let ((a, _), (b, _)) = (pct(&full), pct(&unmasked));
     eprintln!("selfie: masked {a:.2} %, unmasked {b:.2} %");
-    assert!(a < 1.0, "masked ATE-Sim(3) {a:.2} %");
+    // 0.95 % before the BA's motion prior, 1.16 % with it: the walker fills most of this small
+    // clip's keyframes, and the ones that see under 5 % of the scene now keep to constant
+    // velocity while the carried camera bobs with the gait (on the five seeds at 512 × 384 the
+    // prior lowered selfie's worst run, 4.55 → 4.01 %; docs/SLAM.md).
+    assert!(a < 1.5, "masked ATE-Sim(3) {a:.2} %");
     assert!(
         b > 2.0 * a,
         "the person should pull the unmasked camera: {b:.2} % vs {a:.2} %"

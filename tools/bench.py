@@ -44,6 +44,7 @@ RUN_KEYS = [
     ("up err °", "world", "up_error_deg", True),
     ("floor err m", "world", "floor_error_m", True),
     ("low-conf %", "run", "low_confidence_pct", True),
+    ("lost %", "run", "lost_pct", True),
     ("s / 100 fr", "run", "seconds_per_100", True),
 ]
 PRIOR_KEYS = [
@@ -76,10 +77,12 @@ def run_metrics(binary, seq, out, sets):
     report = json.load(open(os.path.join(out, "report.json")))
     frames = m.get("input", {}).get("frames") or 1
     slam = next((s for s in report["stages"] if s["stage"] == "slam"), None)
-    low = (slam or {}).get("summary", {}).get("low_confidence_frames")
+    summary = (slam or {}).get("summary", {})
+    low, lost = summary.get("low_confidence_frames"), summary.get("lost_frames")
     m["run"] = {
         "seconds_per_100": 100 * sum(s["seconds"] for s in report["stages"]) / frames,
         "low_confidence_pct": None if low is None else 100 * low / frames,
+        "lost_pct": None if lost is None else 100 * lost / frames,
     }
     return m
 

@@ -192,21 +192,28 @@ fn print_slam_notes(report: &synchmr::pipeline::RunReport) {
             if ratio > 1.0 { "nearer" } else { "farther" }
         );
     }
-    if let Some(lost) = slam.summary["low_confidence_frames"].as_u64()
-        && let Some(frames) = report
-            .stages
-            .iter()
-            .find(|s| s.stage == StageId::Decode)
-            .and_then(|d| d.summary["frames"].as_u64())
-        && lost * 4 > frames
-    {
+    let Some(frames) = report
+        .stages
+        .iter()
+        .find(|s| s.stage == StageId::Decode)
+        .and_then(|d| d.summary["frames"].as_u64())
+    else {
+        return;
+    };
+    let help = if slam.summary["metric"] == false {
+        "; a depth network helps: `synchmr models install depth-anything-v2-small` (docs/MODELS.md)"
+    } else {
+        ""
+    };
+    let count = |key: &str| slam.summary[key].as_u64().unwrap_or(0);
+    let (lost, low) = (count("lost_frames"), count("low_confidence_frames"));
+    if lost * 10 > frames {
         eprintln!(
-            "note: the SLAM kept too little of the scene in view on {lost} of {frames} frames (slam.json `confidence`, the app's timeline): the camera path is unreliable there{}",
-            if slam.summary["metric"] == false {
-                "; a depth network helps: `synchmr models install depth-anything-v2-small` (docs/MODELS.md)"
-            } else {
-                ""
-            }
+            "note: the SLAM lost the scene on {lost} of {frames} frames (a tenth of the view or less matched; slam.json `lost_frames`, the app's timeline): the camera path is unreliable there{help}"
+        );
+    } else if low * 4 > frames {
+        eprintln!(
+            "note: the SLAM matched less than a third of the scene in view on {low} of {frames} frames (slam.json `confidence`, the app's timeline): the camera path rests on less there{help}"
         );
     }
 }

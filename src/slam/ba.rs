@@ -10,7 +10,8 @@
 //! keyframes' relative scales — which the flow observes only weakly — to that flicker; keyframe 0's
 //! measurement keeps the metric scale (the caller may re-centre the σ afterwards), and so does a
 //! keyframe whose edges match under 5 % of the grid (`observes_scale`: a view of nearly all
-//! people, where a free σ runs away with the depths and the path). With
+//! people, where a free σ runs away with the depths and the path); such a keyframe's pose also
+//! keeps to the camera's motion around it (`motion_prior`, a term of the reduced system). With
 //! `depth_field` it is further e^(c·φ(p)): one smooth image-space field shared by all keyframes
 //! (a depth network's bias that depends on where a pixel is in the image), c nine cubic
 //! coefficients of the reduced system coupled to every host's depths. With `depth_slope` the
@@ -33,6 +34,7 @@ use crate::core::{Intrinsics, Se3};
 
 mod correction;
 mod host;
+mod motion_prior;
 pub use correction::{FIELD_TERMS, SHARED_TERMS, SharedCorrection, field_basis};
 use host::HostSystem;
 
@@ -235,6 +237,9 @@ pub struct BaProblem<'a> {
     pub pose_free: &'a [bool],
     pub depth_free: &'a [bool],
     pub params: &'a BaParams,
+    /// Each keyframe's frame number, for the motion prior of keyframes that see almost nothing
+    /// (`motion_prior`); empty: no prior.
+    pub frames: &'a [usize],
 }
 
 impl BaProblem<'_> {
@@ -310,6 +315,7 @@ pub fn bundle_adjust(
         }
     }
     let start = *shared;
+    let motion_links = motion_prior::links(problem);
     let mut cost = 0.0;
     // The poses' and scales' places are fixed; the field's exist when a host solves it.
     let mut layout = Layout {
@@ -331,7 +337,15 @@ pub fn bundle_adjust(
                 HostSystem::new(problem, kfs, &es, host, ls, shared)
             })
             .collect();
-        cost = systems.iter().map(|s| s.cost).sum();
+        let motion: Vec<motion_prior::MotionTerm> = motion_links
+            .iter()
+            .map(|l| motion_prior::term(l, kfs))
+            .collect();
+        cost = systems.iter().map(|s| s.cost).sum::<f64>()
+            + motion
+                .iter()
+                .map(motion_prior::MotionTerm::cost)
+                .sum::<f64>();
         layout.shared_var = systems.iter().any(|s| s.shared).then_some(6 * np + nscale);
         layout.dim = 6 * np
             + nscale
@@ -340,7 +354,7 @@ pub fn bundle_adjust(
             } else {
                 0
             };
-        let delta = solve_reduced(&systems, &layout, shared, &start, params);
+        let delta = solve_reduced(&systems, &motion, &layout, shared, &start, params);
         apply_depth_steps(&systems, &layout, &delta, depth_free, kfs);
         apply_steps(kfs, &layout, &delta, &mut log_scale, shared);
     }
@@ -372,11 +386,12 @@ fn observes_scale(problem: &BaProblem<'_>, h: usize) -> bool {
     edges > 0 && trusted as f64 >= MIN_SCALE_SHARE * (edges * problem.grid.len()) as f64
 }
 
-/// The reduced camera system (every host's Schur-reduced block, the field's prior and anchor,
-/// Levenberg–Marquardt damping) solved by faer's Cholesky (LU where it is not positive definite);
-/// non-finite steps are 0.
+/// The reduced camera system (every host's Schur-reduced block, the motion priors, the field's
+/// prior and anchor, Levenberg–Marquardt damping) solved by faer's Cholesky (LU where it is not
+/// positive definite); non-finite steps are 0.
 fn solve_reduced(
     systems: &[HostSystem],
+    motion: &[motion_prior::MotionTerm],
     layout: &Layout,
     shared: &SharedCorrection,
     start: &SharedCorrection,
@@ -402,6 +417,9 @@ fn solve_reduced(
             }
         }
     }
+    for term in motion {
+        add_motion_term(&mut s, &mut rhs, layout, term);
+    }
     if let Some(f) = layout.shared_var {
         let terms = shared.terms().into_iter().zip(start.terms());
         for (a, (c, c0)) in terms.take(params.shared_terms()).enumerate() {
@@ -426,6 +444,36 @@ fn solve_reduced(
         };
     }
     delta
+}
+
+/// Jᵀ J and −Jᵀ r of one motion prior into the reduced system (its held keyframes' blocks drop
+/// out; their poses still anchor the residual).
+fn add_motion_term(
+    s: &mut faer::Mat<f64>,
+    rhs: &mut faer::Mat<f64>,
+    layout: &Layout,
+    term: &motion_prior::MotionTerm,
+) {
+    for (ka, ja) in &term.blocks {
+        let Some(va) = layout.pose_var[*ka] else {
+            continue;
+        };
+        for c in 0..6 {
+            let jr: f64 = (0..6).map(|row| ja[row][c] * term.residual[row]).sum();
+            rhs[(6 * va + c, 0)] -= jr;
+        }
+        for (kb, jb) in &term.blocks {
+            let Some(vb) = layout.pose_var[*kb] else {
+                continue;
+            };
+            for c in 0..6 {
+                for d in 0..6 {
+                    s[(6 * va + c, 6 * vb + d)] +=
+                        (0..6).map(|row| ja[row][c] * jb[row][d]).sum::<f64>();
+                }
+            }
+        }
+    }
 }
 
 /// The depths back-substituted from the reduced system's step (hosts whose depths are free).

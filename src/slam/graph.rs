@@ -347,6 +347,15 @@ impl Slam<'_> {
         Ok(())
     }
 
+    /// The keyframes' frame numbers for the BA's motion prior (`slam.motion_prior`; empty: off).
+    pub(super) fn motion_prior_frames(&self) -> Vec<usize> {
+        if self.params.motion_prior {
+            self.kfs.iter().map(|kf| kf.frame).collect()
+        } else {
+            Vec::new()
+        }
+    }
+
     /// BA over keyframes `from..`: their poses (except keyframe 0's, the gauge) and depths move.
     pub(super) fn local_ba(&mut self, from: usize, iterations: usize) {
         let n = self.states.len();
@@ -365,6 +374,7 @@ impl Slam<'_> {
             field_anchor: FIELD_ANCHOR_PER_KEYFRAME * lo as f64,
             ..self.ba
         };
+        let frames = self.motion_prior_frames();
         let problem = ba::BaProblem {
             k: &self.k,
             grid: &self.grid,
@@ -372,6 +382,7 @@ impl Slam<'_> {
             pose_free: &pose_free,
             depth_free: &depth_free,
             params: &p,
+            frames: &frames,
         };
         ba::bundle_adjust(&problem, &mut self.states, &mut self.shared);
     }

@@ -16,6 +16,7 @@ pub mod gauge;
 mod graph;
 mod keyframes;
 pub mod learned_flow;
+pub mod mask_fill;
 pub mod motion;
 mod params;
 mod passes;
@@ -121,6 +122,9 @@ pub struct SlamReport {
     pub confidence: Vec<f64>,
     /// Frames whose confidence is low (the app flags them).
     pub low_confidence_frames: Vec<usize>,
+    /// Frames that lost the scene: under a tenth of the view matched.
+    #[serde(default)]
+    pub lost_frames: Vec<usize>,
     #[serde(default)]
     pub depth_field: Option<[f64; ba::FIELD_TERMS]>,
     #[serde(default)]
@@ -131,6 +135,9 @@ pub struct SlamReport {
     pub motion: Option<motion::MotionSummary>,
     #[serde(default)]
     pub translation_held: bool,
+    /// Frames whose people mask got a track the frame's own masks miss (`mask_fill`).
+    #[serde(default)]
+    pub masks_filled_frames: usize,
 }
 
 /// Runs SLAM over `frames` frames read by `load`, with the default (Lucas–Kanade) correspondences.

@@ -138,6 +138,13 @@ pub struct SlamParams {
     /// The people's floor's own scale error (log scale, ~ relative): statures and depths of a
     /// per-frame body fit, averaged over a clip. A disagreement within it changes nothing.
     pub floor_gauge_people_error: f64,
+    /// A track missing from a frame's masks but seen within this many seconds of it is masked
+    /// there too, for the SLAM only (`mask_fill`): a detector's short misses and a tracker's
+    /// unconfirmed frames otherwise leave whole people in the static grid. 0 = the masks as they are.
+    pub mask_fill_s: f64,
+    /// A keyframe whose edges see almost none of the scene (under 5 % of the grid) is held in the
+    /// BAs to the constant-velocity motion of the keyframes around it (`ba::motion_prior`).
+    pub motion_prior: bool,
 }
 
 /// When the BA solves the depth measurement's slope about the people's depth
@@ -229,6 +236,8 @@ impl Default for SlamParams {
             keyframe_max_gap: 15,
             floor_gauge: true,
             floor_gauge_people_error: 0.04,
+            mask_fill_s: 0.2,
+            motion_prior: true,
         }
     }
 }
@@ -259,16 +268,20 @@ impl SlamParams {
                 self.motion_window
             ));
         }
-        if !(self.depth_weight.is_finite() && self.depth_weight >= 0.0) {
+        let nonneg = |v: f64, k: &str| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(format!("slam.{k} = {v} must be 0 or positive"))
+            }
+        };
+        nonneg(self.depth_weight, "depth_weight")?;
+        nonneg(self.floor_gauge_people_error, "floor_gauge_people_error")?;
+        nonneg(self.mask_fill_s, "mask_fill_s")?;
+        if self.mask_fill_s > 2.0 {
             return Err(format!(
-                "slam.depth_weight = {} must be 0 or positive",
-                self.depth_weight
-            ));
-        }
-        if !(self.floor_gauge_people_error.is_finite() && self.floor_gauge_people_error >= 0.0) {
-            return Err(format!(
-                "slam.floor_gauge_people_error = {} must be 0 or positive",
-                self.floor_gauge_people_error
+                "slam.mask_fill_s = {} must be at most 2 seconds (a longer gap is not a missed detection)",
+                self.mask_fill_s
             ));
         }
         if self.window < 2 {

@@ -366,6 +366,7 @@ impl<'a> Slam<'a> {
         self.retrack(|_| true)?;
         let all_free: Vec<bool> = (0..n).map(|i| i > 0).collect();
         let depth_free = vec![true; n];
+        let frames = self.motion_prior_frames();
         // The keyframes' measurement scales stay as the local BAs left them: each was solved
         // against its neighbours, and freed over the whole graph they let the flow's slow scale
         // drift bend a long path (long: 2.7 mm ATE-Sim(3) held, 10.4 mm freed).
@@ -396,6 +397,7 @@ impl<'a> Slam<'a> {
                 pose_free: &all_free,
                 depth_free: &depth_free,
                 params: &global,
+                frames: &frames,
             };
             ba::bundle_adjust(&problem, &mut self.states, &mut self.shared);
             progress.check()?;

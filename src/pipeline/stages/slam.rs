@@ -11,12 +11,13 @@ use super::{
     read_bodies, read_decode_info, section,
 };
 use crate::calibrate::{CalibratedDepth, CalibrationSpace};
-use crate::core::CameraFloor;
+use crate::core::{CameraFloor, Mask};
 use crate::io::folders;
 use crate::io::images::{self, ImageError};
 use crate::pipeline::StageId;
 use crate::pipeline::config::Config;
 use crate::pipeline::input::Input;
+use crate::slam::mask_fill::{self, TrackSightings};
 use crate::slam::{self, DepthInput, DepthSlope, FrameInput, SlamError, SlamParams, SlamResult};
 
 pub struct Slam;
@@ -31,9 +32,10 @@ impl Stage for Slam {
     // measurement's slope about the people's depth solved in the BA where the calibration ran in
     // disparity space (`slam.depth_slope`). 7: a metric SLAM's scale checked against the people's
     // floor and moved towards it where they disagree (`slam.floor_gauge`). 8: a keyframe whose view
-    // is nearly all people keeps its measurement's scale (`ba::observes_scale`).
+    // is nearly all people keeps its measurement's scale (`ba::observes_scale`). 9: a track the
+    // masks miss for a moment is masked from the frames around it (`slam::mask_fill`).
     fn version(&self) -> u32 {
-        8
+        9
     }
     fn deps(&self) -> &'static [StageId] {
         &[
@@ -64,7 +66,8 @@ impl Stage for Slam {
     fn run(&self, ctx: &Ctx<'_>) -> Result<serde_json::Value, StageError> {
         let info = read_decode_info(ctx.root)?;
         let params = &effective_params(ctx);
-        let mut r = track(ctx, params, &info)?;
+        let masks = PeopleMasks::new(ctx, params, &info)?;
+        let mut r = track(ctx, params, &info, &masks)?;
         // Monocular: metric scale from the people — their floor under the seeded keyframes where
         // there is one, else their smooth motion.
         let mut scales = Scales::default();
@@ -81,7 +84,7 @@ impl Stage for Slam {
         // does not translate has no path whose scale the scene could have set (on `pan` the
         // floor's check then only moved a path of a few centimetres): reported, not applied.
         if r.metric && params.floor_gauge {
-            scales.gauge = floor_gauge(ctx, params, &r, &info)?;
+            scales.gauge = floor_gauge(ctx, params, &r, &info, &masks)?;
             if let Some(g) = scales.gauge.as_mut() {
                 if !r.motion.sequence.translates() {
                     (g.weight, g.applied) = (0.0, 1.0);
@@ -89,7 +92,59 @@ impl Stage for Slam {
                 rescale(&mut r, g.applied);
             }
         }
-        write_outputs(ctx, params, &r, &info, scales)
+        write_outputs(ctx, params, &r, &info, scales, masks.filled_frames())
+    }
+}
+
+/// The people's masks as the SLAM reads them: each frame's own, with the tracks it misses for a
+/// moment filled in from the frames around it (`slam::mask_fill`, `slam.mask_fill_s`).
+struct PeopleMasks<'a> {
+    root: &'a Path,
+    sightings: TrackSightings,
+    max_gap: usize,
+}
+
+impl<'a> PeopleMasks<'a> {
+    /// Reads every frame's mask once for the tracks it shows (none where the mode uses no masks
+    /// or the fill is off).
+    fn new(ctx: &Ctx<'a>, params: &SlamParams, info: &DecodeInfo) -> Result<Self, StageError> {
+        let max_gap = (params.mask_fill_s * info.fps).round() as usize;
+        let sightings = if max_gap > 0 && params.mode.uses_masks() {
+            use rayon::prelude::*;
+            let centroids = (0..info.frames)
+                .into_par_iter()
+                .map(|i| {
+                    ctx.progress.check()?;
+                    let m = images::read_instance_mask(&folders::mask_path(ctx.root, i))?;
+                    Ok(TrackSightings::centroids(&m))
+                })
+                .collect::<Result<Vec<_>, StageError>>()?;
+            TrackSightings::from_centroids(centroids)
+        } else {
+            TrackSightings::default()
+        };
+        Ok(Self {
+            root: ctx.root,
+            sightings,
+            max_gap,
+        })
+    }
+
+    /// Frame `i`'s people: its own masks' union and the fills.
+    fn union(&self, i: usize) -> Result<Mask, ImageError> {
+        let mut people = images::read_instance_mask(&folders::mask_path(self.root, i))?.union();
+        for fill in self.sightings.fills(i, self.max_gap) {
+            let source = images::read_instance_mask(&folders::mask_path(self.root, fill.from))?;
+            mask_fill::add_fill(&mut people, &source, &fill);
+        }
+        Ok(people)
+    }
+
+    /// How many frames get a fill.
+    fn filled_frames(&self) -> usize {
+        (0..self.sightings.len())
+            .filter(|&i| !self.sightings.fills(i, self.max_gap).is_empty())
+            .count()
     }
 }
 
@@ -119,16 +174,16 @@ fn floor_gauge(
     params: &SlamParams,
     r: &SlamResult,
     info: &DecodeInfo,
+    masks: &PeopleMasks<'_>,
 ) -> Result<Option<slam::gauge::FloorGauge>, StageError> {
     let grounds = grounds(ctx, info.frames, info.fps)?;
     let grid = slam::ba::GridSpec::new(&info.intrinsics, params.grid_stride);
     let mut kfs = Vec::with_capacity(r.keyframes.len());
     for (&f, inv_depth) in r.keyframes.iter().zip(&r.keyframe_inv_depth) {
         ctx.progress.check()?;
-        let mask = images::read_instance_mask(&folders::mask_path(ctx.root, f))?;
         kfs.push(slam::gauge::GaugeKeyframe {
             inv_depth,
-            human: slam::gauge::human_cells(&grid, &mask.union()),
+            human: slam::gauge::human_cells(&grid, &masks.union(f)?),
             ground: grounds.get(f).copied().flatten(),
         });
     }
@@ -143,6 +198,12 @@ fn floor_gauge(
 /// A frame whose trusted share of the static grid is below this is listed as low confidence
 /// (slam.json, the app's timeline): its pose rests on less than a third of the view.
 const LOW_CONFIDENCE: f64 = 0.3;
+
+/// A frame whose trusted share is below this has lost the scene (slam.json `lost_frames`, the
+/// run's note): over the 25 moving runs of docs/SLAM.md's five-seed table, frames matched on
+/// 0.1–0.3 of the view had 1.3–2× the per-frame error of better-matched ones, those under 0.1
+/// 4–10×.
+const LOST_TRACKING: f64 = 0.1;
 
 /// The configured parameters, with a depth mode whose depth is missing (no depth prior, or none
 /// calibrated) replaced by its monocular counterpart.
@@ -170,11 +231,12 @@ fn load_frame(
     params: &SlamParams,
     calibrated: Option<&CalibratedDepth>,
     grounds: &[Option<CameraFloor>],
+    masks: &PeopleMasks<'_>,
     i: usize,
 ) -> Result<FrameInput, ImageError> {
     let rgb = images::read_rgb(&folders::decoded_frame_path(ctx.root, i))?;
     let people = if params.mode.uses_masks() {
-        Some(images::read_instance_mask(&folders::mask_path(ctx.root, i))?.union())
+        Some(masks.union(i)?)
     } else {
         None
     };
@@ -207,7 +269,12 @@ fn grounds(ctx: &Ctx<'_>, frames: usize, fps: f64) -> Result<Vec<Option<CameraFl
 }
 
 /// The SLAM over every frame with the configured correspondence (Lucas–Kanade or a flow network).
-fn track(ctx: &Ctx<'_>, params: &SlamParams, info: &DecodeInfo) -> Result<SlamResult, StageError> {
+fn track(
+    ctx: &Ctx<'_>,
+    params: &SlamParams,
+    info: &DecodeInfo,
+    masks: &PeopleMasks<'_>,
+) -> Result<SlamResult, StageError> {
     let (k, frames) = (&info.intrinsics, info.frames);
     let calibrated = match params.mode.depth() {
         DepthInput::Calibrated => Some(calibrated_depth(ctx)?),
@@ -229,7 +296,7 @@ fn track(ctx: &Ctx<'_>, params: &SlamParams, info: &DecodeInfo) -> Result<SlamRe
     } else {
         Vec::new()
     };
-    let load = |i: usize| load_frame(ctx, params, calibrated.as_ref(), &grounds, i);
+    let load = |i: usize| load_frame(ctx, params, calibrated.as_ref(), &grounds, masks, i);
     let learned = match params.flow {
         slam::FlowBackend::Onnx => Some(slam::learned_flow::OnnxFlow::load(Path::new(
             &params.flow_model,
@@ -259,6 +326,7 @@ fn write_outputs(
     r: &SlamResult,
     info: &DecodeInfo,
     scales: Scales,
+    masks_filled_frames: usize,
 ) -> Result<serde_json::Value, StageError> {
     let requested = ctx.config.slam.mode;
     let traj = crate::io::tum::Trajectory {
@@ -272,13 +340,15 @@ fn write_outputs(
         params.grid_stride,
     )?;
     let mean_conf = r.confidence.iter().sum::<f64>() / r.confidence.len().max(1) as f64;
-    let low: Vec<usize> = r
-        .confidence
-        .iter()
-        .enumerate()
-        .filter(|(_, c)| **c < LOW_CONFIDENCE)
-        .map(|(i, _)| i)
-        .collect();
+    let below = |limit: f64| -> Vec<usize> {
+        r.confidence
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| **c < limit)
+            .map(|(i, _)| i)
+            .collect()
+    };
+    let (low, lost) = (below(LOW_CONFIDENCE), below(LOST_TRACKING));
     let report = slam::SlamReport {
         mode: params.mode,
         requested_mode: requested,
@@ -290,16 +360,18 @@ fn write_outputs(
         edges: r.edges,
         confidence: r.confidence.clone(),
         low_confidence_frames: low.clone(),
+        lost_frames: lost.clone(),
         depth_field: r.depth_field,
         depth_field_range_pct: r.depth_field_range_pct,
         depth_slope: r.depth_slope,
         motion: Some(r.motion.clone()),
         translation_held: r.translation_held,
+        masks_filled_frames,
     };
     folders::write_json(&ctx.dir.join(folders::SLAM_REPORT_FILE), &report)?;
     Ok(serde_json::json!({
         "mode": params.mode, "requested_mode": requested, "metric": r.metric, "scale_from_people": scales.people, "scale_from_floor": scales.floor, "floor_gauge": scales.gauge, "keyframes": r.keyframes.len(), "edges": r.edges,
-        "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(), "depth_field_range_pct": r.depth_field_range_pct, "depth_slope": r.depth_slope,
-        "motion": r.motion.sequence, "translation_held": r.translation_held,
+        "path_length_m": traj.path_length_m(), "mean_confidence": mean_conf, "low_confidence_frames": low.len(), "lost_frames": lost.len(), "depth_field_range_pct": r.depth_field_range_pct, "depth_slope": r.depth_slope,
+        "motion": r.motion.sequence, "translation_held": r.translation_held, "masks_filled_frames": masks_filled_frames,
     }))
 }

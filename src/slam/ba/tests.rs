@@ -18,6 +18,7 @@ fn adjust_last_two(
         pose_free: &[false, true, true],
         depth_free: &[true, true, true],
         params,
+        frames: &[],
     };
     bundle_adjust(&problem, kfs, shared);
 }
@@ -456,5 +457,86 @@ fn a_shared_slope_about_the_people_undoes_a_calibration_right_only_at_their_dept
     assert!(
         worst < 0.01,
         "corrected measurement off the truth by {worst}"
+    );
+}
+
+#[test]
+fn a_keyframe_that_sees_almost_nothing_keeps_to_the_cameras_motion() {
+    let k = Intrinsics::default_for(160, 120);
+    let grid = GridSpec::new(&k, 8);
+    // Four keyframes three frames apart on a camera moving at constant velocity past the wall.
+    let poses: Vec<Se3> = (0..4)
+        .map(|i| {
+            let i = i as f64;
+            Se3::new(
+                DQuat::from_rotation_y(0.02 * i),
+                DVec3::new(0.1 * i, 0.01 * i, 0.03 * i),
+            )
+            .inverse()
+        })
+        .collect();
+    let wall = |p: &DVec2| 1.0 / (4.0 + 0.8 * (p.x * 0.05).sin() * (p.y * 0.07).cos());
+    let depth: Vec<Vec<f64>> = (0..4)
+        .map(|_| grid.points.iter().map(wall).collect())
+        .collect();
+    let mut es = edges(&k, &grid, &poses, &depth);
+    // Keyframe 2 is nearly all people: 1 pixel in 40 of its edges is matched, and those matches
+    // lie on a person the masks missed, who walks 6 px a keyframe against the wall.
+    for e in es.iter_mut().filter(|e| e.i == 2 || e.j == 2) {
+        let walk = if e.j == 2 { 6.0 } else { -6.0 };
+        for (px, (w, t)) in e.weights.iter_mut().zip(e.targets.iter_mut()).enumerate() {
+            if px % 40 == 0 {
+                t.x += walk * (e.i as f64 - e.j as f64).abs();
+            } else {
+                *w = 0.0;
+            }
+        }
+    }
+    let params = BaParams {
+        iterations: 15,
+        huber_px: 2.0,
+        depth_weight: 3.0,
+        keyframe_scale: false,
+        depth_field: false,
+        depth_slope: false,
+        field_anchor: 0.0,
+    };
+    let solve = |frames: &[usize]| {
+        let mut kfs: Vec<KeyframeState> = (0..4)
+            .map(|i| KeyframeState {
+                cam_from_world: if i == 0 { poses[0] } else { Se3::IDENTITY },
+                inv_depth: vec![0.25; grid.len()],
+                prior: depth[i].clone(),
+                pivot: f64::NAN,
+            })
+            .collect();
+        let problem = BaProblem {
+            k: &k,
+            grid: &grid,
+            edges: &es,
+            pose_free: &[false, true, true, true],
+            depth_free: &[true; 4],
+            params: &params,
+            frames,
+        };
+        bundle_adjust(&problem, &mut kfs, &mut SharedCorrection::default());
+        let centre = |kf: &KeyframeState| kf.cam_from_world.inverse().translation;
+        let err = |i: usize| (centre(&kfs[i]) - poses[i].inverse().translation).length();
+        (err(1).max(err(3)), err(2))
+    };
+    let (others_free, weak_free) = solve(&[]);
+    let (others_held, weak_held) = solve(&[0, 3, 6, 9]);
+    // The keyframes that see the wall stay within a centre or two of the walker's pull either
+    // way (8.5 and 13 mm when written).
+    assert!(
+        others_free < 0.02 && others_held < 0.02,
+        "{others_free} {others_held} m"
+    );
+    // Without the prior the walker's matches take keyframe 2 with them (0.12 m); with it, it
+    // stays on the camera's path between keyframes 1 and 3 (8.6 mm).
+    assert!(weak_held < 0.015, "with the motion prior: {weak_held} m");
+    assert!(
+        weak_free > 5.0 * weak_held,
+        "without it: {weak_free} m against {weak_held}"
     );
 }
