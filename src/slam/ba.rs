@@ -374,16 +374,19 @@ pub fn bundle_adjust(
 /// scale there runs away with its depths and the poses that follow (crowd seed 2: ×0.09 against
 /// its neighbours in one keyframe, the path 25× too long). It keeps the measurement's scale.
 fn observes_scale(problem: &BaProblem<'_>, h: usize) -> bool {
+    let (trusted, cells) = trusted_cells(problem, |e| e.i == h && problem.active(e));
+    cells > 0 && trusted as f64 >= MIN_SCALE_SHARE * cells as f64
+}
+
+/// The trusted correspondences of the edges `select` picks, and the grid cells those edges span
+/// (one grid per edge): what a keyframe's edges see of the scene.
+fn trusted_cells(problem: &BaProblem<'_>, select: impl Fn(&Edge) -> bool) -> (usize, usize) {
     let (mut trusted, mut edges) = (0usize, 0usize);
-    for e in problem
-        .edges
-        .iter()
-        .filter(|e| e.i == h && problem.active(e))
-    {
+    for e in problem.edges.iter().filter(|e| select(e)) {
         edges += 1;
         trusted += e.trusted();
     }
-    edges > 0 && trusted as f64 >= MIN_SCALE_SHARE * (edges * problem.grid.len()) as f64
+    (trusted, edges * problem.grid.len())
 }
 
 /// The reduced camera system (every host's Schur-reduced block, the motion priors, the field's

@@ -130,12 +130,19 @@ impl<'a> PeopleMasks<'a> {
         })
     }
 
-    /// Frame `i`'s people: its own masks' union and the fills.
+    /// Frame `i`'s people: its own masks' union and the fills (each source frame read once).
     fn union(&self, i: usize) -> Result<Mask, ImageError> {
         let mut people = images::read_instance_mask(&folders::mask_path(self.root, i))?.union();
+        let mut by_source: std::collections::BTreeMap<usize, Vec<mask_fill::Fill>> =
+            Default::default();
         for fill in self.sightings.fills(i, self.max_gap) {
-            let source = images::read_instance_mask(&folders::mask_path(self.root, fill.from))?;
-            mask_fill::add_fill(&mut people, &source, &fill);
+            by_source.entry(fill.from).or_default().push(fill);
+        }
+        for (from, fills) in by_source {
+            let source = images::read_instance_mask(&folders::mask_path(self.root, from))?;
+            for fill in &fills {
+                mask_fill::add_fill(&mut people, &source, fill);
+            }
         }
         Ok(people)
     }

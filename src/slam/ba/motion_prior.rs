@@ -11,7 +11,7 @@
 
 use glam::{DMat3, DQuat, DVec3};
 
-use super::{BaProblem, KeyframeState, MIN_SCALE_SHARE};
+use super::{BaProblem, KeyframeState, MIN_SCALE_SHARE, trusted_cells};
 
 /// How far a camera's centre may leave the constant-velocity path over a keyframe gap: a
 /// hand-held camera accelerating at ~2 m/s² strays ~1 cm from it over a few tenths of a second.
@@ -46,15 +46,11 @@ pub(super) struct MotionTerm {
 /// The share of the grid keyframe `h`'s edges (either end) match with trusted correspondences,
 /// on average over its edges (0 without edges).
 pub(super) fn seen_share(problem: &BaProblem<'_>, h: usize) -> f64 {
-    let (mut trusted, mut edges) = (0usize, 0usize);
-    for e in problem.edges.iter().filter(|e| e.i == h || e.j == h) {
-        edges += 1;
-        trusted += e.trusted();
-    }
-    if edges == 0 {
+    let (trusted, cells) = trusted_cells(problem, |e| e.i == h || e.j == h);
+    if cells == 0 {
         0.0
     } else {
-        trusted as f64 / (edges * problem.grid.len()) as f64
+        trusted as f64 / cells as f64
     }
 }
 
